@@ -1,0 +1,52 @@
+"""Composition root: the one place that builds rigs, designs, plants, loops and buses from files."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from backend.closedloop import run, scenario_metrics
+from backend.config import LabConfig, load_config
+from backend.lab_design import LabDesign, design_lab
+from backend.scenarios import SCENARIOS
+from plant.params import HeliParams, load_rig
+from plant.sim import SimConfig, Simulator
+
+
+def load_design(rig: str | Path = "default", config: str | Path | None = None,
+                patch: dict | None = None, sim_config: SimConfig = SimConfig()) -> LabDesign:
+    """Rig + configuration file (+ patch) -> the full design, Kalman noise from the simulator."""
+    prm = load_rig(rig)
+    cfg = load_config(config)
+    if patch:
+        cfg = cfg.updated(patch)
+    return design_lab(prm, cfg, measurement_variance(prm, cfg, sim_config))
+
+
+def measurement_variance(prm: HeliParams, cfg: LabConfig, sim_config: SimConfig):
+    """The simulator's measurement noise model, for the Kalman filter's R."""
+    return Simulator(prm, cfg.dt, sim_config).measurement_variance()
+
+
+def run_scenario(rig: str, config: str | None, mode: str, estimator: str, scenario: str,
+                 duration: float | None, out: Path | None, seed: int, ideal: bool) -> int:
+    """``helilab sim``: fly, write CSV, print step metrics."""
+    import time
+
+    sc = SCENARIOS[scenario]
+    if mode not in sc.modes:
+        raise SystemExit(f"helilab sim: scenario {scenario!r} is for controllers {list(sc.modes)}, not {mode!r}")
+    sim_config = SimConfig.ideal(seed=seed) if ideal else SimConfig(seed=seed)
+    patch = {"mode": mode, "estimator": estimator, **{k: v for k, v in sc.overrides.items() if k == mode}}
+    design = load_design(rig, config, patch, sim_config)
+    t0 = time.perf_counter()
+    log = run(design, sc, sim_config, duration)
+    wall = time.perf_counter() - t0
+    if out is not None:
+        log.write_csv(out)
+    simulated = len(log.t) * design.dt
+    print(f"{scenario}: {mode} + {estimator}, {simulated:.1f} s simulated in {wall:.2f} s "
+          f"({simulated / wall:.0f}x real time){f', wrote {out}' if out else ''}")
+    for name, m in scenario_metrics(log, sc).items():
+        print(f"  {name}: rise {m.rise_time:.3f} s, overshoot {m.overshoot:.1f} %, "
+              f"settling (2 %) {m.settling_time:.3f} s, steady-state error {m.steady_state_error:.4g}")
+    return 0

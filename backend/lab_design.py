@@ -1,0 +1,179 @@
+"""Every design of the lab from one rig and one configuration: PD, LQR, LQR + I, observers, Kalman.
+
+:func:`design_lab` is what ``helilab design`` prints and what the backend swaps in on a live
+change. It is pure and either returns a complete :class:`LabDesign` or raises
+:class:`~backend.design.DesignError` naming the configuration entry at fault.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import control
+import numpy as np
+from numpy.typing import NDArray
+from scipy.linalg import expm
+
+from backend.config import LabConfig
+from backend.design import (DesignError, appendix_c_poles, check_finite, check_observable,
+                            check_stable, lqr, place_observer, reference_gain)
+from plant.model import augmented_model, output_matrix, part3_model, part4_model
+from plant.params import HeliParams
+
+Array = NDArray[np.float64]
+DERIVATIVE_CUTOFF = 50.0   # rad/s, the lab's 50 s/(s + 50)
+MIN_MEASUREMENT_STD = 1e-4  # rad, floor of the Kalman filter's measurement noise
+
+
+@dataclass(frozen=True)
+class StateFeedback:
+    """u = P r - K x on the Part 3 state (K (2, n), P (2, 2), S the Riccati solution)."""
+
+    K: Array
+    P: Array
+    S: Array
+    poles: Array
+
+
+@dataclass(frozen=True)
+class ObserverDesign:
+    """Continuous L and its exact ZOH discretisation x+ = Phi x + Gu u + Gy y."""
+
+    output_set: str
+    C: Array
+    L: Array
+    poles: Array
+    Phi: Array
+    Gu: Array
+    Gy: Array
+
+
+@dataclass(frozen=True)
+class LabDesign:
+    """All gains for one rig and configuration at the loop period ``dt``."""
+
+    params: HeliParams
+    config: LabConfig
+    dt: float
+    pd_poles: Array          # pitch PD (2), travel-rate pole (1), elevation PID (3)
+    lqr: StateFeedback
+    lqr_i: StateFeedback
+    observers: dict[str, ObserverDesign]   # "full", "elev_travel", "kalman"
+
+    def closed_loop_poles(self, mode: str) -> Array:
+        """Poles of the active controller's closed loop (feed-forward: the open loop's)."""
+        if mode == "lqr":
+            return self.lqr.poles
+        if mode == "lqr_i":
+            return self.lqr_i.poles
+        if mode == "pd":
+            return self.pd_poles
+        return np.linalg.eigvals(part3_model(self.params)[0])
+
+
+def discretise_observer(A: Array, B: Array, C: Array, L: Array, dt: float) -> tuple[Array, Array, Array]:
+    """Exact ZOH of x' = (A - L C) x + B u + L y with u, y held over ``dt``."""
+    n, m, k = A.shape[0], B.shape[1], C.shape[0]
+    M = np.zeros((n + m + k, n + m + k))
+    M[:n, :n] = A - L @ C
+    M[:n, n:n + m] = B
+    M[:n, n + m:] = L
+    E = expm(M * dt)
+    return E[:n, :n], E[:n, n:n + m], E[:n, n + m:]
+
+
+def pd_poles(params: HeliParams, cfg: LabConfig) -> Array:
+    """Linear closed-loop poles of Part 2: pitch PD (22), travel rate (34), elevation PID."""
+    pd = cfg.pd
+    k1, k2, k3 = params.k1, params.k2, params.k3
+    for name in ("kpp", "kpd", "krp", "kep", "kei", "ked"):
+        check_finite(getattr(pd, name), f"pd.{name}")
+    pitch = np.roots([1.0, k1 * pd.kpd, k1 * pd.kpp])
+    travel = np.array([-k3 * pd.krp]) if pd.travel_loop else np.array([])
+    elev = np.roots([1.0, k2 * pd.ked, k2 * pd.kep, k2 * pd.kei]) if pd.elevation == "pid" else np.array([])
+    poles = np.concatenate([pitch, travel, elev])
+    check_stable(pitch, "pd.kpp", "pitch PD loop")
+    if pd.travel_loop:
+        check_stable(travel, "pd.krp", "travel-rate loop (needs K3 * krp > 0)")
+    if elev.size:
+        check_stable(elev, "pd.kep", "elevation PID loop")
+    return poles
+
+
+def design_state_feedback(params: HeliParams, cfg: LabConfig) -> tuple[StateFeedback, StateFeedback]:
+    """Part 3 LQR (40)-(43) and LQR with integral action (46)-(61)."""
+    A, B, C = part3_model(params)
+    K, S, poles = lqr(A, B, cfg.lqr.q, cfg.lqr.r, "lqr")
+    P = reference_gain(A, B, K, C, "lqr")
+    Abar, Bbar, _ = augmented_model(params)
+    Ki, Si, poles_i = lqr(Abar, Bbar, cfg.lqr_i.q, cfg.lqr_i.r, "lqr_i")
+    Pi = reference_gain(A, B, Ki[:, :3], C, "lqr_i")
+    return StateFeedback(K, P, S, poles), StateFeedback(Ki, Pi, Si, poles_i)
+
+
+def observer_poles(cfg: LabConfig, fb: tuple[StateFeedback, StateFeedback], output_set: str) -> Array:
+    """Poles asked of an observer: given explicitly, or by the Appendix C rule."""
+    ob = cfg.observer
+    given = ob.poles_full if output_set == "full" else ob.poles_elev_travel
+    if given:
+        return np.asarray(given, dtype=float)
+    ref = fb[0] if ob.based_on == "lqr" else fb[1]
+    r0 = ref.poles[np.argmax(np.abs(ref.poles))]
+    slow = ob.slow_elev_travel if output_set == "elev_travel" else ()
+    return appendix_c_poles(r0, 6, ob.scale, ob.spacing, slow, "observer")
+
+
+def design_kalman(params: HeliParams, cfg: LabConfig, measurement_var: Array) -> tuple[Array, Array]:
+    """Steady-state Kalman gain (python-control ``lqe``) for y = [p, e, lam]."""
+    A, B, C = part4_model(params, "full")
+    qstd = np.asarray(cfg.kalman.process_std, dtype=float)
+    check_finite(qstd, "kalman.process_std")
+    if qstd.shape != (3,) or np.any(qstd <= 0):
+        raise DesignError("shape", "needs 3 positive numbers", "kalman.process_std")
+    if cfg.kalman.measurement_std:
+        rstd = np.asarray(cfg.kalman.measurement_std, dtype=float)
+        check_finite(rstd, "kalman.measurement_std")
+        if rstd.shape != (3,) or np.any(rstd <= 0):
+            raise DesignError("shape", "needs 3 positive numbers", "kalman.measurement_std")
+        rvar = rstd**2
+    else:
+        # an ideal simulator has no noise at all; a floor keeps the Riccati problem well posed
+        rvar = np.maximum(np.asarray(measurement_var, dtype=float), MIN_MEASUREMENT_STD**2)
+    G = np.zeros((6, 3))
+    G[1, 0] = G[3, 1] = G[5, 2] = 1.0
+    try:
+        L, _, poles = control.lqe(A, G, C, np.diag(qstd**2), np.diag(rvar))
+    except (ValueError, np.linalg.LinAlgError) as exc:
+        raise DesignError("unstable", f"no steady-state Kalman gain: {exc}", "kalman") from None
+    return np.asarray(L, dtype=float), np.asarray(poles)
+
+
+def design_lab(params: HeliParams, cfg: LabConfig, measurement_var: Array | None = None) -> LabDesign:
+    """Design everything the configuration asks for at the loop period ``1/cfg.rate_hz``.
+
+    Parameters
+    ----------
+    measurement_var : (3,) variance of the measured [p, e, lam] [rad^2] for the Kalman filter;
+        default: encoder quantisation only.
+    """
+    from plant.encoders import resolutions
+
+    if measurement_var is None:
+        measurement_var = resolutions(params) ** 2 / 12.0
+    dt = cfg.dt
+    pd = pd_poles(params, cfg)
+    fb = design_state_feedback(params, cfg)
+    A, B = part4_model(params)[:2]
+    observers: dict[str, ObserverDesign] = {}
+    for name in ("full", "elev_travel"):
+        C = output_matrix(name)
+        check_observable(A, C, f"observer.{name}", name)
+        poles = observer_poles(cfg, fb, name)
+        field = "observer.poles_full" if name == "full" else "observer.poles_elev_travel"
+        L = place_observer(A, C, poles, field, name)
+        observers[name] = ObserverDesign(name, C, L, np.asarray(poles, dtype=complex),
+                                         *discretise_observer(A, B, C, L, dt))
+    C = output_matrix("full")
+    Lk, kpoles = design_kalman(params, cfg, measurement_var)
+    observers["kalman"] = ObserverDesign("full", C, Lk, kpoles, *discretise_observer(A, B, C, Lk, dt))
+    return LabDesign(params, cfg, dt, pd, fb[0], fb[1], observers)

@@ -1,0 +1,1 @@
+"""The 3-DOF helicopter plant: parameters, model, simulator and plant adapters."""

@@ -1,0 +1,213 @@
+"""Rig parameters: Table 1 of the lab report, the rig's calibration and the derived constants.
+
+Every rig carries its own TOML file (see ``plant/rigs/default.toml``); the derived quantities
+are computed from it, never typed in.
+
+=========  ==============================================  =========  ==========
+symbol     meaning                                         unit       equation
+=========  ==============================================  =========  ==========
+l_c        elevation axis -> counterweight                 m          Table 1
+l_h        elevation axis -> helicopter head               m          Table 1
+l_p        pitch axis -> motor                             m          Table 1
+m_p        motor mass (each)                               kg         Table 1
+m_c        counterweight mass                              kg         Table 1
+V_s*       hover voltage sum measured on the rig           V          Part 1 P4
+e_off      elevation at rest below horizontal              rad        Part 1 P4
+K_f        thrust per volt                                 N/V        (19)
+J_p        inertia about the pitch axis                    kg m^2     (13a)
+J_e        inertia about the elevation axis                kg m^2     (13b)
+J_lam      inertia about the travel axis                   kg m^2     (13c)
+L1..L4     torque coefficients                             see (6)    (6)
+K1         pitch acceleration per volt of V_d              rad/s^2/V  (18a)
+K2         elevation acceleration per volt of V_s          rad/s^2/V  (18b)
+K3         travel acceleration per radian of pitch         1/s^2      L4 V_s*/J_lam
+=========  ==============================================  =========  ==========
+
+K3 is ``L4 * V_s* / J_lam``: the report prints ``L4 / J_lam`` (-0.0889), which drops V_s*.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+RIGS_DIR = Path(__file__).parent / "rigs"
+
+
+class RigFileError(ValueError):
+    """A rig file is missing, malformed or holds a value out of range."""
+
+
+@dataclass(frozen=True)
+class EncoderSpec:
+    """Counts per revolution (4X quadrature) and sign of the travel, pitch and elevation channels."""
+
+    travel_counts: int = 8192
+    pitch_counts: int = 4096
+    elevation_counts: int = 4096
+    travel_sign: int = 1
+    pitch_sign: int = -1
+    elevation_sign: int = -1
+
+
+@dataclass(frozen=True)
+class HeliParams:
+    """Physical parameters and calibration of one rig (SI units, angles in rad)."""
+
+    name: str = "default"
+    l_c: float = 0.46
+    l_h: float = 0.66
+    l_p: float = 0.175
+    m_p: float = 0.72
+    m_c: float = 1.92
+    g: float = 9.81
+    v_s_star: float = 6.88
+    e_off: float = math.radians(29.5)
+    p_off: float = 0.0
+    v_max: float = 5.0
+    pitch_limit: float = math.radians(32.0)
+    elevation_span: float = math.radians(63.5)
+    encoders: EncoderSpec = field(default_factory=EncoderSpec)
+
+    def __post_init__(self) -> None:
+        for name in ("l_c", "l_h", "l_p", "m_p", "m_c", "g", "v_s_star", "v_max",
+                     "pitch_limit", "elevation_span"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise RigFileError(f"rig parameter {name} must be a positive finite number, got {value!r}")
+        if not (math.isfinite(self.e_off) and math.isfinite(self.p_off)):
+            raise RigFileError("rig offsets e_off and p_off must be finite")
+        if self.l2 >= 0:
+            raise RigFileError(
+                f"L2 = {self.l2:.4f} N m >= 0: the head must be heavier than the counterweight "
+                "for a positive hover voltage")
+
+    # --- derived constants, eq. (6), (13), (18), (19) -------------------------------------
+    @property
+    def l2(self) -> float:
+        """L2 = l_c m_c g - 2 l_h m_p g [N m], eq. (6b)."""
+        return self.l_c * self.m_c * self.g - 2.0 * self.l_h * self.m_p * self.g
+
+    @property
+    def k_f(self) -> float:
+        """Thrust per volt from the hover voltage [N/V], eq. (19)."""
+        return -self.l2 / (self.v_s_star * self.l_h)
+
+    @property
+    def j_p(self) -> float:
+        """Inertia about the pitch axis [kg m^2], eq. (13a)."""
+        return 2.0 * self.m_p * self.l_p**2
+
+    @property
+    def j_e(self) -> float:
+        """Inertia about the elevation axis [kg m^2], eq. (13b)."""
+        return self.m_c * self.l_c**2 + 2.0 * self.m_p * self.l_h**2
+
+    @property
+    def j_lam(self) -> float:
+        """Inertia about the travel axis [kg m^2], eq. (13c)."""
+        return self.m_c * self.l_c**2 + 2.0 * self.m_p * (self.l_h**2 + self.l_p**2)
+
+    @property
+    def l1(self) -> float:
+        """L1 = l_p K_f [N m/V], eq. (6a)."""
+        return self.l_p * self.k_f
+
+    @property
+    def l3(self) -> float:
+        """L3 = l_h K_f [N m/V], eq. (6c)."""
+        return self.l_h * self.k_f
+
+    @property
+    def l4(self) -> float:
+        """L4 = -l_h K_f [N m/V], eq. (6d)."""
+        return -self.l_h * self.k_f
+
+    @property
+    def k1(self) -> float:
+        """K1 = L1/J_p [rad/s^2 per V of V_d], eq. (18a)."""
+        return self.l1 / self.j_p
+
+    @property
+    def k2(self) -> float:
+        """K2 = L3/J_e [rad/s^2 per V of V_s], eq. (18b)."""
+        return self.l3 / self.j_e
+
+    @property
+    def k3(self) -> float:
+        """K3 = L4 V_s*/J_lam [1/s^2]: travel acceleration per radian of pitch at hover."""
+        return self.l4 * self.v_s_star / self.j_lam
+
+    @property
+    def e_min(self) -> float:
+        """Lowest elevation: the arm resting on the table [rad]."""
+        return -self.e_off
+
+    @property
+    def e_max(self) -> float:
+        """Highest elevation the mechanics allow [rad]."""
+        return -self.e_off + self.elevation_span
+
+    def derived(self) -> dict[str, float]:
+        """All derived constants by name, for printing and JSON."""
+        names = ("k_f", "j_p", "j_e", "j_lam", "l1", "l2", "l3", "l4", "k1", "k2", "k3")
+        return {n: getattr(self, n) for n in names}
+
+
+def _section(data: dict, name: str) -> dict:
+    sec = data.get(name, {})
+    if not isinstance(sec, dict):
+        raise RigFileError(f"[{name}] must be a table")
+    return sec
+
+
+def params_from_dict(data: dict) -> HeliParams:
+    """Build :class:`HeliParams` from the parsed TOML of a rig file (missing keys keep defaults)."""
+    known = {"name", "geometry", "mass", "calibration", "limits", "encoders"}
+    unknown = set(data) - known
+    if unknown:
+        raise RigFileError(f"unknown rig file entries: {sorted(unknown)}")
+    geo, mass, cal = _section(data, "geometry"), _section(data, "mass"), _section(data, "calibration")
+    lim, enc = _section(data, "limits"), _section(data, "encoders")
+    base = HeliParams()
+    try:
+        kwargs = dict(
+            name=str(data.get("name", base.name)),
+            l_c=float(geo.get("l_c", base.l_c)),
+            l_h=float(geo.get("l_h", base.l_h)),
+            l_p=float(geo.get("l_p", base.l_p)),
+            m_p=float(mass.get("m_p", base.m_p)),
+            m_c=float(mass.get("m_c", base.m_c)),
+            g=float(cal.get("g", base.g)),
+            v_s_star=float(cal.get("v_s_star", base.v_s_star)),
+            e_off=math.radians(float(cal.get("e_off_deg", math.degrees(base.e_off)))),
+            p_off=math.radians(float(cal.get("p_off_deg", 0.0))),
+            v_max=float(lim.get("v_max", base.v_max)),
+            pitch_limit=math.radians(float(lim.get("pitch_deg", math.degrees(base.pitch_limit)))),
+            elevation_span=math.radians(
+                float(lim.get("elevation_span_deg", math.degrees(base.elevation_span)))),
+            encoders=EncoderSpec(**{k: int(v) for k, v in enc.items()}),
+        )
+    except (TypeError, ValueError) as exc:
+        if isinstance(exc, RigFileError):
+            raise
+        raise RigFileError(f"bad rig file value: {exc}") from exc
+    return HeliParams(**kwargs)
+
+
+def load_rig(name_or_path: str | Path | None = None) -> HeliParams:
+    """Load a rig by bundled name (``"default"``) or by TOML file path."""
+    if name_or_path is None:
+        name_or_path = "default"
+    path = Path(name_or_path)
+    if not path.suffix:
+        path = RIGS_DIR / f"{name_or_path}.toml"
+    if not path.is_file():
+        raise RigFileError(f"rig file not found: {path}")
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise RigFileError(f"{path}: {exc}") from exc
+    return params_from_dict(data)

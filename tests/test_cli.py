@@ -1,0 +1,61 @@
+"""``helilab design`` and ``helilab sim`` as a user runs them."""
+
+import csv
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from backend.cli import main
+
+
+def test_design_json_has_the_documented_keys(capsys):
+    assert main(["design", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    for key in ("K1", "K2", "K3"):
+        assert isinstance(out[key], float)
+    assert np.array(out["lqr"]["K"]).shape == (2, 3) and np.array(out["lqr"]["P"]).shape == (2, 2)
+    assert np.array(out["lqr_i"]["K"]).shape == (2, 5) and np.array(out["lqr_i"]["P"]).shape == (2, 2)
+    assert np.array(out["observer"]["L"]).shape == (6, 3)
+    assert len(out["observer"]["poles"]) == 6 and len(out["closed_loop"]["poles"]) == 5
+    assert all(p[0] < 0 for p in out["closed_loop"]["poles"])
+    differs = {r["entry"] for r in out["report_comparison"] if not r["match"]}
+    assert "k3" in differs and "lqr_i.K[0,2]" not in differs
+
+
+def test_design_text_says_where_the_report_differs(capsys):
+    assert main(["design"]) == 0
+    text = capsys.readouterr().out
+    assert "DIFFERS" in text and "dropping the factor V_s*" in text
+
+
+def test_bad_config_file_is_a_clear_error(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[lqr]\nr = [0.0, 1.0]\n")
+    assert main(["design", "--config", str(bad)]) == 2
+    assert "lqr.r: R must be positive definite" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("controller,observer,scenario", [
+    ("pd", "none", "pitch_step"), ("lqr", "full", "elev_rate_step"),
+    ("lqr_i", "elev_travel", "pitch_step"), ("feedforward", "none", "joystick_script")])
+def test_sim_writes_csv_at_the_loop_rate_and_prints_metrics(tmp_path, controller, observer, scenario):
+    out = tmp_path / "run.csv"
+    res = subprocess.run([sys.executable, "-m", "backend.cli", "sim", "--controller", controller,
+                          "--observer", observer, "--scenario", scenario, "--duration", "2",
+                          "--out", str(out)], capture_output=True, text=True, check=True)
+    rows = list(csv.DictReader(out.open()))
+    assert len(rows) == 1000
+    assert float(rows[1]["t"]) - float(rows[0]["t"]) == pytest.approx(0.002)
+    assert all(abs(float(r["Vf"])) <= 5.0 for r in rows)
+    assert "real time" in res.stdout
+    if scenario != "joystick_script":
+        assert "overshoot" in res.stdout
+
+
+def test_sim_rejects_a_scenario_the_controller_cannot_fly():
+    res = subprocess.run([sys.executable, "-m", "backend.cli", "sim", "--controller", "lqr",
+                          "--scenario", "travel_rate_step"], capture_output=True, text=True)
+    assert res.returncode != 0 and "travel_rate_step" in res.stderr
