@@ -74,7 +74,7 @@ def run(design: LabDesign, scenario: Scenario, sim_config: SimConfig = SimConfig
                  np.empty((n, 6)), np.empty((n, 2)), np.empty(n, dtype=np.int64))
     for k in range(n):
         t = k * dt
-        log.x[k] = plant.sim.state
+        log.x[k] = plant.sim.state_list()
         y = plant.read()
         r = scenario.reference(t, cfg)
         out = pipe.tick(y, r)

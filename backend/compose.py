@@ -47,6 +47,7 @@ def run_scenario(rig: str, config: str | None, mode: str, estimator: str, scenar
     print(f"{scenario}: {mode} + {estimator}, {simulated:.1f} s simulated in {wall:.2f} s "
           f"({simulated / wall:.0f}x real time){f', wrote {out}' if out else ''}")
     for name, m in scenario_metrics(log, sc).items():
+        settle = "not within the run" if m.settling_time != m.settling_time else f"{m.settling_time:.3f} s"
         print(f"  {name}: rise {m.rise_time:.3f} s, overshoot {m.overshoot:.1f} %, "
-              f"settling (2 %) {m.settling_time:.3f} s, steady-state error {m.steady_state_error:.4g}")
+              f"settling (2 %) {settle}, steady-state error {m.steady_state_error:.4g}")
     return 0

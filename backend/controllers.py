@@ -20,6 +20,7 @@ equals ``volts``: switching or retuning is bumpless wherever the controller has 
 
 from __future__ import annotations
 
+import math
 from typing import Protocol
 
 import numpy as np
@@ -35,8 +36,9 @@ PART3 = [P, PDOT, EDOT]
 
 
 def motor_volts(vs_tilde: float, vd: float, vs_star: float) -> Array:
-    """[Vs~, Vd] deviation -> motor volts [Vf, Vb] around the hover sum ``vs_star``."""
-    vs = vs_star + vs_tilde
+    """[Vs~, Vd] deviation (floats) -> motor volts [Vf, Vb] around the hover sum ``vs_star``."""
+    vs = vs_star + float(vs_tilde)
+    vd = float(vd)
     return np.array([(vs + vd) * 0.5, (vs - vd) * 0.5])
 
 
@@ -117,11 +119,15 @@ class LQR:
 
     def __init__(self, K: Array, P_ref: Array, vs_star: float) -> None:
         self.K, self.P, self.vs_star = K, P_ref, vs_star
-        self._K6 = on_full_state(K)
+        # one matmul per tick: w = [-K6 | P] @ [xhat; p_c; edot_c]
+        self._M = np.hstack([-on_full_state(K), P_ref])
+        self._z = np.zeros(8)
 
     def step(self, xhat: Array, r: Array) -> Array:
-        w = self.P @ r[R_PC:R_EDOTC + 1] - self._K6 @ xhat
-        return motor_volts(w[0], w[1], self.vs_star)
+        z = self._z
+        z[:6], z[6:] = xhat, r[R_PC:R_EDOTC + 1]
+        ws, wd = (self._M @ z).tolist()
+        return motor_volts(ws, wd, self.vs_star)
 
     def reset(self, xhat: Array, r: Array, volts: Array) -> None:
         pass
@@ -136,30 +142,39 @@ class LQRI:
 
     def __init__(self, K: Array, P_ref: Array, vs_star: float, v_max: float, dt: float) -> None:
         self.K, self.P, self.vs_star, self.v_max, self.dt = K, P_ref, vs_star, v_max, dt
-        self._Kx, self._Ka = on_full_state(K[:, :3]), K[:, 3:].copy()
-        self.xa = np.zeros(2)   # [gamma rad s, zeta rad]
+        # one matmul per tick: w = [-Kx6 | P | -Ka] @ [xhat; p_c; edot_c; gamma; zeta]
+        self._M = np.hstack([-on_full_state(K[:, :3]), P_ref, -K[:, 3:]])
+        self._z = np.zeros(10)      # z[8:] holds the integrators [gamma rad s, zeta rad]
+
+    @property
+    def xa(self) -> Array:
+        """Integrator states [gamma, zeta], shape (2,)."""
+        return self._z[8:].copy()
 
     def step(self, xhat: Array, r: Array) -> Array:
-        rr = r[R_PC:R_EDOTC + 1]
-        w = self.P @ rr - self._Kx @ xhat - self._Ka @ self.xa
-        volts = motor_volts(w[0], w[1], self.vs_star)
-        if max(abs(volts[0]), abs(volts[1])) < self.v_max:
-            self.xa[0] += self.dt * (xhat[P] - rr[0])
-            self.xa[1] += self.dt * (xhat[EDOT] - rr[1])
+        z = self._z
+        z[:6], z[6:8] = xhat, r[R_PC:R_EDOTC + 1]
+        ws, wd = (self._M @ z).tolist()
+        volts = motor_volts(ws, wd, self.vs_star)
+        vf, vb = volts.tolist()
+        if abs(vf) < self.v_max and abs(vb) < self.v_max:
+            z[8] += self.dt * (z[P] - z[6])
+            z[9] += self.dt * (z[EDOT] - z[7])
         return volts
 
     def reset(self, xhat: Array, r: Array, volts: Array) -> None:
         target = deviation(volts, self.vs_star)
-        rhs = self.P @ r[[R_PC, R_EDOTC]] - self.K[:, :3] @ xhat[PART3] - target
-        self.xa = np.linalg.lstsq(self.K[:, 3:], rhs, rcond=None)[0]
+        K = self.K
+        rhs = self.P @ r[[R_PC, R_EDOTC]] - K[:, :3] @ xhat[PART3] - target
+        self._z[8:] = np.linalg.lstsq(K[:, 3:], rhs, rcond=None)[0]
 
 
 def dead_zone(v: float, width: float) -> float:
     """Remove a dead zone of ``width`` around 0 and rescale so that +/-1 still maps to +/-1."""
-    v = float(np.clip(v, -1.0, 1.0))
+    v = min(max(float(v), -1.0), 1.0)
     if abs(v) <= width:
         return 0.0
-    return float(np.sign(v) * (abs(v) - width) / (1.0 - width))
+    return math.copysign((abs(v) - width) / (1.0 - width), v)
 
 
 def joystick_reference(mode: str, jx: float, jy: float, js: JoystickConfig,

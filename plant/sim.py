@@ -117,6 +117,10 @@ class Simulator:
         """True state [p, pdot, e, edot, lam, lamdot], shape (6,)."""
         return np.array(self._s[:6])
 
+    def state_list(self) -> list[float]:
+        """True state as a list of floats (cheaper than :attr:`state` in hot loops)."""
+        return self._s[:6]
+
     @property
     def motor_volts(self) -> Array:
         """Effective motor voltages [mf, mb] after saturation and lag, shape (2,)."""

@@ -151,3 +151,23 @@ def test_retuning_lqr_i_in_flight_is_bumpless(rig):
     pipe.swap(design_lab(rig, cfg.updated({"lqr_i": {"q": [40, 10, 100, 40, 100]}})), r)
     after = pipe.tick(plant.read(), r).volts
     assert np.max(np.abs(after - before)) < 0.05
+
+
+def test_gain_sweep_flies_each_design_like_the_single_loop(rig):
+    """Every gain set of a batched sweep settles to its reference like the design says."""
+    from backend.design import lqr, reference_gain
+    from backend.sweep import sweep_lqr
+    from plant.model import part3_model
+
+    A, B, C = part3_model(rig)
+    Ks, Ps = [], []
+    for scale in (0.5, 1.0, 4.0):
+        K, _, _ = lqr(A, B, np.array([20.0, 10.0, 50.0]) * scale, [0.1, 1.0])
+        Ks.append(K)
+        Ps.append(reference_gain(A, B, K, C))
+    X = sweep_lqr(rig, np.array(Ks), np.array(Ps), np.array([0.1, 0.0]), 8.0, 0.002)
+    np.testing.assert_allclose(X[-1, :, 0], 0.1, atol=2e-3)          # p -> p_c
+    # edot -> 0 but for the lift cos(p) loses, which LQR without integral action leaves
+    np.testing.assert_allclose(X[-1, :, 3], 0.0, atol=5e-3)
+    t90 = [np.argmax(X[:, i, 0] >= 0.09) for i in range(3)]
+    assert t90[0] > t90[1] > t90[2]       # heavier Q: faster

@@ -172,3 +172,20 @@ def test_cubic_thrust_keeps_the_hover_point(rig):
     for _ in range(500):
         s.step([rig.v_s_star / 2] * 2)
     np.testing.assert_allclose(s.state, 0.0, atol=1e-9)
+
+
+def test_batch_simulator_matches_the_scalar_one(rig):
+    from plant.batch import BatchSimulator
+
+    cfg = SimConfig.ideal(friction=(2e-3, 1e-2, 2e-2), pitch_bias=1.5e-3)
+    X0 = np.array([[0.1, 0, 0.05, 0, 0, 0], [-0.2, 0.1, -0.1, 0.05, 1.0, 0.3]])
+    U = np.array([[3.6, 3.3], [3.2, 3.5]])
+    batch = BatchSimulator(rig, 0.002, cfg)
+    X = X0.copy()
+    for _ in range(300):
+        X = batch.step(X, U)
+    for i in range(2):
+        s = Simulator(rig, 0.002, cfg, x0=X0[i])
+        for _ in range(300):
+            s.step(U[i])
+        np.testing.assert_allclose(X[i], s.state, rtol=1e-12, atol=1e-12)
