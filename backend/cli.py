@@ -11,7 +11,8 @@ from backend.config import MODES, ConfigError
 from backend.design import DesignError
 from plant.params import RigFileError
 
-OBSERVER_CHOICES = {"none": "derivative", "full": "full", "elev_travel": "elev_travel", "kalman": "kalman"}
+OBSERVER_CHOICES = {"none": "derivative", "full": "full", "elev_travel": "elev_travel", "kalman": "kalman",
+                    "custom": "custom"}
 
 
 def _design_args(p: argparse.ArgumentParser) -> None:
@@ -72,6 +73,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ideal", action="store_true", help="switch every simulator effect off")
     p.set_defaults(func=cmd_sim)
 
+    from backend import cli_net
+
+    cli_net.add_commands(sub, _net_args)
     return ap
 
 

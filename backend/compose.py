@@ -51,3 +51,36 @@ def run_scenario(rig: str, config: str | None, mode: str, estimator: str, scenar
         print(f"  {name}: rise {m.rise_time:.3f} s, overshoot {m.overshoot:.1f} %, "
               f"settling (2 %) {settle}, steady-state error {m.steady_state_error:.4g}")
     return 0
+
+
+def build_plant(spec, session):
+    """The plant the loop flies, by configuration: nothing else knows which one it is."""
+    from plant.interface import SimPlant
+    from plant.zenoh_plant import ZenohPlant
+
+    prm = spec.design.params
+    if spec.plant == "sim":
+        return SimPlant(prm, spec.design.dt, spec.sim_config)
+    if spec.plant == "zenoh":
+        return ZenohPlant(prm, session, spec.rig, spec.plant_timeout_s)
+    raise ValueError(f"unknown plant {spec.plant!r}: choose 'sim' or 'zenoh'")
+
+
+def rig_key(prm: HeliParams) -> str:
+    """The rig's key chunk on the bus: its name, lowercased."""
+    from backend.bus.keys import check_rig
+
+    return check_rig(prm.name.lower())
+
+
+def backend_spec(rig: str, config: str | None, plant: str, mode: str, listen, connect,
+                 rate: float | None = None, spin: bool = False, seed: int = 0):
+    """Design at start-up (a bad file fails here, before anything moves) and the loop's spec."""
+    from backend.loop_process import LoopSpec
+
+    sim_config = SimConfig(seed=seed)
+    patch = {"rate_hz": rate} if rate else None
+    design = load_design(rig, config, patch, sim_config)
+    spec = LoopSpec(rig=rig_key(design.params), design=design, plant=plant, mode=mode,
+                    listen=tuple(listen), connect=tuple(connect), spin=spin, sim_config=sim_config)
+    return spec, measurement_variance(design.params, design.config, sim_config)

@@ -6,7 +6,8 @@ checked entry by entry; a wrong key or type raises :class:`ConfigError` naming t
 
 Modes: ``feedforward`` (Part 1), ``pd`` (Part 2), ``lqr`` (Part 3 P2), ``lqr_i`` (Part 3 P3).
 Estimators: ``derivative`` (the lab's 50 s/(s + 50)), ``full`` (observer, y = [p, e, lam]),
-``elev_travel`` (observer, y = [e, lam]), ``kalman`` (steady-state Kalman, y = [p, e, lam]).
+``elev_travel`` (observer, y = [e, lam]), ``kalman`` (steady-state Kalman, y = [p, e, lam]),
+``custom`` (observer on ``observer.custom_outputs``, e.g. ["p", "e"] to see Part 4 P3's rank 4).
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 MODES = ("feedforward", "pd", "lqr", "lqr_i")
-ESTIMATORS = ("derivative", "full", "elev_travel", "kalman")
+ESTIMATORS = ("derivative", "full", "elev_travel", "kalman", "custom")
 DEFAULT_CONFIG = Path(__file__).parent / "lab.toml"
 
 Weights = tuple  # diagonal (floats) or full matrix (tuple of rows)
@@ -86,6 +87,8 @@ class ObserverConfig:
     slow_elev_travel: tuple[float, ...] = (0.25, 0.0001)
     poles_full: tuple[float, ...] = ()         # empty: by the rule
     poles_elev_travel: tuple[float, ...] = ()
+    custom_outputs: tuple[str, ...] = ("p", "e", "lam")
+    poles_custom: tuple[float, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -152,6 +155,8 @@ def _coerce(value: Any, tp: Any, name: str) -> Any:
     if tp is tuple or origin is tuple:
         if not isinstance(value, (list, tuple)):
             raise ConfigError(name, f"expected a list, got {value!r}")
+        if typing.get_args(tp)[:1] == (str,):
+            return tuple(_coerce(v, str, name) for v in value)
         out = []
         for v in value:
             if isinstance(v, (list, tuple)):

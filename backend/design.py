@@ -33,6 +33,9 @@ from scipy.signal import place_poles
 Array = NDArray[np.float64]
 CArray = NDArray[np.complex128]
 PLACE_RTOL = 1e-6   # relative accuracy a placed pole must reach
+# scipy's robustness iterations: they refine eigenvector conditioning, not the poles (which are
+# checked below), and each costs milliseconds that a live retune cannot spare
+PLACE_MAXITER = 2
 
 
 class DesignError(ValueError):
@@ -150,7 +153,7 @@ def place(A: Array, B: Array, poles: ArrayLike, field: str) -> Array:
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         try:
-            K = place_poles(A, B, p, maxiter=100).gain_matrix
+            K = place_poles(A, B, p, maxiter=PLACE_MAXITER).gain_matrix
         except (ValueError, np.linalg.LinAlgError) as exc:
             raise DesignError("placement", f"pole placement failed: {exc}", field) from None
     # scipy warns when its robustness iteration does not converge; the poles may still be

@@ -15,7 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from backend.lab_design import DERIVATIVE_CUTOFF, LabDesign, ObserverDesign
-from plant.model import OUTPUT_SETS
+from plant.model import OUTPUT_NAMES
 
 Array = NDArray[np.float64]
 ANGLES = [0, 2, 4]   # p, e, lam in the state
@@ -67,8 +67,8 @@ class LinearObserver:
         # angles (zero columns for outputs the set does not use): one matmul per tick.
         self._M = np.zeros((6, 11))
         self._M[:, :6], self._M[:, 6:8] = design.Phi, design.Gu
-        for col, i in enumerate(OUTPUT_SETS[design.output_set]):
-            self._M[:, 8 + ANGLES.index(i)] = design.Gy[:, col]
+        for col, name in enumerate(design.outputs):
+            self._M[:, 8 + OUTPUT_NAMES.index(name)] = design.Gy[:, col]
         self._z = np.zeros(11)
         self.x = np.zeros(6) if x0 is None else np.array(x0, dtype=float)
         self._started = x0 is not None

@@ -17,7 +17,8 @@ from scipy.linalg import expm
 from backend.config import LabConfig
 from backend.design import (DesignError, appendix_c_poles, check_finite, check_observable,
                             check_stable, lqr, place_observer, reference_gain)
-from plant.model import augmented_model, output_matrix, part3_model, part4_model
+from plant.model import (OUTPUT_SETS, augmented_model, output_matrix, output_names, part3_model,
+                         part4_model)
 from plant.params import HeliParams
 
 Array = NDArray[np.float64]
@@ -39,7 +40,7 @@ class StateFeedback:
 class ObserverDesign:
     """Continuous L and its exact ZOH discretisation x+ = Phi x + Gu u + Gy y."""
 
-    output_set: str
+    outputs: tuple[str, ...]   # measured angles used, from "p", "e", "lam"
     C: Array
     L: Array
     poles: Array
@@ -114,7 +115,7 @@ def design_state_feedback(params: HeliParams, cfg: LabConfig) -> tuple[StateFeed
 def observer_poles(cfg: LabConfig, fb: tuple[StateFeedback, StateFeedback], output_set: str) -> Array:
     """Poles asked of an observer: given explicitly, or by the Appendix C rule."""
     ob = cfg.observer
-    given = ob.poles_full if output_set == "full" else ob.poles_elev_travel
+    given = {"full": ob.poles_full, "elev_travel": ob.poles_elev_travel, "custom": ob.poles_custom}[output_set]
     if given:
         return np.asarray(given, dtype=float)
     ref = fb[0] if ob.based_on == "lqr" else fb[1]
@@ -165,15 +166,21 @@ def design_lab(params: HeliParams, cfg: LabConfig, measurement_var: Array | None
     fb = design_state_feedback(params, cfg)
     A, B = part4_model(params)[:2]
     observers: dict[str, ObserverDesign] = {}
-    for name in ("full", "elev_travel"):
-        C = output_matrix(name)
-        check_observable(A, C, f"observer.{name}", name)
+    names = ["full", "elev_travel"] + (["custom"] if cfg.estimator == "custom" else [])
+    for name in names:
+        try:
+            outputs = output_names(cfg.observer.custom_outputs if name == "custom" else name)
+        except ValueError as exc:
+            raise DesignError("shape", str(exc), "observer.custom_outputs") from None
+        C = output_matrix(outputs)
+        where = "observer.custom_outputs" if name == "custom" else f"observer.{name}"
+        check_observable(A, C, where, "y = (" + ", ".join(outputs) + ")")
         poles = observer_poles(cfg, fb, name)
-        field = "observer.poles_full" if name == "full" else "observer.poles_elev_travel"
-        L = place_observer(A, C, poles, field, name)
-        observers[name] = ObserverDesign(name, C, L, np.asarray(poles, dtype=complex),
+        L = place_observer(A, C, poles, f"observer.poles_{name}")
+        observers[name] = ObserverDesign(outputs, C, L, np.asarray(poles, dtype=complex),
                                          *discretise_observer(A, B, C, L, dt))
     C = output_matrix("full")
     Lk, kpoles = design_kalman(params, cfg, measurement_var)
-    observers["kalman"] = ObserverDesign("full", C, Lk, kpoles, *discretise_observer(A, B, C, Lk, dt))
+    observers["kalman"] = ObserverDesign(OUTPUT_SETS["full"], C, Lk, kpoles,
+                                         *discretise_observer(A, B, C, Lk, dt))
     return LabDesign(params, cfg, dt, pd, fb[0], fb[1], observers)

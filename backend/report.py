@@ -45,7 +45,7 @@ def design_to_dict(d: LabDesign) -> dict[str, Any]:
     prm, cfg = d.params, d.config
     obs_name = cfg.estimator if cfg.estimator in d.observers else "full"
     active = d.observers[obs_name]
-    observers = {k: {"output_set": o.output_set, "L": _mat(o.L), "poles": _poles(o.poles)}
+    observers = {k: {"outputs": list(o.outputs), "L": _mat(o.L), "poles": _poles(o.poles)}
                  for k, o in d.observers.items()}
     return {
         "rig": prm.name, "mode": cfg.mode, "estimator": cfg.estimator, "dt": d.dt,
@@ -89,7 +89,7 @@ def format_design(d: LabDesign) -> str:
            f"LQR  K =\n    {fmt(d.lqr.K)}\n     P =\n    {fmt(d.lqr.P)}\n     poles: {cp(dd['lqr']['poles'])}",
            f"LQR+I K =\n    {fmt(d.lqr_i.K)}\n     P =\n    {fmt(d.lqr_i.P)}\n     poles: {cp(dd['lqr_i']['poles'])}"]
     for name, o in d.observers.items():
-        out.append(f"observer {name} (y = {o.output_set}) L =\n    {fmt(o.L)}\n     poles: {cp(_poles(o.poles))}")
+        out.append(f"observer {name} (y = {', '.join(o.outputs)}) L =\n    {fmt(o.L)}\n     poles: {cp(_poles(o.poles))}")
     out.append("compared with the report:")
     for row in report_comparison(d):
         mark = "same" if row["match"] else "DIFFERS"

@@ -157,10 +157,11 @@ def numerical_jacobian(params: HeliParams, eps: float = 1e-6) -> tuple[Array, Ar
 
 # --- reduced models of the lab's parts ------------------------------------------------------
 PART3_STATES = (P, PDOT, EDOT)       # x = [p, pdot, edot]
-OUTPUT_SETS: dict[str, tuple[int, ...]] = {
-    "full": (P, E, LAM),             # y = [p, e, lam], eq. (66)
-    "elev_travel": (E, LAM),         # y = [e, lam], eq. (77)
-    "elev_pitch": (P, E),            # y = [p, e], eq. (79): not observable
+OUTPUT_STATE = {"p": P, "e": E, "lam": LAM}   # measured angle -> its state index
+OUTPUT_SETS: dict[str, tuple[str, ...]] = {
+    "full": ("p", "e", "lam"),       # y = [p, e, lam], eq. (66)
+    "elev_travel": ("e", "lam"),     # y = [e, lam], eq. (77)
+    "elev_pitch": ("p", "e"),        # y = [p, e], eq. (79): not observable
 }
 
 
@@ -191,15 +192,26 @@ def augmented_model(params: HeliParams) -> tuple[Array, Array, Array]:
     return Abar, Bbar, C
 
 
-def output_matrix(output_set: str) -> Array:
-    """C (k, 6) picking the measured angles of an output set of :data:`OUTPUT_SETS`."""
-    try:
-        idx = OUTPUT_SETS[output_set]
-    except KeyError:
-        raise ValueError(f"unknown output set {output_set!r}; choose from {sorted(OUTPUT_SETS)}") from None
-    C = np.zeros((len(idx), 6))
-    for row, i in enumerate(idx):
-        C[row, i] = 1.0
+def output_names(outputs: str | tuple[str, ...]) -> tuple[str, ...]:
+    """An output set by name (:data:`OUTPUT_SETS`) or as measured-angle names, checked."""
+    if isinstance(outputs, str):
+        try:
+            return OUTPUT_SETS[outputs]
+        except KeyError:
+            raise ValueError(f"unknown output set {outputs!r}; choose from {sorted(OUTPUT_SETS)}") from None
+    names = tuple(outputs)
+    bad = [n for n in names if n not in OUTPUT_STATE]
+    if bad or not names or len(set(names)) != len(names):
+        raise ValueError(f"outputs must be distinct names from {list(OUTPUT_NAMES)}, got {list(names)}")
+    return names
+
+
+def output_matrix(outputs: str | tuple[str, ...]) -> Array:
+    """C (k, 6) picking the measured angles of an output set (a name or angle names)."""
+    names = output_names(outputs)
+    C = np.zeros((len(names), 6))
+    for row, n in enumerate(names):
+        C[row, OUTPUT_STATE[n]] = 1.0
     return C
 
 

@@ -163,3 +163,35 @@ def test_bad_design_values_name_the_entry(rig, patch, field):
     with pytest.raises(DesignError) as exc:
         design_lab(rig, LabConfig().updated(patch))
     assert exc.value.field == field
+
+
+@pytest.mark.parametrize("mode,final", [("lqr", {(0, 0): 1.0, (1, 1): 1.0}),
+                                        ("lqr_i", {(0, 0): 1.0, (1, 1): 1.0}),
+                                        ("pd", {(0, 1): 1.0, (1, 2): 1.0})])
+def test_predicted_step_responses_reach_unit_dc_gain(design, mode, final):
+    from backend.predict import closed_loop, step_responses
+
+    res = step_responses(design, mode, horizon=40.0, n=401)
+    y = np.array(res["y"])
+    for (i, o), v in final.items():
+        assert y[i, o, -1] == pytest.approx(v, abs=0.02), (res["inputs"][i], res["outputs"][o])
+    A = closed_loop(design, mode)[0]
+    assert np.all(np.linalg.eigvals(A).real < 0)
+    if mode == "pd":   # the elevation block has the design's PID poles; pitch and travel couple
+        np.testing.assert_allclose(sorted_c(np.linalg.eigvals(A[3:, 3:])), sorted_c(design.pd_poles[3:]),
+                                   rtol=1e-6)
+
+
+@pytest.mark.parametrize("outputs,ok", [(["e", "lam"], True), (["p", "lam"], False), (["p", "e"], False),
+                                        (["lam"], False), (["p", "p"], False), (["q"], False)])
+def test_custom_output_sets_are_checked_for_observability(rig, outputs, ok):
+    cfg = LabConfig().updated({"estimator": "custom", "observer": {"custom_outputs": outputs}})
+    if ok:
+        ob = design_lab(rig, cfg).observers["custom"]
+        assert ob.outputs == tuple(outputs) and np.all(ob.poles.real < 0)
+    else:
+        with pytest.raises(DesignError) as exc:
+            design_lab(rig, cfg)
+        assert exc.value.field == "observer.custom_outputs"
+        if outputs == ["p", "e"]:
+            assert "rank 4 of 6" in str(exc.value)

@@ -1,0 +1,1 @@
+"""The Zenoh bus: key expressions, message codecs and session setup."""

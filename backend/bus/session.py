@@ -1,0 +1,40 @@
+"""Opening Zenoh sessions the one way helilab does: multicast scouting off, explicit endpoints."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+from collections.abc import Iterator, Sequence
+
+import zenoh
+
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+
+
+def make_config(mode: str = "client", listen: Sequence[str] = (), connect: Sequence[str] = ()) -> zenoh.Config:
+    """A Zenoh configuration with multicast scouting off and the given endpoints.
+
+    ``mode`` is ``"client"`` (connects to a router), ``"peer"`` or ``"router"``. A client
+    with no endpoint connects to :data:`DEFAULT_ENDPOINT`, the router ``helilab up`` starts.
+    """
+    if mode not in ("client", "peer", "router"):
+        raise ValueError(f"zenoh mode must be client, peer or router, got {mode!r}")
+    if mode == "client" and not connect:
+        connect = [DEFAULT_ENDPOINT]
+    conf = zenoh.Config()
+    conf.insert_json5("mode", json.dumps(mode))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    return conf
+
+
+@contextlib.contextmanager
+def open_session(mode: str = "client", listen: Sequence[str] = (),
+                 connect: Sequence[str] = ()) -> Iterator[zenoh.Session]:
+    """Open a session and always close it (an open session can hang a Python process at exit)."""
+    session = zenoh.open(make_config(mode, listen, connect))
+    try:
+        yield session
+    finally:
+        session.close()

@@ -1,0 +1,110 @@
+"""The networked commands: ``helilab up``, ``backend``, ``plant``, ``router``."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+from backend.bus.session import DEFAULT_ENDPOINT, open_session
+
+
+def _wait_for_signal() -> threading.Event:
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    return stop
+
+
+def cmd_router(args: argparse.Namespace) -> int:
+    listen = args.listen or [DEFAULT_ENDPOINT]
+    stop = _wait_for_signal()
+    with open_session("router", listen, args.connect):
+        print(f"helilab router: listening on {', '.join(listen)}", flush=True)
+        while not stop.wait(0.5):
+            pass
+    return 0
+
+
+def cmd_backend(args: argparse.Namespace) -> int:
+    from backend.compose import backend_spec
+    from backend.service import run_backend
+
+    spec, mvar = backend_spec(args.rig, args.config, args.plant, args.mode, args.listen, args.connect,
+                              args.rate, args.spin, args.seed)
+    return run_backend(spec, mvar)
+
+
+def cmd_plant(args: argparse.Namespace) -> int:
+    from backend.compose import rig_key
+    from plant.params import load_rig
+    from plant.sim import SimConfig
+    from plant.zenoh_plant import serve_simulated_rig
+
+    prm = load_rig(args.rig)
+    stop = _wait_for_signal()
+    with open_session(args.mode, args.listen, args.connect) as session:
+        print(f"helilab plant: simulated rig {rig_key(prm)!r} at {args.rate:g} Hz on the I/O protocol", flush=True)
+        serve_simulated_rig(prm, session, rig_key(prm), args.rate, SimConfig(seed=args.seed), stop=stop)
+    return 0
+
+
+def cmd_up(args: argparse.Namespace) -> int:
+    """Router + backend (+ console once it exists), each its own process; Ctrl-C stops all."""
+    endpoint = args.listen[0] if args.listen else DEFAULT_ENDPOINT
+    py = [sys.executable, "-m", "backend.cli"]
+    procs = [subprocess.Popen([*py, "router", "--listen", endpoint])]
+    time.sleep(0.5)
+    procs.append(subprocess.Popen([*py, "backend", "--rig", args.rig, "--connect", endpoint]))
+    procs.append(subprocess.Popen([*py, "ui", "--rig", args.rig, "--connect", endpoint,
+                                   "--port", str(args.port), "--host", args.host]))
+    stop = _wait_for_signal()
+    try:
+        while not stop.wait(0.3):
+            if any(p.poll() is not None for p in procs):
+                print("helilab up: a part stopped; stopping the rest", file=sys.stderr)
+                break
+    finally:
+        for p in reversed(procs):            # console and backend first, the router last
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+            try:
+                p.wait(8.0)
+            except subprocess.TimeoutExpired:
+                p.kill()
+    return 0
+
+
+def add_commands(sub: argparse._SubParsersAction, net_args) -> None:
+    p = sub.add_parser("up", help="start the whole lab on the simulated plant")
+    p.add_argument("--port", type=int, default=8080, help="web console port")
+    p.add_argument("--host", default="127.0.0.1", help="address the console binds to")
+    p.add_argument("--rig", default="default")
+    p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
+                   help=f"router endpoint (default {DEFAULT_ENDPOINT})")
+    p.set_defaults(func=cmd_up)
+
+    p = sub.add_parser("backend", help="the real-time loop and its configuration service")
+    net_args(p)
+    p.add_argument("--config", default=None, help="lab configuration TOML")
+    p.add_argument("--plant", choices=("sim", "zenoh"), default="sim",
+                   help="sim: lockstep simulator; zenoh: a rig speaking the I/O protocol")
+    p.add_argument("--mode", choices=("client", "peer"), default="client", help="Zenoh session mode")
+    p.add_argument("--rate", type=float, default=None, help="loop rate in Hz (default: the config's, 500)")
+    p.add_argument("--spin", action="store_true", help="spin-wait before each deadline (real hardware)")
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=cmd_backend)
+
+    p = sub.add_parser("plant", help="a simulated rig speaking the I/O protocol (encoder counts out, volts in)")
+    net_args(p)
+    p.add_argument("--mode", choices=("client", "peer"), default="client")
+    p.add_argument("--rate", type=float, default=500.0)
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=cmd_plant)
+
+    p = sub.add_parser("router", help="a Zenoh router for a lab network")
+    net_args(p, rig=False)
+    p.set_defaults(func=cmd_router)
