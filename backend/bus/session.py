@@ -9,6 +9,7 @@ from collections.abc import Iterator, Sequence
 import zenoh
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+CONNECT_TIMEOUT_S = 10.0
 
 
 def make_config(mode: str = "client", listen: Sequence[str] = (), connect: Sequence[str] = ()) -> zenoh.Config:
@@ -26,6 +27,8 @@ def make_config(mode: str = "client", listen: Sequence[str] = (), connect: Seque
     conf.insert_json5("scouting/multicast/enabled", "false")
     conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
     conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    # a client started beside its router waits for it instead of failing at once
+    conf.insert_json5("connect/timeout_ms", json.dumps({"client": int(CONNECT_TIMEOUT_S * 1000)}))
     return conf
 
 

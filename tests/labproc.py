@@ -1,0 +1,123 @@
+"""Real lab processes for tests: a Zenoh router, backends and plants on loopback, and a client."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections import deque
+from pathlib import Path
+
+from backend.bus import keys
+from backend.bus.messages import to_json, unpack_telemetry
+from backend.bus.session import open_session
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def helilab(*args: str) -> subprocess.Popen:
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    return subprocess.Popen([sys.executable, "-m", "backend.cli", *args], cwd=ROOT, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+def stop(proc: subprocess.Popen, sig: int = signal.SIGINT, timeout: float = 10.0) -> str:
+    if proc.poll() is None:
+        proc.send_signal(sig)
+        try:
+            proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+    return proc.stdout.read() if proc.stdout else ""
+
+
+class Client:
+    """A test's own Zenoh session: collects a rig's telemetry, status and events."""
+
+    def __init__(self, endpoint: str, rig: str = "default") -> None:
+        self.rig = rig
+        self._cm = open_session("client", connect=[endpoint])
+        self.session = self._cm.__enter__()
+        self.telemetry: deque = deque(maxlen=20000)
+        self.status: deque = deque(maxlen=1000)
+        self.events: deque = deque(maxlen=1000)
+        self.lock = threading.Lock()
+        s = self.session
+        self._subs = [
+            s.declare_subscriber(keys.telemetry(rig), lambda x: self.telemetry.append(
+                (time.monotonic(), unpack_telemetry(x.payload.to_bytes())))),
+            s.declare_subscriber(keys.status(rig), lambda x: self.status.append(json.loads(x.payload.to_bytes()))),
+            s.declare_subscriber(keys.event(rig), lambda x: self.events.append(json.loads(x.payload.to_bytes()))),
+        ]
+
+    def put(self, key: str, obj: dict | bytes) -> None:
+        self.session.put(key, obj if isinstance(obj, bytes) else to_json(obj))
+
+    def query(self, key: str, payload: dict | bytes | None = None, timeout: float = 5.0) -> tuple[bool, dict]:
+        data = payload if isinstance(payload, (bytes, type(None))) else to_json(payload)
+        for reply in self.session.get(key, payload=data, timeout=timeout):
+            if reply.ok is not None:
+                return True, json.loads(reply.ok.payload.to_bytes())
+            return False, json.loads(reply.err.payload.to_bytes())
+        raise TimeoutError(f"no reply on {key}")
+
+    def wait_alive(self, timeout: float = 30.0) -> None:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if any(r.ok is not None for r in self.session.liveliness().get(keys.alive(self.rig), timeout=1.0)):
+                if self.telemetry:
+                    return
+            time.sleep(0.2)
+        raise TimeoutError(f"rig {self.rig!r} did not come alive")
+
+    def latest(self):
+        return self.telemetry[-1][1]
+
+    def hold(self, key: str, obj: dict, seconds: float, rate_hz: float = 50.0) -> None:
+        """Send a command repeatedly (heartbeats keep the deadman quiet)."""
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.put(key, obj)
+            time.sleep(1.0 / rate_hz)
+
+    def close(self) -> None:
+        for sub in self._subs:
+            sub.undeclare()
+        self._cm.__exit__(None, None, None)
+
+
+class Lab:
+    """Router + backend (+ optional I/O plant) on a fresh loopback port, and a client."""
+
+    def __init__(self, plant: str = "sim", extra: tuple[str, ...] = ()) -> None:
+        self.endpoint = f"tcp/127.0.0.1:{free_port()}"
+        self.router = helilab("router", "--listen", self.endpoint)
+        time.sleep(0.6)
+        self.plant_proc = helilab("plant", "--connect", self.endpoint) if plant == "zenoh" else None
+        self.backend = helilab("backend", "--connect", self.endpoint, "--plant", plant, *extra)
+        self.client = Client(self.endpoint)
+        try:
+            self.client.wait_alive()
+        except TimeoutError:
+            self.close()
+            raise
+
+    def close(self) -> dict[str, str]:
+        self.client.close()
+        out = {"backend": stop(self.backend)}
+        if self.plant_proc is not None:
+            out["plant"] = stop(self.plant_proc)
+        out["router"] = stop(self.router)
+        return out
