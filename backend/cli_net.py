@@ -34,7 +34,7 @@ def cmd_backend(args: argparse.Namespace) -> int:
     from backend.service import run_backend
 
     spec, mvar = backend_spec(args.rig, args.config, args.plant, args.mode, args.listen, args.connect,
-                              args.rate, args.spin, args.seed)
+                              args.rate, args.spin, args.seed, args.rt)
     return run_backend(spec, mvar)
 
 
@@ -95,6 +95,7 @@ def add_commands(sub: argparse._SubParsersAction, net_args) -> None:
     p.add_argument("--mode", choices=("client", "peer"), default="client", help="Zenoh session mode")
     p.add_argument("--rate", type=float, default=None, help="loop rate in Hz (default: the config's, 500)")
     p.add_argument("--spin", action="store_true", help="spin-wait before each deadline (real hardware)")
+    p.add_argument("--rt", action="store_true", help="ask for real-time scheduling for the loop process")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=cmd_backend)
 

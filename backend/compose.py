@@ -74,7 +74,7 @@ def rig_key(prm: HeliParams) -> str:
 
 
 def backend_spec(rig: str, config: str | None, plant: str, mode: str, listen, connect,
-                 rate: float | None = None, spin: bool = False, seed: int = 0):
+                 rate: float | None = None, spin: bool = False, seed: int = 0, realtime: bool = False):
     """Design at start-up (a bad file fails here, before anything moves) and the loop's spec."""
     from backend.loop_process import LoopSpec
 
@@ -82,5 +82,6 @@ def backend_spec(rig: str, config: str | None, plant: str, mode: str, listen, co
     patch = {"rate_hz": rate} if rate else None
     design = load_design(rig, config, patch, sim_config)
     spec = LoopSpec(rig=rig_key(design.params), design=design, plant=plant, mode=mode,
-                    listen=tuple(listen), connect=tuple(connect), spin=spin, sim_config=sim_config)
+                    listen=tuple(listen), connect=tuple(connect), spin=spin, sim_config=sim_config,
+                    realtime=realtime)
     return spec, measurement_variance(design.params, design.config, sim_config)

@@ -35,7 +35,7 @@ CArray = NDArray[np.complex128]
 PLACE_RTOL = 1e-6   # relative accuracy a placed pole must reach
 # scipy's robustness iterations: they refine eigenvector conditioning, not the poles (which are
 # checked below), and each costs milliseconds that a live retune cannot spare
-PLACE_MAXITER = 2
+PLACE_MAXITER = 1
 
 
 class DesignError(ValueError):

@@ -149,6 +149,25 @@ def design_kalman(params: HeliParams, cfg: LabConfig, measurement_var: Array) ->
     return np.asarray(L, dtype=float), np.asarray(poles)
 
 
+_GAIN_CACHE: dict[tuple, Array] = {}
+_GAIN_CACHE_SIZE = 64
+
+
+def _cached_observer_gain(A: Array, C: Array, poles: Array, field: str) -> Array:
+    """:func:`place_observer`, remembered: live retuning often keeps the observer's poles.
+
+    Placement is deterministic, so a remembered gain is the gain placement would return.
+    """
+    key = (A.tobytes(), C.tobytes(), np.asarray(poles, dtype=complex).tobytes(), field)
+    L = _GAIN_CACHE.get(key)
+    if L is None:
+        L = place_observer(A, C, poles, field)
+        if len(_GAIN_CACHE) >= _GAIN_CACHE_SIZE:
+            _GAIN_CACHE.pop(next(iter(_GAIN_CACHE)))
+        _GAIN_CACHE[key] = L
+    return L.copy()
+
+
 def design_lab(params: HeliParams, cfg: LabConfig, measurement_var: Array | None = None) -> LabDesign:
     """Design everything the configuration asks for at the loop period ``1/cfg.rate_hz``.
 
@@ -176,7 +195,7 @@ def design_lab(params: HeliParams, cfg: LabConfig, measurement_var: Array | None
         where = "observer.custom_outputs" if name == "custom" else f"observer.{name}"
         check_observable(A, C, where, "y = (" + ", ".join(outputs) + ")")
         poles = observer_poles(cfg, fb, name)
-        L = place_observer(A, C, poles, f"observer.poles_{name}")
+        L = _cached_observer_gain(A, C, poles, f"observer.poles_{name}")
         observers[name] = ObserverDesign(outputs, C, L, np.asarray(poles, dtype=complex),
                                          *discretise_observer(A, B, C, L, dt))
     C = output_matrix("full")

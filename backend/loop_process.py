@@ -7,6 +7,7 @@ multiprocessing connection on which designs arrive and acknowledgements leave.
 
 from __future__ import annotations
 
+import os
 import signal
 from dataclasses import dataclass
 from typing import Any
@@ -34,6 +35,7 @@ class LoopSpec:
     listen: tuple[str, ...] = ()
     connect: tuple[str, ...] = ()
     spin: bool = False            # spin-wait the last fraction of each period (real hardware)
+    realtime: bool = False        # ask the OS for real-time scheduling (SCHED_FIFO, else nice -10)
     sim_config: SimConfig = SimConfig()
     plant_timeout_s: float = 0.05
     deadman_s: float = 0.5
@@ -45,7 +47,7 @@ class ZenohLoopBus:
     def __init__(self, session: zenoh.Session, rig: str) -> None:
         drop = zenoh.CongestionControl.DROP
         self._tel = session.declare_publisher(keys.telemetry(rig), encoding=TELEMETRY_ENCODING,
-                                              congestion_control=drop, express=True)
+                                              congestion_control=drop, express=False)
         self._status = session.declare_publisher(keys.status(rig), encoding=encoding("json", "Status"))
         self._health = session.declare_publisher(keys.health(rig), encoding=encoding("json", "Health"))
         self._event = session.declare_publisher(keys.event(rig), encoding=encoding("json", "Event"))
@@ -73,9 +75,25 @@ class ZenohLoopBus:
         self._event.put(to_json(obj))
 
 
+def raise_priority() -> str:
+    """SCHED_FIFO priority 50 if the OS allows it, else nice -10, else nothing; says which."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(50))
+        return "SCHED_FIFO 50"
+    except (AttributeError, PermissionError, OSError):
+        pass
+    try:
+        os.nice(-10)
+        return "nice -10"
+    except (AttributeError, PermissionError, OSError):
+        return "normal (no permission to raise it)"
+
+
 def loop_main(spec: LoopSpec, control: Any) -> None:
     """Entry point of the loop process."""
     from backend.compose import build_plant
+
+    priority = raise_priority() if spec.realtime else "normal"
 
     loop_ref: list[RealtimeLoop] = []
 
@@ -94,7 +112,7 @@ def loop_main(spec: LoopSpec, control: Any) -> None:
         loop_ref.append(loop)
         bus.attach(loop)
         token = session.liveliness().declare_token(keys.alive(spec.rig))
-        control.send(("started", None, 0))
+        control.send(("started", priority, 0))
         try:
             loop.run()
         finally:

@@ -123,14 +123,14 @@ def run_backend(spec: LoopSpec, measurement_var: Any, stop: threading.Event | No
     if not parent.poll(30.0):
         proc.terminate()
         raise RuntimeError("the loop process did not start")
-    parent.recv()
+    priority = parent.recv()[1]
     with open_session(spec.mode, spec.listen, spec.connect) as session:
         changed = session.declare_publisher(keys.config_changed(spec.rig), encoding=encoding("json", "ConfigChanged"))
         service = ConfigService(spec.design, parent, measurement_var, lambda obj: changed.put(to_json(obj)))
         q1 = session.declare_queryable(keys.config(spec.rig), lambda q: service.handle(q, False))
         q2 = session.declare_queryable(keys.design(spec.rig), lambda q: service.handle(q, True))
         print(f"helilab backend: rig {spec.rig!r} flying at {spec.design.config.rate_hz:g} Hz "
-              f"on the {spec.plant} plant", flush=True)
+              f"on the {spec.plant} plant, scheduling {priority}", flush=True)
         try:
             while not stop.is_set() and proc.is_alive():
                 stop.wait(0.2)

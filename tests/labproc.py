@@ -46,21 +46,24 @@ def stop(proc: subprocess.Popen, sig: int = signal.SIGINT, timeout: float = 10.0
 class Client:
     """A test's own Zenoh session: collects a rig's telemetry, status and events."""
 
-    def __init__(self, endpoint: str, rig: str = "default") -> None:
+    def __init__(self, endpoint: str, rig: str = "default", telemetry: bool = True) -> None:
         self.rig = rig
         self._cm = open_session("client", connect=[endpoint])
         self.session = self._cm.__enter__()
         self.telemetry: deque = deque(maxlen=20000)
         self.status: deque = deque(maxlen=1000)
         self.events: deque = deque(maxlen=1000)
+        self.health: deque = deque(maxlen=100)
         self.lock = threading.Lock()
         s = self.session
         self._subs = [
-            s.declare_subscriber(keys.telemetry(rig), lambda x: self.telemetry.append(
-                (time.monotonic(), unpack_telemetry(x.payload.to_bytes())))),
             s.declare_subscriber(keys.status(rig), lambda x: self.status.append(json.loads(x.payload.to_bytes()))),
             s.declare_subscriber(keys.event(rig), lambda x: self.events.append(json.loads(x.payload.to_bytes()))),
+            s.declare_subscriber(keys.health(rig), lambda x: self.health.append(json.loads(x.payload.to_bytes()))),
         ]
+        if telemetry:
+            self._subs.append(s.declare_subscriber(keys.telemetry(rig), lambda x: self.telemetry.append(
+                (time.monotonic(), unpack_telemetry(x.payload.to_bytes())))))
 
     def put(self, key: str, obj: dict | bytes) -> None:
         self.session.put(key, obj if isinstance(obj, bytes) else to_json(obj))
@@ -77,7 +80,7 @@ class Client:
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             if any(r.ok is not None for r in self.session.liveliness().get(keys.alive(self.rig), timeout=1.0)):
-                if self.telemetry:
+                if self.telemetry or self.health:
                     return
             time.sleep(0.2)
         raise TimeoutError(f"rig {self.rig!r} did not come alive")
