@@ -78,7 +78,21 @@ def cmd_up(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_ui(args: argparse.Namespace) -> int:
+    from app.main import run_ui
+    from backend.compose import rig_key
+    from plant.params import load_rig
+
+    return run_ui(args.rig, rig_key(load_rig(args.rig)), args.connect, args.listen, args.host, args.port)
+
+
 def add_commands(sub: argparse._SubParsersAction, net_args) -> None:
+    p = sub.add_parser("ui", help="the web console for one rig")
+    net_args(p)
+    p.add_argument("--port", type=int, default=8080)
+    p.add_argument("--host", default="127.0.0.1", help="bind address (default: this machine only)")
+    p.set_defaults(func=cmd_ui)
+
     p = sub.add_parser("up", help="start the whole lab on the simulated plant")
     p.add_argument("--port", type=int, default=8080, help="web console port")
     p.add_argument("--host", default="127.0.0.1", help="address the console binds to")

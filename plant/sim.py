@@ -12,7 +12,8 @@ effect             model                                                       d
 saturation         each motor's command clipped to +/- ``v_sat``                on, rig v_max
 quantisation       angles read through the encoders (4096/4096/8192 per rev)   on
 noise              Gaussian noise on the angles before quantisation            off (0 rad)
-stops              table at e = -e_off, top at -e_off + span, pitch +/- limit  on
+stops              table at e = -e_off (holding pitch and travel while the     on
+                   head rests on it), top at -e_off + span, pitch +/- limit
 imbalance          constant pitch torque, front heavier                        1.5e-3 N m
 motor lag          first-order lag of each motor's effective voltage           tau 0.03 s
 friction           viscous on pitch, elevation, travel                         (2e-3, 1e-2, 2e-2) N m s
@@ -188,8 +189,10 @@ class Simulator:
             s[0], s[1] = lim, min(s[1], 0.0)
         elif s[0] < -lim:
             s[0], s[1] = -lim, max(s[1], 0.0)
-        if s[2] < prm.e_min:
-            s[2], s[3] = prm.e_min, max(s[3], 0.0)
+        if s[2] <= prm.e_min and s[3] <= 0.0:
+            # resting on the table: the head sits on it, so pitch and travel are held too
+            s[2], s[3] = prm.e_min, 0.0
+            s[1] = s[5] = 0.0
         elif s[2] > prm.e_max:
             s[2], s[3] = prm.e_max, min(s[3], 0.0)
 

@@ -1,0 +1,1 @@
+"""The helilab web console (viser); it talks to the backend over Zenoh only."""

@@ -1,0 +1,83 @@
+"""``helilab ui``: the web console process (composition root of the app)."""
+
+from __future__ import annotations
+
+import signal
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
+
+import viser
+
+from app.console import ClientConsole
+from app.link import RigLink
+from app.live_view import LiveView
+from backend.bus.session import open_session
+from plant.params import load_rig
+
+FRAME_HZ = 30.0
+JOYSTICK_HZ = 100.0
+HEARTBEAT_S = 0.2
+
+
+def run_ui(rig_file: str, rig: str, connect: list[str], listen: list[str], host: str, port: int,
+           stop: threading.Event | None = None) -> int:
+    """Serve the console until SIGINT/SIGTERM or ``stop``."""
+    stop = stop or threading.Event()
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda *_: stop.set())
+    prm = load_rig(rig_file)
+    with open_session("client" if not listen else "peer", listen, connect) as session:
+        link = RigLink(session, rig)
+        server = viser.ViserServer(host=host, port=port, label=f"helilab · {rig}", verbose=False)
+        server.gui.configure_theme(control_width="large", dark_mode=False)
+        view = LiveView(server, prm, rig)
+        pool = ThreadPoolExecutor(max_workers=4, thread_name_prefix="helilab-ui")
+        consoles: dict[int, ClientConsole] = {}
+        lock = threading.Lock()
+
+        def on_connect(client: viser.ClientHandle) -> None:
+            console = ClientConsole(client, link, pool)
+            with lock:
+                consoles[client.client_id] = console
+
+        def on_disconnect(client: viser.ClientHandle) -> None:
+            with lock:
+                console = consoles.pop(client.client_id, None)
+            if console is not None and console.held:
+                link.joystick(0.0, 0.0, False)
+
+        server.on_client_connect(on_connect)
+        server.on_client_disconnect(on_disconnect)
+        sender = threading.Thread(target=_joystick_sender, args=(link, consoles, lock, stop), daemon=True)
+        sender.start()
+        print(f"helilab ui: console for rig {rig!r} at http://{host}:{server.get_port()}", flush=True)
+        try:
+            last = time.monotonic()
+            while not stop.is_set():
+                now = time.monotonic()
+                view.update(link, now - last)
+                last = now
+                stop.wait(max(0.0, 1.0 / FRAME_HZ - (time.monotonic() - now)))
+        finally:
+            stop.set()
+            sender.join(1.0)
+            pool.shutdown(wait=False, cancel_futures=True)
+            server.stop()
+            link.close()
+    return 0
+
+
+def _joystick_sender(link: RigLink, consoles: dict, lock: threading.Lock, stop: threading.Event) -> None:
+    """100 Hz while a stick is held; heartbeats otherwise while any browser is connected."""
+    last_beat = 0.0
+    while not stop.wait(1.0 / JOYSTICK_HZ):
+        with lock:
+            held = [c for c in consoles.values() if c.held]
+            any_client = bool(consoles)
+        if held:
+            link.joystick(*held[-1].joy, True)
+        elif any_client and time.monotonic() - last_beat > HEARTBEAT_S:
+            link.joystick(0.0, 0.0, False)
+            last_beat = time.monotonic()
