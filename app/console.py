@@ -56,10 +56,41 @@ class ClientConsole:
             self.kill.on_click(lambda _: link.kill())
             cams = gui.add_button_group("Camera", options=tuple(CAMERA_PRESETS))
             cams.on_click(lambda ev: self.set_camera(ev.target.value))
+        with gui.add_folder("Recording", order=5, expand_by_default=False):
+            rec = gui.add_button_group("Session", options=("Record", "Stop"))
+            rec.on_click(lambda ev: link.record(ev.target.value == "Record"))
+            self.rec_md = gui.add_markdown("")
+        self.replay_folder = gui.add_folder("Replay", order=-4, visible=False)
+        with self.replay_folder:
+            play = gui.add_button_group("Playback", options=("Play", "Pause"))
+            play.on_click(lambda ev: link.replay_cmd(pause=ev.target.value == "Pause"))
+            self.timeline = gui.add_slider("Time [s]", min=0.0, max=1.0, step=0.01, initial_value=0.0)
+            self.timeline.on_update(lambda _: None if self._loading else link.replay_cmd(seek=self.timeline.value))
+            self.speed = gui.add_dropdown("Speed", options=("0.1", "0.25", "0.5", "1", "2", "5", "10"),
+                                          initial_value="1")
+            self.speed.on_update(lambda _: None if self._loading else link.replay_cmd(speed=float(self.speed.value)))
         self._build_tuning(gui)
         self._build_joystick(client.scene)
         self.load_active()
         self.set_camera("Three-quarter")
+
+    def refresh(self) -> None:
+        """Follow the replay's timeline and the recorder's state (called a few times a second)."""
+        rp, rs = self.link.replay, self.link.recorder
+        self._loading = True
+        try:
+            if rp:
+                self.replay_folder.visible = True
+                self.timeline.max = max(float(rp["duration"]), 0.01)
+                self.timeline.value = min(float(rp["t"]), self.timeline.max)
+            if rs:
+                state = f"🔴 recording `{rs['file']}` ({rs['messages']} messages)" if rs["recording"] else "not recording"
+                listing = "<br>".join(rs.get("sessions", [])[-8:]) or "no sessions yet"
+                self.rec_md.content = f"{state}<br>**sessions**<br>{listing}"
+            elif not rp:
+                self.rec_md.content = "no recorder on the bus (start one with `helilab record --service`)"
+        finally:
+            self._loading = False
 
     # --- camera and joystick -----------------------------------------------------------
     def set_camera(self, name: str) -> None:

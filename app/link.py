@@ -66,6 +66,8 @@ class RigLink:
         self.last_heard = -np.inf
         self.latest: Any = None
         self.config_version = 0
+        self.replay: dict[str, Any] = {}       # replay/status: set when the rig is a replay
+        self.recorder: dict[str, Any] = {}     # record/status of the rig's recorder
         self._pub_joy = session.declare_publisher(keys.joystick(rig), encoding=encoding("json", "Joystick"),
                                                   express=True)
         self._subs = [
@@ -73,6 +75,8 @@ class RigLink:
             session.declare_subscriber(keys.status(rig), lambda s: self._json(s, "status")),
             session.declare_subscriber(keys.health(rig), lambda s: self._json(s, "health")),
             session.declare_subscriber(keys.config_changed(rig), self._on_config_changed),
+            session.declare_subscriber(keys.replay_status(rig), lambda s: self._json(s, "replay")),
+            session.declare_subscriber(keys.record_status(rig), lambda s: self._json(s, "recorder")),
         ]
 
     def _on_telemetry(self, sample: zenoh.Sample) -> None:
@@ -80,6 +84,8 @@ class RigLink:
             tm = unpack_telemetry(sample.payload.to_bytes())
         except MessageError:
             return
+        if self.latest is not None and tm.t < self.latest.t:
+            self.buffer.clear()          # a replay seeked back: start the plots afresh
         self.latest = tm
         self.last_heard = time.monotonic()
         self.buffer.append([tm.t, *tm.y, *tm.xhat, *tm.r, *tm.u, tm.flags, float(tm.armed)])
@@ -109,6 +115,17 @@ class RigLink:
 
     def kill(self) -> None:
         self.session.put(keys.kill(self.rig), to_json({}), encoding=encoding("json", "Kill"))
+
+    @property
+    def is_replay(self) -> bool:
+        return bool(self.replay)
+
+    def replay_cmd(self, **cmd: Any) -> None:
+        self.session.put(keys.replay_cmd(self.rig), to_json(cmd), encoding=encoding("json", "ReplayCmd"))
+
+    def record(self, start: bool) -> None:
+        self.session.put(keys.record_cmd(self.rig), to_json({"start": True} if start else {"stop": True}),
+                         encoding=encoding("json", "RecordCmd"))
 
     def _query(self, key: str, body: dict | None, timeout: float = 5.0) -> dict[str, Any]:
         payload = to_json(body) if body is not None else None

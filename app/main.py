@@ -55,10 +55,17 @@ def run_ui(rig_file: str, rig: str, connect: list[str], listen: list[str], host:
         print(f"helilab ui: console for rig {rig!r} at http://{host}:{server.get_port()}", flush=True)
         try:
             last = time.monotonic()
+            frame = 0
             while not stop.is_set():
                 now = time.monotonic()
                 view.update(link, now - last)
                 last = now
+                frame += 1
+                if frame % 6 == 0:
+                    with lock:
+                        current = list(consoles.values())
+                    for console in current:
+                        console.refresh()
                 stop.wait(max(0.0, 1.0 / FRAME_HZ - (time.monotonic() - now)))
         finally:
             stop.set()
@@ -76,6 +83,8 @@ def _joystick_sender(link: RigLink, consoles: dict, lock: threading.Lock, stop: 
         with lock:
             held = [c for c in consoles.values() if c.held]
             any_client = bool(consoles)
+        if link.is_replay:
+            continue                      # a replay rig takes no commands
         if held:
             link.joystick(*held[-1].joy, True)
         elif any_client and time.monotonic() - last_beat > HEARTBEAT_S:

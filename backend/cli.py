@@ -9,6 +9,7 @@ from pathlib import Path
 
 from backend.config import MODES, ConfigError
 from backend.design import DesignError
+from backend.recording import RecordingError
 from plant.params import RigFileError
 
 OBSERVER_CHOICES = {"none": "derivative", "full": "full", "elev_travel": "elev_travel", "kalman": "kalman",
@@ -76,6 +77,9 @@ def build_parser() -> argparse.ArgumentParser:
     from backend import cli_net
 
     cli_net.add_commands(sub, _net_args)
+    from backend import cli_rec
+
+    cli_rec.add_commands(sub, _net_args)
     return ap
 
 
@@ -83,7 +87,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except (DesignError, ConfigError, RigFileError) as exc:
+    except (DesignError, ConfigError, RigFileError, RecordingError) as exc:
         print(f"helilab {args.command}: {exc}", file=sys.stderr)
         return 2
 

@@ -53,12 +53,14 @@ def cmd_plant(args: argparse.Namespace) -> int:
 
 
 def cmd_up(args: argparse.Namespace) -> int:
-    """Router + backend (+ console once it exists), each its own process; Ctrl-C stops all."""
+    """Router, backend, recorder service and console, each its own process; Ctrl-C stops all."""
     endpoint = args.listen[0] if args.listen else DEFAULT_ENDPOINT
     py = [sys.executable, "-m", "backend.cli"]
     procs = [subprocess.Popen([*py, "router", "--listen", endpoint])]
     time.sleep(0.5)
     procs.append(subprocess.Popen([*py, "backend", "--rig", args.rig, "--connect", endpoint]))
+    procs.append(subprocess.Popen([*py, "record", "--service", "--rig", args.rig, "--connect", endpoint,
+                                   "--out", args.recordings]))
     procs.append(subprocess.Popen([*py, "ui", "--rig", args.rig, "--connect", endpoint,
                                    "--port", str(args.port), "--host", args.host]))
     stop = _wait_for_signal()
@@ -83,7 +85,8 @@ def cmd_ui(args: argparse.Namespace) -> int:
     from backend.compose import rig_key
     from plant.params import load_rig
 
-    return run_ui(args.rig, rig_key(load_rig(args.rig)), args.connect, args.listen, args.host, args.port)
+    name = args.name or rig_key(load_rig(args.rig))
+    return run_ui(args.rig, name, args.connect, args.listen, args.host, args.port)
 
 
 def add_commands(sub: argparse._SubParsersAction, net_args) -> None:
@@ -91,6 +94,7 @@ def add_commands(sub: argparse._SubParsersAction, net_args) -> None:
     net_args(p)
     p.add_argument("--port", type=int, default=8080)
     p.add_argument("--host", default="127.0.0.1", help="bind address (default: this machine only)")
+    p.add_argument("--name", default=None, help="rig name on the bus, e.g. a replay's (default: the rig's)")
     p.set_defaults(func=cmd_ui)
 
     p = sub.add_parser("up", help="start the whole lab on the simulated plant")
@@ -99,6 +103,7 @@ def add_commands(sub: argparse._SubParsersAction, net_args) -> None:
     p.add_argument("--rig", default="default")
     p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
                    help=f"router endpoint (default {DEFAULT_ENDPOINT})")
+    p.add_argument("--recordings", default="recordings", help="folder for recorded sessions")
     p.set_defaults(func=cmd_up)
 
     p = sub.add_parser("backend", help="the real-time loop and its configuration service")

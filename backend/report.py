@@ -5,6 +5,7 @@ Complex poles are ``[re, im]`` pairs; matrices are lists of rows.
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import numpy as np
@@ -51,6 +52,7 @@ def design_to_dict(d: LabDesign) -> dict[str, Any]:
         "rig": prm.name, "mode": cfg.mode, "estimator": cfg.estimator, "dt": d.dt,
         "K1": prm.k1, "K2": prm.k2, "K3": prm.k3,
         "params": prm.derived(),
+        "rig_params": {k: v for k, v in dataclasses.asdict(prm).items()},
         "pd": {"kpp": cfg.pd.kpp, "kpd": cfg.pd.kpd, "krp": cfg.pd.krp, "poles": _poles(d.pd_poles)},
         "lqr": {"K": _mat(d.lqr.K), "P": _mat(d.lqr.P), "poles": _poles(d.lqr.poles)},
         "lqr_i": {"K": _mat(d.lqr_i.K), "P": _mat(d.lqr_i.P), "poles": _poles(d.lqr_i.poles)},

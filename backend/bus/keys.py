@@ -17,6 +17,10 @@ helilab/<rig>/design        queryable   application/json           preview a pat
 helilab/<rig>/alive         liveliness  -                          present while the loop runs
 helilab/<rig>/io/encoders   plant ->    application/octet-stream   I/O protocol: counts out
 helilab/<rig>/io/volts      -> plant    application/octet-stream   I/O protocol: volts in
+helilab/<rig>/record/cmd    -> recorder application/json           {"start": true} / {"stop": true}
+helilab/<rig>/record/status recorder -> application/json           recording, file, sessions
+helilab/<rig>/replay/cmd    -> replay   application/json           {"pause"|"seek"|"speed": ..}
+helilab/<rig>/replay/status replay ->   application/json           t, duration, paused, speed
 ==========================  ==========  =========================  ==================================
 """
 
@@ -98,6 +102,28 @@ def io_encoders(rig: str) -> str:
 
 def io_volts(rig: str) -> str:
     return _k(rig, "io", "volts")
+
+
+def record_cmd(rig: str) -> str:
+    return _k(rig, "record", "cmd")
+
+
+def record_status(rig: str) -> str:
+    return _k(rig, "record", "status")
+
+
+def replay_cmd(rig: str) -> str:
+    return _k(rig, "replay", "cmd")
+
+
+def replay_status(rig: str) -> str:
+    return _k(rig, "replay", "status")
+
+
+def suffix(key: str) -> str:
+    """The part of a helilab key after ``helilab/<rig>/``."""
+    rig_of(key)
+    return key.split("/", 2)[2]
 
 
 def all_of(rig: str) -> str:

@@ -1,0 +1,110 @@
+"""Recording commands: ``helilab record``, ``replay``, ``export``, ``recording repair``."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import threading
+from pathlib import Path
+
+from backend.bus.session import open_session
+
+DEFAULT_DIR = Path("recordings")
+
+
+def _stop_event() -> threading.Event:
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    return stop
+
+
+def _rig_key(rig: str) -> str:
+    from backend.compose import rig_key
+    from plant.params import load_rig
+
+    return rig_key(load_rig(rig))
+
+
+def cmd_record(args: argparse.Namespace) -> int:
+    from backend.record_service import RecorderService
+
+    stop = _stop_event()
+    with open_session("client", args.listen, args.connect) as session:
+        svc = RecorderService(session, _rig_key(args.rig), Path(args.out))
+        if not args.service:
+            print(f"helilab record: writing {svc.start()}", flush=True)
+        else:
+            print(f"helilab record: recorder for rig {svc.rig!r} waiting for start/stop, files in {args.out}",
+                  flush=True)
+        try:
+            while not stop.wait(0.2):
+                pass
+        finally:
+            path = svc.stop()
+            svc.close()
+            if path is not None:
+                print(f"helilab record: {svc.last_messages} messages in {path}", flush=True)
+    return 0
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from backend.replay import Replayer
+
+    stop = _stop_event()
+    with open_session("client", args.listen, args.connect) as session:
+        rep = Replayer(session, args.file, args.name, args.speed)
+        print(f"helilab replay: {args.file} as rig {rep.rig!r}, {rep.duration:.1f} s at {rep.speed:g}x "
+              f"(open the console with: helilab ui --name {rep.rig})", flush=True)
+        rep.run(stop)
+    return 0
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    from backend.recording import export
+
+    out, report = export(args.file, args.format, args.out, args.t_from, args.t_to)
+    print(f"helilab export: {report.messages} messages -> {out}")
+    if report.problems():
+        print(f"helilab export: {report.problems()}")
+    return 0
+
+
+def cmd_repair(args: argparse.Namespace) -> int:
+    from backend.recording import repair
+
+    out, report = repair(args.file, args.out)
+    print(f"helilab recording repair: {report.messages} messages kept -> {out}")
+    if report.problems():
+        print(f"helilab recording repair: {report.problems()}")
+    return 0
+
+
+def add_commands(sub: argparse._SubParsersAction, net_args) -> None:
+    p = sub.add_parser("record", help="record a rig's bus to MCAP")
+    net_args(p)
+    p.add_argument("--out", default=str(DEFAULT_DIR), help="folder for the recordings")
+    p.add_argument("--service", action="store_true", help="wait for start/stop from the console")
+    p.set_defaults(func=cmd_record)
+
+    p = sub.add_parser("replay", help="republish a recording on the bus as a rig named after the file")
+    p.add_argument("file", type=Path)
+    net_args(p, rig=False)
+    p.add_argument("--speed", type=float, default=1.0, help="0.1 to 10")
+    p.add_argument("--name", default=None, help="rig name on the bus (default: from the file name)")
+    p.set_defaults(func=cmd_replay)
+
+    p = sub.add_parser("export", help="export a recording to CSV (per channel) or MATLAB .mat")
+    p.add_argument("file", type=Path)
+    p.add_argument("--format", choices=("csv", "mat"), required=True)
+    p.add_argument("--from", dest="t_from", type=float, default=None, help="seconds from the start")
+    p.add_argument("--to", dest="t_to", type=float, default=None, help="seconds from the start")
+    p.add_argument("--out", default=None, help="output folder (csv) or file (mat)")
+    p.set_defaults(func=cmd_export)
+
+    p = sub.add_parser("recording", help="recording maintenance")
+    rsub = p.add_subparsers(dest="action", required=True)
+    r = rsub.add_parser("repair", help="rewrite what survives of a damaged or unfinalised file")
+    r.add_argument("file", type=Path)
+    r.add_argument("--out", default=None)
+    r.set_defaults(func=cmd_repair)

@@ -1,0 +1,151 @@
+"""Recording a rig's bus to MCAP: every message, one channel per key, a schema for each.
+
+The recorder is its own process (``helilab record``, or the recorder service ``helilab up``
+starts); Zenoh callbacks only queue, a writer thread writes. Chunks are zstd-compressed and
+closed at least every :data:`FLUSH_EVERY_S`, so a recorder killed with SIGKILL loses at most
+that much. Log time is the arrival time [ns since the epoch]; publish time is the loop's tick
+time for telemetry.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import queue
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import zenoh
+from mcap.writer import CompressionType, Writer
+
+from backend.bus import keys
+from backend.bus.messages import MessageError
+from backend.bus.schemas import channel_spec
+
+FLUSH_EVERY_S = 0.5
+CHUNK_BYTES = 256 * 1024
+SOFTWARE = "helilab 0.1.0"
+
+
+def session_file(out_dir: Path, rig: str, when: _dt.datetime | None = None) -> Path:
+    """``<out_dir>/<rig>-YYYYmmdd-HHMMSS.mcap`` (UTC)."""
+    when = when or _dt.datetime.now(_dt.timezone.utc)
+    return Path(out_dir) / f"{rig}-{when.strftime('%Y%m%d-%H%M%S')}.mcap"
+
+
+class McapRecorder:
+    """Writes (key, payload, time) to an MCAP file; thread-safe through :meth:`put`."""
+
+    def __init__(self, path: Path, rig: str, metadata: dict[str, str]) -> None:
+        self.path, self.rig = Path(path), rig
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._fh = open(self.path, "wb")
+        self._w = Writer(self._fh, chunk_size=CHUNK_BYTES, compression=CompressionType.ZSTD)
+        self._w.start(profile="", library=SOFTWARE)
+        self._w.add_metadata("helilab", metadata)
+        self._channels: dict[str, tuple[int, Any]] = {}
+        self._schemas: dict[str, int] = {}
+        self._q: queue.SimpleQueue = queue.SimpleQueue()
+        self._seq: dict[int, int] = {}
+        self.messages = 0
+        self.dropped = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="helilab-recorder", daemon=True)
+        self._thread.start()
+
+    def put(self, key: str, payload: bytes, log_ns: int | None = None, publish_ns: int | None = None) -> None:
+        """Queue one message (called from Zenoh callbacks: never blocks)."""
+        self._q.put((key, payload, log_ns if log_ns is not None else time.time_ns(), publish_ns))
+
+    def _channel(self, key: str) -> tuple[int, Any] | None:
+        ch = self._channels.get(key)
+        if ch is None:
+            spec = channel_spec(keys.suffix(key))
+            if spec is None:
+                return None
+            sid = self._schemas.get(spec.schema_name)
+            if sid is None:
+                sid = self._w.register_schema(spec.schema_name, spec.schema_encoding, spec.schema_data)
+                self._schemas[spec.schema_name] = sid
+            cid = self._w.register_channel(key, spec.message_encoding, sid)
+            ch = self._channels[key] = (cid, spec.transform)
+        return ch
+
+    def _write(self, key: str, payload: bytes, log_ns: int, publish_ns: int | None) -> None:
+        ch = self._channel(key)
+        if ch is None:
+            return
+        cid, transform = ch
+        try:
+            data = transform(payload) if transform else payload
+        except MessageError:
+            self.dropped += 1
+            return
+        seq = self._seq.get(cid, 0)
+        self._seq[cid] = seq + 1
+        self._w.add_message(cid, log_time=log_ns, data=data,
+                            publish_time=publish_ns if publish_ns is not None else log_ns, sequence=seq)
+        self.messages += 1
+
+    def _run(self) -> None:
+        next_flush = time.monotonic() + FLUSH_EVERY_S
+        while True:
+            timeout = max(0.0, next_flush - time.monotonic())
+            try:
+                item = self._q.get(timeout=timeout)
+            except queue.Empty:
+                item = None
+            if item is not None:
+                self._write(*item)
+            if time.monotonic() >= next_flush:
+                self._w.flush()            # closes the chunk: a crash loses at most this much
+                next_flush = time.monotonic() + FLUSH_EVERY_S
+            if self._stop.is_set() and self._q.empty():
+                return
+
+    def close(self) -> None:
+        """Write what is queued, the summary and the footer."""
+        self._stop.set()
+        self._thread.join()
+        self._w.finish()
+        self._fh.close()
+
+
+def record_session(session: zenoh.Session, rig: str, path: Path, metadata: dict[str, str]) -> McapRecorder:
+    """Start recording every key of ``rig``; returns the recorder (``close`` it to finish)."""
+    rec = McapRecorder(path, rig, metadata)
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        data = sample.payload.to_bytes()
+        rec.put(key, data, publish_ns=_tick_ns(data) if key.endswith("/telemetry") else None)
+
+    rec.subscriber = session.declare_subscriber(keys.all_of(rig), on_sample)  # type: ignore[attr-defined]
+    return rec
+
+
+def _tick_ns(data: bytes) -> int | None:
+    import struct
+
+    if len(data) >= 12:
+        return int(struct.unpack_from("<d", data, 4)[0] * 1e9)
+    return None
+
+
+def rig_metadata(session: zenoh.Session, rig: str) -> dict[str, str]:
+    """The metadata record: the rig's active configuration and design, software, start time."""
+    meta = {"rig": rig, "software": SOFTWARE,
+            "start_time": _dt.datetime.now(_dt.timezone.utc).isoformat(), "operator": ""}
+    try:
+        for reply in session.get(keys.config(rig), timeout=3.0):
+            if reply.ok is not None:
+                body = json.loads(reply.ok.payload.to_bytes())
+                meta["config"] = json.dumps(body.get("config", {}))
+                meta["design"] = json.dumps(body.get("design", {}))
+                meta["params"] = json.dumps(body.get("design", {}).get("params", {}))
+    except zenoh.ZError:
+        pass
+    return meta
+

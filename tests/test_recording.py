@@ -1,0 +1,188 @@
+"""Recordings: live session -> MCAP -> replay exact; crash safety; damaged files; schemas; export."""
+
+import json
+import re
+import signal
+import struct
+import time
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.io
+
+from backend.bus import keys
+from backend.bus.messages import TELEMETRY_MSG
+from backend.recording import RecordingError, ScanReport, collect, export, repair, scan
+from backend.replay import replay_rig_name
+from tests.labproc import Client, Lab, helilab, stop
+
+jsonschema = pytest.importorskip("jsonschema", reason="the test extra installs jsonschema")
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    """A few seconds of a live simulated session (armed, flown) recorded by ``helilab record``."""
+    out = tmp_path_factory.mktemp("rec")
+    lab = Lab("sim")
+    try:
+        rec = helilab("record", "--connect", lab.endpoint, "--out", str(out))
+        time.sleep(2.0)
+        c = lab.client
+        c.put(keys.arm("default"), {})
+        c.hold(keys.reference("default"), {"edot_c": 0.3}, 1.5)
+        c.hold(keys.joystick("default"), {"x": 0.4, "y": -0.2, "held": True}, 1.0)
+        c.query(keys.config("default"), {"set": {"mode": "lqr"}})
+        c.query(keys.config("default"), {"set": {"lqr": {"r": [0, 1]}}})       # rejected
+        time.sleep(0.5)
+        log = stop(rec)
+        path = Path(re.search(r"writing (\S+\.mcap)", log).group(1))
+        yield path, lab
+    finally:
+        lab.close()
+
+
+def telemetry_of(path):
+    return [r for r in scan(path) if r.topic.endswith("/telemetry")]
+
+
+def test_recording_holds_every_channel_with_metadata(recorded):
+    path, _ = recorded
+    report = ScanReport()
+    topics = Counter(r.topic for r in scan(path, report))
+    assert report.finalised and not report.problems()
+    for suffix in ("telemetry", "status", "health", "event", "config/changed", "cmd/arm", "cmd/reference",
+                   "cmd/joystick"):
+        assert topics[f"helilab/default/{suffix}"] > 0, suffix
+    assert topics["helilab/default/telemetry"] > 500 * 3
+    meta = report.metadata["helilab"]
+    assert meta["rig"] == "default" and json.loads(meta["params"])["k_f"] == pytest.approx(0.1452, abs=1e-4)
+    assert json.loads(meta["config"])["mode"] == "lqr_i" and meta["software"].startswith("helilab")
+
+
+def test_telemetry_is_lossless_at_the_loop_rate(recorded):
+    path, _ = recorded
+    seqs = np.array([struct.unpack_from("<I", r.data, 12)[0] for r in telemetry_of(path)])
+    assert np.all(np.diff(seqs) == 1)
+
+
+def _validate_cdr(data: bytes) -> None:
+    """Check CDR bytes against the ROS 2 message definition itself (not our struct)."""
+    size = {"float64": 8, "float32": 4, "uint32": 4, "int32": 4, "uint8": 1}
+    total = 4
+    for line in TELEMETRY_MSG.splitlines():
+        line = line.split("#")[0].strip()
+        if not line:
+            continue
+        typ, _name = line.split()
+        m = re.match(r"(\w+)(?:\[(\d+)\])?$", typ)
+        n = int(m.group(2) or 1)
+        total = (total - 4 + size[m.group(1)] - 1) // size[m.group(1)] * size[m.group(1)] + 4   # alignment
+        total += size[m.group(1)] * n
+    assert data[:4] == b"\x00\x01\x00\x00" and len(data) == total
+
+
+def test_every_message_validates_against_its_channel_schema(recorded):
+    path, _ = recorded
+    for r in scan(path):
+        if r.schema_encoding == "jsonschema":
+            jsonschema.validate(json.loads(r.data), json.loads(r.schema_data))
+        else:
+            assert (r.schema_encoding, r.message_encoding) == ("ros2msg", "cdr")
+            _validate_cdr(r.data)
+
+
+def test_replay_republishes_every_telemetry_value_exactly(recorded):
+    path, lab = recorded
+    rig = replay_rig_name(path)
+    c = Client(lab.endpoint, rig=rig)
+    rep = helilab("replay", str(path), "--connect", lab.endpoint, "--speed", "4")
+    try:
+        got = []
+        c.session.declare_subscriber(keys.telemetry(rig), lambda s: got.append(s.payload.to_bytes()))
+        expected = [r.data for r in telemetry_of(path)]
+        deadline = time.monotonic() + 30
+        while len(got) < len(expected) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert got == expected
+        ok, reply = c.query(keys.config(rig), {"set": {"mode": "pd"}})
+        assert not ok and "accepts no commands" in reply["error"]["message"]
+        ok, reply = c.query(keys.config(rig))
+        assert ok and reply["config"]["mode"] == "lqr_i"
+    finally:
+        c.close()
+        stop(rep)
+
+
+def test_sigkilled_recorder_loses_at_most_the_last_second(tmp_path):
+    lab = Lab("sim")
+    try:
+        rec = helilab("record", "--connect", lab.endpoint, "--out", str(tmp_path))
+        time.sleep(4.0)
+        seq_at_kill = lab.client.latest().seq
+        rec.send_signal(signal.SIGKILL)
+        rec.wait()
+        path = next(tmp_path.glob("*.mcap"))
+        report = ScanReport()
+        tel = [r for r in scan(path, report) if r.topic.endswith("/telemetry")]
+        assert not report.finalised
+        last = struct.unpack_from("<I", tel[-1].data, 12)[0]
+        assert seq_at_kill - last <= 500 + 50             # one second at 500 Hz, plus bus slack
+        assert len(tel) > 500
+        fixed, rep2 = repair(path)
+        again = ScanReport()
+        assert len([r for r in scan(fixed, again) if r.topic.endswith("/telemetry")]) == len(tel)
+        assert again.finalised
+    finally:
+        lab.close()
+
+
+def test_truncated_and_bitflipped_files_give_clear_errors(recorded, tmp_path):
+    path, _ = recorded
+    data = path.read_bytes()
+    n_all = len(telemetry_of(path))
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) // 2])
+    report = ScanReport()
+    n_cut = sum(1 for _ in scan(cut, report))
+    assert 0 < n_cut and report.truncated_at is not None and "ends mid-record" in report.problems()
+    flipped = bytearray(data)
+    flipped[len(data) // 3] ^= 0x10
+    bad = tmp_path / "flip.mcap"
+    bad.write_bytes(bytes(flipped))
+    report = ScanReport()
+    n_flip = len([r for r in scan(bad, report) if r.topic.endswith("/telemetry")])
+    assert report.problems() and n_flip < n_all
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(b"not a recording at all")
+    with pytest.raises(RecordingError, match="not an MCAP recording"):
+        list(scan(junk))
+    huge = tmp_path / "huge.mcap"        # a record claiming 2^60 bytes: refused, not allocated
+    huge.write_bytes(data[:8] + b"\x01" + (1 << 60).to_bytes(8, "little") + b"\x00" * 64)
+    report = ScanReport()
+    assert list(scan(huge, report)) == [] and report.problems()
+
+
+@pytest.mark.parametrize("fmt", ["csv", "mat"])
+def test_export_round_trips(recorded, tmp_path, fmt):
+    path, _ = recorded
+    per, _ = collect(path, 1.0, 3.0)
+    tel = per["telemetry"]
+    out, _ = export(path, fmt, tmp_path / ("x.mat" if fmt == "mat" else "csv"), 1.0, 3.0)
+    if fmt == "csv":
+        rows = (out / "telemetry.csv").read_text().splitlines()
+        header = rows[0].split(",")
+        vals = np.array([[float(v) for v in r.split(",")[:len(header)] if v not in ("lqr_i", "lqr", "derivative")]
+                         for r in rows[1:]])
+        assert len(vals) == len(tel)
+        i = header.index("u_Vf")
+        num = [h for h in header if h not in ("mode", "estimator")]
+        np.testing.assert_array_equal(vals[:, num.index("u_Vf")], [d["u_Vf"] for _, d in tel])
+        assert i >= 0
+    else:
+        mat = scipy.io.loadmat(out, simplify_cells=True)
+        t = mat["telemetry"]
+        np.testing.assert_array_equal(t["u_Vf"], [d["u_Vf"] for _, d in tel])
+        np.testing.assert_array_equal(t["t"], [tt for tt, _ in tel])
+        assert 1.0 <= t["t"].min() and t["t"].max() <= 3.0
