@@ -2,9 +2,9 @@
 
 The recorder is its own process (``helilab record``, or the recorder service ``helilab up``
 starts); Zenoh callbacks only queue, a writer thread writes. Chunks are zstd-compressed and
-closed at least every :data:`FLUSH_EVERY_S`, so a recorder killed with SIGKILL loses at most
-that much. Log time is the arrival time [ns since the epoch]; publish time is the loop's tick
-time for telemetry.
+closed at least every :data:`FLUSH_EVERY_S` (0.9 s), so a recorder killed with SIGKILL loses at most
+that much. Log time is the arrival time [ns since the epoch], except for telemetry: its tick time on the
+wall clock (anchored at the first tick), with the loop time as publish time.
 """
 
 from __future__ import annotations
@@ -18,13 +18,13 @@ from pathlib import Path
 from typing import Any
 
 import zenoh
-from mcap.writer import CompressionType, Writer
+from mcap.writer import CompressionType, IndexType, Writer
 
 from backend.bus import keys
 from backend.bus.messages import MessageError
 from backend.bus.schemas import channel_spec
 
-FLUSH_EVERY_S = 0.5
+FLUSH_EVERY_S = 0.9   # < 1 s: what a SIGKILL can lose
 CHUNK_BYTES = 256 * 1024
 SOFTWARE = "helilab 0.1.0"
 
@@ -42,7 +42,10 @@ class McapRecorder:
         self.path, self.rig = Path(path), rig
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._fh = open(self.path, "wb")
-        self._w = Writer(self._fh, chunk_size=CHUNK_BYTES, compression=CompressionType.ZSTD)
+        # chunk indexes only: per-message index records would cost 16 uncompressed bytes per tick,
+        # and readers (Foxglove, the mcap tools, helilab) seek by chunk without them
+        self._w = Writer(self._fh, chunk_size=CHUNK_BYTES, compression=CompressionType.ZSTD,
+                         index_types=IndexType.CHUNK | IndexType.ATTACHMENT | IndexType.METADATA)
         self._w.start(profile="", library=SOFTWARE)
         self._w.add_metadata("helilab", metadata)
         self._channels: dict[str, tuple[int, Any]] = {}
@@ -117,10 +120,21 @@ def record_session(session: zenoh.Session, rig: str, path: Path, metadata: dict[
     """Start recording every key of ``rig``; returns the recorder (``close`` it to finish)."""
     rec = McapRecorder(path, rig, metadata)
 
+    anchor = [0, -1]     # epoch ns of loop time 0, last tick ns
+
     def on_sample(sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
         data = sample.payload.to_bytes()
-        rec.put(key, data, publish_ns=_tick_ns(data) if key.endswith("/telemetry") else None)
+        now = time.time_ns()
+        tick = _tick_ns(data) if key.endswith("/telemetry") else None
+        if tick is None:
+            rec.put(key, data, log_ns=now)
+            return
+        if tick < anchor[1] or anchor[1] < 0:        # first tick, or the loop restarted
+            anchor[0] = now - tick
+        anchor[1] = tick
+        # telemetry is logged at its tick time on the wall clock: regular, so it compresses
+        rec.put(key, data, log_ns=anchor[0] + tick, publish_ns=tick)
 
     rec.subscriber = session.declare_subscriber(keys.all_of(rig), on_sample)  # type: ignore[attr-defined]
     return rec

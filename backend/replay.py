@@ -152,7 +152,7 @@ class Replayer:
     def _play_from(self, position: float, stop: threading.Event) -> None:
         start_ns = self.t_start + int(position * 1e9)
         wall0, rec0, speed = time.monotonic(), position, self.speed
-        for schema, channel, msg in self._reader.iter_messages(start_time=start_ns, log_time_order=True):
+        for schema, channel, msg in self._reader.iter_messages(starting_at=start_ns, log_time_order=True):
             suffix = keys.suffix(channel.topic)
             if suffix not in REPUBLISHED:
                 continue
