@@ -25,6 +25,9 @@ PLOTS = (
 )
 
 
+PLOT_EVERY = 3
+
+
 def _column(rows: np.ndarray, name: str) -> np.ndarray:
     if name.startswith("err_"):
         m = name[4:]
@@ -82,8 +85,10 @@ class LiveView:
             e_ref = tm.r[2] if tm.mode == "pd" else e
             self.ghost_ref.pose(tm.r[0], e_ref, lam)
         self.status_md.content = self.status_text(link)
-        if not self.paused.value:
-            rows = link.buffer.window(self.window.value, max_points=400)
+        # poses go out every frame (30 Hz); plots every PLOT_EVERY-th frame, so a browser that
+        # renders in software still keeps up
+        if not self.paused.value and self.frames_sent % PLOT_EVERY == 0:
+            rows = link.buffer.window(self.window.value, max_points=300)
             if len(rows) > 1:
                 t = rows[:, C["t"]]
                 for handle, series in self.plots:

@@ -58,7 +58,8 @@ def cmd_up(args: argparse.Namespace) -> int:
     py = [sys.executable, "-m", "backend.cli"]
     procs = [subprocess.Popen([*py, "router", "--listen", endpoint])]
     time.sleep(0.5)
-    procs.append(subprocess.Popen([*py, "backend", "--rig", args.rig, "--connect", endpoint]))
+    # --rt: real-time scheduling for the loop where the OS allows it (it sleeps, so it costs nothing)
+    procs.append(subprocess.Popen([*py, "backend", "--rig", args.rig, "--connect", endpoint, "--rt"]))
     procs.append(subprocess.Popen([*py, "record", "--service", "--rig", args.rig, "--connect", endpoint,
                                    "--out", args.recordings]))
     procs.append(subprocess.Popen([*py, "ui", "--rig", args.rig, "--connect", endpoint,

@@ -1,0 +1,155 @@
+"""Console benchmarks with real headless Chromium pages against ``helilab up``; prints a table.
+
+Loop lateness with 0 and 10 browser clients, console CPU per client, the websocket frames a
+browser receives per second, and a tuning preview's round trip (design + pole map).
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from app.link import RigLink  # noqa: E402
+from backend.bus import keys  # noqa: E402
+from app.polemap import pole_map_svg  # noqa: E402
+from tests.labproc import Client, free_port, helilab, stop  # noqa: E402
+from tests.test_browser import ARGS, CHROMIUM  # noqa: E402
+
+
+def cpu_seconds(pid: int) -> float:
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def ui_pid(up_pid: int) -> int:
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                cmd = (d / "cmdline").read_bytes().split(b"\0")
+                stat = (d / "stat").read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(stat[1]) == up_pid and b"ui" in cmd:
+                return int(d.name)
+    raise RuntimeError("no ui process found")
+
+
+class FrameCounter(threading.Thread):
+    """A websocket client of the console counting what it is sent (every client gets the same)."""
+
+    def __init__(self, port: int) -> None:
+        super().__init__(daemon=True)
+        self.port, self.frames = port, 0
+
+    def run(self) -> None:
+        import asyncio
+
+        import viser
+        import websockets
+
+        async def count() -> None:
+            async with websockets.connect(f"ws://127.0.0.1:{self.port}", max_size=None,
+                                          subprotocols=[f"viser-v{viser.__version__}"]) as ws:
+                async for _ in ws:
+                    self.frames += 1
+
+        try:
+            asyncio.run(count())
+        except Exception as exc:  # noqa: BLE001 - a benchmark helper reports and stops
+            print(f"frame counter stopped: {exc}", file=sys.stderr)
+
+
+def window(c: Client, seconds: float) -> float:
+    time.sleep(5.5 + seconds)      # a fresh 5 s lateness window
+    return c.health[-1]["lateness_p99_ms"]
+
+
+def main() -> None:
+    from playwright.sync_api import sync_playwright
+
+    endpoint, port = f"tcp/127.0.0.1:{free_port()}", free_port()
+    up = helilab("up", "--port", str(port), "--listen", endpoint)
+    c = Client(endpoint, telemetry=False)
+    rows = []
+    flying = threading.Event()
+
+    def fly() -> None:          # keep the rig moving so poses change every frame
+        c.put(keys.arm("default"), {})
+        k = 0
+        while not flying.is_set():
+            c.put(keys.joystick("default"), {"x": 0.5 * np.sin(0.05 * k), "y": -0.3, "held": True})
+            k += 1
+            time.sleep(0.02)
+
+    try:
+        c.wait_alive()
+        threading.Thread(target=fly, daemon=True).start()
+        time.sleep(3)
+        pid = ui_pid(up.pid)
+        cpu0, t0 = cpu_seconds(pid), time.monotonic()
+        p99_idle = window(c, 4.0)
+        cpu_idle = (cpu_seconds(pid) - cpu0) / (time.monotonic() - t0)
+        counter = FrameCounter(port)
+        counter.start()
+        time.sleep(2)
+        f_idle0, t_idle0 = counter.frames, time.monotonic()
+        time.sleep(3)
+        fps_idle = (counter.frames - f_idle0) / (time.monotonic() - t_idle0)
+        with sync_playwright() as p:
+            # the browsers stand in for students' machines: keep them on the second core
+            cpus = os.sched_getaffinity(0)
+            os.sched_setaffinity(0, {max(cpus)})
+            browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+            os.sched_setaffinity(0, cpus)
+            pages = []
+            for i in range(int(os.environ.get("HELILAB_BENCH_PAGES", "10"))):
+                # small windows: ten software-rendered WebGL pages share this machine's two cores
+                pg = browser.new_page(viewport={"width": 200, "height": 150})
+                pg.goto(f"http://127.0.0.1:{port}")
+                pg.get_by_text("Tuning").first.wait_for(state="attached", timeout=120000)
+                pages.append(pg)
+            time.sleep(3)
+            f0, cpu0, t0 = counter.frames, cpu_seconds(pid), time.monotonic()
+            p99_ten = window(c, 4.0)
+            dt = time.monotonic() - t0
+            fps = (counter.frames - f0) / dt
+            cpu_ten = (cpu_seconds(pid) - cpu0) / dt
+            browser.close()
+        link = RigLink(c.session, "default")
+        times = []
+        for i in range(30):
+            t = time.perf_counter()
+            reply = link.preview({"lqr_i": {"q": [10 + 0.31 * i, 10, 100, 10, 100]}})
+            pole_map_svg([("cl", "#00f", reply["design"]["closed_loop"]["poles"]),
+                          ("ob", "#f80", reply["design"]["observer"]["poles"])])
+            times.append((time.perf_counter() - t) * 1e3)
+        link.close()
+        rows += [("loop lateness p99, no browser", f"{p99_idle:.3f} ms", ""),
+                 ("loop lateness p99, 10 headless Chromium pages", f"{p99_ten:.3f} ms",
+                  f"{p99_ten / max(p99_idle, 1e-9):.2f}x (<= 1.5x)"),
+                 ("console CPU, no browser / 10 pages", f"{cpu_idle * 100:.0f} % / {cpu_ten * 100:.0f} % of a core",
+                  f"{(cpu_ten - cpu_idle) * 10:.1f} % of a core per client"),
+                 ("websocket messages a client receives", f"{fps_idle:.0f}/s alone, {fps:.0f}/s with 10 pages",
+                  ">= 30 state updates/s"),
+                 ("slider -> preview design + pole map", f"p50 {np.percentile(times, 50):.1f} ms, "
+                  f"p99 {np.percentile(times, 99):.1f} ms", "<= 100 ms")]
+    finally:
+        flying.set()
+        time.sleep(0.1)
+        c.close()
+        stop(up, timeout=20)
+    width = max(len(r[0]) for r in rows)
+    print(f"{'benchmark':<{width}}  {'measured':<36} target")
+    for name, value, target in rows:
+        print(f"{name:<{width}}  {value:<36} {target}")
+
+
+if __name__ == "__main__":
+    main()
