@@ -9,6 +9,7 @@ from pathlib import Path
 
 from backend.config import MODES, ConfigError
 from backend.design import DesignError
+from backend.bus.messages import MessageError
 from backend.recording import RecordingError
 from plant.params import RigFileError
 
@@ -87,7 +88,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except (DesignError, ConfigError, RigFileError, RecordingError) as exc:
+    except (DesignError, ConfigError, RigFileError, RecordingError, MessageError, OSError) as exc:
         print(f"helilab {args.command}: {exc}", file=sys.stderr)
         return 2
 

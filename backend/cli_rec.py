@@ -49,8 +49,10 @@ def cmd_record(args: argparse.Namespace) -> int:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
+    from backend.recording import check_recording
     from backend.replay import Replayer
 
+    check_recording(args.file)          # a wrong file is an error before anything connects
     stop = _stop_event()
     with open_session("client", args.listen, args.connect) as session:
         rep = Replayer(session, args.file, args.name, args.speed)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from backend.closedloop import run, scenario_metrics
 from backend.config import LabConfig, load_config
@@ -10,6 +11,13 @@ from backend.lab_design import LabDesign, design_lab
 from backend.scenarios import SCENARIOS
 from plant.params import HeliParams, load_rig
 from plant.sim import SimConfig, Simulator
+
+if TYPE_CHECKING:
+    import numpy as np
+    import zenoh
+
+    from backend.loop_process import LoopSpec
+    from plant.interface import Plant
 
 
 def load_design(rig: str | Path = "default", config: str | Path | None = None,
@@ -22,7 +30,7 @@ def load_design(rig: str | Path = "default", config: str | Path | None = None,
     return design_lab(prm, cfg, measurement_variance(prm, cfg, sim_config))
 
 
-def measurement_variance(prm: HeliParams, cfg: LabConfig, sim_config: SimConfig):
+def measurement_variance(prm: HeliParams, cfg: LabConfig, sim_config: SimConfig) -> "np.ndarray":
     """The simulator's measurement noise model, for the Kalman filter's R."""
     return Simulator(prm, cfg.dt, sim_config).measurement_variance()
 
@@ -53,7 +61,7 @@ def run_scenario(rig: str, config: str | None, mode: str, estimator: str, scenar
     return 0
 
 
-def build_plant(spec, session):
+def build_plant(spec: "LoopSpec", session: "zenoh.Session") -> "Plant":
     """The plant the loop flies, by configuration: nothing else knows which one it is."""
     from plant.interface import SimPlant
     from plant.zenoh_plant import ZenohPlant
@@ -73,8 +81,9 @@ def rig_key(prm: HeliParams) -> str:
     return check_rig(prm.name.lower())
 
 
-def backend_spec(rig: str, config: str | None, plant: str, mode: str, listen, connect,
-                 rate: float | None = None, spin: bool = False, seed: int = 0, realtime: bool = False):
+def backend_spec(rig: str, config: str | None, plant: str, mode: str, listen: list[str], connect: list[str],
+                 rate: float | None = None, spin: bool = False, seed: int = 0,
+                 realtime: bool = False) -> "tuple[LoopSpec, np.ndarray]":
     """Design at start-up (a bad file fails here, before anything moves) and the loop's spec."""
     from backend.loop_process import LoopSpec
 

@@ -62,14 +62,15 @@ class ScanReport:
         return "; ".join(out)
 
 
-def _check_magic(path: Path) -> None:
+def check_recording(path: Path) -> None:
+    """Raise :class:`RecordingError` unless ``path`` starts like an MCAP file."""
     with open(path, "rb") as fh:
         head = fh.read(8)
     if head != MAGIC:
         raise RecordingError(f"{path}: not an MCAP recording (bad magic {head[:8]!r})")
 
 
-def _has_summary(path: Path) -> bool:
+def has_summary(path: Path) -> bool:
     with open(path, "rb") as fh:
         try:
             return make_reader(fh).get_summary() is not None
@@ -81,9 +82,9 @@ def scan(path: str | Path, report: ScanReport | None = None) -> Iterator[Record]
     """Every intact message in file order (indexed read when the file is finalised)."""
     path = Path(path)
     report = report if report is not None else ScanReport()
-    _check_magic(path)
+    check_recording(path)
     yielded = 0
-    report.finalised = _has_summary(path)
+    report.finalised = has_summary(path)
     if report.finalised:
         with open(path, "rb") as fh:
             reader = make_reader(fh, validate_crcs=True)

@@ -22,7 +22,7 @@ from mcap.reader import make_reader
 
 from backend.bus import keys
 from backend.bus.messages import TELEMETRY_ENCODING, MessageError, encoding, from_json, to_json
-from backend.recording import _has_summary, _check_magic, metadata_of, repair
+from backend.recording import check_recording, has_summary, metadata_of, repair
 
 REPUBLISHED = ("telemetry", "status", "health", "event", "config/changed")
 SPEED_RANGE = (0.1, 10.0)
@@ -39,8 +39,8 @@ class Replayer:
 
     def __init__(self, session: zenoh.Session, path: str | Path, rig: str | None = None, speed: float = 1.0) -> None:
         path = Path(path)
-        _check_magic(path)
-        if not _has_summary(path):      # a crash left no index: replay a repaired copy
+        check_recording(path)
+        if not has_summary(path):      # a crash left no index: replay a repaired copy
             fixed = Path(tempfile.mkdtemp()) / path.name
             repair(path, fixed)
             path = fixed

@@ -19,6 +19,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from app.link import RigLink  # noqa: E402
 from backend.bus import keys  # noqa: E402
 from app.polemap import pole_map_svg  # noqa: E402
+from benchmarks.table import print_table  # noqa: E402
 from tests.labproc import Client, free_port, helilab, stop  # noqa: E402
 from tests.test_browser import ARGS, CHROMIUM  # noqa: E402
 
@@ -145,10 +146,7 @@ def main() -> None:
         time.sleep(0.1)
         c.close()
         stop(up, timeout=20)
-    width = max(len(r[0]) for r in rows)
-    print(f"{'benchmark':<{width}}  {'measured':<36} target")
-    for name, value, target in rows:
-        print(f"{name:<{width}}  {value:<36} {target}")
+    print_table(rows)
 
 
 if __name__ == "__main__":

@@ -21,6 +21,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from backend.bus import keys  # noqa: E402
 from backend.bus.messages import unpack_telemetry  # noqa: E402
+from benchmarks.table import print_table  # noqa: E402
 from tests.labproc import Client, free_port, helilab, stop  # noqa: E402
 
 
@@ -130,7 +131,7 @@ def latencies(n: int) -> tuple[list[float], list[float], list[float]]:
         stop(router)
 
 
-def rigs(counts: list[int], seconds: float) -> list[tuple[int, float, float]]:
+def rigs(counts: list[int], seconds: float, extra: tuple[str, ...] = ()) -> list[tuple[int, float, float]]:
     """(n rigs, worst overrun fraction, worst lateness p99 ms) with one backend per rig."""
     out = []
     tmp = Path(tempfile.mkdtemp())
@@ -143,7 +144,7 @@ def rigs(counts: list[int], seconds: float) -> list[tuple[int, float, float]]:
             for i in range(n):
                 rig = tmp / f"rig{i}.toml"
                 rig.write_text(f'name = "rig{i}"\n')
-                backends.append(helilab("backend", "--rig", str(rig), "--connect", ep))
+                backends.append(helilab("backend", "--rig", str(rig), "--connect", ep, *extra))
             for i in range(n):
                 clients.append(Client(ep, rig=f"rig{i}", telemetry=False))
             for c in clients:
@@ -193,13 +194,12 @@ def main() -> None:
     rows.append(("one bus hop via the router", f"p50 {p(hop, 50):.3f} ms, p99 {p(hop, 99):.3f} ms", ""))
     rows.append(("configuration set -> applied (query round trip)",
                  f"p50 {p(cfg, 50):.1f} ms, p99 {p(cfg, 99):.1f} ms", "p99 <= 20 ms"))
-    for n, over, p99 in rigs([8, 16, 20, 24] if not args.quick else [8, 16], secs):
-        rows.append((f"{n} simulated rigs, one backend each", f"worst overruns {over * 100:.3f} %, "
-                     f"worst lateness p99 {p99:.2f} ms", "< 0.1 % overruns at >= 16 rigs"))
-    width = max(len(r[0]) for r in rows)
-    print(f"{'benchmark':<{width}}  {'measured':<62} target")
-    for name, value, target in rows:
-        print(f"{name:<{width}}  {value:<62} {target}")
+    # simulated rigs sleep between ticks (no spin); --rt lets each loop preempt the rest
+    for extra, label in (((), "normal priority"), (("--rt",), "--rt")):
+        for n, over, p99 in rigs([8, 16, 20, 24] if not args.quick else [8, 16], secs, extra):
+            rows.append((f"{n} simulated rigs, one backend each, {label}", f"worst overruns {over * 100:.3f} %, "
+                         f"worst lateness p99 {p99:.2f} ms", "< 0.1 % overruns at >= 16 rigs"))
+    print_table(rows)
 
 
 if __name__ == "__main__":

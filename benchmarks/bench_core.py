@@ -5,20 +5,25 @@ Run: ``python benchmarks/bench_core.py`` (prints a table; nothing here is a pass
 
 from __future__ import annotations
 
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from backend.closedloop import run
-from backend.compose import load_design
-from backend.design import lqr, reference_gain
-from backend.pipeline import Pipeline
-from backend.scenarios import SCENARIOS
-from backend.sweep import sweep_lqr
-from plant.interface import SimPlant
-from plant.model import Coefficients, accelerations, part3_model
-from plant.sim import SimConfig, Simulator
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from backend.closedloop import run  # noqa: E402
+from backend.compose import load_design  # noqa: E402
+from backend.design import lqr, reference_gain  # noqa: E402
+from backend.pipeline import Pipeline  # noqa: E402
+from backend.scenarios import SCENARIOS  # noqa: E402
+from backend.sweep import sweep_lqr  # noqa: E402
+from benchmarks.table import print_table  # noqa: E402
+from plant.interface import SimPlant  # noqa: E402
+from plant.model import Coefficients, accelerations, part3_model  # noqa: E402
+from plant.sim import SimConfig, Simulator  # noqa: E402
 
 
 def per_tick_us(mode: str, estimator: str, n: int = 20000) -> float:
@@ -134,10 +139,7 @@ def main() -> None:
                      "" if name.startswith("helilab") else
                      f"loop {wall / ours_wall:.1f}x, plant {integ / ours_integ:.0f}x slower (>= 10x)"))
     rows.append(("batched sweep, 1000 LQR gain sets", f"{batch_sweep():.0f} sim s / wall s", ">= 5000"))
-    width = max(len(r[0]) for r in rows)
-    print(f"{'benchmark':<{width}}  {'measured':<38} target")
-    for name, value, target in rows:
-        print(f"{name:<{width}}  {value:<38} {target}")
+    print_table(rows)
 
 
 if __name__ == "__main__":

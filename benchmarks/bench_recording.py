@@ -23,6 +23,7 @@ from backend.compose import load_design  # noqa: E402
 from backend.recorder import McapRecorder  # noqa: E402
 from backend.scenarios import SCENARIOS  # noqa: E402
 from plant.sim import SimConfig  # noqa: E402
+from benchmarks.table import print_table  # noqa: E402
 from tests.labproc import Client, free_port, helilab, stop  # noqa: E402
 
 KEY = "helilab/default/telemetry"
@@ -118,10 +119,7 @@ def main() -> None:
     rows.append(("loop lateness p99, not recording", f"{base['lateness_p99_ms']:.3f} ms", ""))
     rows.append(("loop lateness p99, recording", f"{recd['lateness_p99_ms']:.3f} ms",
                  f"{recd['lateness_p99_ms'] / max(base['lateness_p99_ms'], 1e-9):.2f}x (<= 1.2x)"))
-    width = max(len(r[0]) for r in rows)
-    print(f"{'benchmark':<{width}}  {'measured':<34} target")
-    for name, value, target in rows:
-        print(f"{name:<{width}}  {value:<34} {target}")
+    print_table(rows)
 
 
 if __name__ == "__main__":

@@ -59,3 +59,14 @@ def test_sim_rejects_a_scenario_the_controller_cannot_fly():
     res = subprocess.run([sys.executable, "-m", "backend.cli", "sim", "--controller", "lqr",
                           "--scenario", "travel_rate_step"], capture_output=True, text=True)
     assert res.returncode != 0 and "travel_rate_step" in res.stderr
+
+
+@pytest.mark.parametrize("argv,text", [
+    (["export", "missing.mcap", "--format", "csv"], "missing.mcap"),
+    (["replay", "README.md", "--speed", "1"], "not an MCAP recording"),
+    (["recording", "repair", "pyproject.toml"], "not an MCAP recording"),
+    (["design", "--rig", "nosuchrig"], "rig file not found"),
+])
+def test_bad_files_are_clear_errors(capsys, argv, text):
+    assert main(argv) == 2
+    assert text in capsys.readouterr().err
