@@ -186,3 +186,31 @@ def test_export_round_trips(recorded, tmp_path, fmt):
         np.testing.assert_array_equal(t["u_Vf"], [d["u_Vf"] for _, d in tel])
         np.testing.assert_array_equal(t["t"], [tt for tt, _ in tel])
         assert 1.0 <= t["t"].min() and t["t"].max() <= 3.0
+
+
+def test_console_start_stop_records_a_session(tmp_path):
+    """What the console's Record/Stop buttons send, to the recorder service helilab up starts."""
+    lab = Lab("sim")
+    svc = helilab("record", "--service", "--connect", lab.endpoint, "--out", str(tmp_path))
+    try:
+        seen = []
+        lab.client.session.declare_subscriber(keys.record_status("default"),
+                                              lambda s: seen.append(json.loads(s.payload.to_bytes())))
+        deadline = time.monotonic() + 20
+        while not seen and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert seen and seen[-1]["recording"] is False
+        lab.client.put(keys.record_cmd("default"), {"start": True})
+        time.sleep(2.0)
+        assert seen[-1]["recording"] is True and seen[-1]["messages"] > 500
+        lab.client.put(keys.record_cmd("default"), {"stop": True})
+        time.sleep(1.2)
+        assert seen[-1]["recording"] is False
+        files = list(tmp_path.glob("default-*.mcap"))
+        assert len(files) == 1 and files[0].name in seen[-1]["sessions"]
+        report = ScanReport()
+        assert sum(1 for r in scan(files[0], report) if r.topic.endswith("/telemetry")) > 500
+        assert report.finalised
+    finally:
+        stop(svc)
+        lab.close()
