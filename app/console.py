@@ -50,7 +50,7 @@ class ClientConsole:
         self._loading = True           # widget updates while loading are not edits
         gui = client.gui
         with gui.add_folder("Operator", order=-5):
-            row = gui.add_button_group("Motors", options=("Arm", "Kill"))
+            row = self.motors = gui.add_button_group("Motors", options=("Arm", "Kill"))
             row.on_click(lambda ev: link.arm() if ev.target.value == "Arm" else link.kill())
             self.kill = gui.add_button("KILL", color="red", hint="Motors off, latched until Arm")
             self.kill.on_click(lambda _: link.kill())
@@ -81,6 +81,7 @@ class ClientConsole:
         try:
             if rp:
                 self.replay_folder.visible = True
+                self.motors.disabled = self.kill.disabled = True     # a replay takes no commands
                 self.timeline.max = max(float(rp["duration"]), 0.01)
                 self.timeline.value = min(float(rp["t"]), self.timeline.max)
             if rs:

@@ -63,6 +63,11 @@ class LiveView:
 
     def status_text(self, link: RigLink) -> str:
         st, hl = link.status, link.health
+        rp = link.replay
+        if rp:
+            state = "⏸ paused" if rp["paused"] else ("⏹ ended: seek or Play" if rp["t"] >= rp["duration"] else "▶ playing")
+            return (f"**replay `{rp.get('file', self.rig)}`** · {state} · {rp['t']:.1f} / {rp['duration']:.1f} s "
+                    f"at {rp['speed']:g}× · recorded mode {st.get('mode', '?')} + {st.get('estimator', '?')}")
         if not link.connected:
             return f"**rig `{self.rig}`** · 🔴 no telemetry from the backend"
         armed = "🟢 **ARMED**" if st.get("armed") else "⚪ disarmed"

@@ -76,6 +76,8 @@ class Replayer:
                 if not isinstance(obj["pause"], bool):
                     raise MessageError("replay: 'pause' must be true or false")
                 self.paused = obj["pause"]
+                if not self.paused and self.position >= self.duration and "seek" not in obj:
+                    self._seek = 0.0          # Play at the end starts again
             if "speed" in obj:
                 self.speed = self._check_speed(obj["speed"])
             if "seek" in obj:

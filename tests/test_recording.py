@@ -214,3 +214,32 @@ def test_console_start_stop_records_a_session(tmp_path):
     finally:
         stop(svc)
         lab.close()
+
+
+def test_replay_pause_seek_speed_and_bad_commands(recorded):
+    path, lab = recorded
+    rig = replay_rig_name(path)
+    c = Client(lab.endpoint, rig=rig)
+    rep = helilab("replay", str(path), "--connect", lab.endpoint, "--speed", "0.5")
+    try:
+        status = []
+        c.session.declare_subscriber(keys.replay_status(rig), lambda s: status.append(json.loads(s.payload.to_bytes())))
+        deadline = time.monotonic() + 20
+        while not status and time.monotonic() < deadline:
+            time.sleep(0.1)
+        c.put(keys.replay_cmd(rig), {"pause": True})
+        time.sleep(0.4)
+        t_paused = status[-1]["t"]
+        time.sleep(0.5)
+        assert status[-1]["paused"] and status[-1]["t"] == t_paused
+        c.put(keys.replay_cmd(rig), {"seek": 1.0, "speed": 2.0, "pause": False})
+        time.sleep(0.5)
+        assert status[-1]["speed"] == 2.0 and 1.0 <= status[-1]["t"] <= 2.5
+        for bad in ({"speed": 50}, {"seek": -1}, {"rewind": 1}):
+            c.put(keys.replay_cmd(rig), bad)
+        time.sleep(0.4)
+        assert sum(1 for e in c.events if e.get("event") == "rejected") >= 3
+        assert status[-1]["speed"] == 2.0
+    finally:
+        c.close()
+        stop(rep)
