@@ -17,6 +17,7 @@ from scipy.linalg import expm
 from backend.config import LabConfig
 from backend.design import (DesignError, appendix_c_poles, check_finite, check_observable,
                             check_stable, lqr, place_observer, reference_gain)
+from plant.encoders import resolutions
 from plant.model import (OUTPUT_SETS, augmented_model, output_matrix, output_names, part3_model,
                          part4_model)
 from plant.params import HeliParams
@@ -176,8 +177,6 @@ def design_lab(params: HeliParams, cfg: LabConfig, measurement_var: Array | None
     measurement_var : (3,) variance of the measured [p, e, lam] [rad^2] for the Kalman filter;
         default: encoder quantisation only.
     """
-    from plant.encoders import resolutions
-
     if measurement_var is None:
         measurement_var = resolutions(params) ** 2 / 12.0
     dt = cfg.dt

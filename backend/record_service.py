@@ -49,7 +49,6 @@ class RecorderService:
             rec, self.recorder = self.recorder, None
         if rec is None:
             return None
-        rec.subscriber.undeclare()  # type: ignore[attr-defined]
         rec.close()
         self.last_messages = rec.messages
         return rec.path

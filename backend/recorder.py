@@ -54,6 +54,7 @@ class McapRecorder:
         self._seq: dict[int, int] = {}
         self.messages = 0
         self.dropped = 0
+        self.subscriber: Any = None     # the bus subscription feeding it, undeclared on close
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="helilab-recorder", daemon=True)
         self._thread.start()
@@ -109,7 +110,10 @@ class McapRecorder:
                 return
 
     def close(self) -> None:
-        """Write what is queued, the summary and the footer."""
+        """Stop listening, write what is queued, the summary and the footer."""
+        if self.subscriber is not None:
+            self.subscriber.undeclare()
+            self.subscriber = None
         self._stop.set()
         self._thread.join()
         self._w.finish()
@@ -136,7 +140,7 @@ def record_session(session: zenoh.Session, rig: str, path: Path, metadata: dict[
         # telemetry is logged at its tick time on the wall clock: regular, so it compresses
         rec.put(key, data, log_ns=anchor[0] + tick, publish_ns=tick)
 
-    rec.subscriber = session.declare_subscriber(keys.all_of(rig), on_sample)  # type: ignore[attr-defined]
+    rec.subscriber = session.declare_subscriber(keys.all_of(rig), on_sample)
     return rec
 
 

@@ -32,6 +32,15 @@ def helilab(*args: str) -> subprocess.Popen:
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 
+def wait_for(cond, timeout: float = 20.0, what: str = "condition") -> None:
+    """Poll ``cond()`` until true; a timeout fails with ``what``."""
+    deadline = time.monotonic() + timeout
+    while not cond():
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"timed out waiting for {what}")
+        time.sleep(0.1)
+
+
 def stop(proc: subprocess.Popen, sig: int = signal.SIGINT, timeout: float = 10.0) -> str:
     if proc.poll() is None:
         proc.send_signal(sig)

@@ -16,7 +16,7 @@ from backend.bus import keys
 from backend.bus.messages import TELEMETRY_MSG
 from backend.recording import RecordingError, ScanReport, collect, export, repair, scan
 from backend.replay import replay_rig_name
-from tests.labproc import Client, Lab, helilab, stop
+from tests.labproc import Client, Lab, helilab, stop, wait_for
 
 jsonschema = pytest.importorskip("jsonschema", reason="the test extra installs jsonschema")
 
@@ -102,9 +102,10 @@ def test_replay_republishes_every_telemetry_value_exactly(recorded):
         got = []
         c.session.declare_subscriber(keys.telemetry(rig), lambda s: got.append(s.payload.to_bytes()))
         expected = [r.data for r in telemetry_of(path)]
-        deadline = time.monotonic() + 30
-        while len(got) < len(expected) and time.monotonic() < deadline:
-            time.sleep(0.2)
+        try:
+            wait_for(lambda: len(got) >= len(expected), 30, "the replayed telemetry")
+        except TimeoutError:
+            pass                               # the comparison below says what is missing
         assert got == expected
         ok, reply = c.query(keys.config(rig), {"set": {"mode": "pd"}})
         assert not ok and "accepts no commands" in reply["error"]["message"]
@@ -196,10 +197,8 @@ def test_console_start_stop_records_a_session(tmp_path):
         seen = []
         lab.client.session.declare_subscriber(keys.record_status("default"),
                                               lambda s: seen.append(json.loads(s.payload.to_bytes())))
-        deadline = time.monotonic() + 20
-        while not seen and time.monotonic() < deadline:
-            time.sleep(0.1)
-        assert seen and seen[-1]["recording"] is False
+        wait_for(lambda: seen, 20, "the recorder's status")
+        assert seen[-1]["recording"] is False
         lab.client.put(keys.record_cmd("default"), {"start": True})
         time.sleep(2.0)
         assert seen[-1]["recording"] is True and seen[-1]["messages"] > 500
@@ -224,9 +223,7 @@ def test_replay_pause_seek_speed_and_bad_commands(recorded):
     try:
         status = []
         c.session.declare_subscriber(keys.replay_status(rig), lambda s: status.append(json.loads(s.payload.to_bytes())))
-        deadline = time.monotonic() + 20
-        while not status and time.monotonic() < deadline:
-            time.sleep(0.1)
+        wait_for(lambda: status, 20, "the replay's status")
         c.put(keys.replay_cmd(rig), {"pause": True})
         time.sleep(0.4)
         t_paused = status[-1]["t"]
