@@ -7,6 +7,7 @@ multiprocessing connection on which designs arrive and acknowledgements leave.
 
 from __future__ import annotations
 
+import gc
 import os
 import signal
 from dataclasses import dataclass
@@ -113,6 +114,10 @@ def loop_main(spec: LoopSpec, control: Any) -> None:
         bus.attach(loop)
         token = session.liveliness().declare_token(keys.alive(spec.rig))
         control.send(("started", priority, 0))
+        # everything built so far lives as long as the loop: keep the collector off it, so
+        # that a full collection cannot stall a tick for milliseconds
+        gc.collect()
+        gc.freeze()
         try:
             loop.run()
         finally:
