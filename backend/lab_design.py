@@ -150,23 +150,38 @@ def design_kalman(params: HeliParams, cfg: LabConfig, measurement_var: Array) ->
     return np.asarray(L, dtype=float), np.asarray(poles)
 
 
-_GAIN_CACHE: dict[tuple, Array] = {}
-_GAIN_CACHE_SIZE = 64
+_MEMO: dict[tuple, object] = {}
+_MEMO_SIZE = 64
 
 
-def _cached_observer_gain(A: Array, C: Array, poles: Array, field: str) -> Array:
-    """:func:`place_observer`, remembered: live retuning often keeps the observer's poles.
+def _remember(key: tuple, compute):
+    """``compute()``, remembered under ``key``: live retuning often leaves an observer unchanged.
 
-    Placement is deterministic, so a remembered gain is the gain placement would return.
+    Every design here is deterministic, so a remembered result is what computing would return;
+    its arrays are made read-only because designs share them.
     """
-    key = (A.tobytes(), C.tobytes(), np.asarray(poles, dtype=complex).tobytes(), field)
-    L = _GAIN_CACHE.get(key)
-    if L is None:
-        L = place_observer(A, C, poles, field)
-        if len(_GAIN_CACHE) >= _GAIN_CACHE_SIZE:
-            _GAIN_CACHE.pop(next(iter(_GAIN_CACHE)))
-        _GAIN_CACHE[key] = L
-    return L.copy()
+    hit = _MEMO.get(key)
+    if hit is None:
+        hit = compute()
+        for v in vars(hit).values():
+            if isinstance(v, np.ndarray):
+                v.flags.writeable = False
+        if len(_MEMO) >= _MEMO_SIZE:
+            _MEMO.pop(next(iter(_MEMO)))
+        _MEMO[key] = hit
+    return hit
+
+
+def _observer(A: Array, B: Array, outputs: tuple[str, ...], poles: Array, dt: float, field: str) -> ObserverDesign:
+    C = output_matrix(outputs)
+    L = place_observer(A, C, poles, field)
+    return ObserverDesign(outputs, C, L, np.asarray(poles, dtype=complex), *discretise_observer(A, B, C, L, dt))
+
+
+def _kalman(params: HeliParams, cfg: LabConfig, measurement_var: Array, A: Array, B: Array) -> ObserverDesign:
+    C = output_matrix("full")
+    Lk, kpoles = design_kalman(params, cfg, measurement_var)
+    return ObserverDesign(OUTPUT_SETS["full"], C, Lk, kpoles, *discretise_observer(A, B, C, Lk, cfg.dt))
 
 
 def design_lab(params: HeliParams, cfg: LabConfig, measurement_var: Array | None = None) -> LabDesign:
@@ -190,15 +205,13 @@ def design_lab(params: HeliParams, cfg: LabConfig, measurement_var: Array | None
             outputs = output_names(cfg.observer.custom_outputs if name == "custom" else name)
         except ValueError as exc:
             raise DesignError("shape", str(exc), "observer.custom_outputs") from None
-        C = output_matrix(outputs)
         where = "observer.custom_outputs" if name == "custom" else f"observer.{name}"
-        check_observable(A, C, where, "y = (" + ", ".join(outputs) + ")")
-        poles = observer_poles(cfg, fb, name)
-        L = _cached_observer_gain(A, C, poles, f"observer.poles_{name}")
-        observers[name] = ObserverDesign(outputs, C, L, np.asarray(poles, dtype=complex),
-                                         *discretise_observer(A, B, C, L, dt))
-    C = output_matrix("full")
-    Lk, kpoles = design_kalman(params, cfg, measurement_var)
-    observers["kalman"] = ObserverDesign(OUTPUT_SETS["full"], C, Lk, kpoles,
-                                         *discretise_observer(A, B, C, Lk, dt))
+        check_observable(A, output_matrix(outputs), where, "y = (" + ", ".join(outputs) + ")")
+        poles = np.asarray(observer_poles(cfg, fb, name), dtype=complex)
+        field = f"observer.poles_{name}"
+        observers[name] = _remember(("observer", A.tobytes(), B.tobytes(), outputs, poles.tobytes(), dt, field),
+                                    lambda: _observer(A, B, outputs, poles, dt, field))
+    mvar = np.asarray(measurement_var, dtype=float)
+    observers["kalman"] = _remember(("kalman", A.tobytes(), B.tobytes(), cfg.kalman, mvar.tobytes(), dt),
+                                    lambda: _kalman(params, cfg, mvar, A, B))
     return LabDesign(params, cfg, dt, pd, fb[0], fb[1], observers)
