@@ -21,7 +21,7 @@ import zenoh
 from mcap.writer import CompressionType, IndexType, Writer
 
 from backend.bus import keys
-from backend.bus.messages import MessageError
+from backend.bus.messages import MessageError, telemetry_time
 from backend.bus.schemas import channel_spec
 
 FLUSH_EVERY_S = 0.9   # < 1 s: what a SIGKILL can lose
@@ -130,7 +130,8 @@ def record_session(session: zenoh.Session, rig: str, path: Path, metadata: dict[
         key = str(sample.key_expr)
         data = sample.payload.to_bytes()
         now = time.time_ns()
-        tick = _tick_ns(data) if key.endswith("/telemetry") else None
+        t = telemetry_time(data) if key.endswith("/telemetry") else None
+        tick = int(t * 1e9) if t is not None else None
         if tick is None:
             rec.put(key, data, log_ns=now)
             return
@@ -142,14 +143,6 @@ def record_session(session: zenoh.Session, rig: str, path: Path, metadata: dict[
 
     rec.subscriber = session.declare_subscriber(keys.all_of(rig), on_sample)
     return rec
-
-
-def _tick_ns(data: bytes) -> int | None:
-    import struct
-
-    if len(data) >= 12:
-        return int(struct.unpack_from("<d", data, 4)[0] * 1e9)
-    return None
 
 
 def rig_metadata(session: zenoh.Session, rig: str) -> dict[str, str]:

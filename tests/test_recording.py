@@ -3,7 +3,6 @@
 import json
 import re
 import signal
-import struct
 import time
 from collections import Counter
 from pathlib import Path
@@ -13,7 +12,7 @@ import pytest
 import scipy.io
 
 from backend.bus import keys
-from backend.bus.messages import TELEMETRY_MSG
+from backend.bus.messages import TELEMETRY_MSG, unpack_telemetry
 from backend.recording import RecordingError, ScanReport, collect, export, repair, scan
 from backend.replay import replay_rig_name
 from tests.labproc import Client, Lab, helilab, stop, wait_for
@@ -63,7 +62,7 @@ def test_recording_holds_every_channel_with_metadata(recorded):
 
 def test_telemetry_is_lossless_at_the_loop_rate(recorded):
     path, _ = recorded
-    seqs = np.array([struct.unpack_from("<I", r.data, 12)[0] for r in telemetry_of(path)])
+    seqs = np.array([unpack_telemetry(r.data).seq for r in telemetry_of(path)])
     assert np.all(np.diff(seqs) == 1)
 
 
@@ -128,7 +127,7 @@ def test_sigkilled_recorder_loses_at_most_the_last_second(tmp_path):
         report = ScanReport()
         tel = [r for r in scan(path, report) if r.topic.endswith("/telemetry")]
         assert not report.finalised
-        last = struct.unpack_from("<I", tel[-1].data, 12)[0]
+        last = unpack_telemetry(tel[-1].data).seq
         assert seq_at_kill - last <= 500 + 50             # one second at 500 Hz, plus bus slack
         assert len(tel) > 500
         fixed, rep2 = repair(path)

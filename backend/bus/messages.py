@@ -90,6 +90,13 @@ def pack_telemetry(t: float, seq: int, flags: int, y: list[float], xhat: list[fl
                            MODES.index(mode), ESTIMATORS.index(estimator), int(armed))
 
 
+def telemetry_time(data: bytes) -> float | None:
+    """The tick time ``t`` [s] of telemetry bytes without decoding the rest; None if too short."""
+    if len(data) < 12 or data[:4] != _CDR_LE:
+        return None
+    return struct.unpack_from("<d", data, 4)[0]
+
+
 def unpack_telemetry(data: bytes) -> Telemetry:
     if len(data) != _TELEMETRY.size or data[:4] != _CDR_LE:
         raise MessageError(f"telemetry must be {_TELEMETRY.size} bytes of little-endian CDR, got {len(data)}")
