@@ -48,6 +48,7 @@ class ConfigService:
         self.measurement_var, self.publish_change = measurement_var, publish_change
         self._lock = threading.Lock()
         self._request = 0
+        self._sent: dict[int, LabDesign] = {}   # designs handed to the loop, by request
         self.version = 0
 
     def current(self) -> dict[str, Any]:
@@ -70,22 +71,32 @@ class ConfigService:
     def apply(self, patch: Any) -> dict[str, Any]:
         """Design, hand to the loop, wait for it to be applied (raises on a bad patch)."""
         with self._lock:
+            while self.control.poll(0):          # late acknowledgements first: patch what flies
+                self._follow(*self.control.recv())
             d = self._designed(patch)
             self._request += 1
             req = self._request
+            self._sent[req] = d
             self.control.send(("design", d, req))
             deadline = time.monotonic() + APPLY_TIMEOUT_S
             while time.monotonic() < deadline:
                 if self.control.poll(max(0.0, deadline - time.monotonic())):
                     kind, got, seq = self.control.recv()
-                    if kind == "applied" and got == req:
-                        self.design = d
-                        self.version += 1
+                    if self._follow(kind, got, seq) and got == req:
                         out = {**self.current(), "applied_seq": seq}
                         self.publish_change({"version": self.version, "applied_seq": seq,
                                              "patch": patch, "config": out["config"]})
                         return out
             return _error("timeout", "the loop did not apply the design in time")
+
+    def _follow(self, kind: str, got: Any, seq: int) -> bool:
+        """Take the loop's acknowledgement of request ``got``: the service's design follows what
+        the loop flies, even when the acknowledgement came after its request timed out."""
+        if kind != "applied" or got not in self._sent:
+            return False
+        self.design = self._sent.pop(got)
+        self.version += 1
+        return True
 
     def handle(self, query: zenoh.Query, preview_only: bool) -> None:
         """Queryable callback: parse, design, reply (never raises)."""

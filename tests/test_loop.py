@@ -140,3 +140,44 @@ def test_soft_limits_clip_every_reference(rig):
     near_top = limit_reference(np.array([0, 0.3, 0, 0, 0, 0]), lim, e_now=lim.e_hi + 0.01)
     assert near_top[R_EDOTC] == 0.0                         # no climb near the top stop
     assert limit_reference(np.array([0, -0.3, 0, 0, 0, 0]), lim, e_now=lim.e_hi + 0.01)[R_EDOTC] < 0
+
+
+class SlowLoop:
+    """A loop end of the control pipe that holds its acknowledgements until told to release."""
+
+    def __init__(self) -> None:
+        self.held, self.ready = [], []
+
+    def send(self, msg) -> None:
+        self.held.append(("applied", msg[2], 7))
+
+    def release(self) -> None:
+        self.ready += self.held
+        self.held = []
+
+    def poll(self, timeout: float = 0.0) -> bool:
+        return bool(self.ready)
+
+    def recv(self):
+        return self.ready.pop(0)
+
+
+def test_service_follows_a_late_acknowledgement(rig, monkeypatch):
+    import backend.service as service
+
+    monkeypatch.setattr(service, "APPLY_TIMEOUT_S", 0.05)
+    pipe = SlowLoop()
+    svc = service.ConfigService(design_lab(rig, LabConfig()), pipe, None, lambda obj: None)
+    first = svc.apply({"mode": "lqr"})
+    assert first["ok"] is False and first["error"]["code"] == "timeout"
+    pipe.release()                        # the loop applied "lqr" after all
+    original_send = pipe.send
+
+    def send_and_ack(msg) -> None:        # the next request is acknowledged at once
+        original_send(msg)
+        pipe.release()
+
+    pipe.send = send_and_ack
+    second = svc.apply({"estimator": "full"})
+    assert second["ok"] and svc.design.config.mode == "lqr" and svc.design.config.estimator == "full"
+    assert svc.version == 2
