@@ -19,7 +19,6 @@ import viser.uplot as up
 from app.link import RigLink
 from app.polemap import pole_map_svg
 from app.scene import CAMERA_PRESETS
-from backend.config import LabConfig
 
 JOY_CENTRE = (0.95, 0.7, 0.03)     # m: the pad on the table, front right from the front camera
 JOY_TRAVEL = 0.2                   # m of knob travel for full deflection
@@ -43,6 +42,8 @@ class ClientConsole:
         self.client, self.link, self.pool = client, link, pool
         self.active: dict[str, Any] = {}
         self.draft: dict[str, Any] = {}
+        self.report: dict[str, Any] = {}    # the report's configuration, from the service
+        self.version = -1                   # configuration version the panel shows
         self.joy = (0.0, 0.0)
         self.held = False
         self._preview_lock = threading.Lock()
@@ -195,13 +196,19 @@ class ClientConsole:
             return
         self._edit(("observer", key), poles)
 
-    def load_active(self) -> None:
-        """Read the backend's active configuration into the widgets and the draft."""
-        reply = self.link.get_config()
-        if not reply.get("ok"):
+    def load_active(self, reply: dict[str, Any] | None = None) -> None:
+        """Show the backend's active configuration in the widgets and the draft.
+
+        ``reply`` is a set reply or a ``config/changed`` message (both carry the configuration
+        and its design); without one, the configuration is asked of the service.
+        """
+        reply = reply if reply is not None else self.link.get_config()
+        if not reply.get("ok", True) or "config" not in reply:
             self.message.content = f"❌ {reply.get('error', {}).get('message', 'no configuration')}"
             return
         self._loading = True
+        self.version = int(reply.get("version", self.version))
+        self.report = reply.get("report", self.report)
         self.active = reply["config"]
         self.mode.value = MODE_LABELS[self.active["mode"]]
         self.est.value = EST_LABELS[self.active["estimator"]]
@@ -213,7 +220,13 @@ class ClientConsole:
         self.draft = _copy(self.active)
         self.draft.pop("rate_hz", None)
         self._loading = False
-        self.show_design(reply)
+        if "design" in reply:
+            self.show_design(reply)
+
+    def follow(self, change: dict[str, Any]) -> None:
+        """Another console (or this one) applied a configuration: show it (``config/changed``)."""
+        if int(change.get("version", -1)) > self.version:
+            self.load_active(change)
 
     def request_preview(self) -> None:
         with self._preview_lock:
@@ -239,11 +252,11 @@ class ClientConsole:
             return
         patch = self.draft
         if which == "Reset to report":
-            patch = LabConfig().to_dict()
-            patch.pop("rate_hz")
+            patch = _copy(self.report)
+            patch.pop("rate_hz", None)
         reply = self.link.set_config(patch)
         if reply.get("ok"):
-            self.load_active()
+            self.load_active(reply)
             self.message.content = f"✅ applied at tick {reply.get('applied_seq')}"
         else:
             err = reply["error"]

@@ -7,6 +7,7 @@ browser never sees the raw 500 Hz stream.
 from __future__ import annotations
 
 import json
+import logging
 import threading
 import time
 from typing import Any
@@ -15,11 +16,13 @@ import numpy as np
 import zenoh
 
 from backend.bus import keys
-from backend.bus.messages import MessageError, encoding, to_json, unpack_telemetry
+from backend.bus.messages import MessageError, encoding, to_json
+from backend.bus.telemetry import COLUMNS, unpack_telemetry
+from plant.io.drops import DropCounter
 
-# columns of the telemetry buffer
-COLS = ("t", "p", "e", "lam", "xp", "xpdot", "xe", "xedot", "xlam", "xlamdot",
-        "p_c", "edot_c", "e_c", "lamdot_c", "vs_ff", "vd_ff", "vf", "vb", "flags", "armed")
+log = logging.getLogger(__name__)
+# columns of the telemetry buffer: the telemetry message's own (y_p, xhat_edot, r_p_c, u_Vf, ...)
+COLS = COLUMNS
 C = {name: i for i, name in enumerate(COLS)}
 
 
@@ -60,6 +63,9 @@ class RigLink:
 
     def __init__(self, session: zenoh.Session, rig: str) -> None:
         self.session, self.rig = session, rig
+        k = self.keys = keys.RigKeys(rig)
+        self.drops = DropCounter(log)
+        self.on_config_changed: list[Any] = []   # callbacks, each given the change message
         self.buffer = TelemetryBuffer()
         self.status: dict[str, Any] = {}
         self.health: dict[str, Any] = {}
@@ -68,39 +74,51 @@ class RigLink:
         self.config_version = 0
         self.replay: dict[str, Any] = {}       # replay/status: set when the rig is a replay
         self.recorder: dict[str, Any] = {}     # record/status of the rig's recorder
-        self._pub_joy = session.declare_publisher(keys.joystick(rig), encoding=encoding("json", "Joystick"),
-                                                  express=True)
+        self.last_change: dict[str, Any] = {}  # the last config/changed message
+        self._pub_joy = session.declare_publisher(k.joystick, encoding=encoding("json", "Joystick"), express=True)
         self._subs = [
-            session.declare_subscriber(keys.telemetry(rig), self._on_telemetry),
-            session.declare_subscriber(keys.status(rig), lambda s: self._json(s, "status")),
-            session.declare_subscriber(keys.health(rig), lambda s: self._json(s, "health")),
-            session.declare_subscriber(keys.config_changed(rig), self._on_config_changed),
-            session.declare_subscriber(keys.replay_status(rig), lambda s: self._json(s, "replay")),
-            session.declare_subscriber(keys.record_status(rig), lambda s: self._json(s, "recorder")),
+            session.declare_subscriber(k.telemetry, self._on_telemetry),
+            session.declare_subscriber(k.status, lambda s: self._json(s, "status")),
+            session.declare_subscriber(k.health, lambda s: self._json(s, "health")),
+            session.declare_subscriber(k.config_changed, self._on_config_changed),
+            session.declare_subscriber(k.replay_status, lambda s: self._json(s, "replay")),
+            session.declare_subscriber(k.record_status, lambda s: self._json(s, "recorder")),
         ]
 
     def _on_telemetry(self, sample: zenoh.Sample) -> None:
         try:
             tm = unpack_telemetry(sample.payload.to_bytes())
-        except MessageError:
+        except MessageError as exc:
+            self.drops.drop(self.keys.telemetry, exc)
             return
         if self.latest is not None and tm.t < self.latest.t:
             self.buffer.clear()          # a replay seeked back: start the plots afresh
         self.latest = tm
         self.last_heard = time.monotonic()
-        self.buffer.append([tm.t, *tm.y, *tm.xhat, *tm.r, *tm.u, tm.flags, float(tm.armed)])
+        self.buffer.append(tm.row())
 
-    def _json(self, sample: zenoh.Sample, attr: str) -> None:
+    def _json(self, sample: zenoh.Sample, attr: str) -> dict[str, Any] | None:
         try:
-            setattr(self, attr, json.loads(sample.payload.to_bytes()))
-        except ValueError:
-            pass
+            obj = json.loads(sample.payload.to_bytes())
+            if not isinstance(obj, dict):
+                raise ValueError("not a JSON object")
+        except ValueError as exc:
+            self.drops.drop(str(sample.key_expr), exc)
+            return None
+        setattr(self, attr, obj)
+        return obj
 
     def _on_config_changed(self, sample: zenoh.Sample) -> None:
+        change = self._json(sample, "last_change")
+        if change is None:
+            return
         try:
-            self.config_version = int(json.loads(sample.payload.to_bytes()).get("version", 0))
+            self.config_version = int(change.get("version", 0))
         except (ValueError, TypeError):
-            pass
+            self.drops.drop(self.keys.config_changed, "version is not a number")
+            return
+        for callback in list(self.on_config_changed):
+            callback(change)
 
     @property
     def connected(self) -> bool:
@@ -111,20 +129,20 @@ class RigLink:
         self._pub_joy.put(to_json({"x": float(x), "y": float(y), "held": bool(held)}))
 
     def arm(self) -> None:
-        self.session.put(keys.arm(self.rig), to_json({}), encoding=encoding("json", "Arm"))
+        self.session.put(self.keys.arm, to_json({}), encoding=encoding("json", "Arm"))
 
     def kill(self) -> None:
-        self.session.put(keys.kill(self.rig), to_json({}), encoding=encoding("json", "Kill"))
+        self.session.put(self.keys.kill, to_json({}), encoding=encoding("json", "Kill"))
 
     @property
     def is_replay(self) -> bool:
         return bool(self.replay)
 
     def replay_cmd(self, **cmd: Any) -> None:
-        self.session.put(keys.replay_cmd(self.rig), to_json(cmd), encoding=encoding("json", "ReplayCmd"))
+        self.session.put(self.keys.replay_cmd, to_json(cmd), encoding=encoding("json", "ReplayCmd"))
 
     def record(self, start: bool) -> None:
-        self.session.put(keys.record_cmd(self.rig), to_json({"start": True} if start else {"stop": True}),
+        self.session.put(self.keys.record_cmd, to_json({"start": True} if start else {"stop": True}),
                          encoding=encoding("json", "RecordCmd"))
 
     def _query(self, key: str, body: dict | None, timeout: float = 5.0) -> dict[str, Any]:
@@ -135,13 +153,13 @@ class RigLink:
         return {"ok": False, "error": {"code": "timeout", "field": "", "message": "the backend did not answer"}}
 
     def get_config(self) -> dict[str, Any]:
-        return self._query(keys.config(self.rig), None)
+        return self._query(self.keys.config, None)
 
     def set_config(self, patch: dict[str, Any]) -> dict[str, Any]:
-        return self._query(keys.config(self.rig), {"set": patch})
+        return self._query(self.keys.config, {"set": patch})
 
     def preview(self, patch: dict[str, Any]) -> dict[str, Any]:
-        return self._query(keys.design(self.rig), {"preview": patch})
+        return self._query(self.keys.design, {"preview": patch})
 
     def close(self) -> None:
         for s in self._subs:

@@ -11,15 +11,18 @@ import viser.uplot as up
 
 from app.link import C, RigLink
 from app.scene import HelicopterModel, add_helicopter, add_table
-from backend.pipeline import F_DEADMAN, fault_names
+from backend.control.faults import F_DEADMAN, fault_names
+from backend.control.signals import R_EC, R_PC
 from plant.params import HeliParams
+from plant.signals import E, LAM, P, VB, VF, Y_E, Y_LAM, Y_P
 
 PLOTS = (
-    ("Pitch [rad]", (("p", "p", "#1f77b4"), ("p estimate", "xp", "#ff7f0e"), ("p_c", "p_c", "#2ca02c"))),
-    ("Elevation [rad]", (("e", "e", "#1f77b4"), ("e estimate", "xe", "#ff7f0e"), ("e_c", "e_c", "#2ca02c"))),
-    ("Elevation rate [rad/s]", (("edot estimate", "xedot", "#ff7f0e"), ("edot_c", "edot_c", "#2ca02c"))),
-    ("Travel rate [rad/s]", (("lamdot estimate", "xlamdot", "#ff7f0e"), ("lamdot_c", "lamdot_c", "#2ca02c"))),
-    ("Motor volts [V]", (("Vf", "vf", "#d62728"), ("Vb", "vb", "#9467bd"))),
+    ("Pitch [rad]", (("p", "y_p", "#1f77b4"), ("p estimate", "xhat_p", "#ff7f0e"), ("p_c", "r_p_c", "#2ca02c"))),
+    ("Elevation [rad]", (("e", "y_e", "#1f77b4"), ("e estimate", "xhat_e", "#ff7f0e"), ("e_c", "r_e_c", "#2ca02c"))),
+    ("Elevation rate [rad/s]", (("edot estimate", "xhat_edot", "#ff7f0e"), ("edot_c", "r_edot_c", "#2ca02c"))),
+    ("Travel rate [rad/s]", (("lamdot estimate", "xhat_lamdot", "#ff7f0e"),
+                             ("lamdot_c", "r_lamdot_c", "#2ca02c"))),
+    ("Motor volts [V]", (("Vf", "u_Vf", "#d62728"), ("Vb", "u_Vb", "#9467bd"))),
     ("Estimation error y - C xhat [rad]", (("p", "err_p", "#1f77b4"), ("e", "err_e", "#ff7f0e"),
                                           ("lam", "err_lam", "#2ca02c"))),
 )
@@ -31,7 +34,7 @@ PLOT_EVERY = 3
 def _column(rows: np.ndarray, name: str) -> np.ndarray:
     if name.startswith("err_"):
         m = name[4:]
-        return rows[:, C[m]] - rows[:, C["x" + m]]
+        return rows[:, C["y_" + m]] - rows[:, C["xhat_" + m]]
     return rows[:, C[name]]
 
 
@@ -83,12 +86,12 @@ class LiveView:
     def update(self, link: RigLink, dt: float) -> None:
         tm = link.latest
         if tm is not None:
-            p, e, lam = tm.y
+            p, e, lam = (tm.y[i] for i in (Y_P, Y_E, Y_LAM))
             self.heli.pose(p, e, lam)
-            self.heli.spin_rotors(tm.u[0], tm.u[1], dt)
-            self.ghost_est.pose(tm.xhat[0], tm.xhat[2], tm.xhat[4])
-            e_ref = tm.r[2] if tm.mode == "pd" else e
-            self.ghost_ref.pose(tm.r[0], e_ref, lam)
+            self.heli.spin_rotors(tm.u[VF], tm.u[VB], dt)
+            self.ghost_est.pose(tm.xhat[P], tm.xhat[E], tm.xhat[LAM])
+            e_ref = tm.r[R_EC] if tm.mode == "pd" else e
+            self.ghost_ref.pose(tm.r[R_PC], e_ref, lam)
         self.status_md.content = self.status_text(link)
         # poses go out every frame (30 Hz); plots every PLOT_EVERY-th frame, so a browser that
         # renders in software still keeps up

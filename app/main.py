@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import signal
 import threading
 import time
@@ -12,22 +13,26 @@ import viser
 from app.console import ClientConsole
 from app.link import RigLink
 from app.live_view import LiveView
+from backend.bus.keys import rig_key
 from backend.bus.session import open_session
 from plant.params import load_rig
+
+log = logging.getLogger(__name__)
 
 FRAME_HZ = 30.0
 JOYSTICK_HZ = 100.0
 HEARTBEAT_S = 0.2
 
 
-def run_ui(rig_file: str, rig: str, connect: list[str], listen: list[str], host: str, port: int,
+def run_ui(rig_file: str, rig: str | None, connect: list[str], listen: list[str], host: str, port: int,
            stop: threading.Event | None = None) -> int:
-    """Serve the console until SIGINT/SIGTERM or ``stop``."""
+    """Serve the console for ``rig`` (default: the rig file's name) until SIGINT/SIGTERM or ``stop``."""
     stop = stop or threading.Event()
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: stop.set())
     prm = load_rig(rig_file)
+    rig = rig or rig_key(prm.name)
     with open_session("client" if not listen else "peer", listen, connect) as session:
         link = RigLink(session, rig)
         server = viser.ViserServer(host=host, port=port, label=f"helilab · {rig}", verbose=False)
@@ -48,11 +53,18 @@ def run_ui(rig_file: str, rig: str, connect: list[str], listen: list[str], host:
             if console is not None and console.held:
                 link.joystick(0.0, 0.0, False)
 
+        def on_config_changed(change: dict) -> None:   # a Zenoh thread: hand the work to the pool
+            with lock:
+                current = list(consoles.values())
+            for console in current:
+                pool.submit(console.follow, change)
+
+        link.on_config_changed.append(on_config_changed)
         server.on_client_connect(on_connect)
         server.on_client_disconnect(on_disconnect)
         sender = threading.Thread(target=_joystick_sender, args=(link, consoles, lock, stop), daemon=True)
         sender.start()
-        print(f"helilab ui: console for rig {rig!r} at http://{host}:{server.get_port()}", flush=True)
+        log.info("console for rig %r at http://%s:%d", rig, host, server.get_port())
         try:
             last = time.monotonic()
             frame = 0

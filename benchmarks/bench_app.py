@@ -82,10 +82,10 @@ def main() -> None:
     flying = threading.Event()
 
     def fly() -> None:          # keep the rig moving so poses change every frame
-        c.put(keys.arm("default"), {})
+        c.put(keys.RigKeys("default").arm, {})
         k = 0
         while not flying.is_set():
-            c.put(keys.joystick("default"), {"x": 0.5 * np.sin(0.05 * k), "y": -0.3, "held": True})
+            c.put(keys.RigKeys("default").joystick, {"x": 0.5 * np.sin(0.05 * k), "y": -0.3, "held": True})
             k += 1
             time.sleep(0.02)
 

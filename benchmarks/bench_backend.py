@@ -20,7 +20,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from backend.bus import keys  # noqa: E402
-from backend.bus.messages import unpack_telemetry  # noqa: E402
+from backend.bus.telemetry import unpack_telemetry  # noqa: E402
 from benchmarks.table import print_table  # noqa: E402
 from tests.labproc import Client, free_port, helilab, stop  # noqa: E402
 
@@ -75,8 +75,8 @@ def latencies(n: int) -> tuple[list[float], list[float], list[float]]:
     c = Client(ep)
     try:
         c.wait_alive()
-        c.put(keys.arm("default"), {})
-        c.hold(keys.reference("default"), {"edot_c": 0.3}, 1.5)
+        c.put(keys.RigKeys("default").arm, {})
+        c.hold(keys.RigKeys("default").reference, {"edot_c": 0.3}, 1.5)
         # the waiting side blocks on an Event: a spinning Python thread would starve the
         # Zenoh callback threads of the GIL and measure itself
         seen = threading.Event()
@@ -88,14 +88,14 @@ def latencies(n: int) -> tuple[list[float], list[float], list[float]]:
                 want["t"] = time.monotonic()
                 seen.set()
 
-        sub = c.session.declare_subscriber(keys.telemetry("default"), on_tel)
+        sub = c.session.declare_subscriber(keys.RigKeys("default").telemetry, on_tel)
         joy = []
         for i in range(n):
             x = 0.5 if i % 2 == 0 else -0.5
             seen.clear()
             want.update(x=x, before=c.latest().u)
             t0 = time.monotonic()
-            c.put(keys.joystick("default"), {"x": x, "y": -0.3, "held": True})
+            c.put(keys.RigKeys("default").joystick, {"x": x, "y": -0.3, "held": True})
             if seen.wait(0.2):
                 joy.append((want["t"] - t0) * 1e3)
             want.clear()
@@ -121,7 +121,7 @@ def latencies(n: int) -> tuple[list[float], list[float], list[float]]:
         cfg = []
         for i in range(30):      # a new weight each time, as a slider gives: nothing cached
             t0 = time.monotonic()
-            ok, _ = c.query(keys.config("default"), {"set": {"lqr_i": {"q": [10 + 0.37 * i, 10, 100, 10, 100]}}})
+            ok, _ = c.query(keys.RigKeys("default").config, {"set": {"lqr_i": {"q": [10 + 0.37 * i, 10, 100, 10, 100]}}})
             if ok:
                 cfg.append((time.monotonic() - t0) * 1e3)
         return joy, hop, cfg

@@ -14,16 +14,16 @@ from scipy.integrate import solve_ivp
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from backend.closedloop import run  # noqa: E402
-from backend.compose import load_design  # noqa: E402
-from backend.design import lqr, reference_gain  # noqa: E402
-from backend.pipeline import Pipeline  # noqa: E402
-from backend.scenarios import SCENARIOS  # noqa: E402
-from backend.sweep import sweep_lqr  # noqa: E402
+from backend.sim.runs import run  # noqa: E402
+from backend.control.designs import load_design  # noqa: E402
+from backend.control.synthesis import lqr, reference_gain  # noqa: E402
+from backend.control.pipeline import Pipeline  # noqa: E402
+from backend.sim.scenarios import SCENARIOS  # noqa: E402
+from backend.sim.sweep import sweep_lqr  # noqa: E402
 from benchmarks.table import print_table  # noqa: E402
-from plant.interface import SimPlant  # noqa: E402
+from plant.io.sim_plant import SimPlant  # noqa: E402
 from plant.model import Coefficients, accelerations, part3_model  # noqa: E402
-from plant.sim import SimConfig, Simulator  # noqa: E402
+from plant.sim.simulator import SimConfig, Simulator  # noqa: E402
 
 
 def per_tick_us(mode: str, estimator: str, n: int = 20000) -> float:

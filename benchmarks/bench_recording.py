@@ -17,12 +17,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from mcap.reader import make_reader  # noqa: E402
 
-from backend.bus.messages import pack_telemetry  # noqa: E402
-from backend.closedloop import run  # noqa: E402
-from backend.compose import load_design  # noqa: E402
-from backend.recorder import McapRecorder  # noqa: E402
-from backend.scenarios import SCENARIOS  # noqa: E402
-from plant.sim import SimConfig  # noqa: E402
+from backend.bus.telemetry import pack_telemetry  # noqa: E402
+from backend.sim.runs import run  # noqa: E402
+from backend.control.designs import load_design  # noqa: E402
+from backend.recording.writer import McapRecorder  # noqa: E402
+from backend.sim.scenarios import SCENARIOS  # noqa: E402
+from plant.sim.simulator import SimConfig  # noqa: E402
 from benchmarks.table import print_table  # noqa: E402
 from tests.labproc import Client, free_port, helilab, stop  # noqa: E402
 

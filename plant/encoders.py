@@ -20,6 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from plant.params import HeliParams
+from plant.signals import Y_E, Y_LAM, Y_P
 
 TRAVEL, PITCH, ELEVATION = 0, 1, 2   # encoder channels
 
@@ -49,7 +50,7 @@ def angles_to_counts(y: NDArray, params: HeliParams) -> NDArray[np.int64]:
     y = np.asarray(y, dtype=float)
     k = 2 * math.pi
     return np.array([
-        round(enc.travel_sign * y[2] * enc.travel_counts / k),
-        round(enc.pitch_sign * (y[0] - params.p_off) * enc.pitch_counts / k),
-        round(enc.elevation_sign * (y[1] + params.e_off) * enc.elevation_counts / k),
+        round(enc.travel_sign * y[Y_LAM] * enc.travel_counts / k),
+        round(enc.pitch_sign * (y[Y_P] - params.p_off) * enc.pitch_counts / k),
+        round(enc.elevation_sign * (y[Y_E] + params.e_off) * enc.elevation_counts / k),
     ], dtype=np.int64)

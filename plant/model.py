@@ -1,21 +1,10 @@
 """Equations of motion (8) of the 3-DOF helicopter, their linearisation and the reduced models.
 
-State ``x`` (shape ``(..., 6)``):
-
-=====  =======  ========  ===================================================
-index  name     unit      sign
-=====  =======  ========  ===================================================
-0      p        rad       pitch, positive when the front rotor is up
-1      pdot     rad/s
-2      e        rad       elevation, 0 with the arm horizontal, positive up
-3      edot     rad/s
-4      lam      rad       travel about the vertical axis; positive pitch drives it negative
-5      lamdot   rad/s
-=====  =======  ========  ===================================================
-
-Input ``u`` (shape ``(..., 2)``): ``Vf``, ``Vb`` [V], front and back motor voltages. The sum
-and difference ``Vs = Vf + Vb``, ``Vd = Vf - Vb`` (7) are what the linear controllers use;
-:func:`to_motor` and :func:`to_sum_diff` convert.
+The state ``x = [p, pdot, e, edot, lam, lamdot]`` (shape ``(..., 6)``), the input
+``u = [Vf, Vb]`` [V] and the outputs ``y = [p, e, lam]`` are tabled in :mod:`plant.signals`;
+every index here is one of its names. The sum and difference ``Vs = Vf + Vb``, ``Vd = Vf - Vb``
+(7) are what the linear controllers use; :func:`mix` and :func:`unmix` are the one motor mix
+(floats or arrays), :func:`to_motor` and :func:`to_sum_diff` its stacked forms.
 
 Linear models (deviations from the hover equilibrium p = e = lam = 0, Vs = V_s*, Vd = 0) use
 ``u = [Vs~, Vd~]`` as in the report.
@@ -31,13 +20,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from plant.params import HeliParams
+from plant.signals import E, EDOT, LAM, LAMDOT, OUTPUT, P, PDOT, STATE, VB, VD, VF, VS
 
-P, PDOT, E, EDOT, LAM, LAMDOT = range(6)
-STATE_NAMES = ("p", "pdot", "e", "edot", "lam", "lamdot")
-VF, VB = 0, 1
-VS, VD = 0, 1
-OUTPUT_NAMES = ("p", "e", "lam")
-Y_P, Y_E, Y_LAM = 0, 1, 2
+STATE_NAMES = STATE.names
+OUTPUT_NAMES = OUTPUT.names
 
 Array = NDArray[np.float64]
 
@@ -86,16 +72,29 @@ def accelerations(p, pdot, e, edot, lamdot, vs, vd, c: Coefficients,
     return pddot, eddot, lamddot
 
 
+def mix(vs, vd):
+    """The motor mix, eq. (7) inverted: (Vs, Vd) -> (Vf, Vb) = ((Vs + Vd)/2, (Vs - Vd)/2).
+
+    Takes floats (the loop's tick) or arrays of any shape (batched sweeps) alike.
+    """
+    return (vs + vd) * 0.5, (vs - vd) * 0.5
+
+
+def unmix(vf, vb):
+    """Eq. (7): (Vf, Vb) -> (Vs, Vd) = (Vf + Vb, Vf - Vb), floats or arrays."""
+    return vf + vb, vf - vb
+
+
 def to_sum_diff(u: Array) -> Array:
     """[Vf, Vb] -> [Vs, Vd] along the last axis."""
     u = np.asarray(u, dtype=float)
-    return np.stack([u[..., VF] + u[..., VB], u[..., VF] - u[..., VB]], axis=-1)
+    return np.stack(unmix(u[..., VF], u[..., VB]), axis=-1)
 
 
 def to_motor(w: Array) -> Array:
     """[Vs, Vd] -> [Vf, Vb] along the last axis: Vf = (Vs + Vd)/2, Vb = (Vs - Vd)/2."""
     w = np.asarray(w, dtype=float)
-    return np.stack([(w[..., VS] + w[..., VD]) / 2, (w[..., VS] - w[..., VD]) / 2], axis=-1)
+    return np.stack(mix(w[..., VS], w[..., VD]), axis=-1)
 
 
 def dynamics(x: Array, u: Array, params: HeliParams) -> Array:
@@ -175,7 +174,8 @@ def part3_model(params: HeliParams) -> tuple[Array, Array, Array]:
     A6, B6 = linearise(params)
     idx = list(PART3_STATES)
     A, B = A6[np.ix_(idx, idx)], B6[idx, :]
-    C = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    C = np.zeros((2, 3))
+    C[0, PART3_STATES.index(P)] = C[1, PART3_STATES.index(EDOT)] = 1.0   # tracked: p, edot
     return A, B, C
 
 

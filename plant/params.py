@@ -39,6 +39,8 @@ RIGS_DIR = Path(__file__).parent / "rigs"
 class RigFileError(ValueError):
     """A rig file is missing, malformed or holds a value out of range."""
 
+    user_facing = True   # the command prints it and exits 2
+
 
 @dataclass(frozen=True)
 class EncoderSpec:

@@ -1,6 +1,6 @@
 import pytest
 
-from backend.config import load_config
+from backend.control.config import load_config
 from plant.params import load_rig
 
 

@@ -14,7 +14,8 @@ from collections import deque
 from pathlib import Path
 
 from backend.bus import keys
-from backend.bus.messages import to_json, unpack_telemetry
+from backend.bus.messages import to_json
+from backend.bus.telemetry import unpack_telemetry
 from backend.bus.session import open_session
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -66,12 +67,12 @@ class Client:
         self.lock = threading.Lock()
         s = self.session
         self._subs = [
-            s.declare_subscriber(keys.status(rig), lambda x: self.status.append(json.loads(x.payload.to_bytes()))),
-            s.declare_subscriber(keys.event(rig), lambda x: self.events.append(json.loads(x.payload.to_bytes()))),
-            s.declare_subscriber(keys.health(rig), lambda x: self.health.append(json.loads(x.payload.to_bytes()))),
+            s.declare_subscriber(keys.RigKeys(rig).status, lambda x: self.status.append(json.loads(x.payload.to_bytes()))),
+            s.declare_subscriber(keys.RigKeys(rig).event, lambda x: self.events.append(json.loads(x.payload.to_bytes()))),
+            s.declare_subscriber(keys.RigKeys(rig).health, lambda x: self.health.append(json.loads(x.payload.to_bytes()))),
         ]
         if telemetry:
-            self._subs.append(s.declare_subscriber(keys.telemetry(rig), lambda x: self.telemetry.append(
+            self._subs.append(s.declare_subscriber(keys.RigKeys(rig).telemetry, lambda x: self.telemetry.append(
                 (time.monotonic(), unpack_telemetry(x.payload.to_bytes())))))
 
     def put(self, key: str, obj: dict | bytes) -> None:
@@ -88,7 +89,7 @@ class Client:
     def wait_alive(self, timeout: float = 30.0) -> None:
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
-            if any(r.ok is not None for r in self.session.liveliness().get(keys.alive(self.rig), timeout=1.0)):
+            if any(r.ok is not None for r in self.session.liveliness().get(keys.RigKeys(self.rig).alive, timeout=1.0)):
                 if self.telemetry or self.health:
                     return
             time.sleep(0.2)

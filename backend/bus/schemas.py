@@ -11,7 +11,10 @@ import json
 from dataclasses import dataclass
 from typing import Any, Callable
 
-from backend.bus.messages import TELEMETRY_MSG, TELEMETRY_SCHEMA, to_json, unpack_encoders, unpack_volts
+from backend.bus.messages import to_json
+from backend.bus.telemetry import TELEMETRY_MSG, TELEMETRY_SCHEMA
+from backend.control.signals import REFERENCE
+from plant.io.codec import unpack_encoders, unpack_volts
 
 NUM = {"type": "number"}
 INT = {"type": "integer"}
@@ -31,10 +34,10 @@ JSON_SCHEMAS: dict[str, dict[str, Any]] = {
                                      "lateness_max_ms", "cost_p50_ms", "cost_p99_ms")}
                    | {"overruns": INT, "ticks": INT}, ("period_ms", "overruns", "ticks")),
     "Event": _obj({"event": STR, "seq": INT, "error": STR, "command": STR}, ("event",)),
-    "ConfigChanged": _obj({"version": INT, "applied_seq": INT, "patch": {}, "config": {"type": "object"}},
+    "ConfigChanged": _obj({"version": INT, "applied_seq": INT, "patch": _obj({}), "config": _obj({})},
                           ("version", "config")),
     "Joystick": _obj({"x": NUM, "y": NUM, "held": BOOL}, ()),
-    "Reference": _obj({k: NUM for k in ("p_c", "edot_c", "e_c", "lamdot_c", "vs_ff", "vd_ff")}, ()),
+    "Reference": _obj({sig.name: {**NUM, "description": f"{sig.meaning} [{sig.unit}]"} for sig in REFERENCE}, ()),
     "Arm": _obj({}, ()),
     "Kill": _obj({}, ()),
     "Encoders": _obj({"seq": INT, "t_ns": INT, "travel": INT, "pitch": INT, "elevation": INT},

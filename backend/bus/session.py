@@ -12,6 +12,12 @@ DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 CONNECT_TIMEOUT_S = 10.0
 
 
+class SessionError(RuntimeError):
+    """A session that cannot be opened as asked, with what to do instead."""
+
+    user_facing = True
+
+
 def make_config(mode: str = "client", listen: Sequence[str] = (), connect: Sequence[str] = ()) -> zenoh.Config:
     """A Zenoh configuration with multicast scouting off and the given endpoints.
 
@@ -19,7 +25,10 @@ def make_config(mode: str = "client", listen: Sequence[str] = (), connect: Seque
     with no endpoint connects to :data:`DEFAULT_ENDPOINT`, the router ``helilab up`` starts.
     """
     if mode not in ("client", "peer", "router"):
-        raise ValueError(f"zenoh mode must be client, peer or router, got {mode!r}")
+        raise SessionError(f"zenoh mode must be client, peer or router, got {mode!r}")
+    if mode == "client" and listen:
+        raise SessionError(f"a client cannot listen (--listen {' '.join(listen)}): connect to a router with "
+                           "--connect, run one with 'helilab router --listen ...', or use --mode peer")
     if mode == "client" and not connect:
         connect = [DEFAULT_ENDPOINT]
     conf = zenoh.Config()
@@ -35,8 +44,18 @@ def make_config(mode: str = "client", listen: Sequence[str] = (), connect: Seque
 @contextlib.contextmanager
 def open_session(mode: str = "client", listen: Sequence[str] = (),
                  connect: Sequence[str] = ()) -> Iterator[zenoh.Session]:
-    """Open a session and always close it (an open session can hang a Python process at exit)."""
-    session = zenoh.open(make_config(mode, listen, connect))
+    """Open a session and always close it (an open session can hang a Python process at exit).
+
+    A client that finds no router within :data:`CONNECT_TIMEOUT_S` raises :class:`SessionError`
+    naming the endpoints it tried.
+    """
+    conf = make_config(mode, listen, connect)
+    try:
+        session = zenoh.open(conf)
+    except zenoh.ZError as exc:
+        where = ", ".join(connect) or (DEFAULT_ENDPOINT if mode == "client" else ", ".join(listen))
+        raise SessionError(f"could not open a Zenoh {mode} session with {where} ({exc}); is a router "
+                           "running there? 'helilab router' or 'helilab up' starts one") from None
     try:
         yield session
     finally:

@@ -1,0 +1,34 @@
+"""``python -m app`` (what ``helilab ui`` runs): the web console for one rig."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from backend.bus.logs import LEVELS, configure_logging
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="helilab ui", description="the web console for one rig")
+    ap.add_argument("--rig", default="default", help="rig name (bundled) or rig TOML file")
+    ap.add_argument("--name", default=None, help="rig name on the bus, e.g. a replay's (default: the rig's)")
+    ap.add_argument("--connect", action="append", default=[], metavar="ENDPOINT")
+    ap.add_argument("--listen", action="append", default=[], metavar="ENDPOINT")
+    ap.add_argument("--host", default="127.0.0.1")
+    ap.add_argument("--port", type=int, default=8080)
+    ap.add_argument("--log-level", choices=LEVELS, default="info")
+    args = ap.parse_args(argv)
+    configure_logging("ui", args.log_level)
+    from app.main import run_ui
+
+    try:
+        return run_ui(args.rig, args.name, args.connect, args.listen, args.host, args.port)
+    except Exception as exc:
+        if getattr(exc, "user_facing", False) or isinstance(exc, OSError):
+            print(f"helilab ui: {exc}", file=sys.stderr)
+            return 2
+        raise
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,38 @@
+"""What every subcommand shares: the stop event, the rig and network arguments."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import threading
+
+
+def stop_event() -> threading.Event:
+    """An event set by SIGINT or SIGTERM (installed in the main thread only)."""
+    stop = threading.Event()
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda *_: stop.set())
+    return stop
+
+
+def design_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--rig", default="default", help="bundled rig name or rig TOML file")
+    p.add_argument("--config", default=None, help="lab configuration TOML (default: the report's values)")
+
+
+def net_args(p: argparse.ArgumentParser, rig: bool = True) -> None:
+    if rig:
+        p.add_argument("--rig", default="default", help="rig name (bundled) or rig TOML file")
+    p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
+                   help="Zenoh endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable; routers and peers)")
+    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                   help="Zenoh endpoint to connect to (repeatable)")
+
+
+def rig_key_of(rig: str) -> str:
+    """The bus name of a rig given by bundled name or file."""
+    from backend.bus.keys import rig_key
+    from plant.params import load_rig
+
+    return rig_key(load_rig(rig).name)

@@ -1,0 +1,39 @@
+"""The ``helilab`` command's parser and entry point.
+
+Each subcommand imports only what it uses when it runs, so ``helilab record`` or ``helilab ui``
+never load SciPy or python-control. Errors a user can fix (a bad file, a rejected design, no
+router) carry ``user_facing = True`` and end the command with their message and exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+
+from backend.bus.logs import LEVELS, configure_logging
+from backend.cli import lab, net, rec
+
+log = logging.getLogger("backend.cli")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="helilab", description="Remote lab console for the 3-DOF helicopter")
+    ap.add_argument("--log-level", choices=LEVELS, default="info", help="what the processes log (default info)")
+    sub = ap.add_subparsers(dest="command", required=True)
+    lab.add_commands(sub)
+    net.add_commands(sub)
+    rec.add_commands(sub)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    configure_logging(args.command, args.log_level)
+    try:
+        return int(args.func(args) or 0)
+    except Exception as exc:
+        if getattr(exc, "user_facing", False) or isinstance(exc, OSError):
+            print(f"helilab {args.command}: {exc}", file=sys.stderr)
+            return 2
+        raise

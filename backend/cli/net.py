@@ -1,0 +1,145 @@
+"""The networked commands: ``helilab up``, ``backend``, ``plant``, ``router``, ``ui``."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import signal
+import subprocess
+import sys
+import time
+
+from backend.bus.session import DEFAULT_ENDPOINT, open_session
+from backend.cli.common import net_args, rig_key_of, stop_event
+
+log = logging.getLogger("backend.cli")
+
+
+def cmd_router(args: argparse.Namespace) -> int:
+    listen = args.listen or [DEFAULT_ENDPOINT]
+    stop = stop_event()
+    with open_session("router", listen, args.connect):
+        log.info("listening on %s", ", ".join(listen))
+        while not stop.wait(0.5):
+            pass
+    return 0
+
+
+def cmd_backend(args: argparse.Namespace) -> int:
+    from backend.runtime.service import run_backend
+    from backend.runtime.spec import backend_spec
+
+    if args.mode == "client" and args.listen:
+        from backend.bus.session import SessionError
+
+        raise SessionError(f"a client cannot listen (--listen {' '.join(args.listen)}): use --mode peer, "
+                           "or run 'helilab router --listen ...' and connect the backend to it")
+    spec, mvar = backend_spec(args.rig, args.config, args.plant, args.mode, args.listen, args.connect,
+                              args.rate, args.spin, args.seed, args.rt, args.log_level)
+    return run_backend(spec, mvar)
+
+
+def cmd_plant(args: argparse.Namespace) -> int:
+    from backend.bus.keys import RigKeys
+    from plant.io.zenoh_plant import serve_simulated_rig
+    from plant.params import load_rig
+    from plant.sim.simulator import SimConfig
+
+    prm = load_rig(args.rig)
+    k = RigKeys(rig_key_of(args.rig))
+    stop = stop_event()
+    with open_session(args.mode, args.listen, args.connect) as session:
+        log.info("simulated rig %r at %g Hz on the I/O protocol", k.rig, args.rate)
+        serve_simulated_rig(prm, session, k.io_encoders, k.io_volts, args.rate, SimConfig(seed=args.seed),
+                            stop=stop)
+    return 0
+
+
+def cmd_up(args: argparse.Namespace) -> int:
+    """Router, backend, recorder service and console, each its own process; Ctrl-C stops all."""
+    endpoint = args.listen[0] if args.listen else DEFAULT_ENDPOINT
+    py = [sys.executable, "-m", "backend.cli", "--log-level", args.log_level]
+    log.info("starting the lab on the simulated rig %r: router at %s, backend, recorder, console", args.rig,
+             endpoint)
+    procs = [subprocess.Popen([*py, "router", "--listen", endpoint])]
+    time.sleep(0.5)
+    # --rt: real-time scheduling for the loop where the OS allows it (it sleeps, so it costs nothing)
+    procs.append(subprocess.Popen([*py, "backend", "--rig", args.rig, "--connect", endpoint, "--rt"]))
+    procs.append(subprocess.Popen([*py, "record", "--service", "--rig", args.rig, "--connect", endpoint,
+                                   "--out", args.recordings]))
+    procs.append(subprocess.Popen([*py, "ui", "--rig", args.rig, "--connect", endpoint,
+                                   "--port", str(args.port), "--host", args.host]))
+    stop = stop_event()
+    try:
+        while not stop.wait(0.3):
+            if any(p.poll() is not None for p in procs):
+                log.error("a part stopped; stopping the rest")
+                break
+    finally:
+        for p in reversed(procs):            # console and backend first, the router last
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+            try:
+                p.wait(8.0)
+            except subprocess.TimeoutExpired:
+                p.kill()
+    return 0
+
+
+def cmd_ui(args: argparse.Namespace) -> int:
+    """The console is the app's own process: run ``python -m app`` in this one (no import of the app)."""
+    argv = [sys.executable, "-m", "app", "--rig", args.rig, "--port", str(args.port), "--host", args.host,
+            "--log-level", args.log_level]
+    if args.name:
+        argv += ["--name", args.name]
+    for ep in args.connect:
+        argv += ["--connect", ep]
+    for ep in args.listen:
+        argv += ["--listen", ep]
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os.execv(sys.executable, argv)
+    return 0    # pragma: no cover (execv does not return)
+
+
+def add_commands(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("ui", help="the web console for one rig")
+    net_args(p)
+    p.add_argument("--port", type=int, default=8080)
+    p.add_argument("--host", default="127.0.0.1", help="bind address (default: this machine only)")
+    p.add_argument("--name", default=None, help="rig name on the bus, e.g. a replay's (default: the rig's)")
+    p.set_defaults(func=cmd_ui)
+
+    p = sub.add_parser("up", help="start the whole lab on the simulated plant")
+    p.add_argument("--port", type=int, default=8080, help="web console port")
+    p.add_argument("--host", default="127.0.0.1", help="address the console binds to")
+    p.add_argument("--rig", default="default")
+    p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
+                   help=f"router endpoint (default {DEFAULT_ENDPOINT})")
+    p.add_argument("--recordings", default="recordings", help="folder for recorded sessions")
+    p.set_defaults(func=cmd_up)
+
+    p = sub.add_parser("backend", help="the real-time loop and its configuration service")
+    net_args(p)
+    p.add_argument("--config", default=None, help="lab configuration TOML")
+    p.add_argument("--plant", choices=("sim", "zenoh"), default="sim",
+                   help="sim: lockstep simulator; zenoh: a rig speaking the I/O protocol")
+    p.add_argument("--mode", choices=("client", "peer"), default="client",
+                   help="Zenoh session mode (a client connects to a router; only a peer may --listen)")
+    p.add_argument("--rate", type=float, default=None, help="loop rate in Hz (default: the config's, 500)")
+    p.add_argument("--spin", action="store_true", help="spin-wait before each deadline (real hardware)")
+    p.add_argument("--rt", action="store_true", help="ask for real-time scheduling for the loop process")
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=cmd_backend)
+
+    p = sub.add_parser("plant", help="a simulated rig speaking the I/O protocol (encoder counts out, volts in)")
+    net_args(p)
+    p.add_argument("--mode", choices=("client", "peer"), default="client")
+    p.add_argument("--rate", type=float, default=500.0)
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=cmd_plant)
+
+    p = sub.add_parser("router", help="a Zenoh router for a lab network")
+    net_args(p, rig=False)
+    p.set_defaults(func=cmd_router)

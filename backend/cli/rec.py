@@ -1,0 +1,99 @@
+"""Recording commands: ``helilab record``, ``replay``, ``export``, ``recording repair``."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+from pathlib import Path
+
+from backend.bus.session import open_session
+from backend.cli.common import net_args, rig_key_of, stop_event
+
+DEFAULT_DIR = Path("recordings")
+log = logging.getLogger("backend.cli")
+
+
+def cmd_record(args: argparse.Namespace) -> int:
+    from backend.recording.service import RecorderService
+
+    stop = stop_event()
+    with open_session("client", args.listen, args.connect) as session:
+        svc = RecorderService(session, rig_key_of(args.rig), Path(args.out))
+        if not args.service:
+            log.info("writing %s", svc.start())
+        else:
+            log.info("recorder for rig %r waiting for start/stop, files in %s", svc.rig, args.out)
+        try:
+            while not stop.wait(0.2):
+                pass
+        finally:
+            path = svc.stop()
+            svc.close()
+            if path is not None:
+                log.info("%d messages in %s", svc.last_messages, path)
+    return 0
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from backend.recording.reader import check_recording
+    from backend.recording.replay import Replayer
+
+    check_recording(args.file)          # a wrong file is an error before anything connects
+    stop = stop_event()
+    with open_session("client", args.listen, args.connect) as session:
+        rep = Replayer(session, args.file, args.name, args.speed)
+        where = "".join(f" --connect {ep}" for ep in args.connect)
+        log.info("%s as rig %r, %.1f s at %gx (open the console with: helilab ui --name %s%s)",
+                 args.file, rep.rig, rep.duration, rep.speed, rep.rig, where)
+        rep.run(stop)
+    return 0
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    from backend.recording.export import export
+
+    out, report = export(args.file, args.format, args.out, args.t_from, args.t_to)
+    print(f"helilab export: {report.messages} messages -> {out}")
+    if report.problems():
+        print(f"helilab export: {report.problems()}")
+    return 0
+
+
+def cmd_repair(args: argparse.Namespace) -> int:
+    from backend.recording.reader import repair
+
+    out, report = repair(args.file, args.out)
+    print(f"helilab recording repair: {report.messages} messages kept -> {out}")
+    if report.problems():
+        print(f"helilab recording repair: {report.problems()}")
+    return 0
+
+
+def add_commands(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("record", help="record a rig's bus to MCAP")
+    net_args(p)
+    p.add_argument("--out", default=str(DEFAULT_DIR), help="folder for the recordings")
+    p.add_argument("--service", action="store_true", help="wait for start/stop from the console")
+    p.set_defaults(func=cmd_record)
+
+    p = sub.add_parser("replay", help="republish a recording on the bus as a rig named after the file")
+    p.add_argument("file", type=Path)
+    net_args(p, rig=False)
+    p.add_argument("--speed", type=float, default=1.0, help="0.1 to 10")
+    p.add_argument("--name", default=None, help="rig name on the bus (default: from the file name)")
+    p.set_defaults(func=cmd_replay)
+
+    p = sub.add_parser("export", help="export a recording to CSV (per channel) or MATLAB .mat")
+    p.add_argument("file", type=Path)
+    p.add_argument("--format", choices=("csv", "mat"), required=True)
+    p.add_argument("--from", dest="t_from", type=float, default=None, help="seconds from the start")
+    p.add_argument("--to", dest="t_to", type=float, default=None, help="seconds from the start")
+    p.add_argument("--out", default=None, help="output folder (csv) or file (mat)")
+    p.set_defaults(func=cmd_export)
+
+    p = sub.add_parser("recording", help="recording maintenance")
+    rsub = p.add_subparsers(dest="action", required=True)
+    r = rsub.add_parser("repair", help="rewrite what survives of a damaged or unfinalised file")
+    r.add_argument("file", type=Path)
+    r.add_argument("--out", default=None)
+    r.set_defaults(func=cmd_repair)

@@ -1,0 +1,1 @@
+"""Control maths: configuration, designs and their checks, controllers, estimators, the tick, safety."""

@@ -1,0 +1,96 @@
+"""Operator commands and their safety rules, pure (time is passed in, never read).
+
+:class:`CommandState` holds what the operator asked last (joystick axes or explicit reference
+entries) and turns it into the reference vector of :mod:`backend.control.controllers` for the active
+mode, with
+
+- the **deadman**: nothing heard for ``deadman_s`` (0.5 s) returns the reference to hover
+  (joystick centred: LQR holds p = 0 and edot = 0, PD holds e = 0 and lamdot = 0, feed-forward
+  holds V_s*) and reports it;
+- **soft limits** of the rig: |p_c| <= pitch stop - 5 deg, e_c within the elevation range less
+  5 deg at each end, no climb commanded within 5 deg of the top stop, feed-forward volts within
+  the motors' range.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from backend.control.config import LabConfig
+from backend.control.controllers import joystick_reference
+from backend.control.signals import R_EC, R_EDOTC, R_LAMDOTC, R_PC, R_VD, R_VS, REFERENCE
+from plant.params import HeliParams
+
+Array = NDArray[np.float64]
+MARGIN = math.radians(5.0)
+MAX_EDOT_C = 0.6      # rad/s
+MAX_LAMDOT_C = 1.5    # rad/s
+
+
+@dataclass(frozen=True)
+class SoftLimits:
+    p: float
+    e_lo: float
+    e_hi: float
+    vs_lo: float
+    vs_hi: float
+    vd: float
+
+    @classmethod
+    def of(cls, prm: HeliParams) -> "SoftLimits":
+        return cls(p=prm.pitch_limit - MARGIN, e_lo=prm.e_min + MARGIN, e_hi=prm.e_max - MARGIN,
+                   vs_lo=-prm.v_s_star, vs_hi=2 * prm.v_max - prm.v_s_star, vd=prm.v_max)
+
+
+def limit_reference(r: Array, lim: SoftLimits, e_now: float) -> Array:
+    """Clip a reference (6,) to the soft limits; no climb near the top, no descent at the table."""
+    out = np.array(r, dtype=float)
+    out[R_PC] = min(max(out[R_PC], -lim.p), lim.p)
+    out[R_EC] = min(max(out[R_EC], lim.e_lo), lim.e_hi)
+    out[R_EDOTC] = min(max(out[R_EDOTC], -MAX_EDOT_C), MAX_EDOT_C)
+    if e_now >= lim.e_hi and out[R_EDOTC] > 0:
+        out[R_EDOTC] = 0.0
+    out[R_LAMDOTC] = min(max(out[R_LAMDOTC], -MAX_LAMDOT_C), MAX_LAMDOT_C)
+    out[R_VS] = min(max(out[R_VS], lim.vs_lo), lim.vs_hi)
+    out[R_VD] = min(max(out[R_VD], -lim.vd), lim.vd)
+    return out
+
+
+class CommandState:
+    """The operator's latest command and when it was heard (``now`` in seconds, any clock)."""
+
+    def __init__(self, deadman_s: float = 0.5) -> None:
+        self.deadman_s = deadman_s
+        self.last_heard = -math.inf
+        self.joystick = (0.0, 0.0)
+        self.entries: dict[str, float] | None = None    # explicit reference, overrides the joystick
+
+    def on_joystick(self, x: float, y: float, held: bool, now: float) -> None:
+        self.joystick = (x, y) if held else (0.0, 0.0)
+        self.entries = None
+        self.last_heard = now
+
+    def on_reference(self, entries: dict[str, float], now: float) -> None:
+        self.entries = dict(entries)
+        self.last_heard = now
+
+    def deadman(self, now: float) -> bool:
+        """True while no command or heartbeat was heard within ``deadman_s``."""
+        return now - self.last_heard > self.deadman_s
+
+    def reference(self, now: float, cfg: LabConfig, lim: SoftLimits, e_now: float) -> tuple[Array, bool]:
+        """Reference (6,) for the active mode and whether the deadman holds it at hover."""
+        if self.deadman(now):
+            r = joystick_reference(cfg.mode, 0.0, 0.0, cfg.joystick, cfg.feedforward)
+            return limit_reference(r, lim, e_now), True
+        if self.entries is not None:
+            r = np.zeros(6)
+            for name, v in self.entries.items():
+                r[REFERENCE.index(name)] = v
+        else:
+            r = joystick_reference(cfg.mode, *self.joystick, cfg.joystick, cfg.feedforward)
+        return limit_reference(r, lim, e_now), False

@@ -1,0 +1,179 @@
+"""``helilab replay``: a recording republished on the bus as a rig of its own.
+
+The replay rig publishes what the live rig published (telemetry, status, health, events,
+configuration changes) with the recorded bytes and timing, scaled by ``speed``; it answers
+configuration gets with the recorded configuration and refuses every command. Control on
+``replay/cmd``: ``{"pause": bool}``, ``{"seek": seconds}``, ``{"speed": 0.1..10}``; state on
+``replay/status`` at 10 Hz.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import zenoh
+from mcap.reader import make_reader
+
+from backend.bus import keys
+from backend.bus.messages import MessageError, encoding, from_json, to_json
+from backend.bus.telemetry import TELEMETRY_ENCODING
+from backend.recording.reader import check_recording, has_summary, metadata_of, repair
+
+REPUBLISHED = ("telemetry", "status", "health", "event", "config/changed")
+SPEED_RANGE = (0.1, 10.0)
+
+
+def replay_rig_name(path: Path) -> str:
+    """A rig name from the file name: lowercase, ``[a-z0-9_-]``."""
+    name = re.sub(r"[^a-z0-9_\-]+", "-", path.stem.lower()).strip("-")
+    return keys.check_rig(name or "replay")
+
+
+class Replayer:
+    """Plays ``path`` onto ``session`` as rig ``rig``; :meth:`run` blocks until ``stop``."""
+
+    def __init__(self, session: zenoh.Session, path: str | Path, rig: str | None = None, speed: float = 1.0) -> None:
+        path = Path(path)
+        check_recording(path)
+        if not has_summary(path):      # a crash left no index: replay a repaired copy
+            fixed = Path(tempfile.mkdtemp()) / path.name
+            repair(path, fixed)
+            path = fixed
+        self.path, self.session = path, session
+        self.rig = rig or replay_rig_name(path)
+        self._fh = open(path, "rb")
+        self._reader = make_reader(self._fh)
+        summary = self._reader.get_summary()
+        stats = summary.statistics if summary else None
+        self.t_start = stats.message_start_time if stats else 0
+        self.duration = ((stats.message_end_time - stats.message_start_time) / 1e9) if stats else 0.0
+        self.metadata = metadata_of(path).get("helilab", {})
+        self.speed = self._check_speed(speed)
+        self.paused = False
+        self.position = 0.0          # s into the recording
+        self._seek: float | None = None
+        self._lock = threading.Lock()
+        self._pubs: dict[str, Any] = {}
+        self.published = 0
+
+    @staticmethod
+    def _check_speed(speed: Any) -> float:
+        if isinstance(speed, bool) or not isinstance(speed, (int, float)) or not (
+                SPEED_RANGE[0] <= speed <= SPEED_RANGE[1]):
+            raise MessageError(f"replay: speed must be within {SPEED_RANGE[0]}..{SPEED_RANGE[1]}, got {speed!r}")
+        return float(speed)
+
+    def command(self, payload: bytes) -> None:
+        """Apply a ``replay/cmd`` payload (raises :class:`MessageError` when malformed)."""
+        obj = from_json(payload, "replay")
+        with self._lock:
+            if "pause" in obj:
+                if not isinstance(obj["pause"], bool):
+                    raise MessageError("replay: 'pause' must be true or false")
+                self.paused = obj["pause"]
+                if not self.paused and self.position >= self.duration and "seek" not in obj:
+                    self._seek = 0.0          # Play at the end starts again
+            if "speed" in obj:
+                self.speed = self._check_speed(obj["speed"])
+            if "seek" in obj:
+                t = obj["seek"]
+                if isinstance(t, bool) or not isinstance(t, (int, float)) or not 0 <= t <= self.duration:
+                    raise MessageError(f"replay: seek must be within 0..{self.duration:.3f} s, got {t!r}")
+                self._seek = float(t)
+            unknown = set(obj) - {"pause", "speed", "seek"}
+            if unknown:
+                raise MessageError(f"replay: unknown entries {sorted(unknown)}")
+
+    def status(self) -> dict[str, Any]:
+        return {"t": self.position, "duration": self.duration, "paused": self.paused, "speed": self.speed,
+                "file": self.path.name}
+
+    def _publisher(self, suffix: str, schema_name: str) -> Any:
+        pub = self._pubs.get(suffix)
+        if pub is None:
+            enc = TELEMETRY_ENCODING if suffix == "telemetry" else encoding("json", schema_name.rsplit("/", 1)[-1])
+            pub = self._pubs[suffix] = self.session.declare_publisher(f"{keys.ROOT}/{self.rig}/{suffix}", encoding=enc)
+        return pub
+
+    def _on_config(self, query: zenoh.Query) -> None:
+        body = query.payload.to_bytes() if query.payload is not None else b""
+        try:
+            asks = from_json(body, "config")
+        except MessageError:
+            asks = {"set": None}
+        if asks:
+            query.reply_err(to_json({"ok": False, "error": {"code": "replay", "field": "",
+                                                             "message": "a replay rig accepts no commands"}}))
+            return
+        config = json.loads(self.metadata.get("config", "{}"))
+        design = json.loads(self.metadata.get("design", "{}"))
+        query.reply(query.key_expr, to_json({"ok": True, "version": 0, "config": config, "design": design,
+                                             "replay": self.status()}))
+
+    def run(self, stop: threading.Event) -> None:
+        s = self.session
+        status_pub = s.declare_publisher(keys.RigKeys(self.rig).replay_status, encoding=encoding("json", "ReplayStatus"))
+        event_pub = self._publisher("event", "Event")
+
+        def on_cmd(sample: zenoh.Sample) -> None:
+            try:
+                self.command(sample.payload.to_bytes())
+            except MessageError as exc:
+                event_pub.put(to_json({"event": "rejected", "command": "replay", "error": str(exc)}))
+
+        subs = [s.declare_subscriber(keys.RigKeys(self.rig).replay_cmd, on_cmd),
+                s.declare_queryable(keys.RigKeys(self.rig).config, self._on_config)]
+        token = s.liveliness().declare_token(keys.RigKeys(self.rig).alive)
+        status_thread = threading.Thread(target=self._status_loop, args=(status_pub, stop), daemon=True)
+        status_thread.start()
+        try:
+            while not stop.is_set():
+                self._play_from(self.position, stop)
+                # at the end (or after a seek request) wait while paused at the last position
+                while not stop.is_set() and self._seek is None and (self.paused or self.position >= self.duration):
+                    stop.wait(0.05)
+                with self._lock:
+                    if self._seek is not None:
+                        self.position, self._seek = self._seek, None
+        finally:
+            token.undeclare()
+            for sub in subs:
+                sub.undeclare()
+            status_thread.join(1.0)
+            self._fh.close()
+
+    def _status_loop(self, pub: Any, stop: threading.Event) -> None:
+        while not stop.wait(0.1):
+            pub.put(to_json(self.status()))
+
+    def _play_from(self, position: float, stop: threading.Event) -> None:
+        start_ns = self.t_start + int(position * 1e9)
+        wall0, rec0, speed = time.monotonic(), position, self.speed
+        for schema, channel, msg in self._reader.iter_messages(starting_at=start_ns, log_time_order=True):
+            suffix = keys.suffix(channel.topic)
+            if suffix not in REPUBLISHED:
+                continue
+            t_rec = (msg.log_time - self.t_start) / 1e9
+            while True:
+                if stop.is_set() or self._seek is not None:
+                    return
+                if self.paused:
+                    stop.wait(0.02)
+                    wall0, rec0, speed = time.monotonic(), self.position, self.speed
+                    continue
+                if self.speed != speed:
+                    wall0, rec0, speed = time.monotonic(), self.position, self.speed
+                wait = (t_rec - rec0) / speed - (time.monotonic() - wall0)
+                if wait <= 0:
+                    break
+                stop.wait(min(wait, 0.02))
+            self._publisher(suffix, schema.name if schema else "").put(msg.data)
+            self.position = t_rec
+            self.published += 1
+        self.position = self.duration

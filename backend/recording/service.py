@@ -1,0 +1,121 @@
+"""The recorder process's service: record a rig's bus, start and stop on command, status with the sessions."""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import logging
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from backend.bus import keys
+from backend.bus.messages import MessageError, encoding, from_json, to_json
+from backend.bus.telemetry import telemetry_time
+from backend.bus.version import SOFTWARE
+from backend.recording.writer import McapRecorder, session_file
+
+log = logging.getLogger(__name__)
+
+
+def record_session(session: zenoh.Session, rig: str, path: Path, metadata: dict[str, str]) -> McapRecorder:
+    """Start recording every key of ``rig``; returns the recorder (``close`` it to finish)."""
+    rec = McapRecorder(path, rig, metadata)
+
+    anchor = [0, -1]     # epoch ns of loop time 0, last tick ns
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        data = sample.payload.to_bytes()
+        now = time.time_ns()
+        t = telemetry_time(data) if key.endswith("/telemetry") else None
+        tick = int(t * 1e9) if t is not None else None
+        if tick is None:
+            rec.put(key, data, log_ns=now)
+            return
+        if tick < anchor[1] or anchor[1] < 0:        # first tick, or the loop restarted
+            anchor[0] = now - tick
+        anchor[1] = tick
+        # telemetry is logged at its tick time on the wall clock: regular, so it compresses
+        rec.put(key, data, log_ns=anchor[0] + tick, publish_ns=tick)
+
+    rec.subscriber = session.declare_subscriber(keys.RigKeys(rig).all, on_sample)
+    return rec
+
+
+def rig_metadata(session: zenoh.Session, rig: str) -> dict[str, str]:
+    """The metadata record: the rig's active configuration and design, software, start time."""
+    meta = {"rig": rig, "software": SOFTWARE,
+            "start_time": _dt.datetime.now(_dt.timezone.utc).isoformat(), "operator": ""}
+    try:
+        for reply in session.get(keys.RigKeys(rig).config, timeout=3.0):
+            if reply.ok is not None:
+                body = json.loads(reply.ok.payload.to_bytes())
+                meta["config"] = json.dumps(body.get("config", {}))
+                meta["design"] = json.dumps(body.get("design", {}))
+                meta["params"] = json.dumps(body.get("design", {}).get("params", {}))
+    except zenoh.ZError:
+        pass
+    return meta
+
+
+
+
+class RecorderService:
+    """Listens on ``record/cmd`` ({"start": true} / {"stop": true}); publishes ``record/status``."""
+
+    def __init__(self, session: zenoh.Session, rig: str, out_dir: Path) -> None:
+        self.session, self.rig, self.out_dir = session, rig, Path(out_dir)
+        self.recorder: McapRecorder | None = None
+        self.last_messages = 0
+        self._lock = threading.Lock()
+        self._status = session.declare_publisher(keys.RigKeys(rig).record_status, encoding=encoding("json", "RecorderStatus"))
+        self._sub = session.declare_subscriber(keys.RigKeys(rig).record_cmd, self._on_cmd)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._status_loop, daemon=True)
+        self._thread.start()
+
+    def _on_cmd(self, sample: zenoh.Sample) -> None:
+        try:
+            obj = from_json(sample.payload.to_bytes(), "record")
+        except MessageError as exc:
+            log.warning("record command refused: %s", exc)
+            return
+        if obj.get("start"):
+            threading.Thread(target=self.start, daemon=True).start()
+        elif obj.get("stop"):
+            threading.Thread(target=self.stop, daemon=True).start()
+
+    def start(self) -> Path:
+        with self._lock:
+            if self.recorder is None:
+                path = session_file(self.out_dir, self.rig)
+                self.recorder = record_session(self.session, self.rig, path, rig_metadata(self.session, self.rig))
+            return self.recorder.path
+
+    def stop(self) -> Path | None:
+        with self._lock:
+            rec, self.recorder = self.recorder, None
+        if rec is None:
+            return None
+        rec.close()
+        self.last_messages = rec.messages
+        return rec.path
+
+    def status(self) -> dict[str, Any]:
+        rec = self.recorder
+        sessions = sorted(p.name for p in self.out_dir.glob(f"{self.rig}-*.mcap")) if self.out_dir.exists() else []
+        return {"recording": rec is not None, "file": rec.path.name if rec else "",
+                "messages": rec.messages if rec else self.last_messages, "sessions": sessions[-20:]}
+
+    def _status_loop(self) -> None:
+        while not self._stop.wait(0.5):
+            self._status.put(to_json(self.status()))
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(1.0)
+        self._sub.undeclare()

@@ -1,0 +1,123 @@
+"""Recording a rig's bus to MCAP: every message, one channel per key, a schema for each.
+
+The recorder is its own process (``helilab record``, or the recorder service ``helilab up``
+starts); Zenoh callbacks only queue, a writer thread writes. Chunks are zstd-compressed and
+closed at least every :data:`FLUSH_EVERY_S` (0.9 s), so a recorder killed with SIGKILL loses at most
+that much. Log time is the arrival time [ns since the epoch], except for telemetry: its tick time on the
+wall clock (anchored at the first tick), with the loop time as publish time.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import logging
+import queue
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+from mcap.writer import CompressionType, IndexType, Writer
+
+from backend.bus import keys
+from backend.bus.schemas import channel_spec
+from backend.bus.version import SOFTWARE
+from plant.io.drops import DropCounter
+
+log = logging.getLogger(__name__)
+
+FLUSH_EVERY_S = 0.9   # < 1 s: what a SIGKILL can lose
+CHUNK_BYTES = 256 * 1024
+
+
+def session_file(out_dir: Path, rig: str, when: _dt.datetime | None = None) -> Path:
+    """``<out_dir>/<rig>-YYYYmmdd-HHMMSS.mcap`` (UTC)."""
+    when = when or _dt.datetime.now(_dt.timezone.utc)
+    return Path(out_dir) / f"{rig}-{when.strftime('%Y%m%d-%H%M%S')}.mcap"
+
+
+class McapRecorder:
+    """Writes (key, payload, time) to an MCAP file; thread-safe through :meth:`put`."""
+
+    def __init__(self, path: Path, rig: str, metadata: dict[str, str]) -> None:
+        self.path, self.rig = Path(path), rig
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._fh = open(self.path, "wb")
+        # chunk indexes only: per-message index records would cost 16 uncompressed bytes per tick,
+        # and readers (Foxglove, the mcap tools, helilab) seek by chunk without them
+        self._w = Writer(self._fh, chunk_size=CHUNK_BYTES, compression=CompressionType.ZSTD,
+                         index_types=IndexType.CHUNK | IndexType.ATTACHMENT | IndexType.METADATA)
+        self._w.start(profile="", library=SOFTWARE)
+        self._w.add_metadata("helilab", metadata)
+        self._channels: dict[str, tuple[int, Any]] = {}
+        self._schemas: dict[str, int] = {}
+        self._q: queue.SimpleQueue = queue.SimpleQueue()
+        self._seq: dict[int, int] = {}
+        self.messages = 0
+        self.dropped = 0
+        self.drops = DropCounter(log)
+        self.subscriber: Any = None     # the bus subscription feeding it, undeclared on close
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="helilab-recorder", daemon=True)
+        self._thread.start()
+
+    def put(self, key: str, payload: bytes, log_ns: int | None = None, publish_ns: int | None = None) -> None:
+        """Queue one message (called from Zenoh callbacks: never blocks)."""
+        self._q.put((key, payload, log_ns if log_ns is not None else time.time_ns(), publish_ns))
+
+    def _channel(self, key: str) -> tuple[int, Any] | None:
+        ch = self._channels.get(key)
+        if ch is None:
+            spec = channel_spec(keys.suffix(key))
+            if spec is None:
+                return None
+            sid = self._schemas.get(spec.schema_name)
+            if sid is None:
+                sid = self._w.register_schema(spec.schema_name, spec.schema_encoding, spec.schema_data)
+                self._schemas[spec.schema_name] = sid
+            cid = self._w.register_channel(key, spec.message_encoding, sid)
+            ch = self._channels[key] = (cid, spec.transform)
+        return ch
+
+    def _write(self, key: str, payload: bytes, log_ns: int, publish_ns: int | None) -> None:
+        ch = self._channel(key)
+        if ch is None:
+            return
+        cid, transform = ch
+        try:
+            data = transform(payload) if transform else payload
+        except ValueError as exc:        # a payload the I/O codec refuses
+            self.dropped += 1
+            self.drops.drop(key, exc)
+            return
+        seq = self._seq.get(cid, 0)
+        self._seq[cid] = seq + 1
+        self._w.add_message(cid, log_time=log_ns, data=data,
+                            publish_time=publish_ns if publish_ns is not None else log_ns, sequence=seq)
+        self.messages += 1
+
+    def _run(self) -> None:
+        next_flush = time.monotonic() + FLUSH_EVERY_S
+        while True:
+            timeout = max(0.0, next_flush - time.monotonic())
+            try:
+                item = self._q.get(timeout=timeout)
+            except queue.Empty:
+                item = None
+            if item is not None:
+                self._write(*item)
+            if time.monotonic() >= next_flush:
+                self._w.flush()            # closes the chunk: a crash loses at most this much
+                next_flush = time.monotonic() + FLUSH_EVERY_S
+            if self._stop.is_set() and self._q.empty():
+                return
+
+    def close(self) -> None:
+        """Stop listening, write what is queued, the summary and the footer."""
+        if self.subscriber is not None:
+            self.subscriber.undeclare()
+            self.subscriber = None
+        self._stop.set()
+        self._thread.join()
+        self._w.finish()
+        self._fh.close()

@@ -1,0 +1,1 @@
+"""The real-time runtime: the loop, its process and spec, the configuration service."""

@@ -1,0 +1,110 @@
+"""The loop's own process: its plant, its pipeline, its Zenoh session, nothing else.
+
+Keeping the loop alone in a process keeps other Python threads (the configuration service,
+design computations, the UI) from delaying it through the GIL. Its only other link is the
+multiprocessing connection on which designs arrive and acknowledgements leave.
+"""
+
+from __future__ import annotations
+
+import gc
+import os
+import signal
+from typing import Any
+
+import zenoh
+
+from backend.bus import keys
+from backend.bus.messages import encoding, to_json
+from backend.bus.telemetry import TELEMETRY_ENCODING
+from backend.bus.logs import configure_logging
+from backend.bus.session import open_session
+from backend.control.pipeline import Pipeline
+from backend.control.safety import CommandState
+from backend.runtime.loop import RealtimeLoop
+from backend.runtime.spec import LoopSpec
+from plant.io.factory import make_plant
+
+
+class ZenohLoopBus:
+    """The loop's publishers, and a subscriber feeding commands into the loop's inbox."""
+
+    def __init__(self, session: zenoh.Session, rig_keys: keys.RigKeys) -> None:
+        drop = zenoh.CongestionControl.DROP
+        k = self.keys = rig_keys
+        self._tel = session.declare_publisher(k.telemetry, encoding=TELEMETRY_ENCODING,
+                                              congestion_control=drop, express=False)
+        self._status = session.declare_publisher(k.status, encoding=encoding("json", "Status"))
+        self._health = session.declare_publisher(k.health, encoding=encoding("json", "Health"))
+        self._event = session.declare_publisher(k.event, encoding=encoding("json", "Event"))
+        self.session = session
+        self._sub: Any = None
+
+    def attach(self, loop: RealtimeLoop) -> None:
+        inbox = loop.inbox
+
+        def on_command(sample: zenoh.Sample) -> None:   # runs on a Zenoh thread: append only
+            inbox.append((str(sample.key_expr).rsplit("/", 1)[-1], sample.payload.to_bytes()))
+
+        self._sub = self.session.declare_subscriber(self.keys.commands, on_command)
+
+    def telemetry(self, payload: bytes) -> None:
+        self._tel.put(payload)
+
+    def status(self, obj: dict[str, Any]) -> None:
+        self._status.put(to_json(obj))
+
+    def health(self, obj: dict[str, Any]) -> None:
+        self._health.put(to_json(obj))
+
+    def event(self, obj: dict[str, Any]) -> None:
+        self._event.put(to_json(obj))
+
+
+def raise_priority() -> str:
+    """SCHED_FIFO priority 50 if the OS allows it, else nice -10, else nothing; says which."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(50))
+        return "SCHED_FIFO 50"
+    except (AttributeError, PermissionError, OSError):
+        pass
+    try:
+        os.nice(-10)
+        return "nice -10"
+    except (AttributeError, PermissionError, OSError):
+        return "normal (no permission to raise it)"
+
+
+def loop_main(spec: LoopSpec, control: Any) -> None:
+    """Entry point of the loop process."""
+    configure_logging("backend", spec.log_level)
+    priority = raise_priority() if spec.realtime else "normal"
+
+    loop_ref: list[RealtimeLoop] = []
+
+    def on_signal(signum: int, frame: Any) -> None:
+        for lp in loop_ref:
+            lp.stop_requested = True
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    with open_session(spec.mode, spec.listen, spec.connect) as session:
+        rig_keys = keys.RigKeys(spec.rig)
+        bus = ZenohLoopBus(session, rig_keys)
+        plant = make_plant(spec.plant, spec.design.params, spec.design.dt, spec.sim_config, session,
+                           rig_keys.io_encoders, rig_keys.io_volts, spec.plant_timeout_s)
+        loop = RealtimeLoop(plant, Pipeline(spec.design), bus, spec.design.dt,
+                            CommandState(spec.deadman_s), spin_s=0.0008 if spec.spin else 0.0,
+                            control=control)
+        loop_ref.append(loop)
+        bus.attach(loop)
+        token = session.liveliness().declare_token(rig_keys.alive)
+        control.send(("started", priority, 0))
+        # everything built so far lives as long as the loop: keep the collector off it, so
+        # that a full collection cannot stall a tick for milliseconds
+        gc.collect()
+        gc.freeze()
+        try:
+            loop.run()
+        finally:
+            token.undeclare()

@@ -1,0 +1,182 @@
+"""``helilab backend``: the configuration service, which starts and feeds the loop process.
+
+The service answers the ``config`` and ``design`` queryables: it validates and designs off the
+loop (in this process), hands a finished :class:`~backend.lab_design.LabDesign` to the loop,
+which swaps it in between two ticks, and replies once the loop says it is applied. A rejected
+change replies with the error and leaves the loop flying on its last good design.
+
+Query payloads (JSON): none -> the active configuration and design; ``{"set": patch}`` ->
+apply; ``{"preview": patch}`` on ``design`` -> design and predicted step responses, nothing
+applied. Replies: ``{"ok": true, "config": .., "design": .., "applied_seq": ..}`` or, through
+``reply_err``, ``{"ok": false, "error": {"code", "field", "message"}}``.
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import multiprocessing as mp
+import signal
+import threading
+import time
+from dataclasses import replace
+from typing import Any
+
+import zenoh
+
+from backend.bus import keys
+from backend.bus.design_wire import design_to_dict
+from backend.bus.messages import MessageError, encoding, from_json, to_json
+from backend.bus.session import open_session
+from backend.control.config import ConfigError, LabConfig
+from backend.control.designs import DesignCache, LabDesign, design_lab
+from backend.control.predict import step_responses
+from backend.control.synthesis import DesignError
+from backend.runtime.process import loop_main
+from backend.runtime.spec import LoopSpec
+
+log = logging.getLogger(__name__)
+APPLY_TIMEOUT_S = 2.0
+PREVIEWS_KEPT = 16
+REPLY_ENCODING = encoding("json", "ConfigReply")
+REPORT_CONFIG = LabConfig().to_dict()     # "Reset to report": the report's values
+
+
+def _error(code: str, message: str, field: str = "") -> dict[str, Any]:
+    return {"ok": False, "error": {"code": code, "field": field, "message": message}}
+
+
+class ConfigService:
+    """Owns the active design; designs requested changes and hands them to the loop."""
+
+    def __init__(self, design: LabDesign, control: Any, measurement_var: Any, publish_change: Any) -> None:
+        self.design, self.control = design, control
+        self.measurement_var, self.publish_change = measurement_var, publish_change
+        self._lock = threading.Lock()
+        self._request = 0
+        self._sent: dict[int, LabDesign] = {}   # designs handed to the loop, by request
+        self.cache = DesignCache()
+        # configurations previewed lately -> (design, its reply): Apply after a preview designs nothing
+        self._previewed: collections.OrderedDict[LabConfig, tuple[LabDesign, dict[str, Any]]] = \
+            collections.OrderedDict()
+        self._previews_lock = threading.Lock()
+        self.version = 0
+
+    def current(self) -> dict[str, Any]:
+        d = self.design
+        return {"ok": True, "version": self.version, "config": d.config.to_dict(),
+                "design": design_to_dict(d), "step": step_responses(d, d.config.mode), "report": REPORT_CONFIG}
+
+    def _designed(self, patch: Any) -> tuple[LabDesign, dict[str, Any]]:
+        """The design of ``patch`` on the active configuration, and its wire form (reused if previewed)."""
+        if not isinstance(patch, dict):
+            raise ConfigError("set", "the patch must be a JSON object")
+        cfg = self.design.config.updated(patch)
+        if cfg.rate_hz != self.design.config.rate_hz:
+            raise ConfigError("rate_hz", "the loop rate is fixed while the loop runs; restart to change it")
+        with self._previews_lock:
+            hit = self._previewed.get(cfg)
+            if hit is not None:
+                self._previewed.move_to_end(cfg)
+                return hit
+        d = design_lab(self.design.params, cfg, self.measurement_var, self.cache)
+        wire = {"config": cfg.to_dict(), "design": design_to_dict(d), "step": step_responses(d, cfg.mode)}
+        with self._previews_lock:
+            self._previewed[cfg] = (d, wire)
+            while len(self._previewed) > PREVIEWS_KEPT:
+                self._previewed.popitem(last=False)
+        return d, wire
+
+    def preview(self, patch: Any) -> dict[str, Any]:
+        _, wire = self._designed(patch)
+        return {"ok": True, **wire}
+
+    def apply(self, patch: Any) -> dict[str, Any]:
+        """Design, hand to the loop, wait for it to be applied (raises on a bad patch)."""
+        with self._lock:
+            while self.control.poll(0):          # late acknowledgements first: patch what flies
+                self._follow(*self.control.recv())
+            d, wire = self._designed(patch)
+            self._request += 1
+            req = self._request
+            self._sent[req] = d
+            self.control.send(("design", d, req))
+            deadline = time.monotonic() + APPLY_TIMEOUT_S
+            while time.monotonic() < deadline:
+                if self.control.poll(max(0.0, deadline - time.monotonic())):
+                    kind, got, seq = self.control.recv()
+                    if self._follow(kind, got, seq) and got == req:
+                        out = {"ok": True, "version": self.version, **wire, "report": REPORT_CONFIG,
+                               "applied_seq": seq}
+                        self.publish_change({"version": self.version, "applied_seq": seq,
+                                             "patch": patch, **wire, "report": REPORT_CONFIG})
+                        return out
+            return _error("timeout", "the loop did not apply the design in time")
+
+    def _follow(self, kind: str, got: Any, seq: int) -> bool:
+        """Take the loop's acknowledgement of request ``got``: the service's design follows what
+        the loop flies, even when the acknowledgement came after its request timed out."""
+        if kind != "applied" or got not in self._sent:
+            return False
+        self.design = self._sent.pop(got)
+        self.version += 1
+        return True
+
+    def handle(self, query: zenoh.Query, preview_only: bool) -> None:
+        """Queryable callback: parse, design, reply (never raises)."""
+        try:
+            body = from_json(query.payload.to_bytes() if query.payload is not None else b"", "config")
+            if preview_only:
+                reply = self.preview(body.get("preview", body.get("set", {})))
+            elif "set" in body:
+                reply = self.apply(body["set"])
+            elif not body:
+                reply = self.current()
+            else:
+                raise MessageError(f"config: expected {{}} or {{'set': patch}}, got keys {sorted(body)}")
+        except (ConfigError, DesignError) as exc:
+            reply = _error(exc.code, exc.reason, exc.field)
+        except MessageError as exc:
+            reply = _error("malformed", str(exc))
+        except Exception as exc:  # a reply must always go out; the loop is untouched
+            log.exception("configuration request failed")
+            reply = _error("internal", f"{type(exc).__name__}: {exc}")
+        if reply["ok"]:
+            query.reply(query.key_expr, to_json(reply), encoding=REPLY_ENCODING)
+        else:
+            query.reply_err(to_json(reply), encoding=REPLY_ENCODING)
+
+
+def run_backend(spec: LoopSpec, measurement_var: Any, stop: threading.Event | None = None) -> int:
+    """Start the loop process and serve configuration until SIGINT/SIGTERM or ``stop``."""
+    stop = stop or threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    ctx = mp.get_context("spawn")
+    parent, child = ctx.Pipe()
+    proc = ctx.Process(target=loop_main, args=(replace(spec), child), name=f"helilab-loop-{spec.rig}")
+    proc.start()
+    if not parent.poll(30.0):
+        proc.terminate()
+        raise RuntimeError("the loop process did not start")
+    priority = parent.recv()[1]
+    with open_session(spec.mode, spec.listen, spec.connect) as session:
+        k = keys.RigKeys(spec.rig)
+        changed = session.declare_publisher(k.config_changed, encoding=encoding("json", "ConfigChanged"))
+        service = ConfigService(spec.design, parent, measurement_var, lambda obj: changed.put(to_json(obj)))
+        q1 = session.declare_queryable(k.config, lambda q: service.handle(q, False))
+        q2 = session.declare_queryable(k.design, lambda q: service.handle(q, True))
+        log.info("rig %r flying at %g Hz on the %s plant, scheduling %s", spec.rig,
+                 spec.design.config.rate_hz, spec.plant, priority)
+        try:
+            while not stop.is_set() and proc.is_alive():
+                stop.wait(0.2)
+        finally:
+            q1.undeclare()
+            q2.undeclare()
+            if proc.is_alive():
+                proc.terminate()          # SIGTERM: the loop writes 0 V and stops cleanly
+                proc.join(5.0)
+            if proc.is_alive():
+                proc.kill()
+    return 0 if proc.exitcode in (0, -signal.SIGTERM, None) else 1

@@ -1,0 +1,42 @@
+"""What the loop process is started with: one picklable spec, designed before anything moves."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from backend.bus.keys import rig_key
+from backend.control.designs import LabDesign, load_design, measurement_variance
+from plant.sim.simulator import SimConfig
+
+
+@dataclass(frozen=True)
+class LoopSpec:
+    """Everything the loop process needs, picklable."""
+
+    rig: str                      # key chunk
+    design: LabDesign
+    plant: str = "sim"            # a name from plant.io.factory.PLANTS
+    mode: str = "client"
+    listen: tuple[str, ...] = ()
+    connect: tuple[str, ...] = ()
+    spin: bool = False            # spin-wait the last fraction of each period (real hardware)
+    realtime: bool = False        # ask the OS for real-time scheduling (SCHED_FIFO, else nice -10)
+    sim_config: SimConfig = SimConfig()
+    plant_timeout_s: float = 0.05
+    deadman_s: float = 0.5
+    log_level: str = "info"
+
+
+def backend_spec(rig: str, config: str | None, plant: str, mode: str, listen: list[str], connect: list[str],
+                 rate: float | None = None, spin: bool = False, seed: int = 0,
+                 realtime: bool = False, log_level: str = "info") -> tuple[LoopSpec, np.ndarray]:
+    """Design at start-up (a bad file fails here, before anything moves) and the loop's spec."""
+    sim_config = SimConfig(seed=seed)
+    patch = {"rate_hz": rate} if rate else None
+    design = load_design(rig, config, patch, sim_config)
+    spec = LoopSpec(rig=rig_key(design.params.name), design=design, plant=plant, mode=mode,
+                    listen=tuple(listen), connect=tuple(connect), spin=spin, sim_config=sim_config,
+                    realtime=realtime, log_level=log_level)
+    return spec, measurement_variance(design.params, design.config, sim_config)

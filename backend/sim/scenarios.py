@@ -1,0 +1,81 @@
+"""Scripted scenarios for headless runs: references or joystick over time, and what to measure.
+
+A scenario is data: a reference function of time, the start state, the modes it suits and the
+signals whose step response is measured. ``start`` is ``"hover"`` (x = 0, motors at V_s*/2)
+or ``"table"`` (the arm resting on the table, motors off).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+from numpy.typing import NDArray
+
+from backend.control.config import LabConfig
+from backend.control.controllers import joystick_reference
+from backend.control.signals import R_EDOTC, R_LAMDOTC, R_PC
+from plant.signals import EDOT, LAMDOT, P
+
+Array = NDArray[np.float64]
+STEP_TIME = 1.0   # s
+
+
+@dataclass(frozen=True)
+class Tracked:
+    """A measured step: state index, reference index, display name and unit."""
+
+    name: str
+    state: int
+    ref: int
+    unit: str
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    description: str
+    modes: tuple[str, ...]
+    start: str
+    duration: float
+    reference: Callable[[float, LabConfig], Array]
+    tracked: tuple[Tracked, ...] = ()
+    overrides: dict = field(default_factory=dict)   # configuration patch the scenario needs
+
+
+def _step(index: int, size: float) -> Callable[[float, LabConfig], Array]:
+    def ref(t: float, cfg: LabConfig) -> Array:
+        r = np.zeros(6)
+        if t >= STEP_TIME:
+            r[index] = size
+        return r
+    return ref
+
+
+# (time [s], joystick x, joystick y): take off, climb, travel both ways, settle.
+JOYSTICK_SCRIPT = ((0.0, 0.0, -0.6), (3.0, 0.0, 0.0), (5.0, 0.6, 0.0), (8.0, -0.6, 0.0),
+                   (11.0, 0.0, 0.3), (13.0, 0.0, 0.0))
+
+
+def _joystick(t: float, cfg: LabConfig) -> Array:
+    jx = jy = 0.0
+    for t0, x, y in JOYSTICK_SCRIPT:
+        if t >= t0:
+            jx, jy = x, y
+    return joystick_reference(cfg.mode, jx, jy, cfg.joystick, cfg.feedforward)
+
+
+SCENARIOS: dict[str, Scenario] = {s.name: s for s in (
+    Scenario("pitch_step", "pitch reference step of 0.2 rad at t = 1 s from hover",
+             ("pd", "lqr", "lqr_i"), "hover", 6.0, _step(R_PC, 0.2),
+             (Tracked("p", P, R_PC, "rad"),), {"pd": {"travel_loop": False}}),
+    Scenario("elev_rate_step", "elevation-rate reference step of 0.1 rad/s at t = 1 s from hover",
+             ("lqr", "lqr_i"), "hover", 4.0, _step(R_EDOTC, 0.1),
+             (Tracked("edot", EDOT, R_EDOTC, "rad/s"),)),
+    Scenario("travel_rate_step", "travel-rate reference step of 0.3 rad/s at t = 1 s from hover",
+             ("pd",), "hover", 12.0, _step(R_LAMDOTC, 0.3),
+             (Tracked("lamdot", LAMDOT, R_LAMDOTC, "rad/s"),)),
+    Scenario("joystick_script", "scripted joystick from the table: climb, travel both ways, settle",
+             ("feedforward", "pd", "lqr", "lqr_i"), "table", 16.0, _joystick),
+)}

@@ -1,0 +1,60 @@
+"""The one plant interface the backend flies, with a lifecycle like ros2_control's hardware.
+
+The loop never knows which plant it has. Measurements are the outputs ``y = [p, e, lam]``
+[rad], volts are ``(Vf, Vb)`` [V] (see :mod:`plant.signals`).
+
+=============  ==============================================================  ==============
+transition     what the plant does                                             safe to repeat
+=============  ==============================================================  ==============
+configure      open the I/O, put 0 V on both motors                            yes
+activate       start sampling (subscriptions, hardware tasks)                  yes
+deactivate     0 V on both motors, stop sampling                               yes
+cleanup        close the I/O                                                   yes
+=============  ==============================================================  ==============
+
+Between activate and deactivate the loop calls :meth:`Plant.read` and :meth:`Plant.write` once
+per tick. ``paced`` says whether :meth:`Plant.read` blocks until the plant's own next sample
+(a board clocked in hardware): the loop then does not sleep for it.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol, Sequence, runtime_checkable
+
+import numpy as np
+from numpy.typing import NDArray
+
+from plant.params import HeliParams
+
+
+class PlantTimeout(RuntimeError):
+    """The plant gave no fresh measurement within its timeout."""
+
+
+@runtime_checkable
+class Plant(Protocol):
+    """What the loop needs of a plant."""
+
+    params: HeliParams
+    paced: bool
+
+    def configure(self) -> None:
+        """Open the I/O and put 0 V on both motors."""
+
+    def activate(self) -> None:
+        """Start sampling."""
+
+    def read(self) -> NDArray[np.float64]:
+        """Latest measured outputs ``y = [p, e, lam]`` [rad], shape (3,).
+
+        Raises :class:`PlantTimeout` when no fresh measurement arrived in time.
+        """
+
+    def write(self, volts: Sequence[float]) -> None:
+        """Command motor voltages ``(Vf, Vb)`` [V], held until the next write."""
+
+    def deactivate(self) -> None:
+        """Put 0 V on both motors and stop sampling."""
+
+    def cleanup(self) -> None:
+        """Close the I/O."""

@@ -1,0 +1,162 @@
+"""The backend as its users meet it: separate processes, real Zenoh sessions on loopback."""
+
+import signal
+import time
+
+import numpy as np
+import pytest
+
+from backend.bus import keys
+from backend.control.faults import F_DEADMAN, F_KILLED, F_PLANT_TIMEOUT
+from tests.labproc import Lab
+
+RIG = "default"
+
+
+@pytest.fixture(scope="module")
+def lab():
+    lab = Lab("sim")
+    yield lab
+    lab.close()
+
+
+def arm_and_wait(c):
+    c.put(keys.RigKeys(RIG).arm, {})
+    deadline = time.monotonic() + 3
+    while time.monotonic() < deadline and not c.latest().armed:
+        time.sleep(0.02)
+    assert c.latest().armed
+
+
+def test_telemetry_streams_at_the_loop_rate(lab):
+    c = lab.client
+    n0, t0 = len(c.telemetry), time.monotonic()
+    time.sleep(1.0)
+    rate = (len(c.telemetry) - n0) / (time.monotonic() - t0)
+    assert 400 < rate < 600
+    seqs = [tm.seq for _, tm in list(c.telemetry)[-200:]]
+    assert np.all(np.diff(seqs) == 1)
+    assert c.status[-1]["mode"] == "lqr_i"
+
+
+def test_deadman_reports_without_heartbeat(lab):
+    time.sleep(0.7)
+    tm = lab.client.latest()
+    assert tm.flags & F_DEADMAN
+    assert "deadman" in lab.client.status[-1]["faults"]
+
+
+def test_reference_and_joystick_move_the_closed_loop(lab):
+    c = lab.client
+    arm_and_wait(c)
+    e0 = c.latest().y[1]
+    c.hold(keys.RigKeys(RIG).reference, {"p_c": 0.0, "edot_c": 0.3}, 2.0)     # climb off the table
+    tm = c.latest()
+    assert tm.r[1] == pytest.approx(0.3) and not tm.flags & F_DEADMAN
+    assert tm.y[1] > e0 + 0.2
+    c.hold(keys.RigKeys(RIG).joystick, {"x": 0.6, "y": 0.0, "held": True}, 1.5)   # push right: p_c > 0
+    tm = c.latest()
+    assert tm.r[0] > 0.2 and tm.y[0] > 0.1
+
+
+@pytest.mark.parametrize("payload,code,field", [
+    (b'{"set": {"lqr": {"q": [NaN, 10, 50]}}}', "non_finite", "lqr.q"),
+    ({"set": {"lqr_i": {"r": [0.1, -3.0]}}}, "r_not_pd", "lqr_i.r"),
+    ({"set": {"estimator": "custom", "observer": {"custom_outputs": ["e", "p"]}}}, "unobservable",
+     "observer.custom_outputs"),
+    ({"set": {"lqr": {"q": [1, 2]}}}, "shape", "lqr.q"),
+    ({"set": {"mode": "autopilot"}}, "config", "mode"),
+    (b"{not json", "malformed", ""),
+    ({"set": [1, 2]}, "config", "set"),
+])
+def test_bad_configuration_is_rejected_while_the_loop_flies(lab, payload, code, field):
+    c = lab.client
+    ok0, before = c.query(keys.RigKeys(RIG).config)
+    seq0 = c.latest().seq
+    ok, reply = c.query(keys.RigKeys(RIG).config, payload)
+    assert not ok and reply["ok"] is False
+    assert reply["error"]["code"] == code and reply["error"]["field"] == field
+    assert reply["error"]["message"]
+    ok2, after = c.query(keys.RigKeys(RIG).config)
+    assert ok0 and ok2 and after["design"]["lqr_i"]["K"] == before["design"]["lqr_i"]["K"]
+    assert after["version"] == before["version"]
+    time.sleep(0.1)
+    assert c.latest().seq > seq0 + 20          # still ticking
+
+
+def test_good_configuration_is_applied_with_new_gains(lab):
+    c = lab.client
+    ok, reply = c.query(keys.RigKeys(RIG).config, {"set": {"lqr_i": {"q": [20, 10, 100, 10, 100]}}})
+    assert ok, reply
+    K = np.array(reply["design"]["lqr_i"]["K"])
+    assert K[1, 0] > 4.4              # heavier pitch weight, larger pitch gain
+    assert reply["applied_seq"] > 0
+    ok, reply = c.query(keys.RigKeys(RIG).config, {"set": {"mode": "lqr", "estimator": "full"}})
+    assert ok and reply["config"]["mode"] == "lqr"
+    time.sleep(0.2)
+    tm = c.latest()
+    assert (tm.mode, tm.estimator) == ("lqr", "full")
+    ok, prev = c.query(keys.RigKeys(RIG).design, {"preview": {"lqr": {"r": [1.0, 1.0]}}})
+    assert ok and prev["step"]["inputs"] == ["p_c", "edot_c"]
+    ok, now = c.query(keys.RigKeys(RIG).config)
+    assert now["config"]["lqr"]["r"] == [0.1, 1.0]     # a preview changes nothing
+
+
+def test_kill_is_latched_until_arm(lab):
+    c = lab.client
+    c.put(keys.RigKeys(RIG).kill, {})
+    time.sleep(0.1)
+    c.hold(keys.RigKeys(RIG).joystick, {"x": 0.0, "y": -1.0, "held": True}, 1.0)
+    recent = [tm for _, tm in list(c.telemetry)[-400:]]
+    assert all(tm.u == (0.0, 0.0) for tm in recent)
+    assert all(tm.flags & F_KILLED and not tm.armed for tm in recent)
+    arm_and_wait(c)
+    c.hold(keys.RigKeys(RIG).joystick, {"x": 0.0, "y": -1.0, "held": True}, 0.3)
+    assert any(v != 0.0 for v in c.latest().u)
+
+
+def test_malformed_commands_are_reported_not_fatal(lab):
+    c = lab.client
+    c.put(keys.RigKeys(RIG).joystick, b'{"x": 7, "y": 0}')
+    c.put(keys.RigKeys(RIG).reference, {"warp": 9})
+    time.sleep(0.3)
+    errors = [e for e in c.events if e.get("event") == "rejected"]
+    assert any("joystick" in e["error"] for e in errors)
+    assert any("warp" in e["error"] for e in errors)
+    seq = c.latest().seq
+    time.sleep(0.1)
+    assert c.latest().seq > seq
+
+
+def test_plant_process_killed_puts_the_backend_at_zero_volts():
+    lab = Lab("zenoh")
+    try:
+        c = lab.client
+        arm_and_wait(c)
+        c.hold(keys.RigKeys(RIG).reference, {"edot_c": 0.3}, 1.0)
+        assert any(v != 0.0 for v in c.latest().u)
+        lab.plant_proc.send_signal(signal.SIGKILL)
+        t_kill = time.monotonic()
+        c.hold(keys.RigKeys(RIG).reference, {"edot_c": 0.3}, 0.5)
+        after = [(t, tm) for t, tm in list(c.telemetry) if t > t_kill]
+        faulted = [t for t, tm in after if tm.flags & F_PLANT_TIMEOUT and tm.u == (0.0, 0.0)]
+        assert faulted, "no plant timeout seen"
+        assert faulted[0] - t_kill < 0.05 + 0.1      # the 50 ms timeout plus bus slack
+        assert all(tm.u == (0.0, 0.0) for t, tm in after if t > faulted[0])
+    finally:
+        lab.close()
+
+
+def test_sigterm_stops_at_zero_volts():
+    lab = Lab("sim")
+    try:
+        c = lab.client
+        arm_and_wait(c)
+        c.hold(keys.RigKeys(RIG).reference, {"edot_c": 0.3}, 0.5)
+        lab.backend.send_signal(signal.SIGTERM)
+        lab.backend.wait(10)
+        time.sleep(0.2)
+        assert c.status[-1].get("stopped") is True and c.status[-1]["armed"] is False
+        assert lab.backend.returncode == 0
+    finally:
+        lab.close()

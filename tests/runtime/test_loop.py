@@ -1,0 +1,184 @@
+"""The fixed-rate loop's schedule and the command safety rules, with a simulated clock."""
+
+import math
+
+import numpy as np
+import pytest
+
+from backend.control.config import LabConfig
+from backend.control.controllers import dead_zone, joystick_reference
+from backend.control.signals import R_EC, R_EDOTC, R_LAMDOTC, R_PC, R_VD, R_VS
+from backend.control.designs import design_lab
+from backend.runtime.loop import RealtimeLoop
+from backend.control.pipeline import Pipeline
+from backend.control.safety import CommandState, SoftLimits, limit_reference
+from plant.io.sim_plant import SimPlant
+from plant.sim.simulator import SimConfig
+
+
+class FakeClock:
+    """Time that moves only when the loop sleeps, plus a cost per tick; optional stalls."""
+
+    def __init__(self, tick_cost: float = 1e-4, stalls: dict[int, float] | None = None) -> None:
+        self.t, self.tick_cost, self.stalls = 100.0, tick_cost, stalls or {}
+
+    def clock(self) -> float:
+        return self.t
+
+    def sleep(self, s: float) -> None:
+        self.t += max(0.0, s)
+
+
+class Bus:
+    def __init__(self) -> None:
+        self.telemetry_count, self.status_msgs, self.health_msgs, self.events = 0, [], [], []
+
+    def telemetry(self, payload: bytes) -> None:
+        self.telemetry_count += 1
+
+    def status(self, obj) -> None:
+        self.status_msgs.append(obj)
+
+    def health(self, obj) -> None:
+        self.health_msgs.append(obj)
+
+    def event(self, obj) -> None:
+        self.events.append(obj)
+
+
+@pytest.fixture
+def loop_parts(rig):
+    d = design_lab(rig, LabConfig())
+    clk = FakeClock()
+    plant = SimPlant(rig, d.dt, SimConfig())
+    loop = RealtimeLoop(plant, Pipeline(d), Bus(), d.dt, spin_s=0.0, clock=clk.clock, sleep=clk.sleep)
+    original_tick = loop.tick
+    ticks: list[float] = []
+
+    def timed_tick(now: float) -> None:
+        ticks.append(clk.t)
+        original_tick(now)
+        clk.t += clk.stalls.pop(len(ticks), clk.tick_cost)
+
+    loop.tick = timed_tick
+    return loop, clk, ticks
+
+
+def test_deadlines_are_absolute_so_the_loop_does_not_drift(loop_parts):
+    loop, clk, ticks = loop_parts
+    loop.run(duration=2.0)
+    starts = np.array(ticks) - ticks[0]
+    np.testing.assert_allclose(starts, np.arange(len(starts)) * loop.dt, atol=1e-9)
+    assert len(starts) == 1000 and loop.stats.overruns == 0
+
+
+def test_an_overrun_skips_the_missed_deadlines(loop_parts):
+    loop, clk, ticks = loop_parts
+    clk.stalls = {100: 0.0105}            # tick 100 takes 10.5 ms: five periods and a bit
+    loop.run(duration=1.0)
+    starts = np.array(ticks) - ticks[0]
+    gaps = np.diff(starts)
+    assert loop.stats.overruns == 1
+    assert np.max(gaps) == pytest.approx(0.012, abs=1e-9)      # resumes on the grid after the stall
+    on_grid = np.abs(starts / loop.dt - np.round(starts / loop.dt))
+    assert np.all(on_grid < 1e-6)
+
+
+def test_zero_volts_at_start_and_stop_and_status_published(loop_parts):
+    loop, clk, ticks = loop_parts
+    writes = []
+    write = loop.plant.write
+    loop.plant.write = lambda v: (writes.append(np.array(v)), write(v))
+    loop.pipe.arm()
+    loop.commands.on_reference({"edot_c": 0.3}, now=0.0)
+    loop.run(duration=0.4)
+    assert np.all(writes[0] == 0) and np.all(writes[-1] == 0)
+    assert any(np.any(w != 0) for w in writes)
+    assert loop.bus.status_msgs[-1]["stopped"] is True
+    assert loop.bus.health_msgs and loop.bus.telemetry_count == len(ticks)
+
+
+def test_deadman_returns_the_reference_to_hover(rig):
+    cfg = LabConfig()
+    lim = SoftLimits.of(rig)
+    cs = CommandState(deadman_s=0.5)
+    cs.on_joystick(0.0, -0.8, True, now=10.0)
+    r, dead = cs.reference(10.3, cfg, lim, e_now=0.0)
+    assert not dead and r[R_EDOTC] > 0.2
+    r, dead = cs.reference(10.6, cfg, lim, e_now=0.0)
+    assert dead and np.all(r == 0)
+
+
+@pytest.mark.parametrize("mode,jx,jy,expect", [
+    ("feedforward", 0.55, -0.55, {R_VD: 0.5, R_VS: 1.5}),       # the lab's gains 1 and -3
+    ("pd", 1.0, -1.0, {R_LAMDOTC: 0.8, R_EC: 0.35}),
+    ("lqr", -1.0, 1.0, {R_PC: -0.5, R_EDOTC: -0.4}),
+    ("lqr_i", 0.05, 0.08, {}),                                   # inside the dead zone
+])
+def test_joystick_maps_like_the_labs_per_mode(mode, jx, jy, expect):
+    cfg = LabConfig()
+    r = joystick_reference(mode, jx, jy, cfg.joystick, cfg.feedforward)
+    want = np.zeros(6)
+    for i, v in expect.items():
+        want[i] = v
+    if mode == "pd":
+        want[R_VS] = -3.0 * -1.0     # the elevation feed-forward entry too, used with pd.elevation = "joystick"
+    np.testing.assert_allclose(r, want, atol=1e-12)
+
+
+@pytest.mark.parametrize("v,width,out", [(0.1, 0.1, 0.0), (-0.05, 0.1, 0.0), (1.0, 0.1, 1.0), (-2.0, 0.1, -1.0),
+                                          (0.55, 0.1, 0.5)])
+def test_dead_zone_keeps_full_deflection(v, width, out):
+    assert dead_zone(v, width) == pytest.approx(out)
+
+
+def test_soft_limits_clip_every_reference(rig):
+    lim = SoftLimits.of(rig)
+    r = limit_reference(np.array([5.0, 5.0, 5.0, 9.0, 50.0, -50.0]), lim, e_now=0.0)
+    assert r[R_PC] == pytest.approx(rig.pitch_limit - math.radians(5))
+    assert r[R_EC] == pytest.approx(rig.e_max - math.radians(5))
+    assert r[R_VS] == pytest.approx(2 * rig.v_max - rig.v_s_star) and r[R_VD] == pytest.approx(-rig.v_max)
+    near_top = limit_reference(np.array([0, 0.3, 0, 0, 0, 0]), lim, e_now=lim.e_hi + 0.01)
+    assert near_top[R_EDOTC] == 0.0                         # no climb near the top stop
+    assert limit_reference(np.array([0, -0.3, 0, 0, 0, 0]), lim, e_now=lim.e_hi + 0.01)[R_EDOTC] < 0
+
+
+class SlowLoop:
+    """A loop end of the control pipe that holds its acknowledgements until told to release."""
+
+    def __init__(self) -> None:
+        self.held, self.ready = [], []
+
+    def send(self, msg) -> None:
+        self.held.append(("applied", msg[2], 7))
+
+    def release(self) -> None:
+        self.ready += self.held
+        self.held = []
+
+    def poll(self, timeout: float = 0.0) -> bool:
+        return bool(self.ready)
+
+    def recv(self):
+        return self.ready.pop(0)
+
+
+def test_service_follows_a_late_acknowledgement(rig, monkeypatch):
+    import backend.runtime.service as service
+
+    monkeypatch.setattr(service, "APPLY_TIMEOUT_S", 0.05)
+    pipe = SlowLoop()
+    svc = service.ConfigService(design_lab(rig, LabConfig()), pipe, None, lambda obj: None)
+    first = svc.apply({"mode": "lqr"})
+    assert first["ok"] is False and first["error"]["code"] == "timeout"
+    pipe.release()                        # the loop applied "lqr" after all
+    original_send = pipe.send
+
+    def send_and_ack(msg) -> None:        # the next request is acknowledged at once
+        original_send(msg)
+        pipe.release()
+
+    pipe.send = send_and_ack
+    second = svc.apply({"estimator": "full"})
+    assert second["ok"] and svc.design.config.mode == "lqr" and svc.design.config.estimator == "full"
+    assert svc.version == 2

@@ -1,0 +1,156 @@
+"""The layers hold: every import points down, and no module imports itself round a cycle.
+
+Layers, lowest first: ``plant`` -> ``backend.control`` -> ``backend.sim``, ``backend.bus``
+-> ``backend.runtime``, ``backend.recording`` -> ``backend.cli`` -> ``app``. A module may
+import its own package's modules and any lower layer's; the console (``app``) reaches the
+backend only through the bus and the fault bits. Imports are read from the source (AST), so
+an import inside a function counts as much as one at the top.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+PACKAGES = ("plant", "backend", "app")
+RANK = {"plant": 0, "backend.control": 1, "backend.sim": 2, "backend.bus": 2, "backend.runtime": 3,
+        "backend.recording": 3, "backend.cli": 4, "app": 5}
+# what the console may import of the backend (the app talks to the backend over the bus)
+APP_MAY_IMPORT = ("backend.bus", "backend.control.faults", "backend.control.signals",
+                  "backend.cli.common")
+
+
+def module_name(path: Path, root: Path = ROOT) -> str:
+    parts = list(path.relative_to(root).with_suffix("").parts)
+    if parts[-1] == "__init__":
+        parts.pop()
+    return ".".join(parts)
+
+
+def layer(module: str) -> str | None:
+    best = None
+    for name in RANK:
+        if module == name or module.startswith(name + "."):
+            if best is None or len(name) > len(best):
+                best = name
+    return best
+
+
+def imports_of(path: Path, root: Path = ROOT) -> list[tuple[int, str]]:
+    """(line, module) of every helilab import in a file, relative ones resolved."""
+    me = module_name(path, root)
+    out = []
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            out += [(node.lineno, a.name) for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                pkg = me.split(".")[: len(me.split(".")) - node.level + (path.name == "__init__.py")]
+                base = ".".join(pkg + ([base] if base else []))
+            out.append((node.lineno, base))
+            out += [(node.lineno, f"{base}.{a.name}") for a in node.names]
+    return [(ln, m) for ln, m in out if m.split(".")[0] in PACKAGES]
+
+
+def all_modules(root: Path = ROOT) -> dict[str, Path]:
+    return {module_name(p, root): p for pkg in PACKAGES for p in (root / pkg).rglob("*.py")}
+
+
+def upward_edges(modules: dict[str, Path], root: Path = ROOT) -> list[str]:
+    bad = []
+    for mod, path in modules.items():
+        src = layer(mod)
+        where = path.relative_to(root)
+        for line, target in imports_of(path, root):
+            if target not in modules and target.rsplit(".", 1)[0] not in modules:
+                continue          # an attribute of a module, checked through its module
+            dst = layer(target if target in modules else target.rsplit(".", 1)[0])
+            if src is None or dst is None or dst == src:
+                continue
+            if RANK[dst] > RANK[src] or (RANK[dst] == RANK[src]):
+                bad.append(f"{where}:{line} imports {target} ({src} -> {dst})")
+            elif src == "app" and not target.startswith(APP_MAY_IMPORT) and dst.startswith("backend"):
+                bad.append(f"{where}:{line}: the console imports {target}; it may use "
+                           f"only {', '.join(APP_MAY_IMPORT)}")
+    return bad
+
+
+def cycles(modules: dict[str, Path], root: Path = ROOT) -> list[list[str]]:
+    graph: dict[str, set[str]] = {m: set() for m in modules}
+    for mod, path in modules.items():
+        for _, target in imports_of(path, root):
+            for cand in (target, target.rsplit(".", 1)[0]):
+                if cand in modules and cand != mod and not mod.startswith(cand + ".") and cand != mod.rsplit(".", 1)[0]:
+                    graph[mod].add(cand)
+                    break
+    found, state = [], {}
+
+    def visit(m: str, stack: list[str]) -> None:
+        state[m] = 1
+        for n in sorted(graph[m]):
+            if state.get(n) == 1:
+                found.append(stack[stack.index(n):] + [n] if n in stack else [m, n])
+            elif n not in state:
+                visit(n, stack + [n])
+        state[m] = 2
+
+    for m in sorted(graph):
+        if m not in state:
+            visit(m, [m])
+    return found
+
+
+def test_every_module_belongs_to_a_layer():
+    assert [m for m in all_modules() if layer(m) is None and m not in PACKAGES and m != "backend"] == []
+
+
+def test_no_import_points_up():
+    assert upward_edges(all_modules()) == []
+
+
+def test_no_import_cycle():
+    assert cycles(all_modules()) == []
+
+
+@pytest.mark.parametrize("where,line,why", [
+    ("plant/model.py", "from backend.bus import keys\n", "plant -> backend.bus"),
+    ("backend/control/controllers.py", "from backend.runtime.loop import RealtimeLoop\n", "control -> runtime"),
+    ("backend/bus/keys.py", "from backend.recording.reader import scan\n", "bus -> recording"),
+    ("app/scene.py", "from backend.control.synthesis import lqr\n", "app -> control.synthesis"),
+    ("backend/cli/net.py", "from app.main import run_ui\n", "cli -> app"),
+])
+def test_an_upward_import_is_caught(tmp_path, where, line, why):
+    """Copy the tree, add one upward import, and the check names it."""
+    for pkg in PACKAGES:
+        for p in (ROOT / pkg).rglob("*.py"):
+            dst = tmp_path / p.relative_to(ROOT)
+            dst.parent.mkdir(parents=True, exist_ok=True)
+            dst.write_text(p.read_text())
+    target = tmp_path / where
+    target.write_text(line + target.read_text())
+    bad = upward_edges(all_modules(tmp_path), tmp_path)
+    assert any(b.startswith(where + ":1") for b in bad), (why, bad)
+
+
+def test_a_cycle_is_caught(tmp_path):
+    for name, body in (("a.py", "from plant import b\n"), ("b.py", "from plant import a\n")):
+        (tmp_path / "plant").mkdir(exist_ok=True)
+        (tmp_path / "plant" / name).write_text(body)
+    found = cycles({module_name(p, tmp_path): p for p in (tmp_path / "plant").glob("*.py")}, tmp_path)
+    assert found and {"plant.a", "plant.b"} <= set(found[0])
+
+
+@pytest.mark.parametrize("module", ["app.main", "backend.cli.main", "backend.recording.service",
+                                    "backend.recording.replay"])
+def test_console_and_recorder_start_without_the_design_stack(module):
+    """The console and the recorder never load SciPy or python-control (seconds of start-up)."""
+    import subprocess
+    import sys
+
+    code = f"import sys, {module}; print(sorted(m for m in ('scipy', 'control') if m in sys.modules))"
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]", out.stdout
