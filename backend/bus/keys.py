@@ -39,7 +39,7 @@ _RIG_NAME = re.compile(r"^[a-z0-9][a-z0-9_\-]{0,62}$")
 SUFFIXES: dict[str, str] = {
     "telemetry": "telemetry", "status": "status", "health": "health", "event": "event",
     "config_changed": "config/changed", "joystick": "cmd/joystick", "reference": "cmd/reference",
-    "arm": "cmd/arm", "kill": "cmd/kill", "commands": "cmd/*", "config": "config", "design": "design",
+    "arm": "cmd/arm", "kill": "cmd/kill", "manoeuvre": "cmd/manoeuvre", "commands": "cmd/*", "config": "config", "design": "design",
     "alive": "alive", "io_encoders": "io/encoders", "io_volts": "io/volts", "record_cmd": "record/cmd",
     "record_status": "record/status", "replay_cmd": "replay/cmd", "replay_status": "replay/status",
     "all": "**",
@@ -67,6 +67,7 @@ class RigKeys:
     reference: str = field(init=False)
     arm: str = field(init=False)
     kill: str = field(init=False)
+    manoeuvre: str = field(init=False)     # scripted take-off and landing
     commands: str = field(init=False)      # cmd/*: the loop's one command subscriber
     config: str = field(init=False)
     design: str = field(init=False)
