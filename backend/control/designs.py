@@ -78,7 +78,45 @@ class LabDesign:
 
 
 def discretise_observer(A: Array, B: Array, C: Array, L: Array, dt: float) -> tuple[Array, Array, Array]:
-    """Exact ZOH of x' = (A - L C) x + B u + L y with u, y held over ``dt``."""
+    """Exact zero-order-hold discretisation of the Luenberger observer, eq. (69).
+
+    The observer :math:`\\dot{\\hat x} = (A - L C) \\hat x + B u + L y` with u and y held over
+    one period h becomes :math:`\\hat x_{k+1} = \\Phi \\hat x_k + G_u u_k + G_y y_k`, read off one
+    matrix exponential:
+
+    .. math::
+
+        \\exp\\left( \\begin{bmatrix} A - L C & B & L \\\\ 0 & 0 & 0 \\end{bmatrix} h \\right)
+        = \\begin{bmatrix} \\Phi & G_u & G_y \\\\ 0 & I & 0 \\\\ 0 & 0 & I \\end{bmatrix},
+        \\qquad \\mathrm{eig}(\\Phi) = e^{\\mathrm{eig}(A - L C)\\, h}.
+
+    Unlike explicit Euler (stable only for :math:`|1 + \\lambda h| < 1`), it keeps observer poles
+    near -95 rad/s exact at 2 ms.
+
+    Parameters
+    ----------
+    A : (n, n) ndarray
+    B : (n, m) ndarray
+    C : (k, n) ndarray
+    L : (n, k) ndarray
+        Observer gain.
+    dt : float
+        The loop period h [s].
+
+    Returns
+    -------
+    Phi : (n, n) ndarray
+    Gu : (n, m) ndarray
+    Gy : (n, k) ndarray
+
+    Examples
+    --------
+    >>> A = np.array([[0.0, 1.0], [0.0, 0.0]]); B = np.array([[0.0], [1.0]])
+    >>> C = np.array([[1.0, 0.0]]); L = np.array([[30.0], [200.0]])
+    >>> Phi, Gu, Gy = discretise_observer(A, B, C, L, 0.002)
+    >>> bool(np.allclose(np.sort(np.linalg.eigvals(Phi)), np.sort(np.exp(np.linalg.eigvals(A - L @ C) * 0.002))))
+    True
+    """
     n, m, k = A.shape[0], B.shape[1], C.shape[0]
     M = np.zeros((n + m + k, n + m + k))
     M[:n, :n] = A - L @ C

@@ -176,11 +176,53 @@ def place_observer(A: Array, C: Array, poles: ArrayLike, field: str, name: str =
 
 
 def lqr(A: Array, B: Array, Q: ArrayLike, R: ArrayLike, field: str = "") -> tuple[Array, Array, CArray]:
-    """Continuous LQR with every input check.
+    """Linear quadratic regulator for a continuous system, with every input checked.
+
+    The gain minimises the cost of the lab's Part 3 (eq. 41)
+
+    .. math:: J = \\int_0^\\infty (x^T Q x + u^T R u)\\, dt
+
+    for :math:`\\dot x = A x + B u` under :math:`u = -K x`, with :math:`K = R^{-1} B^T S` and
+    :math:`S` the stabilising solution of the algebraic Riccati equation
+
+    .. math:: A^T S + S A - S B R^{-1} B^T S + Q = 0.
+
+    python-control's ``lqr`` solves it; this function first enforces what that solver only
+    assumes (finite numbers, shapes, Q symmetric PSD, R symmetric PD, (A, B) stabilisable) and
+    afterwards that the closed loop is stable, each with its own :class:`DesignError` code.
+
+    Parameters
+    ----------
+    A : (n, n) array_like
+        System matrix.
+    B : (n, m) array_like
+        Input matrix.
+    Q : (n,) or (n, n) array_like
+        State weight: a diagonal or a full matrix.
+    R : (m,) or (m, m) array_like
+        Input weight: a diagonal or a full matrix.
+    field : str
+        The configuration entry the weights come from (``"lqr"``), named in errors.
 
     Returns
     -------
-    K : (m, n) gain, S : (n, n) Riccati solution, poles : (n,) eig(A - B K)
+    K : (m, n) ndarray
+        State-feedback gain.
+    S : (n, n) ndarray
+        Solution of the Riccati equation.
+    poles : (n,) ndarray
+        Closed-loop eigenvalues :math:`\\mathrm{eig}(A - B K)`.
+
+    Examples
+    --------
+    The report's Part 3 P2 design on x = [p, pdot, edot]:
+
+    >>> from plant.params import HeliParams
+    >>> from plant.model import part3_model
+    >>> A, B, C = part3_model(HeliParams())
+    >>> K, S, poles = lqr(A, B, [20, 10, 50], [0.1, 1])
+    >>> round(float(K[0, 2]), 2), round(float(K[1, 0]), 2)
+    (22.36, 4.47)
     """
     n, m = B.shape
     Qm, Rm = as_matrix(Q, n, f"{field}.q" if field else "Q"), as_matrix(R, m, f"{field}.r" if field else "R")
@@ -199,7 +241,39 @@ def lqr(A: Array, B: Array, Q: ArrayLike, R: ArrayLike, field: str = "") -> tupl
 
 
 def reference_gain(A: Array, B: Array, K: Array, C: Array, field: str = "") -> Array:
-    """P = [C (B K - A)^-1 B]^-1, eq. (43)/(61): unit DC gain from r to C x."""
+    """Reference feed-forward gain for unit DC gain from r to the tracked outputs, eq. (43) and (61).
+
+    With :math:`u = P r - K x` the closed loop :math:`\\dot x = (A - B K) x + B P r` settles at
+    :math:`x_\\infty = (B K - A)^{-1} B P r`; asking :math:`C x_\\infty = r` gives
+
+    .. math:: P = \\left[ C (B K - A)^{-1} B \\right]^{-1}.
+
+    Parameters
+    ----------
+    A : (n, n) ndarray
+    B : (n, m) ndarray
+    K : (m, n) ndarray
+        The state-feedback gain (for LQR + I, its columns on the plant's states only).
+    C : (m, n) ndarray
+        The tracked outputs, as many as inputs (Part 3: p and edot).
+    field : str
+        The configuration entry named in errors.
+
+    Returns
+    -------
+    P : (m, m) ndarray
+        Raises :class:`DesignError` ``singular_reference`` when no such gain exists.
+
+    Examples
+    --------
+    >>> from plant.params import HeliParams
+    >>> from plant.model import part3_model
+    >>> A, B, C = part3_model(HeliParams())
+    >>> K, _, _ = lqr(A, B, [20, 10, 50], [0.1, 1])
+    >>> P = reference_gain(A, B, K, C)
+    >>> bool(np.allclose(C @ np.linalg.solve(B @ K - A, B) @ P, np.eye(2)))
+    True
+    """
     try:
         M = C @ np.linalg.solve(B @ K - A, B)
     except np.linalg.LinAlgError:
