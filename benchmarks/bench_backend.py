@@ -21,7 +21,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from backend.bus import keys  # noqa: E402
 from backend.bus.telemetry import unpack_telemetry  # noqa: E402
-from benchmarks.table import print_table  # noqa: E402
+from benchmarks.table import Table  # noqa: E402
 from tests.labproc import Client, free_port, helilab, stop  # noqa: E402
 
 
@@ -118,13 +118,58 @@ def latencies(n: int) -> tuple[list[float], list[float], list[float]]:
                 hop.append((stamp[0] - t0) * 1e3 / 2)       # out to the router and back: two hops
             time.sleep(0.005)
         sub.undeclare()
-        cfg = []
-        for i in range(30):      # a new weight each time, as a slider gives: nothing cached
+        cfg, applied = [], []
+        k = keys.RigKeys("default")
+        for i in range(n // 2):
+            # a new weight each time, as a slider gives: designed on set
             t0 = time.monotonic()
-            ok, _ = c.query(keys.RigKeys("default").config, {"set": {"lqr_i": {"q": [10 + 0.37 * i, 10, 100, 10, 100]}}})
+            ok, _ = c.query(k.config, {"set": {"lqr_i": {"q": [10 + 0.37 * i, 10, 100, 10, 100]}}})
             if ok:
                 cfg.append((time.monotonic() - t0) * 1e3)
-        return joy, hop, cfg
+            # the console's Apply: the draft was previewed while the slider moved, then set
+            patch = {"lqr_i": {"q": [60 - 0.37 * i, 10, 100, 10, 100]}}
+            c.query(k.design, {"preview": patch})
+            t0 = time.monotonic()
+            ok, _ = c.query(k.config, {"set": patch})
+            if ok:
+                applied.append((time.monotonic() - t0) * 1e3)
+        return joy, hop, cfg, applied
+    finally:
+        c.close()
+        stop(backend)
+        stop(router)
+
+
+def retune_lateness(seconds: float) -> tuple[dict, dict]:
+    """Loop health idle, then while a client previews and applies a new design twice a second."""
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    router = helilab("router", "--listen", ep)
+    time.sleep(0.6)
+    backend = helilab("backend", "--connect", ep, "--spin", "--rt")
+    c = Client(ep)
+    k = keys.RigKeys("default")
+    try:
+        c.wait_alive()
+        time.sleep(5.5)
+        idle = health_after(c, seconds)
+        stop_flag = threading.Event()
+
+        def retune() -> None:
+            i = 0
+            while not stop_flag.is_set():
+                patch = {"lqr_i": {"q": [10 + 0.5 * (i % 40), 10, 100, 10, 100]}, "observer": {"scale": 15 + i % 10}}
+                c.query(k.design, {"preview": patch})
+                c.query(k.config, {"set": patch})
+                i += 1
+                stop_flag.wait(0.5)
+
+        th = threading.Thread(target=retune, daemon=True)
+        th.start()
+        time.sleep(5.5)                      # the window now holds only retuning ticks
+        busy = health_after(c, seconds)
+        stop_flag.set()
+        th.join(5)
+        return idle, busy
     finally:
         c.close()
         stop(backend)
@@ -175,31 +220,54 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true")
     args = ap.parse_args()
     secs = 3.0 if args.quick else 6.0
-    rows = []
-    idle = {}
+    table = Table("Backend (real processes over Zenoh on loopback)")
+    idle: dict[float, float] = {}
+    p = lambda a, q: float(np.percentile(a, q)) if a else float("nan")  # noqa: E731
+
+    def late(rate: float, load: bool):
+        h = lateness(rate, load, secs)
+        if not load:
+            idle[rate] = h["lateness_p99_ms"]
+        ratio = "" if not load or rate not in idle else \
+            f"p99 {h['lateness_p99_ms'] / max(idle[rate], 1e-9):.2f}x idle (<= 1.5x)"
+        yield (f"lateness {rate:g} Hz, {'2 busy processes' if load else 'idle'}",
+               f"p50 {h['lateness_p50_ms']:.3f} ms, p99 {h['lateness_p99_ms']:.3f} ms, "
+               f"max {h['lateness_max_ms']:.2f} ms, overruns {h['overruns']}", ratio)
+
     for rate in (500.0, 1000.0):
         for load in (False, True):
-            h = lateness(rate, load, secs)
-            if not load:
-                idle[rate] = h["lateness_p99_ms"]
-            ratio = "" if not load else f"p99 {h['lateness_p99_ms'] / max(idle[rate], 1e-9):.2f}x idle (<= 1.5x)"
-            rows.append((f"lateness {rate:g} Hz, {'2 busy processes' if load else 'idle'}",
-                         f"p50 {h['lateness_p50_ms']:.3f} ms, p99 {h['lateness_p99_ms']:.3f} ms, "
-                         f"max {h['lateness_max_ms']:.2f} ms, overruns {h['overruns']}", ratio))
-    joy, hop, cfg = latencies(60 if args.quick else 200)
-    p = lambda a, q: float(np.percentile(a, q)) if a else float("nan")  # noqa: E731
-    rows.append(("joystick put -> volts in telemetry (round trip)",
-                 f"p50 {p(joy, 50):.2f} ms, p99 {p(joy, 99):.2f} ms (n={len(joy)})",
-                 f"<= 2 ticks + 2 hops = {4 + 2 * p(hop, 50):.2f} ms"))
-    rows.append(("one bus hop via the router", f"p50 {p(hop, 50):.3f} ms, p99 {p(hop, 99):.3f} ms", ""))
-    rows.append(("configuration set -> applied (query round trip)",
-                 f"p50 {p(cfg, 50):.1f} ms, p99 {p(cfg, 99):.1f} ms", "p99 <= 20 ms"))
+            table.measure(f"lateness {rate:g} Hz", lambda rate=rate, load=load: late(rate, load))
+
+    def round_trips():
+        joy, hop, cfg, applied = latencies(60 if args.quick else 200)
+        yield ("joystick put -> volts in telemetry (round trip)",
+               f"p50 {p(joy, 50):.2f} ms, p99 {p(joy, 99):.2f} ms (n={len(joy)})",
+               f"<= 2 ticks + 2 hops = {4 + 2 * p(hop, 50):.2f} ms")
+        yield ("one bus hop via the router", f"p50 {p(hop, 50):.3f} ms, p99 {p(hop, 99):.3f} ms", "")
+        yield ("configuration set -> applied, a patch not previewed",
+               f"p50 {p(cfg, 50):.1f} ms, p99 {p(cfg, 99):.1f} ms (n={len(cfg)})", "")
+        yield ("configuration set -> applied after its preview (Apply)",
+               f"p50 {p(applied, 50):.1f} ms, p99 {p(applied, 99):.1f} ms (n={len(applied)})", "p99 <= 20 ms")
+
+    table.measure("round trips", round_trips)
+
+    def retuning():
+        quiet, busy = retune_lateness(secs)
+        yield ("lateness 500 Hz, idle (same run)", f"p99 {quiet['lateness_p99_ms']:.3f} ms, "
+               f"max {quiet['lateness_max_ms']:.2f} ms, overruns {quiet['overruns']}", "")
+        yield ("lateness 500 Hz, retuning twice a second", f"p99 {busy['lateness_p99_ms']:.3f} ms, "
+               f"max {busy['lateness_max_ms']:.2f} ms, overruns {busy['overruns']}",
+               f"p99 {busy['lateness_p99_ms'] / max(quiet['lateness_p99_ms'], 1e-9):.2f}x idle (<= 1.5x)")
+
+    table.measure("retuning", retuning)
+
     # simulated rigs sleep between ticks (no spin); --rt lets each loop preempt the rest
     for extra, label in (((), "normal priority"), (("--rt",), "--rt")):
-        for n, over, p99 in rigs([8, 16, 20, 24] if not args.quick else [8, 16], secs, extra):
-            rows.append((f"{n} simulated rigs, one backend each, {label}", f"worst overruns {over * 100:.3f} %, "
-                         f"worst lateness p99 {p99:.2f} ms", "< 0.1 % overruns at >= 16 rigs"))
-    print_table(rows)
+        def many(extra=extra, label=label):
+            for n, over, p99 in rigs([8, 16, 20, 24] if not args.quick else [8, 16], secs, extra):
+                yield (f"{n} simulated rigs, one backend each, {label}", f"worst overruns {over * 100:.3f} %, "
+                       f"worst lateness p99 {p99:.2f} ms", "< 0.1 % overruns at >= 16 rigs")
+        table.measure(f"simulated rigs, {label}", many)
 
 
 if __name__ == "__main__":

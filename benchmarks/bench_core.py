@@ -20,7 +20,7 @@ from backend.control.synthesis import lqr, reference_gain  # noqa: E402
 from backend.control.pipeline import Pipeline  # noqa: E402
 from backend.sim.scenarios import SCENARIOS  # noqa: E402
 from backend.sim.sweep import sweep_lqr  # noqa: E402
-from benchmarks.table import print_table  # noqa: E402
+from benchmarks.table import Table  # noqa: E402
 from plant.io.sim_plant import SimPlant  # noqa: E402
 from plant.model import Coefficients, accelerations, part3_model  # noqa: E402
 from plant.sim.simulator import SimConfig, Simulator  # noqa: E402
@@ -127,19 +127,24 @@ def batch_sweep(n_sets: int = 1000, seconds: float = 5.0) -> float:
 
 
 def main() -> None:
-    rows = []
+    table = Table("Core (one process, no bus)")
     for mode, est in (("lqr", "full"), ("lqr_i", "full"), ("lqr_i", "elev_travel"), ("pd", "derivative")):
-        rows.append((f"plant + {mode} + {est}", f"{per_tick_us(mode, est):.1f} us/tick", "<= 30 us"))
-    rows.append(("60 s closed loop at 500 Hz", f"{realtime_factor():.0f}x real time", ">= 100x"))
-    ivp_rows = ivp_side_by_side()
-    _, ours_wall, ours_integ, _ = ivp_rows[0]
-    for name, wall, integ, err in ivp_rows:
-        rows.append((f"60 s LQR+I loop, {name}",
-                     f"{wall:.2f} s (plant {integ:.2f} s), err {err:.0e}",
-                     "" if name.startswith("helilab") else
-                     f"loop {wall / ours_wall:.1f}x, plant {integ / ours_integ:.0f}x slower (>= 10x)"))
-    rows.append(("batched sweep, 1000 LQR gain sets", f"{batch_sweep():.0f} sim s / wall s", ">= 5000"))
-    print_table(rows)
+        table.measure(f"plant + {mode} + {est}", lambda mode=mode, est=est: [
+            (f"plant + {mode} + {est}", f"{per_tick_us(mode, est):.1f} us/tick", "<= 30 us")])
+    table.measure("60 s closed loop at 500 Hz", lambda: [
+        ("60 s closed loop at 500 Hz", f"{realtime_factor():.0f}x real time", ">= 100x")])
+
+    def side_by_side():
+        ivp_rows = ivp_side_by_side()
+        _, ours_wall, ours_integ, _ = ivp_rows[0]
+        for name, wall, integ, err in ivp_rows:
+            yield (f"60 s LQR+I loop, {name}", f"{wall:.2f} s (plant {integ:.2f} s), err {err:.0e}",
+                   "" if name.startswith("helilab") else
+                   f"loop {wall / ours_wall:.1f}x, plant {integ / ours_integ:.0f}x slower (>= 10x)")
+
+    table.measure("60 s LQR+I loop", side_by_side)
+    table.measure("batched sweep", lambda: [
+        ("batched sweep, 1000 LQR gain sets", f"{batch_sweep():.0f} sim s / wall s", ">= 5000")])
 
 
 if __name__ == "__main__":

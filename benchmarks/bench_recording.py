@@ -23,7 +23,7 @@ from backend.control.designs import load_design  # noqa: E402
 from backend.recording.writer import McapRecorder  # noqa: E402
 from backend.sim.scenarios import SCENARIOS  # noqa: E402
 from plant.sim.simulator import SimConfig  # noqa: E402
-from benchmarks.table import print_table  # noqa: E402
+from benchmarks.table import Table  # noqa: E402
 from tests.labproc import Client, free_port, helilab, stop  # noqa: E402
 
 KEY = "helilab/default/telemetry"
@@ -103,23 +103,33 @@ def main() -> None:
     args = ap.parse_args()
     tmp = Path(tempfile.mkdtemp())
     payloads = flight_payloads(20.0 if args.quick else 60.0)
-    rate, per_tick = throughput(payloads, tmp)
-    rows = [("recorder throughput (telemetry)", f"{rate:,.0f} msg/s", f"needs 500 / 1000 msg/s: {rate / 1000:.0f}x the 1 kHz need"),
-            ("bytes per telemetry tick, zstd chunks", f"{per_tick:.1f} B (raw CDR {len(payloads[0])} B)", "<= 60 B")]
-    hours = 0.1 if args.quick else 1.0
-    t0 = time.perf_counter()
-    big = one_hour_file(payloads, tmp, hours)
-    write_s = time.perf_counter() - t0
-    p50, worst = seek_ms(big)
-    rows.append((f"seek in a {hours:g} h file ({big.stat().st_size / 1e6:.0f} MB, written in {write_s:.0f} s)",
-                 f"p50 {p50:.1f} ms, max {worst:.1f} ms", "<= 200 ms"))
-    secs = 3.0 if args.quick else 6.0
-    base = lateness_with_recording(False, secs, tmp)
-    recd = lateness_with_recording(True, secs, tmp)
-    rows.append(("loop lateness p99, not recording", f"{base['lateness_p99_ms']:.3f} ms", ""))
-    rows.append(("loop lateness p99, recording", f"{recd['lateness_p99_ms']:.3f} ms",
-                 f"{recd['lateness_p99_ms'] / max(base['lateness_p99_ms'], 1e-9):.2f}x (<= 1.2x)"))
-    print_table(rows)
+    table = Table("Recordings")
+
+    def writer():
+        rate, per_tick = throughput(payloads, tmp)
+        yield ("recorder throughput (telemetry)", f"{rate:,.0f} msg/s",
+               f"needs 500 / 1000 msg/s: {rate / 1000:.0f}x the 1 kHz need")
+        yield ("bytes per telemetry tick, zstd chunks", f"{per_tick:.1f} B (raw CDR {len(payloads[0])} B)", "<= 60 B")
+
+    def seeking():
+        hours = 0.1 if args.quick else 1.0
+        t0 = time.perf_counter()
+        big = one_hour_file(payloads, tmp, hours)
+        write_s = time.perf_counter() - t0
+        p50, worst = seek_ms(big)
+        yield (f"seek in a {hours:g} h file ({big.stat().st_size / 1e6:.0f} MB, written in {write_s:.0f} s)",
+               f"p50 {p50:.1f} ms, max {worst:.1f} ms", "<= 200 ms")
+
+    def loop_cost():
+        secs = 3.0 if args.quick else 6.0
+        base = lateness_with_recording(False, secs, tmp)
+        yield ("loop lateness p99, not recording", f"{base['lateness_p99_ms']:.3f} ms", "")
+        recd = lateness_with_recording(True, secs, tmp)
+        yield ("loop lateness p99, recording", f"{recd['lateness_p99_ms']:.3f} ms",
+               f"{recd['lateness_p99_ms'] / max(base['lateness_p99_ms'], 1e-9):.2f}x (<= 1.2x)")
+
+    for name, fn in (("recorder throughput", writer), ("seek", seeking), ("loop lateness", loop_cost)):
+        table.measure(name, fn)
 
 
 if __name__ == "__main__":
