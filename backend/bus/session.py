@@ -54,7 +54,8 @@ def open_session(mode: str = "client", listen: Sequence[str] = (),
         session = zenoh.open(conf)
     except zenoh.ZError as exc:
         where = ", ".join(connect) or (DEFAULT_ENDPOINT if mode == "client" else ", ".join(listen))
-        raise SessionError(f"could not open a Zenoh {mode} session with {where} ({exc}); is a router "
+        why = str(exc).split(" at ", 1)[0]          # Zenoh's text, without its source location
+        raise SessionError(f"could not open a Zenoh {mode} session with {where} ({why}); is a router "
                            "running there? 'helilab router' or 'helilab up' starts one") from None
     try:
         yield session

@@ -27,14 +27,13 @@ def cmd_router(args: argparse.Namespace) -> int:
 
 
 def cmd_backend(args: argparse.Namespace) -> int:
-    from backend.runtime.service import run_backend
-    from backend.runtime.spec import backend_spec
-
-    if args.mode == "client" and args.listen:
+    if args.mode == "client" and args.listen:     # before anything slow is imported
         from backend.bus.session import SessionError
 
         raise SessionError(f"a client cannot listen (--listen {' '.join(args.listen)}): use --mode peer, "
                            "or run 'helilab router --listen ...' and connect the backend to it")
+    from backend.runtime.service import run_backend
+    from backend.runtime.spec import backend_spec
     spec, mvar = backend_spec(args.rig, args.config, args.plant, args.mode, args.listen, args.connect,
                               args.rate, args.spin, args.seed, args.rt, args.log_level)
     return run_backend(spec, mvar)

@@ -70,3 +70,24 @@ def test_sim_rejects_a_scenario_the_controller_cannot_fly():
 def test_bad_files_are_clear_errors(capsys, argv, text):
     assert main(argv) == 2
     assert text in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv", [
+    ["backend", "--listen", "tcp/127.0.0.1:17999"],
+    ["record", "--listen", "tcp/127.0.0.1:17999"],
+])
+def test_listen_on_a_client_is_a_clear_error(argv):
+    res = subprocess.run([sys.executable, "-m", "backend.cli", *argv], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2
+    assert "cannot listen" in res.stderr and ("--mode peer" in res.stderr or "helilab router" in res.stderr)
+
+
+def test_no_router_is_a_clear_error_naming_the_endpoint():
+    from tests.labproc import free_port
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    res = subprocess.run([sys.executable, "-m", "backend.cli", "record", "--connect", endpoint],
+                         capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2
+    assert endpoint in res.stderr and "helilab router" in res.stderr
+    assert "Traceback" not in res.stderr
