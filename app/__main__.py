@@ -17,12 +17,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--host", default="127.0.0.1")
     ap.add_argument("--port", type=int, default=8080)
     ap.add_argument("--log-level", choices=LEVELS, default="info")
+    ap.add_argument("--lab-config", default=None, help="the lab's access file: sign in as the console")
     args = ap.parse_args(argv)
     configure_logging("ui", args.log_level)
     from app.main import run_ui
 
     try:
-        return run_ui(args.rig, args.name, args.connect, args.listen, args.host, args.port)
+        auth = None
+        if args.lab_config:
+            from backend.access.acl import LabAccess
+
+            auth = LabAccess.load(args.lab_config).credentials("console")
+        return run_ui(args.rig, args.name, args.connect, args.listen, args.host, args.port, auth=auth)
     except Exception as exc:
         if getattr(exc, "user_facing", False) or isinstance(exc, OSError):
             print(f"helilab ui: {exc}", file=sys.stderr)

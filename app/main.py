@@ -25,7 +25,7 @@ HEARTBEAT_S = 0.2
 
 
 def run_ui(rig_file: str, rig: str | None, connect: list[str], listen: list[str], host: str, port: int,
-           stop: threading.Event | None = None) -> int:
+           stop: threading.Event | None = None, auth: tuple[str, str] | None = None) -> int:
     """Serve the console for ``rig`` (default: the rig file's name) until SIGINT/SIGTERM or ``stop``."""
     stop = stop or threading.Event()
     if threading.current_thread() is threading.main_thread():
@@ -33,7 +33,7 @@ def run_ui(rig_file: str, rig: str | None, connect: list[str], listen: list[str]
             signal.signal(sig, lambda *_: stop.set())
     prm = load_rig(rig_file)
     rig = rig or rig_key(prm.name)
-    with open_session("client" if not listen else "peer", listen, connect) as session:
+    with open_session("client" if not listen else "peer", listen, connect, auth) as session:
         link = RigLink(session, rig)
         server = viser.ViserServer(host=host, port=port, label=f"helilab · {rig}", verbose=False)
         server.gui.configure_theme(control_width="large", dark_mode=False)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import json
 from collections.abc import Iterator, Sequence
+from typing import Any
 
 import zenoh
 
@@ -18,11 +19,14 @@ class SessionError(RuntimeError):
     user_facing = True
 
 
-def make_config(mode: str = "client", listen: Sequence[str] = (), connect: Sequence[str] = ()) -> zenoh.Config:
+def make_config(mode: str = "client", listen: Sequence[str] = (), connect: Sequence[str] = (),
+                auth: tuple[str, str] | None = None, settings: dict[str, Any] | None = None) -> zenoh.Config:
     """A Zenoh configuration with multicast scouting off and the given endpoints.
 
     ``mode`` is ``"client"`` (connects to a router), ``"peer"`` or ``"router"``. A client
     with no endpoint connects to :data:`DEFAULT_ENDPOINT`, the router ``helilab up`` starts.
+    ``auth`` is the (user, password) the session signs in with; ``settings`` are further
+    entries by path (a router's ``access_control`` and user dictionary).
     """
     if mode not in ("client", "peer", "router"):
         raise SessionError(f"zenoh mode must be client, peer or router, got {mode!r}")
@@ -38,25 +42,31 @@ def make_config(mode: str = "client", listen: Sequence[str] = (), connect: Seque
     conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
     # a client started beside its router waits for it instead of failing at once
     conf.insert_json5("connect/timeout_ms", json.dumps({"client": int(CONNECT_TIMEOUT_S * 1000)}))
+    if auth is not None:
+        conf.insert_json5("transport/auth/usrpwd", json.dumps({"user": auth[0], "password": auth[1]}))
+    for path, value in (settings or {}).items():
+        conf.insert_json5(path, json.dumps(value))
     return conf
 
 
 @contextlib.contextmanager
-def open_session(mode: str = "client", listen: Sequence[str] = (),
-                 connect: Sequence[str] = ()) -> Iterator[zenoh.Session]:
+def open_session(mode: str = "client", listen: Sequence[str] = (), connect: Sequence[str] = (),
+                 auth: tuple[str, str] | None = None, settings: dict[str, Any] | None = None
+                 ) -> Iterator[zenoh.Session]:
     """Open a session and always close it (an open session can hang a Python process at exit).
 
     A client that finds no router within :data:`CONNECT_TIMEOUT_S` raises :class:`SessionError`
     naming the endpoints it tried.
     """
-    conf = make_config(mode, listen, connect)
+    conf = make_config(mode, listen, connect, auth, settings)
     try:
         session = zenoh.open(conf)
     except zenoh.ZError as exc:
         where = ", ".join(connect) or (DEFAULT_ENDPOINT if mode == "client" else ", ".join(listen))
         why = str(exc).split(" at ", 1)[0]          # Zenoh's text, without its source location
+        hint = (" (or the router refused this identity's credentials)" if auth else "")
         raise SessionError(f"could not open a Zenoh {mode} session with {where} ({why}); is a router "
-                           "running there? 'helilab router' or 'helilab up' starts one") from None
+                           f"running there{hint}? 'helilab router' or 'helilab up' starts one") from None
     try:
         yield session
     finally:

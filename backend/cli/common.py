@@ -28,6 +28,17 @@ def net_args(p: argparse.ArgumentParser, rig: bool = True) -> None:
                    help="Zenoh endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable; routers and peers)")
     p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
                    help="Zenoh endpoint to connect to (repeatable)")
+    p.add_argument("--lab-config", default=None, metavar="FILE",
+                   help="the lab's access file: sign in to its router as this command's identity")
+
+
+def credentials(args: argparse.Namespace, identity: str) -> tuple[str, str] | None:
+    """(user, password) of ``identity`` from ``--lab-config``, or None on an open bus."""
+    if not getattr(args, "lab_config", None):
+        return None
+    from backend.access.acl import LabAccess
+
+    return LabAccess.load(args.lab_config).credentials(identity)
 
 
 def rig_key_of(rig: str) -> str:

@@ -11,16 +11,22 @@ import sys
 import time
 
 from backend.bus.session import DEFAULT_ENDPOINT, open_session
-from backend.cli.common import net_args, rig_key_of, stop_event
+from backend.cli.common import credentials, net_args, rig_key_of, stop_event
 
 log = logging.getLogger("backend.cli")
 
 
 def cmd_router(args: argparse.Namespace) -> int:
     listen = args.listen or [DEFAULT_ENDPOINT]
+    settings = None
+    if args.lab_config:
+        from backend.access.acl import LabAccess
+
+        settings = LabAccess.load(args.lab_config).router_settings()
     stop = stop_event()
-    with open_session("router", listen, args.connect):
-        log.info("listening on %s", ", ".join(listen))
+    with open_session("router", listen, args.connect, settings=settings):
+        log.info("listening on %s%s", ", ".join(listen),
+                 " with the lab's sign-in and access control" if settings else " (open: no access control)")
         while not stop.wait(0.5):
             pass
     return 0
@@ -35,7 +41,8 @@ def cmd_backend(args: argparse.Namespace) -> int:
     from backend.runtime.service import run_backend
     from backend.runtime.spec import backend_spec
     spec, mvar = backend_spec(args.rig, args.config, args.plant, args.mode, args.listen, args.connect,
-                              args.rate, args.spin, args.seed, args.rt, args.log_level)
+                              args.rate, args.spin, args.seed, args.rt, args.log_level,
+                              credentials(args, "backend"))
     return run_backend(spec, mvar)
 
 
@@ -48,7 +55,7 @@ def cmd_plant(args: argparse.Namespace) -> int:
     prm = load_rig(args.rig)
     k = RigKeys(rig_key_of(args.rig))
     stop = stop_event()
-    with open_session(args.mode, args.listen, args.connect) as session:
+    with open_session(args.mode, args.listen, args.connect, credentials(args, "plant")) as session:
         log.info("simulated rig %r at %g Hz on the I/O protocol", k.rig, args.rate)
         serve_simulated_rig(prm, session, k.io_encoders, k.io_volts, args.rate, SimConfig(seed=args.seed),
                             stop=stop)
@@ -96,6 +103,8 @@ def cmd_ui(args: argparse.Namespace) -> int:
         argv += ["--connect", ep]
     for ep in args.listen:
         argv += ["--listen", ep]
+    if args.lab_config:
+        argv += ["--lab-config", args.lab_config]
     sys.stdout.flush()
     sys.stderr.flush()
     os.execv(sys.executable, argv)

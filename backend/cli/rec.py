@@ -7,7 +7,7 @@ import logging
 from pathlib import Path
 
 from backend.bus.session import open_session
-from backend.cli.common import net_args, rig_key_of, stop_event
+from backend.cli.common import credentials, net_args, rig_key_of, stop_event
 
 DEFAULT_DIR = Path("recordings")
 log = logging.getLogger("backend.cli")
@@ -17,7 +17,7 @@ def cmd_record(args: argparse.Namespace) -> int:
     from backend.recording.service import RecorderService
 
     stop = stop_event()
-    with open_session("client", args.listen, args.connect) as session:
+    with open_session("client", args.listen, args.connect, credentials(args, "recorder")) as session:
         svc = RecorderService(session, rig_key_of(args.rig), Path(args.out))
         if not args.service:
             log.info("writing %s", svc.start())
@@ -40,7 +40,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
     check_recording(args.file)          # a wrong file is an error before anything connects
     stop = stop_event()
-    with open_session("client", args.listen, args.connect) as session:
+    with open_session("client", args.listen, args.connect, credentials(args, "replay")) as session:
         rep = Replayer(session, args.file, args.name, args.speed)
         where = "".join(f" --connect {ep}" for ep in args.connect)
         log.info("%s as rig %r, %.1f s at %gx (open the console with: helilab ui --name %s%s)",

@@ -88,7 +88,7 @@ def loop_main(spec: LoopSpec, control: Any) -> None:
 
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
-    with open_session(spec.mode, spec.listen, spec.connect) as session:
+    with open_session(spec.mode, spec.listen, spec.connect, spec.auth) as session:
         rig_keys = keys.RigKeys(spec.rig)
         bus = ZenohLoopBus(session, rig_keys)
         plant = make_plant(spec.plant, spec.design.params, spec.design.dt, spec.sim_config, session,

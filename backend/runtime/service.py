@@ -160,7 +160,7 @@ def run_backend(spec: LoopSpec, measurement_var: Any, stop: threading.Event | No
         proc.terminate()
         raise RuntimeError("the loop process did not start")
     priority = parent.recv()[1]
-    with open_session(spec.mode, spec.listen, spec.connect) as session:
+    with open_session(spec.mode, spec.listen, spec.connect, spec.auth) as session:
         k = keys.RigKeys(spec.rig)
         changed = session.declare_publisher(k.config_changed, encoding=encoding("json", "ConfigChanged"))
         service = ConfigService(spec.design, parent, measurement_var, lambda obj: changed.put(to_json(obj)))

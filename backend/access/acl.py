@@ -1,0 +1,177 @@
+"""A bus only the lab can use: the lab's identities, their credentials and the router's access control.
+
+The router is the one place that enforces who may do what (every other process is a Zenoh
+client: peers could bypass a router's rules). Each process signs in to the router with its
+identity's user and password (``transport/auth/usrpwd``); the router's ``access_control``
+then allows, per identity, only what that part of the lab does, on its rigs' keys:
+
+==========  ====================================================================================
+identity    may
+==========  ====================================================================================
+backend     put telemetry, status, health, event, config/changed, io/volts; receive cmd/* and
+            io/encoders; answer config and design; hold the rig's ``alive`` token
+plant       put io/encoders; receive io/volts (a hardware bridge or ``helilab plant``)
+console     put cmd/*, record/cmd, replay/cmd; receive everything; ask config and design
+recorder    put record/status; receive everything; ask config (for the recording's metadata)
+replay      on replay rigs (``replay-…``) only: what a backend puts, answer config, hold ``alive``
+observer    receive everything and ask config and design (Foxglove's bridge, monitors, tests)
+==========  ====================================================================================
+
+Everything else is denied (``default_permission: deny``). The lab file (JSON) holds the
+passwords and is written readable by its owner only; the router's user dictionary beside it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import secrets
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from backend.bus.keys import ROOT, check_rig
+
+IDENTITIES = ("backend", "plant", "console", "recorder", "replay", "observer")
+REPLAY_PREFIX = "replay-"
+
+
+@dataclass(frozen=True)
+class Grants:
+    """What an identity may do, as key suffixes after ``helilab/<rig>/``."""
+
+    put: tuple[str, ...] = ()
+    receive: tuple[str, ...] = ()
+    ask: tuple[str, ...] = ()
+    answer: tuple[str, ...] = ()
+    token: tuple[str, ...] = ()
+    watch: bool = False            # see liveliness tokens (which rigs are alive)
+
+
+BACKEND_PUTS = ("telemetry", "status", "health", "event", "config/changed")
+GRANTS: dict[str, Grants] = {
+    "backend": Grants(put=BACKEND_PUTS + ("io/volts",), receive=("cmd/*", "io/encoders"),
+                      answer=("config", "design"), token=("alive",)),
+    "plant": Grants(put=("io/encoders",), receive=("io/volts",)),
+    "console": Grants(put=("cmd/*", "record/cmd", "replay/cmd"), receive=("**",), ask=("config", "design"),
+                      watch=True),
+    "recorder": Grants(put=("record/status",), receive=("**",), ask=("config",), watch=True),
+    "replay": Grants(put=BACKEND_PUTS + ("replay/status",), receive=("replay/cmd",), answer=("config", "design"),
+                     token=("alive",)),
+    "observer": Grants(receive=("**",), ask=("config", "design"), watch=True),
+}
+
+
+@dataclass
+class LabAccess:
+    """The lab file: the router's own login, each identity's password, the rigs they serve."""
+
+    rigs: tuple[str, ...]
+    passwords: dict[str, str] = field(default_factory=dict)
+    router_password: str = ""
+    path: Path | None = None
+
+    @classmethod
+    def create(cls, path: str | Path, rigs: list[str] | tuple[str, ...]) -> "LabAccess":
+        """Fresh random credentials for every identity, written to ``path`` (mode 0600)."""
+        lab = cls(tuple(check_rig(r) for r in rigs), {i: secrets.token_urlsafe(24) for i in IDENTITIES},
+                  secrets.token_urlsafe(24), Path(path))
+        lab.save()
+        return lab
+
+    @classmethod
+    def load(cls, path: str | Path) -> "LabAccess":
+        path = Path(path)
+        try:
+            data = json.loads(path.read_text())
+            lab = cls(tuple(check_rig(r) for r in data["rigs"]), {str(k): str(v) for k, v in data["passwords"].items()},
+                      str(data["router_password"]), path)
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise AccessConfigError(f"{path}: not a helilab lab access file ({exc})") from None
+        missing = [i for i in IDENTITIES if i not in lab.passwords]
+        if missing:
+            raise AccessConfigError(f"{path}: no credentials for {missing}")
+        return lab
+
+    def save(self) -> None:
+        assert self.path is not None
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        body = json.dumps({"rigs": list(self.rigs), "passwords": self.passwords,
+                           "router_password": self.router_password}, indent=2)
+        _write_private(self.path, body)
+        _write_private(self.dictionary_path, "".join(f"{i}:{p}\n" for i, p in self.passwords.items()))
+
+    @property
+    def dictionary_path(self) -> Path:
+        assert self.path is not None
+        return self.path.with_suffix(".users")
+
+    def credentials(self, identity: str) -> tuple[str, str]:
+        if identity not in self.passwords:
+            raise AccessConfigError(f"no identity {identity!r} in the lab file; known: {list(IDENTITIES)}")
+        return identity, self.passwords[identity]
+
+    def router_settings(self) -> dict[str, Any]:
+        """The ``transport/auth/usrpwd`` and ``access_control`` settings of the lab's router."""
+        return {"transport/auth/usrpwd": {"user": "router", "password": self.router_password,
+                                          "dictionary_file": str(self.dictionary_path)},
+                "access_control": access_control(self.rigs)}
+
+
+class AccessConfigError(ValueError):
+    """A lab access file that cannot be used."""
+
+    user_facing = True
+
+
+def _write_private(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "w") as fh:
+        fh.write(text)
+    os.replace(tmp, path)
+
+
+def _keys(chunks: list[str], suffixes: tuple[str, ...]) -> list[str]:
+    return [f"{ROOT}/{c}/{s}" for c in chunks for s in suffixes]
+
+
+def access_control(rigs: tuple[str, ...]) -> dict[str, Any]:
+    """Zenoh's ``access_control`` block: deny by default, each identity only its :data:`GRANTS`.
+
+    The rules are written per flow as the router sees them: a put *enters* from its publisher
+    (ingress) and *leaves* to each subscriber (egress); a query enters from who asks and leaves
+    to who answers, its reply the other way round.
+    """
+    replays = [f"{REPLAY_PREFIX}$*"]
+    rules, policies = [], []
+    for ident, g in GRANTS.items():
+        chunks = replays if ident == "replay" else list(rigs) + (replays if g.watch else [])
+        mine: list[str] = []
+
+        def rule(name: str, messages: list[str], flows: list[str], keys: list[str]) -> None:
+            if keys:
+                rid = f"{ident}_{name}"
+                rules.append({"id": rid, "messages": messages, "flows": flows, "permission": "allow",
+                              "key_exprs": keys})
+                mine.append(rid)
+
+        rule("put", ["put"], ["ingress"], _keys(chunks, g.put))
+        # a declared publisher sends only once it has heard of a matching subscriber
+        rule("interest", ["declare_subscriber"], ["egress"], _keys(chunks, g.put))
+        rule("receive", ["declare_subscriber"], ["ingress"], _keys(chunks, g.receive))
+        rule("deliver", ["put"], ["egress"], _keys(chunks, g.receive))
+        rule("ask", ["query"], ["ingress"], _keys(chunks, g.ask))
+        rule("asked_reply", ["reply"], ["egress"], _keys(chunks, g.ask))
+        rule("answer", ["declare_queryable"], ["ingress"], _keys(chunks, g.answer))
+        rule("answered", ["query"], ["egress"], _keys(chunks, g.answer))
+        rule("reply", ["reply"], ["ingress"], _keys(chunks, g.answer))
+        rule("token", ["liveliness_token"], ["ingress"], _keys(chunks, g.token))
+        if g.watch:
+            alive = [f"{ROOT}/*/alive"]
+            rule("watch", ["declare_liveliness_subscriber", "liveliness_query"], ["ingress"], alive)
+            rule("seen", ["liveliness_token"], ["egress"], alive)
+        policies.append({"rules": mine, "subjects": [f"as_{ident}"]})
+    subjects = [{"id": f"as_{i}", "usernames": [i]} for i in GRANTS]
+    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
+            "policies": policies}

@@ -1,0 +1,268 @@
+"""The lab's database: accounts, sign-in sessions, failed attempts, invites, bookings, the audit trail.
+
+SQLite (the standard library's ``sqlite3``), one file, its schema versioned by ``PRAGMA
+user_version`` and migrated forward on open. This is the only module that writes SQL: every
+statement is parameterised, every value was checked by :mod:`backend.access.fields` first,
+so another SQL server could replace SQLite here alone.
+
+Times are seconds since the epoch (UTC), stored as REAL. Session tokens are stored as their
+SHA-256 only, so a copy of the database signs nobody in.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import secrets
+import sqlite3
+import threading
+import time
+from pathlib import Path
+from typing import Any, Iterable
+
+from backend.access.fields import FieldError, check_email, check_group, check_name, check_role
+from backend.access.passwords import hash_password, needs_rehash, verify_password
+
+SESSION_TTL_S = 12 * 3600
+FAILED_LIMIT, FAILED_WINDOW_S = 5, 60.0
+MAX_DETAIL = 16_384      # bytes of JSON per audit entry
+
+MIGRATIONS: tuple[str, ...] = (
+    # 1: accounts, sessions, failed attempts, the audit trail
+    """
+    CREATE TABLE users (id INTEGER PRIMARY KEY, name TEXT NOT NULL UNIQUE, email TEXT NOT NULL DEFAULT '',
+                        grp TEXT NOT NULL DEFAULT '', role TEXT NOT NULL, pw_hash TEXT NOT NULL DEFAULT '',
+                        created REAL NOT NULL);
+    CREATE TABLE sessions (token_sha TEXT PRIMARY KEY, user_id INTEGER NOT NULL REFERENCES users(id),
+                           created REAL NOT NULL, expires REAL NOT NULL, ended REAL);
+    CREATE TABLE failed (key TEXT NOT NULL, t REAL NOT NULL);
+    CREATE INDEX failed_key ON failed (key, t);
+    CREATE TABLE audit (id INTEGER PRIMARY KEY, t REAL NOT NULL, user TEXT NOT NULL, rig TEXT NOT NULL,
+                        action TEXT NOT NULL, detail TEXT NOT NULL DEFAULT '{}');
+    CREATE INDEX audit_t ON audit (t);
+    """,
+    # 2: one-time invites and bookings
+    """
+    CREATE TABLE invites (jti TEXT PRIMARY KEY, grp TEXT NOT NULL, rig TEXT NOT NULL, t_from REAL NOT NULL,
+                          t_to REAL NOT NULL, used REAL);
+    CREATE TABLE bookings (id INTEGER PRIMARY KEY, grp TEXT NOT NULL, rig TEXT NOT NULL, t_from REAL NOT NULL,
+                           t_to REAL NOT NULL, created_by TEXT NOT NULL, created REAL NOT NULL);
+    CREATE INDEX bookings_rig ON bookings (rig, t_from);
+    """,
+)
+
+
+class Throttled(RuntimeError):
+    """Too many failed sign-ins for a name or a client: refused for a while."""
+
+    user_facing = True
+
+
+def _sha(token: str) -> str:
+    return hashlib.sha256(token.encode()).hexdigest()
+
+
+class LabDB:
+    """The database at ``path`` (created and migrated on open); safe to share between threads."""
+
+    def __init__(self, path: str | Path, clock=time.time) -> None:
+        self.path, self.clock = Path(path), clock
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None)
+        self._db.row_factory = sqlite3.Row
+        self._lock = threading.RLock()
+        with self._lock:
+            self._db.execute("PRAGMA journal_mode=WAL")
+            self._db.execute("PRAGMA foreign_keys=ON")
+            self._migrate()
+
+    # --- schema -------------------------------------------------------------------------
+    @property
+    def version(self) -> int:
+        return int(self._db.execute("PRAGMA user_version").fetchone()[0])
+
+    def _migrate(self) -> None:
+        have = self.version
+        if have > len(MIGRATIONS):
+            raise RuntimeError(f"{self.path}: schema version {have} is newer than this helilab "
+                               f"({len(MIGRATIONS)}); upgrade helilab")
+        for number, script in enumerate(MIGRATIONS[have:], start=have + 1):
+            self._db.executescript(f"BEGIN; {script}; PRAGMA user_version = {number}; COMMIT;")
+
+    def close(self) -> None:
+        with self._lock:
+            self._db.close()
+
+    # --- accounts -----------------------------------------------------------------------
+    def add_user(self, name: str, role: str, group: str = "", email: str = "", password: str | None = None) -> int:
+        name, role, group, email = check_name(name), check_role(role), check_group(group), check_email(email)
+        pw = hash_password(password) if password is not None else ""
+        with self._lock:
+            try:
+                cur = self._db.execute("INSERT INTO users (name, email, grp, role, pw_hash, created) "
+                                       "VALUES (?, ?, ?, ?, ?, ?)", (name, email, group, role, pw, self.clock()))
+            except sqlite3.IntegrityError:
+                raise FieldError("name", f"{name!r} exists already") from None
+        return int(cur.lastrowid)
+
+    def import_users(self, rows: Iterable[dict[str, Any]], role: str = "student") -> int:
+        """Add every row (``name``, ``email``, ``group``) or none: all errors are raised together."""
+        checked, errors, seen = [], [], set()
+        for i, row in enumerate(rows, start=1):
+            try:
+                name = check_name(row.get("name"))
+                if name in seen or self.user(name) is not None:
+                    raise FieldError("name", f"{name!r} exists already")
+                seen.add(name)
+                checked.append((name, check_email(row.get("email", "")), check_group(row.get("group", ""))))
+            except FieldError as exc:
+                errors.append(f"row {i}: {exc}")
+        if errors:
+            raise FieldError("import", "nothing imported; " + "; ".join(errors))
+        role = check_role(role)
+        now = self.clock()
+        with self._lock:
+            self._db.execute("BEGIN")
+            try:
+                self._db.executemany("INSERT INTO users (name, email, grp, role, created) VALUES (?, ?, ?, ?, ?)",
+                                     [(n, e, g, role, now) for n, e, g in checked])
+                self._db.execute("COMMIT")
+            except sqlite3.Error:
+                self._db.execute("ROLLBACK")
+                raise
+        return len(checked)
+
+    def set_password(self, name: str, password: str) -> None:
+        pw = hash_password(password)
+        with self._lock:
+            cur = self._db.execute("UPDATE users SET pw_hash = ? WHERE name = ?", (pw, check_name(name)))
+        if cur.rowcount == 0:
+            raise FieldError("name", f"no user {name!r}")
+
+    def user(self, name: str) -> dict[str, Any] | None:
+        try:
+            name = check_name(name)
+        except FieldError:
+            return None
+        with self._lock:
+            row = self._db.execute("SELECT id, name, email, grp, role FROM users WHERE name = ?", (name,)).fetchone()
+        return dict(row) if row else None
+
+    def users(self) -> list[dict[str, Any]]:
+        with self._lock:
+            rows = self._db.execute("SELECT id, name, email, grp, role, pw_hash != '' AS has_password "
+                                    "FROM users ORDER BY name").fetchall()
+        return [dict(r) for r in rows]
+
+    # --- sign-in ------------------------------------------------------------------------
+    def _failures(self, key: str, now: float) -> int:
+        return int(self._db.execute("SELECT COUNT(*) FROM failed WHERE key = ? AND t > ?",
+                                    (key, now - FAILED_WINDOW_S)).fetchone()[0])
+
+    def authenticate(self, name: str, password: str, client: str = "") -> dict[str, Any] | None:
+        """The user when name and password match, else None (the same for a wrong name or password).
+
+        More than :data:`FAILED_LIMIT` failures within a minute for the name or the client raise
+        :class:`Throttled` until the window has passed.
+        """
+        now = self.clock()
+        keys = [f"name:{str(name)[:80]}"] + ([f"client:{client[:200]}"] if client else [])
+        with self._lock:
+            self._db.execute("DELETE FROM failed WHERE t < ?", (now - FAILED_WINDOW_S,))
+            if any(self._failures(k, now) >= FAILED_LIMIT for k in keys):
+                raise Throttled("too many failed sign-ins: try again in a minute")
+            row = None
+            try:
+                row = self._db.execute("SELECT id, name, email, grp, role, pw_hash FROM users WHERE name = ?",
+                                       (check_name(name),)).fetchone()
+            except FieldError:
+                pass
+            if row is None or not verify_password(row["pw_hash"], password):
+                self._db.executemany("INSERT INTO failed (key, t) VALUES (?, ?)", [(k, now) for k in keys])
+                return None
+            if needs_rehash(row["pw_hash"]):
+                self._db.execute("UPDATE users SET pw_hash = ? WHERE id = ?", (hash_password(password), row["id"]))
+        return {k: row[k] for k in ("id", "name", "email", "grp", "role")}
+
+    def create_session(self, user_id: int, ttl_s: float = SESSION_TTL_S) -> str:
+        """A fresh random session token for the user (kept as its hash), valid ``ttl_s``."""
+        token = secrets.token_urlsafe(32)
+        now = self.clock()
+        with self._lock:
+            self._db.execute("INSERT INTO sessions (token_sha, user_id, created, expires) VALUES (?, ?, ?, ?)",
+                             (_sha(token), int(user_id), now, now + ttl_s))
+        return token
+
+    def session_user(self, token: str) -> dict[str, Any] | None:
+        """The signed-in user of a token still valid (not expired, not ended), else None."""
+        if not isinstance(token, str) or not 16 <= len(token) <= 128:
+            return None
+        with self._lock:
+            row = self._db.execute(
+                "SELECT u.id, u.name, u.email, u.grp, u.role FROM sessions s JOIN users u ON u.id = s.user_id "
+                "WHERE s.token_sha = ? AND s.ended IS NULL AND s.expires > ?", (_sha(token), self.clock())).fetchone()
+        return dict(row) if row else None
+
+    def end_session(self, token: str) -> bool:
+        if not isinstance(token, str) or len(token) > 128:
+            return False
+        with self._lock:
+            cur = self._db.execute("UPDATE sessions SET ended = ? WHERE token_sha = ? AND ended IS NULL",
+                                   (self.clock(), _sha(token)))
+        return cur.rowcount > 0
+
+    # --- invites and bookings -----------------------------------------------------------
+    def record_invite(self, jti: str, group: str, rig: str, t_from: float, t_to: float) -> None:
+        with self._lock:
+            self._db.execute("INSERT INTO invites (jti, grp, rig, t_from, t_to) VALUES (?, ?, ?, ?, ?)",
+                             (jti, check_group(group), check_name(rig, "rig"), t_from, t_to))
+
+    def use_invite(self, jti: str) -> bool:
+        """Mark a one-time invite used; False when unknown or used before."""
+        with self._lock:
+            cur = self._db.execute("UPDATE invites SET used = ? WHERE jti = ? AND used IS NULL", (self.clock(), jti))
+        return cur.rowcount > 0
+
+    def add_booking(self, group: str, rig: str, t_from: float, t_to: float, by: str) -> int:
+        group, rig = check_group(group) or check_name(group, "group"), check_name(rig, "rig")
+        if not (t_to > t_from):
+            raise FieldError("to", "a booking must end after it starts")
+        with self._lock:
+            clash = self._db.execute("SELECT grp FROM bookings WHERE rig = ? AND t_from < ? AND t_to > ?",
+                                     (rig, t_to, t_from)).fetchone()
+            if clash:
+                raise FieldError("from", f"rig {rig!r} is booked by group {clash['grp']!r} then")
+            cur = self._db.execute("INSERT INTO bookings (grp, rig, t_from, t_to, created_by, created) "
+                                   "VALUES (?, ?, ?, ?, ?, ?)", (group, rig, t_from, t_to, by, self.clock()))
+        return int(cur.lastrowid)
+
+    def bookings(self, rig: str | None = None, after: float = 0.0) -> list[dict[str, Any]]:
+        q, args = "SELECT id, grp, rig, t_from, t_to, created_by FROM bookings WHERE t_to > ?", [after]
+        if rig:
+            q, args = q + " AND rig = ?", args + [rig]
+        with self._lock:
+            return [dict(r) for r in self._db.execute(q + " ORDER BY t_from", args).fetchall()]
+
+    # --- audit trail --------------------------------------------------------------------
+    def audit(self, user: str, rig: str, action: str, detail: dict[str, Any] | None = None) -> None:
+        text = json.dumps(detail or {}, separators=(",", ":"), default=str)
+        if len(text) > MAX_DETAIL:
+            text = json.dumps({"truncated": text[:MAX_DETAIL - 64]})
+        with self._lock:
+            self._db.execute("INSERT INTO audit (t, user, rig, action, detail) VALUES (?, ?, ?, ?, ?)",
+                             (self.clock(), str(user)[:80], str(rig)[:80], str(action)[:40], text))
+
+    def audit_entries(self, rig: str | None = None, user: str | None = None, since: float | None = None,
+                      limit: int = 200) -> list[dict[str, Any]]:
+        q, args = "SELECT t, user, rig, action, detail FROM audit WHERE 1 = 1", []
+        for col, val in (("rig", rig), ("user", user)):
+            if val:
+                q, args = q + f" AND {col} = ?", args + [val]
+        if since is not None:
+            q, args = q + " AND t >= ?", args + [since]
+        with self._lock:
+            rows = self._db.execute(q + " ORDER BY id DESC LIMIT ?", args + [max(1, min(int(limit), 10_000))])
+            out = [dict(r) for r in rows.fetchall()]
+        for r in out:
+            r["detail"] = json.loads(r["detail"])
+        return out[::-1]

@@ -1,0 +1,132 @@
+"""A bus only the lab can use: the router signs every process in and enforces each identity's rights.
+
+Each case runs against a real ``helilab router --lab-config`` process; clients are ordinary
+Zenoh client sessions signing in with an identity's credentials (or none, or wrong ones).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import time
+
+import pytest
+import zenoh
+
+from backend.access.acl import IDENTITIES, LabAccess
+from backend.bus.keys import RigKeys
+from backend.bus.session import SessionError, open_session
+from tests.labproc import free_port, helilab, stop, wait_for
+
+K = RigKeys("default")
+
+
+@pytest.fixture(scope="module")
+def lab(tmp_path_factory):
+    path = tmp_path_factory.mktemp("lab") / "access.json"
+    access = LabAccess.create(path, ["default"])
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router = helilab("router", "--listen", endpoint, "--lab-config", str(path))
+    time.sleep(0.8)
+    yield access, endpoint
+    stop(router)
+
+
+@contextlib.contextmanager
+def signed_in(lab, identity: str):
+    access, endpoint = lab
+    with open_session("client", connect=[endpoint], auth=access.credentials(identity)) as s:
+        yield s
+
+
+def test_the_access_file_is_private_and_complete(lab):
+    access, _ = lab
+    assert access.path.stat().st_mode & 0o777 == 0o600
+    assert access.dictionary_path.stat().st_mode & 0o777 == 0o600
+    again = LabAccess.load(access.path)
+    assert again.passwords == access.passwords and set(again.passwords) == set(IDENTITIES)
+    assert len(set(access.passwords.values())) == len(IDENTITIES)     # one fresh secret each
+
+
+@pytest.mark.parametrize("auth", [None, ("backend", "wrong password"), ("nobody", "x" * 20)])
+def test_a_client_without_valid_credentials_is_refused(lab, auth, monkeypatch):
+    monkeypatch.setattr("backend.bus.session.CONNECT_TIMEOUT_S", 2.0)
+    with pytest.raises(SessionError):
+        with open_session("client", connect=[lab[1]], auth=auth):
+            pass
+
+
+def _delivered(lab, sender: str, key: str, payload: bytes, receiver: str = "observer") -> bool:
+    got: list[bytes] = []
+    with signed_in(lab, receiver) as rx, signed_in(lab, sender) as tx:
+        sub = rx.declare_subscriber(key, lambda s: got.append(s.payload.to_bytes()))
+        time.sleep(0.4)
+        for _ in range(5):
+            tx.put(key, payload)
+            time.sleep(0.05)
+        time.sleep(0.4)
+        sub.undeclare()
+    return payload in got
+
+
+@pytest.mark.parametrize("sender,key,allowed", [
+    ("backend", K.telemetry, True),
+    ("console", K.arm, True),
+    ("console", K.telemetry, False),      # a console cannot spoof telemetry
+    ("recorder", K.arm, False),           # the recorder cannot arm
+    ("recorder", K.record_status, True),
+    ("plant", K.io_encoders, True),
+    ("plant", K.io_volts, False),         # only the backend drives the motors
+    ("observer", K.kill, False),
+    ("backend", RigKeys("other").telemetry, False),   # a rig the lab file does not list
+    ("replay", RigKeys("replay-x").telemetry, True),
+    ("replay", K.telemetry, False),       # a replay cannot pose as the live rig
+])
+def test_each_identity_may_put_only_its_keys(lab, sender, key, allowed):
+    assert _delivered(lab, sender, key, f"{sender}->{key}".encode()) is allowed
+
+
+def test_queries_reach_the_backend_only_from_identities_that_may_ask(lab):
+    with signed_in(lab, "backend") as be:
+        q = be.declare_queryable(K.config, lambda query: query.reply(query.key_expr, b"{}"))
+        time.sleep(0.4)
+        answers = {}
+        for who in ("console", "recorder", "plant"):
+            with signed_in(lab, who) as s:
+                answers[who] = [r.ok is not None for r in s.get(K.config, timeout=1.0)]
+        q.undeclare()
+    assert answers["console"] == [True] and answers["recorder"] == [True]
+    assert answers["plant"] == []
+
+
+def test_liveliness_tokens_obey_the_rules(lab):
+    """Only the backend may say a rig is alive; the console sees its token, not a forged one."""
+    with signed_in(lab, "backend") as be, signed_in(lab, "plant") as forger, signed_in(lab, "console") as co:
+        real = be.liveliness().declare_token(K.alive)
+        fake = forger.liveliness().declare_token(RigKeys("ghost").alive)
+        time.sleep(0.5)
+        seen = {str(r.ok.key_expr) for r in co.liveliness().get("helilab/*/alive", timeout=1.0) if r.ok is not None}
+        real.undeclare()
+        fake.undeclare()
+    assert K.alive in seen
+    assert RigKeys("ghost").alive not in seen
+
+
+def test_a_whole_lab_flies_under_access_control(lab, tmp_path):
+    """The backend signs in as itself; a console identity arms and commands; telemetry flows."""
+    access, endpoint = lab
+    backend = helilab("backend", "--connect", endpoint, "--lab-config", str(access.path))
+    try:
+        frames: list[bytes] = []
+        with signed_in(lab, "console") as co:
+            sub = co.declare_subscriber(K.telemetry, lambda s: frames.append(s.payload.to_bytes()))
+            wait_for(lambda: len(frames) > 50, 40, "telemetry under access control")
+            from backend.bus.telemetry import unpack_telemetry
+
+            co.put(K.arm, b"{}")
+            wait_for(lambda: unpack_telemetry(frames[-1]).armed, 5, "armed by the console identity")
+            co.put(K.kill, b"{}")
+            wait_for(lambda: not unpack_telemetry(frames[-1]).armed, 5, "killed")
+            sub.undeclare()
+    finally:
+        out = stop(backend)
+    assert "Traceback" not in out, out
