@@ -266,3 +266,13 @@ class LabDB:
         for r in out:
             r["detail"] = json.loads(r["detail"])
         return out[::-1]
+
+
+def default_data_dir() -> Path:
+    """The lab's data folder: ``$HELILAB_DATA``, else ``$XDG_DATA_HOME/helilab`` (``~/.local/share``)."""
+    import os
+
+    if os.environ.get("HELILAB_DATA"):
+        return Path(os.environ["HELILAB_DATA"])
+    base = os.environ.get("XDG_DATA_HOME") or str(Path.home() / ".local" / "share")
+    return Path(base) / "helilab"

@@ -8,7 +8,8 @@ from argon2.exceptions import InvalidHashError, VerificationError
 from backend.access.fields import FieldError
 
 MIN_LENGTH, MAX_LENGTH = 8, 256
-_HASHER = PasswordHasher()      # argon2id with the library's current recommended cost
+PRODUCTION = PasswordHasher()   # argon2id with the library's current recommended cost (RFC 9106)
+_HASHER = PRODUCTION
 
 
 def check_password(password: str) -> str:
