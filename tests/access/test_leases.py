@@ -1,0 +1,116 @@
+"""The lease book: one operator, a queue, every way a lease ends, and a landing before each hand-over."""
+
+from __future__ import annotations
+
+import pytest
+
+from backend.access.leases import Booking, LeaseBook, LeasePolicy
+
+P = LeasePolicy(slot_s=600, warn_s=120, idle_s=180, grace_s=10, landing_timeout_s=60)
+
+
+def book() -> LeaseBook:
+    return LeaseBook("default", P)
+
+
+def test_the_first_user_gets_a_free_rig_and_the_next_one_queues():
+    b = book()
+    assert b.join("ann", "g1", 0) == [("grant", "ann", 1)]
+    assert b.join("bob", "g2", 1) == [] and b.place("bob", 1) == 1
+    assert b.join("cid", "g2", 2) == [] and b.place("cid", 2) == 2
+    assert b.join("bob", "g2", 3) == [] and b.view(3)["queue"] == ["bob", "cid"]     # no double entry
+
+
+@pytest.mark.parametrize("how,when,why", [
+    ("expiry", 600.0, "expired"),
+    ("idle", 180.0, "idle"),
+    ("away", 30.0, "operator left"),
+    ("release", 5.0, "released"),
+    ("ta", 5.0, "a TA ended it"),
+])
+def test_every_end_lands_first_and_only_then_hands_over(how, when, why):
+    b = book()
+    b.join("ann", "g1", 0)
+    b.join("bob", "g2", 0)
+    if how in ("expiry",):
+        for t in range(0, 600, 20):
+            b.input("ann", float(t))
+    if how == "away":
+        b.browsers("ann", 0, 20.0)
+        assert b.tick(29.0) == []           # within the grace period
+    if how == "release":
+        actions = b.leave("ann", when)
+    elif how == "ta":
+        actions = b.end(why, when)
+    else:
+        actions = [a for t in (when - 1, when) for a in b.tick(t) if a[0] != "warn"]
+    assert actions == [("land", 1, why)]
+    view = b.view(when)
+    assert view["state"] == "landing" and view["operator"] == "ann" and view["epoch"] == 2
+    assert b.tick(when + 5) == []           # nobody gets the rig in the air
+    assert b.landed(when + 20) == [("grant", "bob", 3)]
+    assert b.view(when + 20)["operator"] == "bob"
+
+
+def test_input_keeps_a_lease_from_going_idle_and_a_warning_comes_two_minutes_before_the_end():
+    b = book()
+    b.join("ann", "g1", 0)
+    warned = []
+    for t in range(0, 600, 60):
+        b.input("ann", float(t))
+        warned += b.tick(float(t) + 1)
+    assert warned == [("warn", "ann", 119.0)]
+    b.extend(300, 590)
+    assert b.tick(599) == [] and b.view(599)["time_left_s"] == pytest.approx(301)
+
+
+def test_a_browser_back_within_the_grace_period_keeps_the_lease():
+    b = book()
+    b.join("ann", "g1", 0)
+    b.browsers("ann", 0, 5)
+    b.browsers("ann", 1, 12)
+    assert b.tick(30) == [] and b.view(30)["state"] == "leased"
+
+
+def test_a_landing_not_confirmed_in_time_kills_the_rig():
+    b = book()
+    b.join("ann", "g1", 0)
+    b.leave("ann", 1)
+    assert b.tick(30) == []
+    assert b.tick(62) == [("kill", "the landing was not confirmed in time")]
+
+
+def test_a_booked_group_has_priority_in_its_slot():
+    b = book()
+    b.bookings.append(Booking("g2", 100, 400))
+    b.join("ann", "g1", 0)                     # before the slot: first come
+    b.join("zed", "g1", 1)
+    b.join("bob", "g2", 2)
+    assert b.view(50)["queue"] == ["zed", "bob"]
+    assert b.view(150)["queue"] == ["bob", "zed"]
+    b.input("ann", 99)
+    assert b.tick(100) == [("land", 1, "booked by group g2")]
+    assert b.landed(110) == [("grant", "bob", 3)]
+    b.leave("bob", 120)
+    assert b.landed(130) == []                  # zed is not in the booked group: waits for the slot's end
+    assert b.tick(400) == [("grant", "zed", 5)]
+
+
+def test_hand_to_puts_a_user_first_and_ends_the_lease():
+    b = book()
+    b.join("ann", "g1", 0)
+    b.join("bob", "g1", 0)
+    assert b.hand_to("cid", "g1", 5) == [("land", 1, "handed over")]
+    assert b.landed(10) == [("grant", "cid", 3)] and b.view(10)["queue"] == ["bob"]
+
+
+def test_epochs_only_grow():
+    b = book()
+    seen = [b.epoch]
+    for i in range(5):
+        b.join(f"u{i}", "g", i * 10.0)
+        seen.append(b.epoch)
+        b.leave(f"u{i}", i * 10.0 + 1)
+        seen.append(b.epoch)
+        b.landed(i * 10.0 + 2)
+    assert seen == sorted(seen) and len(set(seen)) == len(seen)
