@@ -8,15 +8,19 @@ bit   name              meaning                                                l
 4     deadman           no joystick heartbeat: reference returned to hover     no
 8     killed            kill pressed: motors off until armed                   yes
 16    saturated         a motor command was clamped this tick                  no
+32    stalled           the loop woke later than the plant's timeout           yes
+64    plant_fault       implausible encoder samples, or a second publisher     yes
 ====  ================  =====================================================  =======
 
 Latched faults hold 0 V until an explicit arm clears them.
 """
 
-F_NON_FINITE, F_PLANT_TIMEOUT, F_DEADMAN, F_KILLED, F_SATURATED = (1 << i for i in range(5))
+F_NON_FINITE, F_PLANT_TIMEOUT, F_DEADMAN, F_KILLED, F_SATURATED, F_STALLED, F_PLANT_FAULT = \
+    (1 << i for i in range(7))
 FAULT_NAMES: dict[int, str] = {F_NON_FINITE: "non_finite", F_PLANT_TIMEOUT: "plant_timeout",
-                               F_DEADMAN: "deadman", F_KILLED: "killed", F_SATURATED: "saturated"}
-LATCHING = F_NON_FINITE | F_PLANT_TIMEOUT | F_KILLED
+                               F_DEADMAN: "deadman", F_KILLED: "killed", F_SATURATED: "saturated",
+                               F_STALLED: "stalled", F_PLANT_FAULT: "plant_fault"}
+LATCHING = F_NON_FINITE | F_PLANT_TIMEOUT | F_KILLED | F_STALLED | F_PLANT_FAULT
 
 
 def fault_names(flags: int) -> list[str]:

@@ -9,10 +9,15 @@ volts (plant in)          uint32 seq, float32 Vf, float32 Vb [V], 12 bytes
 ========================  ================================================================
 
 Each is put with the encoding ``application/octet-stream;helilab/msg/<Name>.v1``.
+
+Bridge rules (what the rig's side does with volts, :func:`safe_volts`): each motor is clamped
+to +-v_max, a non-finite volt is 0 V, a payload that does not decode is dropped and counted
+(never fatal), and volts older than the watchdog (100 ms) give 0 V.
 """
 
 from __future__ import annotations
 
+import math
 import struct
 
 ENCODERS_SCHEMA = "helilab/msg/Encoders.v1"
@@ -49,3 +54,8 @@ def unpack_volts(data: bytes) -> tuple[int, float, float]:
     if len(data) != _VOLTS.size:
         raise CodecError(f"volts must be {_VOLTS.size} bytes, got {len(data)}")
     return _VOLTS.unpack(data)
+
+
+def safe_volts(vf: float, vb: float, v_max: float) -> tuple[float, float]:
+    """The bridge's rule for volts received: non-finite -> 0 V, then clamped to +-``v_max`` [V]."""
+    return tuple(min(max(v, -v_max), v_max) if math.isfinite(v) else 0.0 for v in (vf, vb))  # type: ignore[return-value]

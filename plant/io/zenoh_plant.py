@@ -5,7 +5,12 @@ rig) and puts its volts key (volts in); the payloads are in :mod:`plant.io.codec
 are passed in by whoever composes the plant. A hardware bridge (zenoh-pico on a
 microcontroller, a PC beside the I/O board) or ``helilab plant`` (a simulated rig,
 :func:`serve_simulated_rig`) is the other side. The bridge zeroes its motors when volts stop
-arriving for ``watchdog_s``, like the Q8-USB's hardware watchdog.
+arriving for ``watchdog_s``, like the Q8-USB's hardware watchdog, clamps what it receives to
++-v_max and treats a non-finite volt as 0 V (:func:`plant.io.codec.safe_volts`).
+
+Every encoder sample is judged by :class:`plant.encoders.Plausibility` on the Zenoh thread;
+a dropped one is counted by key (``drops``), and a fault makes the next :meth:`ZenohPlant.read`
+raise :class:`plant.encoders.PlantFault`.
 """
 
 from __future__ import annotations
@@ -19,9 +24,9 @@ import numpy as np
 import zenoh
 from numpy.typing import NDArray
 
-from plant.encoders import angles_to_counts, counts_to_angles
+from plant.encoders import PlantFault, Plausibility, angles_to_counts, counts_to_angles
 from plant.io.codec import (ENCODERS_SCHEMA, VOLTS_SCHEMA, CodecError, pack_encoders, pack_volts,
-                            unpack_encoders, unpack_volts)
+                            safe_volts, unpack_encoders, unpack_volts)
 from plant.io.drops import DropCounter
 from plant.io.interface import PlantTimeout
 from plant.params import HeliParams
@@ -32,8 +37,18 @@ ENCODERS_ENCODING = zenoh.Encoding.APPLICATION_OCTET_STREAM.with_schema(ENCODERS
 VOLTS_ENCODING = zenoh.Encoding.APPLICATION_OCTET_STREAM.with_schema(VOLTS_SCHEMA)
 
 
+def source_of(sample: zenoh.Sample) -> str:
+    """The publisher's id (``zid:eid``) when the sample carries source info, else ``""``."""
+    info = sample.source_info
+    if info is None:
+        return ""
+    sid = info.source_id
+    return f"{sid.zid}:{sid.eid}"
+
+
 class ZenohPlant:
-    """Plant over the bus: :meth:`read` raises :class:`PlantTimeout` when counts go stale."""
+    """Plant over the bus: :meth:`read` raises :class:`PlantTimeout` when counts go stale and
+    :class:`PlantFault` once per fault the plausibility checks found."""
 
     paced = False
 
@@ -47,15 +62,25 @@ class ZenohPlant:
         self._heard = -np.inf
         self._seq = 0
         self._sub = self._pub = None
+        self.plausibility = Plausibility(params, resync_s=timeout_s)
+        self._fault: str | None = None
 
-    def _on_encoders(self, sample: zenoh.Sample) -> None:
+    def _on_encoders(self, sample: zenoh.Sample) -> None:   # a Zenoh thread: judge and store
         try:
-            _, _, counts = unpack_encoders(sample.payload.to_bytes())
+            seq, _, counts = unpack_encoders(sample.payload.to_bytes())
         except CodecError as exc:
             self.drops.drop(self.encoders_key, exc)
             return
+        now = time.monotonic()
         with self._lock:
-            self._counts, self._heard = counts, time.monotonic()
+            why = self.plausibility.check(seq, counts, now, source_of(sample))
+            fault = self.plausibility.take_fault()
+            if fault is not None:
+                self._fault = fault
+            if why is None:
+                self._counts, self._heard = counts, now
+        if why is not None:
+            self.drops.drop(self.encoders_key, why)
 
     def configure(self) -> None:
         if self._pub is None:
@@ -70,7 +95,9 @@ class ZenohPlant:
 
     def read(self) -> NDArray[np.float64]:
         with self._lock:
-            counts, heard = self._counts, self._heard
+            counts, heard, fault, self._fault = self._counts, self._heard, self._fault, None
+        if fault is not None:
+            raise PlantFault(f"{self.encoders_key}: {fault}")
         if counts is None or time.monotonic() - heard > self.timeout_s:
             raise PlantTimeout(f"no encoder counts on {self.encoders_key} for {self.timeout_s * 1e3:.0f} ms")
         return counts_to_angles(counts, self.params)
@@ -112,7 +139,7 @@ def serve_simulated_rig(params: HeliParams, session: zenoh.Session, encoders_key
             drops.drop(volts_key, exc)
             return
         with lock:
-            volts[:] = [vf, vb]
+            volts[:] = safe_volts(vf, vb, params.v_max)
             heard[0] = time.monotonic()
 
     sub = session.declare_subscriber(volts_key, on_volts)
