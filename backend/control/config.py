@@ -8,6 +8,34 @@ Modes: ``feedforward`` (Part 1), ``pd`` (Part 2), ``lqr`` (Part 3 P2), ``lqr_i``
 Estimators: ``derivative`` (the lab's 50 s/(s + 50)), ``full`` (observer, y = [p, e, lam]),
 ``elev_travel`` (observer, y = [e, lam]), ``kalman`` (steady-state Kalman, y = [p, e, lam]),
 ``custom`` (observer on ``observer.custom_outputs``, e.g. ["p", "e"] to see Part 4 P3's rank 4).
+
+Every number is checked when a configuration is built (a file, a live patch): NaN or infinity
+raises :class:`ConfigError` with code ``non_finite``, a value outside its range code ``config``;
+weights and poles are checked by the design (shape, definiteness, conjugates).
+
+=============================  ===========  ====================
+entry                          unit         range
+=============================  ===========  ====================
+rate_hz                        Hz           [50, 2000]
+joystick.dead_zone             1            [0, 1)
+joystick.pitch_max             rad          [0, 0.6]
+joystick.edot_max              rad/s        [0, 1]
+joystick.travel_rate_max       rad/s        [0, 2]
+joystick.elevation_max         rad          [0, 1.2]
+feedforward.k_x, k_y           V            [-10, 10]
+pd.kpp, pd.kep                 V/rad        [-1000, 1000]
+pd.kpd, pd.ked                 V s/rad      [-1000, 1000]
+pd.kei                         V/(rad s)    [-1000, 1000]
+pd.krp                         rad/(rad/s)  [-100, 100]
+pd.pitch_ref_limit             rad          [0, 0.6]
+observer.scale                 1            (0, 1000]
+observer.spacing               1            [0, 10]
+observer.slow_elev_travel      1            each (0, 1], at most 6
+observer.poles_*               rad/s        at most 6, each a number or [re, im]
+kalman.process_std             rad/s^2      3 entries, each (0, 1000]
+kalman.measurement_std         rad          0 or 3 entries, each (0, 1]
+lqr.q, .r, lqr_i.q, .r         1            at most 6 x 6 numbers
+=============================  ===========  ====================
 """
 
 from __future__ import annotations
@@ -28,13 +56,72 @@ Weights = tuple  # diagonal (floats) or full matrix (tuple of rows)
 
 
 class ConfigError(ValueError):
-    """A configuration entry is unknown or of the wrong type; ``field`` names it."""
+    """A configuration entry is unknown, of the wrong type or out of range; ``field`` names it.
+
+    ``code`` is ``config``, or ``non_finite`` for NaN or infinity.
+    """
 
     user_facing = True   # the command prints it and exits 2
 
-    def __init__(self, field: str, message: str) -> None:
+    def __init__(self, field: str, message: str, code: str = "config") -> None:
         super().__init__(f"{field}: {message}")
-        self.code, self.field, self.reason = "config", field, message
+        self.code, self.field, self.reason = code, field, message
+
+
+# entry -> (unit, lo, hi, lo excluded, hi excluded); the table in the module docstring
+RANGES: dict[str, tuple[str, float, float, bool, bool]] = {
+    "rate_hz": ("Hz", 50.0, 2000.0, False, False),
+    "joystick.dead_zone": ("1", 0.0, 1.0, False, True),
+    "joystick.pitch_max": ("rad", 0.0, 0.6, False, False),
+    "joystick.edot_max": ("rad/s", 0.0, 1.0, False, False),
+    "joystick.travel_rate_max": ("rad/s", 0.0, 2.0, False, False),
+    "joystick.elevation_max": ("rad", 0.0, 1.2, False, False),
+    "feedforward.k_x": ("V", -10.0, 10.0, False, False),
+    "feedforward.k_y": ("V", -10.0, 10.0, False, False),
+    "pd.kpp": ("V/rad", -1e3, 1e3, False, False),
+    "pd.kpd": ("V s/rad", -1e3, 1e3, False, False),
+    "pd.krp": ("rad/(rad/s)", -100.0, 100.0, False, False),
+    "pd.pitch_ref_limit": ("rad", 0.0, 0.6, False, False),
+    "pd.kep": ("V/rad", -1e3, 1e3, False, False),
+    "pd.kei": ("V/(rad s)", -1e3, 1e3, False, False),
+    "pd.ked": ("V s/rad", -1e3, 1e3, False, False),
+    "observer.scale": ("1", 0.0, 1e3, True, False),
+    "observer.spacing": ("1", 0.0, 10.0, False, False),
+    "observer.slow_elev_travel": ("1", 0.0, 1.0, True, False),
+    "kalman.process_std": ("rad/s^2", 0.0, 1e3, True, False),
+    "kalman.measurement_std": ("rad", 0.0, 1.0, True, False),
+}
+MAX_ENTRIES = 6              # of any list: poles, factors, a weight's rows
+POLE_LISTS = ("poles_full", "poles_elev_travel", "poles_custom")
+
+
+def check_range(name: str, value: float) -> None:
+    """Raise :class:`ConfigError` unless ``value`` is finite and within ``RANGES[name]``."""
+    unit, lo, hi, lo_open, hi_open = RANGES[name]
+    if not math.isfinite(value):
+        raise ConfigError(name, f"must be a finite number [{unit}], got {value}", "non_finite")
+    if value < lo or value > hi or (lo_open and value == lo) or (hi_open and value == hi):
+        span = f"{'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}"
+        raise ConfigError(name, f"{value:g} {unit} is outside {span}")
+
+
+def complex_poles(given: tuple) -> list[complex]:
+    """Poles as configured (each a number or ``[re, im]``) -> complex numbers [rad/s]."""
+    return [complex(p[0], p[1]) if isinstance(p, tuple) else complex(p) for p in given]
+
+
+def _check_poles(name: str, poles: tuple) -> None:
+    if len(poles) > MAX_ENTRIES:
+        raise ConfigError(name, f"at most {MAX_ENTRIES} poles, got {len(poles)}")
+    for p in poles:
+        if isinstance(p, tuple) and (len(p) != 2 or any(isinstance(v, tuple) for v in p)):
+            raise ConfigError(name, f"a pole is a number or [re, im], got {list(p)}")
+
+
+def _check_weight(name: str, w: tuple) -> None:
+    if len(w) > MAX_ENTRIES or any(isinstance(row, tuple) and (len(row) > MAX_ENTRIES or
+                                   any(isinstance(v, tuple) for v in row)) for row in w):
+        raise ConfigError(name, f"expected at most {MAX_ENTRIES} diagonal entries or a square matrix of numbers")
 
 
 @dataclass(frozen=True)
@@ -127,6 +214,33 @@ class LabConfig:
             raise ConfigError("pd.elevation", "must be 'pid' or 'joystick'")
         if self.observer.based_on not in ("lqr", "lqr_i"):
             raise ConfigError("observer.based_on", "must be 'lqr' or 'lqr_i'")
+        self._check_numbers()
+
+    def _check_numbers(self) -> None:
+        """Every scalar and list entry against :data:`RANGES`, lists against their shapes."""
+        for name in RANGES:
+            section, _, entry = name.rpartition(".")
+            value = getattr(getattr(self, section) if section else self, entry)
+            if isinstance(value, tuple):
+                if len(value) > MAX_ENTRIES:
+                    raise ConfigError(name, f"at most {MAX_ENTRIES} entries, got {len(value)}")
+                for v in value:
+                    if isinstance(v, tuple):
+                        raise ConfigError(name, f"expected numbers, got {list(v)}")
+                    check_range(name, v)
+            else:
+                check_range(name, value)
+        if len(self.kalman.process_std) != 3:
+            raise ConfigError("kalman.process_std", "needs 3 entries (pddot, eddot, lamddot)")
+        if len(self.kalman.measurement_std) not in (0, 3):
+            raise ConfigError("kalman.measurement_std", "needs 0 or 3 entries (p, e, lam)")
+        for pole_list in POLE_LISTS:
+            _check_poles(f"observer.{pole_list}", getattr(self.observer, pole_list))
+        for section in ("lqr", "lqr_i"):
+            for w in ("q", "r"):
+                _check_weight(f"{section}.{w}", getattr(getattr(self, section), w))
+        if len(self.observer.custom_outputs) > 3:
+            raise ConfigError("observer.custom_outputs", "at most 3 of p, e, lam")
 
     @property
     def dt(self) -> float:

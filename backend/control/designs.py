@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.linalg import expm
 
-from backend.control.config import LabConfig, load_config
+from backend.control.config import LabConfig, complex_poles, load_config
 from backend.control.synthesis import (DesignError, appendix_c_poles, check_finite, check_observable,
                                         check_stable, lqr, place_observer, reference_gain)
 from plant.encoders import resolutions
@@ -122,7 +122,7 @@ def observer_poles(cfg: LabConfig, fb: tuple[StateFeedback, StateFeedback], outp
     ob = cfg.observer
     given = {"full": ob.poles_full, "elev_travel": ob.poles_elev_travel, "custom": ob.poles_custom}[output_set]
     if given:
-        return np.asarray(given, dtype=float)
+        return np.asarray(complex_poles(given), dtype=complex)
     ref = fb[0] if ob.based_on == "lqr" else fb[1]
     r0 = ref.poles[np.argmax(np.abs(ref.poles))]
     slow = ob.slow_elev_travel if output_set == "elev_travel" else ()

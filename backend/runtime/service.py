@@ -26,7 +26,7 @@ import zenoh
 
 from backend.bus import keys
 from backend.bus.design_wire import design_to_dict
-from backend.bus.messages import MessageError, encoding, from_json, to_json
+from backend.bus.messages import MAX_QUERY_BYTES, MessageError, encoding, from_json, to_json
 from backend.bus.session import open_session
 from backend.control.config import ConfigError, LabConfig
 from backend.control.designs import DesignCache, LabDesign, design_lab
@@ -81,6 +81,7 @@ class ConfigService:
                 return hit
         d = design_lab(self.design.params, cfg, self.measurement_var, self.cache)
         wire = {"config": cfg.to_dict(), "design": design_to_dict(d), "step": step_responses(d, cfg.mode)}
+        to_json(wire)      # a design that cannot be sent is a bug: found here, before anything is applied
         with self._previews_lock:
             self._previewed[cfg] = (d, wire)
             while len(self._previewed) > PREVIEWS_KEPT:
@@ -122,29 +123,54 @@ class ConfigService:
         self.version += 1
         return True
 
-    def handle(self, query: zenoh.Query, preview_only: bool) -> None:
-        """Queryable callback: parse, design, reply (never raises)."""
+    def answer(self, payload: bytes, preview_only: bool) -> tuple[bool, bytes]:
+        """The reply to one query payload: (ok, JSON bytes). Never raises.
+
+        Bad input gets its documented code (``malformed`` for a payload that is not a bounded
+        JSON object); ``internal`` is left for bugs, and then nothing was applied.
+        """
         try:
-            body = from_json(query.payload.to_bytes() if query.payload is not None else b"", "config")
+            body = from_json(payload, "config")
             if preview_only:
-                reply = self.preview(body.get("preview", body.get("set", {})))
+                patch = body.get("preview", body.get("set", {}))
+                reply = self.preview(patch)
             elif "set" in body:
                 reply = self.apply(body["set"])
             elif not body:
                 reply = self.current()
             else:
-                raise MessageError(f"config: expected {{}} or {{'set': patch}}, got keys {sorted(body)}")
+                raise MessageError(f"config: expected {{}} or {{'set': patch}}, got keys {sorted(body)[:8]}")
+            return bool(reply["ok"]), to_json(reply)
         except (ConfigError, DesignError) as exc:
             reply = _error(exc.code, exc.reason, exc.field)
         except MessageError as exc:
             reply = _error("malformed", str(exc))
+        except RecursionError:
+            reply = _error("malformed", "config: the patch nests too deeply")
         except Exception as exc:  # a reply must always go out; the loop is untouched
             log.exception("configuration request failed")
-            reply = _error("internal", f"{type(exc).__name__}: {exc}")
-        if reply["ok"]:
-            query.reply(query.key_expr, to_json(reply), encoding=REPLY_ENCODING)
-        else:
-            query.reply_err(to_json(reply), encoding=REPLY_ENCODING)
+            reply = _error("internal", f"{type(exc).__name__}: {str(exc)[:200]}")
+        try:
+            return False, to_json(reply)
+        except ValueError:        # a message that is not JSON-safe: say so without it
+            return False, to_json(_error(reply["error"]["code"], "the error message could not be encoded",
+                                         reply["error"]["field"][:80]))
+
+    def handle(self, query: zenoh.Query, preview_only: bool) -> None:
+        """Queryable callback: answer and reply (never raises)."""
+        try:
+            payload = query.payload
+            if payload is not None and len(payload) > MAX_QUERY_BYTES:
+                ok, data = False, to_json(_error("malformed", f"config: payload of {len(payload)} bytes "
+                                                 f"exceeds {MAX_QUERY_BYTES}"))
+            else:
+                ok, data = self.answer(payload.to_bytes() if payload is not None else b"", preview_only)
+            if ok:
+                query.reply(query.key_expr, data, encoding=REPLY_ENCODING)
+            else:
+                query.reply_err(data, encoding=REPLY_ENCODING)
+        except Exception:
+            log.exception("could not reply to a configuration query")
 
 
 def run_backend(spec: LoopSpec, measurement_var: Any, stop: threading.Event | None = None) -> int:
