@@ -14,6 +14,9 @@ from typing import Any
 import zenoh
 
 SCHEMA_VERSION = 1
+MAX_QUERY_BYTES = 65536
+MAX_QUERY_DEPTH = 8
+MAX_FLOAT_DIGITS = 309        # an integer with more digits is beyond the float range (1.8e308)
 
 
 class MessageError(ValueError):
@@ -33,46 +36,83 @@ def to_json(obj: dict[str, Any]) -> bytes:
     return json.dumps(obj, separators=(",", ":"), allow_nan=False).encode()
 
 
-def from_json(data: bytes, what: str) -> dict[str, Any]:
-    """Decode a JSON object or raise :class:`MessageError` saying what was expected."""
+def _depth_ok(data: bytes, max_depth: int) -> bool:
+    """Whether no array or object in ``data`` nests deeper than ``max_depth`` (strings skipped)."""
+    if data.count(b"[") + data.count(b"{") <= max_depth:     # the common case, at C speed
+        return True
+    depth, in_str, esc = 0, False, False
+    for ch in data:
+        if in_str:
+            if esc:
+                esc = False
+            elif ch == 0x5C:          # backslash
+                esc = True
+            elif ch == 0x22:          # quote
+                in_str = False
+        elif ch == 0x22:
+            in_str = True
+        elif ch in (0x5B, 0x7B):      # [ {
+            depth += 1
+            if depth > max_depth:
+                return False
+        elif ch in (0x5D, 0x7D):
+            depth -= 1
+    return True
+
+
+def _int(text: str) -> int | float:
+    if len(text.lstrip("-")) > MAX_FLOAT_DIGITS:
+        raise MessageError(f"integer with {len(text)} digits is beyond the float range")
+    v = int(text)
+    if not math.isfinite(float(v)):
+        raise MessageError("integer beyond the float range")
+    return v
+
+
+def _finite_float(text: str) -> float:
+    v = float(text)
+    if not math.isfinite(v):
+        raise MessageError(f"number {text[:24]} is beyond the float range")
+    return v
+
+
+def _no_constant(text: str) -> float:
+    raise MessageError(f"{text} is not a finite number")
+
+
+def _overflow_to_inf(text: str) -> float:
     try:
-        obj = json.loads(data) if data else {}
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise MessageError(f"{what}: payload is not JSON ({exc})") from None
+        return _int(text)
+    except MessageError:
+        return math.copysign(math.inf, -1.0 if text.startswith("-") else 1.0)
+
+
+def parse_bounded(data: bytes, what: str, max_bytes: int, max_depth: int, finite: bool) -> dict[str, Any]:
+    """A JSON object from ``data`` or :class:`MessageError` (size, depth, numbers, not JSON).
+
+    ``finite`` refuses NaN, infinity and out-of-range numbers; otherwise they parse to float
+    NaN or infinity and the receiver says which entry is not finite.
+    """
+    if len(data) > max_bytes:
+        raise MessageError(f"{what}: payload of {len(data)} bytes exceeds {max_bytes}")
+    if not data:
+        return {}
+    if not _depth_ok(data, max_depth):
+        raise MessageError(f"{what}: payload nests deeper than {max_depth}")
+    hooks = ({"parse_int": _int, "parse_float": _finite_float, "parse_constant": _no_constant} if finite
+             else {"parse_int": _overflow_to_inf})
+    try:
+        obj = json.loads(data, **hooks)
+    except MessageError as exc:
+        raise MessageError(f"{what}: {exc}") from None
+    except (UnicodeDecodeError, ValueError, RecursionError, OverflowError) as exc:
+        raise MessageError(f"{what}: payload is not JSON ({type(exc).__name__}: {str(exc)[:80]})") from None
     if not isinstance(obj, dict):
         raise MessageError(f"{what}: payload must be a JSON object")
     return obj
 
 
-def _number(obj: dict, key: str, what: str, lo: float = -math.inf, hi: float = math.inf,
-            default: float | None = None) -> float:
-    if key not in obj:
-        if default is None:
-            raise MessageError(f"{what}: missing {key!r}")
-        return default
-    v = obj[key]
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-        raise MessageError(f"{what}: {key!r} must be a finite number, got {v!r}")
-    if not lo <= v <= hi:
-        raise MessageError(f"{what}: {key!r} = {v} is outside [{lo}, {hi}]")
-    return float(v)
-
-
-def parse_joystick(data: bytes) -> tuple[float, float, bool]:
-    """Joystick ``{"x": .., "y": .., "held": bool}``, axes in [-1, 1] (x right +, y down +)."""
-    obj = from_json(data, "joystick")
-    x = _number(obj, "x", "joystick", -1.0, 1.0)
-    y = _number(obj, "y", "joystick", -1.0, 1.0)
-    held = obj.get("held", True)
-    if not isinstance(held, bool):
-        raise MessageError("joystick: 'held' must be true or false")
-    return x, y, held
-
-
-def parse_reference(data: bytes, names: tuple[str, ...]) -> dict[str, float]:
-    """Reference entries by name, e.g. ``{"p_c": 0.1, "edot_c": 0.05}``; unknown names rejected."""
-    obj = from_json(data, "reference")
-    unknown = set(obj) - set(names)
-    if unknown:
-        raise MessageError(f"reference: unknown entries {sorted(unknown)}; known: {list(names)}")
-    return {k: _number(obj, k, "reference") for k in obj}
+def from_json(data: bytes, what: str) -> dict[str, Any]:
+    """A JSON object or :class:`MessageError`: at most 64 kB, depth 8 (queries, recorder and replay
+    commands); NaN and infinity parse, for the receiver to name the entry."""
+    return parse_bounded(data, what, MAX_QUERY_BYTES, MAX_QUERY_DEPTH, finite=False)

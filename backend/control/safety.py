@@ -7,6 +7,8 @@ mode, with
 - the **deadman**: nothing heard for ``deadman_s`` (0.5 s) returns the reference to hover
   (joystick centred: LQR holds p = 0 and edot = 0, PD holds e = 0 and lamdot = 0, feed-forward
   holds V_s*) and reports it;
+- **holders**: the most recent sender of a held stick or a reference holds it; another
+  sender's heartbeat never overrides it, and a holder silent for ``deadman_s`` loses it;
 - **soft limits** of the rig: |p_c| <= pitch stop - 5 deg, e_c within the elevation range less
   5 deg at each end, no climb commanded within 5 deg of the top stop, feed-forward volts within
   the motors' range.
@@ -61,22 +63,46 @@ def limit_reference(r: Array, lim: SoftLimits, e_now: float) -> Array:
 
 
 class CommandState:
-    """The operator's latest command and when it was heard (``now`` in seconds, any clock)."""
+    """The operator's latest command, who sent it and when (``now`` in seconds, any clock).
+
+    Senders are told apart by an identifier (the Zenoh source id and the payload's ``client``;
+    ``""`` for a sender that gives neither, so all such senders count as one). The rules:
+
+    - a held joystick (``held: true``) or an explicit reference makes its sender the
+      **holder**: the most recent holder wins;
+    - a release (``held: false``, also the heartbeat) from the holder returns the stick to
+      the centre; from anyone else it only keeps the deadman quiet, never overriding another
+      sender's held stick or reference;
+    - a holder silent for ``deadman_s`` loses the stick (the reference returns to hover) even
+      while other senders' heartbeats keep the deadman quiet;
+    - nothing heard from anyone for ``deadman_s``: the **deadman** holds hover and says so.
+    """
 
     def __init__(self, deadman_s: float = 0.5) -> None:
         self.deadman_s = deadman_s
-        self.last_heard = -math.inf
+        self.last_heard = -math.inf      # any command or heartbeat
+        self.holder: str | None = None   # who holds the stick or the reference
+        self.holder_heard = -math.inf
         self.joystick = (0.0, 0.0)
         self.entries: dict[str, float] | None = None    # explicit reference, overrides the joystick
 
-    def on_joystick(self, x: float, y: float, held: bool, now: float) -> None:
-        self.joystick = (x, y) if held else (0.0, 0.0)
-        self.entries = None
+    def on_joystick(self, x: float, y: float, held: bool, now: float, sender: str = "") -> None:
+        """A joystick message: axes in [-1, 1], ``held`` or a release/heartbeat."""
         self.last_heard = now
+        if held:
+            self.holder, self.holder_heard = sender, now
+            self.joystick, self.entries = (x, y), None
+        elif self.holder is None or (self.holder == sender and self.entries is None):
+            self._release()
 
-    def on_reference(self, entries: dict[str, float], now: float) -> None:
-        self.entries = dict(entries)
+    def on_reference(self, entries: dict[str, float], now: float, sender: str = "") -> None:
+        """Explicit reference entries by name: their sender becomes the holder."""
         self.last_heard = now
+        self.holder, self.holder_heard = sender, now
+        self.entries = dict(entries)
+
+    def _release(self) -> None:
+        self.holder, self.joystick, self.entries = None, (0.0, 0.0), None
 
     def deadman(self, now: float) -> bool:
         """True while no command or heartbeat was heard within ``deadman_s``."""
@@ -84,6 +110,8 @@ class CommandState:
 
     def reference(self, now: float, cfg: LabConfig, lim: SoftLimits, e_now: float) -> tuple[Array, bool]:
         """Reference (6,) for the active mode and whether the deadman holds it at hover."""
+        if self.holder is not None and now - self.holder_heard > self.deadman_s:
+            self._release()                       # a silent holder loses the stick
         if self.deadman(now):
             r = joystick_reference(cfg.mode, 0.0, 0.0, cfg.joystick, cfg.feedforward)
             return limit_reference(r, lim, e_now), True

@@ -6,31 +6,46 @@ that starts more than one period late is an overrun: the missed deadlines are sk
 run in a burst. The loop measures itself (period, lateness p50/p99/max, overruns, tick cost)
 and publishes that as health.
 
-Commands arrive in ``inbox`` (a deque the bus callbacks append to, never blocking the loop);
-new designs arrive on ``control`` (a multiprocessing connection from the configuration service)
-and are swapped in between two ticks.
+Commands arrive through :meth:`RealtimeLoop.submit` (called on the bus's threads: it parses
+with bounds and appends the result to ``inbox``, never blocking the loop); the loop's drain
+survives anything a command does (counted, rejected, flying on). Rejections are counted per
+command and published as at most one ``rejected`` event per command every 100 ms, with a
+count. New designs arrive on ``control`` (a multiprocessing connection from the configuration
+service) and are swapped in between two ticks.
+
+A wake-up later than ``stall_s`` (the plant's timeout: a stall, SIGSTOP, a suspend) latches
+``stalled`` and writes 0 V at once; so does a tick that finds itself that late before writing.
+Overrun wake-ups enter the lateness statistics, and ``max_stall_ms`` is the worst since start.
 """
 
 from __future__ import annotations
 
 import collections
+import logging
 import time
 from dataclasses import dataclass, field
 from typing import Any, Callable, Protocol
 
 import numpy as np
 
-from backend.bus.messages import MessageError, parse_joystick, parse_reference
+from backend.bus.commands import MAX_COMMAND_BYTES, Command, Rejected, parse_command
 from backend.bus.telemetry import pack_telemetry
-from backend.control.faults import F_DEADMAN, F_KILLED, F_PLANT_TIMEOUT, fault_names
+from backend.control.faults import (F_DEADMAN, F_KILLED, F_PLANT_FAULT, F_PLANT_TIMEOUT, F_STALLED,
+                                    fault_names)
 from backend.control.pipeline import ZERO, Pipeline
 from backend.control.safety import CommandState, SoftLimits
-from backend.control.signals import REFERENCE_NAMES
+from backend.control.signals import REFERENCE
+from plant.encoders import PlantFault
+from plant.io.drops import DropCounter
 from plant.io.interface import Plant, PlantTimeout
 from plant.signals import E
 
+log = logging.getLogger(__name__)
 STATUS_EVERY_S = 0.1
 HEALTH_EVERY_S = 1.0
+REJECTED_EVERY_S = 0.1       # at most one rejected event per command this often
+MAX_INBOX = 4096             # commands waiting for the next tick; beyond it they are dropped
+REFERENCE_RANGES = {sig.name: (sig.lo, sig.hi) for sig in REFERENCE}
 
 
 class LoopBus(Protocol):
@@ -52,16 +67,23 @@ class LoopStats:
     n: int = 0
     overruns: int = 0
     ticks: int = 0
+    stalls: int = 0
+    max_stall: float = 0.0       # worst lateness since start [s]
 
     def __post_init__(self) -> None:
         self.lateness = np.zeros(self.window)
         self.cost = np.zeros(self.window)
 
-    def add(self, lateness: float, cost: float) -> None:
+    def add(self, lateness: float, cost: float, executed: bool = True) -> None:
+        """One wake-up: its lateness [s] and cost [s]; an overrun (not executed) counts too."""
         i = self.n % self.window
         self.lateness[i], self.cost[i] = lateness, cost
         self.n += 1
-        self.ticks += 1
+        self.max_stall = max(self.max_stall, lateness)
+        if executed:
+            self.ticks += 1
+        else:
+            self.overruns += 1
 
     def summary(self, dt: float, elapsed: float) -> dict[str, float]:
         k = min(self.n, self.window)
@@ -71,49 +93,105 @@ class LoopStats:
                 "lateness_p50_ms": pct(lat, 50), "lateness_p99_ms": pct(lat, 99),
                 "lateness_max_ms": float(lat.max()) if k else 0.0,
                 "cost_p50_ms": pct(cost, 50), "cost_p99_ms": pct(cost, 99),
-                "overruns": self.overruns, "ticks": self.ticks}
+                "overruns": self.overruns, "ticks": self.ticks, "stalls": self.stalls,
+                "max_stall_ms": self.max_stall * 1e3}
 
 
 class RealtimeLoop:
-    """Flies ``pipeline`` on ``plant`` at ``1/dt`` with the operator's commands."""
+    """Flies ``pipeline`` on ``plant`` at ``1/dt`` with the operator's commands.
+
+    ``stall_s`` [s] is the lateness beyond which a wake-up latches ``stalled`` (the plant's
+    timeout: the bridge's own watchdog may already have zeroed the motors).
+    """
 
     def __init__(self, plant: Plant, pipeline: Pipeline, bus: LoopBus, dt: float,
                  commands: CommandState | None = None, spin_s: float = 0.0008,
                  clock: Callable[[], float] = time.perf_counter,
-                 sleep: Callable[[float], None] = time.sleep, control: Any = None) -> None:
+                 sleep: Callable[[float], None] = time.sleep, control: Any = None,
+                 stall_s: float = 0.05) -> None:
         self.plant, self.pipe, self.bus, self.dt = plant, pipeline, bus, dt
         self.commands = commands or CommandState()
-        self.inbox: collections.deque[tuple[str, bytes]] = collections.deque()
+        self.inbox: collections.deque[Command | Rejected] = collections.deque()
         self.spin_s, self.clock, self.sleep, self.control = spin_s, clock, sleep, control
+        self.stall_s = stall_s
         self.limits = SoftLimits.of(plant.params)
         self.stats = LoopStats(window=max(1, int(round(5.0 / dt))))
+        self.drops = DropCounter(log)            # command payloads that did not decode, by key
+        self.rejected: dict[str, int] = {}       # rejected commands by kind, since start
+        self._pending: dict[str, tuple[int, str]] = {}   # kind -> (count, last error) not yet published
+        self._last_rejected_event: dict[str, float] = {}
         self.seq = 0
         self.stop_requested = False
+        self.kill_requested = False              # set by the bus thread too: a kill is never dropped
         self.y = np.zeros(3)
         self.r = np.zeros(6)
         self.deadman = True
         self.last_error = ""
+        self._deadline: float | None = None      # clock time the current tick was due (run sets it)
 
     # --- commands ---------------------------------------------------------------------
+    def submit(self, kind: str, payload: bytes | None, source: str = "", key: str = "", size: int = 0) -> None:
+        """Parse a command and queue it (any thread; bounded work, never raises).
+
+        ``payload`` None: a payload of ``size`` bytes too large to be read at all.
+        """
+        if payload is None:
+            cmd: Command | Rejected = Rejected(kind[:40], f"{kind[:40]}: payload of {size} bytes exceeds "
+                                               f"{MAX_COMMAND_BYTES}")
+        else:
+            cmd = parse_command(kind, payload, REFERENCE_RANGES, source)
+        if isinstance(cmd, Rejected):
+            self.drops.drop(key or f"cmd/{kind[:40]}", cmd.error)
+        elif cmd.kind == "kill":
+            self.kill_requested = True
+        if len(self.inbox) < MAX_INBOX or cmd.kind == "kill":
+            self.inbox.append(cmd)
+        else:
+            self.drops.drop(key or f"cmd/{kind[:40]}", "inbox full")
+
     def _drain(self, now: float) -> None:
+        if self.kill_requested:
+            self.kill_requested = False
+            self._apply_kill()
         while self.inbox:
-            kind, payload = self.inbox.popleft()
+            cmd = self.inbox.popleft()
             try:
-                if kind == "joystick":
-                    self.commands.on_joystick(*parse_joystick(payload), now)
-                elif kind == "reference":
-                    self.commands.on_reference(parse_reference(payload, REFERENCE_NAMES), now)
-                elif kind == "kill":
-                    self.pipe.latch(F_KILLED)
-                    self.bus.event({"event": "killed", "seq": self.seq})
-                elif kind == "arm":
-                    self.pipe.arm()
-                    self.bus.event({"event": "armed", "seq": self.seq})
-                else:
-                    raise MessageError(f"unknown command {kind!r}")
-            except MessageError as exc:
-                self.last_error = str(exc)
-                self.bus.event({"event": "rejected", "command": kind, "error": str(exc)})
+                self._apply(cmd, now)
+            except Exception as exc:   # whatever a command does, the loop flies on
+                self._reject(cmd.kind, f"{cmd.kind}: {type(exc).__name__}: {str(exc)[:120]}")
+        self._publish_rejections(now)
+
+    def _apply(self, cmd: Command | Rejected, now: float) -> None:
+        if isinstance(cmd, Rejected):
+            self._reject(cmd.kind, cmd.error)
+        elif cmd.kind == "joystick":
+            self.commands.on_joystick(cmd.x, cmd.y, cmd.held, now, cmd.sender)
+        elif cmd.kind == "reference":
+            self.commands.on_reference(cmd.entries, now, cmd.sender)
+        elif cmd.kind == "kill":
+            self._apply_kill()
+        elif cmd.kind == "arm":
+            self.pipe.arm()
+            self.bus.event({"event": "armed", "seq": self.seq})
+
+    def _apply_kill(self) -> None:
+        if not self.pipe.latched & F_KILLED:
+            self.pipe.latch(F_KILLED)
+            self.bus.event({"event": "killed", "seq": self.seq})
+
+    def _reject(self, kind: str, error: str) -> None:
+        self.last_error = error
+        self.rejected[kind] = self.rejected.get(kind, 0) + 1
+        n, _ = self._pending.get(kind, (0, ""))
+        self._pending[kind] = (n + 1, error)
+
+    def _publish_rejections(self, now: float) -> None:
+        for kind in list(self._pending):
+            if now - self._last_rejected_event.get(kind, -np.inf) >= REJECTED_EVERY_S:
+                n, error = self._pending.pop(kind)
+                self._last_rejected_event[kind] = now
+                self.bus.event({"event": "rejected", "command": kind, "error": error, "count": n,
+                                "seq": self.seq})
 
     def _control_messages(self) -> None:
         ctl = self.control
@@ -128,6 +206,15 @@ class RealtimeLoop:
             elif msg[0] == "stop":
                 self.stop_requested = True
 
+    # --- faults -----------------------------------------------------------------------
+    def _stalled(self, late: float) -> None:
+        """Latch ``stalled`` and put 0 V on the motors now (a wake-up ``late`` [s] after its deadline)."""
+        self.pipe.latch(F_STALLED)
+        self.plant.write(ZERO)
+        self.stats.stalls += 1
+        self.last_error = f"the loop stalled for {late * 1e3:.0f} ms"
+        self.bus.event({"event": "stalled", "seq": self.seq, "late_ms": late * 1e3})
+
     # --- one tick -----------------------------------------------------------------------
     def tick(self, now: float) -> None:
         """One period at loop time ``now`` [s] (plant, pipeline, volts, telemetry)."""
@@ -138,13 +225,21 @@ class RealtimeLoop:
             self.y = self.plant.read()
         except PlantTimeout:
             flags |= F_PLANT_TIMEOUT
+        except PlantFault as exc:
+            flags |= F_PLANT_FAULT
+            self.last_error = str(exc)
         cfg = self.pipe.design.config
         self.r, self.deadman = self.commands.reference(now, cfg, self.limits, float(self.pipe.xhat[E]))
         if self.deadman:
             flags |= F_DEADMAN
         out = self.pipe.tick(self.y, self.r, flags)
-        self.plant.write(out.volts)
-        self.bus.telemetry(pack_telemetry(now, self.seq, out.flags, self.y, out.xhat, self.r, out.volts,
+        volts, out_flags = out.volts, out.flags
+        late = self.clock() - self._deadline if self._deadline is not None else 0.0
+        if late > self.stall_s:             # stalled inside this tick: never write its volts
+            self._stalled(late)
+            volts, out_flags = ZERO, out_flags | F_STALLED
+        self.plant.write(volts)
+        self.bus.telemetry(pack_telemetry(now, self.seq, out_flags, self.y, out.xhat, self.r, volts,
                                           self.pipe.mode, self.pipe.estimator_name, self.pipe.armed))
         self.seq += 1
 
@@ -153,6 +248,15 @@ class RealtimeLoop:
         return {"seq": self.seq, "armed": self.pipe.armed, "faults": fault_names(flags),
                 "mode": self.pipe.mode, "estimator": self.pipe.estimator_name,
                 "deadman": self.deadman, "rate_hz": 1.0 / self.dt, "last_error": self.last_error}
+
+    def health(self, elapsed: float) -> dict[str, Any]:
+        """The health message: timing over the window, stalls, drops by key, rejected commands."""
+        drops = self.drops.snapshot()
+        plant_drops = getattr(self.plant, "drops", None)
+        if plant_drops is not None:
+            drops.update(plant_drops.snapshot())
+        return {**self.stats.summary(self.dt, elapsed), "drops": {_short(k): n for k, n in drops.items()},
+                "rejected": dict(self.rejected)}
 
     # --- the schedule -------------------------------------------------------------------
     def run(self, duration: float | None = None) -> None:
@@ -170,18 +274,21 @@ class RealtimeLoop:
                 self._wait_until(deadline)
                 start = clock()
                 late = start - deadline
+                if late > self.stall_s:            # stall, SIGSTOP, suspend: 0 V until Arm
+                    self._stalled(late)
                 if late > dt:                      # overrun: skip what was missed
-                    self.stats.overruns += 1
+                    self.stats.add(late, 0.0, executed=False)
                     k = int((start - t0) / dt) + 1
                     continue
                 now = k * dt
+                self._deadline = deadline
                 self.tick(now)
                 self.stats.add(late, clock() - start)
                 if now >= next_status:
                     self.bus.status(self.status())
                     next_status = now + STATUS_EVERY_S
                 if now >= next_health:
-                    self.bus.health(self.stats.summary(dt, clock() - t0))
+                    self.bus.health(self.health(clock() - t0))
                     next_health = now + HEALTH_EVERY_S
                 k += 1
         finally:
@@ -202,3 +309,9 @@ class RealtimeLoop:
             remaining = deadline - clock()
             if remaining > 0:
                 self.sleep(remaining)
+
+
+def _short(key: str) -> str:
+    """``helilab/<rig>/cmd/joystick`` -> ``cmd/joystick`` (keys in health are the rig's suffixes)."""
+    parts = key.split("/", 2)
+    return parts[2] if len(parts) == 3 and parts[0] == "helilab" else key

@@ -15,6 +15,7 @@ from typing import Any
 import zenoh
 
 from backend.bus import keys
+from backend.bus.commands import MAX_COMMAND_BYTES
 from backend.bus.messages import encoding, to_json
 from backend.bus.telemetry import TELEMETRY_ENCODING
 from backend.bus.logs import configure_logging
@@ -24,6 +25,7 @@ from backend.control.safety import CommandState
 from backend.runtime.loop import RealtimeLoop
 from backend.runtime.spec import LoopSpec
 from plant.io.factory import make_plant
+from plant.io.zenoh_plant import source_of
 
 
 class ZenohLoopBus:
@@ -41,10 +43,14 @@ class ZenohLoopBus:
         self._sub: Any = None
 
     def attach(self, loop: RealtimeLoop) -> None:
-        inbox = loop.inbox
+        submit = loop.submit
 
-        def on_command(sample: zenoh.Sample) -> None:   # runs on a Zenoh thread: append only
-            inbox.append((str(sample.key_expr).rsplit("/", 1)[-1], sample.payload.to_bytes()))
+        def on_command(sample: zenoh.Sample) -> None:
+            # a Zenoh thread: bounded parse and enqueue (loop.submit never raises)
+            key = str(sample.key_expr)
+            n = len(sample.payload)
+            data = sample.payload.to_bytes() if n <= MAX_COMMAND_BYTES else None   # never copy a flood
+            submit(key.rsplit("/", 1)[-1], data, source_of(sample), keys.suffix(key), size=n)
 
         self._sub = self.session.declare_subscriber(self.keys.commands, on_command)
 
@@ -95,7 +101,7 @@ def loop_main(spec: LoopSpec, control: Any) -> None:
                            rig_keys.io_encoders, rig_keys.io_volts, spec.plant_timeout_s)
         loop = RealtimeLoop(plant, Pipeline(spec.design), bus, spec.design.dt,
                             CommandState(spec.deadman_s), spin_s=0.0008 if spec.spin else 0.0,
-                            control=control)
+                            control=control, stall_s=spec.plant_timeout_s)
         loop_ref.append(loop)
         bus.attach(loop)
         token = session.liveliness().declare_token(rig_keys.alive)

@@ -182,3 +182,68 @@ def test_service_follows_a_late_acknowledgement(rig, monkeypatch):
     second = svc.apply({"estimator": "full"})
     assert second["ok"] and svc.design.config.mode == "lqr" and svc.design.config.estimator == "full"
     assert svc.version == 2
+
+
+# --- stalls: latched, 0 V until Arm, counted honestly -------------------------------------
+def _record_writes(loop):
+    writes = []
+    write = loop.plant.write
+    loop.plant.write = lambda v: (writes.append((loop.clock(), tuple(v))), write(v))
+    return writes
+
+
+def test_a_wake_up_later_than_the_plant_timeout_latches_stalled_until_arm(loop_parts):
+    from backend.control.faults import F_STALLED
+
+    loop, clk, ticks = loop_parts
+    writes = _record_writes(loop)
+    loop.pipe.arm()
+    loop.commands.on_reference({"edot_c": 0.3}, now=0.0)
+    clk.stalls = {50: 2.0}                       # as SIGSTOP for 2 s after the 50th tick
+    loop.run(duration=2.5)
+    t_stall = ticks[49]
+    after = [v for t, v in writes if t > t_stall]
+    assert any(v != (0.0, 0.0) for t, v in writes if t <= t_stall)
+    assert after and all(v == (0.0, 0.0) for v in after)
+    assert loop.pipe.latched & F_STALLED and not loop.pipe.armed
+    h = loop.health(2.5)
+    assert h["stalls"] == 1 and h["max_stall_ms"] == pytest.approx(2000.0 - 2.0 + 0.1, abs=1.0)
+    assert h["lateness_max_ms"] == pytest.approx(h["max_stall_ms"])     # the overrun's lateness counts
+    assert any(e["event"] == "stalled" for e in loop.bus.events)
+    loop.pipe.arm()                              # only an explicit Arm flies again
+    loop.commands.on_reference({"edot_c": 0.3}, now=0.0)
+    loop.tick(0.01)
+    assert writes[-1][1] != (0.0, 0.0)
+
+
+def test_a_stall_inside_a_tick_never_writes_that_ticks_volts(loop_parts):
+    from backend.control.faults import F_STALLED
+
+    loop, clk, ticks = loop_parts
+    writes = _record_writes(loop)
+    loop.pipe.arm()
+    loop.commands.on_reference({"edot_c": 0.3}, now=0.0)
+    read = loop.plant.read
+    calls = [0]
+
+    def read_then_freeze():
+        calls[0] += 1
+        if calls[0] == 40:
+            clk.t += 0.5                         # frozen between reading and writing
+        return read()
+
+    loop.plant.read = read_then_freeze
+    loop.run(duration=0.2)
+    frozen_at = ticks[39]
+    assert all(v == (0.0, 0.0) for t, v in writes if t > frozen_at)
+    assert loop.pipe.latched & F_STALLED
+
+
+def test_a_short_overrun_is_counted_but_does_not_latch(loop_parts):
+    loop, clk, ticks = loop_parts
+    loop.pipe.arm()
+    clk.stalls = {100: 0.02}                     # 20 ms: an overrun, well inside the 50 ms timeout
+    loop.run(duration=0.4)
+    h = loop.health(0.4)
+    assert loop.pipe.armed and h["overruns"] == 1 and h["stalls"] == 0
+    assert h["max_stall_ms"] == pytest.approx(18.1, abs=0.2)

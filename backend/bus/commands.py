@@ -1,0 +1,112 @@
+"""Bounded JSON parsing of everything that arrives from outside: commands and queries.
+
+Every payload is checked before any work is done on it: its size, its nesting depth, and
+every number in it (an integer beyond the float range, and for commands NaN or infinity, are
+refused while the text is parsed). Nothing here raises anything but :class:`MessageError`, so
+a parser running on a Zenoh thread can never raise into the loop.
+
+=========  ==========  =====  =================  ============================================
+payload    max bytes   depth  non-finite         what it parses to
+=========  ==========  =====  =================  ============================================
+command    4096        4      refused            :class:`Command` (joystick, reference, arm,
+                                                 kill) or :class:`Rejected`
+query      65536       8      kept (the config   a dict (``config`` and ``design`` queryables)
+                              says non_finite)
+=========  ==========  =====  =================  ============================================
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from backend.bus.messages import MessageError, parse_bounded
+
+MAX_COMMAND_BYTES = 4096
+MAX_COMMAND_DEPTH = 4
+MAX_CLIENT_CHARS = 64
+COMMANDS = ("joystick", "reference", "arm", "kill")
+
+
+@dataclass(frozen=True)
+class Command:
+    """A command that parsed: ``kind`` from :data:`COMMANDS`, its values, and who sent it."""
+
+    kind: str
+    sender: str = ""
+    x: float = 0.0
+    y: float = 0.0
+    held: bool = False
+    entries: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Rejected:
+    """A command that did not parse, and why."""
+
+    kind: str
+    error: str
+
+
+def _number(obj: dict, key: str, what: str, lo: float, hi: float) -> float:
+    if key not in obj:
+        raise MessageError(f"{what}: missing {key!r}")
+    v = obj[key]
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise MessageError(f"{what}: {key!r} must be a finite number, got {str(v)[:40]}")
+    if not lo <= v <= hi:
+        raise MessageError(f"{what}: {key!r} = {v:.6g} is outside [{lo}, {hi}]")
+    return float(v)
+
+
+def _client(obj: dict, what: str) -> str:
+    c = obj.get("client", "")
+    if not isinstance(c, str) or len(c) > MAX_CLIENT_CHARS:
+        raise MessageError(f"{what}: 'client' must be a string of at most {MAX_CLIENT_CHARS} characters")
+    return c
+
+
+def parse_command(kind: str, data: bytes, reference: dict[str, tuple[float, float]],
+                  source: str = "") -> Command | Rejected:
+    """Parse one command; never raises.
+
+    Parameters
+    ----------
+    kind : the key's last chunk (``joystick``, ``reference``, ``arm``, ``kill``)
+    data : the payload, untrusted
+    reference : name -> (lo, hi) of every reference entry a command may carry
+    source : the sender's Zenoh source id, when the sample carried one
+
+    Returns
+    -------
+    Command or Rejected
+        The sender is ``source`` and the payload's optional ``client`` string, joined by ``/``.
+    """
+    try:
+        if kind not in COMMANDS:
+            raise MessageError(f"unknown command {kind[:40]!r}")
+        obj = parse_bounded(data, kind, MAX_COMMAND_BYTES, MAX_COMMAND_DEPTH, finite=True)
+        sender = "/".join(s for s in (source, _client(obj, kind)) if s)
+        if kind == "joystick":
+            unknown = set(obj) - {"x", "y", "held", "client"}
+            if unknown:
+                raise MessageError(f"joystick: unknown entries {sorted(unknown)[:4]}")
+            held = obj.get("held")
+            if not isinstance(held, bool):
+                raise MessageError("joystick: 'held' is required, true or false")
+            return Command("joystick", sender, _number(obj, "x", kind, -1.0, 1.0),
+                           _number(obj, "y", kind, -1.0, 1.0), held)
+        if kind == "reference":
+            names = set(obj) - {"client"}
+            unknown = names - set(reference)
+            if unknown:
+                raise MessageError(f"reference: unknown entries {sorted(unknown)[:4]}; known: {list(reference)}")
+            if not names:
+                raise MessageError("reference: no entry given")
+            return Command("reference", sender,
+                           entries={k: _number(obj, k, kind, *reference[k]) for k in sorted(names)})
+        return Command(kind, sender)
+    except MessageError as exc:
+        return Rejected(kind, str(exc))
+    except Exception as exc:          # a parser bug: still a rejection, never an escape
+        return Rejected(kind, f"{kind}: unparseable ({type(exc).__name__})")
