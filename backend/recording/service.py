@@ -8,7 +8,7 @@ import logging
 import threading
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import zenoh
 
@@ -16,14 +16,15 @@ from backend.bus import keys
 from backend.bus.messages import MessageError, encoding, from_json, to_json
 from backend.bus.telemetry import telemetry_time
 from backend.bus.version import SOFTWARE
-from backend.recording.writer import McapRecorder, session_file
+from backend.recording.writer import McapRecorder, create_session_file
 
 log = logging.getLogger(__name__)
 
 
-def record_session(session: zenoh.Session, rig: str, path: Path, metadata: dict[str, str]) -> McapRecorder:
+def record_session(session: zenoh.Session, rig: str, path: Path, metadata: dict[str, str],
+                   fh: BinaryIO | None = None) -> McapRecorder:
     """Start recording every key of ``rig``; returns the recorder (``close`` it to finish)."""
-    rec = McapRecorder(path, rig, metadata)
+    rec = McapRecorder(path, rig, metadata, fh)
 
     anchor = [0, -1]     # epoch ns of loop time 0, last tick ns
 
@@ -92,8 +93,9 @@ class RecorderService:
     def start(self) -> Path:
         with self._lock:
             if self.recorder is None:
-                path = session_file(self.out_dir, self.rig)
-                self.recorder = record_session(self.session, self.rig, path, rig_metadata(self.session, self.rig))
+                meta = rig_metadata(self.session, self.rig)
+                path, fh = create_session_file(self.out_dir, self.rig)
+                self.recorder = record_session(self.session, self.rig, path, meta, fh)
             return self.recorder.path
 
     def stop(self) -> Path | None:

@@ -15,7 +15,7 @@ import queue
 import threading
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 from mcap.writer import CompressionType, IndexType, Writer
 
@@ -30,19 +30,43 @@ FLUSH_EVERY_S = 0.9   # < 1 s: what a SIGKILL can lose
 CHUNK_BYTES = 256 * 1024
 
 
-def session_file(out_dir: Path, rig: str, when: _dt.datetime | None = None) -> Path:
-    """``<out_dir>/<rig>-YYYYmmdd-HHMMSS.mcap`` (UTC)."""
+def session_file(out_dir: Path, rig: str, when: _dt.datetime | None = None, n: int = 0) -> Path:
+    """``<out_dir>/<rig>-YYYYmmdd-HHMMSS-mmm.mcap`` (UTC, milliseconds), ``-<n>`` added for n > 0."""
     when = when or _dt.datetime.now(_dt.timezone.utc)
-    return Path(out_dir) / f"{rig}-{when.strftime('%Y%m%d-%H%M%S')}.mcap"
+    stamp = f"{when.strftime('%Y%m%d-%H%M%S')}-{when.microsecond // 1000:03d}"
+    return Path(out_dir) / f"{rig}-{stamp}{f'-{n}' if n else ''}.mcap"
+
+
+def create_session_file(out_dir: Path, rig: str, when: _dt.datetime | None = None,
+                        attempts: int = 1000) -> tuple[Path, BinaryIO]:
+    """A new recording file, opened exclusively: an existing file is never opened for writing.
+
+    Names are :func:`session_file`'s; when one exists the counter goes up.
+    """
+    when = when or _dt.datetime.now(_dt.timezone.utc)
+    Path(out_dir).mkdir(parents=True, exist_ok=True)
+    for n in range(attempts):
+        path = session_file(out_dir, rig, when, n)
+        try:
+            return path, open(path, "xb")
+        except FileExistsError:
+            continue
+    raise FileExistsError(f"no free recording name for {rig} at {when.isoformat()} in {out_dir}")
 
 
 class McapRecorder:
-    """Writes (key, payload, time) to an MCAP file; thread-safe through :meth:`put`."""
+    """Writes (key, payload, time) to an MCAP file; thread-safe through :meth:`put`.
 
-    def __init__(self, path: Path, rig: str, metadata: dict[str, str]) -> None:
+    ``path`` must not exist (it is created exclusively), or ``fh`` is the file already
+    created for it by :func:`create_session_file`.
+    """
+
+    def __init__(self, path: Path, rig: str, metadata: dict[str, str], fh: BinaryIO | None = None) -> None:
         self.path, self.rig = Path(path), rig
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._fh = open(self.path, "wb")
+        if fh is None:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            fh = open(self.path, "xb")
+        self._fh = fh
         # chunk indexes only: per-message index records would cost 16 uncompressed bytes per tick,
         # and readers (Foxglove, the mcap tools, helilab) seek by chunk without them
         self._w = Writer(self._fh, chunk_size=CHUNK_BYTES, compression=CompressionType.ZSTD,
@@ -118,6 +142,7 @@ class McapRecorder:
             self.subscriber.undeclare()
             self.subscriber = None
         self._stop.set()
+        self._q.put(None)                  # wakes the writer now rather than at its next flush
         self._thread.join()
         self._w.finish()
         self._fh.close()
