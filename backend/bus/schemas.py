@@ -3,38 +3,96 @@
 Telemetry is recorded as the CDR bytes the bus carries, with its ROS 2 message definition
 (``ros2msg``). JSON messages are recorded as they are, each with a JSON Schema. The binary
 plant I/O messages are recorded decoded, as JSON with a schema.
+
+Every property of every JSON Schema has a ``type`` and every object its ``properties`` (Foxglove's
+JSON Schema parser drops a channel otherwise); the configuration's schema is built from the
+configuration's own dataclasses, so an entry added there is typed here at once.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import typing
 from dataclasses import dataclass
 from typing import Any, Callable
 
 from backend.bus.messages import to_json
 from backend.bus.telemetry import TELEMETRY_MSG, TELEMETRY_SCHEMA
+from backend.control.config import LabConfig, Weights
 from backend.control.signals import REFERENCE
 from plant.io.codec import unpack_encoders, unpack_volts
+from plant.params import HeliParams
 
 NUM = {"type": "number"}
 INT = {"type": "integer"}
 BOOL = {"type": "boolean"}
 STR = {"type": "string"}
+STRS = {"type": "array", "items": STR}
+NUMS = {"type": "array", "items": NUM}
+MATRIX = {"type": "array", "items": NUMS, "description": "rows"}
+POLES = {"type": "array", "items": NUMS, "description": "[re, im] pairs"}
 
 
 def _obj(props: dict[str, Any], required: tuple[str, ...] = (), extra: bool = True) -> dict[str, Any]:
     return {"type": "object", "properties": props, "required": list(required), "additionalProperties": extra}
 
 
+def dataclass_schema(cls: type, required: bool = True) -> dict[str, Any]:
+    """The JSON Schema of a configuration dataclass (nested ones as objects).
+
+    ``required=False`` gives the schema of a patch: the same entries, each optional, no others.
+    Weights (``Weights``: diagonal entries) are arrays of numbers; string tuples arrays of strings.
+    """
+    hints = typing.get_type_hints(cls)
+    props: dict[str, Any] = {}
+    for f in dataclasses.fields(cls):
+        tp = hints[f.name]
+        if dataclasses.is_dataclass(tp):
+            props[f.name] = dataclass_schema(tp, required)
+        elif tp is bool:
+            props[f.name] = BOOL
+        elif tp is int:
+            props[f.name] = INT
+        elif tp is float:
+            props[f.name] = NUM
+        elif tp is str:
+            props[f.name] = STR
+        elif tp is Weights or typing.get_origin(tp) is tuple:
+            props[f.name] = STRS if typing.get_args(tp)[:1] == (str,) else NUMS
+        else:
+            raise TypeError(f"{cls.__name__}.{f.name}: no JSON Schema for {tp}")
+    names = tuple(props) if required else ()
+    return _obj(props, names, extra=False)
+
+
+_OBSERVER = _obj({"outputs": STRS, "L": MATRIX, "poles": POLES})
+_GAINS = _obj({"K": MATRIX, "P": MATRIX, "poles": POLES})
+DESIGN = _obj({
+    "rig": STR, "mode": STR, "estimator": STR, "dt": NUM, "K1": NUM, "K2": NUM, "K3": NUM,
+    "params": _obj({k: NUM for k in HeliParams().derived()}),
+    "rig_params": dataclass_schema(HeliParams),
+    "pd": _obj({"kpp": NUM, "kpd": NUM, "krp": NUM, "poles": POLES}),
+    "lqr": _GAINS, "lqr_i": _GAINS,
+    "observer": _obj({"name": STR, "L": MATRIX, "poles": POLES, "full": _OBSERVER, "elev_travel": _OBSERVER,
+                      "kalman": _OBSERVER, "custom": _OBSERVER}),
+    "names": _obj({k: STRS for k in ("state", "outputs", "inputs", "lqr_states", "lqr_i_states", "references")}),
+    "closed_loop": _obj({k: POLES for k in ("poles", "lqr", "lqr_i", "pd")}),
+})
+STEP = _obj({"t": NUMS, "inputs": STRS, "outputs": STRS,
+             "y": {"type": "array", "items": {"type": "array", "items": NUMS}, "description": "y[input][output][k]"}})
+
+
 JSON_SCHEMAS: dict[str, dict[str, Any]] = {
-    "Status": _obj({"seq": INT, "armed": BOOL, "faults": {"type": "array", "items": STR}, "mode": STR,
+    "Status": _obj({"seq": INT, "armed": BOOL, "faults": STRS, "mode": STR,
                     "estimator": STR, "deadman": BOOL, "rate_hz": NUM, "last_error": STR, "stopped": BOOL},
                    ("seq", "armed", "faults", "mode", "estimator")),
     "Health": _obj({k: NUM for k in ("period_ms", "rate_hz", "lateness_p50_ms", "lateness_p99_ms",
                                      "lateness_max_ms", "cost_p50_ms", "cost_p99_ms")}
                    | {"overruns": INT, "ticks": INT}, ("period_ms", "overruns", "ticks")),
     "Event": _obj({"event": STR, "seq": INT, "error": STR, "command": STR}, ("event",)),
-    "ConfigChanged": _obj({"version": INT, "applied_seq": INT, "patch": _obj({}), "config": _obj({})},
+    "ConfigChanged": _obj({"version": INT, "applied_seq": INT, "patch": dataclass_schema(LabConfig, required=False),
+                           "config": dataclass_schema(LabConfig), "design": DESIGN, "step": STEP},
                           ("version", "config")),
     "Joystick": _obj({"x": NUM, "y": NUM, "held": BOOL}, ()),
     "Reference": _obj({sig.name: {**NUM, "description": f"{sig.meaning} [{sig.unit}]"} for sig in REFERENCE}, ()),
@@ -46,7 +104,7 @@ JSON_SCHEMAS: dict[str, dict[str, Any]] = {
     "ReplayStatus": _obj({"t": NUM, "duration": NUM, "paused": BOOL, "speed": NUM, "file": STR},
                          ("t", "duration", "paused", "speed")),
     "RecorderStatus": _obj({"recording": BOOL, "file": STR, "messages": INT,
-                            "sessions": {"type": "array", "items": STR}}, ("recording",)),
+                            "sessions": STRS}, ("recording",)),
 }
 
 

@@ -2,9 +2,15 @@
 
 The recorder is its own process (``helilab record``, or the recorder service ``helilab up``
 starts); Zenoh callbacks only queue, a writer thread writes. Chunks are zstd-compressed and
-closed at least every :data:`FLUSH_EVERY_S` (0.9 s), so a recorder killed with SIGKILL loses at most
-that much. Log time is the arrival time [ns since the epoch], except for telemetry: its tick time on the
-wall clock (anchored at the first tick), with the loop time as publish time.
+closed at least every :data:`FLUSH_EVERY_S` (0.9 s) of wall clock or of log time, so a recorder killed
+with SIGKILL loses at most that much. Each chunk is followed by its message indexes and the summary
+holds the chunk indexes, the layout Foxglove's indexed reader (``@mcap/core``) requires. Log time is
+the arrival time [ns since the epoch], except for telemetry: its tick time on the wall clock
+(anchored at the first tick), with the loop time as publish time.
+
+A recorder may be given a *derive* function that turns each recorded message into further
+messages (the 3D panel's transforms and scene), each with its own channel spec; it runs on the
+writer thread, never in a bus callback.
 """
 
 from __future__ import annotations
@@ -15,12 +21,13 @@ import queue
 import threading
 import time
 from pathlib import Path
+from collections.abc import Callable, Iterable
 from typing import Any
 
 from mcap.writer import CompressionType, IndexType, Writer
 
 from backend.bus import keys
-from backend.bus.schemas import channel_spec
+from backend.bus.schemas import ChannelSpec, channel_spec
 from backend.bus.version import SOFTWARE
 from plant.io.drops import DropCounter
 
@@ -28,6 +35,12 @@ log = logging.getLogger(__name__)
 
 FLUSH_EVERY_S = 0.9   # < 1 s: what a SIGKILL can lose
 CHUNK_BYTES = 256 * 1024
+INDEXES = IndexType.ALL   # chunk, message, attachment and metadata indexes
+
+Derived = tuple[str, ChannelSpec, bytes, int]
+"""One derived message: (topic, its channel spec, payload, log time [ns since the epoch])."""
+Derive = Callable[[str, bytes, int], Iterable[Derived]]
+"""(key, payload, log time [ns]) of a recorded message -> the derived messages to record too."""
 
 
 def session_file(out_dir: Path, rig: str, when: _dt.datetime | None = None) -> Path:
@@ -39,14 +52,16 @@ def session_file(out_dir: Path, rig: str, when: _dt.datetime | None = None) -> P
 class McapRecorder:
     """Writes (key, payload, time) to an MCAP file; thread-safe through :meth:`put`."""
 
-    def __init__(self, path: Path, rig: str, metadata: dict[str, str]) -> None:
+    def __init__(self, path: Path, rig: str, metadata: dict[str, str], derive: Derive | None = None) -> None:
         self.path, self.rig = Path(path), rig
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._fh = open(self.path, "wb")
-        # chunk indexes only: per-message index records would cost 16 uncompressed bytes per tick,
-        # and readers (Foxglove, the mcap tools, helilab) seek by chunk without them
+        # message indexes after every chunk (16 uncompressed bytes a message): Foxglove's indexed
+        # reader refuses chunk indexes that point at chunks without them
         self._w = Writer(self._fh, chunk_size=CHUNK_BYTES, compression=CompressionType.ZSTD,
-                         index_types=IndexType.CHUNK | IndexType.ATTACHMENT | IndexType.METADATA)
+                         index_types=INDEXES)
+        self._derive = derive
+        self._chunk_start: int | None = None     # log time of the open chunk's first message [ns]
         self._w.start(profile="", library=SOFTWARE)
         self._w.add_metadata("helilab", metadata)
         self._channels: dict[str, tuple[int, Any]] = {}
@@ -65,10 +80,10 @@ class McapRecorder:
         """Queue one message (called from Zenoh callbacks: never blocks)."""
         self._q.put((key, payload, log_ns if log_ns is not None else time.time_ns(), publish_ns))
 
-    def _channel(self, key: str) -> tuple[int, Any] | None:
+    def _channel(self, key: str, spec: ChannelSpec | None = None) -> tuple[int, Any] | None:
         ch = self._channels.get(key)
         if ch is None:
-            spec = channel_spec(keys.suffix(key))
+            spec = spec or channel_spec(keys.suffix(key))
             if spec is None:
                 return None
             sid = self._schemas.get(spec.schema_name)
@@ -79,8 +94,9 @@ class McapRecorder:
             ch = self._channels[key] = (cid, spec.transform)
         return ch
 
-    def _write(self, key: str, payload: bytes, log_ns: int, publish_ns: int | None) -> None:
-        ch = self._channel(key)
+    def _write(self, key: str, payload: bytes, log_ns: int, publish_ns: int | None,
+               spec: ChannelSpec | None = None) -> None:
+        ch = self._channel(key, spec)
         if ch is None:
             return
         cid, transform = ch
@@ -95,6 +111,16 @@ class McapRecorder:
         self._w.add_message(cid, log_time=log_ns, data=data,
                             publish_time=publish_ns if publish_ns is not None else log_ns, sequence=seq)
         self.messages += 1
+        if self._chunk_start is None:
+            self._chunk_start = log_ns
+        if spec is None and self._derive is not None:
+            try:
+                derived = list(self._derive(key, payload, log_ns))
+            except Exception as exc:     # a derivation must never stop the recording
+                self.drops.drop(f"{key} (derived)", exc)
+                return
+            for topic, dspec, ddata, dlog in derived:
+                self._write(topic, ddata, dlog, None, dspec)
 
     def _run(self) -> None:
         next_flush = time.monotonic() + FLUSH_EVERY_S
@@ -106,8 +132,13 @@ class McapRecorder:
                 item = None
             if item is not None:
                 self._write(*item)
-            if time.monotonic() >= next_flush:
-                self._w.flush()            # closes the chunk: a crash loses at most this much
+            # close the chunk after FLUSH_EVERY_S of wall clock (a crash loses at most this much)
+            # or of log time (a backlog written faster than real time gets the same chunks)
+            by_log = (item is not None and self._chunk_start is not None
+                      and item[2] - self._chunk_start >= FLUSH_EVERY_S * 1e9)
+            if by_log or time.monotonic() >= next_flush:
+                self._w.flush()
+                self._chunk_start = None
                 next_flush = time.monotonic() + FLUSH_EVERY_S
             if self._stop.is_set() and self._q.empty():
                 return
