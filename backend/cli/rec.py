@@ -14,11 +14,12 @@ log = logging.getLogger("backend.cli")
 
 
 def cmd_record(args: argparse.Namespace) -> int:
+    from backend.cli.foxglove import recorder_channels
     from backend.recording.service import RecorderService
 
     stop = stop_event()
     with open_session("client", args.listen, args.connect) as session:
-        svc = RecorderService(session, rig_key_of(args.rig), Path(args.out))
+        svc = RecorderService(session, rig_key_of(args.rig), Path(args.out), derive=recorder_channels(args.rig))
         if not args.service:
             log.info("writing %s", svc.start())
         else:

@@ -1,4 +1,9 @@
-"""The recorder process's service: record a rig's bus, start and stop on command, status with the sessions."""
+"""The recorder process's service: record a rig's bus, start and stop on command, status with the sessions.
+
+The service records the bus as it is; channels derived from it (the 3D panel's transforms and
+scene) come from a *derive* factory its caller passes in (``helilab record`` passes the rig's),
+one fresh derivation per session, run on the writer's thread.
+"""
 
 from __future__ import annotations
 
@@ -8,6 +13,7 @@ import logging
 import threading
 import time
 from pathlib import Path
+from collections.abc import Callable
 from typing import Any
 
 import zenoh
@@ -16,14 +22,18 @@ from backend.bus import keys
 from backend.bus.messages import MessageError, encoding, from_json, to_json
 from backend.bus.telemetry import telemetry_time
 from backend.bus.version import SOFTWARE
-from backend.recording.writer import McapRecorder, session_file
+from backend.recording.writer import Derive, McapRecorder, session_file
 
 log = logging.getLogger(__name__)
 
 
-def record_session(session: zenoh.Session, rig: str, path: Path, metadata: dict[str, str]) -> McapRecorder:
-    """Start recording every key of ``rig``; returns the recorder (``close`` it to finish)."""
-    rec = McapRecorder(path, rig, metadata)
+def record_session(session: zenoh.Session, rig: str, path: Path, metadata: dict[str, str],
+                   derive: Derive | None = None) -> McapRecorder:
+    """Start recording every key of ``rig``; returns the recorder (``close`` it to finish).
+
+    ``derive``, when given, adds derived channels (see :class:`McapRecorder`).
+    """
+    rec = McapRecorder(path, rig, metadata, derive)
 
     anchor = [0, -1]     # epoch ns of loop time 0, last tick ns
 
@@ -67,8 +77,10 @@ def rig_metadata(session: zenoh.Session, rig: str) -> dict[str, str]:
 class RecorderService:
     """Listens on ``record/cmd`` ({"start": true} / {"stop": true}); publishes ``record/status``."""
 
-    def __init__(self, session: zenoh.Session, rig: str, out_dir: Path) -> None:
+    def __init__(self, session: zenoh.Session, rig: str, out_dir: Path,
+                 derive: Callable[[], Derive] | None = None) -> None:
         self.session, self.rig, self.out_dir = session, rig, Path(out_dir)
+        self._derive = derive or (lambda: None)      # a new derivation for each session
         self.recorder: McapRecorder | None = None
         self.last_messages = 0
         self._lock = threading.Lock()
@@ -93,7 +105,8 @@ class RecorderService:
         with self._lock:
             if self.recorder is None:
                 path = session_file(self.out_dir, self.rig)
-                self.recorder = record_session(self.session, self.rig, path, rig_metadata(self.session, self.rig))
+                self.recorder = record_session(self.session, self.rig, path, rig_metadata(self.session, self.rig),
+                                               self._derive())
             return self.recorder.path
 
     def stop(self) -> Path | None:

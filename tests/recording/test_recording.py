@@ -88,6 +88,9 @@ def test_every_message_validates_against_its_channel_schema(recorded):
     for r in scan(path):
         if r.schema_encoding == "jsonschema":
             jsonschema.validate(json.loads(r.data), json.loads(r.schema_data))
+        elif r.schema_encoding == "protobuf":      # the 3D panel's channels, decoded by test_studio_reader
+            assert r.message_encoding == "protobuf" and r.data
+            assert r.schema_name in ("foxglove.FrameTransforms", "foxglove.SceneUpdate")
         else:
             assert (r.schema_encoding, r.message_encoding) == ("ros2msg", "cdr")
             _validate_cdr(r.data)

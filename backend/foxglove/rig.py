@@ -1,0 +1,180 @@
+"""The rig in Foxglove's 3D panel: frame transforms from telemetry, and the rig's parts as a scene.
+
+Frames follow the console's scene (z up, the table at z = 0, the travel axis through the
+origin; the arm along +x at λ = 0):
+
+==================  ===============  ============================================  ===========
+frame               parent           translation [m]                               rotation
+==================  ===============  ============================================  ===========
+``travel``          ``world``        0                                             λ about +z
+``elevation``       ``travel``       (0, 0, h), h = l_h sin(e_off) + 0.06          e about −y
+``pitch``           ``elevation``    (l_h, 0, 0)                                   p about +x
+==================  ===============  ============================================  ===========
+
+from the measured angles y = (p, e, λ); the same tree under ``estimate/`` from the estimate
+x̂. The scene holds the rig's parts (base, column, arm, counterweight, head, two motors with
+their rotors) sized from the rig file's lengths, each in the frame it moves with, and a
+translucent orange copy of the moving parts in the estimate's frames (the console's ghost).
+
+Messages are Foxglove's well-known ``foxglove.FrameTransforms`` and ``foxglove.SceneUpdate``,
+protobuf-encoded by the Foxglove SDK, with the SDK's own schemas.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from foxglove.messages import (Color, CubePrimitive, CylinderPrimitive, FrameTransform, FrameTransforms, Pose,
+                               Quaternion, SceneEntity, SceneUpdate, Timestamp, Vector3)
+
+from backend.bus.keys import RigKeys
+from backend.bus.messages import MessageError
+from backend.bus.schemas import ChannelSpec
+from backend.bus.telemetry import unpack_telemetry
+from plant.params import HeliParams
+from plant.signals import E, LAM, P, Y_E, Y_LAM, Y_P
+
+WORLD = "world"
+ESTIMATE = "estimate/"
+JOINTS = ("travel", "elevation", "pitch")     # child frames, each the parent of the next
+TF_RATE_HZ = 32.0                             # transforms per second of loop time (>= 30)
+SCENE_EVERY_S = 1.0                           # the scene again every second (a seek finds one)
+
+STEEL = (120, 125, 135)
+DARK = (45, 48, 55)
+ORANGE = (235, 130, 40)
+BLUE = (60, 120, 220)
+GHOST = (235, 130, 40)
+GHOST_ALPHA = 0.35
+
+_TF_SCHEMA = FrameTransforms.get_schema()
+_SCENE_SCHEMA = SceneUpdate.get_schema()
+TF_SPEC = ChannelSpec(_TF_SCHEMA.name, _TF_SCHEMA.encoding, bytes(_TF_SCHEMA.data), "protobuf")
+SCENE_SPEC = ChannelSpec(_SCENE_SCHEMA.name, _SCENE_SCHEMA.encoding, bytes(_SCENE_SCHEMA.data), "protobuf")
+
+
+def pivot_height(prm: HeliParams) -> float:
+    """Elevation axis height h [m]: the head rests on the table at e = −e_off."""
+    return prm.l_h * math.sin(prm.e_off) + 0.06
+
+
+def _quat(axis: tuple[float, float, float], angle: float) -> Quaternion:
+    """Unit quaternion of a rotation by ``angle`` [rad] about the unit vector ``axis``."""
+    s = math.sin(angle / 2)
+    return Quaternion(x=axis[0] * s, y=axis[1] * s, z=axis[2] * s, w=math.cos(angle / 2))
+
+
+def _stamp(ns: int) -> Timestamp:
+    return Timestamp(sec=ns // 1_000_000_000, nsec=ns % 1_000_000_000)
+
+
+def _color(rgb: tuple[int, int, int], alpha: float = 1.0) -> Color:
+    return Color(r=rgb[0] / 255, g=rgb[1] / 255, b=rgb[2] / 255, a=alpha)
+
+
+def joint_transforms(prm: HeliParams, p: float, e: float, lam: float, ns: int,
+                     prefix: str = "") -> list[FrameTransform]:
+    """world → travel → elevation → pitch for angles p, e, λ [rad] at ``ns`` [ns since the epoch]."""
+    h = pivot_height(prm)
+    parents = (WORLD, prefix + JOINTS[0], prefix + JOINTS[1])
+    offsets = ((0.0, 0.0, 0.0), (0.0, 0.0, h), (prm.l_h, 0.0, 0.0))
+    turns = (((0.0, 0.0, 1.0), lam), ((0.0, -1.0, 0.0), e), ((1.0, 0.0, 0.0), p))
+    stamp = _stamp(ns)
+    return [FrameTransform(timestamp=stamp, parent_frame_id=parent, child_frame_id=prefix + child,
+                           translation=Vector3(x=o[0], y=o[1], z=o[2]), rotation=_quat(axis, angle))
+            for parent, child, o, (axis, angle) in zip(parents, JOINTS, offsets, turns)]
+
+
+def telemetry_transforms(prm: HeliParams, data: bytes, ns: int) -> FrameTransforms:
+    """Both trees (measured, and ``estimate/``) from one telemetry payload (:class:`MessageError` if bad)."""
+    t = unpack_telemetry(data)
+    angles = (t.y[Y_P], t.y[Y_E], t.y[Y_LAM]), (t.xhat[P], t.xhat[E], t.xhat[LAM])
+    if not all(math.isfinite(a) for tree in angles for a in tree):
+        raise MessageError("telemetry angles are not finite: no transform")
+    return FrameTransforms(transforms=joint_transforms(prm, *angles[0], ns)
+                           + joint_transforms(prm, *angles[1], ns, ESTIMATE))
+
+
+def _pose(x: float = 0.0, y: float = 0.0, z: float = 0.0,
+          turn: tuple[tuple[float, float, float], float] = ((1.0, 0.0, 0.0), 0.0)) -> Pose:
+    return Pose(position=Vector3(x=x, y=y, z=z), orientation=_quat(*turn))
+
+
+def _parts(prm: HeliParams, prefix: str, tint: tuple[int, int, int] | None,
+           alpha: float) -> dict[str, tuple[str, list[CubePrimitive], list[CylinderPrimitive]]]:
+    """Entity id -> (frame, cubes, cylinders) of the moving parts (cylinders' axes along +z)."""
+    col = (lambda c: _color(tint or c, alpha))  # noqa: E731
+    h, length = pivot_height(prm), prm.l_h + prm.l_c
+    along_x = ((0.0, 1.0, 0.0), math.pi / 2)
+    parts: dict[str, tuple[str, list[CubePrimitive], list[CylinderPrimitive]]] = {
+        "column": (prefix + "travel", [], [CylinderPrimitive(pose=_pose(z=h / 2), size=Vector3(x=0.05, y=0.05, z=h),
+                                                             color=col(STEEL))]),
+        "arm": (prefix + "elevation", [CubePrimitive(pose=_pose(x=(prm.l_h - prm.l_c) / 2),
+                                                     size=Vector3(x=length, y=0.025, z=0.025), color=col(STEEL))], []),
+        "counterweight": (prefix + "elevation", [], [CylinderPrimitive(
+            pose=_pose(x=-prm.l_c, turn=along_x), size=Vector3(x=0.1, y=0.1, z=0.12), color=col(DARK))]),
+        "head": (prefix + "pitch", [CubePrimitive(pose=_pose(), size=Vector3(x=0.05, y=2 * prm.l_p, z=0.03),
+                                                  color=col(DARK))], []),
+    }
+    for label, y, rotor in (("front", prm.l_p, ORANGE), ("back", -prm.l_p, BLUE)):
+        parts[f"{label}_motor"] = (prefix + "pitch",
+                                   [CubePrimitive(pose=_pose(y=y, z=0.075), size=Vector3(x=0.203, y=0.022, z=0.004),
+                                                  color=col(rotor))],
+                                   [CylinderPrimitive(pose=_pose(y=y, z=0.035), size=Vector3(x=0.05, y=0.05, z=0.07),
+                                                      color=col(DARK))])
+    return parts
+
+
+def rig_scene(prm: HeliParams, ns: int) -> SceneUpdate:
+    """The rig's parts (and the estimate's ghost) at ``ns`` [ns since the epoch]; they never expire."""
+    stamp = _stamp(ns)
+    entities = [SceneEntity(timestamp=stamp, frame_id=WORLD, id="base", frame_locked=True,
+                            cylinders=[CylinderPrimitive(pose=_pose(z=0.02), size=Vector3(x=0.32, y=0.32, z=0.04),
+                                                         color=_color(DARK))])]
+    for prefix, tint, alpha in (("", None, 1.0), (ESTIMATE, GHOST, GHOST_ALPHA)):
+        for name, (frame, cubes, cylinders) in _parts(prm, prefix, tint, alpha).items():
+            entities.append(SceneEntity(timestamp=stamp, frame_id=frame, id=prefix + name, frame_locked=True,
+                                        cubes=cubes, cylinders=cylinders))
+    return SceneUpdate(entities=entities)
+
+
+@dataclass
+class RigChannels:
+    """Turns a rig's telemetry into transforms (at :data:`TF_RATE_HZ` of loop time) and the scene.
+
+    Call with each recorded (key, payload, log time [ns]); returns the derived messages as
+    (topic, spec, payload, log time). Telemetry that does not decode derives nothing.
+    """
+
+    prm: HeliParams
+    tf_topic: str
+    scene_topic: str
+    _last_bin: int = -1
+    _last_scene_ns: int | None = None
+
+    def __call__(self, key: str, payload: bytes, ns: int) -> list[tuple[str, ChannelSpec, bytes, int]]:
+        if not key.endswith("/telemetry"):
+            return []
+        try:
+            t = unpack_telemetry(payload).t
+        except MessageError:
+            return []
+        out: list[tuple[str, ChannelSpec, bytes, int]] = []
+        if self._last_scene_ns is None or not 0 <= ns - self._last_scene_ns < SCENE_EVERY_S * 1e9:
+            out.append((self.scene_topic, SCENE_SPEC, rig_scene(self.prm, ns).encode(), ns))
+            self._last_scene_ns = ns
+        tick_bin = math.floor(t * TF_RATE_HZ) if math.isfinite(t) else -1
+        if tick_bin != self._last_bin:          # a new 1/TF_RATE_HZ slot of loop time (or a restart)
+            self._last_bin = tick_bin
+            try:
+                out.append((self.tf_topic, TF_SPEC, telemetry_transforms(self.prm, payload, ns).encode(), ns))
+            except MessageError:
+                pass
+        return out
+
+
+def rig_channels(prm: HeliParams, rig: str) -> RigChannels:
+    """The derivation for rig ``rig`` (its bus name): topics ``helilab/<rig>/tf`` and ``.../scene``."""
+    k = RigKeys(rig)
+    return RigChannels(prm, k.key("tf"), k.key("scene"))
