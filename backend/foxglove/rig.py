@@ -59,10 +59,18 @@ def pivot_height(prm: HeliParams) -> float:
     return prm.l_h * math.sin(prm.e_off) + 0.06
 
 
-def _quat(axis: tuple[float, float, float], angle: float) -> Quaternion:
-    """Unit quaternion of a rotation by ``angle`` [rad] about the unit vector ``axis``."""
+Vec3 = tuple[float, float, float]
+Quat = tuple[float, float, float, float]
+
+
+def quat(axis: Vec3, angle: float) -> Quat:
+    """Unit quaternion (x, y, z, w) of a rotation by ``angle`` [rad] about the unit vector ``axis``."""
     s = math.sin(angle / 2)
-    return Quaternion(x=axis[0] * s, y=axis[1] * s, z=axis[2] * s, w=math.cos(angle / 2))
+    return (axis[0] * s, axis[1] * s, axis[2] * s, math.cos(angle / 2))
+
+
+def _q(q: Quat) -> Quaternion:
+    return Quaternion(x=q[0], y=q[1], z=q[2], w=q[3])
 
 
 def _stamp(ns: int) -> Timestamp:
@@ -73,17 +81,26 @@ def _color(rgb: tuple[int, int, int], alpha: float = 1.0) -> Color:
     return Color(r=rgb[0] / 255, g=rgb[1] / 255, b=rgb[2] / 255, a=alpha)
 
 
-def joint_transforms(prm: HeliParams, p: float, e: float, lam: float, ns: int,
-                     prefix: str = "") -> list[FrameTransform]:
-    """world → travel → elevation → pitch for angles p, e, λ [rad] at ``ns`` [ns since the epoch]."""
+def joint_poses(prm: HeliParams, p: float, e: float, lam: float,
+                prefix: str = "") -> list[tuple[str, str, Vec3, Quat]]:
+    """(parent, child, translation [m], rotation (x, y, z, w)) of travel, elevation and pitch.
+
+    Angles p, e, λ [rad]; the child frame's origin and axes expressed in its parent's frame.
+    """
     h = pivot_height(prm)
     parents = (WORLD, prefix + JOINTS[0], prefix + JOINTS[1])
-    offsets = ((0.0, 0.0, 0.0), (0.0, 0.0, h), (prm.l_h, 0.0, 0.0))
-    turns = (((0.0, 0.0, 1.0), lam), ((0.0, -1.0, 0.0), e), ((1.0, 0.0, 0.0), p))
+    offsets: tuple[Vec3, ...] = ((0.0, 0.0, 0.0), (0.0, 0.0, h), (prm.l_h, 0.0, 0.0))
+    turns = (quat((0.0, 0.0, 1.0), lam), quat((0.0, -1.0, 0.0), e), quat((1.0, 0.0, 0.0), p))
+    return [(parent, prefix + child, o, q) for parent, child, o, q in zip(parents, JOINTS, offsets, turns)]
+
+
+def joint_transforms(prm: HeliParams, p: float, e: float, lam: float, ns: int,
+                     prefix: str = "") -> list[FrameTransform]:
+    """:func:`joint_poses` as ``foxglove.FrameTransform`` stamped ``ns`` [ns since the epoch]."""
     stamp = _stamp(ns)
-    return [FrameTransform(timestamp=stamp, parent_frame_id=parent, child_frame_id=prefix + child,
-                           translation=Vector3(x=o[0], y=o[1], z=o[2]), rotation=_quat(axis, angle))
-            for parent, child, o, (axis, angle) in zip(parents, JOINTS, offsets, turns)]
+    return [FrameTransform(timestamp=stamp, parent_frame_id=parent, child_frame_id=child,
+                           translation=Vector3(x=o[0], y=o[1], z=o[2]), rotation=_q(q))
+            for parent, child, o, q in joint_poses(prm, p, e, lam, prefix)]
 
 
 def telemetry_transforms(prm: HeliParams, data: bytes, ns: int) -> FrameTransforms:
@@ -97,8 +114,8 @@ def telemetry_transforms(prm: HeliParams, data: bytes, ns: int) -> FrameTransfor
 
 
 def _pose(x: float = 0.0, y: float = 0.0, z: float = 0.0,
-          turn: tuple[tuple[float, float, float], float] = ((1.0, 0.0, 0.0), 0.0)) -> Pose:
-    return Pose(position=Vector3(x=x, y=y, z=z), orientation=_quat(*turn))
+          turn: tuple[Vec3, float] = ((1.0, 0.0, 0.0), 0.0)) -> Pose:
+    return Pose(position=Vector3(x=x, y=y, z=z), orientation=_q(quat(*turn)))
 
 
 def _parts(prm: HeliParams, prefix: str, tint: tuple[int, int, int] | None,
