@@ -15,6 +15,8 @@ console     put cmd/*, record/cmd, replay/cmd; receive everything; ask config an
 recorder    put record/status; receive everything; ask config (for the recording's metadata)
 replay      on replay rigs (``replay-…``) only: what a backend puts, answer config, hold ``alive``
 observer    receive everything and ask config and design (Foxglove's bridge, monitors, tests)
+access      the lease authority: put access/lease, cmd/manoeuvre and cmd/kill (to land and stop a
+            rig between users); receive status; answer access/signin and access/request
 ==========  ====================================================================================
 
 Everything else is denied (``default_permission: deny``). The lab file (JSON) holds the
@@ -32,7 +34,7 @@ from typing import Any
 
 from backend.bus.keys import ROOT, check_rig
 
-IDENTITIES = ("backend", "plant", "console", "recorder", "replay", "observer")
+IDENTITIES = ("backend", "plant", "console", "recorder", "replay", "observer", "access")
 REPLAY_PREFIX = "replay-"
 
 
@@ -50,12 +52,14 @@ class Grants:
 
 BACKEND_PUTS = ("telemetry", "status", "health", "event", "config/changed")
 GRANTS: dict[str, Grants] = {
-    "backend": Grants(put=BACKEND_PUTS + ("io/volts",), receive=("cmd/*", "io/encoders"),
+    "backend": Grants(put=BACKEND_PUTS + ("io/volts",), receive=("cmd/*", "io/encoders", "access/lease"),
                       answer=("config", "design"), token=("alive",)),
     "plant": Grants(put=("io/encoders",), receive=("io/volts",)),
-    "console": Grants(put=("cmd/*", "record/cmd", "replay/cmd"), receive=("**",), ask=("config", "design"),
-                      watch=True),
+    "console": Grants(put=("cmd/*", "record/cmd", "replay/cmd"), receive=("**",),
+                      ask=("config", "design", "access/signin", "access/request"), watch=True),
     "recorder": Grants(put=("record/status",), receive=("**",), ask=("config",), watch=True),
+    "access": Grants(put=("access/lease", "cmd/manoeuvre", "cmd/kill"), receive=("status",),
+                     answer=("access/signin", "access/request")),
     "replay": Grants(put=BACKEND_PUTS + ("replay/status",), receive=("replay/cmd",), answer=("config", "design"),
                      token=("alive",)),
     "observer": Grants(receive=("**",), ask=("config", "design"), watch=True),

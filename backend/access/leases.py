@@ -30,6 +30,14 @@ class LeasePolicy:
     grace_s: float = 10.0            # the operator's last browser gone this long ends it
     landing_timeout_s: float = 60.0  # a landing not confirmed by then: the rig is killed
 
+    def __post_init__(self) -> None:
+        import math
+
+        for name in ("slot_s", "warn_s", "idle_s", "grace_s", "landing_timeout_s"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and 0 < v <= 86400):
+                raise ValueError(f"lease policy {name} must be within 0..86400 s, got {v!r}")
+
 
 @dataclass(frozen=True)
 class Booking:

@@ -157,3 +157,42 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=cmd_audit)
 
 
+
+
+def cmd_access(args: argparse.Namespace) -> int:
+    """``helilab access``: the lease authority for the rigs named, until SIGINT/SIGTERM."""
+    import logging
+
+    from backend.access.db import default_data_dir
+    from backend.access.leases import LeasePolicy
+    from backend.access.service import AccessService
+    from backend.access.tokens import lab_secret
+    from backend.bus.session import open_session
+    from backend.cli.common import credentials, rig_key_of, stop_event
+
+    db = _db(args)
+    secret = lab_secret(Path(args.lab_db).parent / "secret" if args.lab_db else default_data_dir() / "secret")
+    policy = LeasePolicy(slot_s=args.slot * 60.0, idle_s=args.idle, grace_s=args.grace)
+    rigs = [rig_key_of(r) for r in args.rig]
+    stop = stop_event()
+    with open_session("client", args.listen, args.connect, credentials(args, "access")) as session:
+        svc = AccessService(session, db, rigs, secret, policy)
+        logging.getLogger("backend.cli").info("lease authority for %s: %g min slots, idle %g s, grace %g s",
+                                              ", ".join(rigs), args.slot, args.idle, args.grace)
+        try:
+            while not stop.wait(0.5):
+                pass
+        finally:
+            svc.close()
+    return 0
+
+
+def add_service_command(sub: argparse._SubParsersAction, net_args) -> None:
+    p = sub.add_parser("access", help="the lease authority: sign-in, queue and leases of rigs")
+    net_args(p, rig=False)
+    p.add_argument("--rig", action="append", default=[], required=True, help="rig served (repeatable)")
+    p.add_argument("--lab-db", default=None)
+    p.add_argument("--slot", type=float, default=20.0, help="minutes a lease lasts (default 20)")
+    p.add_argument("--idle", type=float, default=180.0, help="seconds without input that end a lease")
+    p.add_argument("--grace", type=float, default=10.0, help="seconds after the operator's last browser leaves")
+    p.set_defaults(func=cmd_access)

@@ -13,6 +13,7 @@ import sys
 
 from backend.bus.logs import LEVELS, configure_logging
 from backend.cli import access, lab, net, rec
+from backend.cli.common import net_args
 
 log = logging.getLogger("backend.cli")
 
@@ -25,6 +26,7 @@ def build_parser() -> argparse.ArgumentParser:
     net.add_commands(sub)
     rec.add_commands(sub)
     access.add_commands(sub)
+    access.add_service_command(sub, net_args)
     return ap
 
 

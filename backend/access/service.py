@@ -1,0 +1,219 @@
+"""The lease authority on the bus: sign-in, the queue and leases of its rigs, the audit trail.
+
+One process (``helilab access``) owns the lab database and a :class:`~backend.access.leases.LeaseBook`
+per rig. Consoles never open the database: they ask this service over the bus.
+
+=================================  ==========  ====================================================
+key                                kind        payload
+=================================  ==========  ====================================================
+helilab/<rig>/access/signin        queryable   ``{"name", "password", "client"}``, ``{"invite", "client"}``,
+                                               ``{"resume": token}`` or ``{"signout": token}``
+helilab/<rig>/access/request       queryable   ``{"token", "do": join|leave|input|browsers|end|extend|
+                                               hand_to|kill|audit, ...}``
+helilab/<rig>/access/lease         put, 2 Hz   the lease: state, operator, epoch, time left, queue
+=================================  ==========  ====================================================
+
+Replies are ``{"ok": true, ...}`` or ``{"ok": false, "error": {"code", "message"}}`` with the codes
+``signin`` (a wrong name or password: one message for both), ``throttled``, ``token`` (expired,
+tampered, used), ``role`` (not allowed for this user), ``malformed``. Ending a lease sends the rig
+``cmd/manoeuvre`` ``land`` with the landing epoch; the next user gets the rig once its status says
+it is disarmed.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+import time
+from typing import Any, Callable
+
+import zenoh
+
+from backend.access.db import LabDB, Throttled
+from backend.access.fields import FieldError
+from backend.access.leases import Booking, LeaseBook, LeasePolicy
+from backend.access.tokens import TokenError, read_invite
+from backend.bus import keys
+from backend.bus.messages import MAX_QUERY_BYTES, MessageError, encoding, parse_bounded, to_json
+
+log = logging.getLogger(__name__)
+PUBLISH_EVERY_S = 0.5
+GUEST_TTL_S = 4 * 3600
+TA_ACTIONS = ("end", "extend", "hand_to", "audit")
+
+
+def access_keys(rig: str) -> dict[str, str]:
+    k = keys.RigKeys(rig)
+    return {"signin": k.key("access/signin"), "request": k.key("access/request"), "lease": k.key("access/lease")}
+
+
+def _error(code: str, message: str) -> dict[str, Any]:
+    return {"ok": False, "error": {"code": code, "message": message}}
+
+
+class AccessService:
+    """Sign-in and leases for ``rigs``; every method that changes a lease acts on the rig through the bus."""
+
+    def __init__(self, session: zenoh.Session, db: LabDB, rigs: list[str], secret: bytes,
+                 policy: LeasePolicy = LeasePolicy(), clock: Callable[[], float] = time.time) -> None:
+        self.session, self.db, self.secret, self.clock = session, db, secret, clock
+        self.books = {r: LeaseBook(r, policy) for r in rigs}
+        self.armed: dict[str, bool] = {r: False for r in rigs}
+        self._lock = threading.RLock()
+        self._pubs, self._decl = {}, []
+        for rig in rigs:
+            ak = access_keys(rig)
+            self._pubs[rig] = session.declare_publisher(ak["lease"], encoding=encoding("json", "Lease"))
+            self._decl += [
+                session.declare_queryable(ak["signin"], lambda q, rig=rig: self._answer(q, rig, self.signin)),
+                session.declare_queryable(ak["request"], lambda q, rig=rig: self._answer(q, rig, self.request)),
+                session.declare_subscriber(keys.RigKeys(rig).status, lambda s, rig=rig: self._on_status(rig, s)),
+            ]
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="helilab-access", daemon=True)
+        self._thread.start()
+
+    # --- the bus ------------------------------------------------------------------------
+    def _answer(self, query: zenoh.Query, rig: str, handler: Callable[[str, dict], dict]) -> None:
+        try:
+            body = parse_bounded(query.payload.to_bytes() if query.payload is not None else b"",
+                                 "access", MAX_QUERY_BYTES, 4, finite=True)
+            reply = handler(rig, body)
+        except MessageError as exc:
+            reply = _error("malformed", str(exc))
+        except (FieldError, TokenError) as exc:
+            reply = _error("token" if isinstance(exc, TokenError) else "malformed", str(exc))
+        except Throttled as exc:
+            reply = _error("throttled", str(exc))
+        except Exception as exc:      # a reply always goes out
+            log.exception("access request failed")
+            reply = _error("internal", f"{type(exc).__name__}")
+        query.reply(query.key_expr, to_json(reply))
+
+    def _on_status(self, rig: str, sample: zenoh.Sample) -> None:
+        try:
+            st = json.loads(sample.payload.to_bytes())
+            self.armed[rig] = bool(st.get("armed")) or bool(st.get("manoeuvre"))
+        except (ValueError, AttributeError):
+            pass
+
+    def _publish(self, rig: str) -> None:
+        self._pubs[rig].put(to_json(self.books[rig].view(self.clock())))
+
+    def _act(self, rig: str, actions: list[tuple]) -> None:
+        """Carry out a lease book's actions on the rig, and write them down."""
+        k = keys.RigKeys(rig)
+        book = self.books[rig]
+        for a in actions:
+            if a[0] == "grant":
+                self.db.audit(a[1], rig, "lease_granted", {"epoch": a[2], "group": book.group})
+            elif a[0] == "land":
+                self.db.audit(book.operator, rig, "lease_ended", {"epoch": a[1], "why": a[2]})
+                self.session.put(k.manoeuvre, to_json({"name": "land", "epoch": book.epoch}))
+            elif a[0] == "kill":
+                self.db.audit("access", rig, "killed", {"why": a[1]})
+                self.session.put(k.kill, to_json({}))
+            elif a[0] == "warn":
+                self.db.audit(a[1], rig, "lease_warned", {"s_left": round(a[2])})
+        if actions:
+            self._publish(rig)
+
+    def _run(self) -> None:
+        while not self._stop.wait(PUBLISH_EVERY_S):
+            now = self.clock()
+            with self._lock:
+                for rig, book in self.books.items():
+                    book.bookings = [Booking(b["grp"], b["t_from"], b["t_to"]) for b in self.db.bookings(rig, now)]
+                    acts = book.tick(now)
+                    if book.state == "landing" and not self.armed[rig]:
+                        acts += book.landed(now)
+                    self._act(rig, acts)
+                    self._publish(rig)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(2.0)
+        for d in self._decl:
+            d.undeclare()
+        for p in self._pubs.values():
+            p.undeclare()
+
+    # --- sign-in ------------------------------------------------------------------------
+    def signin(self, rig: str, body: dict) -> dict[str, Any]:
+        client = str(body.get("client", ""))[:200]
+        if "resume" in body:
+            user = self.db.session_user(str(body["resume"]))
+            return {"ok": True, "user": self._public(user)} if user else _error("token", "signed out or expired")
+        if "signout" in body:
+            user = self.db.session_user(str(body["signout"]))
+            if user and self.db.end_session(str(body["signout"])):
+                self.db.audit(user["name"], rig, "signed_out")
+            return {"ok": True}
+        if "invite" in body:
+            claims = read_invite(self.secret, str(body["invite"]), self.clock())
+            if claims["rig"] != rig or not self.db.use_invite(claims["jti"]):
+                return _error("token", "the invite was used already or is for another rig")
+            name = f"guest-{claims['jti'][:8].replace('_', 'x').replace('-', 'x').lower()}"
+            uid = self.db.add_user(name, "student", claims["group"])
+            token = self.db.create_session(uid, min(GUEST_TTL_S, claims["to"] - self.clock()))
+            self.db.audit(name, rig, "signed_in", {"by": "invite", "group": claims["group"], "client": client})
+            return {"ok": True, "token": token, "user": self._public(self.db.user(name))}
+        user = self.db.authenticate(str(body.get("name", ""))[:100], str(body.get("password", ""))[:300], client)
+        if user is None:
+            return _error("signin", "wrong name or password")
+        token = self.db.create_session(user["id"])
+        self.db.audit(user["name"], rig, "signed_in", {"client": client})
+        return {"ok": True, "token": token, "user": self._public(user)}
+
+    @staticmethod
+    def _public(user: dict[str, Any] | None) -> dict[str, Any]:
+        return {k: user[k] for k in ("name", "role", "grp")} if user else {}
+
+    # --- lease requests -----------------------------------------------------------------
+    def request(self, rig: str, body: dict) -> dict[str, Any]:
+        user = self.db.session_user(str(body.get("token", "")))
+        if user is None:
+            return _error("token", "sign in first")
+        do, now, book = body.get("do"), self.clock(), self.books[rig]
+        ta = user["role"] in ("ta", "admin")
+        if do in TA_ACTIONS and not ta:
+            return _error("role", f"only a teaching assistant may {do}")
+        with self._lock:
+            acts: list[tuple] = []
+            if do == "join":
+                acts = book.join(user["name"], user["grp"], now)
+            elif do == "leave":
+                acts = book.leave(user["name"], now)
+            elif do == "input":
+                book.input(user["name"], now)
+            elif do == "browsers":
+                n = body.get("count")
+                if not isinstance(n, int) or isinstance(n, bool) or not 0 <= n <= 100:
+                    return _error("malformed", "'count' must be an integer 0..100")
+                book.browsers(user["name"], n, now)
+            elif do == "end":
+                acts = book.end(f"ended by {user['name']}", now)
+            elif do == "extend":
+                s = body.get("seconds")
+                if isinstance(s, bool) or not isinstance(s, (int, float)) or not 0 < s <= 4 * 3600:
+                    return _error("malformed", "'seconds' must be within 0..14400")
+                book.extend(float(s), now)
+                self.db.audit(user["name"], rig, "lease_extended", {"seconds": s})
+            elif do == "hand_to":
+                target = self.db.user(str(body.get("user", "")))
+                if target is None:
+                    return _error("malformed", "no such user")
+                acts = book.hand_to(target["name"], target["grp"], now)
+            elif do == "kill":
+                if not ta and user["name"] != book.operator:
+                    return _error("role", "only the operator or a teaching assistant may kill")
+                self.session.put(keys.RigKeys(rig).kill, to_json({}))
+                self.db.audit(user["name"], rig, "killed")
+            elif do == "audit":
+                return {"ok": True, "entries": self.db.audit_entries(rig=rig, limit=50)}
+            else:
+                return _error("malformed", f"unknown request {str(do)[:40]!r}")
+            self._act(rig, acts)
+            view = book.view(now)
+        return {"ok": True, "lease": view, "place": book.place(user["name"], now), "user": self._public(user)}
