@@ -18,6 +18,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--port", type=int, default=8080)
     ap.add_argument("--log-level", choices=LEVELS, default="info")
     ap.add_argument("--lab-config", default=None, help="the lab's access file: sign in as the console")
+    ap.add_argument("--public-origin", action="append", default=[], metavar="URL",
+                    help="the address students open when a reverse proxy serves the console, e.g. "
+                         "https://heli.example.org (repeatable); pages of other origins are refused")
     args = ap.parse_args(argv)
     configure_logging("ui", args.log_level)
     from app.main import run_ui
@@ -28,7 +31,8 @@ def main(argv: list[str] | None = None) -> int:
             from backend.access.acl import LabAccess
 
             auth = LabAccess.load(args.lab_config).credentials("console")
-        return run_ui(args.rig, args.name, args.connect, args.listen, args.host, args.port, auth=auth)
+        return run_ui(args.rig, args.name, args.connect, args.listen, args.host, args.port, auth=auth,
+                      public_origins=tuple(args.public_origin))
     except Exception as exc:
         if getattr(exc, "user_facing", False) or isinstance(exc, OSError):
             print(f"helilab ui: {exc}", file=sys.stderr)

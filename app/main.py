@@ -10,6 +10,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import viser
 
+from app import origin
 from app.console import ClientConsole
 from app.link import RigLink
 from app.live_view import LiveView
@@ -25,7 +26,8 @@ HEARTBEAT_S = 0.2
 
 
 def run_ui(rig_file: str, rig: str | None, connect: list[str], listen: list[str], host: str, port: int,
-           stop: threading.Event | None = None, auth: tuple[str, str] | None = None) -> int:
+           stop: threading.Event | None = None, auth: tuple[str, str] | None = None,
+           public_origins: tuple[str, ...] = ()) -> int:
     """Serve the console for ``rig`` (default: the rig file's name) until SIGINT/SIGTERM or ``stop``."""
     stop = stop or threading.Event()
     if threading.current_thread() is threading.main_thread():
@@ -35,6 +37,7 @@ def run_ui(rig_file: str, rig: str | None, connect: list[str], listen: list[str]
     rig = rig or rig_key(prm.name)
     with open_session("client" if not listen else "peer", listen, connect, auth) as session:
         link = RigLink(session, rig)
+        origin.install(origin.allowed_origins(host, port, public_origins))
         server = viser.ViserServer(host=host, port=port, label=f"helilab · {rig}", verbose=False)
         server.gui.configure_theme(control_width="large", dark_mode=False)
         view = LiveView(server, prm, rig)

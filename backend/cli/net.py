@@ -105,6 +105,8 @@ def cmd_ui(args: argparse.Namespace) -> int:
         argv += ["--listen", ep]
     if args.lab_config:
         argv += ["--lab-config", args.lab_config]
+    for url in args.public_origin:
+        argv += ["--public-origin", url]
     sys.stdout.flush()
     sys.stderr.flush()
     os.execv(sys.executable, argv)
@@ -117,6 +119,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--port", type=int, default=8080)
     p.add_argument("--host", default="127.0.0.1", help="bind address (default: this machine only)")
     p.add_argument("--name", default=None, help="rig name on the bus, e.g. a replay's (default: the rig's)")
+    p.add_argument("--public-origin", action="append", default=[], metavar="URL",
+                   help="the address students open through a reverse proxy (repeatable)")
     p.set_defaults(func=cmd_ui)
 
     p = sub.add_parser("up", help="start the whole lab on the simulated plant")
