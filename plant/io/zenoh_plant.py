@@ -6,7 +6,8 @@ are passed in by whoever composes the plant. A hardware bridge (zenoh-pico on a
 microcontroller, a PC beside the I/O board) or ``helilab plant`` (a simulated rig,
 :func:`serve_simulated_rig`) is the other side. The bridge zeroes its motors when volts stop
 arriving for ``watchdog_s``, like the Q8-USB's hardware watchdog, clamps what it receives to
-+-v_max and treats a non-finite volt as 0 V (:func:`plant.io.codec.safe_volts`).
++-v_max, treats a non-finite volt as 0 V and, after its watchdog tripped, resumes only
+from a 0 V packet (:class:`plant.io.codec.BridgeGate`).
 
 Every encoder sample is judged by :class:`plant.encoders.Plausibility` on the Zenoh thread;
 a dropped one is counted by key (``drops``), and a fault makes the next :meth:`ZenohPlant.read`
@@ -25,8 +26,8 @@ import zenoh
 from numpy.typing import NDArray
 
 from plant.encoders import PlantFault, Plausibility, angles_to_counts, counts_to_angles
-from plant.io.codec import (ENCODERS_SCHEMA, VOLTS_SCHEMA, CodecError, pack_encoders, pack_volts,
-                            safe_volts, unpack_encoders, unpack_volts)
+from plant.io.codec import (ENCODERS_SCHEMA, VOLTS_SCHEMA, BridgeGate, CodecError, pack_encoders, pack_volts,
+                            unpack_encoders, unpack_volts)
 from plant.io.drops import DropCounter
 from plant.io.interface import PlantTimeout
 from plant.params import HeliParams
@@ -127,20 +128,18 @@ def serve_simulated_rig(params: HeliParams, session: zenoh.Session, encoders_key
     stop = stop or threading.Event()
     dt = 1.0 / rate_hz
     sim = Simulator(params, dt, config)
-    volts = [0.0, 0.0]
-    heard = [-np.inf]
+    gate = BridgeGate(params.v_max, watchdog_s)
     lock = threading.Lock()
     drops = DropCounter(log)
 
-    def on_volts(sample: zenoh.Sample) -> None:
+    def on_volts(sample: zenoh.Sample) -> None:   # a Zenoh thread: decode and hand to the gate
         try:
-            _, vf, vb = unpack_volts(sample.payload.to_bytes())
+            seq, vf, vb = unpack_volts(sample.payload.to_bytes())
         except CodecError as exc:
             drops.drop(volts_key, exc)
             return
         with lock:
-            volts[:] = safe_volts(vf, vb, params.v_max)
-            heard[0] = time.monotonic()
+            gate.receive(seq, vf, vb, time.monotonic())
 
     sub = session.declare_subscriber(volts_key, on_volts)
     pub = session.declare_publisher(encoders_key, encoding=ENCODERS_ENCODING,
@@ -154,7 +153,7 @@ def serve_simulated_rig(params: HeliParams, session: zenoh.Session, encoders_key
             if remaining > 0:
                 time.sleep(remaining)
             with lock:
-                u = list(volts) if time.monotonic() - heard[0] <= watchdog_s else [0.0, 0.0]
+                u = list(gate.output(time.monotonic()))
             counts = angles_to_counts(sim.measure(), params)
             pub.put(pack_encoders(k, int(sim.t * 1e9), tuple(int(c) for c in counts)))
             sim.step(u)

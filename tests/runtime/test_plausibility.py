@@ -91,3 +91,22 @@ def test_after_a_silence_a_restarted_bridge_is_the_new_baseline(rig):
                                         (math.inf, -math.inf, (0.0, 0.0)), (3.0, -2.0, (3.0, -2.0))])
 def test_the_bridge_clamps_and_zeroes_non_finite_volts(vf, vb, out):
     assert safe_volts(vf, vb, 5.0) == out
+
+
+def test_the_bridge_resumes_only_from_zero_volts_after_its_watchdog():
+    from plant.io.codec import BridgeGate
+
+    gate = BridgeGate(5.0, watchdog_s=0.1)
+    gate.receive(0, 3.0, 3.0, 0.0)
+    assert gate.output(0.001) == (0.0, 0.0)            # at start: 0 V first
+    gate.receive(1, 0.0, 0.0, 0.002)
+    gate.receive(2, 3.0, 3.5, 0.004)
+    assert gate.output(0.005) == (3.0, 3.5)
+    gate.receive(1, 4.0, 4.0, 0.006)                    # an old packet
+    assert gate.output(0.007) == (3.0, 3.5)
+    assert gate.output(0.2) == (0.0, 0.0)               # silence: the watchdog
+    gate.receive(3, 3.2, 3.2, 2.0)                      # a packet from before a stall, delivered late
+    assert gate.output(2.001) == (0.0, 0.0)
+    gate.receive(900, 0.0, 0.0, 2.002)                  # the loop's 0 V after its latch
+    gate.receive(901, 9.0, float("nan"), 2.004)
+    assert gate.output(2.005) == (5.0, 0.0)
