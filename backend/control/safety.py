@@ -8,7 +8,8 @@ mode, with
   (joystick centred: LQR holds p = 0 and edot = 0, PD holds e = 0 and lamdot = 0, feed-forward
   holds V_s*) and reports it;
 - **holders**: the most recent sender of a held stick or a reference holds it; another
-  sender's heartbeat never overrides it, and a holder silent for ``deadman_s`` loses it;
+  sender's heartbeat never overrides it, and a holder gone silent loses it (0.3 s for a
+  held stick, ``deadman_s`` for a reference);
 - **soft limits** of the rig: |p_c| <= pitch stop - 5 deg, e_c within the elevation range less
   5 deg at each end, no climb commanded within 5 deg of the top stop, feed-forward volts within
   the motors' range.
@@ -73,13 +74,14 @@ class CommandState:
     - a release (``held: false``, also the heartbeat) from the holder returns the stick to
       the centre; from anyone else it only keeps the deadman quiet, never overriding another
       sender's held stick or reference;
-    - a holder silent for ``deadman_s`` loses the stick (the reference returns to hover) even
-      while other senders' heartbeats keep the deadman quiet;
+    - a holder silent for ``hold_s`` (a held stick, 0.3 s: the console sends it at 100 Hz) or
+      ``deadman_s`` (a reference) loses it, the reference returning to hover, even while other
+      senders' heartbeats keep the deadman quiet;
     - nothing heard from anyone for ``deadman_s``: the **deadman** holds hover and says so.
     """
 
-    def __init__(self, deadman_s: float = 0.5) -> None:
-        self.deadman_s = deadman_s
+    def __init__(self, deadman_s: float = 0.5, hold_s: float = 0.3) -> None:
+        self.deadman_s, self.hold_s = deadman_s, hold_s
         self.last_heard = -math.inf      # any command or heartbeat
         self.holder: str | None = None   # who holds the stick or the reference
         self.holder_heard = -math.inf
@@ -110,7 +112,8 @@ class CommandState:
 
     def reference(self, now: float, cfg: LabConfig, lim: SoftLimits, e_now: float) -> tuple[Array, bool]:
         """Reference (6,) for the active mode and whether the deadman holds it at hover."""
-        if self.holder is not None and now - self.holder_heard > self.deadman_s:
+        expiry = self.deadman_s if self.entries is not None else self.hold_s
+        if self.holder is not None and now - self.holder_heard > expiry:
             self._release()                       # a silent holder loses the stick
         if self.deadman(now):
             r = joystick_reference(cfg.mode, 0.0, 0.0, cfg.joystick, cfg.feedforward)

@@ -149,7 +149,12 @@ def test_a_silent_holder_loses_the_stick_while_others_keep_the_deadman_quiet(rig
     cs.on_joystick(0.0, -0.8, True, 1.0, sender="frozen")
     for k in range(40):
         cs.on_joystick(0.0, 0.0, False, 1.0 + 0.05 * k, sender="other")
-    r, dead = _ref(cs, 1.55, rig)
-    assert not dead and np.all(r == 0) and cs.holder is None
+    r, dead = _ref(cs, 1.25, rig)
+    assert not dead and r[R_EDOTC] > 0.2                  # still held 0.25 s after its last message
+    r, dead = _ref(cs, 1.35, rig)
+    assert not dead and np.all(r == 0) and cs.holder is None      # 0.35 s: released
+    cs.on_reference({"p_c": 0.2}, 2.0, sender="script")            # a reference lasts the deadman time
+    assert _ref(cs, 2.45, rig)[0][R_PC] == pytest.approx(0.2)
+    assert _ref(cs, 2.55, rig)[0][R_PC] == 0.0
     r, dead = _ref(cs, 3.5, rig)          # and nobody heard for 0.5 s: the deadman
     assert dead

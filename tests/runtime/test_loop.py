@@ -103,9 +103,11 @@ def test_deadman_returns_the_reference_to_hover(rig):
     lim = SoftLimits.of(rig)
     cs = CommandState(deadman_s=0.5)
     cs.on_joystick(0.0, -0.8, True, now=10.0)
-    r, dead = cs.reference(10.3, cfg, lim, e_now=0.0)
+    r, dead = cs.reference(10.25, cfg, lim, e_now=0.0)     # a held stick lasts 0.3 s without refresh
     assert not dead and r[R_EDOTC] > 0.2
-    r, dead = cs.reference(10.6, cfg, lim, e_now=0.0)
+    r, dead = cs.reference(10.35, cfg, lim, e_now=0.0)
+    assert not dead and np.all(r == 0)
+    r, dead = cs.reference(10.6, cfg, lim, e_now=0.0)      # nothing at all for 0.5 s: the deadman
     assert dead and np.all(r == 0)
 
 
