@@ -1,8 +1,11 @@
-"""JSON messages of the bus: encodings, decoding with a clear error, and the operator's commands.
+"""JSON messages of the bus: encodings, and bounded decoding with a clear error.
 
 Every payload is put with a Zenoh :class:`zenoh.Encoding` naming its versioned schema, e.g.
 ``application/json;helilab/msg/Status.v1``. Telemetry (CDR) is in :mod:`backend.bus.telemetry`,
-the plant I/O protocol (binary) in :mod:`plant.io.codec`.
+the plant I/O protocol (binary) in :mod:`plant.io.codec`, the operator's commands in
+:mod:`backend.bus.commands`. Decoding checks size and nesting depth before parsing and refuses
+integers beyond the float range while it parses, so a payload can cost only bounded work and
+raise only :class:`MessageError`.
 """
 
 from __future__ import annotations
