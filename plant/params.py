@@ -23,6 +23,9 @@ K2         elevation acceleration per volt of V_s          rad/s^2/V  (18b)
 K3         travel acceleration per radian of pitch         1/s^2      L4 V_s*/J_lam
 =========  ==============================================  =========  ==========
 
+The rig's soft limit on the travel rate (``[limits] travel_rate``, rad/s) is what the reference
+limits allow λ̇ to reach (:mod:`backend.control.safety`).
+
 K3 is ``L4 * V_s* / J_lam``: the report prints ``L4 / J_lam`` (-0.0889), which drops V_s*.
 """
 
@@ -71,11 +74,12 @@ class HeliParams:
     v_max: float = 5.0
     pitch_limit: float = math.radians(32.0)
     elevation_span: float = math.radians(63.5)
+    travel_rate: float = 1.0          # rad/s, soft limit on |lamdot|
     encoders: EncoderSpec = field(default_factory=EncoderSpec)
 
     def __post_init__(self) -> None:
         for name in ("l_c", "l_h", "l_p", "m_p", "m_c", "g", "v_s_star", "v_max",
-                     "pitch_limit", "elevation_span"):
+                     "pitch_limit", "elevation_span", "travel_rate"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise RigFileError(f"rig parameter {name} must be a positive finite number, got {value!r}")
@@ -190,6 +194,7 @@ def params_from_dict(data: dict) -> HeliParams:
             pitch_limit=math.radians(float(lim.get("pitch_deg", math.degrees(base.pitch_limit)))),
             elevation_span=math.radians(
                 float(lim.get("elevation_span_deg", math.degrees(base.elevation_span)))),
+            travel_rate=float(lim.get("travel_rate", base.travel_rate)),
             encoders=EncoderSpec(**{k: int(v) for k, v in enc.items()}),
         )
     except (TypeError, ValueError) as exc:

@@ -18,6 +18,14 @@ from plant.sim.simulator import SimConfig
 IDEAL = SimConfig.ideal()
 
 
+@pytest.fixture(scope="module")
+def free_travel(rig):
+    """The rig with room for the travel: a pitch held at 0.2 rad spins the travel past the
+    rig's soft limit (1 rad/s) within seconds, and the governor would then take the pitch
+    reference back; the pitch-loop tests below measure the loop, not the governor."""
+    return dataclasses.replace(rig, travel_rate=10.0)
+
+
 def fly(rig, patch, scenario, sim=IDEAL, plant_params=None, duration=None):
     sc = SCENARIOS[scenario]
     cfg = LabConfig().updated(patch).updated({k: v for k, v in sc.overrides.items() if k == patch["mode"]})
@@ -26,7 +34,8 @@ def fly(rig, patch, scenario, sim=IDEAL, plant_params=None, duration=None):
 
 
 @pytest.mark.parametrize("kpd", [3.9751, 2.0, 1.0])
-def test_pd_pitch_overshoot_follows_its_damping(rig, kpd):
+def test_pd_pitch_overshoot_follows_its_damping(free_travel, kpd):
+    rig = free_travel
     kpp = 4.0
     w0 = math.sqrt(rig.k1 * kpp)
     zeta = rig.k1 * kpd / (2 * w0)
@@ -57,18 +66,20 @@ def test_travel_rate_is_first_order_with_pole_k3_krp(rig, krp):
     ("lqr", "elev_rate_step", "edot", 0.1, 4.0, 0.1),
     ("lqr_i", "elev_rate_step", "edot", 0.1, 4.0, 0.1),
 ])
-def test_lqr_tracks_its_references(rig, mode, scenario, signal, step, duration, tolerance):
+def test_lqr_tracks_its_references(free_travel, mode, scenario, signal, step, duration, tolerance):
     """LQR's P is exact for the linear model only: gravity's torque changes as e climbs."""
+    rig = free_travel
     _, m = fly(rig, {"mode": mode, "estimator": "full"}, scenario, duration=duration)
     assert m[signal].rise_time < 3.0
     assert abs(m[signal].steady_state_error) < tolerance * step
 
 
-def test_integral_action_removes_the_error_lqr_leaves(rig):
+def test_integral_action_removes_the_error_lqr_leaves(free_travel):
     """10 % less thrust per volt than designed for, plus the pitch imbalance.
 
     The filtered derivative keeps the rates unbiased; an observer's model lacks friction.
     """
+    rig = free_travel
     weak = dataclasses.replace(rig, v_s_star=rig.v_s_star / 0.9)   # K_f is 10 % lower
     assert weak.k_f == pytest.approx(0.9 * rig.k_f)
     real = SimConfig()
