@@ -4,6 +4,11 @@ Each controller maps the state estimate ``xhat`` (6,) and the reference ``r`` (6
 voltages ``(Vf, Vb)`` [V] as a tuple of floats (before the safety clamp). The reference vector
 is tabled in :mod:`backend.control.signals`.
 
+``authority`` (in [0, 1], given each tick by the pipeline's table logic) says how much of a
+pitch command the controller may give: 0 while the head rests on the table (integrators hold,
+the PD travel loop is off), rising to 1 over the take-off (the pipeline scales the reference's
+pitch entries by it too).
+
 ``reset(xhat, r, volts)`` initialises the controller's own state so that its next output
 equals ``volts``: switching or retuning is bumpless wherever the controller has state to do it.
 """
@@ -39,7 +44,7 @@ def deviation(volts: Volts, vs_star: float) -> Volts:
 
 
 class Controller(Protocol):
-    def step(self, xhat: Array, r: Array) -> Volts:
+    def step(self, xhat: Array, r: Array, authority: float = 1.0) -> Volts:
         """Motor volts (Vf, Vb) for this tick; advances internal state by one dt."""
 
     def reset(self, xhat: Array, r: Array, volts: Volts) -> None:
@@ -52,7 +57,7 @@ class Feedforward:
     def __init__(self, vs_star: float) -> None:
         self.vs_star = vs_star
 
-    def step(self, xhat: Array, r: Array) -> Volts:
+    def step(self, xhat: Array, r: Array, authority: float = 1.0) -> Volts:
         return motor_volts(r[R_VS], r[R_VD], self.vs_star)
 
     def reset(self, xhat: Array, r: Array, volts: Volts) -> None:
@@ -62,18 +67,20 @@ class Feedforward:
 class PDTravel:
     """Part 2: PD pitch (20) on p_c from a P travel-rate loop (32); elevation PID or joystick.
 
-    Anti-windup: the elevation integrator holds while a motor is beyond ``v_max``.
+    Anti-windup: the elevation integrator holds while a motor is beyond ``v_max`` and while the
+    head rests on the table (``authority`` 0), where the travel loop is off too.
     """
 
     def __init__(self, cfg: PDConfig, vs_star: float, v_max: float, dt: float) -> None:
         self.cfg, self.vs_star, self.v_max, self.dt = cfg, vs_star, v_max, dt
         self.integral = 0.0   # rad s of elevation error
 
-    def pitch_reference(self, xhat: Array, r: Array) -> float:
+    def pitch_reference(self, xhat: Array, r: Array, authority: float = 1.0) -> float:
+        """p_c [rad]: the reference's p_c plus the travel loop's (32), scaled by ``authority``."""
         c = self.cfg
         pc = r[R_PC]
         if c.travel_loop:
-            pc += c.krp * (r[R_LAMDOTC] - xhat[LAMDOT])
+            pc += authority * c.krp * (r[R_LAMDOTC] - xhat[LAMDOT])
         return float(np.clip(pc, -c.pitch_ref_limit, c.pitch_ref_limit))
 
     def _vs(self, xhat: Array, r: Array) -> float:
@@ -82,11 +89,12 @@ class PDTravel:
             return float(r[R_VS])
         return c.kep * (r[R_EC] - xhat[E]) + c.kei * self.integral - c.ked * xhat[EDOT]
 
-    def step(self, xhat: Array, r: Array) -> Volts:
+    def step(self, xhat: Array, r: Array, authority: float = 1.0) -> Volts:
         c = self.cfg
-        vd = c.kpp * (self.pitch_reference(xhat, r) - xhat[P]) - c.kpd * xhat[PDOT]
+        vd = c.kpp * (self.pitch_reference(xhat, r, authority) - xhat[P]) - c.kpd * xhat[PDOT]
         volts = motor_volts(self._vs(xhat, r), vd, self.vs_star)
-        if c.elevation == "pid" and max(abs(volts[0]), abs(volts[1])) < self.v_max:
+        if (c.elevation == "pid" and authority > 0.0
+                and max(abs(volts[0]), abs(volts[1])) < self.v_max):
             self.integral += self.dt * (r[R_EC] - xhat[E])
         return volts
 
@@ -114,7 +122,7 @@ class LQR:
         self._M = np.hstack([-on_full_state(K), P_ref])
         self._z = np.zeros(8)
 
-    def step(self, xhat: Array, r: Array) -> Volts:
+    def step(self, xhat: Array, r: Array, authority: float = 1.0) -> Volts:
         z = self._z
         z[:6], z[6:] = xhat, r[PC_EDOTC]
         ws, wd = (self._M @ z).tolist()
@@ -132,7 +140,7 @@ class LQRI:
     """Part 3 P3: u = Pbar r - Kbar [x; gamma; zeta], gamma' = p - p_c, zeta' = edot - edot_c.
 
     The integrators advance by forward Euler and hold while a motor is beyond ``v_max``
-    (conditional-integration anti-windup).
+    (conditional-integration anti-windup) and while the head rests on the table (``authority`` 0).
     """
 
     def __init__(self, K: Array, P_ref: Array, vs_star: float, v_max: float, dt: float) -> None:
@@ -146,12 +154,12 @@ class LQRI:
         """Integrator states [gamma, zeta], shape (2,)."""
         return self._z[Z_GAMMA:].copy()
 
-    def step(self, xhat: Array, r: Array) -> Volts:
+    def step(self, xhat: Array, r: Array, authority: float = 1.0) -> Volts:
         z = self._z
         z[:Z_PC], z[Z_PC:Z_GAMMA] = xhat, r[PC_EDOTC]
         ws, wd = (self._M @ z).tolist()
         vf, vb = volts = motor_volts(ws, wd, self.vs_star)
-        if abs(vf) < self.v_max and abs(vb) < self.v_max:
+        if authority > 0.0 and abs(vf) < self.v_max and abs(vb) < self.v_max:
             z[Z_GAMMA] += self.dt * (z[P] - z[Z_PC])          # gamma' = p - p_c
             z[Z_ZETA] += self.dt * (z[EDOT] - z[Z_EDOTC])     # zeta' = edot - edot_c
         return volts

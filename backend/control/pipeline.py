@@ -1,8 +1,24 @@
-"""One tick of the lab without clocks or I/O: estimate -> control -> safety.
+"""One tick of the lab without clocks or I/O: estimate -> table logic -> control -> safety.
 
 The real-time loop and the headless simulation both run this; the loop adds time, the plant
 and the bus around it. Fault bits are tabled in :mod:`backend.control.faults`; latched ones
 hold 0 V until an explicit arm. Volts are a tuple of floats ``(Vf, Vb)`` throughout a tick.
+
+The **table logic** (:class:`TableLogic`) shapes the operator's reference before the controller
+sees it, from the estimated elevation:
+
+- *on the table* (e within ``TABLE_BAND`` of the table, ``e_min``): the controller's pitch
+  authority is 0, so its integrators hold (LQR + I's gamma and zeta, the PD elevation
+  integrator), p_c, lamdot_c and vd_ff are 0 and the PD travel loop is off: nothing winds up,
+  nothing pitches the head against the table, nothing creeps the travel. A rate mode's "hold"
+  (edot_c <= 0) presses down at ``REST_EDOT`` so that the arm waits on the table until the
+  operator climbs;
+- *take-off*: once e is ``LIFT_BAND`` above the table (hysteresis), the authority ramps from 0
+  to 1 over ``TAKEOFF_S``, so a stick held over while on the table becomes a pitch command
+  gradually; the integrators resume from the values they held (bumpless);
+- *always*: PD's elevation reference moves at most ``EC_RATE`` (a step from the table to hover
+  becomes a climb), and the travel-rate governor of :mod:`backend.control.safety` keeps p_c from
+  pushing lamdot past the rig's soft limit.
 """
 
 from __future__ import annotations
@@ -17,9 +33,74 @@ from backend.control.controllers import LQR, LQRI, Controller, Feedforward, PDTr
 from backend.control.designs import LabDesign
 from backend.control.estimators import Estimator, build_estimator
 from backend.control.faults import F_NON_FINITE, F_SATURATED, LATCHING
+from backend.control.safety import SoftLimits, govern_travel
+from backend.control.signals import R_EC, R_EDOTC, R_LAMDOTC, R_PC, R_VD
+from plant.params import HeliParams
+from plant.signals import E, LAMDOT, P
 
 Array = NDArray[np.float64]
 ZERO: Volts = (0.0, 0.0)
+TABLE_BAND = math.radians(2.0)   # rad above e_min: the head rests on the table
+LIFT_BAND = math.radians(3.0)    # rad above e_min: the arm has lifted off
+TAKEOFF_S = 2.0                  # s: the pitch authority's ramp after lift-off
+REST_EDOT = 0.05                 # rad/s: a rate mode's hold on the table presses down this gently
+EC_RATE = 0.2                    # rad/s: fastest move of PD's elevation reference
+RATE_MODES = ("lqr", "lqr_i")    # modes commanded by edot_c
+
+
+class TableLogic:
+    """Whether the head rests on the table, and the reference the controller gets (pure).
+
+    Parameters
+    ----------
+    params : the rig (its table ``e_min`` [rad] and travel-rate limit)
+    dt : the loop period [s]
+    """
+
+    def __init__(self, params: HeliParams, dt: float) -> None:
+        self.e_table, self.e_lift = params.e_min + TABLE_BAND, params.e_min + LIFT_BAND
+        self.dt = dt
+        self.limits = SoftLimits.of(params)
+        self.on_table: bool | None = None     # None: decided at the next tick
+        self.authority = 1.0
+        self.e_c: float | None = None         # PD's rate-limited elevation reference [rad]
+        self._r = np.zeros(6)
+
+    def reset(self) -> None:
+        """Forget the phase (at arm): the next tick decides it from the elevation."""
+        self.on_table, self.e_c = None, None
+
+    def update(self, e: float) -> float:
+        """Advance the phase on the estimated elevation ``e`` [rad]; returns the authority."""
+        if self.on_table is None:
+            self.on_table = e <= self.e_lift
+            self.authority = 0.0 if self.on_table else 1.0
+        elif self.on_table and e > self.e_lift:
+            self.on_table = False
+        elif not self.on_table and e <= self.e_table:
+            self.on_table, self.authority = True, 0.0
+        if not self.on_table and self.authority < 1.0:
+            self.authority = min(1.0, self.authority + self.dt / TAKEOFF_S)
+        return self.authority
+
+    def shape(self, mode: str, xhat: Array, r: Array) -> tuple[Array, float]:
+        """The reference (6,) the controller gets this tick and its pitch authority in [0, 1].
+
+        The returned array is reused at the next call: copy it to keep it.
+        """
+        a = self.update(float(xhat[E]))
+        out = self._r
+        out[:] = r
+        out[R_PC] = govern_travel(a * out[R_PC], self.limits, float(xhat[LAMDOT]), float(xhat[P]))
+        out[R_LAMDOTC] *= a
+        out[R_VD] *= a
+        if mode in RATE_MODES and self.on_table and out[R_EDOTC] <= 0.0:
+            out[R_EDOTC] = min(out[R_EDOTC], -REST_EDOT)
+        elif mode == "pd":
+            e_c = float(xhat[E]) if self.e_c is None else self.e_c
+            step = EC_RATE * self.dt
+            self.e_c = out[R_EC] = min(max(out[R_EC], e_c - step), e_c + step)
+        return out, a
 
 
 def build_controller(mode: str, design: LabDesign) -> Controller:
@@ -40,6 +121,7 @@ class TickOut:
     volts: Volts      # (Vf, Vb) written to the plant, clamped
     xhat: Array       # (6,) state estimate
     flags: int        # fault bits of this tick (latched ones included)
+    r: Array          # (6,) the reference the controller got, after the table logic (a copy)
 
 
 class Pipeline:
@@ -60,6 +142,7 @@ class Pipeline:
         self.xhat = np.zeros(6)
         self.latched = 0
         self.armed = False
+        self.table = TableLogic(design.params, design.dt)
 
     def arm(self) -> None:
         """Clear latched faults and let the controller drive the motors.
@@ -69,6 +152,11 @@ class Pipeline:
         self.latched = 0
         self.armed = True
         self.controller = build_controller(self.mode, self.design)
+        self.table.reset()
+
+    def disarm(self) -> None:
+        """0 V from the next tick on, without a fault (a landing's end); Arm flies again."""
+        self.armed = False
 
     def latch(self, bits: int) -> None:
         """Latch faults (kill, timeouts): 0 V until the next :meth:`arm`."""
@@ -82,6 +170,12 @@ class Pipeline:
         estimator = build_estimator(cfg.estimator, design)
         estimator.reset(self.xhat)
         controller = build_controller(cfg.mode, design)
+        table = self.table
+        table.dt, table.limits = design.dt, SoftLimits.of(design.params)
+        if cfg.mode == "pd" and (self.mode != "pd" or table.e_c is None):
+            table.e_c = float(self.xhat[E])     # PD's elevation reference starts where the arm is
+            r = np.array(r, dtype=float)
+            r[R_EC] = table.e_c
         controller.reset(self.xhat, r, self.volts)
         self.design, self.estimator, self.controller = design, estimator, controller
         self.mode, self.estimator_name = cfg.mode, cfg.estimator
@@ -100,9 +194,10 @@ class Pipeline:
             xhat = self.xhat
         else:
             self.xhat = xhat
+        r, authority = self.table.shape(self.mode, xhat, r)
         volts = ZERO
         if self.armed:
-            vf, vb = self.controller.step(xhat, r)
+            vf, vb = self.controller.step(xhat, r, authority)
             if not (math.isfinite(vf) and math.isfinite(vb)):
                 self.latch(F_NON_FINITE)
             else:
@@ -115,4 +210,4 @@ class Pipeline:
             volts = ZERO
         self.volts = volts
         self.w_prev[:] = deviation(volts, self.design.params.v_s_star)
-        return TickOut(volts, xhat, flags | self.latched)
+        return TickOut(volts, xhat, flags | self.latched, r.copy())
