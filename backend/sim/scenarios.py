@@ -1,7 +1,8 @@
 """Scripted scenarios for headless runs: references or joystick over time, and what to measure.
 
-A scenario is data: a reference function of time, the start state, the modes it suits and the
-signals whose step response is measured. ``start`` is ``"hover"`` (x = 0, motors at V_s*/2)
+A scenario is data: a reference function of time, the start state, the modes it suits, the
+signals whose step response is measured and the manoeuvres commanded on the way (``(time [s],
+name)`` as ``cmd/manoeuvre`` carries them). ``start`` is ``"hover"`` (x = 0, motors at V_s*/2)
 or ``"table"`` (the arm resting on the table, motors off).
 """
 
@@ -42,6 +43,7 @@ class Scenario:
     reference: Callable[[float, LabConfig], Array]
     tracked: tuple[Tracked, ...] = ()
     overrides: dict = field(default_factory=dict)   # configuration patch the scenario needs
+    manoeuvres: tuple[tuple[float, str], ...] = ()  # (time [s], "takeoff" | "land" | "cancel")
 
 
 def _step(index: int, size: float) -> Callable[[float, LabConfig], Array]:
@@ -66,6 +68,27 @@ def _joystick(t: float, cfg: LabConfig) -> Array:
     return joystick_reference(cfg.mode, jx, jy, cfg.joystick, cfg.feedforward)
 
 
+# (time [s], joystick x, joystick y): armed on the table with the stick held full right (the
+# rig must wait: no wind-up, no pitch), then climb with the stick centred sideways, then hover.
+TABLE_WAIT_SCRIPT = ((0.0, 1.0, 0.0), (5.0, 0.0, -0.6), (8.0, 0.0, 0.0))
+# full right stick: the pitch reference that spins the travel up until its soft limit holds it
+FULL_RIGHT_SCRIPT = ((0.0, 0.0, -0.6), (2.5, 1.0, 0.0))
+
+
+def _script(script: tuple[tuple[float, float, float], ...]) -> Callable[[float, LabConfig], Array]:
+    def ref(t: float, cfg: LabConfig) -> Array:
+        jx = jy = 0.0
+        for t0, x, y in script:
+            if t >= t0:
+                jx, jy = x, y
+        return joystick_reference(cfg.mode, jx, jy, cfg.joystick, cfg.feedforward)
+    return ref
+
+
+def _centred(t: float, cfg: LabConfig) -> Array:
+    return np.zeros(6)
+
+
 SCENARIOS: dict[str, Scenario] = {s.name: s for s in (
     Scenario("pitch_step", "pitch reference step of 0.2 rad at t = 1 s from hover",
              ("pd", "lqr", "lqr_i"), "hover", 6.0, _step(R_PC, 0.2),
@@ -78,4 +101,10 @@ SCENARIOS: dict[str, Scenario] = {s.name: s for s in (
              (Tracked("lamdot", LAMDOT, R_LAMDOTC, "rad/s"),)),
     Scenario("joystick_script", "scripted joystick from the table: climb, travel both ways, settle",
              ("feedforward", "pd", "lqr", "lqr_i"), "table", 16.0, _joystick),
+    Scenario("table_wait", "armed on the table with full right stick for 5 s, then a climb to hover",
+             ("lqr", "lqr_i"), "table", 14.0, _script(TABLE_WAIT_SCRIPT)),
+    Scenario("full_right", "climb off the table, then full right stick: travel spins up to its limit",
+             ("lqr", "lqr_i"), "table", 22.5, _script(FULL_RIGHT_SCRIPT)),
+    Scenario("takeoff_land", "take-off manoeuvre from the table to hover, then the landing manoeuvre",
+             ("pd", "lqr", "lqr_i"), "table", 28.0, _centred, manoeuvres=((0.5, "takeoff"), (14.0, "land"))),
 )}
