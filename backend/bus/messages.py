@@ -76,3 +76,23 @@ def parse_reference(data: bytes, names: tuple[str, ...]) -> dict[str, float]:
     if unknown:
         raise MessageError(f"reference: unknown entries {sorted(unknown)}; known: {list(names)}")
     return {k: _number(obj, k, "reference") for k in obj}
+
+
+MAX_MANOEUVRE_BYTES = 256   # {"name": "takeoff"} is 19 bytes; anything far larger is not one
+
+
+def parse_manoeuvre(data: bytes, names: tuple[str, ...]) -> str:
+    """A manoeuvre ``{"name": "takeoff" | "land" | "cancel"}``: exactly one entry, a known name.
+
+    ``names`` are the known names (:data:`backend.control.manoeuvres.NAMES`). The size is
+    checked before decoding, which also bounds the nesting a hostile payload could carry.
+    """
+    if len(data) > MAX_MANOEUVRE_BYTES:
+        raise MessageError(f"manoeuvre: payload of {len(data)} bytes; at most {MAX_MANOEUVRE_BYTES}")
+    obj = from_json(data, "manoeuvre")
+    if set(obj) != {"name"}:
+        raise MessageError(f"manoeuvre: payload must be exactly {{\"name\": ...}}, got entries {sorted(obj)}")
+    name = obj["name"]
+    if not isinstance(name, str) or name not in names:
+        raise MessageError(f"manoeuvre: 'name' must be one of {list(names)}, got {name!r}")
+    return name

@@ -21,8 +21,10 @@ from typing import Any, Callable, Protocol
 import numpy as np
 
 from backend.bus.messages import MessageError, parse_joystick, parse_reference
+from backend.bus.messages import parse_manoeuvre
 from backend.bus.telemetry import pack_telemetry
 from backend.control.faults import F_DEADMAN, F_KILLED, F_PLANT_TIMEOUT, fault_names
+from backend.control.manoeuvres import NAMES as MANOEUVRES, ManoeuvreError, Manoeuvres
 from backend.control.pipeline import ZERO, Pipeline
 from backend.control.safety import CommandState, SoftLimits
 from backend.control.signals import REFERENCE_NAMES
@@ -93,6 +95,7 @@ class RealtimeLoop:
         self.r = np.zeros(6)
         self.deadman = True
         self.last_error = ""
+        self.manoeuvres = Manoeuvres(plant.params)
 
     # --- commands ---------------------------------------------------------------------
     def _drain(self, now: float) -> None:
@@ -109,11 +112,31 @@ class RealtimeLoop:
                 elif kind == "arm":
                     self.pipe.arm()
                     self.bus.event({"event": "armed", "seq": self.seq})
+                elif kind == "manoeuvre":
+                    self._manoeuvre(parse_manoeuvre(payload, MANOEUVRES), now)
                 else:
                     raise MessageError(f"unknown command {kind!r}")
             except MessageError as exc:
                 self.last_error = str(exc)
                 self.bus.event({"event": "rejected", "command": kind, "error": str(exc)})
+
+    # --- scripted manoeuvres (take-off, landing) ----------------------------------------
+    def _manoeuvre(self, name: str, now: float) -> None:
+        """Start or cancel a manoeuvre; a refusal is a rejected command like a bad payload."""
+        try:
+            event = self.manoeuvres.command(name, now, self.pipe.xhat, self.pipe.mode, self.pipe.armed)
+        except ManoeuvreError as exc:
+            raise MessageError(str(exc)) from None
+        self.bus.event({**event, "seq": self.seq})
+
+    def _fly_manoeuvre(self, now: float) -> None:
+        """The running manoeuvre's reference replaces the operator's; a landing's end disarms."""
+        step = self.manoeuvres.reference(now, self.r, self.pipe.xhat, self.pipe.mode, self.pipe.armed)
+        if step.disarm:
+            self.pipe.disarm()
+        for event in step.events:
+            self.bus.event({**event, "seq": self.seq})
+        self.r = step.r
 
     def _control_messages(self) -> None:
         ctl = self.control
@@ -140,9 +163,11 @@ class RealtimeLoop:
             flags |= F_PLANT_TIMEOUT
         cfg = self.pipe.design.config
         self.r, self.deadman = self.commands.reference(now, cfg, self.limits, float(self.pipe.xhat[E]))
+        self._fly_manoeuvre(now)
         if self.deadman:
             flags |= F_DEADMAN
         out = self.pipe.tick(self.y, self.r, flags)
+        self.r = out.r          # what the controller got (table logic): telemetry, swaps
         self.plant.write(out.volts)
         self.bus.telemetry(pack_telemetry(now, self.seq, out.flags, self.y, out.xhat, self.r, out.volts,
                                           self.pipe.mode, self.pipe.estimator_name, self.pipe.armed))
@@ -152,7 +177,8 @@ class RealtimeLoop:
         flags = self.pipe.latched | (F_DEADMAN if self.deadman else 0)
         return {"seq": self.seq, "armed": self.pipe.armed, "faults": fault_names(flags),
                 "mode": self.pipe.mode, "estimator": self.pipe.estimator_name,
-                "deadman": self.deadman, "rate_hz": 1.0 / self.dt, "last_error": self.last_error}
+                "deadman": self.deadman, "rate_hz": 1.0 / self.dt, "last_error": self.last_error,
+                "manoeuvre": self.manoeuvres.name}
 
     # --- the schedule -------------------------------------------------------------------
     def run(self, duration: float | None = None) -> None:
