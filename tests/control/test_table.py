@@ -16,7 +16,7 @@ from backend.control.pipeline import (EC_RATE, LIFT_BAND, REST_EDOT, TABLE_BAND,
 from backend.control.safety import GOVERNOR_BAND, TRAVEL_LEAD_S, SoftLimits, govern_travel, limit_reference
 from backend.control.signals import R_EC, R_EDOTC, R_LAMDOTC, R_PC, R_VD
 from plant.params import RigFileError, params_from_dict
-from plant.signals import E, LAMDOT, P, Y_E
+from plant.signals import Y_E
 
 MODES = ("feedforward", "pd", "lqr", "lqr_i")
 
