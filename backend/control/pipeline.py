@@ -64,11 +64,24 @@ class TableLogic:
         self.on_table: bool | None = None     # None: decided at the next tick
         self.authority = 1.0
         self.e_c: float | None = None         # PD's rate-limited elevation reference [rad]
+        self.travel_limited = False           # the governor took some of p_c this tick
         self._r = np.zeros(6)
 
     def reset(self) -> None:
         """Forget the phase (at arm): the next tick decides it from the elevation."""
         self.on_table, self.e_c = None, None
+
+    def active(self) -> list[str]:
+        """What is holding the operator back now: ``"table"`` (on the table, no pitch),
+        ``"takeoff"`` (the pitch authority still ramping), ``"travel_rate"`` (the governor)."""
+        names = []
+        if self.on_table:
+            names.append("table")
+        elif self.authority < 1.0:
+            names.append("takeoff")
+        if self.travel_limited:
+            names.append("travel_rate")
+        return names
 
     def update(self, e: float) -> float:
         """Advance the phase on the estimated elevation ``e`` [rad]; returns the authority."""
@@ -91,7 +104,9 @@ class TableLogic:
         a = self.update(float(xhat[E]))
         out = self._r
         out[:] = r
-        out[R_PC] = govern_travel(a * out[R_PC], self.limits, float(xhat[LAMDOT]), float(xhat[P]))
+        asked = a * out[R_PC]
+        out[R_PC] = govern_travel(asked, self.limits, float(xhat[LAMDOT]), float(xhat[P]))
+        self.travel_limited = out[R_PC] != asked
         out[R_LAMDOTC] *= a
         out[R_VD] *= a
         if mode in RATE_MODES and self.on_table and out[R_EDOTC] <= 0.0:

@@ -178,7 +178,8 @@ class RealtimeLoop:
         return {"seq": self.seq, "armed": self.pipe.armed, "faults": fault_names(flags),
                 "mode": self.pipe.mode, "estimator": self.pipe.estimator_name,
                 "deadman": self.deadman, "rate_hz": 1.0 / self.dt, "last_error": self.last_error,
-                "manoeuvre": self.manoeuvres.name}
+                "manoeuvre": self.manoeuvres.name,
+                "limits": self.pipe.table.active() if self.pipe.armed else []}
 
     # --- the schedule -------------------------------------------------------------------
     def run(self, duration: float | None = None) -> None:

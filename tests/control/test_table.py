@@ -16,7 +16,7 @@ from backend.control.pipeline import (EC_RATE, LIFT_BAND, REST_EDOT, TABLE_BAND,
 from backend.control.safety import GOVERNOR_BAND, TRAVEL_LEAD_S, SoftLimits, govern_travel, limit_reference
 from backend.control.signals import R_EC, R_EDOTC, R_LAMDOTC, R_PC, R_VD
 from plant.params import RigFileError, params_from_dict
-from plant.signals import Y_E
+from plant.signals import LAMDOT, Y_E
 
 MODES = ("feedforward", "pd", "lqr", "lqr_i")
 
@@ -51,7 +51,7 @@ def test_on_the_table_nothing_winds_up_pitches_or_creeps(rig, designs, mode):
         vf, vb = out.volts
         assert vf - vb == pytest.approx(0.0, abs=1e-9)          # V_d = 0: level pitch is held
         assert out.r[R_PC] == 0 and out.r[R_LAMDOTC] == 0 and out.r[R_VD] == 0
-    assert pipe.table.on_table and pipe.table.authority == 0.0
+    assert pipe.table.on_table and pipe.table.authority == 0.0 and pipe.table.active() == ["table"]
     ctrl = pipe.controller
     if isinstance(ctrl, LQRI):
         np.testing.assert_array_equal(ctrl.xa, 0.0)               # gamma and zeta held
@@ -71,10 +71,13 @@ def test_after_lift_off_the_pitch_authority_ramps_and_the_integrators_resume(rig
     pcs = []
     lifts = np.linspace(0.0, LIFT_BAND + 0.02, int(1.0 / dt))       # climbs off in a second ...
     lifts = np.concatenate([lifts, np.full(int((TAKEOFF_S + 0.5) / dt), lifts[-1])])   # ... and hovers
+    said = set()
     for lift in lifts:
         out = pipe.tick(table_y(rig, lift), r)
         pcs.append(out.r[R_PC])
+        said.update(pipe.table.active())
     pcs = np.array(pcs)
+    assert said == {"table", "takeoff"} and pipe.table.active() == []
     assert np.max(np.abs(np.diff(pcs))) <= r[R_PC] * dt / TAKEOFF_S + 1e-12     # a ramp, no step
     assert pcs[-1] == pytest.approx(r[R_PC]) and pipe.table.authority == 1.0
     ctrl = pipe.controller
@@ -147,6 +150,16 @@ def test_governor_lets_a_slowing_pitch_through_and_stops_a_speeding_one(rig):
     # a pitch already tilted counts as the rate it will add while the loop levels it
     ahead = 0.5 * lim.lamdot / (abs(lim.k3) * TRAVEL_LEAD_S)
     assert govern_travel(speeding, lim, -0.5 * lim.lamdot, p_now=math.copysign(ahead, speeding)) == 0.0
+
+
+def test_the_table_logic_says_when_the_governor_holds_the_pitch_back(rig):
+    logic, x, r = TableLogic(rig, 0.002), np.zeros(6), np.zeros(6)
+    r[R_PC] = 0.3 * math.copysign(1.0, -rig.k3)          # speeds lamdot up in the negative sense
+    out, _ = logic.shape("lqr", x, r)
+    assert out[R_PC] == r[R_PC] and logic.active() == []
+    x[LAMDOT] = -rig.travel_rate
+    out, _ = logic.shape("lqr", x, r)
+    assert out[R_PC] == 0.0 and logic.active() == ["travel_rate"]
 
 
 @settings(max_examples=200, deadline=None)

@@ -95,11 +95,14 @@ def test_a_manoeuvre_needs_the_rig_armed(loop, name):
 
 def test_takeoff_through_the_loop_shows_in_status_and_telemetry_and_a_kill_cancels(loop):
     loop.pipe.arm()
+    ticks(loop, 0.1)
+    assert loop.status()["limits"] == ["table"]
     send(loop, "manoeuvre", b'{"name": "takeoff"}')
     assert loop.bus.events[-1] == {"event": "manoeuvre", "name": "takeoff", "state": "started",
                                    "seq": loop.seq - 1}
     ticks(loop, 2.0)
     assert loop.status()["manoeuvre"] == "takeoff" and loop.deadman     # nobody heard: climbs on
+    assert loop.status()["limits"] == ["takeoff"]       # off the table, the pitch authority ramping
     assert loop.r[1] > 0.0 and loop.y[Y_E] > loop.plant.params.e_min    # edot_c > 0: lifting
     send(loop, "kill", b"{}")
     ticks(loop, 0.01)
