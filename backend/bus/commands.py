@@ -20,12 +20,13 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from backend.bus.messages import MessageError, parse_bounded
+from backend.bus.messages import MessageError, parse_bounded, parse_manoeuvre
+from backend.control.manoeuvres import NAMES as MANOEUVRES
 
 MAX_COMMAND_BYTES = 4096
 MAX_COMMAND_DEPTH = 4
 MAX_CLIENT_CHARS = 64
-COMMANDS = ("joystick", "reference", "arm", "kill")
+COMMANDS = ("joystick", "reference", "arm", "kill", "manoeuvre")
 
 
 @dataclass(frozen=True)
@@ -38,6 +39,7 @@ class Command:
     y: float = 0.0
     held: bool = False
     entries: dict[str, float] = field(default_factory=dict)
+    name: str = ""                  # a manoeuvre's name
 
 
 @dataclass(frozen=True)
@@ -105,6 +107,8 @@ def parse_command(kind: str, data: bytes, reference: dict[str, tuple[float, floa
                 raise MessageError("reference: no entry given")
             return Command("reference", sender,
                            entries={k: _number(obj, k, kind, *reference[k]) for k in sorted(names)})
+        if kind == "manoeuvre":
+            return Command("manoeuvre", sender, name=parse_manoeuvre(data, MANOEUVRES))
         return Command(kind, sender)
     except MessageError as exc:
         return Rejected(kind, str(exc))

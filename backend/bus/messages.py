@@ -119,3 +119,23 @@ def from_json(data: bytes, what: str) -> dict[str, Any]:
     """A JSON object or :class:`MessageError`: at most 64 kB, depth 8 (queries, recorder and replay
     commands); NaN and infinity parse, for the receiver to name the entry."""
     return parse_bounded(data, what, MAX_QUERY_BYTES, MAX_QUERY_DEPTH, finite=False)
+
+
+MAX_MANOEUVRE_BYTES = 256   # {"name": "takeoff"} is 19 bytes; anything far larger is not one
+
+
+def parse_manoeuvre(data: bytes, names: tuple[str, ...]) -> str:
+    """A manoeuvre ``{"name": "takeoff" | "land" | "cancel"}``: exactly one entry, a known name.
+
+    ``names`` are the known names (:data:`backend.control.manoeuvres.NAMES`). The size is
+    checked before decoding, which also bounds the nesting a hostile payload could carry.
+    """
+    if len(data) > MAX_MANOEUVRE_BYTES:
+        raise MessageError(f"manoeuvre: payload of {len(data)} bytes; at most {MAX_MANOEUVRE_BYTES}")
+    obj = from_json(data, "manoeuvre")
+    if set(obj) != {"name"}:
+        raise MessageError(f"manoeuvre: payload must be exactly {{\"name\": ...}}, got entries {sorted(obj)}")
+    name = obj["name"]
+    if not isinstance(name, str) or name not in names:
+        raise MessageError(f"manoeuvre: 'name' must be one of {list(names)}, got {name!r}")
+    return name

@@ -32,6 +32,8 @@ from backend.bus.commands import MAX_COMMAND_BYTES, Command, Rejected, parse_com
 from backend.bus.telemetry import pack_telemetry
 from backend.control.faults import (F_DEADMAN, F_KILLED, F_PLANT_FAULT, F_PLANT_TIMEOUT, F_STALLED,
                                     fault_names)
+from backend.bus.messages import MessageError
+from backend.control.manoeuvres import NAMES as MANOEUVRES, ManoeuvreError, Manoeuvres
 from backend.control.pipeline import ZERO, Pipeline
 from backend.control.safety import CommandState, SoftLimits
 from backend.control.signals import REFERENCE
@@ -128,6 +130,7 @@ class RealtimeLoop:
         self.deadman = True
         self.last_error = ""
         self._deadline: float | None = None      # clock time the current tick was due (run sets it)
+        self.manoeuvres = Manoeuvres(plant.params)
 
     # --- commands ---------------------------------------------------------------------
     def submit(self, kind: str, payload: bytes | None, source: str = "", key: str = "", size: int = 0) -> None:
@@ -173,6 +176,8 @@ class RealtimeLoop:
         elif cmd.kind == "arm":
             self.pipe.arm()
             self.bus.event({"event": "armed", "seq": self.seq})
+        elif cmd.kind == "manoeuvre":
+            self._manoeuvre(cmd.name, now)
 
     def _apply_kill(self) -> None:
         if not self.pipe.latched & F_KILLED:
@@ -192,6 +197,24 @@ class RealtimeLoop:
                 self._last_rejected_event[kind] = now
                 self.bus.event({"event": "rejected", "command": kind, "error": error, "count": n,
                                 "seq": self.seq})
+
+    # --- scripted manoeuvres (take-off, landing) ----------------------------------------
+    def _manoeuvre(self, name: str, now: float) -> None:
+        """Start or cancel a manoeuvre; a refusal is a rejected command like a bad payload."""
+        try:
+            event = self.manoeuvres.command(name, now, self.pipe.xhat, self.pipe.mode, self.pipe.armed)
+        except ManoeuvreError as exc:
+            raise MessageError(str(exc)) from None
+        self.bus.event({**event, "seq": self.seq})
+
+    def _fly_manoeuvre(self, now: float) -> None:
+        """The running manoeuvre's reference replaces the operator's; a landing's end disarms."""
+        step = self.manoeuvres.reference(now, self.r, self.pipe.xhat, self.pipe.mode, self.pipe.armed)
+        if step.disarm:
+            self.pipe.disarm()
+        for event in step.events:
+            self.bus.event({**event, "seq": self.seq})
+        self.r = step.r
 
     def _control_messages(self) -> None:
         ctl = self.control
@@ -230,9 +253,11 @@ class RealtimeLoop:
             self.last_error = str(exc)
         cfg = self.pipe.design.config
         self.r, self.deadman = self.commands.reference(now, cfg, self.limits, float(self.pipe.xhat[E]))
+        self._fly_manoeuvre(now)
         if self.deadman:
             flags |= F_DEADMAN
         out = self.pipe.tick(self.y, self.r, flags)
+        self.r = out.r          # what the controller got (table logic): telemetry, swaps
         volts, out_flags = out.volts, out.flags
         late = self.clock() - self._deadline if self._deadline is not None else 0.0
         if late > self.stall_s:             # stalled inside this tick: never write its volts
@@ -247,7 +272,9 @@ class RealtimeLoop:
         flags = self.pipe.latched | (F_DEADMAN if self.deadman else 0)
         return {"seq": self.seq, "armed": self.pipe.armed, "faults": fault_names(flags),
                 "mode": self.pipe.mode, "estimator": self.pipe.estimator_name,
-                "deadman": self.deadman, "rate_hz": 1.0 / self.dt, "last_error": self.last_error}
+                "deadman": self.deadman, "rate_hz": 1.0 / self.dt, "last_error": self.last_error,
+                "manoeuvre": self.manoeuvres.name,
+                "limits": self.pipe.table.active() if self.pipe.armed else []}
 
     def health(self, elapsed: float) -> dict[str, Any]:
         """The health message: timing over the window, stalls, drops by key, rejected commands."""
