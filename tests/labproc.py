@@ -42,6 +42,22 @@ def wait_for(cond, timeout: float = 20.0, what: str = "condition") -> None:
         time.sleep(0.1)
 
 
+def router(*args: str, endpoint: str | None = None, timeout: float = 30.0) -> tuple[subprocess.Popen, str]:
+    """Start ``helilab router`` on a fresh loopback port and wait until it accepts connections."""
+    endpoint = endpoint or f"tcp/127.0.0.1:{free_port()}"
+    proc = helilab("router", "--listen", endpoint, *args)
+    host, port = endpoint.split("/", 1)[1].rsplit(":", 1)
+
+    def listening() -> bool:
+        if proc.poll() is not None:
+            raise RuntimeError(f"the router exited: {proc.stdout.read() if proc.stdout else ''}")
+        with socket.socket() as s:
+            return s.connect_ex((host, int(port))) == 0
+
+    wait_for(listening, timeout, f"the router on {endpoint}")
+    return proc, endpoint
+
+
 def stop(proc: subprocess.Popen, sig: int = signal.SIGINT, timeout: float = 10.0) -> str:
     if proc.poll() is None:
         proc.send_signal(sig)
@@ -115,9 +131,7 @@ class Lab:
     """Router + backend (+ optional I/O plant) on a fresh loopback port, and a client."""
 
     def __init__(self, plant: str = "sim", extra: tuple[str, ...] = ()) -> None:
-        self.endpoint = f"tcp/127.0.0.1:{free_port()}"
-        self.router = helilab("router", "--listen", self.endpoint)
-        time.sleep(0.6)
+        self.router, self.endpoint = router()
         self.plant_proc = helilab("plant", "--connect", self.endpoint) if plant == "zenoh" else None
         self.backend = helilab("backend", "--connect", self.endpoint, "--plant", plant, *extra)
         self.client = Client(self.endpoint)

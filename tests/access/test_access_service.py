@@ -12,7 +12,8 @@ from backend.access.db import LabDB
 from backend.access.service import access_keys
 from backend.bus.keys import RigKeys
 from backend.bus.session import open_session
-from tests.labproc import free_port, helilab, stop, wait_for
+from tests.labproc import helilab, stop, wait_for
+from tests.labproc import router as start_router
 
 K = RigKeys("default")
 AK = access_keys("default")
@@ -27,9 +28,7 @@ def lab(tmp_path_factory):
     db.add_user("bob", "student", "g2", "", "bob's password")
     db.add_user("tess", "ta", "", "", "tess's password")
     db.close()
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    router = helilab("router", "--listen", ep, "--lab-config", str(d / "access.json"))
-    time.sleep(0.8)
+    router, ep = start_router("--lab-config", str(d / "access.json"))
     svc = helilab("access", "--rig", "default", "--connect", ep, "--lab-config", str(d / "access.json"),
                   "--lab-db", str(d / "lab.db"), "--grace", "2")
     with open_session("client", connect=[ep], auth=access.credentials("console")) as console, \

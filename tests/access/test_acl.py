@@ -10,12 +10,12 @@ import contextlib
 import time
 
 import pytest
-import zenoh
 
 from backend.access.acl import IDENTITIES, LabAccess
 from backend.bus.keys import RigKeys
 from backend.bus.session import SessionError, open_session
-from tests.labproc import free_port, helilab, stop, wait_for
+from tests.labproc import helilab, stop, wait_for
+from tests.labproc import router as start_router
 
 K = RigKeys("default")
 
@@ -24,9 +24,7 @@ K = RigKeys("default")
 def lab(tmp_path_factory):
     path = tmp_path_factory.mktemp("lab") / "access.json"
     access = LabAccess.create(path, ["default"])
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    router = helilab("router", "--listen", endpoint, "--lab-config", str(path))
-    time.sleep(0.8)
+    router, endpoint = start_router("--lab-config", str(path))
     yield access, endpoint
     stop(router)
 

@@ -9,9 +9,7 @@ from __future__ import annotations
 import http.server
 import shutil
 import threading
-import time
 import urllib.request
-from pathlib import Path
 
 import pytest
 import viser
@@ -20,6 +18,7 @@ from websockets.sync.client import connect
 
 from app.origin import allowed_origins, normalise
 from tests.labproc import free_port, helilab, stop, wait_for
+from tests.labproc import router as start_router
 
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 SUBPROTOCOL = f"viser-v{viser.__version__}"
@@ -27,9 +26,8 @@ SUBPROTOCOL = f"viser-v{viser.__version__}"
 
 @pytest.fixture(scope="module")
 def console():
-    ep, port = f"tcp/127.0.0.1:{free_port()}", free_port()
-    router = helilab("router", "--listen", ep)
-    time.sleep(0.6)
+    port = free_port()
+    router, ep = start_router()
     ui = helilab("ui", "--connect", ep, "--port", str(port), "--public-origin", "https://heli.example.org")
 
     def serving() -> bool:

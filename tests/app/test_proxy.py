@@ -10,12 +10,12 @@ import shutil
 import socket
 import ssl
 import subprocess
-import time
 import urllib.request
 
 import pytest
 
 from tests.labproc import Client, free_port, helilab, stop, wait_for
+from tests.labproc import router as start_router
 
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 CADDYFILE = """{{
@@ -37,9 +37,8 @@ def proxied(tmp_path_factory):
     if caddy is None:
         pytest.fail("no caddy: .ci/run installs Debian's caddy package (apt-get install caddy)", pytrace=False)
     d = tmp_path_factory.mktemp("caddy")
-    ep, console_port, https_port = f"tcp/127.0.0.1:{free_port()}", free_port(), free_port()
-    router = helilab("router", "--listen", ep)
-    time.sleep(0.6)
+    console_port, https_port = free_port(), free_port()
+    router, ep = start_router()
     backend = helilab("backend", "--connect", ep)
     ui = helilab("ui", "--connect", ep, "--port", str(console_port),
                  "--public-origin", f"https://localhost:{https_port}")
