@@ -57,7 +57,7 @@ def ticks(lp, seconds):
 
 
 def send(lp, kind, payload: bytes):
-    lp.inbox.append((kind, payload))
+    lp.submit(kind, payload)
     ticks(lp, lp.dt)
 
 
