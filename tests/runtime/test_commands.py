@@ -40,7 +40,9 @@ HUGE_INT = b"1" + b"0" * 400           # beyond the float range as an integer
     ("reference", b'{"p_c": 5.0}', "outside"),
     ("reference", b'{"warp": 9}', "unknown entries"),
     ("reference", b'{}', "no entry"),
-    ("manoeuvre", b'{}', "unknown command"),
+    ("warp", b'{}', "unknown command"),
+    ("manoeuvre", b'{}', 'exactly {"name"'),
+    ("manoeuvre", b'{"name": "loop"}', "must be one of"),
 ])
 def test_bad_commands_are_rejected_with_a_reason(kind, payload, says):
     cmd = parse_command(kind, payload, REFERENCE_RANGES)
