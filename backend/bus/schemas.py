@@ -90,8 +90,8 @@ JSON_SCHEMAS: dict[str, dict[str, Any]] = {
     "Health": _obj({k: NUM for k in ("period_ms", "rate_hz", "lateness_p50_ms", "lateness_p99_ms",
                                      "lateness_max_ms", "cost_p50_ms", "cost_p99_ms")}
                    | {"overruns": INT, "ticks": INT, "stalls": INT, "max_stall_ms": NUM,
-                      "drops": {"type": "object", "additionalProperties": INT},
-                      "rejected": {"type": "object", "additionalProperties": INT}},
+                      "drops": {"type": "object", "properties": {}, "additionalProperties": INT},
+                      "rejected": {"type": "object", "properties": {}, "additionalProperties": INT}},
                    ("period_ms", "overruns", "ticks")),
     "Event": _obj({"event": STR, "seq": INT, "error": STR, "command": STR, "count": INT, "late_ms": NUM,
                    "mode": STR, "estimator": STR}, ("event",)),

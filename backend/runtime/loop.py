@@ -13,8 +13,10 @@ command and published as at most one ``rejected`` event per command every 100 ms
 count. New designs arrive on ``control`` (a multiprocessing connection from the configuration
 service) and are swapped in between two ticks.
 
-A wake-up later than ``stall_s`` (the plant's timeout: a stall, SIGSTOP, a suspend) latches
-``stalled`` and writes 0 V at once; so does a tick that finds itself that late before writing.
+On a plant that moves in real time (a bridge, hardware), a wake-up later than ``stall_s`` (the
+plant's timeout: a stall, SIGSTOP, a suspend) latches ``stalled`` and writes 0 V at once; so
+does a tick that finds itself that late before writing. The lockstep simulator is frozen with
+its loop, so a stall there only shows in the statistics.
 Overrun wake-ups enter the lateness statistics, and ``max_stall_ms`` is the worst since start.
 """
 
@@ -103,14 +105,15 @@ class RealtimeLoop:
     """Flies ``pipeline`` on ``plant`` at ``1/dt`` with the operator's commands.
 
     ``stall_s`` [s] is the lateness beyond which a wake-up latches ``stalled`` (the plant's
-    timeout: the bridge's own watchdog may already have zeroed the motors).
+    timeout: the bridge's own watchdog may already have zeroed the motors); None for a plant
+    that is frozen with the loop (the lockstep simulator), which a stall cannot hurt.
     """
 
     def __init__(self, plant: Plant, pipeline: Pipeline, bus: LoopBus, dt: float,
                  commands: CommandState | None = None, spin_s: float = 0.0008,
                  clock: Callable[[], float] = time.perf_counter,
                  sleep: Callable[[float], None] = time.sleep, control: Any = None,
-                 stall_s: float = 0.05) -> None:
+                 stall_s: float | None = 0.05) -> None:
         self.plant, self.pipe, self.bus, self.dt = plant, pipeline, bus, dt
         self.commands = commands or CommandState()
         self.inbox: collections.deque[Command | Rejected] = collections.deque()
@@ -260,7 +263,7 @@ class RealtimeLoop:
         self.r = out.r          # what the controller got (table logic): telemetry, swaps
         volts, out_flags = out.volts, out.flags
         late = self.clock() - self._deadline if self._deadline is not None else 0.0
-        if late > self.stall_s:             # stalled inside this tick: never write its volts
+        if self.stall_s is not None and late > self.stall_s:   # stalled inside this tick: never write its volts
             self._stalled(late)
             volts, out_flags = ZERO, out_flags | F_STALLED
         self.plant.write(volts)
@@ -301,7 +304,7 @@ class RealtimeLoop:
                 self._wait_until(deadline)
                 start = clock()
                 late = start - deadline
-                if late > self.stall_s:            # stall, SIGSTOP, suspend: 0 V until Arm
+                if self.stall_s is not None and late > self.stall_s:   # stall, SIGSTOP, suspend: 0 V until Arm
                     self._stalled(late)
                 if late > dt:                      # overrun: skip what was missed
                     self.stats.add(late, 0.0, executed=False)

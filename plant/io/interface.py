@@ -14,7 +14,9 @@ cleanup        close the I/O                                                   y
 
 Between activate and deactivate the loop calls :meth:`Plant.read` and :meth:`Plant.write` once
 per tick. ``paced`` says whether :meth:`Plant.read` blocks until the plant's own next sample
-(a board clocked in hardware): the loop then does not sleep for it.
+(a board clocked in hardware): the loop then does not sleep for it. ``realtime`` says whether
+the plant moves while the loop does not (hardware, a bridge): only such a plant needs the
+loop's stall latch; a lockstep simulator is frozen with its loop.
 """
 
 from __future__ import annotations
@@ -37,6 +39,7 @@ class Plant(Protocol):
 
     params: HeliParams
     paced: bool
+    realtime: bool       # moves on its own time (hardware, a bridge): a stalled loop leaves it unattended
 
     def configure(self) -> None:
         """Open the I/O and put 0 V on both motors."""

@@ -17,6 +17,7 @@ class SimPlant:
     """Each :meth:`write` holds the volts for one ``dt`` and steps the simulator (not ``paced``)."""
 
     paced = False
+    realtime = False     # frozen with the loop: a stalled loop stalls the simulated world too
 
     def __init__(self, params: HeliParams, dt: float, config: SimConfig = SimConfig()) -> None:
         self.params = params

@@ -52,6 +52,7 @@ class ZenohPlant:
     :class:`PlantFault` once per fault the plausibility checks found."""
 
     paced = False
+    realtime = True
 
     def __init__(self, params: HeliParams, session: zenoh.Session, encoders_key: str, volts_key: str,
                  timeout_s: float = 0.05) -> None:

@@ -184,6 +184,8 @@ def test_complex_observer_poles_fly(lab):
 def test_a_second_clients_heartbeats_never_zero_the_held_stick(lab):
     c = lab.client
     fly(lab)
+    # clear of the table and past the take-off ramp, so p_c reaches the controller as commanded
+    c.hold(K.reference, {"edot_c": 0.2, "client": "script"}, 2.5)
     stop = threading.Event()
 
     def heartbeats() -> None:
