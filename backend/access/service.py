@@ -59,7 +59,8 @@ class AccessService:
                  policy: LeasePolicy = LeasePolicy(), clock: Callable[[], float] = time.time) -> None:
         self.session, self.db, self.secret, self.clock = session, db, secret, clock
         self.books = {r: LeaseBook(r, policy) for r in rigs}
-        self.armed: dict[str, bool] = {r: False for r in rigs}
+        self.armed: dict[str, bool] = {r: False for r in rigs}       # from each rig's status
+        self.manoeuvre: dict[str, str] = {r: "" for r in rigs}
         self._lock = threading.RLock()
         self._pubs, self._decl = {}, []
         for rig in rigs:
@@ -94,7 +95,8 @@ class AccessService:
     def _on_status(self, rig: str, sample: zenoh.Sample) -> None:
         try:
             st = json.loads(sample.payload.to_bytes())
-            self.armed[rig] = bool(st.get("armed")) or bool(st.get("manoeuvre"))
+            self.manoeuvre[rig] = str(st.get("manoeuvre") or "")
+            self.armed[rig] = bool(st.get("armed")) or bool(self.manoeuvre[rig])
         except (ValueError, AttributeError):
             pass
 
@@ -110,7 +112,8 @@ class AccessService:
                 self.db.audit(a[1], rig, "lease_granted", {"epoch": a[2], "group": book.group})
             elif a[0] == "land":
                 self.db.audit(book.operator, rig, "lease_ended", {"epoch": a[1], "why": a[2]})
-                self.session.put(k.manoeuvre, to_json({"name": "land", "epoch": book.epoch}))
+                self._publish(rig)           # the rig learns the landing epoch first
+                self._land(rig)
             elif a[0] == "kill":
                 self.db.audit("access", rig, "killed", {"why": a[1]})
                 self.session.put(k.kill, to_json({}))
@@ -118,6 +121,9 @@ class AccessService:
                 self.db.audit(a[1], rig, "lease_warned", {"s_left": round(a[2])})
         if actions:
             self._publish(rig)
+
+    def _land(self, rig: str) -> None:
+        self.session.put(keys.RigKeys(rig).manoeuvre, to_json({"name": "land", "epoch": self.books[rig].epoch}))
 
     def _run(self) -> None:
         while not self._stop.wait(PUBLISH_EVERY_S):
@@ -128,6 +134,8 @@ class AccessService:
                     acts = book.tick(now)
                     if book.state == "landing" and not self.armed[rig]:
                         acts += book.landed(now)
+                    elif book.state == "landing" and self.manoeuvre[rig] != "land":
+                        self._land(rig)      # not landing yet (the epoch was not heard in time): again
                     self._act(rig, acts)
                     self._publish(rig)
 

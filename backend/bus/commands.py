@@ -40,6 +40,7 @@ class Command:
     held: bool = False
     entries: dict[str, float] = field(default_factory=dict)
     name: str = ""                  # a manoeuvre's name
+    epoch: int | None = None        # the lease the sender holds (required where leases are enforced)
 
 
 @dataclass(frozen=True)
@@ -61,11 +62,32 @@ def _number(obj: dict, key: str, what: str, lo: float, hi: float) -> float:
     return float(v)
 
 
+def _epoch(obj: dict, what: str) -> int | None:
+    e = obj.get("epoch")
+    if e is None:
+        return None
+    if isinstance(e, bool) or not isinstance(e, int) or not 0 <= e < 2**53:
+        raise MessageError(f"{what}: 'epoch' must be a non-negative integer")
+    return e
+
+
 def _client(obj: dict, what: str) -> str:
     c = obj.get("client", "")
     if not isinstance(c, str) or len(c) > MAX_CLIENT_CHARS:
         raise MessageError(f"{what}: 'client' must be a string of at most {MAX_CLIENT_CHARS} characters")
     return c
+
+
+LEASE_KEY_SUFFIX = "access/lease"
+
+
+def lease_epoch(data: bytes) -> int | None:
+    """The epoch of a lease message (``access/lease``, from the lease authority); None if malformed."""
+    try:
+        obj = parse_bounded(data, "lease", 65536, 4, finite=True)
+        return _epoch(obj, "lease")
+    except MessageError:
+        return None
 
 
 def parse_command(kind: str, data: bytes, reference: dict[str, tuple[float, float]],
@@ -89,27 +111,28 @@ def parse_command(kind: str, data: bytes, reference: dict[str, tuple[float, floa
             raise MessageError(f"unknown command {kind[:40]!r}")
         obj = parse_bounded(data, kind, MAX_COMMAND_BYTES, MAX_COMMAND_DEPTH, finite=True)
         sender = "/".join(s for s in (source, _client(obj, kind)) if s)
+        epoch = _epoch(obj, kind)
         if kind == "joystick":
-            unknown = set(obj) - {"x", "y", "held", "client"}
+            unknown = set(obj) - {"x", "y", "held", "client", "epoch"}
             if unknown:
                 raise MessageError(f"joystick: unknown entries {sorted(unknown)[:4]}")
             held = obj.get("held")
             if not isinstance(held, bool):
                 raise MessageError("joystick: 'held' is required, true or false")
             return Command("joystick", sender, _number(obj, "x", kind, -1.0, 1.0),
-                           _number(obj, "y", kind, -1.0, 1.0), held)
+                           _number(obj, "y", kind, -1.0, 1.0), held, epoch=epoch)
         if kind == "reference":
-            names = set(obj) - {"client"}
+            names = set(obj) - {"client", "epoch"}
             unknown = names - set(reference)
             if unknown:
                 raise MessageError(f"reference: unknown entries {sorted(unknown)[:4]}; known: {list(reference)}")
             if not names:
                 raise MessageError("reference: no entry given")
             return Command("reference", sender,
-                           entries={k: _number(obj, k, kind, *reference[k]) for k in sorted(names)})
+                           entries={k: _number(obj, k, kind, *reference[k]) for k in sorted(names)}, epoch=epoch)
         if kind == "manoeuvre":
-            return Command("manoeuvre", sender, name=parse_manoeuvre(data, MANOEUVRES))
-        return Command(kind, sender)
+            return Command("manoeuvre", sender, name=parse_manoeuvre(data, MANOEUVRES), epoch=epoch)
+        return Command(kind, sender, epoch=epoch)
     except MessageError as exc:
         return Rejected(kind, str(exc))
     except Exception as exc:          # a parser bug: still a rejection, never an escape

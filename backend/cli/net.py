@@ -42,7 +42,7 @@ def cmd_backend(args: argparse.Namespace) -> int:
     from backend.runtime.spec import backend_spec
     spec, mvar = backend_spec(args.rig, args.config, args.plant, args.mode, args.listen, args.connect,
                               args.rate, args.spin, args.seed, args.rt, args.log_level,
-                              credentials(args, "backend"))
+                              credentials(args, "backend"), args.leases)
     return run_backend(spec, mvar)
 
 
@@ -143,6 +143,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--spin", action="store_true", help="spin-wait before each deadline (real hardware)")
     p.add_argument("--rt", action="store_true", help="ask for real-time scheduling for the loop process")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--leases", action="store_true",
+                   help="obey the lease authority (helilab access): commands, arm and configuration "
+                        "changes must carry the current lease's epoch; kill is always accepted")
     p.set_defaults(func=cmd_backend)
 
     p = sub.add_parser("plant", help="a simulated rig speaking the I/O protocol (encoder counts out, volts in)")

@@ -35,7 +35,7 @@ from backend.bus.telemetry import pack_telemetry
 from backend.control.faults import (F_DEADMAN, F_KILLED, F_PLANT_FAULT, F_PLANT_TIMEOUT, F_STALLED,
                                     fault_names)
 from backend.bus.messages import MessageError
-from backend.control.manoeuvres import NAMES as MANOEUVRES, ManoeuvreError, Manoeuvres
+from backend.control.manoeuvres import ManoeuvreError, Manoeuvres
 from backend.control.pipeline import ZERO, Pipeline
 from backend.control.safety import CommandState, SoftLimits
 from backend.control.signals import REFERENCE
@@ -123,7 +123,10 @@ class RealtimeLoop:
         self.stats = LoopStats(window=max(1, int(round(5.0 / dt))))
         self.drops = DropCounter(log)            # command payloads that did not decode, by key
         self.rejected: dict[str, int] = {}       # rejected commands by kind, since start
-        self._pending: dict[str, tuple[int, str]] = {}   # kind -> (count, last error) not yet published
+        self._pending: dict[str, tuple[int, str, str]] = {}   # kind -> (count, last error, code) unpublished
+        # the lease the rig obeys (helilab access): None where leases are not enforced, -1 before
+        # the first; every command but kill must then carry the current lease's epoch
+        self.lease_epoch: int | None = None
         self._last_rejected_event: dict[str, float] = {}
         self.seq = 0
         self.stop_requested = False
@@ -170,6 +173,10 @@ class RealtimeLoop:
     def _apply(self, cmd: Command | Rejected, now: float) -> None:
         if isinstance(cmd, Rejected):
             self._reject(cmd.kind, cmd.error)
+        elif self.lease_epoch is not None and cmd.kind != "kill" and cmd.epoch != self.lease_epoch:
+            # stopping is always allowed; everything else only to the lease's holder
+            self._reject(cmd.kind, f"{cmd.kind}: no_lease: the command carries epoch {cmd.epoch}, the rig's "
+                                   f"lease is {self.lease_epoch}", "no_lease")
         elif cmd.kind == "joystick":
             self.commands.on_joystick(cmd.x, cmd.y, cmd.held, now, cmd.sender)
         elif cmd.kind == "reference":
@@ -187,18 +194,18 @@ class RealtimeLoop:
             self.pipe.latch(F_KILLED)
             self.bus.event({"event": "killed", "seq": self.seq})
 
-    def _reject(self, kind: str, error: str) -> None:
+    def _reject(self, kind: str, error: str, code: str = "malformed") -> None:
         self.last_error = error
         self.rejected[kind] = self.rejected.get(kind, 0) + 1
-        n, _ = self._pending.get(kind, (0, ""))
-        self._pending[kind] = (n + 1, error)
+        n, _, _ = self._pending.get(kind, (0, "", ""))
+        self._pending[kind] = (n + 1, error, code)
 
     def _publish_rejections(self, now: float) -> None:
         for kind in list(self._pending):
             if now - self._last_rejected_event.get(kind, -np.inf) >= REJECTED_EVERY_S:
-                n, error = self._pending.pop(kind)
+                n, error, code = self._pending.pop(kind)
                 self._last_rejected_event[kind] = now
-                self.bus.event({"event": "rejected", "command": kind, "error": error, "count": n,
+                self.bus.event({"event": "rejected", "command": kind, "error": error, "code": code, "count": n,
                                 "seq": self.seq})
 
     # --- scripted manoeuvres (take-off, landing) ----------------------------------------

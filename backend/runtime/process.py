@@ -15,7 +15,7 @@ from typing import Any
 import zenoh
 
 from backend.bus import keys
-from backend.bus.commands import MAX_COMMAND_BYTES
+from backend.bus.commands import LEASE_KEY_SUFFIX, MAX_COMMAND_BYTES, lease_epoch
 from backend.bus.messages import encoding, to_json
 from backend.bus.telemetry import TELEMETRY_ENCODING
 from backend.bus.logs import configure_logging
@@ -42,8 +42,18 @@ class ZenohLoopBus:
         self.session = session
         self._sub: Any = None
 
-    def attach(self, loop: RealtimeLoop) -> None:
+    def attach(self, loop: RealtimeLoop, leases: bool = False) -> None:
+        """Feed commands to ``loop``; with ``leases``, follow the lease authority's epoch too."""
         submit = loop.submit
+        if leases:
+            loop.lease_epoch = -1            # no lease yet: only kill is accepted
+
+            def on_lease(sample: zenoh.Sample) -> None:
+                epoch = lease_epoch(sample.payload.to_bytes()[:65536])
+                if epoch is not None:
+                    loop.lease_epoch = epoch  # one assignment: safe from this thread
+
+            self._lease_sub = self.session.declare_subscriber(self.keys.key(LEASE_KEY_SUFFIX), on_lease)
 
         def on_command(sample: zenoh.Sample) -> None:
             # a Zenoh thread: bounded parse and enqueue (loop.submit never raises)
@@ -103,7 +113,7 @@ def loop_main(spec: LoopSpec, control: Any) -> None:
                             CommandState(spec.deadman_s), spin_s=0.0008 if spec.spin else 0.0,
                             control=control, stall_s=spec.plant_timeout_s if plant.realtime else None)
         loop_ref.append(loop)
-        bus.attach(loop)
+        bus.attach(loop, spec.leases)
         token = session.liveliness().declare_token(rig_keys.alive)
         control.send(("started", priority, 0))
         # everything built so far lives as long as the loop: keep the collector off it, so

@@ -25,6 +25,7 @@ from typing import Any
 import zenoh
 
 from backend.bus import keys
+from backend.bus.commands import LEASE_KEY_SUFFIX, lease_epoch
 from backend.bus.design_wire import design_to_dict
 from backend.bus.messages import MAX_QUERY_BYTES, MessageError, encoding, from_json, to_json
 from backend.bus.session import open_session
@@ -61,6 +62,7 @@ class ConfigService:
             collections.OrderedDict()
         self._previews_lock = threading.Lock()
         self.version = 0
+        self.lease_epoch: int | None = None     # set (from access/lease) where leases are enforced
 
     def current(self) -> dict[str, Any]:
         d = self.design
@@ -135,6 +137,9 @@ class ConfigService:
                 patch = body.get("preview", body.get("set", {}))
                 reply = self.preview(patch)
             elif "set" in body:
+                if self.lease_epoch is not None and body.get("epoch") != self.lease_epoch:
+                    return False, to_json(_error("no_lease", "only the holder of the rig's lease may change its "
+                                                 f"configuration (lease {self.lease_epoch})", "epoch"))
                 reply = self.apply(body["set"])
             elif not body:
                 reply = self.current()
@@ -192,6 +197,16 @@ def run_backend(spec: LoopSpec, measurement_var: Any, stop: threading.Event | No
         service = ConfigService(spec.design, parent, measurement_var, lambda obj: changed.put(to_json(obj)))
         q1 = session.declare_queryable(k.config, lambda q: service.handle(q, False))
         q2 = session.declare_queryable(k.design, lambda q: service.handle(q, True))
+        lease_sub = None
+        if spec.leases:
+            service.lease_epoch = -1
+
+            def on_lease(sample: zenoh.Sample) -> None:
+                epoch = lease_epoch(sample.payload.to_bytes()[:65536])
+                if epoch is not None:
+                    service.lease_epoch = epoch
+
+            lease_sub = session.declare_subscriber(k.key(LEASE_KEY_SUFFIX), on_lease)
         log.info("rig %r flying at %g Hz on the %s plant, scheduling %s", spec.rig,
                  spec.design.config.rate_hz, spec.plant, priority)
         try:
@@ -200,6 +215,8 @@ def run_backend(spec: LoopSpec, measurement_var: Any, stop: threading.Event | No
         finally:
             q1.undeclare()
             q2.undeclare()
+            if lease_sub is not None:
+                lease_sub.undeclare()
             if proc.is_alive():
                 proc.terminate()          # SIGTERM: the loop writes 0 V and stops cleanly
                 proc.join(5.0)

@@ -28,17 +28,18 @@ class LoopSpec:
     deadman_s: float = 0.5
     log_level: str = "info"
     auth: tuple[str, str] | None = None   # (user, password) the sessions sign in to the router with
+    leases: bool = False          # obey the lease authority: commands must carry the lease's epoch
 
 
 def backend_spec(rig: str, config: str | None, plant: str, mode: str, listen: list[str], connect: list[str],
                  rate: float | None = None, spin: bool = False, seed: int = 0,
                  realtime: bool = False, log_level: str = "info",
-                 auth: tuple[str, str] | None = None) -> tuple[LoopSpec, np.ndarray]:
+                 auth: tuple[str, str] | None = None, leases: bool = False) -> tuple[LoopSpec, np.ndarray]:
     """Design at start-up (a bad file fails here, before anything moves) and the loop's spec."""
     sim_config = SimConfig(seed=seed)
     patch = {"rate_hz": rate} if rate else None
     design = load_design(rig, config, patch, sim_config)
     spec = LoopSpec(rig=rig_key(design.params.name), design=design, plant=plant, mode=mode,
                     listen=tuple(listen), connect=tuple(connect), spin=spin, sim_config=sim_config,
-                    realtime=realtime, log_level=log_level, auth=auth)
+                    realtime=realtime, log_level=log_level, auth=auth, leases=leases)
     return spec, measurement_variance(design.params, design.config, sim_config)
