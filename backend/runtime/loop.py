@@ -6,8 +6,9 @@ that starts more than one period late is an overrun: the missed deadlines are sk
 run in a burst. The loop measures itself (period, lateness p50/p99/max, overruns, tick cost)
 and publishes that as health.
 
-Commands arrive through :meth:`RealtimeLoop.submit` (called on the bus's threads: it parses
-with bounds and appends the result to ``inbox``, never blocking the loop); the loop's drain
+Commands arrive through :meth:`RealtimeLoop.submit` (from the bus's queue, at most
+:data:`COMMANDS_PER_TICK` a tick, or from any thread: it parses with bounds and appends the
+result to ``inbox``, never raising); a kill also sets a flag from the bus; the loop's drain
 survives anything a command does (counted, rejected, flying on). Rejections are counted per
 command and published as at most one ``rejected`` event per command every 100 ms, with a
 count. New designs arrive on ``control`` (a multiprocessing connection from the configuration
@@ -45,6 +46,7 @@ STATUS_EVERY_S = 0.1
 HEALTH_EVERY_S = 1.0
 REJECTED_EVERY_S = 0.1       # at most one rejected event per command this often
 MAX_INBOX = 4096             # commands waiting for the next tick; beyond it they are dropped
+COMMANDS_PER_TICK = 32       # commands taken from the bus's queue each tick, at most
 REFERENCE_RANGES = {sig.name: (sig.lo, sig.hi) for sig in REFERENCE}
 
 
@@ -128,6 +130,8 @@ class RealtimeLoop:
         self.deadman = True
         self.last_error = ""
         self._deadline: float | None = None      # clock time the current tick was due (run sets it)
+        # the bus's queue of commands, if it keeps one: called with (submit, budget) each tick
+        self.command_source: Callable[[Callable[..., None], int], None] | None = None
 
     # --- commands ---------------------------------------------------------------------
     def submit(self, kind: str, payload: bytes | None, source: str = "", key: str = "", size: int = 0) -> None:
@@ -150,6 +154,11 @@ class RealtimeLoop:
             self.drops.drop(key or f"cmd/{kind[:40]}", "inbox full")
 
     def _drain(self, now: float) -> None:
+        if self.command_source is not None:
+            try:
+                self.command_source(self.submit, COMMANDS_PER_TICK)
+            except Exception as exc:     # the bus failing to hand over commands: counted, flying on
+                self._reject("bus", f"commands: {type(exc).__name__}: {str(exc)[:120]}")
         if self.kill_requested:
             self.kill_requested = False
             self._apply_kill()

@@ -10,7 +10,7 @@ from __future__ import annotations
 import gc
 import os
 import signal
-from typing import Any
+from typing import Any, Callable
 
 import zenoh
 
@@ -28,6 +28,9 @@ from plant.io.factory import make_plant
 from plant.io.zenoh_plant import source_of
 
 
+COMMAND_QUEUE = 256          # commands waiting in the bus for the loop
+
+
 class ZenohLoopBus:
     """The loop's publishers, and a subscriber feeding commands into the loop's inbox."""
 
@@ -41,18 +44,30 @@ class ZenohLoopBus:
         self._event = session.declare_publisher(k.event, encoding=encoding("json", "Event"))
         self.session = session
         self._sub: Any = None
+        self._kill_sub: Any = None
 
     def attach(self, loop: RealtimeLoop) -> None:
-        submit = loop.submit
+        """Commands queue in Zenoh (a ring: under a flood the oldest go, and no Python runs
+        on the bus's threads for them); the loop takes at most a budget of them each tick.
+        A kill also sets the loop's flag from its own subscriber, so no flood can delay it."""
+        self._sub = self.session.declare_subscriber(self.keys.commands, zenoh.handlers.RingChannel(COMMAND_QUEUE))
 
-        def on_command(sample: zenoh.Sample) -> None:
-            # a Zenoh thread: bounded parse and enqueue (loop.submit never raises)
+        def on_kill(sample: zenoh.Sample) -> None:      # a Zenoh thread: set a property, nothing else
+            loop.kill_requested = True
+
+        self._kill_sub = self.session.declare_subscriber(self.keys.kill, on_kill)
+        loop.command_source = self.take_commands
+
+    def take_commands(self, submit: Callable[..., None], budget: int) -> None:
+        """Hand up to ``budget`` queued commands to ``submit`` (the loop's thread)."""
+        for _ in range(budget):
+            sample = self._sub.try_recv()
+            if sample is None:
+                return
             key = str(sample.key_expr)
             n = len(sample.payload)
             data = sample.payload.to_bytes() if n <= MAX_COMMAND_BYTES else None   # never copy a flood
             submit(key.rsplit("/", 1)[-1], data, source_of(sample), keys.suffix(key), size=n)
-
-        self._sub = self.session.declare_subscriber(self.keys.commands, on_command)
 
     def telemetry(self, payload: bytes) -> None:
         self._tel.put(payload)

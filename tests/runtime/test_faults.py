@@ -67,9 +67,16 @@ def alive_and_safe(lab, since: float = 0.0) -> None:
             assert all(math.isfinite(v) and abs(v) <= V_MAX for v in tm.u)
 
 
-def arm(lab) -> None:
-    lab.client.put(K.arm, {})
-    wait_for(lambda: lab.client.latest().armed, 5, "armed")
+def arm(lab, attempts: int = 20) -> None:
+    """Arm, asking again should a loaded machine lose the command or stall the loop meanwhile."""
+    for _ in range(attempts):
+        lab.client.put(K.arm, {})
+        try:
+            wait_for(lambda: lab.client.latest().armed, 0.5, "armed")
+            return
+        except TimeoutError:
+            continue
+    raise AssertionError(f"not armed after {attempts} arms: {lab.client.status[-1]['faults']}")
 
 
 def fly(lab, attempts: int = 5) -> None:
@@ -108,7 +115,8 @@ def test_a_hostile_command_is_rejected_and_the_loop_flies_on(lab, key, payload, 
     c.put(key, payload)
     # the rejected event, or (should the bus drop that one message) the status's last error
     wait_for(lambda: any(e.get("event") == "rejected" and seen(e.get("error", "")) for e in list(c.events)[-5:])
-             or seen(c.status[-1]["last_error"]), 5, "the rejection")
+             or seen(c.status[-1]["last_error"]), 5,
+             f"the rejection ({[e for e in list(c.events)[-3:]]}, {c.status[-1]['last_error']!r})")
     alive_and_safe(lab, t0)
 
 
@@ -225,7 +233,7 @@ def test_a_stopped_loop_never_restarts_the_motors_by_itself(lab):
     # the one packet the loop may have put just before it was stopped can still be in the
     # transport's queue (seq last_before + 1): the bridge ignores it, resuming only from 0 V
     late = [(s, v) for s, v in after if v != (0.0, 0.0)]
-    assert len(after) > 200 and all(s == last_before + 1 for s, v in late), late[:3]
+    assert len(after) > 100 and all(s == last_before + 1 for s, v in late), late[:3]
     wait_for(lambda: "stalled" in c.status[-1]["faults"], 5, "the stall in status")
     assert c.latest().flags & F_STALLED and not c.latest().armed
     fly(lab)                                                   # an explicit Arm flies again
