@@ -59,9 +59,13 @@ def unpack_volts(data: bytes) -> tuple[int, float, float]:
     return _VOLTS.unpack(data)
 
 
+def _safe_volt(v: float, v_max: float) -> float:
+    return min(max(v, -v_max), v_max) if math.isfinite(v) else 0.0
+
+
 def safe_volts(vf: float, vb: float, v_max: float) -> tuple[float, float]:
     """The bridge's rule for volts received: non-finite -> 0 V, then clamped to +-``v_max`` [V]."""
-    return tuple(min(max(v, -v_max), v_max) if math.isfinite(v) else 0.0 for v in (vf, vb))  # type: ignore[return-value]
+    return _safe_volt(vf, v_max), _safe_volt(vb, v_max)
 
 
 SEQ_MOD = 1 << 32
