@@ -41,7 +41,7 @@ HUGE_INT = b"1" + b"0" * 400           # beyond the float range as an integer
     ("reference", b'{"warp": 9}', "unknown entries"),
     ("reference", b'{}', "no entry"),
     ("manoeuvre", b'{}', "unknown command"),
-])
+], ids=lambda v: f"{len(v)}B" if isinstance(v, bytes) else None)
 def test_bad_commands_are_rejected_with_a_reason(kind, payload, says):
     cmd = parse_command(kind, payload, REFERENCE_RANGES)
     assert isinstance(cmd, Rejected) and says in cmd.error

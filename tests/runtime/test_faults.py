@@ -104,7 +104,8 @@ def config_now(lab) -> dict:
     (K.reference, b'{"p_c": ' + b"[" * 100_000 + b"]" * 100_000 + b'}', "exceeds"),
     (K.joystick, b'{"x": 0.1, "y": 0, "held": true, "pad": [' + b"0," * 1_000_000 + b'0]}', "exceeds"),
     (K.joystick, b'{"x": 0.5, "y": -0.5}', "'held' is required"),
-])
+], ids=["joystick-huge-int", "joystick-deep", "reference-huge-int", "reference-deep", "joystick-4MB",
+        "joystick-no-held"])
 def test_a_hostile_command_is_rejected_and_the_loop_flies_on(lab, key, payload, says):
     t0 = time.monotonic()
     c = lab.client
@@ -168,7 +169,8 @@ def test_a_flood_of_invalid_commands_is_aggregated_and_the_loop_keeps_its_rate(l
     (b'{"set": {"estimator": "full", "observer": {"poles_full": [[-20, 5], [-20, -4], -30, -35, -40, -45]}}}',
      "pole_conjugate", "observer.poles_full"),
     (b'{"set": ' + b"[" * 100_000 + b"]" * 100_000 + b"}", "malformed", ""),
-])
+], ids=["pitch_max-nan", "edot_max-inf", "k_y-nan", "pitch_ref_limit-inf", "dead_zone-negative",
+        "poles-no-conjugate", "patch-100000-deep"])
 def test_bad_configuration_is_refused_and_nothing_changes(lab, patch, code, field):
     before = config_now(lab)
     ok, reply = lab.client.query(K.config, patch)

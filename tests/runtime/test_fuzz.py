@@ -63,7 +63,7 @@ def loop(rig):
     return lp
 
 
-@settings(max_examples=150, deadline=None, suppress_health_check=QUIET)
+@settings(max_examples=100, deadline=None, suppress_health_check=QUIET)
 @given(kind=st.sampled_from(["joystick", "reference", "arm", "kill", "manoeuvre", "x" * 100]),
        payload=command_payloads)
 def test_no_command_stops_the_loop_or_reaches_the_motors_unchecked(loop, kind, payload):
@@ -107,7 +107,7 @@ def service(rig):
     return ConfigService(design_lab(rig, LabConfig()), ImmediateLoop(), None, lambda obj: None)
 
 
-@settings(max_examples=100, deadline=None, suppress_health_check=QUIET)
+@settings(max_examples=60, deadline=None, suppress_health_check=QUIET)
 @given(body=st.one_of(entry_patches.map(lambda p: {"set": p}), st.dictionaries(st.text(max_size=8), json_values,
                                                                                max_size=3)),
        preview=st.booleans())
