@@ -103,19 +103,20 @@ class RealtimeLoop:
     """Flies ``pipeline`` on ``plant`` at ``1/dt`` with the operator's commands.
 
     ``stall_s`` [s] is the lateness beyond which a wake-up latches ``stalled`` (the plant's
-    timeout: the bridge's own watchdog may already have zeroed the motors).
+    timeout: the bridge's own watchdog may already have zeroed the motors); None for a plant
+    in lockstep with the loop (the simulator), which cannot move while the loop is stopped.
     """
 
     def __init__(self, plant: Plant, pipeline: Pipeline, bus: LoopBus, dt: float,
                  commands: CommandState | None = None, spin_s: float = 0.0008,
                  clock: Callable[[], float] = time.perf_counter,
                  sleep: Callable[[float], None] = time.sleep, control: Any = None,
-                 stall_s: float = 0.05) -> None:
+                 stall_s: float | None = 0.05) -> None:
         self.plant, self.pipe, self.bus, self.dt = plant, pipeline, bus, dt
         self.commands = commands or CommandState()
         self.inbox: collections.deque[Command | Rejected] = collections.deque()
         self.spin_s, self.clock, self.sleep, self.control = spin_s, clock, sleep, control
-        self.stall_s = stall_s
+        self.stall_s = stall_s if stall_s is not None else float("inf")
         self.limits = SoftLimits.of(plant.params)
         self.stats = LoopStats(window=max(1, int(round(5.0 / dt))))
         self.drops = DropCounter(log)            # command payloads that did not decode, by key

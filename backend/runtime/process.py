@@ -116,7 +116,7 @@ def loop_main(spec: LoopSpec, control: Any) -> None:
                            rig_keys.io_encoders, rig_keys.io_volts, spec.plant_timeout_s)
         loop = RealtimeLoop(plant, Pipeline(spec.design), bus, spec.design.dt,
                             CommandState(spec.deadman_s), spin_s=0.0008 if spec.spin else 0.0,
-                            control=control, stall_s=spec.plant_timeout_s)
+                            control=control, stall_s=None if spec.plant == "sim" else spec.plant_timeout_s)
         loop_ref.append(loop)
         bus.attach(loop)
         token = session.liveliness().declare_token(rig_keys.alive)
