@@ -43,7 +43,7 @@ HUGE_INT = b"1" + b"0" * 400           # beyond the float range as an integer
     ("warp", b'{}', "unknown command"),
     ("manoeuvre", b'{}', 'exactly {"name"'),
     ("manoeuvre", b'{"name": "loop"}', "must be one of"),
-])
+], ids=lambda v: f"{len(v)}B" if isinstance(v, bytes) else None)
 def test_bad_commands_are_rejected_with_a_reason(kind, payload, says):
     cmd = parse_command(kind, payload, REFERENCE_RANGES)
     assert isinstance(cmd, Rejected) and says in cmd.error
