@@ -22,3 +22,39 @@ def recorder_channels(rig: str) -> Callable[[], Any]:
 
     prm, name = load_rig(rig), rig_key_of(rig)
     return lambda: rig_channels(prm, name)
+
+
+def cmd_foxglove(args: argparse.Namespace) -> int:
+    from backend.bus.session import open_session
+    from backend.cli.common import stop_event
+    from backend.foxglove.server import RigBridge
+    from plant.params import load_rig
+
+    prm = load_rig(args.rig)
+    rig = args.name or rig_key_of(args.rig)
+    stop = stop_event()
+    with open_session("client", args.listen, args.connect) as session:
+        bridge = RigBridge(session, rig, prm, args.host, args.port, args.allow_tuning)
+        log.info("Foxglove WebSocket server for rig %r at ws://%s:%d (%s%s); in Foxglove: Open connection, "
+                 "Foxglove WebSocket", rig, args.host, bridge.port,
+                 "parameters settable" if args.allow_tuning else "read only",
+                 ", replay playback control" if bridge.replay is not None else "")
+        try:
+            while not stop.wait(0.5):
+                pass
+        finally:
+            bridge.close()
+            log.info("%d messages served, %d dropped", bridge.sent, bridge.dropped)
+    return 0
+
+
+def add_commands(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("foxglove", help="Foxglove's WebSocket server fed from a rig's bus (live data, "
+                                        "parameters, replay control)")
+    net_args(p)
+    p.add_argument("--port", type=int, default=8765, help="WebSocket port (default 8765; 0: any free port)")
+    p.add_argument("--host", default="127.0.0.1", help="bind address (default: this machine only)")
+    p.add_argument("--name", default=None, help="rig name on the bus, e.g. a replay's (default: the rig's)")
+    p.add_argument("--allow-tuning", action="store_true",
+                   help="let Foxglove clients set the configuration's parameters (default: read only)")
+    p.set_defaults(func=cmd_foxglove)

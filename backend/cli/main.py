@@ -12,7 +12,7 @@ import logging
 import sys
 
 from backend.bus.logs import LEVELS, configure_logging
-from backend.cli import lab, net, rec
+from backend.cli import foxglove, lab, net, rec
 
 log = logging.getLogger("backend.cli")
 
@@ -24,6 +24,7 @@ def build_parser() -> argparse.ArgumentParser:
     lab.add_commands(sub)
     net.add_commands(sub)
     rec.add_commands(sub)
+    foxglove.add_commands(sub)
     return ap
 
 

@@ -59,20 +59,25 @@ def cmd_up(args: argparse.Namespace) -> int:
     """Router, backend, recorder service and console, each its own process; Ctrl-C stops all."""
     endpoint = args.listen[0] if args.listen else DEFAULT_ENDPOINT
     py = [sys.executable, "-m", "backend.cli", "--log-level", args.log_level]
-    log.info("starting the lab on the simulated rig %r: router at %s, backend, recorder, console", args.rig,
-             endpoint)
+    log.info("starting the lab on the simulated rig %r: router at %s, backend, recorder, console, "
+             "Foxglove server at ws://127.0.0.1:%d (read only)", args.rig, endpoint, args.foxglove_port)
     procs = [subprocess.Popen([*py, "router", "--listen", endpoint])]
     time.sleep(0.5)
     # --rt: real-time scheduling for the loop where the OS allows it (it sleeps, so it costs nothing)
     procs.append(subprocess.Popen([*py, "backend", "--rig", args.rig, "--connect", endpoint, "--rt"]))
     procs.append(subprocess.Popen([*py, "record", "--service", "--rig", args.rig, "--connect", endpoint,
                                    "--out", args.recordings]))
+    # optional: the lab flies without it (its port may be taken), so its exit stops nothing
+    foxglove = subprocess.Popen([*py, "foxglove", "--rig", args.rig, "--connect", endpoint,
+                                 "--port", str(args.foxglove_port)])
     procs.append(subprocess.Popen([*py, "ui", "--rig", args.rig, "--connect", endpoint,
                                    "--port", str(args.port), "--host", args.host]))
+    essential = list(procs)
+    procs.insert(-1, foxglove)
     stop = stop_event()
     try:
         while not stop.wait(0.3):
-            if any(p.poll() is not None for p in procs):
+            if any(p.poll() is not None for p in essential):
                 log.error("a part stopped; stopping the rest")
                 break
     finally:
@@ -117,6 +122,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
                    help=f"router endpoint (default {DEFAULT_ENDPOINT})")
     p.add_argument("--recordings", default="recordings", help="folder for recorded sessions")
+    p.add_argument("--foxglove-port", type=int, default=8765, help="Foxglove WebSocket port (read only)")
     p.set_defaults(func=cmd_up)
 
     p = sub.add_parser("backend", help="the real-time loop and its configuration service")

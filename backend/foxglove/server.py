@@ -1,0 +1,252 @@
+"""``helilab foxglove``: Foxglove's own WebSocket server (the ``foxglove-sdk`` package) fed from a rig's bus.
+
+- Every bus key of the rig becomes a channel when it first speaks, with the schema and encoding
+  a recording gives it (:func:`backend.bus.schemas.channel_spec`), plus the 3D panel's
+  ``helilab/<rig>/tf`` and ``helilab/<rig>/scene`` (:mod:`backend.foxglove.rig`).
+- The lab's configuration and design are Foxglove parameters (:mod:`backend.foxglove.params`),
+  refreshed from ``config/changed``. Setting one needs ``allow_tuning``: the set goes to the
+  configuration service as a patch (the console's path and validation), and a refusal comes back
+  as a Foxglove status message with the service's error.
+- A replay rig's pause, seek and speed are Foxglove playback control (``replay/cmd``).
+- Nothing arms, kills or flies: the server advertises no client publishing.
+
+Zenoh and Foxglove callbacks only enqueue or read cached state; a data thread logs to the
+channels, a control thread talks to the services.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import queue
+import threading
+import time
+from typing import Any
+
+import foxglove
+import zenoh
+from foxglove import Channel, Context, Parameter, Schema, StatusLevel
+from foxglove.websocket import (Capability, PlaybackCommand, PlaybackControlRequest, PlaybackState, PlaybackStatus,
+                                ServerListener, WebSocketServer)
+
+from backend.bus import keys
+from backend.bus.messages import MessageError, to_json
+from backend.bus.schemas import ChannelSpec, channel_spec
+from backend.foxglove.params import ParameterError, lab_parameters, patch_from
+from backend.foxglove.rig import rig_channels
+from plant.params import HeliParams
+
+log = logging.getLogger(__name__)
+
+QUERY_TIMEOUT_S = 5.0
+QUEUE_LIMIT = 20_000       # bus samples waiting for the data thread; beyond: dropped and counted
+
+
+class ServeError(RuntimeError):
+    """The WebSocket server could not start (its port taken, a bad address)."""
+
+    user_facing = True   # the command prints it and exits 2
+
+
+class RigBridge(ServerListener):
+    """A rig's bus served to Foxglove clients on ``host:port`` (0: any free port)."""
+
+    def __init__(self, session: zenoh.Session, rig: str, prm: HeliParams, host: str = "127.0.0.1", port: int = 8765,
+                 allow_tuning: bool = False) -> None:
+        self.session, self.keys, self.allow_tuning = session, keys.RigKeys(rig), allow_tuning
+        self.ctx = Context()
+        self._derive = rig_channels(prm, rig)
+        self._channels: dict[str, tuple[Channel, Any]] = {}
+        self._data: queue.Queue = queue.Queue(QUEUE_LIMIT)
+        self._control: queue.SimpleQueue = queue.SimpleQueue()
+        self._params: dict[str, Parameter] = {}
+        self._config: dict[str, Any] = {}
+        self.dropped = 0
+        self.sent = 0
+        self._stop = threading.Event()
+        reply = self._query_config(None)
+        self.replay: dict[str, Any] | None = reply.get("replay") if reply else None
+        if reply:
+            self._take_reply(reply)
+        self._t0 = time.time_ns()
+        caps = [Capability.Parameters, Capability.Time]
+        time_range = None
+        if self.replay is not None:
+            caps.append(Capability.PlaybackControl)
+            time_range = (self._t0, self._t0 + int(float(self.replay.get("duration", 0.0)) * 1e9))
+        try:
+            self.server: WebSocketServer = foxglove.start_server(
+                name=f"helilab {rig}", host=host, port=port, capabilities=caps, server_listener=self,
+                context=self.ctx, playback_time_range=time_range)
+        except RuntimeError as exc:
+            raise ServeError(f"cannot serve Foxglove on {host}:{port} ({exc}): pick another --port") from exc
+        self._threads = [threading.Thread(target=self._data_loop, name="helilab-foxglove-data", daemon=True),
+                         threading.Thread(target=self._control_loop, name="helilab-foxglove-control", daemon=True)]
+        for t in self._threads:
+            t.start()
+        self._sub = session.declare_subscriber(self.keys.all, self._on_sample)
+
+    @property
+    def port(self) -> int:
+        return self.server.port
+
+    # ---- bus -> channels (data thread) ------------------------------------------------------
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        try:
+            self._data.put_nowait((str(sample.key_expr), sample.payload.to_bytes(), time.time_ns()))
+        except queue.Full:
+            self.dropped += 1
+
+    def _log_time(self, now: int) -> int:
+        """Wall clock, or on a replay rig the position in the recording after the range's start."""
+        if self.replay is None:
+            return now
+        return self._t0 + int(float(self.replay.get("t", 0.0)) * 1e9)
+
+    def _channel(self, topic: str, spec: ChannelSpec | None) -> tuple[Channel, Any] | None:
+        ch = self._channels.get(topic)
+        if ch is None:
+            spec = spec or channel_spec(keys.suffix(topic))
+            if spec is None:
+                return None
+            schema = Schema(name=spec.schema_name, encoding=spec.schema_encoding, data=spec.schema_data)
+            ch = self._channels[topic] = (Channel(topic, schema=schema, message_encoding=spec.message_encoding,
+                                                  context=self.ctx), spec.transform)
+        return ch
+
+    def _publish(self, topic: str, payload: bytes, ns: int, spec: ChannelSpec | None = None) -> None:
+        ch = self._channel(topic, spec)
+        if ch is None:
+            return
+        channel, transform = ch
+        try:
+            data = transform(payload) if transform else payload
+        except ValueError:
+            self.dropped += 1
+            return
+        channel.log(data, log_time=ns)
+        self.sent += 1
+
+    def _data_loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                key, payload, now = self._data.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            ns = self._log_time(now)
+            self._publish(key, payload, ns)
+            for topic, spec, data, dns in self._derive(key, payload, ns):
+                self._publish(topic, data, dns, spec)
+            if key == self.keys.config_changed:
+                self._control.put(("changed", payload))
+            elif key == self.keys.replay_status:
+                self._control.put(("replay", payload))
+
+    # ---- configuration and replay (control thread) ------------------------------------------
+
+    def _query_config(self, patch: dict[str, Any] | None) -> dict[str, Any] | None:
+        """The configuration service's reply (``{"set": patch}`` when given); raises on a refusal."""
+        body = to_json({"set": patch}) if patch is not None else None
+        for reply in self.session.get(self.keys.config, payload=body, timeout=QUERY_TIMEOUT_S):
+            if reply.ok is not None:
+                return json.loads(reply.ok.payload.to_bytes())
+            err = json.loads(reply.err.payload.to_bytes())
+            e = err.get("error", {}) if isinstance(err, dict) else {}
+            raise MessageError(f"{e.get('code', 'error')}: {e.get('message', err)}"
+                               + (f" ({e['field']})" if e.get("field") else ""))
+        if patch is not None:
+            raise MessageError("timeout: the configuration service did not answer")
+        return None
+
+    def _take_reply(self, reply: dict[str, Any]) -> None:
+        config, design = reply.get("config"), reply.get("design")
+        if isinstance(config, dict) and isinstance(design, dict):
+            self._config = config
+            self._params = lab_parameters(config, design)
+
+    def _control_loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                kind, arg = self._control.get(timeout=0.5)
+            except queue.Empty:
+                if not self._params:
+                    try:
+                        reply = self._query_config(None)
+                    except MessageError:
+                        reply = None
+                    if reply:
+                        self._take_reply(reply)
+                continue
+            try:
+                if kind == "changed":
+                    self._take_reply(json.loads(arg))
+                    self.server.publish_parameter_values(list(self._params.values()))
+                elif kind == "replay":
+                    self._on_replay_status(json.loads(arg))
+                elif kind == "set":
+                    self._set(arg)
+                elif kind == "playback":
+                    self._playback(arg)
+            except (MessageError, ParameterError, ValueError) as exc:
+                log.info("foxglove request refused: %s", exc)
+                self.server.publish_status(str(exc), StatusLevel.Error)
+
+    def _set(self, sets: list[tuple[str, Any]]) -> None:
+        if not self.allow_tuning:
+            raise ParameterError("read only: setting parameters needs 'helilab foxglove --allow-tuning'")
+        reply = self._query_config(patch_from(sets, self._config))
+        if reply:
+            self._take_reply(reply)
+            self.server.publish_parameter_values(list(self._params.values()))
+            self.server.publish_status(f"applied {', '.join(n for n, _ in sets)}", StatusLevel.Info)
+
+    def _on_replay_status(self, status: dict[str, Any]) -> None:
+        if self.replay is None or not isinstance(status, dict):
+            return
+        self.replay = status
+        self.server.broadcast_time(self._t0 + int(float(status.get("t", 0.0)) * 1e9))
+
+    def _playback_state(self, request_id: str | None, did_seek: bool) -> PlaybackState:
+        r = self.replay or {}
+        ended = float(r.get("t", 0.0)) >= float(r.get("duration", 0.0)) > 0
+        status = PlaybackStatus.Ended if ended else PlaybackStatus.Paused if r.get("paused") else PlaybackStatus.Playing
+        return PlaybackState(status=status, current_time=self._t0 + int(float(r.get("t", 0.0)) * 1e9),
+                             playback_speed=float(r.get("speed", 1.0)), did_seek=did_seek, request_id=request_id)
+
+    def _playback(self, req: tuple[bool, float, int | None]) -> None:
+        pause, speed, seek_ns = req
+        cmd: dict[str, Any] = {"pause": pause, "speed": min(10.0, max(0.1, speed))}
+        if seek_ns is not None:
+            duration = float((self.replay or {}).get("duration", 0.0))
+            cmd["seek"] = min(duration, max(0.0, (seek_ns - self._t0) / 1e9))
+        self.session.put(self.keys.replay_cmd, to_json(cmd))
+
+    # ---- Foxglove callbacks (server threads: read cached state, enqueue) ----------------------
+
+    def on_get_parameters(self, client: Any, param_names: list[str], request_id: str | None = None) -> list[Parameter]:
+        params = self._params
+        return list(params.values()) if not param_names else [params[n] for n in param_names if n in params]
+
+    def on_set_parameters(self, client: Any, parameters: list[Parameter],
+                          request_id: str | None = None) -> list[Parameter]:
+        self._control.put(("set", [(p.name, p.get_value()) for p in parameters]))
+        params = self._params
+        return [params[p.name] for p in parameters if p.name in params]     # unchanged until applied
+
+    def on_playback_control_request(self, request: PlaybackControlRequest) -> PlaybackState | None:
+        if self.replay is None:
+            return None
+        self._control.put(("playback", (request.playback_command == PlaybackCommand.Pause,
+                                        float(request.playback_speed), request.seek_time)))
+        return self._playback_state(request.request_id, request.seek_time is not None)
+
+    # ---- lifetime ------------------------------------------------------------------------------
+
+    def close(self) -> None:
+        self._sub.undeclare()
+        self._stop.set()
+        for t in self._threads:
+            t.join(2.0)
+        self.server.stop()
+

@@ -1,0 +1,206 @@
+"""``helilab foxglove`` over the Foxglove WebSocket protocol: live telemetry, parameters, replay control."""
+
+from __future__ import annotations
+
+import asyncio
+import re
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from backend.bus import keys
+from backend.bus.schemas import channel_spec
+from backend.bus.telemetry import unpack_telemetry
+from tests.foxglove.wsclient import FoxgloveClient
+from tests.labproc import Client, Lab, free_port, helilab, stop, wait_for
+
+RIG = keys.RigKeys("default")
+
+
+def serve(endpoint: str, *extra: str) -> tuple[object, int]:
+    port = free_port()
+    proc = helilab("foxglove", "--connect", endpoint, "--port", str(port), *extra)
+    return proc, port
+
+
+async def connected(port: int) -> FoxgloveClient:
+    deadline = time.monotonic() + 30
+    while True:
+        try:
+            c = await FoxgloveClient.connect(port)
+            await c.until(lambda: c.info, 10, "the server's info")
+            return c
+        except OSError:
+            if time.monotonic() > deadline:
+                raise
+            await asyncio.sleep(0.3)
+
+
+@pytest.fixture(scope="module")
+def lab():
+    lab = Lab("sim")
+    proc, port = serve(lab.endpoint, "--allow-tuning")
+    try:
+        yield lab, port
+    finally:
+        log = stop(proc)
+        lab.close()
+        assert "Traceback" not in log, log
+
+
+def test_live_telemetry_at_the_loop_rate_with_the_recordings_schemas(lab):
+    _, port = lab
+
+    async def run():
+        c = await connected(port)
+        try:
+            assert "parameters" in c.info["capabilities"] and "clientPublish" not in c.info["capabilities"]
+            await c.subscribe(RIG.telemetry, 1)
+            await c.subscribe(RIG.key("tf"), 2)
+            await c.until(lambda: len(c.data.get(1, [])) > 1500, 30, "telemetry")
+            return c.channels, list(c.data[1]), list(c.data.get(2, []))
+        finally:
+            await c.close()
+
+    channels, tel, tf = asyncio.run(run())
+    spec = channel_spec("telemetry")
+    ch = channels[RIG.telemetry]
+    assert (ch["schemaName"], ch["encoding"], ch["schemaEncoding"]) == (spec.schema_name, "cdr", "ros2msg")
+    assert ch["schema"] == spec.schema_data.decode()
+    assert channels[RIG.key("tf")]["schemaName"] == "foxglove.FrameTransforms"
+    assert channels[RIG.key("scene")]["schemaName"] == "foxglove.SceneUpdate"
+    seq = np.array([unpack_telemetry(p).seq for _, p, _ in tel])
+    assert np.all(np.diff(seq) == 1)                          # every tick, in order
+    # ticks per second of loop time received over wall time: the loop's rate, not a trickle
+    wall = tel[-1][2] - tel[0][2]
+    assert len(tel) / wall > 0.7 * 500
+    assert tf and len(tf) / wall > 0.7 * 32
+
+
+def test_parameters_show_the_design_and_a_set_changes_the_backends_gains(lab):
+    the_lab, port = lab
+    new_q = [20.0, 10.0, 200.0, 10.0, 100.0]
+
+    async def run():
+        c = await connected(port)
+        try:
+            before = await c.parameters([], "all")
+            await c.set_parameters({"config.lqr_i.q": new_q}, "set1")
+            n = 0
+            while True:
+                n += 1
+                after = await c.parameters(["config.lqr_i.q", "design.lqr_i.K"], f"after{n}")
+                if after["config.lqr_i.q"] == new_q or n > 100:
+                    return before, after, c.statuses()
+                await asyncio.sleep(0.1)
+        finally:
+            await c.close()
+
+    before, after, statuses = asyncio.run(run())
+    for name in ("config.mode", "config.lqr.q", "config.lqr.r", "config.pd.kpp", "design.lqr.K", "design.lqr.poles",
+                 "design.lqr_i.K", "design.observer.L", "design.closed_loop.poles", "design.K1"):
+        assert name in before, name
+    assert after["config.lqr_i.q"] == new_q, statuses
+    assert not np.allclose(after["design.lqr_i.K"], before["design.lqr_i.K"])
+    ok, reply = the_lab.client.query(RIG.config)                    # the backend itself flies the new gains
+    assert ok and reply["config"]["lqr_i"]["q"] == new_q
+    np.testing.assert_allclose(reply["design"]["lqr_i"]["K"], after["design.lqr_i.K"])
+
+
+@pytest.mark.parametrize("params,error", [
+    ({"config.lqr.r": [0.0, 1.0]}, r"r_not_pd"),                    # the service's own validation
+    ({"config.mode": "hover"}, r"config: .*mode"),
+    ({"design.lqr.K": [1.0]}, r"read only"),
+    ({"config.nonsense": 1.0}, r"unknown parameter"),
+])
+def test_a_rejected_parameter_comes_back_as_a_status_with_the_error(lab, params, error):
+    the_lab, port = lab
+    ok, before = the_lab.client.query(RIG.config)
+
+    async def run():
+        c = await connected(port)
+        try:
+            await c.set_parameters(params, "bad")
+            await c.until(lambda: any(s["level"] == 2 for s in c.statuses()), 15, "an error status")
+            return [s["message"] for s in c.statuses() if s["level"] == 2]
+        finally:
+            await c.close()
+
+    messages = asyncio.run(run())
+    assert any(re.search(error, m) for m in messages), messages
+    ok, after = the_lab.client.query(RIG.config)
+    assert after["config"] == before["config"] and after["version"] == before["version"]
+
+
+def test_read_only_by_default(lab):
+    the_lab, _ = lab
+    proc, port = serve(the_lab.endpoint)
+    try:
+        async def run():
+            c = await connected(port)
+            try:
+                await c.set_parameters({"config.pd.kpp": 5.0}, "ro")
+                await c.until(lambda: any(s["level"] == 2 for s in c.statuses()), 15, "an error status")
+                return [s["message"] for s in c.statuses()]
+            finally:
+                await c.close()
+
+        messages = asyncio.run(run())
+        assert any("--allow-tuning" in m for m in messages), messages
+        ok, reply = the_lab.client.query(RIG.config)
+        assert reply["config"]["pd"]["kpp"] == 4.0
+    finally:
+        stop(proc)
+
+
+def test_a_replay_rigs_pause_seek_and_speed_as_playback_control(lab, tmp_path):
+    the_lab, _ = lab
+    rec = helilab("record", "--connect", the_lab.endpoint, "--out", str(tmp_path))
+    time.sleep(4.0)
+    path = Path(re.search(r"writing (\S+\.mcap)", stop(rec)).group(1))
+    name = "replay-" + path.stem.lower()
+    replay = helilab("replay", str(path), "--connect", the_lab.endpoint, "--name", name)
+    watcher = Client(the_lab.endpoint, rig=name, telemetry=False)
+    statuses: list[dict] = []
+    watcher.session.declare_subscriber(keys.RigKeys(name).replay_status,
+                                       lambda s: statuses.append(__import__("json").loads(s.payload.to_bytes())))
+    try:
+        wait_for(lambda: statuses, 20, "the replay's status")
+        proc, port = serve(the_lab.endpoint, "--name", name)
+        try:
+            async def run():
+                c = await connected(port)
+                try:
+                    assert "playbackControl" in c.info["capabilities"], c.info
+                    start = int(c.info["dataStartTime"]["sec"] * 1e9 + c.info["dataStartTime"]["nsec"])
+                    await c.playback(True, 1.0, None, "pause")
+                    await c.until(lambda: statuses[-1]["paused"], 10, "the replay paused")
+                    await c.playback(False, 2.0, start + 1_000_000_000, "seek")
+                    await c.until(lambda: not statuses[-1]["paused"] and statuses[-1]["speed"] == 2.0, 10,
+                                  "the replay playing at 2x")
+                    return statuses[-1]
+                finally:
+                    await c.close()
+
+            last = asyncio.run(run())
+            assert 1.0 <= last["t"] <= 3.5
+        finally:
+            stop(proc)
+    finally:
+        watcher.close()
+        stop(replay)
+
+
+def test_a_taken_port_is_a_clear_error(lab):
+    import socket
+
+    the_lab, _ = lab
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        proc = helilab("foxglove", "--connect", the_lab.endpoint, "--port", str(s.getsockname()[1]))
+        proc.wait(30)
+        out = proc.stdout.read()
+    assert proc.returncode == 2 and "pick another --port" in out and "Traceback" not in out, out
