@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import re
 import shutil
+import signal
 import subprocess
 import time
 from collections import Counter
@@ -20,7 +21,7 @@ import numpy as np
 import pytest
 
 from backend.bus import keys
-from backend.recording.reader import ScanReport, scan
+from backend.recording.reader import ScanReport, repair, scan
 from tests.labproc import Lab, helilab, stop
 
 HERE = Path(__file__).resolve().parent
@@ -66,6 +67,7 @@ def clean_recording(tmp_path_factory) -> tuple[Path, int]:
 def test_studio_indexed_reader_reads_and_decodes_every_message(clean_recording):
     path, recorded = clean_recording
     got = studio_read(path)
+    assert got["reader"] == "indexed"
     assert got["errors"] == [] and got["schema_errors"] == {}
     report = ScanReport()
     ours = Counter(r.topic for r in scan(path, report))
@@ -94,3 +96,24 @@ def test_studio_sees_the_rig_tree_and_its_parts(clean_recording):
         assert parts.get(part) == frame, (part, parts)
     seconds = (int(got["last_log_time"]) - int(got["first_log_time"])) / 1e9
     assert got["by_topic"][RIG.key("tf")] >= 30 * (seconds - 1.0)
+
+
+def test_a_sigkilled_recording_plays_in_studios_stream_reader_and_repaired_in_its_indexed_one(tmp_path):
+    lab = Lab("sim")
+    try:
+        rec = helilab("record", "--connect", lab.endpoint, "--out", str(tmp_path))
+        time.sleep(3.5)
+        rec.send_signal(signal.SIGKILL)
+        rec.wait()
+    finally:
+        lab.close()
+    path = next(tmp_path.glob("*.mcap"))
+    report = ScanReport()
+    ours = Counter(r.topic for r in scan(path, report))
+    assert not report.finalised and ours[RIG.telemetry] > 500
+    got = studio_read(path)
+    assert got["reader"] == "stream" and got["errors"] == [] and got["schema_errors"] == {}
+    assert got["by_topic"] == dict(ours) and got["decoded"] == got["by_topic"]
+    fixed, _ = repair(path, tmp_path / "fixed.mcap")
+    again = studio_read(fixed)
+    assert again["reader"] == "indexed" and again["errors"] == [] and again["by_topic"] == dict(ours)
