@@ -1,11 +1,20 @@
 """Recording benchmarks: recorder throughput, bytes per tick, loop lateness with recording, seek.
 
+Bytes per tick are all-in: the file's size over the telemetry ticks of a recorded flight with
+what the bus carries beside telemetry (status at 10 Hz, health at 1 Hz) and the derived 3D
+channels (transforms at 32 Hz, the scene every second), chunks closed every 0.9 s of log time as
+a live session closes them, message indexes included. Seek is measured with helilab's reader
+and, when node and the test's npm packages are there, with Foxglove Studio's (``@mcap/core``).
+
 Run: ``python benchmarks/bench_recording.py [--quick]``; prints a table.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import shutil
+import subprocess
 import sys
 import tempfile
 import time
@@ -17,7 +26,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from mcap.reader import make_reader  # noqa: E402
 
+from backend.bus.messages import to_json  # noqa: E402
 from backend.bus.telemetry import pack_telemetry  # noqa: E402
+from backend.foxglove.rig import rig_channels  # noqa: E402
+from plant.params import HeliParams  # noqa: E402
 from backend.sim.runs import run  # noqa: E402
 from backend.control.designs import load_design  # noqa: E402
 from backend.recording.writer import McapRecorder  # noqa: E402
@@ -27,6 +39,27 @@ from benchmarks.table import Table  # noqa: E402
 from tests.labproc import Client, free_port, helilab, stop  # noqa: E402
 
 KEY = "helilab/default/telemetry"
+STUDIO = Path(__file__).resolve().parent.parent / "tests" / "recording"
+STATUS = to_json({"seq": 0, "armed": True, "faults": [], "mode": "lqr_i", "estimator": "full", "deadman": False,
+                  "rate_hz": 500.0, "last_error": ""})
+HEALTH = to_json({"period_ms": 2.0, "rate_hz": 500.0, "lateness_p50_ms": 0.002, "lateness_p99_ms": 0.01,
+                  "lateness_max_ms": 0.2, "cost_p50_ms": 0.05, "cost_p99_ms": 0.09, "overruns": 0, "ticks": 0})
+
+
+def record(path: Path, payloads: list[bytes], n: int, everything: bool) -> McapRecorder:
+    """``n`` ticks at 500 Hz (payloads cycled) into ``path``; with the other channels when ``everything``."""
+    derive = rig_channels(HeliParams(), "default") if everything else None
+    rec = McapRecorder(path, "default", {"rig": "default"}, derive)
+    base = time.time_ns()
+    for k in range(n):
+        ns = base + k * 2_000_000
+        rec.put(KEY, payloads[k % len(payloads)], log_ns=ns, publish_ns=k * 2_000_000)
+        if everything and k % 50 == 0:
+            rec.put("helilab/default/status", STATUS, log_ns=ns)
+        if everything and k % 500 == 0:
+            rec.put("helilab/default/health", HEALTH, log_ns=ns)
+    rec.close()
+    return rec
 
 
 def flight_payloads(seconds: float) -> list[bytes]:
@@ -38,28 +71,29 @@ def flight_payloads(seconds: float) -> list[bytes]:
             for k in range(len(log.t))]
 
 
-def throughput(payloads: list[bytes], tmp: Path) -> tuple[float, float]:
-    """(messages per second the recorder writes, compressed bytes per telemetry tick)."""
-    path = tmp / "tp.mcap"
-    rec = McapRecorder(path, "default", {"rig": "default"})
+def throughput(payloads: list[bytes], tmp: Path, everything: bool) -> tuple[float, float]:
+    """(messages per second the recorder writes, file bytes per telemetry tick)."""
+    path = tmp / f"tp-{everything}.mcap"
     t0 = time.perf_counter()
-    base = time.time_ns()
-    for k, p in enumerate(payloads):
-        rec.put(KEY, p, log_ns=base + k * 2_000_000)
-    rec.close()
+    rec = record(path, payloads, len(payloads), everything)
     wall = time.perf_counter() - t0
-    return len(payloads) / wall, path.stat().st_size / len(payloads)
+    return rec.messages / wall, path.stat().st_size / len(payloads)
 
 
 def one_hour_file(payloads: list[bytes], tmp: Path, hours: float) -> Path:
     path = tmp / "hour.mcap"
-    rec = McapRecorder(path, "default", {"rig": "default"})
-    n = int(hours * 3600 * 500)
-    base = time.time_ns()
-    for k in range(n):
-        rec.put(KEY, payloads[k % len(payloads)], log_ns=base + k * 2_000_000)
-    rec.close()
+    record(path, payloads, int(hours * 3600 * 500), True)
     return path
+
+
+def studio_seek_ms(path: Path, trials: int = 20) -> dict | None:
+    """Seek with Studio's reader (node, @mcap/core); None when node or the packages are missing."""
+    node = shutil.which("node")
+    if node is None or not (STUDIO / "node_modules" / "@mcap" / "core").is_dir():
+        return None
+    out = subprocess.run([node, str(STUDIO / "studio_read.mjs"), "--seek", str(trials), str(path)],
+                         capture_output=True, text=True, check=True, timeout=600)
+    return json.loads(out.stdout)
 
 
 def seek_ms(path: Path, trials: int = 20) -> tuple[float, float]:
@@ -106,10 +140,12 @@ def main() -> None:
     table = Table("Recordings")
 
     def writer():
-        rate, per_tick = throughput(payloads, tmp)
-        yield ("recorder throughput (telemetry)", f"{rate:,.0f} msg/s",
-               f"needs 500 / 1000 msg/s: {rate / 1000:.0f}x the 1 kHz need")
-        yield ("bytes per telemetry tick, zstd chunks", f"{per_tick:.1f} B (raw CDR {len(payloads[0])} B)", "<= 60 B")
+        rate, per_tick = throughput(payloads, tmp, True)
+        yield ("recorder throughput (all channels)", f"{rate:,.0f} msg/s",
+               f"needs ~530 / 1060 msg/s: {rate / 1060:.0f}x the 1 kHz need")
+        _, tel_only = throughput(payloads, tmp, False)
+        yield ("bytes per telemetry tick, telemetry only", f"{tel_only:.1f} B (raw CDR {len(payloads[0])} B)", "")
+        yield ("bytes per telemetry tick, all-in (status, health, 3D)", f"{per_tick:.1f} B", "<= 70 B")
 
     def seeking():
         hours = 0.1 if args.quick else 1.0
@@ -119,6 +155,11 @@ def main() -> None:
         p50, worst = seek_ms(big)
         yield (f"seek in a {hours:g} h file ({big.stat().st_size / 1e6:.0f} MB, written in {write_s:.0f} s)",
                f"p50 {p50:.1f} ms, max {worst:.1f} ms", "<= 200 ms")
+        studio = studio_seek_ms(big)
+        yield ("the same seek with Studio's reader (@mcap/core)",
+               "node or its packages missing" if studio is None else
+               f"p50 {studio['p50_ms']:.1f} ms, max {studio['max_ms']:.1f} ms (open {studio['open_ms']:.0f} ms)",
+               "<= 200 ms")
 
     def loop_cost():
         secs = 3.0 if args.quick else 6.0

@@ -23,6 +23,7 @@ protobuf-encoded by the Foxglove SDK, with the SDK's own schemas.
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass
 
 from foxglove.messages import (Color, CubePrimitive, CylinderPrimitive, FrameTransform, FrameTransforms, Pose,
@@ -31,15 +32,15 @@ from foxglove.messages import (Color, CubePrimitive, CylinderPrimitive, FrameTra
 from backend.bus.keys import RigKeys
 from backend.bus.messages import MessageError
 from backend.bus.schemas import ChannelSpec
-from backend.bus.telemetry import unpack_telemetry
+from backend.bus.telemetry import TELEMETRY_SIZE, telemetry_time, unpack_telemetry
 from plant.params import HeliParams
 from plant.signals import E, LAM, P, Y_E, Y_LAM, Y_P
 
 WORLD = "world"
 ESTIMATE = "estimate/"
 JOINTS = ("travel", "elevation", "pitch")     # child frames, each the parent of the next
-TF_RATE_HZ = 32.0                             # transforms per second of loop time (>= 30)
-SCENE_EVERY_S = 1.0                           # the scene again every second (a seek finds one)
+TF_RATE_HZ = 30.0                             # transforms per second of loop time
+SCENE_EVERY_S = 5.0                           # the scene again every 5 s (for readers that do not backfill)
 
 STEEL = (120, 125, 135)
 DARK = (45, 48, 55)
@@ -59,14 +60,23 @@ def pivot_height(prm: HeliParams) -> float:
     return prm.l_h * math.sin(prm.e_off) + 0.06
 
 
+_F32 = struct.Struct("<f")
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
 
 
 def quat(axis: Vec3, angle: float) -> Quat:
-    """Unit quaternion (x, y, z, w) of a rotation by ``angle`` [rad] about the unit vector ``axis``."""
-    s = math.sin(angle / 2)
-    return (axis[0] * s, axis[1] * s, axis[2] * s, math.cos(angle / 2))
+    """Unit quaternion (x, y, z, w) of a rotation by ``angle`` [rad] about the unit vector ``axis``.
+
+    Components are rounded to float32, the precision of the telemetry's angles: the float64
+    fields then end in zero bits, which is most of what keeps the transforms small in a file.
+    """
+    s = _f32(math.sin(angle / 2))
+    return (axis[0] * s, axis[1] * s, axis[2] * s, _f32(math.cos(angle / 2)))
+
+
+def _f32(x: float) -> float:
+    return _F32.unpack(_F32.pack(x))[0]
 
 
 def _q(q: Quat) -> Quaternion:
@@ -173,9 +183,8 @@ class RigChannels:
     def __call__(self, key: str, payload: bytes, ns: int) -> list[tuple[str, ChannelSpec, bytes, int]]:
         if not key.endswith("/telemetry"):
             return []
-        try:
-            t = unpack_telemetry(payload).t
-        except MessageError:
+        t = telemetry_time(payload)          # the tick time alone: the full decode only when a slot opens
+        if t is None or len(payload) != TELEMETRY_SIZE:
             return []
         out: list[tuple[str, ChannelSpec, bytes, int]] = []
         if self._last_scene_ns is None or not 0 <= ns - self._last_scene_ns < SCENE_EVERY_S * 1e9:

@@ -38,12 +38,12 @@ def test_head_sits_where_the_joint_angles_put_it(p, e, lam):
     poses = joint_poses(PRM, p, e, lam)
     assert [(a, b) for a, b, _, _ in poses] == [("world", "travel"), ("travel", "elevation"), ("elevation", "pitch")]
     for *_, q in poses:
-        assert math.isclose(sum(c * c for c in q), 1.0, rel_tol=1e-12)
+        assert math.isclose(sum(c * c for c in q), 1.0, rel_tol=1e-6)        # float32 components
     head = to_world(poses, (0, 0, 0))
     h = pivot_height(PRM)
     expected = (PRM.l_h * math.cos(e) * math.cos(lam), PRM.l_h * math.cos(e) * math.sin(lam),
                 h + PRM.l_h * math.sin(e))
-    np.testing.assert_allclose(head, expected, atol=1e-12)
+    np.testing.assert_allclose(head, expected, atol=1e-6)                     # a micrometre
 
 
 def test_positive_angles_turn_the_way_the_lab_counts_them():
@@ -61,14 +61,15 @@ def _tick(k: int, dt: float = 0.002, y=(0.01, 0.1, 0.2)) -> bytes:
     return pack_telemetry(k * dt, k, 0, list(y), [0.0] * 6, [0.0] * 6, [0.5, 0.5], "lqr_i", "full", True)
 
 
-def test_transforms_at_32_hz_of_loop_time_and_the_scene_every_second():
+def test_transforms_at_30_hz_of_loop_time_and_the_scene_every_5_s():
     derive = rig_channels(PRM, "default")
     base = 1_700_000_000_000_000_000
-    out = [m for k in range(1000) for m in derive("helilab/default/telemetry", _tick(k), base + k * 2_000_000)]
+    out = [m for k in range(6000) for m in derive("helilab/default/telemetry", _tick(k), base + k * 2_000_000)]
     tf = [m for m in out if m[0] == "helilab/default/tf"]
     scene = [m for m in out if m[0] == "helilab/default/scene"]
-    assert len(tf) == 64 and all(m[1] is TF_SPEC for m in tf)                   # 2 s at 32 Hz
-    assert len(scene) == 2 and all(m[1] is SCENE_SPEC for m in scene)           # at 0 s and 1 s
+    assert len(tf) == 360 and all(m[1] is TF_SPEC for m in tf)                  # 12 s at 30 Hz
+    assert np.all(np.diff([m[3] for m in tf]) <= 34_000_000)                   # never a gap over 1/30 s
+    assert len(scene) == 3 and all(m[1] is SCENE_SPEC for m in scene)           # at 0, 5 and 10 s
     assert [m[3] for m in tf] == sorted(m[3] for m in tf) and tf[0][3] == base
     assert derive("helilab/default/status", b"{}", base) == []
     assert derive("helilab/default/telemetry", b"\x00\x01\x00\x00garbage", base) == []

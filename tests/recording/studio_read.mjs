@@ -1,6 +1,7 @@
 // Read a recording the way Foxglove Studio does, and print what was found as JSON.
 //
 //   node studio_read.mjs FILE.mcap
+//   node studio_read.mjs --seek N FILE.mcap   (benchmark: N seeks to random times, each to its first message)
 //
 // The file is opened with @mcap/core's McapIndexedReader when its summary has chunk indexes (what
 // Studio picks then), else read with McapStreamReader (a file a crash left unfinalised); every
@@ -135,7 +136,39 @@ async function readStream(handle, tally, decompressHandlers) {
   }
 }
 
+async function seekBench(file, trials) {
+  const handle = await open(file, "r");
+  const { size } = await handle.stat();
+  const t0 = performance.now();
+  const reader = await McapIndexedReader.Initialize({
+    readable: new FileReadable(handle, size), decompressHandlers: await loadDecompressHandlers(),
+  });
+  const openMs = performance.now() - t0;
+  const start = reader.statistics.messageStartTime;
+  const span = Number(reader.statistics.messageEndTime - start);
+  const times = [];
+  let seed = 1;
+  for (let i = 0; i < trials; i++) {
+    seed = (seed * 48271) % 2147483647;                      // deterministic pseudo-random targets
+    const target = start + BigInt(Math.floor((seed / 2147483647) * span));
+    const t = performance.now();
+    for await (const msg of reader.readMessages({ startTime: target })) {
+      if (msg.logTime < target) throw new Error("seek returned a message before its target");
+      break;
+    }
+    times.push(performance.now() - t);
+  }
+  await handle.close();
+  times.sort((a, b) => a - b);
+  process.stdout.write(JSON.stringify({ open_ms: openMs, p50_ms: times[Math.floor(trials / 2)],
+                                        max_ms: times[trials - 1] }));
+}
+
 async function main() {
+  if (process.argv[2] === "--seek") {
+    await seekBench(process.argv[4], Number(process.argv[3]));
+    return;
+  }
   const file = process.argv[2];
   const handle = await open(file, "r");
   const { size } = await handle.stat();

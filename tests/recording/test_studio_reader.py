@@ -94,8 +94,8 @@ def test_studio_sees_the_rig_tree_and_its_parts(clean_recording):
     for part, frame in (("base", "world"), ("arm", "elevation"), ("counterweight", "elevation"),
                         ("head", "pitch"), ("front_motor", "pitch"), ("back_motor", "pitch")):
         assert parts.get(part) == frame, (part, parts)
-    seconds = (int(got["last_log_time"]) - int(got["first_log_time"])) / 1e9
-    assert got["by_topic"][RIG.key("tf")] >= 30 * (seconds - 1.0)
+    seconds = (len(got["telemetry_seq"]) - 1) * 0.002                   # loop time recorded, at 500 Hz
+    assert got["by_topic"][RIG.key("tf")] >= 30 * seconds - 1             # transforms at >= 30 Hz
 
 
 def test_a_sigkilled_recording_plays_in_studios_stream_reader_and_repaired_in_its_indexed_one(tmp_path):
