@@ -17,30 +17,9 @@ from backend.recording.export import collect, export
 from backend.recording.reader import RecordingError, ScanReport, repair, scan
 from backend.recording.replay import replay_rig_name
 from tests.labproc import Client, Lab, helilab, stop, wait_for
+from tests.recording.studio import studio_read
 
 jsonschema = pytest.importorskip("jsonschema", reason="the test extra installs jsonschema")
-
-
-@pytest.fixture(scope="module")
-def recorded(tmp_path_factory):
-    """A few seconds of a live simulated session (armed, flown) recorded by ``helilab record``."""
-    out = tmp_path_factory.mktemp("rec")
-    lab = Lab("sim")
-    try:
-        rec = helilab("record", "--connect", lab.endpoint, "--out", str(out))
-        time.sleep(2.0)
-        c = lab.client
-        c.put(keys.RigKeys("default").arm, {})
-        c.hold(keys.RigKeys("default").reference, {"edot_c": 0.3}, 1.5)
-        c.hold(keys.RigKeys("default").joystick, {"x": 0.4, "y": -0.2, "held": True}, 1.0)
-        c.query(keys.RigKeys("default").config, {"set": {"mode": "lqr"}})
-        c.query(keys.RigKeys("default").config, {"set": {"lqr": {"r": [0, 1]}}})       # rejected
-        time.sleep(0.5)
-        log = stop(rec)
-        path = Path(re.search(r"writing (\S+\.mcap)", log).group(1))
-        yield path, lab
-    finally:
-        lab.close()
 
 
 def telemetry_of(path):
@@ -138,6 +117,13 @@ def test_sigkilled_recorder_loses_at_most_the_last_second(tmp_path):
         again = ScanReport()
         assert len([r for r in scan(fixed, again) if r.topic.endswith("/telemetry")]) == len(tel)
         assert again.finalised
+        # Foxglove Studio's readers: the stream reader plays the unfinalised file, the indexed one the repair
+        ours = Counter(r.topic for r in scan(path))
+        got = studio_read(path)
+        assert got["reader"] == "stream" and got["errors"] == [] and got["schema_errors"] == {}
+        assert got["by_topic"] == dict(ours) and got["decoded"] == got["by_topic"]
+        got = studio_read(fixed)
+        assert got["reader"] == "indexed" and got["errors"] == [] and got["by_topic"] == dict(ours)
     finally:
         lab.close()
 

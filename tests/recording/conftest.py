@@ -1,0 +1,40 @@
+"""The recordings tests' shared session: a live simulated flight recorded by ``helilab record``."""
+
+import re
+import time
+from pathlib import Path
+
+import pytest
+
+from backend.bus import keys
+from tests.labproc import Lab, helilab, stop
+
+
+class Recorded(tuple):
+    """(path, lab) of the recorded session; ``messages``: what the recorder said it wrote."""
+
+    messages: int
+
+
+@pytest.fixture(scope="package")
+def recorded(tmp_path_factory):
+    """A few seconds of a live simulated session (armed, flown) recorded by ``helilab record``."""
+    out = tmp_path_factory.mktemp("rec")
+    lab = Lab("sim")
+    try:
+        rec = helilab("record", "--connect", lab.endpoint, "--out", str(out))
+        time.sleep(2.0)
+        c = lab.client
+        c.put(keys.RigKeys("default").arm, {})
+        c.hold(keys.RigKeys("default").reference, {"edot_c": 0.3}, 1.5)
+        c.hold(keys.RigKeys("default").joystick, {"x": 0.4, "y": -0.2, "held": True}, 1.0)
+        c.query(keys.RigKeys("default").config, {"set": {"mode": "lqr"}})
+        c.query(keys.RigKeys("default").config, {"set": {"lqr": {"r": [0, 1]}}})       # rejected
+        time.sleep(0.5)
+        log = stop(rec)                                   # SIGINT: a clean stop
+        path = Path(re.search(r"writing (\S+\.mcap)", log).group(1))
+        done = Recorded((path, lab))
+        done.messages = int(re.search(r"(\d+) messages in", log).group(1))
+        yield done
+    finally:
+        lab.close()
