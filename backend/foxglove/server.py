@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import queue
 import threading
 import time
@@ -42,6 +43,14 @@ QUERY_TIMEOUT_S = 5.0
 QUEUE_LIMIT = 20_000       # bus samples waiting for the data thread; beyond: dropped and counted
 
 
+def _replay_status_ok(status: Any) -> bool:
+    """A ``replay/status`` from the bus with finite numbers where the server reads them."""
+    if not isinstance(status, dict) or not isinstance(status.get("paused", False), bool):
+        return False
+    vals = [status.get(k, 0.0) for k in ("t", "duration", "speed")]
+    return all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in vals)
+
+
 class ServeError(RuntimeError):
     """The WebSocket server could not start (its port taken, a bad address)."""
 
@@ -64,8 +73,12 @@ class RigBridge(ServerListener):
         self.dropped = 0
         self.sent = 0
         self._stop = threading.Event()
-        reply = self._query_config(None)
-        self.replay: dict[str, Any] | None = reply.get("replay") if reply else None
+        try:
+            reply = self._query_config(None)
+        except (MessageError, ValueError):
+            reply = None
+        replay = reply.get("replay") if reply else None
+        self.replay: dict[str, Any] | None = replay if _replay_status_ok(replay) else None
         if reply:
             self._take_reply(reply)
         self._t0 = time.time_ns()
@@ -135,9 +148,14 @@ class RigBridge(ServerListener):
             except queue.Empty:
                 continue
             ns = self._log_time(now)
-            self._publish(key, payload, ns)
-            for topic, spec, data, dns in self._derive(key, payload, ns):
-                self._publish(topic, data, dns, spec)
+            try:
+                self._publish(key, payload, ns)
+                for topic, spec, data, dns in self._derive(key, payload, ns):
+                    self._publish(topic, data, dns, spec)
+            except Exception as exc:     # one bad payload must not stop the stream
+                self.dropped += 1
+                log.debug("dropped a payload on %s: %s", key, exc)
+                continue
             if key == self.keys.config_changed:
                 self._control.put(("changed", payload))
             elif key == self.keys.replay_status:
@@ -150,7 +168,8 @@ class RigBridge(ServerListener):
         body = to_json({"set": patch}) if patch is not None else None
         for reply in self.session.get(self.keys.config, payload=body, timeout=QUERY_TIMEOUT_S):
             if reply.ok is not None:
-                return json.loads(reply.ok.payload.to_bytes())
+                body = json.loads(reply.ok.payload.to_bytes())
+                return body if isinstance(body, dict) else None
             err = json.loads(reply.err.payload.to_bytes())
             e = err.get("error", {}) if isinstance(err, dict) else {}
             raise MessageError(f"{e.get('code', 'error')}: {e.get('message', err)}"
@@ -191,6 +210,8 @@ class RigBridge(ServerListener):
             except (MessageError, ParameterError, ValueError) as exc:
                 log.info("foxglove request refused: %s", exc)
                 self.server.publish_status(str(exc), StatusLevel.Error)
+            except Exception as exc:     # a malformed bus payload: keep serving
+                log.warning("foxglove: %s ignored: %s", kind, exc)
 
     def _set(self, sets: list[tuple[str, Any]]) -> None:
         if not self.allow_tuning:
@@ -201,8 +222,8 @@ class RigBridge(ServerListener):
             self.server.publish_parameter_values(list(self._params.values()))
             self.server.publish_status(f"applied {', '.join(n for n, _ in sets)}", StatusLevel.Info)
 
-    def _on_replay_status(self, status: dict[str, Any]) -> None:
-        if self.replay is None or not isinstance(status, dict):
+    def _on_replay_status(self, status: Any) -> None:
+        if self.replay is None or not _replay_status_ok(status):
             return
         self.replay = status
         self.server.broadcast_time(self._t0 + int(float(status.get("t", 0.0)) * 1e9))
