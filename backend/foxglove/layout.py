@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 
 import foxglove.layouts as fl
 
@@ -35,8 +36,10 @@ from plant.signals import INPUT, OUTPUT, STATE
 
 
 def _path(topic: str, field: str) -> str:
-    """A message path on ``topic`` (quoted: helilab topics have no leading slash)."""
-    return f'"{topic}".{field}'
+    """A message path on ``topic``: the topic bare when Foxglove's grammar allows it, else quoted."""
+    if re.fullmatch(r"[a-zA-Z0-9_/-]+", topic):
+        return f"{topic}.{field}"
+    return '"' + topic.replace("\\", "\\\\").replace('"', '\\"') + f'".{field}'
 
 
 def _series(topic: str, field: str, label: str) -> fl.PlotSeries:

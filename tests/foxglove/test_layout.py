@@ -14,7 +14,8 @@ from backend.foxglove.rig import rig_channels
 from plant.params import HeliParams
 
 ROOT = Path(__file__).resolve().parents[2]
-PATH = re.compile(r'^"(?P<topic>[^"]+)"\.(?P<field>\w+)(?:\[(?P<i>\d+)\])?(?P<mod>\.@derivative)?$')
+# a bare topic as Foxglove's message-path grammar reads one ([a-zA-Z0-9_/-]+), a field, an index, a modifier
+PATH = re.compile(r'^(?P<topic>[a-zA-Z0-9_/-]+)\.(?P<field>\w+)(?:\[(?P<i>\d+)\])?(?P<mod>\.@derivative)?$')
 
 
 def panels(node):
