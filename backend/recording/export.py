@@ -69,9 +69,10 @@ def collect(path: str | Path, t_from: float | None = None, t_to: float | None = 
         if (t_from is not None and t < t_from) or (t_to is not None and t > t_to):
             continue
         try:
-            per.setdefault(channel_name(r.topic), []).append((t, decode(r)))
+            row = decode(r)          # channels no export can hold (the 3D panel's protobuf) leave no file
         except (MessageError, ValueError):
             continue
+        per.setdefault(channel_name(r.topic), []).append((t, row))
     return per, report
 
 
