@@ -161,6 +161,7 @@ def test_export_round_trips(recorded, tmp_path, fmt):
     tel = per["telemetry"]
     out, _ = export(path, fmt, tmp_path / ("x.mat" if fmt == "mat" else "csv"), 1.0, 3.0)
     if fmt == "csv":
+        assert not (out / "tf.csv").exists() and not (out / "scene.csv").exists()   # protobuf: not exported
         rows = (out / "telemetry.csv").read_text().splitlines()
         header = rows[0].split(",")
         vals = np.array([[float(v) for v in r.split(",")[:len(header)] if v not in ("lqr_i", "lqr", "derivative")]
