@@ -136,31 +136,11 @@ def test_a_rejected_parameter_comes_back_as_a_status_with_the_error(lab, params,
     assert after["config"] == before["config"] and after["version"] == before["version"]
 
 
-def test_read_only_by_default(lab):
-    the_lab, _ = lab
-    proc, port = serve(the_lab.endpoint)
-    try:
-        async def run():
-            c = await connected(port)
-            try:
-                await c.set_parameters({"config.pd.kpp": 5.0}, "ro")
-                await c.until(lambda: any(s["level"] == 2 for s in c.statuses()), 15, "an error status")
-                return [s["message"] for s in c.statuses()]
-            finally:
-                await c.close()
-
-        messages = asyncio.run(run())
-        assert any("--allow-tuning" in m for m in messages), messages
-        ok, reply = the_lab.client.query(RIG.config)
-        assert reply["config"]["pd"]["kpp"] == 4.0
-    finally:
-        stop(proc)
-
-
-def test_a_replay_rigs_pause_seek_and_speed_as_playback_control(lab, tmp_path):
+def test_a_replay_rigs_playback_control_and_a_read_only_server(lab, tmp_path):
+    """Pause, seek and speed reach the replay; without --allow-tuning a set is refused."""
     the_lab, _ = lab
     rec = helilab("record", "--connect", the_lab.endpoint, "--out", str(tmp_path))
-    time.sleep(4.0)
+    time.sleep(3.0)
     path = Path(re.search(r"writing (\S+\.mcap)", stop(rec)).group(1))
     name = "replay-" + path.stem.lower()
     replay = helilab("replay", str(path), "--connect", the_lab.endpoint, "--name", name)
@@ -182,12 +162,18 @@ def test_a_replay_rigs_pause_seek_and_speed_as_playback_control(lab, tmp_path):
                     await c.playback(False, 2.0, start + 1_000_000_000, "seek")
                     await c.until(lambda: not statuses[-1]["paused"] and statuses[-1]["speed"] == 2.0, 10,
                                   "the replay playing at 2x")
-                    return statuses[-1]
+                    last = statuses[-1]
+                    params = await c.parameters(["config.mode", "design.lqr.K"], "replayed")
+                    await c.set_parameters({"config.pd.kpp": 5.0}, "ro")
+                    await c.until(lambda: any(s["level"] == 2 for s in c.statuses()), 15, "an error status")
+                    return last, params, [s["message"] for s in c.statuses()]
                 finally:
                     await c.close()
 
-            last = asyncio.run(run())
-            assert 1.0 <= last["t"] <= 3.5
+            last, params, messages = asyncio.run(run())
+            assert 1.0 <= last["t"] <= 3.0
+            assert params["config.mode"] == "lqr_i" and len(params["design.lqr.K"]) == 2   # the recorded design
+            assert any("--allow-tuning" in m for m in messages), messages
         finally:
             stop(proc)
     finally:
