@@ -84,7 +84,7 @@ STEP = _obj({"t": NUMS, "inputs": STRS, "outputs": STRS,
 
 
 JSON_SCHEMAS: dict[str, dict[str, Any]] = {
-    "Status": _obj({"seq": INT, "armed": BOOL, "faults": STRS, "mode": STR,
+    "Status": _obj({"seq": INT, "armed": BOOL, "faults": {"type": "array", "items": STR}, "mode": STR,
                     "estimator": STR, "deadman": BOOL, "rate_hz": NUM, "last_error": STR, "stopped": BOOL},
                    ("seq", "armed", "faults", "mode", "estimator")),
     "Health": _obj({k: NUM for k in ("period_ms", "rate_hz", "lateness_p50_ms", "lateness_p99_ms",
@@ -104,7 +104,7 @@ JSON_SCHEMAS: dict[str, dict[str, Any]] = {
     "ReplayStatus": _obj({"t": NUM, "duration": NUM, "paused": BOOL, "speed": NUM, "file": STR},
                          ("t", "duration", "paused", "speed")),
     "RecorderStatus": _obj({"recording": BOOL, "file": STR, "messages": INT,
-                            "sessions": STRS}, ("recording",)),
+                            "sessions": {"type": "array", "items": STR}}, ("recording",)),
 }
 
 
