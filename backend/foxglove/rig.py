@@ -177,6 +177,7 @@ class RigChannels:
     prm: HeliParams
     tf_topic: str
     scene_topic: str
+    scene_due: bool = False          # set to send the scene with the next tick (a new live subscriber)
     _last_bin: int = -1
     _last_scene_ns: int | None = None
 
@@ -187,7 +188,8 @@ class RigChannels:
         if t is None or len(payload) != TELEMETRY_SIZE:
             return []
         out: list[tuple[str, ChannelSpec, bytes, int]] = []
-        if self._last_scene_ns is None or not 0 <= ns - self._last_scene_ns < SCENE_EVERY_S * 1e9:
+        if self.scene_due or self._last_scene_ns is None or not 0 <= ns - self._last_scene_ns < SCENE_EVERY_S * 1e9:
+            self.scene_due = False
             out.append((self.scene_topic, SCENE_SPEC, rig_scene(self.prm, ns).encode(), ns))
             self._last_scene_ns = ns
         tick_bin = math.floor(t * TF_RATE_HZ) if math.isfinite(t) else -1

@@ -245,6 +245,10 @@ class RigBridge(ServerListener):
 
     # ---- Foxglove callbacks (server threads: read cached state, enqueue) ----------------------
 
+    def on_subscribe(self, client: Any, channel: Any) -> None:
+        if channel.topic == self._derive.scene_topic:
+            self._derive.scene_due = True        # the next tick sends the scene (not in up to 5 s)
+
     def on_get_parameters(self, client: Any, param_names: list[str], request_id: str | None = None) -> list[Parameter]:
         params = self._params
         return list(params.values()) if not param_names else [params[n] for n in param_names if n in params]

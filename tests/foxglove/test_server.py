@@ -59,6 +59,8 @@ def test_live_telemetry_at_the_loop_rate_with_the_recordings_schemas(lab):
             assert "parameters" in c.info["capabilities"] and "clientPublish" not in c.info["capabilities"]
             await c.subscribe(RIG.telemetry, 1)
             await c.subscribe(RIG.key("tf"), 2)
+            await c.subscribe(RIG.key("scene"), 3)
+            await c.until(lambda: 3 in c.data, 3, "the scene, sent to a new subscriber at once")
             await c.until(lambda: len(c.data.get(1, [])) > 1500, 30, "telemetry")
             return c.channels, list(c.data[1]), list(c.data.get(2, []))
         finally:
