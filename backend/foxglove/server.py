@@ -81,7 +81,7 @@ class RigBridge(ServerListener):
         self.replay: dict[str, Any] | None = replay if _replay_status_ok(replay) else None
         if reply:
             self._take_reply(reply)
-        self._t0 = time.time_ns()
+        self._t0 = self._replay_at = time.time_ns()
         caps = [Capability.Parameters, Capability.Time]
         time_range = None
         if self.replay is not None:
@@ -112,10 +112,19 @@ class RigBridge(ServerListener):
             self.dropped += 1
 
     def _log_time(self, now: int) -> int:
-        """Wall clock, or on a replay rig the position in the recording after the range's start."""
-        if self.replay is None:
+        """Wall clock [ns], or on a replay rig the position in the recording after the range's start.
+
+        The replay reports its position at 10 Hz; between reports it advances at the replay's
+        speed (at most 0.2 s past the last report, never past the end).
+        """
+        r = self.replay
+        if r is None:
             return now
-        return self._t0 + int(float(self.replay.get("t", 0.0)) * 1e9)
+        pos = float(r.get("t", 0.0))
+        if not r.get("paused", False):
+            ahead = min(0.2, max(0.0, (now - self._replay_at) / 1e9)) * float(r.get("speed", 1.0))
+            pos = min(pos + ahead, float(r.get("duration", pos)))
+        return self._t0 + int(pos * 1e9)
 
     def _channel(self, topic: str, spec: ChannelSpec | None) -> tuple[Channel, Any] | None:
         ch = self._channels.get(topic)
@@ -225,6 +234,7 @@ class RigBridge(ServerListener):
     def _on_replay_status(self, status: Any) -> None:
         if self.replay is None or not _replay_status_ok(status):
             return
+        self._replay_at = time.time_ns()
         self.replay = status
         self.server.broadcast_time(self._t0 + int(float(status.get("t", 0.0)) * 1e9))
 

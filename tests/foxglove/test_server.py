@@ -159,6 +159,12 @@ def test_a_replay_rigs_playback_control_and_a_read_only_server(lab, tmp_path):
                 try:
                     assert "playbackControl" in c.info["capabilities"], c.info
                     start = int(c.info["dataStartTime"]["sec"] * 1e9 + c.info["dataStartTime"]["nsec"])
+                    end = int(c.info["dataEndTime"]["sec"] * 1e9 + c.info["dataEndTime"]["nsec"])
+                    await c.playback(False, 1.0, start, "from the start")          # play it again from 0 s
+                    await c.subscribe(keys.RigKeys(name).telemetry, 1)
+                    await c.until(lambda: len(c.data.get(1, [])) > 200, 20, "replayed telemetry")
+                    stamps = [ns for ns, _, _ in c.data[1]]
+                    assert all(start <= ns <= end for ns in stamps) and stamps == sorted(stamps)
                     await c.playback(True, 1.0, None, "pause")
                     await c.until(lambda: statuses[-1]["paused"], 10, "the replay paused")
                     await c.playback(False, 2.0, start + 1_000_000_000, "seek")
