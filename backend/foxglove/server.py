@@ -82,6 +82,7 @@ class RigBridge(ServerListener):
         if reply:
             self._take_reply(reply)
         self._t0 = self._replay_at = time.time_ns()
+        self._stamp_floor = 0
         caps = [Capability.Parameters, Capability.Time]
         time_range = None
         if self.replay is not None:
@@ -124,7 +125,9 @@ class RigBridge(ServerListener):
         if not r.get("paused", False):
             ahead = min(0.2, max(0.0, (now - self._replay_at) / 1e9)) * float(r.get("speed", 1.0))
             pos = min(pos + ahead, float(r.get("duration", pos)))
-        return self._t0 + int(pos * 1e9)
+        ns = max(self._t0 + int(pos * 1e9), self._stamp_floor)   # never back in time, except by a seek
+        self._stamp_floor = ns
+        return ns
 
     def _channel(self, topic: str, spec: ChannelSpec | None) -> tuple[Channel, Any] | None:
         ch = self._channels.get(topic)
@@ -234,6 +237,8 @@ class RigBridge(ServerListener):
     def _on_replay_status(self, status: Any) -> None:
         if self.replay is None or not _replay_status_ok(status):
             return
+        if self.replay is not None and float(status.get("t", 0.0)) < float(self.replay.get("t", 0.0)) - 0.05:
+            self._stamp_floor = 0            # a seek back: stamps follow it
         self._replay_at = time.time_ns()
         self.replay = status
         self.server.broadcast_time(self._t0 + int(float(status.get("t", 0.0)) * 1e9))

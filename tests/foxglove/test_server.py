@@ -161,6 +161,8 @@ def test_a_replay_rigs_playback_control_and_a_read_only_server(lab, tmp_path):
                     start = int(c.info["dataStartTime"]["sec"] * 1e9 + c.info["dataStartTime"]["nsec"])
                     end = int(c.info["dataEndTime"]["sec"] * 1e9 + c.info["dataEndTime"]["nsec"])
                     await c.playback(False, 1.0, start, "from the start")          # play it again from 0 s
+                    await c.until(lambda: statuses[-1]["t"] < 1.0 and not statuses[-1]["paused"], 10, "the seek")
+                    await asyncio.sleep(0.2)
                     await c.subscribe(keys.RigKeys(name).telemetry, 1)
                     await c.until(lambda: len(c.data.get(1, [])) > 200, 20, "replayed telemetry")
                     stamps = [ns for ns, _, _ in c.data[1]]
