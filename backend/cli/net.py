@@ -67,13 +67,12 @@ def cmd_up(args: argparse.Namespace) -> int:
     procs.append(subprocess.Popen([*py, "backend", "--rig", args.rig, "--connect", endpoint, "--rt"]))
     procs.append(subprocess.Popen([*py, "record", "--service", "--rig", args.rig, "--connect", endpoint,
                                    "--out", args.recordings]))
-    # optional: the lab flies without it (its port may be taken), so its exit stops nothing
-    foxglove = subprocess.Popen([*py, "foxglove", "--rig", args.rig, "--connect", endpoint,
-                                 "--port", str(args.foxglove_port)])
     procs.append(subprocess.Popen([*py, "ui", "--rig", args.rig, "--connect", endpoint,
                                    "--port", str(args.port), "--host", args.host]))
     essential = list(procs)
-    procs.insert(-1, foxglove)
+    # last, so the console starts first; optional: the lab flies without it (its port may be taken)
+    procs.insert(-1, subprocess.Popen([*py, "foxglove", "--rig", args.rig, "--connect", endpoint,
+                                       "--port", str(args.foxglove_port)]))
     stop = stop_event()
     try:
         while not stop.wait(0.3):
