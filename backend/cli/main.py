@@ -12,7 +12,7 @@ import logging
 import sys
 
 from backend.bus.logs import LEVELS, configure_logging
-from backend.cli import access, lab, net, rec
+from backend.cli import access, foxglove, lab, net, rec
 from backend.cli.common import net_args
 
 log = logging.getLogger("backend.cli")
@@ -27,6 +27,7 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_commands(sub)
     access.add_commands(sub)
     access.add_service_command(sub, net_args)
+    foxglove.add_commands(sub)
     return ap
 
 
