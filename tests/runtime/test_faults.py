@@ -232,12 +232,14 @@ def test_a_stopped_loop_never_restarts_the_motors_by_itself(lab):
     t_cont = time.monotonic()
     c.hold(K.reference, {"edot_c": 0.2}, 1.0)
     with lab.volts_lock:
-        last_before = max(s for t, v, s in lab.volts if t <= t_cont)
         after = [(s, v) for t, v, s in lab.volts if t > t_cont]
-    # the one packet the loop may have put just before it was stopped can still be in the
-    # transport's queue (seq last_before + 1): the bridge ignores it, resuming only from 0 V
-    late = [(s, v) for s, v in after if v != (0.0, 0.0)]
-    assert len(after) > 100 and all(s == last_before + 1 for s, v in late), late[:3]
+    # On waking, the loop's first write is 0 V (the stall latch); every later write has a higher
+    # seq. Packets it put just before it was stopped can still be in the transport's queue and
+    # arrive after SIGCONT: they carry lower seqs, and the bridge ignores them (after its
+    # watchdog it resumes only from 0 V). Nothing written after waking is non-zero.
+    first_zero = min(s for s, v in after if v == (0.0, 0.0))
+    assert len(after) > 100
+    assert all(s < first_zero for s, v in after if v != (0.0, 0.0)), after[:5]
     wait_for(lambda: "stalled" in c.status[-1]["faults"], 5, "the stall in status")
     assert c.latest().flags & F_STALLED and not c.latest().armed
     fly(lab)                                                   # an explicit Arm flies again
