@@ -196,3 +196,29 @@ def add_service_command(sub: argparse._SubParsersAction, net_args) -> None:
     p.add_argument("--idle", type=float, default=180.0, help="seconds without input that end a lease")
     p.add_argument("--grace", type=float, default=10.0, help="seconds after the operator's last browser leaves")
     p.set_defaults(func=cmd_access)
+
+
+def cmd_lab_config(args: argparse.Namespace) -> int:
+    """``helilab lab-config FILE --rig R``: fresh credentials for every identity of the lab."""
+    from backend.access.acl import LabAccess
+    from backend.access.fields import FieldError
+
+    path = Path(args.file)
+    if path.exists() and not args.force:
+        raise FieldError("file", f"{path} exists: its passwords are in use (--force makes new ones)")
+    try:
+        lab = LabAccess.create(path, args.rig)
+    except ValueError as exc:          # a rig name that cannot be a key chunk
+        raise FieldError("rig", str(exc)) from None
+    print(f"helilab lab-config: credentials for {', '.join(sorted(lab.passwords))} on rigs "
+          f"{', '.join(lab.rigs)} in {path} (and the router's {lab.dictionary_path.name}); "
+          "start the router with helilab router --lab-config " + str(path))
+    return 0
+
+
+def add_lab_config_command(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("lab-config", help="make the lab's access file: fresh credentials for each identity")
+    p.add_argument("file")
+    p.add_argument("--rig", action="append", required=True, help="a rig of the lab (repeatable)")
+    p.add_argument("--force", action="store_true", help="replace an existing file's credentials")
+    p.set_defaults(func=cmd_lab_config)

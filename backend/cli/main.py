@@ -27,6 +27,7 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_commands(sub)
     access.add_commands(sub)
     access.add_service_command(sub, net_args)
+    access.add_lab_config_command(sub)
     foxglove.add_commands(sub)
     return ap
 

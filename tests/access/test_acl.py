@@ -128,3 +128,17 @@ def test_a_whole_lab_flies_under_access_control(lab, tmp_path):
     finally:
         out = stop(backend)
     assert "Traceback" not in out, out
+
+
+def test_the_lab_config_command_makes_a_file_and_never_replaces_one_silently(tmp_path, capsys):
+    from backend.cli import main
+
+    path = tmp_path / "lab-access.json"
+    assert main(["lab-config", str(path), "--rig", "default", "--rig", "rig2"]) == 0
+    first = LabAccess.load(path)
+    assert first.rigs == ("default", "rig2")
+    assert main(["lab-config", str(path), "--rig", "default"]) == 2
+    assert "exists" in capsys.readouterr().err and LabAccess.load(path).passwords == first.passwords
+    assert main(["lab-config", str(path), "--rig", "default", "--force"]) == 0
+    assert LabAccess.load(path).passwords != first.passwords
+    assert main(["lab-config", str(tmp_path / "x.json"), "--rig", "Not A Rig"]) == 2
