@@ -191,7 +191,11 @@ def test_complex_observer_poles_fly(lab):
     assert ok
 
 
-def test_a_second_clients_heartbeats_never_zero_the_held_stick(lab):
+def _heartbeats_against_a_held_stick(lab) -> tuple[list, list, float, bool]:
+    """One try: fly clear of the table, then hold the stick and a reference against heartbeats.
+
+    Returns the p_c seen while the stick was held, while the reference was, the start time and
+    whether the rig flew the whole window (no latched fault from a starved plant or loop)."""
     c = lab.client
     fly(lab)
     # clear of the table and past the take-off ramp, so p_c reaches the controller as commanded
@@ -213,8 +217,19 @@ def test_a_second_clients_heartbeats_never_zero_the_held_stick(lab):
     finally:
         stop.set()
         th.join()
+    window = [tm for t, tm in list(c.telemetry) if t0 - 2.5 < t < t1]
+    flew = bool(window) and all(tm.armed for tm in window)
     held = [tm.r[0] for t, tm in list(c.telemetry) if t0 + 0.3 < t < t0 + 1.5]
     ref = [tm.r[0] for t, tm in list(c.telemetry) if t0 + 1.8 < t < t1]
+    return held, ref, t0, flew
+
+
+def test_a_second_clients_heartbeats_never_zero_the_held_stick(lab):
+    for _ in range(3):      # a plant timeout on a starved machine disarms the rig: not what is tested here
+        held, ref, t0, flew = _heartbeats_against_a_held_stick(lab)
+        if flew:
+            break
+    assert flew, "the rig never flew a whole window (plant timeouts or stalls on this machine)"
     # p_c from x = 0.6, then the script's 0.2: heartbeats zeroing them would leave about half the
     # ticks; a loaded machine delaying this test's own sends by 0.3 s releases a few
     assert len(held) > 100 and sum(r > 0.2 for r in held) > 0.9 * len(held)
