@@ -137,10 +137,46 @@ Z_PC, Z_EDOTC, Z_GAMMA, Z_ZETA, Z_SIZE = 6, 7, 8, 9, 10
 
 
 class LQRI:
-    """Part 3 P3: u = Pbar r - Kbar [x; gamma; zeta], gamma' = p - p_c, zeta' = edot - edot_c.
+    """LQR with integral action, Part 3 P3, eqs. (46)-(61), as a discrete step object.
 
-    The integrators advance by forward Euler and hold while a motor is beyond ``v_max``
-    (conditional-integration anti-windup) and while the head rests on the table (``authority`` 0).
+    On the Part 3 state :math:`x = [p, \\dot p, \\dot e]` augmented with the integrated
+    tracking errors
+
+    .. math:: \\dot\\gamma = p - p_c, \\qquad \\dot\\zeta = \\dot e - \\dot e_c,
+
+    the law is :math:`u = \\bar P r - \\bar K [x; \\gamma; \\zeta]` with
+    :math:`u = [\\tilde V_s, \\tilde V_d]`, :math:`r = [p_c, \\dot e_c]`, :math:`\\bar K` from
+    :func:`backend.control.synthesis.lqr` on the augmented model and :math:`\\bar P` from
+    :func:`backend.control.synthesis.reference_gain` on its plant columns; motor volts are
+    then :math:`V_f = (V_s^* + \\tilde V_s + \\tilde V_d)/2`, :math:`V_b = (V_s^* + \\tilde V_s - \\tilde V_d)/2`.
+    The integrators advance by forward Euler at the loop period and hold while a motor is beyond
+    ``v_max`` (conditional-integration anti-windup) and while the head rests on the table
+    (``authority`` 0). :meth:`reset` sets them so that the next output equals given volts
+    (bumpless switching).
+
+    Parameters
+    ----------
+    K : (2, 5) ndarray
+        :math:`\\bar K`, columns p, pdot, edot, gamma, zeta.
+    P_ref : (2, 2) ndarray
+        :math:`\\bar P`.
+    vs_star : float
+        Hover voltage sum V_s* [V].
+    v_max : float
+        Per-motor limit [V].
+    dt : float
+        Loop period [s].
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from plant.params import HeliParams
+    >>> from backend.control.config import LabConfig
+    >>> from backend.control.designs import design_lab
+    >>> d = design_lab(HeliParams(), LabConfig())
+    >>> c = LQRI(d.lqr_i.K, d.lqr_i.P, 6.88, 5.0, 0.002)
+    >>> c.step(np.zeros(6), np.zeros(6))          # at hover with no error: V_s*/2 each
+    (3.44, 3.44)
     """
 
     def __init__(self, K: Array, P_ref: Array, vs_star: float, v_max: float, dt: float) -> None:

@@ -79,7 +79,7 @@ def test_reference_schema_and_command_names_come_from_the_table():
     assert list(JSON_SCHEMAS["Reference"]["properties"]) == list(REFERENCE.names)
 
 
-@pytest.mark.parametrize("module", ["backend.control.synthesis", "backend.control.designs"])
+@pytest.mark.parametrize("module", ["backend.control.synthesis", "backend.control.designs", "backend.control.controllers"])
 def test_design_docstring_examples_hold(module):
     import importlib
 
