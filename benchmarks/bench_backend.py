@@ -218,9 +218,12 @@ def rigs(counts: list[int], seconds: float, extra: tuple[str, ...] = ()) -> list
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--only", choices=("lateness", "round-trips", "retuning", "rigs"), default=None,
+                    help="measure one section")
     args = ap.parse_args()
     secs = 3.0 if args.quick else 6.0
     table = Table("Backend (real processes over Zenoh on loopback)")
+    want = lambda name: args.only in (None, name)  # noqa: E731
     idle: dict[float, float] = {}
     p = lambda a, q: float(np.percentile(a, q)) if a else float("nan")  # noqa: E731
 
@@ -236,7 +239,8 @@ def main() -> None:
 
     for rate in (500.0, 1000.0):
         for load in (False, True):
-            table.measure(f"lateness {rate:g} Hz", lambda rate=rate, load=load: late(rate, load))
+            if want("lateness"):
+                table.measure(f"lateness {rate:g} Hz", lambda rate=rate, load=load: late(rate, load))
 
     def round_trips():
         joy, hop, cfg, applied = latencies(60 if args.quick else 200)
@@ -249,7 +253,8 @@ def main() -> None:
         yield ("configuration set -> applied after its preview (Apply)",
                f"p50 {p(applied, 50):.1f} ms, p99 {p(applied, 99):.1f} ms (n={len(applied)})", "p99 <= 20 ms")
 
-    table.measure("round trips", round_trips)
+    if want("round-trips"):
+        table.measure("round trips", round_trips)
 
     def retuning():
         quiet, busy = retune_lateness(secs)
@@ -259,7 +264,8 @@ def main() -> None:
                f"max {busy['lateness_max_ms']:.2f} ms, overruns {busy['overruns']}",
                f"p99 {busy['lateness_p99_ms'] / max(quiet['lateness_p99_ms'], 1e-9):.2f}x idle (<= 1.5x)")
 
-    table.measure("retuning", retuning)
+    if want("retuning"):
+        table.measure("retuning", retuning)
 
     # simulated rigs sleep between ticks (no spin); --rt lets each loop preempt the rest
     for extra, label in (((), "normal priority"), (("--rt",), "--rt")):
@@ -267,7 +273,8 @@ def main() -> None:
             for n, over, p99 in rigs([8, 16, 20, 24] if not args.quick else [8, 16], secs, extra):
                 yield (f"{n} simulated rigs, one backend each, {label}", f"worst overruns {over * 100:.3f} %, "
                        f"worst lateness p99 {p99:.2f} ms", "< 0.1 % overruns at >= 16 rigs")
-        table.measure(f"simulated rigs, {label}", many)
+        if want("rigs"):
+            table.measure(f"simulated rigs, {label}", many)
 
 
 if __name__ == "__main__":
