@@ -1,8 +1,9 @@
 """``helilab foxglove``: Foxglove's own WebSocket server (the ``foxglove-sdk`` package) fed from a rig's bus.
 
-- Every bus key of the rig becomes a channel when it first speaks, with the schema and encoding
-  a recording gives it (:func:`backend.bus.schemas.channel_spec`), plus the 3D panel's
-  ``helilab/<rig>/tf`` and ``helilab/<rig>/scene`` (:mod:`backend.foxglove.rig`).
+- Every recordable bus key of the rig is a channel, with the schema and encoding a recording
+  gives it (:func:`backend.bus.schemas.channel_spec`), plus the 3D panel's ``helilab/<rig>/tf``
+  and ``helilab/<rig>/scene`` (:mod:`backend.foxglove.rig`); the server listens to the bus only
+  while a client subscribes to something.
 - The lab's configuration and design are Foxglove parameters (:mod:`backend.foxglove.params`),
   refreshed from ``config/changed``. Setting one needs ``allow_tuning``: the set goes to the
   configuration service as a patch (the console's path and validation), and a refusal comes back
@@ -34,7 +35,7 @@ from backend.bus import keys
 from backend.bus.messages import MessageError, to_json
 from backend.bus.schemas import ChannelSpec, channel_spec
 from backend.foxglove.params import ParameterError, lab_parameters, patch_from
-from backend.foxglove.rig import rig_channels
+from backend.foxglove.rig import SCENE_SPEC, TF_SPEC, rig_channels
 from plant.params import HeliParams
 
 log = logging.getLogger(__name__)
@@ -98,7 +99,19 @@ class RigBridge(ServerListener):
                          threading.Thread(target=self._control_loop, name="helilab-foxglove-control", daemon=True)]
         for t in self._threads:
             t.start()
-        self._sub = session.declare_subscriber(self.keys.all, self._on_sample)
+        for sfx in keys.SUFFIXES.values():            # every recordable key is a channel from the start
+            if channel_spec(sfx) is not None:
+                self._channel(self.keys.key(sfx), None)
+        self._channel(self._derive.tf_topic, TF_SPEC)
+        self._channel(self._derive.scene_topic, SCENE_SPEC)
+        # the bus itself only while someone subscribes (an idle server costs nothing); the
+        # configuration and a replay's position always, for the parameters and the playback range
+        self._subscriptions: set[tuple[int, int]] = set()
+        self._sub_all: Any = None
+        self._subs = [session.declare_subscriber(self.keys.config_changed,
+                                                 lambda x: self._control.put(("changed", x.payload.to_bytes()))),
+                      session.declare_subscriber(self.keys.replay_status,
+                                                 lambda x: self._control.put(("replay", x.payload.to_bytes())))]
 
     @property
     def port(self) -> int:
@@ -167,11 +180,6 @@ class RigBridge(ServerListener):
             except Exception as exc:     # one bad payload must not stop the stream
                 self.dropped += 1
                 log.debug("dropped a payload on %s: %s", key, exc)
-                continue
-            if key == self.keys.config_changed:
-                self._control.put(("changed", payload))
-            elif key == self.keys.replay_status:
-                self._control.put(("replay", payload))
 
     # ---- configuration and replay (control thread) ------------------------------------------
 
@@ -219,11 +227,22 @@ class RigBridge(ServerListener):
                     self._set(arg)
                 elif kind == "playback":
                     self._playback(arg)
+                elif kind == "subscribe":
+                    self._follow(*arg)
             except (MessageError, ParameterError, ValueError) as exc:
                 log.info("foxglove request refused: %s", exc)
                 self.server.publish_status(str(exc), StatusLevel.Error)
             except Exception as exc:     # a malformed bus payload: keep serving
                 log.warning("foxglove: %s ignored: %s", kind, exc)
+
+    def _follow(self, client: int, channel: int, subscribed: bool) -> None:
+        """Keep the bus subscription while any client subscribes to any channel."""
+        (self._subscriptions.add if subscribed else self._subscriptions.discard)((client, channel))
+        if self._subscriptions and self._sub_all is None:
+            self._sub_all = self.session.declare_subscriber(self.keys.all, self._on_sample)
+        elif not self._subscriptions and self._sub_all is not None:
+            self._sub_all.undeclare()
+            self._sub_all = None
 
     def _set(self, sets: list[tuple[str, Any]]) -> None:
         if not self.allow_tuning:
@@ -263,6 +282,10 @@ class RigBridge(ServerListener):
     def on_subscribe(self, client: Any, channel: Any) -> None:
         if channel.topic == self._derive.scene_topic:
             self._derive.scene_due = True        # the next tick sends the scene (not in up to 5 s)
+        self._control.put(("subscribe", (client.id, channel.id, True)))
+
+    def on_unsubscribe(self, client: Any, channel: Any) -> None:
+        self._control.put(("subscribe", (client.id, channel.id, False)))
 
     def on_get_parameters(self, client: Any, param_names: list[str], request_id: str | None = None) -> list[Parameter]:
         params = self._params
@@ -284,9 +307,10 @@ class RigBridge(ServerListener):
     # ---- lifetime ------------------------------------------------------------------------------
 
     def close(self) -> None:
-        self._sub.undeclare()
         self._stop.set()
         for t in self._threads:
             t.join(2.0)
+        for sub in self._subs + ([self._sub_all] if self._sub_all is not None else []):
+            sub.undeclare()
         self.server.stop()
 
