@@ -117,9 +117,12 @@ def main() -> None:
     for n in (-1, 0, 1, many):
         table.measure(f"{n} clients", lambda n=n: run(n))
     if 0 in results and 1 in results and many in results:
-        per = (results[many]["cpu"] - results[0]["cpu"]) / many
-        table.row("server CPU per client (every channel subscribed)", f"{100 * per:.1f} % of a core",
-                  f"from {many} clients over none")
+        # the first subscriber starts the bus subscription (every message of the rig); others only fan out
+        first = results[1]["cpu"] - results[0]["cpu"]
+        per = (results[many]["cpu"] - results[1]["cpu"]) / (many - 1)
+        table.row("server CPU, the first client (the server starts listening)", f"{100 * first:.1f} % of a core", "")
+        table.row("server CPU, each further client (every channel subscribed)", f"{100 * per:.2f} % of a core",
+                  f"from {many} clients over one")
 
 
 if __name__ == "__main__":
