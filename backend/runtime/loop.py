@@ -328,6 +328,7 @@ class RealtimeLoop:
                     continue
                 now = k * dt
                 self._deadline = deadline
+                self.seq = k                       # the tick index: a skipped tick is a gap in seq
                 self.tick(now)
                 self.stats.add(late, clock() - start)
                 if now >= next_status:
