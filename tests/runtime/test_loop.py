@@ -75,7 +75,16 @@ def test_deadlines_are_absolute_so_the_loop_does_not_drift(loop_parts):
 def test_an_overrun_skips_the_missed_deadlines(loop_parts):
     loop, clk, ticks = loop_parts
     clk.stalls = {100: 0.0105}            # tick 100 takes 10.5 ms: five periods and a bit
+    sent = []
+    loop.bus.telemetry = sent.append
     loop.run(duration=1.0)
+    from backend.bus.telemetry import unpack_telemetry
+
+    tms = [unpack_telemetry(b) for b in sent]
+    # t is seq x dt in every message, so the skipped ticks are a gap in seq
+    assert all(tm.t == pytest.approx(tm.seq * loop.dt, abs=1e-12) for tm in tms)
+    seq_gaps = np.diff([tm.seq for tm in tms])
+    assert sorted(set(seq_gaps.tolist())) == [1, 6] and list(seq_gaps).count(6) == 1
     starts = np.array(ticks) - ticks[0]
     gaps = np.diff(starts)
     assert loop.stats.overruns == 1
