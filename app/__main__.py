@@ -16,13 +16,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--listen", action="append", default=[], metavar="ENDPOINT")
     ap.add_argument("--host", default="127.0.0.1")
     ap.add_argument("--port", type=int, default=8080)
+    ap.add_argument("--replay", action="store_true", help="the rig is a replay: no motor controls")
     ap.add_argument("--log-level", choices=LEVELS, default="info")
     args = ap.parse_args(argv)
     configure_logging("ui", args.log_level)
     from app.main import run_ui
 
     try:
-        return run_ui(args.rig, args.name, args.connect, args.listen, args.host, args.port)
+        return run_ui(args.rig, args.name, args.connect, args.listen, args.host, args.port, replay=args.replay)
     except Exception as exc:
         if getattr(exc, "user_facing", False) or isinstance(exc, OSError):
             print(f"helilab ui: {exc}", file=sys.stderr)

@@ -24,6 +24,7 @@ log = logging.getLogger(__name__)
 # columns of the telemetry buffer: the telemetry message's own (y_p, xhat_edot, r_p_c, u_Vf, ...)
 COLS = COLUMNS
 C = {name: i for i, name in enumerate(COLS)}
+MANOEUVRES = ("takeoff", "land", "cancel")
 
 
 class TelemetryBuffer:
@@ -75,6 +76,9 @@ class RigLink:
         self.replay: dict[str, Any] = {}       # replay/status: set when the rig is a replay
         self.recorder: dict[str, Any] = {}     # record/status of the rig's recorder
         self.last_change: dict[str, Any] = {}  # the last config/changed message
+        self.event: dict[str, Any] = {}        # the last event message
+        self.last_actor = ""                   # who armed or killed last, in words
+        self._sent: dict[str, tuple[str, float]] = {}   # command -> (which browser, monotonic time)
         self._pub_joy = session.declare_publisher(k.joystick, encoding=encoding("json", "Joystick"), express=True)
         self._subs = [
             session.declare_subscriber(k.telemetry, self._on_telemetry),
@@ -83,6 +87,7 @@ class RigLink:
             session.declare_subscriber(k.config_changed, self._on_config_changed),
             session.declare_subscriber(k.replay_status, lambda s: self._json(s, "replay")),
             session.declare_subscriber(k.record_status, lambda s: self._json(s, "recorder")),
+            session.declare_subscriber(k.event, self._on_event),
         ]
 
     def _on_telemetry(self, sample: zenoh.Sample) -> None:
@@ -108,6 +113,15 @@ class RigLink:
         setattr(self, attr, obj)
         return obj
 
+    def _on_event(self, sample: zenoh.Sample) -> None:
+        ev = self._json(sample, "event")
+        name = ev.get("event") if ev else None
+        if name in ("armed", "killed"):
+            cmd = "arm" if name == "armed" else "kill"
+            who, when = self._sent.get(cmd, ("", -np.inf))
+            by = who if time.monotonic() - when < 2.0 else "another console or client"
+            self.last_actor = f"{name} by {by} at {time.strftime('%H:%M:%S')}"
+
     def _on_config_changed(self, sample: zenoh.Sample) -> None:
         change = self._json(sample, "last_change")
         if change is None:
@@ -126,13 +140,23 @@ class RigLink:
 
     # --- commands ----------------------------------------------------------------------
     def joystick(self, x: float, y: float, held: bool) -> None:
-        self._pub_joy.put(to_json({"x": float(x), "y": float(y), "held": bool(held)}))
+        """Put one stick message; axes outside [-1, 1] are clipped, non-finite ones sent as 0."""
+        ax = [min(max(float(v), -1.0), 1.0) if np.isfinite(v) else 0.0 for v in (x, y)]
+        self._pub_joy.put(to_json({"x": ax[0], "y": ax[1], "held": bool(held) and all(map(np.isfinite, (x, y)))}))
 
-    def arm(self) -> None:
+    def arm(self, who: str = "this console") -> None:
+        self._sent["arm"] = (who, time.monotonic())
         self.session.put(self.keys.arm, to_json({}), encoding=encoding("json", "Arm"))
 
-    def kill(self) -> None:
+    def kill(self, who: str = "this console") -> None:
+        self._sent["kill"] = (who, time.monotonic())
         self.session.put(self.keys.kill, to_json({}), encoding=encoding("json", "Kill"))
+
+    def manoeuvre(self, name: str) -> None:
+        """Ask the backend to fly a scripted manoeuvre: ``takeoff``, ``land`` or ``cancel``."""
+        if name not in MANOEUVRES:
+            raise ValueError(f"manoeuvre must be one of {', '.join(MANOEUVRES)}, got {name!r}")
+        self.session.put(self.keys.manoeuvre, to_json({"name": name}), encoding=encoding("json", "Manoeuvre"))
 
     @property
     def is_replay(self) -> bool:

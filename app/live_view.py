@@ -11,7 +11,7 @@ import viser.uplot as up
 
 from app.link import C, RigLink
 from app.scene import HelicopterModel, add_helicopter, add_table
-from backend.control.faults import F_DEADMAN, fault_names
+from app.status import SOFT_MARGIN, Limits, badges, bar_html
 from backend.control.signals import R_EC, R_PC
 from plant.params import HeliParams
 from plant.signals import E, LAM, P, VB, VF, Y_E, Y_LAM, Y_P
@@ -43,12 +43,16 @@ class LiveView:
 
     def __init__(self, server: viser.ViserServer, prm: HeliParams, rig: str) -> None:
         self.server, self.rig = server, rig
+        # default lights without shadows and no environment map: a browser rendering in
+        # software keeps its frame rate, and a connecting browser loads no HDR image
+        server.scene.configure_environment_map(None)
+        server.scene.configure_default_lights(enabled=True, cast_shadow=False)
         add_table(server.scene)
         self.heli: HelicopterModel = add_helicopter(server.scene, "/rig", prm)
         self.ghost_est = add_helicopter(server.scene, "/ghost_estimate", prm, opacity=0.25, tint=(255, 160, 60))
         self.ghost_ref = add_helicopter(server.scene, "/ghost_reference", prm, opacity=0.2, tint=(80, 200, 120))
         gui = server.gui
-        self.status_md = gui.add_markdown("**connecting…**", order=-10)
+        self.limits = Limits(e_top=prm.e_max - SOFT_MARGIN, pitch=prm.pitch_limit - SOFT_MARGIN)
         with gui.add_folder("Live plots", order=0):
             self.paused = gui.add_checkbox("Pause (all browsers)", initial_value=False)
             self.window = gui.add_slider("Window [s]", min=5.0, max=60.0, step=1.0, initial_value=20.0)
@@ -64,24 +68,18 @@ class LiveView:
                 self.plots.append((handle, series))
         self.frames_sent = 0
 
-    def status_text(self, link: RigLink) -> str:
+    def status_html(self, link: RigLink) -> str:
+        """The status bar every console shows (badges, then mode, rate and who armed or killed last)."""
         st, hl = link.status, link.health
-        rp = link.replay
-        if rp:
-            state = "⏸ paused" if rp["paused"] else ("⏹ ended: seek or Play" if rp["t"] >= rp["duration"] else "▶ playing")
-            return (f"**replay `{rp.get('file', self.rig)}`** · {state} · {rp['t']:.1f} / {rp['duration']:.1f} s "
-                    f"at {rp['speed']:g}× · recorded mode {st.get('mode', '?')} + {st.get('estimator', '?')}")
-        if not link.connected:
-            return f"**rig `{self.rig}`** · 🔴 no telemetry from the backend"
-        armed = "🟢 **ARMED**" if st.get("armed") else "⚪ disarmed"
-        flags = int(link.latest.flags) if link.latest is not None else 0
-        faults = [f for f in fault_names(flags) if f != "saturated"]
-        fault_txt = ", ".join(faults) if faults else "none"
-        if flags & F_DEADMAN:
-            fault_txt += " (no joystick: holding hover)"
-        return (f"**rig `{self.rig}`** · connected · {st.get('mode', '?')} + {st.get('estimator', '?')} · "
-                f"{hl.get('rate_hz', 0):.0f} Hz, lateness p99 {hl.get('lateness_p99_ms', 0):.2f} ms · "
-                f"{armed} · faults: {fault_txt}")
+        tm = link.latest
+        flags = int(tm.flags) if tm is not None else 0
+        y = (float(tm.y[Y_P]), float(tm.y[Y_E]), float(tm.y[Y_LAM])) if tm is not None else None
+        items = badges(st, flags, link.connected or bool(link.replay), link.replay, link.recorder, y, self.limits)
+        rate = hl.get("rate_hz", 0)
+        detail = (f"rig {self.rig} · {st.get('mode', '?')} + {st.get('estimator', '?')} · "
+                  f"{rate if isinstance(rate, (int, float)) else 0:.0f} Hz"
+                  + (f" · {link.last_actor}" if link.last_actor else ""))
+        return bar_html(items, detail)
 
     def update(self, link: RigLink, dt: float) -> None:
         tm = link.latest
@@ -92,7 +90,6 @@ class LiveView:
             self.ghost_est.pose(tm.xhat[P], tm.xhat[E], tm.xhat[LAM])
             e_ref = tm.r[R_EC] if tm.mode == "pd" else e
             self.ghost_ref.pose(tm.r[R_PC], e_ref, lam)
-        self.status_md.content = self.status_text(link)
         # poses go out every frame (30 Hz); plots every PLOT_EVERY-th frame, so a browser that
         # renders in software still keeps up
         if not self.paused.value and self.frames_sent % PLOT_EVERY == 0:

@@ -13,6 +13,7 @@ import viser
 from app.console import ClientConsole
 from app.link import RigLink
 from app.live_view import LiveView
+from app.stick import ALIVE_S
 from backend.bus.keys import rig_key
 from backend.bus.session import open_session
 from plant.params import load_rig
@@ -25,8 +26,11 @@ HEARTBEAT_S = 0.2
 
 
 def run_ui(rig_file: str, rig: str | None, connect: list[str], listen: list[str], host: str, port: int,
-           stop: threading.Event | None = None) -> int:
-    """Serve the console for ``rig`` (default: the rig file's name) until SIGINT/SIGTERM or ``stop``."""
+           stop: threading.Event | None = None, replay: bool = False) -> int:
+    """Serve the console for ``rig`` (default: the rig file's name) until SIGINT/SIGTERM or ``stop``.
+
+    ``replay``: the rig is a replay, so no browser gets motor controls.
+    """
     stop = stop or threading.Event()
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM):
@@ -43,14 +47,18 @@ def run_ui(rig_file: str, rig: str | None, connect: list[str], listen: list[str]
         lock = threading.Lock()
 
         def on_connect(client: viser.ClientHandle) -> None:
-            console = ClientConsole(client, link, pool)
+            console = ClientConsole(client, link, pool, replay=replay or link.is_replay)
             with lock:
                 consoles[client.client_id] = console
+            threading.Thread(target=_prove_alive, args=(console, stop), daemon=True,
+                             name=f"helilab-alive-{client.client_id}").start()
 
         def on_disconnect(client: viser.ClientHandle) -> None:
             with lock:
                 console = consoles.pop(client.client_id, None)
-            if console is not None and console.held:
+            if console is not None:
+                console.closed = True
+            if console is not None and console.held and not link.is_replay:
                 link.joystick(0.0, 0.0, False)
 
         def on_config_changed(change: dict) -> None:   # a Zenoh thread: hand the work to the pool
@@ -73,11 +81,15 @@ def run_ui(rig_file: str, rig: str | None, connect: list[str], listen: list[str]
                 view.update(link, now - last)
                 last = now
                 frame += 1
+                with lock:
+                    current = list(consoles.values())
+                for console in current:
+                    if console.stick is not None:
+                        console.stick.show()
                 if frame % 6 == 0:
-                    with lock:
-                        current = list(consoles.values())
+                    status = view.status_html(link)
                     for console in current:
-                        console.refresh()
+                        console.refresh(status)
                 stop.wait(max(0.0, 1.0 / FRAME_HZ - (time.monotonic() - now)))
         finally:
             stop.set()
@@ -88,17 +100,46 @@ def run_ui(rig_file: str, rig: str | None, connect: list[str], listen: list[str]
     return 0
 
 
+def _prove_alive(console: ClientConsole, stop: threading.Event) -> None:
+    """While this browser's stick is held, ask its page to answer (a localStorage read) every
+    0.1 s; only an answer, or the stick's own updates, keeps the stick held."""
+    key = "helilab-alive"
+    while not stop.is_set() and not console.closed:
+        stick = console.stick
+        if stick is None or not stick.wants_hold:
+            stop.wait(0.05)
+            continue
+        t0 = time.monotonic()
+        try:
+            console.client.local_storage.get_item(key, timeout=ALIVE_S)
+            stick.alive()
+        except TimeoutError:
+            continue                         # the page did not answer: the stick lapses
+        except RuntimeError:
+            return                           # the browser left
+        stop.wait(max(0.0, 0.1 - (time.monotonic() - t0)))
+
+
 def _joystick_sender(link: RigLink, consoles: dict, lock: threading.Lock, stop: threading.Event) -> None:
-    """100 Hz while a stick is held; heartbeats otherwise while any browser is connected."""
+    """100 Hz while a stick is held (and its page alive); a release at once when it stops
+    being held; heartbeats (``held: false``) at 5 Hz otherwise, only while a browser is connected."""
     last_beat = 0.0
+    was_held = False
     while not stop.wait(1.0 / JOYSTICK_HZ):
+        now = time.monotonic()
         with lock:
-            held = [c for c in consoles.values() if c.held]
+            sticks = [c.stick for c in consoles.values() if c.stick is not None]
             any_client = bool(consoles)
         if link.is_replay:
             continue                      # a replay rig takes no commands
-        if held:
-            link.joystick(*held[-1].joy, True)
-        elif any_client and time.monotonic() - last_beat > HEARTBEAT_S:
+        held = None
+        for stick in sticks:
+            x, y, h = stick.command(now)
+            if h:
+                held = (x, y)
+        if held is not None:
+            link.joystick(held[0], held[1], True)
+            was_held = True
+        elif was_held or (any_client and now - last_beat > HEARTBEAT_S):
             link.joystick(0.0, 0.0, False)
-            last_beat = time.monotonic()
+            last_beat, was_held = now, False

@@ -4,6 +4,12 @@ from __future__ import annotations
 
 import argparse
 import logging
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
 from pathlib import Path
 
 from backend.bus.session import open_session
@@ -43,10 +49,46 @@ def cmd_replay(args: argparse.Namespace) -> int:
     with open_session("client", args.listen, args.connect) as session:
         rep = Replayer(session, args.file, args.name, args.speed)
         where = "".join(f" --connect {ep}" for ep in args.connect)
-        log.info("%s as rig %r, %.1f s at %gx (open the console with: helilab ui --name %s%s)",
-                 args.file, rep.rig, rep.duration, rep.speed, rep.rig, where)
-        rep.run(stop)
+        log.info("%s as rig %r, %.1f s at %gx", args.file, rep.rig, rep.duration, rep.speed)
+        ui = None
+        if args.no_ui:
+            log.info("open a console with: helilab ui --name %s%s", rep.rig, where)
+        else:
+            ui = _start_console(rep.rig, args)
+        try:
+            rep.run(stop)
+        finally:
+            if ui is not None and ui.poll() is None:
+                ui.send_signal(signal.SIGINT)
+                try:
+                    ui.wait(8.0)
+                except subprocess.TimeoutExpired:
+                    ui.kill()
     return 0
+
+
+def _start_console(rig: str, args: argparse.Namespace) -> subprocess.Popen:
+    """The replay's own console (``python -m app --replay``); its URL is logged once it answers."""
+    argv = [sys.executable, "-m", "app", "--replay", "--name", rig, "--port", str(args.port), "--host", args.host,
+            "--log-level", args.log_level]
+    for ep in args.connect:
+        argv += ["--connect", ep]
+    proc = subprocess.Popen(argv)
+    url = f"http://{args.host}:{args.port}"
+
+    def announce() -> None:
+        deadline = time.monotonic() + 60.0
+        while time.monotonic() < deadline and proc.poll() is None:
+            try:
+                with socket.create_connection((args.host, args.port), timeout=0.5):
+                    log.info("replay console at %s", url)
+                    return
+            except OSError:
+                time.sleep(0.2)
+        log.error("the replay console did not start at %s", url)
+
+    threading.Thread(target=announce, daemon=True).start()
+    return proc
 
 
 def cmd_export(args: argparse.Namespace) -> int:
@@ -81,6 +123,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     net_args(p, rig=False)
     p.add_argument("--speed", type=float, default=1.0, help="0.1 to 10")
     p.add_argument("--name", default=None, help="rig name on the bus (default: from the file name)")
+    p.add_argument("--port", type=int, default=8081, help="the replay console's web port")
+    p.add_argument("--host", default="127.0.0.1", help="address the replay console binds to")
+    p.add_argument("--no-ui", action="store_true", help="republish only; start no console")
     p.set_defaults(func=cmd_replay)
 
     p = sub.add_parser("export", help="export a recording to CSV (per channel) or MATLAB .mat")

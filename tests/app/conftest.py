@@ -1,0 +1,141 @@
+"""What the console's browser tests share: Debian's Chromium through Playwright, one ``helilab up``
+for the session on free loopback ports, pages at desktop and phone sizes, and a bus spy."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import threading
+import time
+from collections import deque
+from pathlib import Path
+
+import pytest
+
+from backend.bus import keys
+from tests.labproc import ROOT, Client, free_port, helilab, stop
+
+CHROMIUM = os.environ.get("HELILAB_CHROMIUM") or shutil.which("chromium") or "/usr/bin/chromium"
+ARTIFACTS = ROOT / "test-artifacts"
+ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
+        "--disable-sync", "--no-first-run", "--disable-quic"]
+DESKTOP = {"width": 1280, "height": 800}
+PHONE = {"viewport": {"width": 390, "height": 844}, "has_touch": True, "is_mobile": True}
+
+playwright = pytest.importorskip("playwright.sync_api", reason="the test extra installs playwright")
+if not Path(CHROMIUM).exists():  # .ci/run installs Debian's chromium; say so rather than pass
+    pytest.fail(f"no Chromium at {CHROMIUM}: install Debian's chromium package", pytrace=False)
+
+
+class BusSpy:
+    """A test's own subscriber to keys the console writes: every payload with its arrival time."""
+
+    def __init__(self, client: Client, *suffixes: str) -> None:
+        self.got: dict[str, deque] = {s: deque(maxlen=20000) for s in suffixes}
+        self._subs = [client.session.declare_subscriber(
+            f"{keys.ROOT}/{client.rig}/{s}", lambda x, s=s: self.got[s].append(
+                (time.monotonic(), json.loads(x.payload.to_bytes())))) for s in suffixes]
+
+    def since(self, suffix: str, t0: float) -> list[dict]:
+        return [m for t, m in list(self.got[suffix]) if t >= t0]
+
+    def wait(self, suffix: str, cond, t0: float, timeout: float = 5.0) -> tuple[float, dict]:
+        """(arrival time, payload) of the first message since ``t0`` that satisfies ``cond``."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            for t, m in list(self.got[suffix]):
+                if t >= t0 and cond(m):
+                    return t, m
+            time.sleep(0.02)
+        raise AssertionError(f"no {suffix} message as expected within {timeout} s; last: "
+                             f"{list(self.got[suffix])[-3:]}")
+
+    def close(self) -> None:
+        for s in self._subs:
+            s.undeclare()
+
+
+class Lab:
+    """``helilab up`` on free ports, a client on its router and the console's URL."""
+
+    def __init__(self, recordings: Path) -> None:
+        self.endpoint, self.port = f"tcp/127.0.0.1:{free_port()}", free_port()
+        self.recordings = recordings
+        self.proc = helilab("up", "--port", str(self.port), "--listen", self.endpoint, "--recordings", str(recordings))
+        self.client = Client(self.endpoint)
+        self.client.wait_alive()
+        self.url = f"http://127.0.0.1:{self.port}"
+        self.spy = BusSpy(self.client, "cmd/joystick", "cmd/manoeuvre", "cmd/kill", "cmd/arm")
+
+    def close(self) -> str:
+        self.spy.close()
+        self.client.close()
+        return stop(self.proc, timeout=20)
+
+
+@pytest.fixture(scope="session")
+def lab(tmp_path_factory):
+    lb = Lab(tmp_path_factory.mktemp("recordings"))
+    yield lb
+    lb.close()
+
+
+@pytest.fixture(scope="session")
+def browser():
+    with playwright.sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+        yield b
+        b.close()
+
+
+def open_console(browser, url: str, **kw):
+    """A new page on the console, loaded: canvas, panel and the first status drawn."""
+    ctx = browser.new_context(**({"viewport": DESKTOP} | kw))
+    pg = ctx.new_page()
+    pg.goto(url)
+    pg.wait_for_selector("canvas", timeout=30000)
+    pg.locator(".helilab-status").first.wait_for(timeout=30000)
+    close_notices(pg)
+    pg.wait_for_timeout(800)
+    return pg
+
+
+def close_notices(pg) -> None:
+    """Dismiss the toolkit's software-WebGL notice, which covers the corner of the view."""
+    for _ in range(20):
+        btn = pg.locator(".mantine-Notification-closeButton")
+        if btn.count():
+            btn.first.click()
+            return
+        pg.wait_for_timeout(100)
+
+
+def slider_thumb(pg, label: str, nth: int = 0):
+    lab = pg.locator("label", has_text=label).nth(nth)
+    return pg.locator(f'[id="{lab.get_attribute("for")}"] [role=slider]')
+
+
+@pytest.fixture(scope="module")
+def page(lab, browser):
+    pg = open_console(browser, lab.url)
+    yield pg
+    pg.context.close()
+
+
+def wait_until(cond, timeout: float = 10.0, what: str = "condition", step: float = 0.05) -> None:
+    deadline = time.monotonic() + timeout
+    while not cond():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out waiting for {what}")
+        time.sleep(step)
+
+
+def read_lines(proc, into: list[str]) -> threading.Thread:
+    """Collect a process's output lines in a thread (so a test can wait for one)."""
+    def run() -> None:
+        for line in proc.stdout:
+            into.append(line)
+    th = threading.Thread(target=run, daemon=True)
+    th.start()
+    return th

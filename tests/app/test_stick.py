@@ -1,0 +1,235 @@
+"""The pilot's stick as a person uses it: drags in every camera preset and on a phone, the keys,
+and a frozen page releasing the stick (console side of the deadman), all seen on the bus."""
+
+from __future__ import annotations
+
+import math
+import random
+import time
+
+import numpy as np
+import pytest
+
+from app.scene import CAMERA_PRESETS
+from app.stick import pad_place
+from backend.control.signals import R_EDOTC, R_PC
+from tests.app.conftest import PHONE, open_console, wait_until
+
+
+def pad_on_screen(pg) -> tuple[float, float, float]:
+    """(x, y, radius) in CSS px of the pad's centre, from where the console places it."""
+    w, h = pg.viewport_size["width"], pg.viewport_size["height"]
+    place = pad_place(w / h)
+    return (1 + place.ndc[0]) / 2 * w, (1 - place.ndc[1]) / 2 * h, place.radius * h
+
+
+def knob_is_drawn(pg, cx: float, cy: float, r: float) -> bool:
+    """The orange knob's pixels sit at the pad's centre (the pad really is where it is said to be)."""
+    import imageio.v3 as iio
+
+    clip = {"x": max(cx - r, 0), "y": max(cy - r, 0), "width": 2 * r, "height": 2 * r}
+    rgb = iio.imread(pg.screenshot(clip=clip))[:, :, :3].astype(int)
+    r_, g_, b_ = rgb[:, :, 0], rgb[:, :, 1], rgb[:, :, 2]
+    mask = (r_ > 110) & (r_ > 1.5 * g_) & (g_ > 1.3 * b_)        # orange, however it is lit
+    if mask.sum() < 30:
+        return False
+    my, mx = np.argwhere(mask).mean(axis=0)
+    return math.hypot(mx - r, my - r) < 0.35 * r
+
+
+class Finger:
+    """Press, move and lift one pointer: the mouse, or one finger through touch events."""
+
+    def __init__(self, pg, touch: bool) -> None:
+        self.pg, self.touch = pg, touch
+        self.cdp = pg.context.new_cdp_session(pg) if touch else None
+
+    def _touch(self, kind: str, x: float | None = None, y: float | None = None) -> None:
+        pts = [] if x is None else [{"x": x, "y": y}]
+        self.cdp.send("Input.dispatchTouchEvent", {"type": kind, "touchPoints": pts})
+
+    def down(self, x: float, y: float) -> None:
+        if self.touch:
+            self._touch("touchStart", x, y)
+        else:
+            self.pg.mouse.move(x, y)
+            self.pg.mouse.down()
+
+    def move(self, x: float, y: float) -> None:
+        if self.touch:
+            self._touch("touchMove", x, y)
+        else:
+            self.pg.mouse.move(x, y)
+
+    def up(self) -> None:
+        if self.touch:
+            self._touch("touchEnd")
+        else:
+            self.pg.mouse.up()
+
+    def close(self) -> None:
+        if self.cdp is not None:
+            self.cdp.detach()
+
+
+def _judge(held: list[dict], want: tuple[float, float]) -> list[str]:
+    """What is wrong with the held messages of a drag that asked for ``want`` (in pad radii)."""
+    if not held:
+        return ["nothing held reached the bus"]
+    wrong = []
+    for axis, w in zip(("x", "y"), want):
+        got = max((m[axis] for m in held), key=abs)
+        if abs(got) > 1.0:
+            wrong.append(f"{axis} = {got} beyond ±1")
+        if abs(w) > 0.25 and (math.copysign(1, got) != math.copysign(1, w) or abs(got) < 0.1):
+            wrong.append(f"{axis} wanted {w:+.2f}, got {got:+.2f}")
+        if abs(w) > 1.2 and abs(got) != pytest.approx(1.0, abs=1e-6):
+            wrong.append(f"{axis} past the edge should saturate at ±1, got {got:+.3f}")
+    return wrong
+
+
+def twenty_drags(lab, pg, touch: bool = False) -> list[str]:
+    """20 drags in seeded directions; returns what went wrong (empty: all moved the intended way).
+
+    Each drag is held until the bus shows the intended stick (or 3 s pass), as a pilot holds a
+    stick until the rig answers; then it is released and must spring back to the centre.
+    """
+    cx, cy, r = pad_on_screen(pg)
+    w, h = pg.viewport_size["width"], pg.viewport_size["height"]
+    rng = random.Random(7)
+    wrong = []
+    finger = Finger(pg, touch)
+    try:
+        for i in range(20):
+            ang = rng.uniform(0, 2 * math.pi)
+            mag = 2.0 if i % 4 == 0 else rng.uniform(0.45, 0.9)      # every 4th drag far past the edge
+            dx, dy = mag * r * math.cos(ang), mag * r * math.sin(ang)
+            dx, dy = float(np.clip(cx + dx, 2, w - 2) - cx), float(np.clip(cy + dy, 2, h - 2) - cy)  # in the page
+            want = (dx / r, dy / r)
+            t0 = time.monotonic()
+            finger.down(cx, cy)
+            finger.move(cx + dx / 2, cy + dy / 2)
+            finger.move(cx + dx, cy + dy)
+            deadline = time.monotonic() + 3.0
+            while time.monotonic() < deadline:
+                if not _judge([m for m in lab.spy.since("cmd/joystick", t0) if m["held"]], want):
+                    break
+                pg.wait_for_timeout(40)
+            finger.up()
+            t_up = time.monotonic()
+            wrong += [f"drag {i}: {e}" for e in _judge([m for m in lab.spy.since("cmd/joystick", t0)
+                                                         if m["held"]], want)]
+            try:      # springs back: a release (held false, centred) follows the lift
+                lab.spy.wait("cmd/joystick", lambda m: not m["held"] and m["x"] == 0 and m["y"] == 0, t_up, 2.0)
+            except AssertionError:
+                wrong.append(f"drag {i}: no release after the drag")
+    finally:
+        finger.close()
+    return wrong
+
+
+@pytest.fixture(scope="module")
+def pilot(page):
+    """The module's page with the plots folded away (the pilot's view; and cheaper to draw)."""
+    page.get_by_text("Live plots", exact=True).click()
+    yield page
+    page.get_by_text("Live plots", exact=True).click()
+
+
+@pytest.mark.parametrize("preset", list(CAMERA_PRESETS))
+def test_twenty_drags_in_each_camera_preset(lab, pilot, preset):
+    page = pilot
+    page.get_by_role("button", name=preset).click()
+    page.wait_for_timeout(900)                     # the camera moves, the pad follows it
+    cx, cy, r = pad_on_screen(page)
+    assert knob_is_drawn(page, cx, cy, r), f"no stick drawn at ({cx:.0f}, {cy:.0f}) in {preset}"
+    wrong = twenty_drags(lab, page)
+    assert not wrong, "\n".join(wrong)
+
+
+def test_a_full_forward_drag_climbs_and_right_pitches_right(lab, page):
+    page.get_by_role("button", name="Front").click()
+    page.wait_for_timeout(900)
+    cx, cy, r = pad_on_screen(page)
+    t0 = time.monotonic()
+    page.mouse.move(cx, cy)
+    page.mouse.down()
+    page.mouse.move(cx + 0.6 * r, cy - 2 * r, steps=5)
+    deadline = time.monotonic() + 3
+    ref = None
+    while time.monotonic() < deadline:
+        tm = lab.client.latest()
+        if tm.r[R_EDOTC] > 0.1 and tm.r[R_PC] > 0.01:
+            ref = tm.r
+            break
+        page.mouse.move(cx + 0.6 * r + (1 if ref is None else 0), cy - 2 * r)
+        page.wait_for_timeout(50)
+    page.mouse.up()
+    assert ref is not None, "the reference never climbed and pitched right"
+    assert lab.spy.since("cmd/joystick", t0)
+
+
+def test_twenty_touch_drags_on_a_phone_with_kill_beside_the_pad(lab, browser):
+    pg = open_console(browser, lab.url, **PHONE)
+    try:
+        cx, cy, r = pad_on_screen(pg)
+        assert knob_is_drawn(pg, cx, cy, r), "no stick on the phone's screen"
+        kill = pg.get_by_role("button", name="KILL", exact=False).first
+        assert kill.is_visible()
+        kb = kill.bounding_box()
+        assert kb["y"] + kb["height"] <= 844 and kb["y"] >= 0, "KILL is off screen"
+        wrong = twenty_drags(lab, pg, touch=True)
+        assert not wrong, "\n".join(wrong)
+    finally:
+        pg.context.close()
+
+
+def test_keys_fly_the_stick_and_space_kills(lab, page):
+    page.mouse.click(640, 150)                     # focus the view, off the pad
+    t0 = time.monotonic()
+    for _ in range(20):                            # a held key repeats, as the keyboard does
+        page.keyboard.down("ArrowUp")
+        page.wait_for_timeout(50)
+    page.keyboard.up("ArrowUp")
+    held = [m for m in lab.spy.since("cmd/joystick", t0) if m["held"]]
+    assert held and min(m["y"] for m in held) == pytest.approx(-1.0), held[-3:]
+    t1 = time.monotonic()
+    page.keyboard.press("Space")
+    lab.spy.wait("cmd/kill", lambda m: True, t1, 3.0)
+
+
+def test_a_frozen_page_releases_the_stick_within_half_a_second(lab, browser):
+    pg = open_console(browser, lab.url)
+    try:
+        cx, cy, r = pad_on_screen(pg)
+        pg.mouse.move(cx, cy)
+        pg.mouse.down()
+        pg.mouse.move(cx, cy - 0.8 * r, steps=5)
+        t0 = time.monotonic()
+        lab.spy.wait("cmd/joystick", lambda m: m["held"] and m["y"] < -0.3, t0 - 1.0, 3.0)
+        pg.wait_for_timeout(700)          # held still: the page's heartbeat keeps it held
+        t_still = time.monotonic()
+        assert all(m["held"] for m in lab.spy.since("cmd/joystick", t_still - 0.4)), "dropped while held still"
+        cdp = pg.context.new_cdp_session(pg)
+        cdp.send("Debugger.enable")
+        t_freeze = time.monotonic()
+        cdp.send("Debugger.pause")        # the page's scripts stop: no drag events, no answers
+        t_rel, _ = lab.spy.wait("cmd/joystick", lambda m: not m["held"], t_freeze, 2.0)
+        print(f"\nfrozen page: stick released on the bus {1e3 * (t_rel - t_freeze):.0f} ms after the freeze")
+        assert t_rel - t_freeze < 0.5
+        time.sleep(0.5)
+        assert not any(m["held"] for m in lab.spy.since("cmd/joystick", t_rel + 0.05))
+        cdp.send("Debugger.resume")
+        pg.mouse.up()
+    finally:
+        pg.context.close()
+
+
+def test_heartbeats_only_while_a_page_is_connected(lab, page):
+    """With a page: held-false heartbeats at about 5 Hz; every message carries held."""
+    t0 = time.monotonic()
+    time.sleep(1.0)
+    msgs = lab.spy.since("cmd/joystick", t0)
+    assert all(isinstance(m.get("held"), bool) for m in msgs)
+    beats = [m for m in msgs if not m["held"]]
+    assert 3 <= len(beats) <= 8, len(beats)
