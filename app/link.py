@@ -118,7 +118,7 @@ class RigLink:
         name = ev.get("event") if ev else None
         if name in ("armed", "killed"):
             cmd = "arm" if name == "armed" else "kill"
-            who, when = self._sent.get(cmd, ("", -np.inf))
+            who, when = self._sent.pop(cmd, ("", -np.inf))     # one command explains one event
             by = who if time.monotonic() - when < 2.0 else "another console or client"
             self.last_actor = f"{name} by {by} at {time.strftime('%H:%M:%S')}"
 

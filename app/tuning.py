@@ -6,6 +6,7 @@ it would give (gains, pole map, predicted step response), Apply sends it.
 
 from __future__ import annotations
 
+import html
 import math
 import threading
 from concurrent.futures import ThreadPoolExecutor
@@ -24,11 +25,17 @@ EST_LABELS = {"derivative": "filtered derivative", "full": "observer y = (p, e, 
               "elev_travel": "observer y = (e, λ)", "kalman": "Kalman", "custom": "observer, custom y"}
 
 
-def _fmt(M: Any) -> str:
-    rows = np.atleast_2d(np.asarray(M, dtype=float))
-    tiny = 1e-9 * max(1.0, float(np.abs(rows).max()))
-    rows = np.where(np.abs(rows) < tiny, 0.0, rows)    # numerical zeros shown as 0
-    return "<br>".join("[" + ", ".join(f"{v:.4g}" for v in r) + "]" for r in rows)
+LQR_STATES = ("p", "pdot", "edot")
+LQRI_STATES = ("p", "pdot", "edot", "gamma", "zeta")
+INPUTS = ("Vs", "Vd")
+INPUT_LABELS = ("Ṽs", "Ṽd")
+FULL_STATES = ("p", "ṗ", "e", "ė", "λ", "λ̇")
+OUT_LABELS = {"p": "p", "e": "e", "lam": "λ"}
+PRETTY = {"p": "p", "e": "e", "edot": "ė", "lam": "λ", "lamdot": "λ̇", "p_c": "p_c", "edot_c": "ė_c",
+          "e_c": "e_c", "lamdot_c": "λ̇_c"}
+FIELD_LABELS = {"lqr.q": "Q of LQR (Part 3 P2)", "lqr.r": "R of LQR (Part 3 P2)", "lqr_i.q": "Q of LQR + I",
+                "lqr_i.r": "R of LQR + I", "observer.custom_outputs": "custom y (observer checkboxes)",
+                "observer.poles_full": "poles y=(p,e,λ)", "observer.poles_elev_travel": "poles y=(e,λ)"}
 
 
 class TuningPanel:
@@ -47,30 +54,62 @@ class TuningPanel:
         self.load_active()
 
     # --- tuning panel --------------------------------------------------------------------
-    def _slider(self, label: str, path: tuple[str, ...], lo: float, hi: float, step: float, log: bool = False):
-        h = self.client.gui.add_slider(label + (" (log10)" if log else ""), min=lo, max=hi, step=step,
-                                       initial_value=lo)
-        h.on_update(lambda _: self._edit(path, 10 ** h.value if log else h.value))
-        self._sliders.append((h, path, log))
+    def _slider(self, label: str, path: tuple[str, ...], lo: float, hi: float, step: float):
+        h = self.client.gui.add_slider(label, min=lo, max=hi, step=step, initial_value=lo)
+        h.on_update(lambda _: self._edit(path, h.value))
+        self._sliders.append((h, path, False))
         return h
+
+    def _weight(self, label: str, path: tuple[str, ...], lo: float, hi: float, positive: bool) -> None:
+        """A weight as a number box (its linear value) with a log10 slider beside it."""
+        gui = self.client.gui
+        box = gui.add_number(label, initial_value=1.0, step=0.001, hint=f"{label}: any number "
+                             + ("> 0 (R must be positive definite)" if positive else ">= 0 (Q must be PSD)"))
+        sl = gui.add_slider(f"{label} log10", min=lo, max=hi, step=0.05, initial_value=0.0)
+
+        def typed(ev: viser.GuiEvent) -> None:
+            if ev.client is None:
+                return
+            v = float(box.value)
+            if not math.isfinite(v) or v < 0 or (positive and v == 0):
+                self.message.content = (f"**{label}**: {v:g} refused: it must be "
+                                        f"{'> 0' if positive else '>= 0'} (nothing changed)")
+                box.value = _get(self.draft, path) if self.draft else 1.0
+                return
+            self._loading = True
+            sl.value = float(np.clip(math.log10(v), lo, hi)) if v > 0 else lo
+            self._loading = False
+            self._edit(path, v)
+
+        def slid(ev: viser.GuiEvent) -> None:
+            if ev.client is None:
+                return
+            v = float(f"{10 ** sl.value:.4g}")
+            box.value = v
+            self._edit(path, v)
+
+        box.on_update(typed)
+        sl.on_update(slid)
+        self._weights.append((box, sl, path))
 
     def _build_tuning(self, gui: viser.GuiApi) -> None:
         self._sliders: list = []
+        self._weights: list = []
         with gui.add_folder("Tuning", order=10):
             self.mode = gui.add_dropdown("Controller", options=tuple(MODE_LABELS.values()))
             self.mode.on_update(lambda _: self._edit(("mode",), _key(MODE_LABELS, self.mode.value)))
             self.est = gui.add_dropdown("Estimator", options=tuple(EST_LABELS.values()))
             self.est.on_update(lambda _: self._edit(("estimator",), _key(EST_LABELS, self.est.value)))
             with gui.add_folder("LQR Q, R (Part 3 P2)", expand_by_default=False):
-                for i, n in enumerate(("p", "pdot", "edot")):
-                    self._slider(f"Q {n}", ("lqr", "q", i), -2, 4, 0.05, log=True)
-                for i, n in enumerate(("Vs", "Vd")):
-                    self._slider(f"R {n}", ("lqr", "r", i), -3, 3, 0.05, log=True)
+                for i, n in enumerate(LQR_STATES):
+                    self._weight(f"Q {n}", ("lqr", "q", i), -2, 4, positive=False)
+                for i, n in enumerate(INPUTS):
+                    self._weight(f"R {n}", ("lqr", "r", i), -3, 3, positive=True)
             with gui.add_folder("LQR + I Q, R (Part 3 P3)", expand_by_default=False):
-                for i, n in enumerate(("p", "pdot", "edot", "gamma", "zeta")):
-                    self._slider(f"Q {n}", ("lqr_i", "q", i), -2, 4, 0.05, log=True)
-                for i, n in enumerate(("Vs", "Vd")):
-                    self._slider(f"R {n}", ("lqr_i", "r", i), -3, 3, 0.05, log=True)
+                for i, n in enumerate(LQRI_STATES):
+                    self._weight(f"Q {n}", ("lqr_i", "q", i), -2, 4, positive=False)
+                for i, n in enumerate(INPUTS):
+                    self._weight(f"R {n}", ("lqr_i", "r", i), -3, 3, positive=True)
             with gui.add_folder("PD + P (Part 2)", expand_by_default=False):
                 self._slider("K_pp", ("pd", "kpp"), 0.0, 20.0, 0.05)
                 self._slider("K_pd", ("pd", "kpd"), 0.0, 15.0, 0.05)
@@ -78,7 +117,13 @@ class TuningPanel:
                 self._slider("elevation K_p", ("pd", "kep"), 0.0, 100.0, 0.5)
                 self._slider("elevation K_i", ("pd", "kei"), 0.0, 50.0, 0.5)
                 self._slider("elevation K_d", ("pd", "ked"), 0.0, 100.0, 0.5)
-            with gui.add_folder("Observer poles (Part 4)", expand_by_default=False):
+            with gui.add_folder("Observer (Part 4)", expand_by_default=False):
+                self.custom = {}
+                for name, label in (("p", "custom y has p"), ("e", "custom y has e"), ("lam", "custom y has λ")):
+                    cb = self.custom[name] = gui.add_checkbox(label, initial_value=True,
+                                                              hint="outputs of the 'observer, custom y' estimator")
+                    cb.on_update(lambda ev: None if ev.client is None else self._edit(
+                        ("observer", "custom_outputs"), [n for n, c in self.custom.items() if c.value]))
                 self._slider("rule scale", ("observer", "scale"), 1.0, 50.0, 0.5)
                 self._slider("rule spacing", ("observer", "spacing"), 0.01, 0.5, 0.01)
                 self.poles_full = gui.add_text("poles y=(p,e,λ)", initial_value="", hint="comma-separated; empty: rule")
@@ -91,8 +136,9 @@ class TuningPanel:
             self.gains = gui.add_markdown("")
             self.polemap = gui.add_html(pole_map_svg([]))
             z = np.zeros(2)
-            self.predicted = gui.add_uplot(data=(z, z, z), series=(up.Series(label="t [s]"),
-                                           up.Series(label="a", stroke="#1f77b4"), up.Series(label="b", stroke="#d62728")),
+            self._step_names: tuple[str, ...] = ()
+            self._active_step: tuple = ()
+            self.predicted = gui.add_uplot(data=(z, z, z), series=self._step_series(("draft a", "draft b")),
                                            title="Predicted unit-step response (linear)", aspect=2.0,
                                            scales={"x": up.Scale(time=False, auto=True)}, legend=up.Legend(show=True))
 
@@ -117,7 +163,7 @@ class TuningPanel:
         try:
             poles = [float(s) for s in text.replace(";", ",").split(",") if s.strip()]
         except ValueError:
-            self.message.content = f"❌ poles must be numbers separated by commas, got `{text}`"
+            self.message.content = f"**{key}**: poles must be numbers separated by commas, got `{html.escape(text)}`"
             return
         self._edit(("observer", key), poles)
 
@@ -129,24 +175,40 @@ class TuningPanel:
         """
         reply = reply if reply is not None else self.link.get_config()
         if not reply.get("ok", True) or "config" not in reply:
-            self.message.content = f"❌ {reply.get('error', {}).get('message', 'no configuration')}"
+            self.message.content = error_text(reply.get("error", {}), "no configuration shown")
             return
+        with self.client.atomic():
+            self._load(reply)
+
+    def _load(self, reply: dict[str, Any]) -> None:
         self._loading = True
         self.version = int(reply.get("version", self.version))
         self.report = reply.get("report", self.report)
         self.active = reply["config"]
-        self.mode.value = MODE_LABELS[self.active["mode"]]
-        self.est.value = EST_LABELS[self.active["estimator"]]
-        for h, path, log in self._sliders:
-            v = _get(self.active, path)
-            h.value = float(np.clip(math.log10(v) if log else v, h.min, h.max))
-        self.poles_full.value = ", ".join(f"{p:g}" for p in self.active["observer"]["poles_full"])
-        self.poles_et.value = ", ".join(f"{p:g}" for p in self.active["observer"]["poles_elev_travel"])
         self.draft = _copy(self.active)
         self.draft.pop("rate_hz", None)
-        self._loading = False
+        self._show_draft(self.active)
         if "design" in reply:
             self.show_design(reply)
+
+    def _show_draft(self, cfg: dict[str, Any]) -> None:
+        """Put a configuration into every widget (not an edit)."""
+        self._loading = True
+        self.mode.value = MODE_LABELS[cfg["mode"]]
+        self.est.value = EST_LABELS[cfg["estimator"]]
+        for h, path, _ in self._sliders:
+            h.value = float(np.clip(_get(cfg, path), h.min, h.max))
+        for box, sl, path in self._weights:
+            v = _get(cfg, path)
+            box.value = v
+            sl.value = float(np.clip(math.log10(v), sl.min, sl.max)) if v > 0 else sl.min
+        outs = cfg["observer"].get("custom_outputs", ("p", "e", "lam"))
+        for name, cb in self.custom.items():
+            cb.value = name in outs
+        self.poles_full.value = ", ".join(f"{p:g}" for p in cfg["observer"]["poles_full"])
+        self.poles_et.value = ", ".join(f"{p:g}" for p in cfg["observer"]["poles_elev_travel"])
+        self._loading = False
+
 
     def follow(self, change: dict[str, Any]) -> None:
         """Another console (or this one) applied a configuration: show it (``config/changed``)."""
@@ -167,48 +229,108 @@ class TuningPanel:
         if reply.get("ok"):
             self.show_design(reply, previewing=True)
         else:
-            err = reply["error"]
-            self.message.content = f"❌ **{err['field'] or err['code']}**: {err['message']} (nothing changed)"
+            self.message.content = error_text(reply.get("error", {}), "nothing changed")
 
     def _button(self, which: str) -> None:
         if which == "Revert":
             self.load_active()
-            self.message.content = "↩ draft discarded: showing the active design"
+            self.message.content = "draft discarded: showing the active design"
             return
-        patch = self.draft
         if which == "Reset to report":
-            patch = _copy(self.report)
-            patch.pop("rate_hz", None)
-        reply = self.link.set_config(patch)
+            draft = _copy(self.report)
+            draft.pop("rate_hz", None)
+            if not draft:
+                self.message.content = "the service sent no report configuration"
+                return
+            self.draft = draft
+            with self.client.atomic():
+                self._show_draft(draft)
+            self.request_preview()
+            self.message.content = "draft set to the report's values: press **Apply** to fly them"
+            return
+        reply = self.link.set_config(self.draft)
         if reply.get("ok"):
             self.load_active(reply)
-            self.message.content = f"✅ applied at tick {reply.get('applied_seq')}"
+            self.message.content = f"applied at tick {reply.get('applied_seq')}"
         else:
-            err = reply["error"]
-            self.message.content = f"❌ **{err['field'] or err['code']}**: {err['message']} — the loop keeps its gains"
+            self.message.content = error_text(reply.get("error", {}), "the loop keeps its gains")
 
     def show_design(self, reply: dict[str, Any], previewing: bool = False) -> None:
+        """Gains as labelled tables, the pole map, and the step responses (draft over active)."""
         d = reply["design"]
         mode = d["mode"]
         fb = d.get(mode) if mode in ("lqr", "lqr_i") else None
-        parts = [f"**{'preview' if previewing else 'active'}**: {MODE_LABELS[mode]} + {EST_LABELS[d['estimator']]}"]
+        parts = [f"<b>{'preview' if previewing else 'active'}</b>: {html.escape(MODE_LABELS[mode])} + "
+                 f"{html.escape(EST_LABELS[d['estimator']])}"]
         if fb:
-            parts.append(f"K =<br><code>{_fmt(fb['K'])}</code><br>P =<br><code>{_fmt(fb['P'])}</code>")
+            states = LQR_STATES if mode == "lqr" else LQRI_STATES
+            parts.append(matrix_table("K", fb["K"], INPUT_LABELS, states))
+            parts.append(matrix_table("P", fb["P"], INPUT_LABELS, ("p_c", "ė_c")))
         ob = d["observer"]
-        parts.append(f"L ({ob['name']}) =<br><code>{_fmt(ob['L'])}</code>")
-        self.gains.content = "<br>".join(parts)
-        self.polemap.content = pole_map_svg([("closed loop", "#1f77b4", d["closed_loop"]["poles"]),
-                                             (f"observer ({ob['name']})", "#ff7f0e", ob["poles"])])
+        observing = d["estimator"] != "derivative"
+        if observing:
+            outs = tuple(OUT_LABELS.get(o, o) for o in ob.get("outputs", ("p", "e", "lam")))
+            parts.append(matrix_table(f"L ({ob['name']})", ob["L"], FULL_STATES, outs))
+        self.gains.content = "".join(parts)
+        groups = [("closed loop", "#1f77b4", d["closed_loop"]["poles"])]
+        if observing:
+            groups.append((f"observer ({ob['name']})", "#ff7f0e", ob["poles"]))
+        self.polemap.content = pole_map_svg(groups)
         step = reply.get("step")
         if step and step["inputs"]:
-            y = np.array(step["y"])
-            t = np.array(step["t"])
+            y, t = np.array(step["y"]), np.array(step["t"])
+            ins, outs = step["inputs"], step["outputs"]
             # the diagonal responses: each tracked output to its own reference
             pairs = [(0, 0), (1, 1)] if mode != "pd" else [(0, 1), (1, 2)]
-            self.predicted.data = (t, y[pairs[0]], y[pairs[1]])
+            pairs = [(i, o) for i, o in pairs if i < len(ins) and o < len(outs)]
+            names = tuple(f"{_pretty(outs[o])} from {_pretty(ins[i])}" for i, o in pairs)
+            curves = [y[i][o] for i, o in pairs]
+            if not previewing:
+                self._active_step = (t, names, curves)
+            act_t, act_names, act_curves = self._active_step or (t, names, curves)
+            same_t = len(act_t) == len(t) and np.allclose(act_t, t)
+            overlay = [np.asarray(c) for c in act_curves] if same_t and act_names == names else []
+            labels = tuple(f"draft: {n}" for n in names) + tuple(f"active: {n}" for n in names[:len(overlay)])
+            with self.client.atomic():
+                if labels != self._step_names:
+                    self._step_names = labels
+                    self.predicted.series = self._step_series(labels, n_overlay=len(overlay))
+                self.predicted.data = (t, *curves, *overlay)
             if previewing:
                 self.message.content = "preview: press **Apply** to fly it"
 
+    @staticmethod
+    def _step_series(labels: tuple[str, ...], n_overlay: int = 0) -> tuple:
+        colours = ("#1f77b4", "#d62728")
+        n_draft = len(labels) - n_overlay
+        return (up.Series(label="t [s]"),
+                *[up.Series(label=lbl, stroke=colours[i % 2], width=2) for i, lbl in enumerate(labels[:n_draft])],
+                *[up.Series(label=lbl, stroke=colours[i % 2], width=1, dash=[6, 4])
+                  for i, lbl in enumerate(labels[n_draft:])])
+
+
+def error_text(err: dict[str, Any], consequence: str) -> str:
+    """A rejected design's message, naming the entry at fault."""
+    field = str(err.get("field") or "")
+    where = FIELD_LABELS.get(field, field) or str(err.get("code", "error"))
+    return f"**{html.escape(where)}**: {html.escape(str(err.get('message', '')))} ({consequence})"
+
+
+def matrix_table(name: str, M: Any, rows: tuple[str, ...], cols: tuple[str, ...]) -> str:
+    """A gain matrix as an HTML table with its row and column names (numerical zeros as 0)."""
+    A = np.atleast_2d(np.asarray(M, dtype=float))
+    tiny = 1e-9 * max(1.0, float(np.abs(A).max()) if A.size else 1.0)
+    A = np.where(np.abs(A) < tiny, 0.0, A)
+    head = "".join(f"<th>{html.escape(c)}</th>" for c in cols[:A.shape[1]])
+    body = "".join(f"<tr><th>{html.escape(rows[i] if i < len(rows) else str(i))}</th>"
+                   + "".join(f"<td>{v:.4g}</td>" for v in A[i]) + "</tr>" for i in range(A.shape[0]))
+    return (f'<table data-matrix="{html.escape(name)}" style="font:12px monospace;border-collapse:collapse;'
+            f'margin:4px 0"><caption style="text-align:left;font-weight:600">{html.escape(name)}</caption>'
+            f"<tr><th></th>{head}</tr>{body}</table>")
+
+
+def _pretty(name: str) -> str:
+    return PRETTY.get(name, name)
 
 
 def _key(labels: dict[str, str], label: str) -> str:

@@ -4,6 +4,7 @@ for the session on free loopback ports, pages at desktop and phone sizes, and a 
 from __future__ import annotations
 
 import json
+import re
 import os
 import shutil
 import threading
@@ -111,9 +112,19 @@ def close_notices(pg) -> None:
         pg.wait_for_timeout(100)
 
 
+def _label(pg, label: str, nth: int):
+    return pg.locator("label").filter(has_text=re.compile(f"^{re.escape(label)}$")).nth(nth)
+
+
 def slider_thumb(pg, label: str, nth: int = 0):
-    lab = pg.locator("label", has_text=label).nth(nth)
-    return pg.locator(f'[id="{lab.get_attribute("for")}"] [role=slider]')
+    """The thumb of the ``nth`` slider labelled exactly ``label``."""
+    return pg.locator(f'[id="{_label(pg, label, nth).get_attribute("for")}"] [role=slider]')
+
+
+def number_box(pg, label: str, nth: int = 0):
+    """The number box of the ``nth`` control labelled exactly ``label``."""
+    i = _label(pg, label, nth).get_attribute("for")
+    return pg.locator(f'input[id="{i}"], [id="{i}"] input').first
 
 
 @pytest.fixture(scope="module")
