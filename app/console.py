@@ -17,6 +17,7 @@ from typing import Any
 import viser
 
 from app.link import RigLink
+from app.plots import PlotPanel
 from app.scene import CAMERA_PRESETS
 from app.stick import PilotStick
 from app.tuning import TuningPanel
@@ -65,6 +66,7 @@ class ClientConsole:
         with gui.add_folder("View", order=-5):
             cams = gui.add_button_group("Camera", options=tuple(CAMERA_PRESETS))
             cams.on_click(lambda ev: self.set_camera(ev.target.value))
+        self.plots = PlotPanel(gui)
         self.recording = gui.add_folder("Recording", order=5, expand_by_default=False)
         with self.recording:
             rec = gui.add_button_group("Session", options=("Record", "Stop"))

@@ -13,6 +13,7 @@ import viser
 from app.console import ClientConsole
 from app.link import RigLink
 from app.live_view import LiveView
+from app.plots import plot_data
 from app.stick import ALIVE_S
 from backend.bus.keys import rig_key
 from backend.bus.session import open_session
@@ -86,6 +87,8 @@ def run_ui(rig_file: str, rig: str | None, connect: list[str], listen: list[str]
                 for console in current:
                     if console.stick is not None:
                         console.stick.show()
+                if view.plots_due():
+                    _send_plots(link, current)
                 if frame % 6 == 0:
                     status = view.status_html(link)
                     for console in current:
@@ -98,6 +101,20 @@ def run_ui(rig_file: str, rig: str | None, connect: list[str], listen: list[str]
             server.stop()
             link.close()
     return 0
+
+
+def _send_plots(link: RigLink, consoles: list[ClientConsole]) -> None:
+    """One frame of plots to every browser; the window is computed once per window length."""
+    mode = link.latest.mode if link.latest is not None else "lqr_i"
+    cache: dict[float, list] = {}
+    for console in consoles:
+        win = float(console.plots.window.value)
+        if win not in cache:
+            rows = link.buffer.window(win, max_points=300)
+            cache[win] = plot_data(rows, mode) if len(rows) > 1 else []
+        if cache[win]:
+            with console.client.atomic():
+                console.plots.show(cache[win])
 
 
 def _prove_alive(console: ClientConsole, stop: threading.Event) -> None:

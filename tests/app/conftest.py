@@ -107,7 +107,10 @@ def close_notices(pg) -> None:
     for _ in range(20):
         btn = pg.locator(".mantine-Notification-closeButton")
         if btn.count():
-            btn.first.click()
+            try:
+                btn.first.click(timeout=5000)
+            except playwright.Error:
+                pass             # it went by itself, or the page is too busy: it only covers a corner
             return
         pg.wait_for_timeout(100)
 
