@@ -76,10 +76,10 @@ def y_range(curves: list[np.ndarray], min_span: float) -> tuple[float, float]:
 def plot_data(rows: np.ndarray, mode: str) -> list[tuple[str, tuple[Trace, ...], tuple[np.ndarray, ...], tuple]]:
     """For each plot: the latest values in words, its traces, the data (t, *curves), y range."""
     out = []
-    t = rows[:, C["t"]]
+    t = np.ascontiguousarray(rows[:, C["t"]] - rows[-1, C["t"]])     # s before the latest tick
     for title, span, traces in PLOTS:
         shown = traces_for(mode, traces)
-        curves = [column(rows, tr.column).astype(np.float32) for tr in shown]
+        curves = [np.ascontiguousarray(column(rows, tr.column)) for tr in shown]
         latest = " · ".join(f"{tr.label} {c[-1]:+.3f}" for tr, c in zip(shown, curves))
         out.append((latest, shown, (t, *curves), y_range(curves, span)))
     return out
@@ -91,6 +91,7 @@ class PlotPanel:
     def __init__(self, gui: viser.GuiApi) -> None:
         self.folder = gui.add_folder("Live plots", order=0)
         self._shown: dict[int, tuple[Trace, ...]] = {}
+        self._window = 20.0
         with self.folder:
             self.paused = gui.add_checkbox("Pause (this browser)", initial_value=False)
             self.window = gui.add_slider("Window [s]", min=5.0, max=60.0, step=1.0, initial_value=20.0)
@@ -100,18 +101,28 @@ class PlotPanel:
             for title, _, traces in PLOTS:
                 self.handles.append(gui.add_uplot(
                     data=(empty, *[empty for _ in traces]), series=self._series(traces), title=title,
-                    scales={"x": up.Scale(time=False, auto=True)}, legend=up.Legend(show=True), aspect=2.2))
+                    scales=self._scales(20.0), legend=up.Legend(show=True), aspect=2.2))
                 self.values.append(gui.add_html('<div class="helilab-latest"></div>'))
 
     @staticmethod
+    def _scales(window: float) -> dict:
+        """A fixed time axis, like a scope's: the last ``window`` seconds up to now (0)."""
+        return {"x": up.Scale(time=False, auto=False, range=(-float(window), 0.0))}
+
+    @staticmethod
     def _series(traces: tuple[Trace, ...]) -> tuple:
-        return (up.Series(label="t [s]"),
+        return (up.Series(label="t − now [s]"),
                 *[up.Series(label=tr.label, stroke=tr.colour, **STYLE[tr.role]) for tr in traces])  # type: ignore[arg-type]
 
     def show(self, data: list) -> None:
         """Send one frame of plots (frame thread), unless this browser paused."""
         if self.paused.value:
             return
+        win = float(self.window.value)
+        if win != self._window:                   # the window changed (rare): a new time axis
+            self._window = win
+            for handle in self.handles:
+                handle.scales = self._scales(win)
         for i, (handle, (latest, traces, arrays, _)) in enumerate(zip(self.handles, data)):
             if self._shown.get(i) != traces:        # the mode changed: its references (rare)
                 self._shown[i] = traces

@@ -19,7 +19,7 @@ COLOURS = {   # badge name -> (background, text)
     "armed": ("#1e8e3e", "#fff"), "disarmed": ("#5f6368", "#fff"), "killed": ("#c5221f", "#fff"),
     "fault": ("#e8710a", "#fff"), "deadman": ("#f9ab00", "#202124"), "saturating": ("#a142f4", "#fff"),
     "soft limit": ("#fbbc04", "#202124"), "replay": ("#1a73e8", "#fff"), "recording": ("#d93025", "#fff"),
-    "manoeuvre": ("#12b5cb", "#202124"), "no telemetry": ("#c5221f", "#fff"),
+    "manoeuvre": ("#12b5cb", "#202124"), "no telemetry": ("#202124", "#fff"),
 }
 
 
