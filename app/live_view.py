@@ -15,7 +15,7 @@ from backend.control.signals import R_EC, R_PC
 from plant.params import HeliParams
 from plant.signals import E, LAM, P, VB, VF, Y_E, Y_LAM, Y_P
 
-PLOT_EVERY = 3
+PLOT_EVERY = 6      # plots at 5 Hz, poses at 30 Hz
 
 
 class LiveView:
@@ -59,6 +59,6 @@ class LiveView:
         self.frames_sent += 1
 
     def plots_due(self) -> bool:
-        """Poses go out every frame (30 Hz), plots every PLOT_EVERY-th (10 Hz), so a browser
+        """Poses go out every frame (30 Hz), plots every PLOT_EVERY-th (5 Hz), so a browser
         that renders in software still keeps up."""
         return self.frames_sent % PLOT_EVERY == 0

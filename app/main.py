@@ -110,7 +110,7 @@ def _send_plots(link: RigLink, consoles: list[ClientConsole]) -> None:
     for console in consoles:
         win = float(console.plots.window.value)
         if win not in cache:
-            rows = link.buffer.window(win, max_points=300)
+            rows = link.buffer.window(win, max_points=160)
             cache[win] = plot_data(rows, mode) if len(rows) > 1 else []
         if cache[win]:
             with console.client.atomic():

@@ -76,10 +76,11 @@ def y_range(curves: list[np.ndarray], min_span: float) -> tuple[float, float]:
 def plot_data(rows: np.ndarray, mode: str) -> list[tuple[str, tuple[Trace, ...], tuple[np.ndarray, ...], tuple]]:
     """For each plot: the latest values in words, its traces, the data (t, *curves), y range."""
     out = []
-    t = np.ascontiguousarray(rows[:, C["t"]] - rows[-1, C["t"]])     # s before the latest tick
+    # float32 (half the bytes; every array of a plot one dtype), seconds before the latest tick
+    t = np.ascontiguousarray(rows[:, C["t"]] - rows[-1, C["t"]], dtype=np.float32)
     for title, span, traces in PLOTS:
         shown = traces_for(mode, traces)
-        curves = [np.ascontiguousarray(column(rows, tr.column)) for tr in shown]
+        curves = [np.ascontiguousarray(column(rows, tr.column), dtype=np.float32) for tr in shown]
         latest = " · ".join(f"{tr.label} {c[-1]:+.3f}" for tr, c in zip(shown, curves))
         out.append((latest, shown, (t, *curves), y_range(curves, span)))
     return out

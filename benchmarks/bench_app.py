@@ -2,6 +2,8 @@
 
 Loop lateness with 0 and 10 browser clients, console CPU per client, the websocket frames a
 browser receives per second, and a tuning preview's round trip (design + pole map).
+``--cost [ROOT]``: only what one 1280x800 page costs (bytes on connect, bytes per second while
+the rig flies), against the lab in ROOT (default: this checkout), for before/after figures.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ from backend.bus import keys  # noqa: E402
 from app.polemap import pole_map_svg  # noqa: E402
 from benchmarks.table import print_table  # noqa: E402
 from tests.labproc import Client, free_port, helilab, stop  # noqa: E402
-from tests.test_browser import ARGS, CHROMIUM  # noqa: E402
+from tests.app.conftest import ARGS, CHROMIUM  # noqa: E402
 
 
 def cpu_seconds(pid: int) -> float:
@@ -72,8 +74,84 @@ def window(c: Client, seconds: float) -> float:
     return c.health[-1]["lateness_p99_ms"]
 
 
+def bytes_sent(port: int) -> int:
+    """Bytes the console has sent on its open connections (``ss``'s bytes_sent, server side)."""
+    import re
+    import subprocess
+
+    out = subprocess.run(["ss", "-tinH", "state", "established", f"sport = :{port}"], capture_output=True,
+                         text=True, check=True).stdout
+    return sum(int(m) for m in re.findall(r"bytes_sent:(\d+)", out))
+
+
+def page_cost(root: Path, settle_s: float = 10.0, measure_s: float = 10.0) -> tuple[float, float]:
+    """(bytes the console sends one 1280x800 page in its first ``settle_s``, bytes/s after that)."""
+    import subprocess
+
+    from playwright.sync_api import sync_playwright
+
+    endpoint, port = f"tcp/127.0.0.1:{free_port()}", free_port()
+    up = subprocess.Popen([sys.executable, "-m", "backend.cli", "up", "--port", str(port), "--listen", endpoint],
+                          cwd=root, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    c = Client(endpoint, telemetry=False)
+    flying = threading.Event()
+
+    def fly() -> None:
+        c.put(keys.RigKeys("default").arm, {})
+        k = 0
+        while not flying.is_set():
+            c.put(keys.RigKeys("default").joystick, {"x": 0.5 * np.sin(0.05 * k), "y": -0.3, "held": True})
+            k += 1
+            time.sleep(0.02)
+
+    try:
+        c.wait_alive()
+        threading.Thread(target=fly, daemon=True).start()
+        wait_port(port)
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+            pg = browser.new_page(viewport={"width": 1280, "height": 800})
+            pg.goto(f"http://127.0.0.1:{port}")
+            pg.wait_for_timeout(1e3 * settle_s)
+            on_connect = bytes_sent(port)        # page, scripts and the websocket so far
+            pg.wait_for_timeout(1e3 * measure_s)
+            rate = (bytes_sent(port) - on_connect) / measure_s
+            browser.close()
+        return float(on_connect), rate
+    finally:
+        flying.set()
+        time.sleep(0.1)
+        c.close()
+        stop(up, timeout=20)
+
+
+def wait_port(port: int, timeout: float = 60.0) -> None:
+    import socket
+
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            with socket.create_connection(("127.0.0.1", port), timeout=0.5):
+                return
+        except OSError:
+            time.sleep(0.2)
+    raise TimeoutError(f"no console on port {port}")
+
+
+def cost_rows(root: Path) -> list[tuple[str, str, str]]:
+    on_connect, rate = page_cost(root)
+    return [("one 1280x800 page, its first 10 s (page, scripts, scene, GUI)", f"{on_connect / 1e6:.2f} MB",
+             "<= 1.5 MB"),
+            ("one page while the rig flies", f"{rate / 1e3:.0f} KB/s", "<= 150 KB/s")]
+
+
 def main() -> None:
     from playwright.sync_api import sync_playwright
+
+    if "--cost" in sys.argv:
+        rest = sys.argv[sys.argv.index("--cost") + 1:]
+        print_table(cost_rows(Path(rest[0]) if rest else Path(__file__).resolve().parent.parent))
+        return
 
     endpoint, port = f"tcp/127.0.0.1:{free_port()}", free_port()
     up = helilab("up", "--port", str(port), "--listen", endpoint)
