@@ -16,6 +16,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--listen", action="append", default=[], metavar="ENDPOINT")
     ap.add_argument("--host", default="127.0.0.1")
     ap.add_argument("--port", type=int, default=8080)
+    ap.add_argument("--replay", action="store_true", help="the rig is a replay: no motor controls")
     ap.add_argument("--log-level", choices=LEVELS, default="info")
     ap.add_argument("--lab-config", default=None, help="the lab's access file: sign in as the console")
     ap.add_argument("--public-origin", action="append", default=[], metavar="URL",
@@ -32,7 +33,7 @@ def main(argv: list[str] | None = None) -> int:
 
             auth = LabAccess.load(args.lab_config).credentials("console")
         return run_ui(args.rig, args.name, args.connect, args.listen, args.host, args.port, auth=auth,
-                      public_origins=tuple(args.public_origin))
+                      public_origins=tuple(args.public_origin), replay=args.replay)
     except Exception as exc:
         if getattr(exc, "user_facing", False) or isinstance(exc, OSError):
             print(f"helilab ui: {exc}", file=sys.stderr)
