@@ -79,19 +79,18 @@ def _fetch(ctx: ssl.SSLContext, port: int) -> int:
 
 
 def test_chromium_flies_the_console_through_https(proxied):
+    from tests.app.conftest import ARGS, open_console
+
     pw = pytest.importorskip("playwright.sync_api")
     port, _, client = proxied
     with pw.sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=CHROMIUM, args=["--no-sandbox", "--disable-gpu"])
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
         # Caddy's internal CA is not in Chromium's store; the chain itself is checked above
-        page = browser.new_context(ignore_https_errors=True, viewport={"width": 1280, "height": 800}).new_page()
-        page.goto(f"https://localhost:{port}/")
+        page = open_console(browser, f"https://localhost:{port}/", ignore_https_errors=True)
         assert page.url.startswith("https://")
-        page.wait_for_selector("canvas", timeout=30000)
-        page.get_by_text("Tuning").first.wait_for(timeout=30000)
-        page.get_by_text("connected").first.wait_for(timeout=30000)     # telemetry reached the page
-        page.get_by_role("button", name="Arm", exact=True).click()        # and commands reach the rig
+        page.locator('[data-badge="disarmed"]').first.wait_for(timeout=30000)   # telemetry reached the page
+        page.get_by_role("button", name="Arm", exact=True).click()            # and commands reach the rig
         wait_for(lambda: client.latest().armed, 10, "armed through the proxy")
-        page.get_by_role("button", name="KILL", exact=True).click()
+        page.get_by_role("button", name="KILL").click()
         wait_for(lambda: not client.latest().armed, 10, "killed through the proxy")
         browser.close()
