@@ -32,6 +32,7 @@ K3 is ``L4 * V_s* / J_lam``: the report prints ``L4 / J_lam`` (-0.0889), which d
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -57,6 +58,44 @@ class EncoderSpec:
     elevation_sign: int = -1
 
 
+BOARD_NAME = re.compile(r"[a-z0-9_]{1,32}")
+MAX_CHANNEL = 63
+
+
+@dataclass(frozen=True)
+class HilSpec:
+    """The Quanser HIL board that flies a real rig (the rig file's ``[hil]`` table).
+
+    Counts per revolution and signs stay in :class:`EncoderSpec` (one source for each). The
+    analog output written is the motor voltage divided by ``amplifier_gain`` (1 where the
+    board drives the motors' amplifier at unity), clamped to +-``dac_limit`` [V].
+    """
+
+    board_type: str = "q8_usb"
+    board_id: str = "0"
+    encoder_channels: tuple[int, int, int] = (0, 1, 2)   # travel, pitch, elevation
+    analog_channels: tuple[int, int] = (0, 1)            # front, back motor
+    amplifier_gain: float = 1.0                          # motor V per DAC V
+    dac_limit: float = 10.0                              # V, the board's analog output range
+    watchdog_s: float = 0.1                              # s, the board zeroes its outputs after this
+
+    def __post_init__(self) -> None:
+        if not BOARD_NAME.fullmatch(self.board_type):
+            raise RigFileError(f"[hil] board_type must be 1-32 of a-z, 0-9, _, got {self.board_type!r}")
+        if not (0 < len(self.board_id) <= 64 and self.board_id.isprintable()):
+            raise RigFileError(f"[hil] board_id must be 1-64 printable characters, got {self.board_id!r}")
+        for name, chans, n in (("encoder_channels", self.encoder_channels, 3),
+                               ("analog_channels", self.analog_channels, 2)):
+            if (len(chans) != n or len(set(chans)) != n
+                    or not all(isinstance(c, int) and 0 <= c <= MAX_CHANNEL for c in chans)):
+                raise RigFileError(f"[hil] {name} must be {n} distinct channel numbers in 0..{MAX_CHANNEL}, "
+                                   f"got {list(chans)!r}")
+        for name, lo, hi in (("amplifier_gain", 0.01, 100.0), ("dac_limit", 0.1, 100.0), ("watchdog_s", 0.01, 1.0)):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and lo <= value <= hi):
+                raise RigFileError(f"[hil] {name} must lie in [{lo}, {hi}], got {value!r}")
+
+
 @dataclass(frozen=True)
 class HeliParams:
     """Physical parameters and calibration of one rig (SI units, angles in rad)."""
@@ -76,6 +115,7 @@ class HeliParams:
     elevation_span: float = math.radians(63.5)
     travel_rate: float = 1.0          # rad/s, soft limit on |lamdot|
     encoders: EncoderSpec = field(default_factory=EncoderSpec)
+    hil: HilSpec = field(default_factory=HilSpec)
 
     def __post_init__(self) -> None:
         for name in ("l_c", "l_h", "l_p", "m_p", "m_c", "g", "v_s_star", "v_max",
@@ -169,9 +209,35 @@ def _section(data: dict, name: str) -> dict:
     return sec
 
 
+def _hil_spec(sec: dict) -> HilSpec:
+    """The ``[hil]`` table, each entry checked for its type (ranges: :class:`HilSpec`)."""
+    known = {f for f in HilSpec.__dataclass_fields__}
+    unknown = set(sec) - known
+    if unknown:
+        raise RigFileError(f"unknown [hil] entries: {sorted(unknown)}")
+    kwargs: dict = {}
+    for name in ("board_type", "board_id"):
+        if name in sec:
+            if not isinstance(sec[name], str):
+                raise RigFileError(f"[hil] {name} must be a string, got {sec[name]!r}")
+            kwargs[name] = sec[name]
+    for name in ("encoder_channels", "analog_channels"):
+        if name in sec:
+            chans = sec[name]
+            if not isinstance(chans, list) or not all(type(c) is int for c in chans):
+                raise RigFileError(f"[hil] {name} must be a list of integers, got {chans!r}")
+            kwargs[name] = tuple(chans)
+    for name in ("amplifier_gain", "dac_limit", "watchdog_s"):
+        if name in sec:
+            if type(sec[name]) not in (int, float):
+                raise RigFileError(f"[hil] {name} must be a number, got {sec[name]!r}")
+            kwargs[name] = float(sec[name])
+    return HilSpec(**kwargs)
+
+
 def params_from_dict(data: dict) -> HeliParams:
     """Build :class:`HeliParams` from the parsed TOML of a rig file (missing keys keep defaults)."""
-    known = {"name", "geometry", "mass", "calibration", "limits", "encoders"}
+    known = {"name", "geometry", "mass", "calibration", "limits", "encoders", "hil"}
     unknown = set(data) - known
     if unknown:
         raise RigFileError(f"unknown rig file entries: {sorted(unknown)}")
@@ -196,6 +262,7 @@ def params_from_dict(data: dict) -> HeliParams:
                 float(lim.get("elevation_span_deg", math.degrees(base.elevation_span)))),
             travel_rate=float(lim.get("travel_rate", base.travel_rate)),
             encoders=EncoderSpec(**{k: int(v) for k, v in enc.items()}),
+            hil=_hil_spec(_section(data, "hil")),
         )
     except (TypeError, ValueError) as exc:
         if isinstance(exc, RigFileError):
