@@ -312,7 +312,7 @@ class RealtimeLoop:
         self.plant.activate()
         self.plant.write(ZERO)
         t0 = clock()
-        k = 0
+        k = seen_missed = 0
         next_status = next_health = 0.0
         try:
             while not self.stop_requested and (duration is None or k * dt < duration):
@@ -322,7 +322,7 @@ class RealtimeLoop:
                 late = start - deadline
                 if self.stall_s is not None and late > self.stall_s:   # stall, SIGSTOP, suspend: 0 V until Arm
                     self._stalled(late)
-                if late > dt:                      # overrun: skip what was missed
+                if late > dt and not self.plant.paced:   # overrun: skip what was missed
                     self.stats.add(late, 0.0, executed=False)
                     k = int((start - t0) / dt) + 1
                     continue
@@ -330,6 +330,10 @@ class RealtimeLoop:
                 self._deadline = deadline
                 self.tick(now)
                 self.stats.add(late, clock() - start)
+                if self.plant.paced:               # samples the plant's clock took that no tick used
+                    missed, seen_missed = self.plant.missed - seen_missed, self.plant.missed
+                    self.stats.overruns += missed
+                    k += missed
                 if now >= next_status:
                     self.bus.status(self.status())
                     next_status = now + STATUS_EVERY_S
@@ -344,6 +348,8 @@ class RealtimeLoop:
             self.bus.status({**self.status(), "armed": False, "stopped": True})
 
     def _wait_until(self, deadline: float) -> None:
+        if self.plant.paced:                   # read() blocks on the plant's own next sample
+            return
         clock = self.clock
         remaining = deadline - clock()
         if remaining > self.spin_s:

@@ -14,7 +14,8 @@ cleanup        close the I/O                                                   y
 
 Between activate and deactivate the loop calls :meth:`Plant.read` and :meth:`Plant.write` once
 per tick. ``paced`` says whether :meth:`Plant.read` blocks until the plant's own next sample
-(a board clocked in hardware): the loop then does not sleep for it. ``realtime`` says whether
+(a board clocked in hardware): the loop then does not sleep for it, and counts the samples
+such a plant took that no tick used (its ``missed``, since activate) as overruns. ``realtime`` says whether
 the plant moves while the loop does not (hardware, a bridge): only such a plant needs the
 loop's stall latch; a lockstep simulator is frozen with its loop.
 """
