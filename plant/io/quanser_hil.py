@@ -194,8 +194,14 @@ class QuanserHIL:
         self.samples += got
         self.missed += got - 1
         after = self.clock()
-        if after - before > 0.25 * self.dt:   # waited on the board: its newest sample, re-anchor its clock
-            self._t_start = after - (self.samples - 1) * self.dt
+        if after - before > 0.25 * self.dt:
+            # it waited on the board: the newest sample came in [before, after]. Anchor the board's clock
+            # half a period before ``after``, so that the next read asks for one sample, not two
+            self._t_start = max(before, after - 0.5 * self.dt) - (self.samples - 1) * self.dt
+        else:
+            # no wait: the board may hold a backlog the anchor does not see (the process was descheduled
+            # after a sample came in); creep the anchor earlier until a read waits again
+            self._t_start -= 0.5 * self.dt
         if not reloaded:
             self._expired = True
             self._fault = self._expiry_message()

@@ -265,3 +265,27 @@ def test_without_the_sdk_the_hil_plant_says_what_to_install(rig, monkeypatch):
         make_plant("hil", rig, 0.002)
     plant = make_plant("hil-emulator", rig, 0.002)                  # the emulator never needs it
     assert plant.paced and plant.realtime
+
+
+def test_a_read_descheduled_after_its_sample_leaves_no_backlog(rig):
+    """A read that returns 30 ms after its sample came in (the process descheduled inside the call)
+    must not leave the adapter a constant 15 samples behind the board."""
+    clk = VClock()
+    calls = {"n": 0}
+
+    def sleep(s: float) -> None:
+        calls["n"] += 1
+        clk.sleep(s + (0.03 if calls["n"] == 100 else 0.0))
+
+    hw = emu.emulated_hardware(rig, SimConfig(), clock=clk.now, sleep=sleep)
+    plant = QuanserHIL(rig, 0.002, hw, clock=clk.now, sleep=clk.sleep)
+    plant.configure()
+    plant.activate()
+    for _ in range(300):
+        plant.read()
+        plant.write((0.0, 0.0))
+        clk.sleep(1.9e-3)                                  # a loaded machine: ticks cost nearly a period
+    task = next(iter(hw.board.tasks.values()))
+    assert len(task.buffer) <= 1 and task.produced - plant.samples <= 1
+    assert plant.missed >= 10                              # the samples it skipped to catch up
+    plant.cleanup()
