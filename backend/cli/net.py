@@ -38,12 +38,33 @@ def cmd_backend(args: argparse.Namespace) -> int:
 
         raise SessionError(f"a client cannot listen (--listen {' '.join(args.listen)}): use --mode peer, "
                            "or run 'helilab router --listen ...' and connect the backend to it")
+    plant = args.plant
+    if args.hil_emulator:
+        if plant != "hil":
+            log.error("--hil-emulator emulates the HIL board: use it with --plant hil")
+            return 2
+        plant = "hil-emulator"
+    elif plant == "hil" and not _sdk_installed():
+        from plant.io.quanser_hil import INSTALL_HINT
+
+        log.error("%s", INSTALL_HINT)
+        return 2
     from backend.runtime.service import run_backend
     from backend.runtime.spec import backend_spec
-    spec, mvar = backend_spec(args.rig, args.config, args.plant, args.mode, args.listen, args.connect,
+    spec, mvar = backend_spec(args.rig, args.config, plant, args.mode, args.listen, args.connect,
                               args.rate, args.spin, args.seed, args.rt, args.log_level,
                               credentials(args, "backend"), args.leases)
     return run_backend(spec, mvar)
+
+
+def _sdk_installed() -> bool:
+    """Whether Quanser's SDK for Python (``quanser.hardware``) can be imported, without importing it."""
+    import importlib.util
+
+    try:
+        return importlib.util.find_spec("quanser.hardware") is not None
+    except (ImportError, ValueError):
+        return False
 
 
 def cmd_plant(args: argparse.Namespace) -> int:
@@ -140,8 +161,11 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("backend", help="the real-time loop and its configuration service")
     net_args(p)
     p.add_argument("--config", default=None, help="lab configuration TOML")
-    p.add_argument("--plant", choices=("sim", "zenoh"), default="sim",
-                   help="sim: lockstep simulator; zenoh: a rig speaking the I/O protocol")
+    p.add_argument("--plant", choices=("sim", "zenoh", "hil"), default="sim",
+                   help="sim: lockstep simulator; zenoh: a rig speaking the I/O protocol; "
+                        "hil: a Quanser HIL board (needs Quanser's SDK for Python)")
+    p.add_argument("--hil-emulator", action="store_true",
+                   help="with --plant hil: fly the HIL adapter on an emulated board (the simulator), no SDK needed")
     p.add_argument("--mode", choices=("client", "peer"), default="client",
                    help="Zenoh session mode (a client connects to a router; only a peer may --listen)")
     p.add_argument("--rate", type=float, default=None, help="loop rate in Hz (default: the config's, 500)")
