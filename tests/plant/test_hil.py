@@ -15,7 +15,6 @@ from backend.control.designs import design_lab
 from backend.control.faults import F_PLANT_FAULT, F_STALLED
 from backend.control.pipeline import Pipeline
 from backend.runtime.loop import RealtimeLoop
-from plant.encoders import PlantFault
 from plant.io import hil_emulator as emu
 from plant.io.factory import make_plant
 from plant.io.quanser_hil import QuanserHIL, SdkMissing

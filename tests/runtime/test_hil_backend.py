@@ -83,7 +83,8 @@ def test_lqr_i_flies_the_emulated_board_from_the_table_to_hover(lab):
     time.sleep(1.0)
     tel = c.latest()
     assert abs(tel.y[Y_E]) < HOVER_TOL and abs(tel.y[Y_P]) < HOVER_TOL, tel.y
-    assert 5.0 < tel.u[VF] + tel.u[VB] < 9.0 and not tel.flags & (F_NON_FINITE | F_STALLED | F_PLANT_FAULT)      # hovering on its own volts
+    assert 5.0 < tel.u[VF] + tel.u[VB] < 9.0           # hovering on its own volts
+    assert not tel.flags & (F_NON_FINITE | F_STALLED | F_PLANT_FAULT)
     assert latched(lab) == set() and c.status[-1]["armed"]
 
 
