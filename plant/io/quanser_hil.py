@@ -148,7 +148,7 @@ class QuanserHIL:
             self.deactivate()
             raise RuntimeError(f"could not start sampling the encoders: {exc.get_error_message()}") from None
         self._t_start = self.clock()
-        self.samples = 0
+        self.samples = self.missed = 0        # both count from activate, as the loop's run does
         self._expired = False
 
     def deactivate(self) -> None:
@@ -177,8 +177,9 @@ class QuanserHIL:
 
     # --- each tick --------------------------------------------------------------------------
     def read(self) -> NDArray[np.float64]:
-        if self.task is None:
-            raise PlantTimeout("the board is not sampling (not activated)")
+        if self.task is None:                 # not activated, or a restart of the task failed
+            self.sleep(self.dt)               # never spin the loop that waits on this plant
+            raise PlantTimeout("the board is not sampling")
         due = int((self.clock() - self._t_start) * self.rate) + 1 - self.samples   # taken, not yet read
         try:
             if due > self.size:               # away longer than the task's buffer holds: start afresh

@@ -17,6 +17,7 @@ from backend.control.pipeline import Pipeline
 from backend.runtime.loop import RealtimeLoop
 from plant.io import hil_emulator as emu
 from plant.io.factory import make_plant
+from plant.io.interface import PlantTimeout
 from plant.io.quanser_hil import QuanserHIL, SdkMissing
 from plant.params import HilSpec, RigFileError, params_from_dict
 from plant.signals import E, EDOT, P
@@ -287,4 +288,21 @@ def test_a_read_descheduled_after_its_sample_leaves_no_backlog(rig):
     task = next(iter(hw.board.tasks.values()))
     assert len(task.buffer) <= 1 and task.produced - plant.samples <= 1
     assert plant.missed >= 10                              # the samples it skipped to catch up
+    plant.cleanup()
+
+
+def test_a_board_that_stops_sampling_still_paces_the_loop(rig):
+    """A task restart that failed leaves no task: reads time out, one period apart, never spinning."""
+    clk = VClock()
+    hw, board = rig_and_board(rig, clk)
+    plant = QuanserHIL(rig, 0.002, hw, clock=clk.now, sleep=clk.sleep)
+    plant.configure()
+    plant.activate()
+    plant.read()
+    plant.task = None
+    t0 = clk.t
+    for _ in range(10):
+        with pytest.raises(PlantTimeout, match="not sampling"):
+            plant.read()
+    assert clk.t - t0 == pytest.approx(0.02)
     plant.cleanup()
