@@ -14,7 +14,6 @@ from app.console import ClientConsole
 from app.link import RigLink
 from app.live_view import LiveView
 from app.plots import plot_data
-from app.stick import ALIVE_S
 from backend.bus.keys import rig_key
 from backend.bus.session import open_session
 from plant.params import load_rig
@@ -119,22 +118,22 @@ def _send_plots(link: RigLink, consoles: list[ClientConsole]) -> None:
 
 def _prove_alive(console: ClientConsole, stop: threading.Event) -> None:
     """While this browser's stick is held, ask its page to answer (a localStorage read) every
-    0.1 s; only an answer, or the stick's own updates, keeps the stick held."""
-    key = "helilab-alive"
+    0.1 s, each request in its own thread so a slow answer does not hold back the next; only
+    the answers, or the stick's own updates, keep the stick held."""
+    def ask(stick) -> None:
+        try:
+            console.client.local_storage.get_item("helilab-alive", timeout=2.0)
+            stick.alive()
+        except (TimeoutError, RuntimeError):
+            pass                             # no answer (frozen page) or the browser left
+
     while not stop.is_set() and not console.closed:
         stick = console.stick
-        if stick is None or not stick.wants_hold:
+        if stick is not None and stick.wants_hold:
+            threading.Thread(target=ask, args=(stick,), daemon=True).start()
+            stop.wait(0.1)
+        else:
             stop.wait(0.05)
-            continue
-        t0 = time.monotonic()
-        try:
-            console.client.local_storage.get_item(key, timeout=ALIVE_S)
-            stick.alive()
-        except TimeoutError:
-            continue                         # the page did not answer: the stick lapses
-        except RuntimeError:
-            return                           # the browser left
-        stop.wait(max(0.0, 0.1 - (time.monotonic() - t0)))
 
 
 def _joystick_sender(link: RigLink, consoles: dict, lock: threading.Lock, stop: threading.Event) -> None:

@@ -49,6 +49,7 @@ class TuningPanel:
         self.version = -1                   # configuration version the panel shows
         self._preview_lock = threading.Lock()
         self._preview_pending = False
+        self._note = ""                # what the draft is, said before the preview's message
         self._loading = True           # widget updates while loading are not edits
         self._build_tuning(client.gui)
         self.load_active()
@@ -150,6 +151,7 @@ class TuningPanel:
     def _edit(self, path: tuple, value: Any) -> None:
         if self._loading or not self.draft:
             return
+        self._note = ""
         node = self.draft
         for key in path[:-2] if isinstance(path[-1], int) else path[:-1]:
             node = node.setdefault(key, {})
@@ -233,6 +235,7 @@ class TuningPanel:
 
     def _button(self, which: str) -> None:
         if which == "Revert":
+            self._note = ""
             self.load_active()
             self.message.content = "draft discarded: showing the active design"
             return
@@ -245,9 +248,11 @@ class TuningPanel:
             self.draft = draft
             with self.client.atomic():
                 self._show_draft(draft)
+            self._note = "draft set to the report's values; "
+            self.message.content = self._note + "press **Apply** to fly them"
             self.request_preview()
-            self.message.content = "draft set to the report's values: press **Apply** to fly them"
             return
+        self._note = ""
         reply = self.link.set_config(self.draft)
         if reply.get("ok"):
             self.load_active(reply)
@@ -297,7 +302,7 @@ class TuningPanel:
                     self.predicted.series = self._step_series(labels, n_overlay=len(overlay))
                 self.predicted.data = (t, *curves, *overlay)
             if previewing:
-                self.message.content = "preview: press **Apply** to fly it"
+                self.message.content = f"{self._note}preview: press **Apply** to fly it"
 
     @staticmethod
     def _step_series(labels: tuple[str, ...], n_overlay: int = 0) -> tuple:
