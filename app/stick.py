@@ -8,7 +8,7 @@ pushing up the screen climbs), and one pad radius is full deflection, saturating
 The backend applies the lab's dead zone; the console limits how fast the stick may jump
 and springs it back to the centre on release.
 
-Keyboard: arrows or W/A/S/D deflect the stick fully while their key repeats, space is KILL.
+Keyboard: W/A/S/D deflect the stick fully while their key repeats, space is KILL.
 """
 
 from __future__ import annotations
@@ -27,8 +27,8 @@ PAD_DISTANCE = 0.3          # m in front of the camera (inside the near half of 
 MAX_RATE = 5.0             # largest change of an axis per second: centre to full stick in 0.2 s
 KEY_HOLD_S = 0.6            # a key holds its deflection this long after its last repeat
 ALIVE_S = 0.3               # the page must prove it is alive this often for held = true
-KEYS = {"arrowup": (0.0, -1.0), "W": (0.0, -1.0), "arrowdown": (0.0, 1.0), "S": (0.0, 1.0),
-        "arrowleft": (-1.0, 0.0), "A": (-1.0, 0.0), "arrowright": (1.0, 0.0), "D": (1.0, 0.0)}
+# W/A/S/D only: the arrow keys also move a focused slider, and must not fly the rig as well
+KEYS = {"W": (0.0, -1.0), "S": (0.0, 1.0), "A": (-1.0, 0.0), "D": (1.0, 0.0)}
 
 
 @dataclass(frozen=True)
@@ -125,7 +125,7 @@ class PilotStick:
                                        cast_shadow=False, receive_shadow=False, position=(0, 0, 0.0005))
         self.knob = scene.add_cylinder("/pilot/knob", radius=0.3, height=0.004, color=(235, 130, 40),
                                        cast_shadow=False, receive_shadow=False, position=(0, 0, 0.001))
-        self.label = scene.add_label("/pilot/label", "stick: drag · arrows/WASD · space = KILL",
+        self.label = scene.add_label("/pilot/label", "stick: drag · W/A/S/D · space = KILL",
                                      position=(-1.0, -1.25, 0.0))
         for node in (self.pad, self.ring, self.knob):
             node.on_drag(self._on_drag)

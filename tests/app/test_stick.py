@@ -13,7 +13,7 @@ import pytest
 from app.scene import CAMERA_PRESETS
 from app.stick import pad_place
 from backend.control.signals import R_EDOTC, R_PC
-from tests.app.conftest import PHONE, open_console, wait_until
+from tests.app.conftest import PHONE, open_console, slider_thumb, wait_until
 
 
 def pad_on_screen(pg) -> tuple[float, float, float]:
@@ -188,11 +188,23 @@ def test_keys_fly_the_stick_and_space_kills(lab, page):
     page.mouse.click(640, 150)                     # focus the view, off the pad
     t0 = time.monotonic()
     for _ in range(20):                            # a held key repeats, as the keyboard does
-        page.keyboard.down("ArrowUp")
+        page.keyboard.down("w")
         page.wait_for_timeout(50)
-    page.keyboard.up("ArrowUp")
+    page.keyboard.up("w")
     held = [m for m in lab.spy.since("cmd/joystick", t0) if m["held"]]
     assert held and min(m["y"] for m in held) == pytest.approx(-1.0), held[-3:]
+    # the key's deflection lapses after its last repeat; then an arrow key on a focused slider
+    # moves the slider only: the stick stays released
+    lab.spy.wait("cmd/joystick", lambda m: not m["held"], time.monotonic(), 3.0)
+    page.get_by_text("Tuning", exact=True).first.wait_for()
+    thumb = slider_thumb(page, "Window [s]")
+    thumb.focus()
+    t_arrow = time.monotonic()
+    thumb.press("ArrowRight")
+    thumb.press("ArrowLeft")
+    time.sleep(0.5)
+    assert not any(m["held"] for m in lab.spy.since("cmd/joystick", t_arrow)), "an arrow key flew the stick"
+    page.mouse.click(640, 150)
     t1 = time.monotonic()
     page.keyboard.press("Space")
     lab.spy.wait("cmd/kill", lambda m: True, t1, 3.0)
