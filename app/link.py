@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import threading
 import time
 from typing import Any
@@ -65,6 +66,8 @@ class RigLink:
     def __init__(self, session: zenoh.Session, rig: str) -> None:
         self.session, self.rig = session, rig
         k = self.keys = keys.RigKeys(rig)
+        # who the loop sees sending (Zenoh puts carry no source info): one console process
+        self.client_id = f"console-{os.getpid()}"
         self.drops = DropCounter(log)
         self.on_config_changed: list[Any] = []   # callbacks, each given the change message
         self.buffer = TelemetryBuffer()
@@ -142,7 +145,8 @@ class RigLink:
     def joystick(self, x: float, y: float, held: bool) -> None:
         """Put one stick message; axes outside [-1, 1] are clipped, non-finite ones sent as 0."""
         ax = [min(max(float(v), -1.0), 1.0) if np.isfinite(v) else 0.0 for v in (x, y)]
-        self._pub_joy.put(to_json({"x": ax[0], "y": ax[1], "held": bool(held) and all(map(np.isfinite, (x, y)))}))
+        self._pub_joy.put(to_json({"x": ax[0], "y": ax[1], "held": bool(held) and all(map(np.isfinite, (x, y))),
+                                   "client": self.client_id}))
 
     def arm(self, who: str = "this console") -> None:
         self._sent["arm"] = (who, time.monotonic())

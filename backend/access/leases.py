@@ -154,11 +154,14 @@ class LeaseBook:
     def view(self, now: float) -> dict[str, Any]:
         """What consoles show: state, operator, epoch, time left, the queue in serving order."""
         booked = self._booking(now)
-        return {"rig": self.rig, "state": self.state, "operator": self.operator, "group": self.group,
-                "epoch": self.epoch, "time_left_s": max(0.0, self.expires - now) if self.state == "leased" else 0.0,
-                "queue": [u for u, _ in self._ordered(now)], "ended_why": self.ended_why,
-                "booked_group": booked.group if booked else "",
-                "next_booking": min((b.t_from for b in self.bookings if b.t_from > now), default=None)}
+        out = {"rig": self.rig, "state": self.state, "operator": self.operator, "group": self.group,
+               "epoch": self.epoch, "time_left_s": max(0.0, self.expires - now) if self.state == "leased" else 0.0,
+               "queue": [u for u, _ in self._ordered(now)], "ended_why": self.ended_why,
+               "booked_group": booked.group if booked else ""}
+        upcoming = [b.t_from for b in self.bookings if b.t_from > now]
+        if upcoming:
+            out["next_booking"] = min(upcoming)      # epoch s of the next booked slot
+        return out
 
     # --- inside -----------------------------------------------------------------------------
     def _booking(self, now: float) -> Booking | None:

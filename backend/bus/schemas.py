@@ -102,6 +102,10 @@ JSON_SCHEMAS: dict[str, dict[str, Any]] = {
     "Reference": _obj({sig.name: {**NUM, "description": f"{sig.meaning} [{sig.unit}]"} for sig in REFERENCE}, ()),
     "Arm": _obj({}, ()),
     "Kill": _obj({}, ()),
+    "Manoeuvre": _obj({"name": STR, "epoch": INT, "client": STR}, ("name",)),
+    "Lease": _obj({"rig": STR, "state": STR, "operator": STR, "group": STR, "epoch": INT, "time_left_s": NUM,
+                   "queue": {"type": "array", "items": STR}, "ended_why": STR, "booked_group": STR,
+                   "next_booking": NUM}, ("state", "epoch")),
     "Encoders": _obj({"seq": INT, "t_ns": INT, "travel": INT, "pitch": INT, "elevation": INT},
                      ("seq", "t_ns", "travel", "pitch", "elevation"), extra=False),
     "Volts": _obj({"seq": INT, "vf": NUM, "vb": NUM}, ("seq", "vf", "vb"), extra=False),
@@ -136,6 +140,7 @@ class ChannelSpec:
 # key suffix after helilab/<rig>/ -> JSON schema name
 _JSON_KEYS = {"status": "Status", "health": "Health", "event": "Event", "config/changed": "ConfigChanged",
               "cmd/joystick": "Joystick", "cmd/reference": "Reference", "cmd/arm": "Arm", "cmd/kill": "Kill",
+              "cmd/manoeuvre": "Manoeuvre", "access/lease": "Lease",
               "replay/status": "ReplayStatus", "record/status": "RecorderStatus"}
 
 
