@@ -102,11 +102,16 @@ def cmd_up(args: argparse.Namespace) -> int:
     procs.insert(-1, subprocess.Popen([*py, "foxglove", "--rig", args.rig, "--connect", endpoint,
                                        "--port", str(args.foxglove_port)]))
     stop = stop_event()
+    url, announced, t0 = f"http://{args.host}:{args.port}", False, time.monotonic()
     try:
         while not stop.wait(0.3):
             if any(p.poll() is not None for p in essential):
                 log.error("a part stopped; stopping the rest")
                 break
+            if not announced and _serving(url):
+                announced = True
+                log.info("the lab is ready after %.1f s: open %s (press Arm, then fly; Ctrl-C stops "
+                         "everything, motors at 0 V first)", time.monotonic() - t0, url)
     finally:
         for p in reversed(procs):            # console and backend first, the router last
             if p.poll() is None:
@@ -116,6 +121,16 @@ def cmd_up(args: argparse.Namespace) -> int:
             except subprocess.TimeoutExpired:
                 p.kill()
     return 0
+
+
+def _serving(url: str) -> bool:
+    import urllib.request
+
+    try:
+        with urllib.request.urlopen(url + "/", timeout=0.3) as r:
+            return r.status == 200
+    except OSError:
+        return False
 
 
 def cmd_ui(args: argparse.Namespace) -> int:

@@ -91,3 +91,28 @@ def test_no_router_is_a_clear_error_naming_the_endpoint():
     assert res.returncode == 2
     assert endpoint in res.stderr and "helilab router" in res.stderr
     assert "Traceback" not in res.stderr
+
+
+def test_up_says_when_the_lab_is_ready_and_stops_everything_on_ctrl_c():
+    import signal
+    import time
+
+    from tests.labproc import free_port, helilab
+
+    port = free_port()
+    up = helilab("up", "--port", str(port), "--listen", f"tcp/127.0.0.1:{free_port()}",
+                 "--foxglove-port", str(free_port()))
+    lines: list[str] = []
+    deadline = time.monotonic() + 90
+    try:
+        while time.monotonic() < deadline:
+            line = up.stdout.readline()
+            lines.append(line)
+            if "the lab is ready" in line:
+                break
+        assert any(f"open http://127.0.0.1:{port}" in ln for ln in lines), "".join(lines)
+        assert "starting the lab" in lines[0]
+    finally:
+        up.send_signal(signal.SIGINT)
+        rest = up.communicate(timeout=40)[0]
+    assert up.returncode == 0 and "Traceback" not in "".join(lines) + rest
