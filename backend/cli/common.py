@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import argparse
 import signal
+import subprocess
 import threading
+import urllib.request
 
 
 def stop_event() -> threading.Event:
@@ -47,3 +49,22 @@ def rig_key_of(rig: str) -> str:
     from plant.params import load_rig
 
     return rig_key(load_rig(rig).name)
+
+
+def serving(url: str, timeout: float = 0.3) -> bool:
+    """True once the web server at ``url`` answers its page."""
+    try:
+        with urllib.request.urlopen(url.rstrip("/") + "/", timeout=timeout) as r:
+            return r.status == 200
+    except OSError:
+        return False
+
+
+def stop_child(proc: subprocess.Popen, timeout: float = 8.0) -> None:
+    """SIGINT a child process (it puts 0 V and closes cleanly), and kill it if it has not stopped."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+    try:
+        proc.wait(timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()

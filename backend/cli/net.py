@@ -5,13 +5,12 @@ from __future__ import annotations
 import argparse
 import logging
 import os
-import signal
 import subprocess
 import sys
 import time
 
 from backend.bus.session import DEFAULT_ENDPOINT, open_session
-from backend.cli.common import credentials, net_args, rig_key_of, stop_event
+from backend.cli.common import credentials, net_args, rig_key_of, serving, stop_child, stop_event
 
 log = logging.getLogger("backend.cli")
 
@@ -108,29 +107,14 @@ def cmd_up(args: argparse.Namespace) -> int:
             if any(p.poll() is not None for p in essential):
                 log.error("a part stopped; stopping the rest")
                 break
-            if not announced and _serving(url):
+            if not announced and serving(url):
                 announced = True
                 log.info("the lab is ready after %.1f s: open %s (press Arm, then fly; Ctrl-C stops "
                          "everything, motors at 0 V first)", time.monotonic() - t0, url)
     finally:
         for p in reversed(procs):            # console and backend first, the router last
-            if p.poll() is None:
-                p.send_signal(signal.SIGINT)
-            try:
-                p.wait(8.0)
-            except subprocess.TimeoutExpired:
-                p.kill()
+            stop_child(p)
     return 0
-
-
-def _serving(url: str) -> bool:
-    import urllib.request
-
-    try:
-        with urllib.request.urlopen(url + "/", timeout=0.3) as r:
-            return r.status == 200
-    except OSError:
-        return False
 
 
 def cmd_ui(args: argparse.Namespace) -> int:

@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -13,7 +11,7 @@ import time
 from pathlib import Path
 
 from backend.bus.session import open_session
-from backend.cli.common import credentials, net_args, rig_key_of, stop_event
+from backend.cli.common import credentials, net_args, rig_key_of, serving, stop_child, stop_event
 
 DEFAULT_DIR = Path("recordings")
 log = logging.getLogger("backend.cli")
@@ -59,12 +57,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
         try:
             rep.run(stop)
         finally:
-            if ui is not None and ui.poll() is None:
-                ui.send_signal(signal.SIGINT)
-                try:
-                    ui.wait(8.0)
-                except subprocess.TimeoutExpired:
-                    ui.kill()
+            if ui is not None:
+                stop_child(ui)
     return 0
 
 
@@ -80,12 +74,10 @@ def _start_console(rig: str, args: argparse.Namespace) -> subprocess.Popen:
     def announce() -> None:
         deadline = time.monotonic() + 60.0
         while time.monotonic() < deadline and proc.poll() is None:
-            try:
-                with socket.create_connection((args.host, args.port), timeout=0.5):
-                    log.info("replay console at %s", url)
-                    return
-            except OSError:
-                time.sleep(0.2)
+            if serving(url):
+                log.info("replay console at %s", url)
+                return
+            time.sleep(0.2)
         log.error("the replay console did not start at %s", url)
 
     threading.Thread(target=announce, daemon=True).start()
