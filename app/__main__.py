@@ -6,6 +6,7 @@ import argparse
 import sys
 
 from backend.bus.logs import LEVELS, configure_logging
+from backend.cli.common import die_with_parent
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -24,9 +25,10 @@ def main(argv: list[str] | None = None) -> int:
                          "https://heli.example.org (repeatable); pages of other origins are refused")
     args = ap.parse_args(argv)
     configure_logging("ui", args.log_level)
-    from app.main import run_ui
-
+    die_with_parent()
     try:
+        from app.main import run_ui
+
         auth = None
         if args.lab_config:
             from backend.access.acl import LabAccess
@@ -34,6 +36,8 @@ def main(argv: list[str] | None = None) -> int:
             auth = LabAccess.load(args.lab_config).credentials("console")
         return run_ui(args.rig, args.name, args.connect, args.listen, args.host, args.port, auth=auth,
                       public_origins=tuple(args.public_origin), replay=args.replay)
+    except KeyboardInterrupt:          # Ctrl-C while the console was starting
+        return 130
     except Exception as exc:
         if getattr(exc, "user_facing", False) or isinstance(exc, OSError):
             print(f"helilab ui: {exc}", file=sys.stderr)

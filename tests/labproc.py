@@ -59,6 +59,11 @@ def router(*args: str, endpoint: str | None = None, timeout: float = 30.0) -> tu
 
 
 def stop(proc: subprocess.Popen, sig: int = signal.SIGINT, timeout: float = 10.0) -> str:
+    """Stop a process (``sig``, then SIGKILL after ``timeout``) and return what it printed.
+
+    The output is read for at most a few seconds: a grandchild still holding the pipe (a
+    console a killed parent left behind) must not hang the test run.
+    """
     if proc.poll() is None:
         proc.send_signal(sig)
         try:
@@ -66,7 +71,21 @@ def stop(proc: subprocess.Popen, sig: int = signal.SIGINT, timeout: float = 10.0
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()
-    return proc.stdout.read() if proc.stdout else ""
+    if not proc.stdout:
+        return ""
+    import select
+
+    chunks, deadline = [], time.monotonic() + 5.0
+    fd = proc.stdout.fileno()
+    while time.monotonic() < deadline:
+        ready, _, _ = select.select([fd], [], [], max(0.0, deadline - time.monotonic()))
+        if not ready:
+            break
+        data = os.read(fd, 65536)
+        if not data:
+            break
+        chunks.append(data)
+    return b"".join(chunks).decode(errors="replace")
 
 
 class Client:

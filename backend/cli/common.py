@@ -68,3 +68,31 @@ def stop_child(proc: subprocess.Popen, timeout: float = 8.0) -> None:
         proc.wait(timeout)
     except subprocess.TimeoutExpired:
         proc.kill()
+
+
+PARENT_ENV = "HELILAB_PARENT_PID"
+
+
+def child_env() -> dict[str, str]:
+    """The environment for a part of the lab started by this process: it dies with its parent."""
+    import os
+
+    return {**os.environ, PARENT_ENV: str(os.getpid())}
+
+
+def die_with_parent() -> None:
+    """A part started by ``helilab up`` or ``helilab replay`` gets SIGTERM (0 V, clean stop) when
+    its parent dies, even by SIGKILL, instead of flying on unsupervised (Linux; elsewhere a no-op)."""
+    import ctypes
+    import os
+
+    want = os.environ.get(PARENT_ENV)
+    if not want:
+        return
+    try:
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        libc.prctl(1, signal.SIGTERM, 0, 0, 0)          # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        return
+    if str(os.getppid()) != want:                      # the parent died before prctl took hold
+        os.kill(os.getpid(), signal.SIGTERM)

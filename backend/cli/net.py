@@ -10,7 +10,7 @@ import sys
 import time
 
 from backend.bus.session import DEFAULT_ENDPOINT, open_session
-from backend.cli.common import credentials, net_args, rig_key_of, serving, stop_child, stop_event
+from backend.cli.common import child_env, credentials, net_args, rig_key_of, serving, stop_child, stop_event
 
 log = logging.getLogger("backend.cli")
 
@@ -86,20 +86,21 @@ def cmd_up(args: argparse.Namespace) -> int:
     """Router, backend, recorder service and console, each its own process; Ctrl-C stops all."""
     endpoint = args.listen[0] if args.listen else DEFAULT_ENDPOINT
     py = [sys.executable, "-m", "backend.cli", "--log-level", args.log_level]
+    env = child_env()          # each part dies with this process, even when it is killed
     log.info("starting the lab on the simulated rig %r: router at %s, backend, recorder, console, "
              "Foxglove server at ws://127.0.0.1:%d (read only)", args.rig, endpoint, args.foxglove_port)
-    procs = [subprocess.Popen([*py, "router", "--listen", endpoint])]
+    procs = [subprocess.Popen([*py, "router", "--listen", endpoint], env=env)]
     time.sleep(0.5)
     # --rt: real-time scheduling for the loop where the OS allows it (it sleeps, so it costs nothing)
-    procs.append(subprocess.Popen([*py, "backend", "--rig", args.rig, "--connect", endpoint, "--rt"]))
+    procs.append(subprocess.Popen([*py, "backend", "--rig", args.rig, "--connect", endpoint, "--rt"], env=env))
     procs.append(subprocess.Popen([*py, "record", "--service", "--rig", args.rig, "--connect", endpoint,
-                                   "--out", args.recordings]))
+                                   "--out", args.recordings], env=env))
     procs.append(subprocess.Popen([*py, "ui", "--rig", args.rig, "--connect", endpoint,
-                                   "--port", str(args.port), "--host", args.host]))
+                                   "--port", str(args.port), "--host", args.host], env=env))
     essential = list(procs)
     # last, so the console starts first; optional: the lab flies without it (its port may be taken)
     procs.insert(-1, subprocess.Popen([*py, "foxglove", "--rig", args.rig, "--connect", endpoint,
-                                       "--port", str(args.foxglove_port)]))
+                                       "--port", str(args.foxglove_port)], env=env))
     stop = stop_event()
     url, announced, t0 = f"http://{args.host}:{args.port}", False, time.monotonic()
     try:

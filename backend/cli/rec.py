@@ -11,7 +11,7 @@ import time
 from pathlib import Path
 
 from backend.bus.session import open_session
-from backend.cli.common import credentials, net_args, rig_key_of, serving, stop_child, stop_event
+from backend.cli.common import child_env, credentials, net_args, rig_key_of, serving, stop_child, stop_event
 
 DEFAULT_DIR = Path("recordings")
 log = logging.getLogger("backend.cli")
@@ -68,7 +68,7 @@ def _start_console(rig: str, args: argparse.Namespace) -> subprocess.Popen:
             "--log-level", args.log_level]
     for ep in args.connect:
         argv += ["--connect", ep]
-    proc = subprocess.Popen(argv)
+    proc = subprocess.Popen(argv, env=child_env())       # it dies with the replay, even when that is killed
     url = f"http://{args.host}:{args.port}"
 
     def announce() -> None:

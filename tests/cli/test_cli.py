@@ -116,3 +116,31 @@ def test_up_says_when_the_lab_is_ready_and_stops_everything_on_ctrl_c():
         up.send_signal(signal.SIGINT)
         rest = up.communicate(timeout=40)[0]
     assert up.returncode == 0 and "Traceback" not in "".join(lines) + rest
+
+
+def test_the_parts_of_up_stop_when_up_itself_is_killed():
+    """SIGKILL gives helilab up no chance to stop its parts: they notice and stop themselves."""
+    import signal
+    import socket
+    import time
+
+    from tests.labproc import free_port, helilab, wait_for
+
+    port, router_port = free_port(), free_port()
+    up = helilab("up", "--port", str(port), "--listen", f"tcp/127.0.0.1:{router_port}",
+                 "--foxglove-port", str(free_port()))
+    try:
+        while "the lab is ready" not in up.stdout.readline():
+            assert up.poll() is None
+        up.send_signal(signal.SIGKILL)
+        up.wait(10)
+
+        def listening(p: int) -> bool:
+            with socket.socket() as s:
+                return s.connect_ex(("127.0.0.1", p)) == 0
+
+        wait_for(lambda: not listening(port) and not listening(router_port), 30,
+                 "the console and the router to stop after their parent was killed")
+    finally:
+        if up.poll() is None:
+            up.kill()
