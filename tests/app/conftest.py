@@ -75,14 +75,16 @@ class Lab:
         return stop(self.proc, timeout=20)
 
 
-@pytest.fixture(scope="session")
+# package scope: Playwright's sync API keeps an asyncio loop running while it is open, which
+# later packages' asyncio clients (the Foxglove tests) must not find
+@pytest.fixture(scope="package")
 def lab(tmp_path_factory):
     lb = Lab(tmp_path_factory.mktemp("recordings"))
     yield lb
     lb.close()
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="package")
 def browser():
     with playwright.sync_playwright() as p:
         b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)

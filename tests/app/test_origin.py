@@ -7,7 +7,6 @@ Here a real Chromium page served from another origin tries, and a raw client for
 from __future__ import annotations
 
 import http.server
-import shutil
 import threading
 import urllib.request
 
@@ -20,7 +19,6 @@ from app.origin import allowed_origins, normalise
 from tests.labproc import free_port, helilab, stop, wait_for
 from tests.labproc import router as start_router
 
-CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 SUBPROTOCOL = f"viser-v{viser.__version__}"
 
 
@@ -65,8 +63,7 @@ def test_the_websocket_opens_only_for_the_console_s_own_origins(console, origin,
         assert err.value.response.status_code == 403
 
 
-def test_a_page_of_another_origin_cannot_open_the_console_in_a_real_browser(console, tmp_path):
-    pw = pytest.importorskip("playwright.sync_api")
+def test_a_page_of_another_origin_cannot_open_the_console_in_a_real_browser(console, tmp_path, browser):
     page_html = (f"<script>const ws = new WebSocket('ws://127.0.0.1:{console}', '{SUBPROTOCOL}');"
                  "ws.onopen = () => document.title = 'OPENED';"
                  "ws.onerror = () => document.title = 'REFUSED';</script>")
@@ -74,15 +71,14 @@ def test_a_page_of_another_origin_cannot_open_the_console_in_a_real_browser(cons
     handler = lambda *a, **k: http.server.SimpleHTTPRequestHandler(*a, directory=str(tmp_path), **k)  # noqa: E731
     evil = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)
     threading.Thread(target=evil.serve_forever, daemon=True).start()
+    ctx = browser.new_context()
     try:
-        with pw.sync_playwright() as p:
-            browser = p.chromium.launch(executable_path=CHROMIUM, args=["--no-sandbox", "--disable-gpu"])
-            page = browser.new_page()
-            page.goto(f"http://127.0.0.1:{evil.server_address[1]}/")
-            page.wait_for_function("document.title !== ''", timeout=10000)
-            title = page.title()
-            browser.close()
+        page = ctx.new_page()
+        page.goto(f"http://127.0.0.1:{evil.server_address[1]}/")
+        page.wait_for_function("document.title !== ''", timeout=10000)
+        title = page.title()
     finally:
+        ctx.close()
         evil.shutdown()
     assert title == "REFUSED"
 

@@ -17,7 +17,6 @@ import pytest
 from tests.labproc import Client, free_port, helilab, stop, wait_for
 from tests.labproc import router as start_router
 
-CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 CADDYFILE = """{{
 	admin off
 	skip_install_trust
@@ -78,19 +77,18 @@ def _fetch(ctx: ssl.SSLContext, port: int) -> int:
         return 0
 
 
-def test_chromium_flies_the_console_through_https(proxied):
-    from tests.app.conftest import ARGS, open_console
+def test_chromium_flies_the_console_through_https(proxied, browser):
+    from tests.app.conftest import open_console
 
-    pw = pytest.importorskip("playwright.sync_api")
     port, _, client = proxied
-    with pw.sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
-        # Caddy's internal CA is not in Chromium's store; the chain itself is checked above
-        page = open_console(browser, f"https://localhost:{port}/", ignore_https_errors=True)
+    # Caddy's internal CA is not in Chromium's store; the chain itself is checked above
+    page = open_console(browser, f"https://localhost:{port}/", ignore_https_errors=True)
+    try:
         assert page.url.startswith("https://")
         page.locator('[data-badge="disarmed"]').first.wait_for(timeout=30000)   # telemetry reached the page
         page.get_by_role("button", name="Arm", exact=True).click()            # and commands reach the rig
         wait_for(lambda: client.latest().armed, 10, "armed through the proxy")
         page.get_by_role("button", name="KILL").click()
         wait_for(lambda: not client.latest().armed, 10, "killed through the proxy")
-        browser.close()
+    finally:
+        page.context.close()

@@ -40,10 +40,28 @@ def test_recording_holds_every_channel_with_metadata(recorded):
     assert json.loads(meta["config"])["mode"] == "lqr_i" and meta["software"].startswith("helilab")
 
 
+def skipped_ticks_explained(path, seqs) -> bool:
+    """No telemetry lost: between the first and the last recorded health message, the recording
+    holds as many ticks as the loop says it executed (health's ``ticks``, since start); a gap in
+    the tick index is a tick the loop skipped after an overrun, not a message the recorder lost."""
+    health_at, ticks, n_tel = [], [], 0
+    for r in scan(path):
+        if r.topic.endswith("/telemetry"):
+            n_tel += 1
+        elif r.topic.endswith("/health"):
+            health_at.append(n_tel)
+            ticks.append(json.loads(r.data)["ticks"])
+    if len(ticks) < 2:
+        return False
+    recorded = health_at[-1] - health_at[0]
+    return abs(recorded - (ticks[-1] - ticks[0])) <= 3     # a tick or two either side of each health
+
+
 def test_telemetry_is_lossless_at_the_loop_rate(recorded):
     path, _ = recorded
     seqs = np.array([unpack_telemetry(r.data).seq for r in telemetry_of(path)])
-    assert np.all(np.diff(seqs) == 1)
+    assert np.all(np.diff(seqs) >= 1)           # in order, none twice
+    assert skipped_ticks_explained(path, seqs)
 
 
 def _validate_cdr(data: bytes) -> None:

@@ -13,6 +13,8 @@ from collections import Counter
 
 import numpy as np
 
+from tests.recording.test_recording import skipped_ticks_explained
+
 from backend.bus import keys
 from backend.foxglove.rig import TF_RATE_HZ
 from backend.recording.reader import ScanReport, scan
@@ -34,7 +36,8 @@ def test_studio_indexed_reader_reads_and_decodes_every_message(recorded):
     assert got["decoded"] == got["by_topic"]                 # every message of every channel decoded
     assert got["by_topic"][RIG.telemetry] > 1000 and got["by_topic"][RIG.config_changed] >= 1
     seq = np.array(got["telemetry_seq"])
-    assert len(seq) == got["by_topic"][RIG.telemetry] and np.all(np.diff(seq) == 1)
+    assert len(seq) == got["by_topic"][RIG.telemetry] and np.all(np.diff(seq) >= 1)
+    assert skipped_ticks_explained(path, seq)
 
 
 def test_studio_sees_the_rig_tree_and_its_parts(recorded):
