@@ -6,7 +6,7 @@ import argparse
 import sys
 
 from backend.bus.logs import LEVELS, configure_logging
-from backend.cli.common import die_with_parent
+from backend.cli.common import die_with_parent, run_reporting
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -26,7 +26,8 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     configure_logging("ui", args.log_level)
     die_with_parent()
-    try:
+
+    def serve() -> int:
         from app.main import run_ui
 
         auth = None
@@ -36,13 +37,8 @@ def main(argv: list[str] | None = None) -> int:
             auth = LabAccess.load(args.lab_config).credentials("console")
         return run_ui(args.rig, args.name, args.connect, args.listen, args.host, args.port, auth=auth,
                       public_origins=tuple(args.public_origin), replay=args.replay)
-    except KeyboardInterrupt:          # Ctrl-C while the console was starting
-        return 130
-    except Exception as exc:
-        if getattr(exc, "user_facing", False) or isinstance(exc, OSError):
-            print(f"helilab ui: {exc}", file=sys.stderr)
-            return 2
-        raise
+
+    return run_reporting("ui", serve)
 
 
 if __name__ == "__main__":

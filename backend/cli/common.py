@@ -96,3 +96,22 @@ def die_with_parent() -> None:
         return
     if str(os.getppid()) != want:                      # the parent died before prctl took hold
         os.kill(os.getpid(), signal.SIGTERM)
+
+
+def run_reporting(command: str, fn) -> int:
+    """``fn()``'s exit code; an error a user can fix (``user_facing``, or an OSError) is printed as
+    ``helilab <command>: ...`` with exit code 2, and a Ctrl-C that came before the command's own
+    handlers were in place ends it with 130, both without a traceback. Anything else is a bug: raised."""
+    import logging
+    import sys
+
+    try:
+        return int(fn() or 0)
+    except KeyboardInterrupt:
+        logging.getLogger("backend.cli").info("interrupted")
+        return 130
+    except Exception as exc:
+        if getattr(exc, "user_facing", False) or isinstance(exc, OSError):
+            print(f"helilab {command}: {exc}", file=sys.stderr)
+            return 2
+        raise

@@ -9,11 +9,10 @@ from __future__ import annotations
 
 import argparse
 import logging
-import sys
 
 from backend.bus.logs import LEVELS, configure_logging
 from backend.cli import access, foxglove, lab, net, rec
-from backend.cli.common import die_with_parent, net_args
+from backend.cli.common import die_with_parent, net_args, run_reporting
 
 log = logging.getLogger("backend.cli")
 
@@ -36,13 +35,4 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     configure_logging(args.command, args.log_level)
     die_with_parent()
-    try:
-        return int(args.func(args) or 0)
-    except KeyboardInterrupt:          # Ctrl-C before the command's own handlers were in place
-        log.info("interrupted")
-        return 130
-    except Exception as exc:
-        if getattr(exc, "user_facing", False) or isinstance(exc, OSError):
-            print(f"helilab {args.command}: {exc}", file=sys.stderr)
-            return 2
-        raise
+    return run_reporting(args.command, lambda: args.func(args))
