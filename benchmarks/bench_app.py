@@ -26,6 +26,16 @@ from tests.labproc import Client, free_port, helilab, stop  # noqa: E402
 from tests.app.conftest import ARGS, CHROMIUM  # noqa: E402
 
 
+
+def keep_flying(c: Client, done: threading.Event) -> None:
+    """Arm and weave the stick at 50 Hz until ``done``, so poses and plots change every frame."""
+    c.put(keys.RigKeys("default").arm, {})
+    k = 0
+    while not done.is_set():
+        c.put(keys.RigKeys("default").joystick, {"x": 0.5 * np.sin(0.05 * k), "y": -0.3, "held": True})
+        k += 1
+        time.sleep(0.02)
+
 def cpu_seconds(pid: int) -> float:
     fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
@@ -95,14 +105,7 @@ def page_cost(root: Path, settle_s: float = 10.0, measure_s: float = 10.0) -> tu
                           cwd=root, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     c = Client(endpoint, telemetry=False)
     flying = threading.Event()
-
-    def fly() -> None:
-        c.put(keys.RigKeys("default").arm, {})
-        k = 0
-        while not flying.is_set():
-            c.put(keys.RigKeys("default").joystick, {"x": 0.5 * np.sin(0.05 * k), "y": -0.3, "held": True})
-            k += 1
-            time.sleep(0.02)
+    fly = lambda: keep_flying(c, flying)  # noqa: E731
 
     try:
         c.wait_alive()
@@ -158,14 +161,7 @@ def main() -> None:
     c = Client(endpoint, telemetry=False)
     rows = []
     flying = threading.Event()
-
-    def fly() -> None:          # keep the rig moving so poses change every frame
-        c.put(keys.RigKeys("default").arm, {})
-        k = 0
-        while not flying.is_set():
-            c.put(keys.RigKeys("default").joystick, {"x": 0.5 * np.sin(0.05 * k), "y": -0.3, "held": True})
-            k += 1
-            time.sleep(0.02)
+    fly = lambda: keep_flying(c, flying)  # noqa: E731
 
     try:
         c.wait_alive()

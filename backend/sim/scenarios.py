@@ -60,14 +60,6 @@ JOYSTICK_SCRIPT = ((0.0, 0.0, -0.6), (3.0, 0.0, 0.0), (5.0, 0.6, 0.0), (8.0, -0.
                    (11.0, 0.0, 0.3), (13.0, 0.0, 0.0))
 
 
-def _joystick(t: float, cfg: LabConfig) -> Array:
-    jx = jy = 0.0
-    for t0, x, y in JOYSTICK_SCRIPT:
-        if t >= t0:
-            jx, jy = x, y
-    return joystick_reference(cfg.mode, jx, jy, cfg.joystick, cfg.feedforward)
-
-
 # (time [s], joystick x, joystick y): armed on the table with the stick held full right (the
 # rig must wait: no wind-up, no pitch), then climb with the stick centred sideways, then hover.
 TABLE_WAIT_SCRIPT = ((0.0, 1.0, 0.0), (5.0, 0.0, -0.6), (8.0, 0.0, 0.0))
@@ -100,7 +92,7 @@ SCENARIOS: dict[str, Scenario] = {s.name: s for s in (
              ("pd",), "hover", 12.0, _step(R_LAMDOTC, 0.3),
              (Tracked("lamdot", LAMDOT, R_LAMDOTC, "rad/s"),)),
     Scenario("joystick_script", "scripted joystick from the table: climb, travel both ways, settle",
-             ("feedforward", "pd", "lqr", "lqr_i"), "table", 16.0, _joystick),
+             ("feedforward", "pd", "lqr", "lqr_i"), "table", 16.0, _script(JOYSTICK_SCRIPT)),
     Scenario("table_wait", "armed on the table with full right stick for 5 s, then a climb to hover",
              ("lqr", "lqr_i"), "table", 14.0, _script(TABLE_WAIT_SCRIPT)),
     Scenario("full_right", "climb off the table, then full right stick: travel spins up to its limit",
