@@ -20,9 +20,12 @@ helilab/<rig>/alive           liveliness  -                          present whi
 helilab/<rig>/io/encoders     plant ->    application/octet-stream   I/O protocol: counts out
 helilab/<rig>/io/volts        -> plant    application/octet-stream   I/O protocol: volts in
 helilab/<rig>/record/cmd      -> recorder application/json           {"start": true} / {"stop": true}
-helilab/<rig>/record/status   recorder -> application/json           recording, file, sessions
+helilab/<rig>/record/status   recorder -> application/json           recording, file, sessions, error
+helilab/<rig>/record/files    queryable   application/json           list recordings; fetch one in chunks
 helilab/<rig>/replay/cmd      -> replay   application/json           {"pause"|"seek"|"speed": ..}
 helilab/<rig>/replay/status   replay ->   application/json           t, duration, paused, speed
+helilab/<rig>/access/lease    access ->   application/json           the lease: state, operator, epoch
+helilab/<rig>/access/event    access ->   application/json           each audit entry: user, action, ...
 ============================  ==========  =========================  ==================================
 """
 
@@ -41,8 +44,8 @@ SUFFIXES: dict[str, str] = {
     "config_changed": "config/changed", "joystick": "cmd/joystick", "reference": "cmd/reference",
     "arm": "cmd/arm", "kill": "cmd/kill", "manoeuvre": "cmd/manoeuvre", "commands": "cmd/*", "config": "config", "design": "design",
     "alive": "alive", "io_encoders": "io/encoders", "io_volts": "io/volts", "record_cmd": "record/cmd",
-    "record_status": "record/status", "replay_cmd": "replay/cmd", "replay_status": "replay/status",
-    "all": "**",
+    "record_status": "record/status", "record_files": "record/files", "replay_cmd": "replay/cmd", "replay_status": "replay/status",
+    "access_lease": "access/lease", "access_event": "access/event", "all": "**",
 }
 
 
@@ -76,8 +79,11 @@ class RigKeys:
     io_volts: str = field(init=False)
     record_cmd: str = field(init=False)
     record_status: str = field(init=False)
+    record_files: str = field(init=False)  # the recorder's files: list, fetch (backend.bus.record_files)
     replay_cmd: str = field(init=False)
     replay_status: str = field(init=False)
+    access_lease: str = field(init=False)  # the lease authority's lease
+    access_event: str = field(init=False)  # every audit entry the lease authority writes
     all: str = field(init=False)           # everything of the rig (the recorder's subscription)
 
     def __post_init__(self) -> None:
