@@ -11,12 +11,15 @@ identity    may
 backend     put telemetry, status, health, event, config/changed, io/volts; receive cmd/* and
             io/encoders; answer config and design; hold the rig's ``alive`` token
 plant       put io/encoders; receive io/volts (a hardware bridge or ``helilab plant``)
-console     put cmd/*, record/cmd, replay/cmd; receive everything; ask config and design
-recorder    put record/status; receive everything; ask config (for the recording's metadata)
+console     put cmd/*, record/cmd, replay/cmd; receive everything; ask config, design, the lease
+            authority (access/signin, access/request) and the recorder's files (record/files)
+recorder    put record/status; receive everything (access/lease and access/event included); ask
+            config (for the recording's metadata); answer record/files
 replay      on replay rigs (``replay-…``) only: what a backend puts, answer config, hold ``alive``
 observer    receive everything and ask config and design (Foxglove's bridge, monitors, tests)
-access      the lease authority: put access/lease, cmd/manoeuvre and cmd/kill (to land and stop a
-            rig between users); receive status; answer access/signin and access/request
+access      the lease authority: put access/lease, access/event (its audit entries), cmd/manoeuvre
+            and cmd/kill (to land and stop a rig between users); receive status; answer
+            access/signin and access/request
 ==========  ====================================================================================
 
 Everything else is denied (``default_permission: deny``). The lab file (JSON) holds the
@@ -56,9 +59,10 @@ GRANTS: dict[str, Grants] = {
                       answer=("config", "design"), token=("alive",)),
     "plant": Grants(put=("io/encoders",), receive=("io/volts",)),
     "console": Grants(put=("cmd/*", "record/cmd", "replay/cmd"), receive=("**",),
-                      ask=("config", "design", "access/signin", "access/request"), watch=True),
-    "recorder": Grants(put=("record/status",), receive=("**",), ask=("config",), watch=True),
-    "access": Grants(put=("access/lease", "cmd/manoeuvre", "cmd/kill"), receive=("status",),
+                      ask=("config", "design", "access/signin", "access/request", "record/files"), watch=True),
+    "recorder": Grants(put=("record/status",), receive=("**",), ask=("config",), answer=("record/files",),
+                       watch=True),
+    "access": Grants(put=("access/lease", "access/event", "cmd/manoeuvre", "cmd/kill"), receive=("status",),
                      answer=("access/signin", "access/request")),
     "replay": Grants(put=BACKEND_PUTS + ("replay/status",), receive=("replay/cmd",), answer=("config", "design"),
                      token=("alive",)),

@@ -11,6 +11,8 @@ helilab/<rig>/access/signin        queryable   ``{"name", "password", "client"}`
 helilab/<rig>/access/request       queryable   ``{"token", "do": join|leave|input|browsers|end|extend|
                                                hand_to|kill|audit, ...}``
 helilab/<rig>/access/lease         put, 2 Hz   the lease: state, operator, epoch, time left, queue
+helilab/<rig>/access/event         put         every audit entry as it is written: ``{"user", "rig",
+                                               "time", "action", "detail"}`` (recordings keep them)
 =================================  ==========  ====================================================
 
 Replies are ``{"ok": true, ...}`` or ``{"ok": false, "error": {"code", "message"}}`` with the codes
@@ -30,7 +32,7 @@ from typing import Any, Callable
 
 import zenoh
 
-from backend.access.db import LabDB, Throttled
+from backend.access.db import MAX_DETAIL, LabDB, Throttled
 from backend.access.fields import FieldError
 from backend.access.leases import Booking, LeaseBook, LeasePolicy
 from backend.access.tokens import TokenError, read_invite
@@ -45,7 +47,8 @@ TA_ACTIONS = ("end", "extend", "hand_to", "audit")
 
 def access_keys(rig: str) -> dict[str, str]:
     k = keys.RigKeys(rig)
-    return {"signin": k.key("access/signin"), "request": k.key("access/request"), "lease": k.key("access/lease")}
+    return {"signin": k.key("access/signin"), "request": k.key("access/request"), "lease": k.access_lease,
+            "event": k.access_event}
 
 
 def _error(code: str, message: str) -> dict[str, Any]:
@@ -62,10 +65,11 @@ class AccessService:
         self.armed: dict[str, bool] = {r: False for r in rigs}       # from each rig's status
         self.manoeuvre: dict[str, str] = {r: "" for r in rigs}
         self._lock = threading.RLock()
-        self._pubs, self._decl = {}, []
+        self._pubs, self._events, self._decl = {}, {}, []
         for rig in rigs:
             ak = access_keys(rig)
             self._pubs[rig] = session.declare_publisher(ak["lease"], encoding=encoding("json", "Lease"))
+            self._events[rig] = session.declare_publisher(ak["event"], encoding=encoding("json", "AccessEvent"))
             self._decl += [
                 session.declare_queryable(ak["signin"], lambda q, rig=rig: self._answer(q, rig, self.signin)),
                 session.declare_queryable(ak["request"], lambda q, rig=rig: self._answer(q, rig, self.request)),
@@ -100,6 +104,20 @@ class AccessService:
         except (ValueError, AttributeError):
             pass
 
+    def _audit(self, user: str, rig: str, action: str, detail: dict[str, Any] | None = None) -> None:
+        """Write an audit entry, and publish it on the rig's ``access/event``."""
+        self.db.audit(user, rig, action, detail)
+        if rig in self._events:
+            event = {"user": str(user)[:80], "rig": rig, "time": self.clock(), "action": str(action)[:40],
+                     "detail": detail or {}}
+            try:
+                data = to_json(event)
+            except (TypeError, ValueError):      # a detail that is no JSON object of plain values
+                data = to_json({**event, "detail": {"unprintable": True}})
+            if len(data) > MAX_DETAIL:
+                data = to_json({**event, "detail": {"truncated": True}})
+            self._events[rig].put(data)
+
     def _publish(self, rig: str) -> None:
         self._pubs[rig].put(to_json(self.books[rig].view(self.clock())))
 
@@ -109,16 +127,16 @@ class AccessService:
         book = self.books[rig]
         for a in actions:
             if a[0] == "grant":
-                self.db.audit(a[1], rig, "lease_granted", {"epoch": a[2], "group": book.group})
+                self._audit(a[1], rig, "lease_granted", {"epoch": a[2], "group": book.group})
             elif a[0] == "land":
-                self.db.audit(book.operator, rig, "lease_ended", {"epoch": a[1], "why": a[2]})
+                self._audit(book.operator, rig, "lease_ended", {"epoch": a[1], "why": a[2]})
                 self._publish(rig)           # the rig learns the landing epoch first
                 self._land(rig)
             elif a[0] == "kill":
-                self.db.audit("access", rig, "killed", {"why": a[1]})
+                self._audit("access", rig, "killed", {"why": a[1]})
                 self.session.put(k.kill, to_json({}))
             elif a[0] == "warn":
-                self.db.audit(a[1], rig, "lease_warned", {"s_left": round(a[2])})
+                self._audit(a[1], rig, "lease_warned", {"s_left": round(a[2])})
         if actions:
             self._publish(rig)
 
@@ -144,7 +162,7 @@ class AccessService:
         self._thread.join(2.0)
         for d in self._decl:
             d.undeclare()
-        for p in self._pubs.values():
+        for p in (*self._pubs.values(), *self._events.values()):
             p.undeclare()
 
     # --- sign-in ------------------------------------------------------------------------
@@ -156,7 +174,7 @@ class AccessService:
         if "signout" in body:
             user = self.db.session_user(str(body["signout"]))
             if user and self.db.end_session(str(body["signout"])):
-                self.db.audit(user["name"], rig, "signed_out")
+                self._audit(user["name"], rig, "signed_out")
             return {"ok": True}
         if "invite" in body:
             claims = read_invite(self.secret, str(body["invite"]), self.clock())
@@ -165,13 +183,13 @@ class AccessService:
             name = f"guest-{claims['jti'][:8].replace('_', 'x').replace('-', 'x').lower()}"
             uid = self.db.add_user(name, "student", claims["group"])
             token = self.db.create_session(uid, min(GUEST_TTL_S, claims["to"] - self.clock()))
-            self.db.audit(name, rig, "signed_in", {"by": "invite", "group": claims["group"], "client": client})
+            self._audit(name, rig, "signed_in", {"by": "invite", "group": claims["group"], "client": client})
             return {"ok": True, "token": token, "user": self._public(self.db.user(name))}
         user = self.db.authenticate(str(body.get("name", ""))[:100], str(body.get("password", ""))[:300], client)
         if user is None:
             return _error("signin", "wrong name or password")
         token = self.db.create_session(user["id"])
-        self.db.audit(user["name"], rig, "signed_in", {"client": client})
+        self._audit(user["name"], rig, "signed_in", {"client": client})
         return {"ok": True, "token": token, "user": self._public(user)}
 
     @staticmethod
@@ -207,7 +225,7 @@ class AccessService:
                 if isinstance(s, bool) or not isinstance(s, (int, float)) or not 0 < s <= 4 * 3600:
                     return _error("malformed", "'seconds' must be within 0..14400")
                 book.extend(float(s), now)
-                self.db.audit(user["name"], rig, "lease_extended", {"seconds": s})
+                self._audit(user["name"], rig, "lease_extended", {"seconds": s})
             elif do == "hand_to":
                 target = self.db.user(str(body.get("user", "")))
                 if target is None:
@@ -217,7 +235,7 @@ class AccessService:
                 if not ta and user["name"] != book.operator:
                     return _error("role", "only the operator or a teaching assistant may kill")
                 self.session.put(keys.RigKeys(rig).kill, to_json({}))
-                self.db.audit(user["name"], rig, "killed")
+                self._audit(user["name"], rig, "killed")
             elif do == "audit":
                 return {"ok": True, "entries": self.db.audit_entries(rig=rig, limit=50)}
             else:

@@ -112,7 +112,13 @@ JSON_SCHEMAS: dict[str, dict[str, Any]] = {
     "ReplayStatus": _obj({"t": NUM, "duration": NUM, "paused": BOOL, "speed": NUM, "file": STR},
                          ("t", "duration", "paused", "speed")),
     "RecorderStatus": _obj({"recording": BOOL, "file": STR, "messages": INT,
-                            "sessions": {"type": "array", "items": STR}}, ("recording",)),
+                            "sessions": {"type": "array", "items": STR},
+                            "error": _obj({"code": STR, "message": STR, "t": NUM}, ("code", "message"))},
+                           ("recording",)),
+    "AccessEvent": _obj({"user": STR, "rig": STR, "time": NUM, "action": STR,
+                         "detail": {"type": "object", "properties": {}, "additionalProperties": True,
+                                    "description": "what the action was about; free-form by action"}},
+                        ("user", "rig", "time", "action", "detail")),
 }
 
 
@@ -137,10 +143,10 @@ class ChannelSpec:
     transform: Callable[[bytes], bytes] | None = None
 
 
-# key suffix after helilab/<rig>/ -> JSON schema name
+# key suffix after helilab/<rig>/ -> JSON schema name: the recording's channel table for JSON keys
 _JSON_KEYS = {"status": "Status", "health": "Health", "event": "Event", "config/changed": "ConfigChanged",
               "cmd/joystick": "Joystick", "cmd/reference": "Reference", "cmd/arm": "Arm", "cmd/kill": "Kill",
-              "cmd/manoeuvre": "Manoeuvre", "access/lease": "Lease",
+              "cmd/manoeuvre": "Manoeuvre", "access/lease": "Lease", "access/event": "AccessEvent",
               "replay/status": "ReplayStatus", "record/status": "RecorderStatus"}
 
 

@@ -23,7 +23,8 @@ def cmd_record(args: argparse.Namespace) -> int:
 
     stop = stop_event()
     with open_session("client", args.listen, args.connect, credentials(args, "recorder")) as session:
-        svc = RecorderService(session, rig_key_of(args.rig), Path(args.out), derive=recorder_channels(args.rig))
+        svc = RecorderService(session, rig_key_of(args.rig), Path(args.out), derive=recorder_channels(args.rig),
+                              leases=args.leases)
         if not args.service:
             log.info("writing %s", svc.start())
         else:
@@ -109,6 +110,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     net_args(p)
     p.add_argument("--out", default=str(DEFAULT_DIR), help="folder for the recordings")
     p.add_argument("--service", action="store_true", help="wait for start/stop from the console")
+    p.add_argument("--leases", action="store_true",
+                   help="obey the lease authority: start/stop must carry the current lease's epoch")
     p.set_defaults(func=cmd_record)
 
     p = sub.add_parser("replay", help="republish a recording on the bus as a rig named after the file")

@@ -19,12 +19,14 @@ from typing import Any, BinaryIO
 import zenoh
 
 from backend.bus import keys
-from backend.bus.messages import MessageError, encoding, from_json, to_json
+from backend.bus.messages import MAX_QUERY_BYTES, MessageError, encoding, from_json, parse_bounded, to_json
 from backend.bus.telemetry import telemetry_time
 from backend.bus.version import SOFTWARE
+from backend.recording.files import RecordFiles
 from backend.recording.writer import Derive, McapRecorder, create_session_file
 
 log = logging.getLogger(__name__)
+LEASE_STATES = ("free", "leased", "landing")
 
 
 def record_session(session: zenoh.Session, rig: str, path: Path, metadata: dict[str, str],
@@ -57,10 +59,14 @@ def record_session(session: zenoh.Session, rig: str, path: Path, metadata: dict[
     return rec
 
 
-def rig_metadata(session: zenoh.Session, rig: str) -> dict[str, str]:
-    """The metadata record: the rig's active configuration and design, software, start time."""
+def rig_metadata(session: zenoh.Session, rig: str, lease: dict[str, Any] | None = None) -> dict[str, str]:
+    """The metadata record: the rig's active configuration and design, software, start time, and the
+    session (``operator``, ``group``, ``lease_epoch``: the lease in force at the start; -1 without)."""
+    lease = lease or {}
     meta = {"rig": rig, "software": SOFTWARE,
-            "start_time": _dt.datetime.now(_dt.timezone.utc).isoformat(), "operator": ""}
+            "start_time": _dt.datetime.now(_dt.timezone.utc).isoformat(), "start_epoch_s": repr(time.time()),
+            "operator": str(lease.get("operator", "")), "group": str(lease.get("group", "")),
+            "lease_epoch": str(lease.get("epoch", -1))}
     try:
         for reply in session.get(keys.RigKeys(rig).config, timeout=3.0):
             if reply.ok is not None:
@@ -73,57 +79,141 @@ def rig_metadata(session: zenoh.Session, rig: str) -> dict[str, str]:
     return meta
 
 
+def parse_lease(data: bytes) -> dict[str, Any] | None:
+    """``state``, ``operator``, ``group``, ``epoch`` of an ``access/lease`` message; None if malformed."""
+    try:
+        obj = parse_bounded(data, "lease", MAX_QUERY_BYTES, 4, finite=True)
+    except MessageError:
+        return None
+    epoch, state = obj.get("epoch"), obj.get("state")
+    if isinstance(epoch, bool) or not isinstance(epoch, int) or not 0 <= epoch < 2**53 or state not in LEASE_STATES:
+        return None
+    who = {k: obj.get(k) or "" for k in ("operator", "group")}
+    if not all(isinstance(v, str) and len(v) <= 64 for v in who.values()):
+        return None
+    return {"state": state, "epoch": epoch, **who}
 
 
 class RecorderService:
-    """Listens on ``record/cmd`` ({"start": true} / {"stop": true}); publishes ``record/status``."""
+    """Listens on ``record/cmd`` ({"start": true} / {"stop": true}); publishes ``record/status``;
+    answers ``record/files`` (:class:`~backend.recording.files.RecordFiles`).
+
+    It follows ``access/lease``: each recording's metadata holds the operator, group and epoch of
+    the lease in force at its start, and a recording ends when the rig is granted to someone else.
+    With ``leases``, a command must carry the current lease's ``epoch`` (an operator's console);
+    any other is refused with ``record/status`` ``error`` ``{"code": "no_lease", ...}``.
+    """
 
     def __init__(self, session: zenoh.Session, rig: str, out_dir: Path,
-                 derive: Callable[[], Derive] | None = None) -> None:
-        self.session, self.rig, self.out_dir = session, rig, Path(out_dir)
+                 derive: Callable[[], Derive] | None = None, leases: bool = False) -> None:
+        self.session, self.rig, self.out_dir, self.leases = session, rig, Path(out_dir), leases
         self._derive = derive or (lambda: None)      # a new derivation for each session
         self.recorder: McapRecorder | None = None
         self.last_messages = 0
+        self.lease: dict[str, Any] | None = None     # the latest lease heard
+        self.error: dict[str, Any] = {}
+        self._session_lease: dict[str, Any] = {}     # the lease the recording started under
+        self._started = 0.0
+        self._faults: set[str] = set()
         self._lock = threading.Lock()
-        self._status = session.declare_publisher(keys.RigKeys(rig).record_status, encoding=encoding("json", "RecorderStatus"))
-        self._sub = session.declare_subscriber(keys.RigKeys(rig).record_cmd, self._on_cmd)
+        k = keys.RigKeys(rig)
+        self._status = session.declare_publisher(k.record_status, encoding=encoding("json", "RecorderStatus"))
+        self._subs = [session.declare_subscriber(k.record_cmd, self._on_cmd),
+                      session.declare_subscriber(k.access_lease, self._on_lease),
+                      session.declare_subscriber(k.status, self._on_rig_status)]
+        self.files = RecordFiles(session, rig, self.out_dir, self.current)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._status_loop, daemon=True)
         self._thread.start()
 
+    # --- the bus ------------------------------------------------------------------------
     def _on_cmd(self, sample: zenoh.Sample) -> None:
         try:
             obj = from_json(sample.payload.to_bytes(), "record")
         except MessageError as exc:
-            log.warning("record command refused: %s", exc)
+            self._refuse("malformed", str(exc))
             return
-        if obj.get("start"):
-            threading.Thread(target=self.start, daemon=True).start()
-        elif obj.get("stop"):
+        if not (obj.get("start") is True or obj.get("stop") is True):
+            self._refuse("malformed", "record: send {\"start\": true} or {\"stop\": true}")
+            return
+        if self.leases:
+            lease, epoch = self.lease, obj.get("epoch")
+            if lease is None or lease["state"] != "leased" or epoch != lease["epoch"] or isinstance(epoch, bool):
+                held = f"lease {lease['epoch']} ({lease['state']})" if lease else "no lease yet"
+                self._refuse("no_lease", f"record: only the holder of the rig's lease may start or stop a "
+                                         f"recording; the command carries epoch {str(epoch)[:20]}, the rig has {held}")
+                return
+        threading.Thread(target=self.start if obj.get("start") is True else self.stop, daemon=True).start()
+
+    def _refuse(self, code: str, message: str) -> None:
+        log.warning("record command refused: %s", message)
+        self.error = {"code": code, "message": message[:300], "t": time.time()}
+        self._status.put(to_json(self.status()))
+
+    def _on_lease(self, sample: zenoh.Sample) -> None:
+        lease = parse_lease(sample.payload.to_bytes())
+        if lease is None:
+            return
+        self.lease = lease
+        began = self._session_lease
+        if (self.recorder is not None and lease["state"] == "leased" and began.get("state") == "leased"
+                and lease["epoch"] != began.get("epoch")):
+            log.info("the rig went to %s: recording of %s's lease ends", lease["operator"], began.get("operator"))
             threading.Thread(target=self.stop, daemon=True).start()
 
+    def _on_rig_status(self, sample: zenoh.Sample) -> None:
+        if self.recorder is None:
+            return
+        try:
+            faults = json.loads(sample.payload.to_bytes()[:65536]).get("faults", [])
+            self._faults.update(str(f)[:40] for f in faults[:32])
+        except (ValueError, AttributeError, TypeError):
+            pass
+
+    # --- recording ----------------------------------------------------------------------
     def start(self) -> Path:
         with self._lock:
             if self.recorder is None:
-                meta = rig_metadata(self.session, self.rig)
+                lease = dict(self.lease or {})
+                meta = rig_metadata(self.session, self.rig, lease)
                 path, fh = create_session_file(self.out_dir, self.rig)
+                self._session_lease, self._started, self._faults = lease, time.time(), set()
+                self.error = {}
                 self.recorder = record_session(self.session, self.rig, path, meta, fh, self._derive())
             return self.recorder.path
 
     def stop(self) -> Path | None:
         with self._lock:
-            rec, self.recorder = self.recorder, None
+            rec = self.recorder
+            if rec is None:
+                return None
+            end = {"duration_s": repr(round(time.time() - self._started, 3)),
+                   "faults": json.dumps(sorted(self._faults)), "messages": str(rec.messages)}
+            rec.close(end)                   # listed as being recorded until it is finalised
+            self.last_messages = rec.messages
+            self.recorder = None
+        return rec.path
+
+    def current(self) -> dict[str, Any] | None:
+        """The listing entry of the file being written (see :mod:`backend.bus.record_files`), or None."""
+        rec = self.recorder
         if rec is None:
             return None
-        rec.close()
-        self.last_messages = rec.messages
-        return rec.path
+        lease = self._session_lease
+        size = rec.path.stat().st_size if rec.path.exists() else 0
+        return {"name": rec.path.name, "size": size, "start": self._started,
+                "duration_s": round(time.time() - self._started, 3), "operator": lease.get("operator", ""),
+                "group": lease.get("group", ""), "epoch": lease.get("epoch", -1), "faults": sorted(self._faults),
+                "recording": True}
 
     def status(self) -> dict[str, Any]:
         rec = self.recorder
         sessions = sorted(p.name for p in self.out_dir.glob(f"{self.rig}-*.mcap")) if self.out_dir.exists() else []
-        return {"recording": rec is not None, "file": rec.path.name if rec else "",
-                "messages": rec.messages if rec else self.last_messages, "sessions": sessions[-20:]}
+        out = {"recording": rec is not None, "file": rec.path.name if rec else "",
+               "messages": rec.messages if rec else self.last_messages, "sessions": sessions[-20:]}
+        if self.error:
+            out["error"] = self.error
+        return out
 
     def _status_loop(self) -> None:
         while not self._stop.wait(0.5):
@@ -132,4 +222,6 @@ class RecorderService:
     def close(self) -> None:
         self._stop.set()
         self._thread.join(1.0)
-        self._sub.undeclare()
+        for sub in self._subs:
+            sub.undeclare()
+        self.files.close()

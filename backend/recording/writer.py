@@ -168,13 +168,16 @@ class McapRecorder:
             if self._stop.is_set() and self._q.empty():
                 return
 
-    def close(self) -> None:
-        """Stop listening, write what is queued, the summary and the footer."""
+    def close(self, end_metadata: dict[str, str] | None = None) -> None:
+        """Stop listening, write what is queued (then ``end_metadata`` as the ``helilab.end``
+        metadata record), the summary and the footer."""
         if self.subscriber is not None:
             self.subscriber.undeclare()
             self.subscriber = None
         self._stop.set()
         self._q.put(None)                  # wakes the writer now rather than at its next flush
         self._thread.join()
+        if end_metadata is not None:
+            self._w.add_metadata("helilab.end", end_metadata)
         self._w.finish()
         self._fh.close()
