@@ -78,9 +78,36 @@ def _delivered(lab, sender: str, key: str, payload: bytes, receiver: str = "obse
     ("backend", RigKeys("other").telemetry, False),   # a rig the lab file does not list
     ("replay", RigKeys("replay-x").telemetry, True),
     ("replay", K.telemetry, False),       # a replay cannot pose as the live rig
+    ("observer", K.telemetry, False),     # a foreign telemetry put
+    ("recorder", K.telemetry, False),
+    ("observer", K.status, False),
+    ("access", K.access_lease, True),
+    ("console", K.access_lease, False),   # only the lease authority says who holds the rig
+    ("backend", K.access_lease, False),
+    ("console", K.access_event, False),
+    ("recorder", K.record_cmd, False),
 ])
 def test_each_identity_may_put_only_its_keys(lab, sender, key, allowed):
     assert _delivered(lab, sender, key, f"{sender}->{key}".encode()) is allowed
+
+
+@pytest.mark.parametrize("key", [K.access_event, K.access_lease])
+def test_the_recorder_hears_the_lease_authority(lab, key):
+    assert _delivered(lab, "access", key, b'{"from": "access"}', receiver="recorder")
+
+
+@pytest.mark.parametrize("forger", ["plant", "console", "recorder", "observer", "access"])
+def test_only_the_backend_may_hold_a_rigs_alive_token(lab, forger):
+    """With no backend running, a token another identity declares for the rig is never seen."""
+    with signed_in(lab, forger) as f, signed_in(lab, "console") as co, signed_in(lab, "observer") as ob:
+        appeared: list[str] = []
+        sub = ob.liveliness().declare_subscriber("helilab/*/alive", lambda s: appeared.append(str(s.key_expr)))
+        token = f.liveliness().declare_token(K.alive)
+        time.sleep(0.6)
+        seen = [str(r.ok.key_expr) for r in co.liveliness().get("helilab/*/alive", timeout=1.0) if r.ok is not None]
+        token.undeclare()
+        sub.undeclare()
+    assert seen == [] and appeared == []
 
 
 def test_queries_reach_the_backend_only_from_identities_that_may_ask(lab):
