@@ -18,8 +18,9 @@ recorder    put record/status; receive everything (access/lease and access/event
 replay      on replay rigs (``replay-…``) only: what a backend puts, answer config, hold ``alive``
 observer    receive everything and ask config and design (Foxglove's bridge, monitors, tests)
 access      the lease authority: put access/lease, access/event (its audit entries), cmd/manoeuvre
-            and cmd/kill (to land and stop a rig between users); receive status; answer
-            access/signin and access/request
+            and cmd/kill (to land and stop a rig between users); receive status and record/status
+            (recordings started and stopped go to the audit trail); answer access/signin and
+            access/request
 ==========  ====================================================================================
 
 Everything else is denied (``default_permission: deny``). The lab file (JSON) holds the
@@ -62,7 +63,7 @@ GRANTS: dict[str, Grants] = {
                       ask=("config", "design", "access/signin", "access/request", "record/files"), watch=True),
     "recorder": Grants(put=("record/status",), receive=("**",), ask=("config",), answer=("record/files",),
                        watch=True),
-    "access": Grants(put=("access/lease", "access/event", "cmd/manoeuvre", "cmd/kill"), receive=("status",),
+    "access": Grants(put=("access/lease", "access/event", "cmd/manoeuvre", "cmd/kill"), receive=("status", "record/status"),
                      answer=("access/signin", "access/request")),
     "replay": Grants(put=BACKEND_PUTS + ("replay/status",), receive=("replay/cmd",), answer=("config", "design"),
                      token=("alive",)),

@@ -64,6 +64,7 @@ class AccessService:
         self.books = {r: LeaseBook(r, policy) for r in rigs}
         self.armed: dict[str, bool] = {r: False for r in rigs}       # from each rig's status
         self.manoeuvre: dict[str, str] = {r: "" for r in rigs}
+        self.recording: dict[str, str] = {r: "" for r in rigs}      # the file each rig's recorder writes
         self._lock = threading.RLock()
         self._pubs, self._events, self._decl = {}, {}, []
         for rig in rigs:
@@ -74,6 +75,8 @@ class AccessService:
                 session.declare_queryable(ak["signin"], lambda q, rig=rig: self._answer(q, rig, self.signin)),
                 session.declare_queryable(ak["request"], lambda q, rig=rig: self._answer(q, rig, self.request)),
                 session.declare_subscriber(keys.RigKeys(rig).status, lambda s, rig=rig: self._on_status(rig, s)),
+                session.declare_subscriber(keys.RigKeys(rig).record_status,
+                                           lambda s, rig=rig: self._on_record_status(rig, s)),
             ]
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="helilab-access", daemon=True)
@@ -117,6 +120,21 @@ class AccessService:
             if len(data) > MAX_DETAIL:
                 data = to_json({**event, "detail": {"truncated": True}})
             self._events[rig].put(data)
+
+    def _on_record_status(self, rig: str, sample: zenoh.Sample) -> None:
+        """A recording started or stopped goes to the audit trail, under the rig's operator."""
+        try:
+            st = json.loads(sample.payload.to_bytes()[:MAX_QUERY_BYTES])
+            now = str(st.get("file") or "")[:120] if st.get("recording") is True else ""
+        except (ValueError, AttributeError):
+            return
+        with self._lock:
+            was, self.recording[rig] = self.recording[rig], now
+            who = self.books[rig].operator or ""
+            if now and now != was:
+                self._audit(who, rig, "recording_started", {"file": now})
+            if was and now != was:
+                self._audit(who, rig, "recording_stopped", {"file": was})
 
     def _publish(self, rig: str) -> None:
         self._pubs[rig].put(to_json(self.books[rig].view(self.clock())))

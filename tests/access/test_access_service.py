@@ -37,6 +37,7 @@ def lab(tmp_path_factory):
         subs = [observer.declare_subscriber(AK["lease"], lambda s: seen["lease"].append(json.loads(s.payload.to_bytes()))),
                 observer.declare_subscriber(K.manoeuvre, lambda s: seen["manoeuvre"].append(json.loads(s.payload.to_bytes())))]
         wait_for(lambda: seen["lease"], 30, "the lease authority")
+        seen["ep"] = ep
         yield console, seen, d
         for s in subs:
             s.undeclare()
@@ -101,3 +102,29 @@ def test_the_operator_going_away_ends_the_lease_after_the_grace_period(lab):
     wait_for(lambda: seen["lease"][-1]["state"] != "leased", 10, "the grace period to end the lease")
     assert time.monotonic() - t0 >= 1.0
     assert ask(console, AK["request"], {"token": tess["token"], "do": "browsers", "count": "x"})["ok"] is False
+
+
+def test_every_audit_entry_is_published_and_recordings_are_audited(lab):
+    console, seen, d = lab
+    access = LabAccess.load(d / "access.json")
+    events: list[dict] = []
+    with open_session("client", connect=[seen["ep"]], auth=access.credentials("recorder")) as rec:
+        sub = rec.declare_subscriber(AK["event"], lambda s: events.append(json.loads(s.payload.to_bytes())))
+        time.sleep(0.4)
+        got = ask(console, AK["signin"], {"name": "ann", "password": "ann's password", "client": "t9"})
+        wait_for(lambda: any(e["action"] == "signed_in" and e["detail"].get("client") == "t9" for e in events), 5,
+                 "the sign-in published")
+        ask(console, AK["request"], {"token": got["token"], "do": "join"})
+        for recording, name in ((True, "default-20261214-230000-000.mcap"), (False, "")):
+            for _ in range(3):
+                rec.put(K.record_status, json.dumps({"recording": recording, "file": name, "messages": 1}).encode())
+                time.sleep(0.1)
+        wait_for(lambda: any(e["action"] == "recording_stopped" for e in events), 5, "the recording's end audited")
+        sub.undeclare()
+    mine = [e for e in events if e["action"].startswith("recording_")]
+    assert [e["action"] for e in mine] == ["recording_started", "recording_stopped"]    # once each, not per status
+    assert all(e["detail"]["file"] == "default-20261214-230000-000.mcap" and e["rig"] == "default" for e in mine)
+    db_actions = [(e["user"], e["action"]) for e in LabDB(d / "lab.db").audit_entries(rig="default")]
+    for e in events:                                   # what was published is what was written
+        assert (e["user"], e["action"]) in db_actions
+    assert all(set(e) == {"user", "rig", "time", "action", "detail"} for e in events)
