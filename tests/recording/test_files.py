@@ -147,11 +147,11 @@ def test_downloads_as_mcap_zip_of_csv_and_mat(bus, tmp_path):
         scipy_io = pytest.importorskip("scipy.io")
         mat = scipy_io.loadmat(io.BytesIO(fetch_file(bus, "default", path.name, "mat", timeout=120)))
         assert mat["status"]["seq"][0, 0].size == 300
-        t0 = time.monotonic()
+        made = {c: c.stat().st_mtime_ns for c in (tmp_path / ".exports").glob("*.*[pt]")}     # .zip, .mat
+        jobs = set(map(id, again.svc.files._jobs.values()))
         fetch_file(bus, "default", path.name, "mat")           # cached: no second export
-        assert time.monotonic() - t0 < 5.0
-        cached = sorted(p.name for p in (tmp_path / ".exports").iterdir())
-        assert [c.rsplit(".", 1)[1] for c in cached] == ["mat", "zip"]
+        assert set(map(id, again.svc.files._jobs.values())) <= jobs
+        assert {c: c.stat().st_mtime_ns for c in made} == made and len(made) == 2
     finally:
         again.close()
 
