@@ -1,5 +1,6 @@
 """The recordings tests' shared session: a live simulated flight recorded by ``helilab record``."""
 
+import json
 import re
 import time
 from pathlib import Path
@@ -7,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from backend.bus import keys
-from tests.labproc import Lab, helilab, stop
+from tests.labproc import Lab, helilab, stop, wait_for
 
 
 class Recorded(tuple):
@@ -23,8 +24,13 @@ def recorded(tmp_path_factory):
     lab = Lab("sim")
     try:
         rec = helilab("record", "--connect", lab.endpoint, "--out", str(out))
-        time.sleep(2.0)
         c = lab.client
+        writing: list[bool] = []
+        sub = c.session.declare_subscriber(keys.RigKeys("default").record_status,
+                                           lambda s: writing.append(json.loads(s.payload.to_bytes())["recording"]))
+        wait_for(lambda: any(writing), 60, "the recorder writing")     # its subscription is declared by then
+        sub.undeclare()
+        time.sleep(1.0)
         c.put(keys.RigKeys("default").arm, {})
         c.hold(keys.RigKeys("default").reference, {"edot_c": 0.3}, 1.5)
         c.hold(keys.RigKeys("default").joystick, {"x": 0.4, "y": -0.2, "held": True}, 1.0)

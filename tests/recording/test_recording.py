@@ -146,6 +146,16 @@ def test_sigkilled_recorder_loses_at_most_the_last_second(tmp_path):
         lab.close()
 
 
+def _inside_a_chunk(path) -> int:
+    """A byte offset in the middle of the recording's middle chunk (message indexes are not CRC-checked)."""
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as fh:
+        chunks = make_reader(fh).get_summary().chunk_indexes
+    mid = chunks[len(chunks) // 2]
+    return mid.chunk_start_offset + mid.chunk_length // 2
+
+
 def test_truncated_and_bitflipped_files_give_clear_errors(recorded, tmp_path):
     path, _ = recorded
     data = path.read_bytes()
@@ -156,7 +166,7 @@ def test_truncated_and_bitflipped_files_give_clear_errors(recorded, tmp_path):
     n_cut = sum(1 for _ in scan(cut, report))
     assert 0 < n_cut and report.truncated_at is not None and "ends mid-record" in report.problems()
     flipped = bytearray(data)
-    flipped[len(data) // 3] ^= 0x10
+    flipped[_inside_a_chunk(path)] ^= 0x10       # in compressed data, which the chunk's CRC covers
     bad = tmp_path / "flip.mcap"
     bad.write_bytes(bytes(flipped))
     report = ScanReport()
