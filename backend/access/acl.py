@@ -166,8 +166,11 @@ def access_control(rigs: tuple[str, ...]) -> dict[str, Any]:
                 mine.append(rid)
 
         rule("put", ["put"], ["ingress"], _keys(chunks, g.put))
-        # a declared publisher sends only once it has heard of a matching subscriber
-        rule("interest", ["declare_subscriber"], ["egress"], _keys(chunks, g.put))
+        # a declared publisher sends only once it has heard of a matching subscriber, and a
+        # declaration is allowed only where a rule's keys include its key: a subscriber of all
+        # the rig's keys (``helilab/<rig>/**``, the recorder's) must be allowed too, or it would
+        # hear no declared publisher that started before it (hearing of it allows no put)
+        rule("interest", ["declare_subscriber"], ["egress"], _keys(chunks, g.put + (("**",) if g.put else ())))
         rule("receive", ["declare_subscriber"], ["ingress"], _keys(chunks, g.receive))
         rule("deliver", ["put"], ["egress"], _keys(chunks, g.receive))
         rule("ask", ["query"], ["ingress"], _keys(chunks, g.ask))

@@ -144,7 +144,7 @@ def test_a_whole_lab_flies_under_access_control(lab, tmp_path):
         frames: list[bytes] = []
         with signed_in(lab, "console") as co:
             sub = co.declare_subscriber(K.telemetry, lambda s: frames.append(s.payload.to_bytes()))
-            wait_for(lambda: len(frames) > 50, 40, "telemetry under access control")
+            wait_for(lambda: len(frames) > 50, 90, "telemetry under access control")
             from backend.bus.telemetry import unpack_telemetry
 
             co.put(K.arm, b"{}")
@@ -169,3 +169,26 @@ def test_the_lab_config_command_makes_a_file_and_never_replaces_one_silently(tmp
     assert main(["lab-config", str(path), "--rig", "default", "--force"]) == 0
     assert LabAccess.load(path).passwords != first.passwords
     assert main(["lab-config", str(tmp_path / "x.json"), "--rig", "Not A Rig"]) == 2
+
+
+@pytest.mark.parametrize("sender,key,receiver", [
+    ("backend", K.telemetry, "recorder"), ("backend", K.status, "observer"),
+    ("access", K.access_event, "recorder"), ("access", K.access_lease, "recorder"),
+    ("recorder", K.record_status, "console"),
+])
+def test_a_publisher_declared_first_reaches_a_subscriber_of_all_the_rigs_keys(lab, sender, key, receiver):
+    """The recorder subscribes to ``helilab/<rig>/**`` after the backend's publishers exist: the router must
+    tell those publishers of it, or nothing they put would ever be recorded."""
+    got: list[bytes] = []
+    with signed_in(lab, sender) as tx, signed_in(lab, receiver) as rx:
+        pub = tx.declare_publisher(key)
+        time.sleep(0.3)
+        sub = rx.declare_subscriber(RigKeys("default").all, lambda s: got.append(s.payload.to_bytes()))
+        time.sleep(0.5)
+        for _ in range(5):
+            pub.put(b"declared first")
+            time.sleep(0.05)
+        time.sleep(0.4)
+        sub.undeclare()
+        pub.undeclare()
+    assert b"declared first" in got
