@@ -1,0 +1,530 @@
+"""The model checked against a recorded flight: its coefficients by least squares, honest intervals.
+
+Eq. (8) with the simulator's friction and imbalance (:func:`plant.model.accelerations`) is
+linear in the per-rig coefficients of :class:`plant.model.Coefficients`,
+
+.. math::
+
+    \\ddot p = a_p V_d - b_p \\dot p + c_p \\cos p, \\qquad
+    \\ddot e = a_{eg} \\cos e + a_{es} V_s \\cos p - b_e \\dot e, \\qquad
+    \\ddot\\lambda = a_\\lambda V_s \\cos e \\sin p - b_\\lambda \\dot\\lambda,
+
+so each column of the regression is the model evaluated with one coefficient set to 1 and
+the others 0 (:func:`regressors`): nothing here retypes the equations. The accelerations are the
+lab's filtered derivative ``D = wc (1 - q^-1) / (1 - a q^-1)`` (:class:`FilteredDerivative`,
+50 s/(s + 50) at the loop rate) applied twice to the measured angles. Since
+``D = F Δ/dt`` with the low-pass ``F = wc dt / (1 - a q^-1)``, twice applied it is exactly
+``F²`` of the second difference, which is the acceleration at the previous tick:
+
+.. math::
+
+    D^2 y_k = F^2 \\left[ \\frac{y_k - 2 y_{k-1} + y_{k-2}}{\\Delta t^2} \\right]
+            = F^2 \\left[ \\phi(x_{k-1}, v_{k-1}) \\right] \\theta + F^2[\\varepsilon],
+
+and every regressor goes through the same ``F²`` (``F = D`` of the running integral), so the
+filter's lag and its gain (1.05 at 500 Hz) cancel. In the regressors the rates are centred at
+that tick, ``(y_{k+1} - y_{k-1}) / (2 Δt)`` (``F`` of it is the lab's rate averaged over two
+ticks), whose noise is uncorrelated with the second difference's. The volts are the motors'
+effective volts through a first-order lag ``τ`` (the simulator's motor model, exact for held
+volts), averaged over the two periods with the second difference's triangular weight; ``τ`` is
+found by profiling the likelihood over it and the rest is linear.
+
+Only ticks where the rig flies count: finite, consecutive, more than :data:`FLY_MARGIN` from the
+table, the top and the pitch stops, each segment's first :data:`SETTLE_S` dropped (the filters
+start there). Residuals of a filtered regression are coloured, so the covariance is the
+cluster-robust sandwich over blocks of :data:`BLOCK_S` (as wide as the residuals' correlation is
+short), with the profiled ``τ`` included by its Jacobian column, and the intervals use the t
+quantile with (blocks - 1) degrees of freedom:
+
+.. math::
+
+    \\hat\\Sigma = H^{-1} \\left( \\frac{G}{G-1} \\sum_b g_b g_b^T \\right) H^{-1}, \\quad
+    H = \\sum_i \\frac{J_i^T J_i}{\\sigma_i^2}, \\quad g_b = \\sum_i \\frac{J_{i,b}^T r_{i,b}}{\\sigma_i^2}.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.signal import lfilter
+from scipy.stats import t as student_t
+
+from backend.control.estimators import FilteredDerivative
+from backend.recording.flight import Flight, IdentifyError
+from plant.model import Coefficients, accelerations, unmix
+from plant.params import HeliParams
+from plant.signals import VB, VF, Y_E, Y_LAM, Y_P
+
+Array = NDArray[np.float64]
+FLY_MARGIN = math.radians(2.0)   # rad from the table, the top stop and the pitch stops
+SETTLE_S = 0.3                   # s dropped at each segment's start: the filters settle (15 / wc)
+MIN_SEGMENT_S = 0.5              # s a segment must fly beyond its settling
+BLOCK_S = 2.0                    # s per block of the covariance
+MIN_BLOCKS = 10                  # blocks a fit needs (20 s of flight)
+TAU_MAX = 0.2                    # s, longest motor lag searched
+LEVEL = 0.95
+IV_DELAYS_S = (0.2, 0.3)         # s, how much earlier the instruments are taken
+COEFS = tuple(f.name for f in dataclasses.fields(Coefficients))
+ANGLE_NAMES = ("p", "e", "lam")
+
+
+class LabFilter:
+    """The lab's filtered derivative (:class:`FilteredDerivative`, its ``wc`` and ``a``) along time.
+
+    ``rate(x)`` is exactly what ``FilteredDerivative.step`` returns tick by tick for a signal
+    starting at ``x[0]`` (a test checks it); ``lowpass(x)`` is its ``F``: the rate of the
+    running integral.
+    """
+
+    def __init__(self, dt: float) -> None:
+        lab = FilteredDerivative(dt)
+        self.dt, self.wc, self.a = dt, lab.wc, lab.a
+
+    def rate(self, x: Array) -> Array:
+        """(n, ...) -> (n, ...) [unit/s], as the lab's estimator with its state started at ``x[0]``."""
+        x = np.asarray(x, dtype=float)
+        return lfilter([self.wc, -self.wc], [1.0, -self.a], x - x[0], axis=0)
+
+    def lowpass(self, x: Array) -> Array:
+        """``F x``, shape kept: the lab's rate of ``dt * cumsum(x)``."""
+        return self.rate(np.cumsum(x, axis=0) * self.dt)
+
+
+def _structure() -> dict[str, int]:
+    """Which equation (0 pitch, 1 elevation, 2 travel) each coefficient enters, from the model,
+    checked to be linear in the coefficients (least squares needs it)."""
+    rng = np.random.default_rng(0)
+    probe = [rng.uniform(-0.5, 0.5, 16) for _ in range(5)] + [rng.uniform(0, 8, 16), rng.uniform(-4, 4, 16)]
+    cols = {n: np.array(regressor(probe, n)) for n in COEFS}
+    c = rng.uniform(-1, 1, len(COEFS))
+    whole = np.array(accelerations(*probe, Coefficients(*c), cos=np.cos, sin=np.sin))
+    if not np.allclose(whole, sum(ci * cols[n] for ci, n in zip(c, COEFS)), atol=1e-12):
+        raise RuntimeError("plant.model.accelerations is no longer linear in its coefficients")
+    out = {}
+    for n, col in cols.items():
+        rows = [i for i in range(3) if np.any(col[i] != 0)]
+        if len(rows) != 1:
+            raise RuntimeError(f"coefficient {n} enters {len(rows)} equations; one expected")
+        out[n] = rows[0]
+    return out
+
+
+def regressor(inputs: list[Array], name: str) -> tuple[Array, Array, Array]:
+    """The model's accelerations with coefficient ``name`` = 1 and the others 0 [rad/s² per unit].
+
+    ``inputs`` = (p, pdot, e, edot, lamdot, Vs, Vd), arrays of one shape.
+    """
+    unit = Coefficients(**{n: float(n == name) for n in COEFS})
+    acc = accelerations(*inputs, unit, cos=np.cos, sin=np.sin)
+    return tuple(np.broadcast_to(a, np.shape(inputs[0])) for a in acc)   # type: ignore[return-value]
+
+
+EQUATION = _structure()
+EQUATIONS = tuple(tuple(n for n in COEFS if EQUATION[n] == i) for i in range(3))
+
+
+def _volt_coefficients() -> tuple[str, ...]:
+    """The coefficients whose regressor holds the volts (the model evaluated at other volts differs)."""
+    rng = np.random.default_rng(1)
+    base = [rng.uniform(-0.5, 0.5, 8) for _ in range(5)]
+    one, other = base + [np.full(8, 6.0), np.full(8, 1.0)], base + [np.full(8, 3.0), np.full(8, -2.0)]
+    return tuple(n for n in COEFS if not np.allclose(regressor(one, n), regressor(other, n)))
+
+
+VOLT_COEFS = _volt_coefficients()
+
+
+def effective_volts(u: Array, dt: float, tau: float) -> Array:
+    """The motors' volts through the lag ``tau`` [s], triangle-averaged over the two periods
+    around each tick (the second difference's weight), shape (n, 2) [V]."""
+    if tau <= 0.0:
+        m_prev = np.vstack([u[:1], u[:-1]])
+        return 0.5 * (m_prev + u)
+    r = dt / tau
+    alpha = math.exp(-r)
+    m = np.empty_like(u)
+    m[0] = u[0]
+    m[1:] = lfilter([1 - alpha], [1.0, -alpha], u[:-1], axis=0, zi=alpha * u[:1])[0]
+    w1 = (-math.expm1(-r) - r * alpha) / r**2           # tau^2 (1 - e^-r (1 + r)) / dt^2
+    w2 = -math.expm1(-r) / r - w1
+    u_prev, m_prev = np.vstack([u[:1], u[:-1]]), np.vstack([m[:1], m[:-1]])
+    return 0.5 * (u_prev + u) + (m_prev - u_prev) * w1 + (m - u) * w2
+
+
+def flying_segments(flight: Flight, rig: HeliParams) -> list[tuple[int, int]]:
+    """[start, stop) tick ranges where the rig flies, each at least SETTLE_S + MIN_SEGMENT_S long."""
+    y, u = flight.y, flight.u
+    ok = np.isfinite(y).all(axis=1) & np.isfinite(u).all(axis=1)
+    e, p = y[:, Y_E], y[:, Y_P] - rig.p_off
+    fly = ok & (e > rig.e_min + FLY_MARGIN) & (e < rig.e_max - FLY_MARGIN) & (np.abs(p) < rig.pitch_limit - FLY_MARGIN)
+    step = np.diff(flight.seq) == 1
+    cont = np.concatenate([[False], step & fly[1:] & fly[:-1]])   # tick k continues the segment of k-1
+    starts = np.flatnonzero(fly & ~cont)
+    need = int(round((SETTLE_S + MIN_SEGMENT_S) / flight.dt))
+    out = []
+    for s in starts:
+        stop = s + 1
+        while stop < len(fly) and cont[stop]:
+            stop += 1
+        if stop - s >= need:
+            out.append((int(s), int(stop)))
+    return out
+
+
+def _segment_columns(flight: Flight, s0: int, s1: int, v: Array, filt: LabFilter,
+                     names: tuple[str, ...] = COEFS) -> tuple[Array, dict[str, Array]]:
+    """Accelerations (n, 3) [rad/s²] and the filtered regressor of each coefficient in ``names``
+    (n,) over one segment, with the effective volts ``v`` (ticks, 2) [V] of the whole flight."""
+    y = flight.y[s0:s1]
+    acc = filt.rate(filt.rate(y))
+    rates = np.gradient(y, flight.dt, axis=0)
+    vs, vd = unmix(v[s0:s1, VF], v[s0:s1, VB])
+    inputs = [y[:, Y_P], rates[:, Y_P], y[:, Y_E], rates[:, Y_E], rates[:, Y_LAM], vs, vd]
+    phi = np.column_stack([regressor(inputs, n)[EQUATION[n]] for n in names])
+    phi = np.vstack([phi[:1], phi[:-1]])                           # phi at the previous tick
+    cols = filt.lowpass(filt.lowpass(phi))
+    return acc, {n: cols[:, j] for j, n in enumerate(names)}
+
+
+@dataclass
+class Regression:
+    """Per equation i over the rows used: accelerations ``a[i]`` (N,), regressors ``X[i]``
+    (N, p_i), the instruments' orthonormal basis ``Q[i]`` (N, q_i) and the instruments ``Z[i]``;
+    ``block`` (N,) the covariance's block of each row."""
+
+    a: list[Array]
+    X: list[Array]
+    Q: list[Array]
+    Z: list[Array]
+    block: NDArray[np.int64]
+
+
+class FlightData:
+    """A flight's flying segments, prepared once: accelerations, instruments, blocks.
+
+    Instruments are the regressors without lag, :data:`IV_DELAYS_S` earlier: the volts respond
+    to the measurement noise through the controller, so the regressors of the same ticks are
+    correlated with the accelerations' noise (a direct least squares would be biased); the
+    filtered noise of a row is uncorrelated with anything :data:`IV_DELAYS_S` before it. Only
+    the regressors holding volts change with the lag; the others are computed once.
+    """
+
+    def __init__(self, flight: Flight, rig: HeliParams, segments: list[tuple[int, int]], filt: LabFilter) -> None:
+        dt = flight.dt
+        self.flight, self.filt, self.segments = flight, filt, segments
+        self.u = np.clip(np.where(np.isfinite(flight.u), flight.u, 0.0), -rig.v_max, rig.v_max)
+        delays = [int(round(d / dt)) for d in IV_DELAYS_S]
+        first = int(round(SETTLE_S / dt)) + max(delays)
+        per_block = int(round(BLOCK_S / dt))
+        v0 = effective_volts(self.u, dt, 0.0)
+        self.rows: list[NDArray[np.int64]] = []
+        self.fixed: list[dict[str, Array]] = []
+        acc_all: list[list[Array]] = [[], [], []]
+        Z_all: list[list[Array]] = [[], [], []]
+        blocks, nb = [], 0
+        for s0, s1 in segments:
+            rows = np.arange(first, s1 - s0) if s1 - s0 > first else np.arange(0)
+            acc, cols = _segment_columns(flight, s0, s1, v0, filt) if len(rows) else (None, {})
+            self.rows.append(rows)
+            self.fixed.append({n: c[rows] for n, c in cols.items() if n not in VOLT_COEFS})
+            if not len(rows):
+                continue
+            for i, names in enumerate(EQUATIONS):
+                acc_all[i].append(acc[rows, i])
+                Z_all[i].append(np.column_stack([cols[n][rows - d] for d in delays for n in names]))
+            ids = np.arange(len(rows)) // per_block
+            last = ids[-1]
+            if last > 0 and (len(rows) - last * per_block) < per_block // 2:
+                ids[ids == last] = last - 1                            # a short tail joins its block
+            blocks.append(ids + nb)
+            nb += int(ids.max()) + 1
+        self.block = np.concatenate(blocks) if blocks else np.zeros(0, dtype=np.int64)
+        if not blocks:
+            return
+        self.a = [np.concatenate(x) for x in acc_all]
+        self.Z = [np.vstack(z) for z in Z_all]
+        self.Q = [np.linalg.qr(_scaled(z)[0])[0] for z in self.Z]
+
+    @property
+    def seconds(self) -> float:
+        return len(self.block) * self.flight.dt
+
+    @property
+    def blocks(self) -> int:
+        return int(self.block.max()) + 1 if len(self.block) else 0
+
+    def regression(self, tau: float) -> Regression:
+        """The regression with motor lag ``tau`` [s] in the volts."""
+        v = effective_volts(self.u, self.flight.dt, tau)
+        X_all: list[list[Array]] = [[], [], []]
+        for (s0, s1), rows, fixed in zip(self.segments, self.rows, self.fixed):
+            if len(rows):
+                cols = dict(fixed)
+                cols.update({n: c[rows] for n, c in
+                             _segment_columns(self.flight, s0, s1, v, self.filt, VOLT_COEFS)[1].items()})
+                for i, names in enumerate(EQUATIONS):
+                    X_all[i].append(np.column_stack([cols[n] for n in names]))
+        return Regression(self.a, [np.vstack(x) for x in X_all], self.Q, self.Z, self.block)
+
+
+def _scaled(M: Array) -> tuple[Array, Array]:
+    scale = np.sqrt((M**2).mean(axis=0))
+    scale[scale == 0] = 1.0
+    return M / scale, scale
+
+
+def _iv(reg: Regression) -> tuple[list[Array], list[float], float]:
+    """Per equation, two-stage least squares: coefficients and residual sums of squares; and
+    the criterion sum_i e_i' P_Z e_i / sigma_i² (what the lag is profiled on)."""
+    thetas, rss, crit = [], [], 0.0
+    for i, (X, Q, a) in enumerate(zip(reg.X, reg.Q, reg.a)):
+        Xs, xs = _scaled(X)
+        fitted = Q @ (Q.T @ Xs)                                          # first stage
+        sv = np.linalg.svd(Q.T @ Xs, compute_uv=False)
+        if not len(sv) or sv[-1] < 1e-6 * sv[0]:
+            raise IdentifyError(f"the flight does not excite the {ANGLE_NAMES[i]} equation's terms "
+                                f"{', '.join(EQUATIONS[i])} apart: fly steps of pitch, travel and elevation")
+        th = np.linalg.lstsq(fitted, a, rcond=None)[0] / xs
+        e = a - X @ th
+        r = float(e @ e)
+        thetas.append(th)
+        rss.append(r)
+        qe = Q.T @ e
+        crit += float(qe @ qe) / (r / len(e))
+    return thetas, rss, crit
+
+
+@dataclass(frozen=True)
+class Parameter:
+    """A reported parameter: its value from fitted coefficients, the lag [s] and the rig's
+    inertias (the rig file's own value is the same function of the file's coefficients)."""
+
+    name: str
+    label: str
+    unit: str
+    of: Callable[[Coefficients, float, HeliParams], float]
+
+    def of_rig(self, rig: HeliParams) -> float:
+        """What the lab's model (8) says for a rig file: no lag, friction or imbalance."""
+        return self.of(Coefficients.from_params(rig), 0.0, rig)
+
+
+def _vs_star(c: Coefficients) -> float:
+    return -c.a_eg / c.a_es          # the hover sum: a_eg + a_es V_s* = 0 at p = e = 0
+
+
+PARAMETERS: tuple[Parameter, ...] = (
+    Parameter("K1", "K1", "rad/s² per V", lambda c, tau, r: c.a_p),
+    Parameter("K2", "K2", "rad/s² per V", lambda c, tau, r: c.a_es),
+    Parameter("K3", "K3", "1/s²", lambda c, tau, r: c.a_lam * _vs_star(c)),
+    Parameter("v_s_star", "V_s*", "V", lambda c, tau, r: _vs_star(c)),
+    Parameter("pitch_imbalance", "pitch imbalance (front heavy +)", "N m", lambda c, tau, r: -c.bias_p * r.j_p),
+    Parameter("friction_pitch", "pitch friction", "N m s/rad", lambda c, tau, r: c.b_p * r.j_p),
+    Parameter("friction_elevation", "elevation friction", "N m s/rad", lambda c, tau, r: c.b_e * r.j_e),
+    Parameter("friction_travel", "travel friction", "N m s/rad", lambda c, tau, r: c.b_lam * r.j_lam),
+    Parameter("motor_lag", "motor lag", "s", lambda c, tau, r: tau),
+)
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """One parameter: estimate, standard error and 95 % interval [low, high], and the values of
+    the rig file and of Table 1 (with the report's V_s*)."""
+
+    name: str
+    label: str
+    unit: str
+    value: float
+    stderr: float
+    low: float
+    high: float
+    rig_file: float
+    table1: float
+
+    def covers(self, v: float) -> bool:
+        return bool(self.low <= v <= self.high)
+
+
+@dataclass(frozen=True)
+class Identification:
+    """The fit: estimates, fitted coefficients and lag [s], and what it was fitted on."""
+
+    estimates: tuple[Estimate, ...]
+    coefficients: Coefficients
+    tau: float
+    flying_s: float
+    segments: list[tuple[int, int]]
+    blocks: int
+    dt: float
+    residual_rms: tuple[float, float, float]   # rad/s² per equation
+
+    def __getitem__(self, name: str) -> Estimate:
+        return next(e for e in self.estimates if e.name == name)
+
+
+def _profile_tau(data: FlightData) -> float:
+    """The lag [s] minimising the instruments' criterion, on a grid and then by golden section."""
+    def cost(tau: float) -> float:
+        return _iv(data.regression(tau))[2]
+
+    grid = np.linspace(0.0, TAU_MAX, 11)
+    costs = [cost(t) for t in grid]
+    i = int(np.argmin(costs))
+    lo, hi = grid[max(i - 1, 0)], grid[min(i + 1, len(grid) - 1)]
+    g = (math.sqrt(5) - 1) / 2
+    x1, x2 = hi - g * (hi - lo), lo + g * (hi - lo)
+    f1, f2 = cost(x1), cost(x2)
+    while hi - lo > 5e-4:
+        if f1 < f2:
+            hi, x2, f2 = x2, x1, f1
+            x1 = hi - g * (hi - lo)
+            f1 = cost(x1)
+        else:
+            lo, x1, f1 = x1, x2, f2
+            x2 = lo + g * (hi - lo)
+            f2 = cost(x2)
+    return float(min((costs[i], grid[i]), (f1, x1), (f2, x2))[1])
+
+
+def _coefficients(beta: Array) -> tuple[Coefficients, float]:
+    values, k = {}, 0
+    for names in EQUATIONS:
+        for n in names:
+            values[n] = float(beta[k])
+            k += 1
+    return Coefficients(**values), float(beta[k]) if k < len(beta) else 0.0
+
+
+def _sandwich(reg: Regression, thetas: list[Array], rss: list[float], dX: list[Array] | None) -> Array:
+    """Cluster-robust GMM covariance of [theta_p, theta_e, theta_lam(, tau)] over the blocks.
+
+    Moments Z_i' e_i per equation, weighted by (sigma_i² Z_i' Z_i)^-1 (two-stage least squares);
+    G their Jacobian, S the blocks' outer products: (G'WG)^-1 G'W S W G (G'WG)^-1.
+    """
+    sizes, qs = [len(t) for t in thetas], [Z.shape[1] for Z in reg.Z]
+    P = sum(sizes) + (1 if dX is not None else 0)
+    B = int(reg.block.max()) + 1
+    Gm = np.zeros((sum(qs), P))
+    W = np.zeros((sum(qs), sum(qs)))
+    scores = np.zeros((B, sum(qs)))
+    at, mq = 0, 0
+    for i, (X, Z) in enumerate(zip(reg.X, reg.Z)):
+        sl = slice(mq, mq + qs[i])
+        Gm[sl, at:at + sizes[i]] = Z.T @ X
+        if dX is not None:
+            Gm[sl, -1] = Z.T @ dX[i]
+        W[sl, sl] = np.linalg.inv(Z.T @ Z) * len(reg.block) / rss[i]
+        e = reg.a[i] - X @ thetas[i]
+        for j in range(qs[i]):
+            scores[:, mq + j] = np.bincount(reg.block, weights=Z[:, j] * e, minlength=B)
+        at, mq = at + sizes[i], mq + qs[i]
+    S = B / (B - 1) * scores.T @ scores
+    bread = np.linalg.inv(Gm.T @ W @ Gm)
+    return bread @ (Gm.T @ W @ S @ W @ Gm) @ bread
+
+
+def identify(flight: Flight, rig: HeliParams, table1: HeliParams | None = None) -> Identification:
+    """Fit the model's coefficients and the motor lag to a flight; ``rig`` gives the stops and the
+    inertias, and with ``table1`` (default: Table 1) the values the estimates are compared with."""
+    table1 = table1 if table1 is not None else HeliParams()
+    segs = flying_segments(flight, rig)
+    if not segs:
+        raise IdentifyError("never flown: in no stretch of the recording is the arm off the table and clear "
+                            f"of the stops for {SETTLE_S + MIN_SEGMENT_S:.1f} s")
+    data = FlightData(flight, rig, segs, LabFilter(flight.dt))
+    flying, blocks = data.seconds, data.blocks
+    if blocks < MIN_BLOCKS:
+        raise IdentifyError(f"too short: {flying:.1f} s of flight clear of the stops; identification needs "
+                            f"at least {MIN_BLOCKS * BLOCK_S:.0f} s")
+    tau = _profile_tau(data)
+    reg = data.regression(tau)
+    thetas, rss, _ = _iv(reg)
+    dX = None
+    if tau > 1e-3:
+        h = 1e-4
+        up, dn = data.regression(tau + h), data.regression(tau - h)
+        dX = [(up.X[i] - dn.X[i]) @ thetas[i] / (2 * h) for i in range(3)]
+    beta = np.concatenate(thetas + ([np.array([tau])] if dX is not None else []))
+    cov = _sandwich(reg, thetas, rss, dX)
+    q = float(student_t.ppf(0.5 + LEVEL / 2, blocks - 1))
+
+    def values(b: Array) -> Array:
+        c, lag = _coefficients(b)
+        return np.array([p.of(c, lag, rig) for p in PARAMETERS])
+
+    v0 = values(beta)
+    steps = 1e-3 * np.sqrt(np.maximum(np.diag(cov), 1e-30))
+    grad = np.column_stack([(values(beta + s * e) - values(beta - s * e)) / (2 * s)
+                            for s, e in zip(steps, np.eye(len(beta)))])
+    se = np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", grad, cov, grad), 0.0))
+    ests = []
+    for p, v, s in zip(PARAMETERS, v0, se):
+        if p.name == "motor_lag" and dX is None:
+            s = float("nan")          # at the search's edge: no interval from the local curvature
+        ests.append(Estimate(p.name, p.label, p.unit, float(v), float(s), float(v - q * s), float(v + q * s),
+                             p.of_rig(rig), p.of_rig(table1)))
+    coefs, _ = _coefficients(beta)
+    rms = tuple(math.sqrt(r / len(reg.block)) for r in rss)
+    return Identification(tuple(ests), coefs, tau, flying, segs, blocks, flight.dt, rms)  # type: ignore[arg-type]
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """Windows of ``horizon`` s flown by a model from the measured state with the recorded volts:
+    ``t`` (m,) [s], ``measured`` and ``predicted`` (m, 3) for p [rad], e [rad] and lamdot [rad/s]
+    (the lab's filtered rate), a NaN row between windows; ``rms`` (3,) of the difference."""
+
+    t: Array
+    measured: Array
+    predicted: Array
+    rms: tuple[float, float, float]
+
+
+PREDICTED = ("p", "e", "lamdot")
+
+
+def predict(flight: Flight, segments: list[tuple[int, int]], c: Coefficients, tau: float,
+            horizon: float = 1.0, v_max: float = math.inf) -> Prediction:
+    """Fly the model (``c``, motor lag ``tau`` [s]) for ``horizon`` s from the measured state at the
+    start of each window of the flying segments (rates from the lab's filter), with the recorded volts."""
+    dt, filt = flight.dt, LabFilter(flight.dt)
+    L = max(int(round(horizon / dt)), 2)
+    u = np.clip(np.where(np.isfinite(flight.u), flight.u, 0.0), -v_max, v_max)
+    alpha = math.exp(-dt / tau) if tau > 0 else 0.0
+    m = np.empty_like(u)                           # the motors' volts at each tick
+    m[0] = u[0]
+    m[1:] = lfilter([1 - alpha], [1.0, -alpha], u[:-1], axis=0, zi=alpha * u[:1])[0]
+    mean = u + (m - u) * ((tau / dt) * (1 - alpha) if tau > 0 else 0.0)   # their mean over each period
+    vs_all, vd_all = unmix(mean[:, VF], mean[:, VB])
+    starts, rates = [], np.zeros_like(flight.y)
+    settle = int(round(SETTLE_S / dt))
+    for s0, s1 in segments:
+        rates[s0:s1] = filt.rate(flight.y[s0:s1])
+        starts += list(range(s0 + settle, s1 - L, L))
+    if not starts:
+        nan = float("nan")
+        return Prediction(np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3)), (nan, nan, nan))
+    k0 = np.array(starts)
+    p, e = flight.y[k0, Y_P].copy(), flight.y[k0, Y_E].copy()
+    pd, ed, ld = rates[k0, Y_P].copy(), rates[k0, Y_E].copy(), rates[k0, Y_LAM].copy()
+    pred = np.full((len(k0), L + 1, 3), np.nan)
+    pred[:, 0] = np.column_stack([p, e, ld])
+    for j in range(L - 1):
+        idx = k0 + j
+        pdd, edd, ldd = accelerations(p, pd, e, ed, ld, vs_all[idx], vd_all[idx], c, cos=np.cos, sin=np.sin)
+        pd, ed, ld = pd + dt * pdd, ed + dt * edd, ld + dt * ldd
+        p, e = p + dt * pd, e + dt * ed
+        pred[:, j + 1] = np.column_stack([p, e, ld])
+    idx = k0[:, None] + np.arange(L + 1)[None, :]
+    meas = np.stack([flight.y[idx, Y_P], flight.y[idx, Y_E], rates[idx, Y_LAM]], axis=-1)
+    meas[:, L] = np.nan                             # the separator row
+    t = flight.t[idx].astype(float)
+    t[:, L] = np.nan
+    diff = (pred - meas)[:, :L]
+    rms = tuple(float(np.sqrt(np.mean(diff[..., i] ** 2))) for i in range(3))
+    return Prediction(t.ravel(), meas.reshape(-1, 3), pred.reshape(-1, 3), rms)  # type: ignore[arg-type]
