@@ -1,13 +1,13 @@
-"""The model checked against a recorded flight: its coefficients by least squares, honest intervals.
+r"""The model checked against a recorded flight: its coefficients by least squares, honest intervals.
 
 Eq. (8) with the simulator's friction and imbalance (:func:`plant.model.accelerations`) is
 linear in the per-rig coefficients of :class:`plant.model.Coefficients`,
 
 .. math::
 
-    \\ddot p = a_p V_d - b_p \\dot p + c_p \\cos p, \\qquad
-    \\ddot e = a_{eg} \\cos e + a_{es} V_s \\cos p - b_e \\dot e, \\qquad
-    \\ddot\\lambda = a_\\lambda V_s \\cos e \\sin p - b_\\lambda \\dot\\lambda,
+    \ddot p = a_p V_d - b_p \dot p + c_p \cos p, \qquad
+    \ddot e = a_{eg} \cos e + a_{es} V_s \cos p - b_e \dot e, \qquad
+    \ddot\lambda = a_\lambda V_s \cos e \sin p - b_\lambda \dot\lambda,
 
 so each column of the regression is the model evaluated with one coefficient set to 1 and
 the others 0 (:func:`regressors`): nothing here retypes the equations. The accelerations are the
@@ -18,28 +18,39 @@ lab's filtered derivative ``D = wc (1 - q^-1) / (1 - a q^-1)`` (:class:`Filtered
 
 .. math::
 
-    D^2 y_k = F^2 \\left[ \\frac{y_k - 2 y_{k-1} + y_{k-2}}{\\Delta t^2} \\right]
-            = F^2 \\left[ \\phi(x_{k-1}, v_{k-1}) \\right] \\theta + F^2[\\varepsilon],
+    D^2 y_k = F^2 \left[ \frac{y_k - 2 y_{k-1} + y_{k-2}}{\Delta t^2} \right]
+            = F^2 \left[ \phi(x_{k-1}, v_{k-1}) \right] \theta + F^2[\varepsilon],
 
 and every regressor goes through the same ``F²`` (``F = D`` of the running integral), so the
 filter's lag and its gain (1.05 at 500 Hz) cancel. In the regressors the rates are centred at
 that tick, ``(y_{k+1} - y_{k-1}) / (2 Δt)`` (``F`` of it is the lab's rate averaged over two
-ticks), whose noise is uncorrelated with the second difference's. The volts are the motors'
-effective volts through a first-order lag ``τ`` (the simulator's motor model, exact for held
-volts), averaged over the two periods with the second difference's triangular weight; ``τ`` is
-found by profiling the likelihood over it and the rest is linear.
+ticks). The volts are the motors' effective volts through a first-order lag ``τ`` (the
+simulator's motor model, exact for held volts), averaged over the two periods with the second
+difference's triangular weight.
+
+The controller feeds the measurement noise back into the volts, so the regressors of a tick are
+correlated with its accelerations' noise and a direct least squares is biased (K2 by 6-10 % at
+the encoders' resolution). The fit is therefore two-stage least squares per equation with
+instruments ``Z``: the lag-free regressors :data:`IV_DELAYS_S` earlier, beyond the filtered
+noise's memory. ``τ`` is profiled on the criterion :math:`\sum_i e_i^T P_{Z_i} e_i / s_i`
+(first with the accelerations' spread as ``s_i``, then with the residuals').
 
 Only ticks where the rig flies count: finite, consecutive, more than :data:`FLY_MARGIN` from the
-table, the top and the pitch stops, each segment's first :data:`SETTLE_S` dropped (the filters
-start there). Residuals of a filtered regression are coloured, so the covariance is the
-cluster-robust sandwich over blocks of :data:`BLOCK_S` (as wide as the residuals' correlation is
-short), with the profiled ``τ`` included by its Jacobian column, and the intervals use the t
-quantile with (blocks - 1) degrees of freedom:
+table, the top and the pitch stops, each segment's first :data:`SETTLE_S` (and the instruments'
+delay) dropped. Residuals of a filtered regression are coloured, so the covariance of
+``β = (θ_p, θ_e, θ_λ, τ)`` is the cluster-robust GMM sandwich over blocks of :data:`BLOCK_S`
+(long beside the residuals' correlation), with the profiled ``τ`` by its Jacobian column; the
+intervals use the t quantile with (blocks - 1) degrees of freedom and the delta method for the
+derived parameters (K3, V_s*, torques):
 
 .. math::
 
-    \\hat\\Sigma = H^{-1} \\left( \\frac{G}{G-1} \\sum_b g_b g_b^T \\right) H^{-1}, \\quad
-    H = \\sum_i \\frac{J_i^T J_i}{\\sigma_i^2}, \\quad g_b = \\sum_i \\frac{J_{i,b}^T r_{i,b}}{\\sigma_i^2}.
+    \hat\Sigma = (G^T W G)^{-1} G^T W S W G (G^T W G)^{-1}, \quad
+    G = \operatorname{diag}_i(Z_i^T J_i), \quad W = \operatorname{diag}_i\left((\sigma_i^2 Z_i^T Z_i)^{-1}\right), \quad
+    S = \frac{B}{B - 1} \sum_b m_b m_b^T,
+
+with :math:`m_b` the block's moments :math:`(Z_{i,b}^T e_{i,b})_i` and :math:`J_i` the
+residuals' Jacobian in ``β``.
 """
 
 from __future__ import annotations
@@ -68,7 +79,7 @@ BLOCK_S = 2.0                    # s per block of the covariance
 MIN_BLOCKS = 10                  # blocks a fit needs (20 s of flight)
 TAU_MAX = 0.2                    # s, longest motor lag searched
 LEVEL = 0.95
-IV_DELAYS_S = (0.2, 0.3)         # s, how much earlier the instruments are taken
+IV_DELAYS_S = (0.15, 0.2, 0.3)   # s, how much earlier the instruments are taken
 COEFS = tuple(f.name for f in dataclasses.fields(Coefficients))
 ANGLE_NAMES = ("p", "e", "lam")
 
@@ -177,11 +188,11 @@ def flying_segments(flight: Flight, rig: HeliParams) -> list[tuple[int, int]]:
 
 
 def _segment_columns(flight: Flight, s0: int, s1: int, v: Array, filt: LabFilter,
-                     names: tuple[str, ...] = COEFS) -> tuple[Array, dict[str, Array]]:
+                     names: tuple[str, ...] = COEFS, with_acc: bool = True) -> tuple[Array, dict[str, Array]]:
     """Accelerations (n, 3) [rad/s²] and the filtered regressor of each coefficient in ``names``
     (n,) over one segment, with the effective volts ``v`` (ticks, 2) [V] of the whole flight."""
     y = flight.y[s0:s1]
-    acc = filt.rate(filt.rate(y))
+    acc = filt.rate(filt.rate(y)) if with_acc else np.zeros(0)
     rates = np.gradient(y, flight.dt, axis=0)
     vs, vd = unmix(v[s0:s1, VF], v[s0:s1, VB])
     inputs = [y[:, Y_P], rates[:, Y_P], y[:, Y_E], rates[:, Y_E], rates[:, Y_LAM], vs, vd]
@@ -202,6 +213,7 @@ class Regression:
     Q: list[Array]
     Z: list[Array]
     block: NDArray[np.int64]
+    block_segment: NDArray[np.int64]      # (B,) the segment each block lies in
 
 
 class FlightData:
@@ -224,6 +236,7 @@ class FlightData:
         v0 = effective_volts(self.u, dt, 0.0)
         self.rows: list[NDArray[np.int64]] = []
         self.fixed: list[dict[str, Array]] = []
+        self.block_segment: list[int] = []
         acc_all: list[list[Array]] = [[], [], []]
         Z_all: list[list[Array]] = [[], [], []]
         blocks, nb = [], 0
@@ -243,6 +256,7 @@ class FlightData:
                 ids[ids == last] = last - 1                            # a short tail joins its block
             blocks.append(ids + nb)
             nb += int(ids.max()) + 1
+            self.block_segment += [len(self.rows) - 1] * (int(ids.max()) + 1)
         self.block = np.concatenate(blocks) if blocks else np.zeros(0, dtype=np.int64)
         if not blocks:
             return
@@ -266,10 +280,11 @@ class FlightData:
             if len(rows):
                 cols = dict(fixed)
                 cols.update({n: c[rows] for n, c in
-                             _segment_columns(self.flight, s0, s1, v, self.filt, VOLT_COEFS)[1].items()})
+                             _segment_columns(self.flight, s0, s1, v, self.filt, VOLT_COEFS, False)[1].items()})
                 for i, names in enumerate(EQUATIONS):
                     X_all[i].append(np.column_stack([cols[n] for n in names]))
-        return Regression(self.a, [np.vstack(x) for x in X_all], self.Q, self.Z, self.block)
+        return Regression(self.a, [np.vstack(x) for x in X_all], self.Q, self.Z, self.block,
+                          np.array(self.block_segment, dtype=np.int64))
 
 
 def _scaled(M: Array) -> tuple[Array, Array]:
@@ -278,10 +293,10 @@ def _scaled(M: Array) -> tuple[Array, Array]:
     return M / scale, scale
 
 
-def _iv(reg: Regression) -> tuple[list[Array], list[float], float]:
-    """Per equation, two-stage least squares: coefficients and residual sums of squares; and
-    the criterion sum_i e_i' P_Z e_i / sigma_i² (what the lag is profiled on)."""
-    thetas, rss, crit = [], [], 0.0
+def _iv(reg: Regression) -> tuple[list[Array], list[float], list[float]]:
+    """Per equation, two-stage least squares: coefficients, residual sums of squares and the
+    residuals' part the instruments explain, e_i' P_Z e_i (what the lag is profiled on)."""
+    thetas, rss, proj = [], [], []
     for i, (X, Q, a) in enumerate(zip(reg.X, reg.Q, reg.a)):
         Xs, xs = _scaled(X)
         fitted = Q @ (Q.T @ Xs)                                          # first stage
@@ -295,8 +310,8 @@ def _iv(reg: Regression) -> tuple[list[Array], list[float], float]:
         thetas.append(th)
         rss.append(r)
         qe = Q.T @ e
-        crit += float(qe @ qe) / (r / len(e))
-    return thetas, rss, crit
+        proj.append(float(qe @ qe))
+    return thetas, rss, proj
 
 
 @dataclass(frozen=True)
@@ -367,10 +382,11 @@ class Identification:
         return next(e for e in self.estimates if e.name == name)
 
 
-def _profile_tau(data: FlightData) -> float:
-    """The lag [s] minimising the instruments' criterion, on a grid and then by golden section."""
+def _profile_tau(data: FlightData, scales: list[float]) -> float:
+    """The lag [s] minimising the instruments' criterion sum_i e_i' P_Z e_i / scales_i, on a grid
+    and then by golden section."""
     def cost(tau: float) -> float:
-        return _iv(data.regression(tau))[2]
+        return sum(p / sc for p, sc in zip(_iv(data.regression(tau))[2], scales))
 
     grid = np.linspace(0.0, TAU_MAX, 11)
     costs = [cost(t) for t in grid]
@@ -400,14 +416,14 @@ def _coefficients(beta: Array) -> tuple[Coefficients, float]:
     return Coefficients(**values), float(beta[k]) if k < len(beta) else 0.0
 
 
-def _sandwich(reg: Regression, thetas: list[Array], rss: list[float], dX: list[Array] | None) -> Array:
+def _sandwich(reg: Regression, thetas: list[Array], rss: list[float], dX: list[Array]) -> Array:
     """Cluster-robust GMM covariance of [theta_p, theta_e, theta_lam(, tau)] over the blocks.
 
     Moments Z_i' e_i per equation, weighted by (sigma_i² Z_i' Z_i)^-1 (two-stage least squares);
     G their Jacobian, S the blocks' outer products: (G'WG)^-1 G'W S W G (G'WG)^-1.
     """
     sizes, qs = [len(t) for t in thetas], [Z.shape[1] for Z in reg.Z]
-    P = sum(sizes) + (1 if dX is not None else 0)
+    P = sum(sizes) + 1
     B = int(reg.block.max()) + 1
     Gm = np.zeros((sum(qs), P))
     W = np.zeros((sum(qs), sum(qs)))
@@ -416,14 +432,21 @@ def _sandwich(reg: Regression, thetas: list[Array], rss: list[float], dX: list[A
     for i, (X, Z) in enumerate(zip(reg.X, reg.Z)):
         sl = slice(mq, mq + qs[i])
         Gm[sl, at:at + sizes[i]] = Z.T @ X
-        if dX is not None:
-            Gm[sl, -1] = Z.T @ dX[i]
+        Gm[sl, -1] = Z.T @ dX[i]
         W[sl, sl] = np.linalg.inv(Z.T @ Z) * len(reg.block) / rss[i]
         e = reg.a[i] - X @ thetas[i]
         for j in range(qs[i]):
             scores[:, mq + j] = np.bincount(reg.block, weights=Z[:, j] * e, minlength=B)
         at, mq = at + sizes[i], mq + qs[i]
-    S = B / (B - 1) * scores.T @ scores
+    # the accelerations are second differences, so a block's moments hold edge terms that its
+    # neighbour's cancel: adjacent blocks of a segment enter with their cross products (their
+    # filtered noise is correlated over a fraction of a block only)
+    S = scores.T @ scores
+    same = np.flatnonzero(reg.block_segment[1:] == reg.block_segment[:-1])
+    cross = scores[same].T @ scores[same + 1]
+    S = B / (B - 1) * (S + cross + cross.T)
+    lam, vec = np.linalg.eigh(S)
+    S = (vec * np.maximum(lam, 0.0)) @ vec.T                             # kept positive semidefinite
     bread = np.linalg.inv(Gm.T @ W @ Gm)
     return bread @ (Gm.T @ W @ S @ W @ Gm) @ bread
 
@@ -441,15 +464,16 @@ def identify(flight: Flight, rig: HeliParams, table1: HeliParams | None = None) 
     if blocks < MIN_BLOCKS:
         raise IdentifyError(f"too short: {flying:.1f} s of flight clear of the stops; identification needs "
                             f"at least {MIN_BLOCKS * BLOCK_S:.0f} s")
-    tau = _profile_tau(data)
+    # two steps: equations weighted by their accelerations' spread, then by their residuals' there
+    tau = _profile_tau(data, [float(np.var(a)) * len(a) for a in data.a])
+    tau = _profile_tau(data, _iv(data.regression(tau))[1])
     reg = data.regression(tau)
     thetas, rss, _ = _iv(reg)
-    dX = None
-    if tau > 1e-3:
-        h = 1e-4
-        up, dn = data.regression(tau + h), data.regression(tau - h)
-        dX = [(up.X[i] - dn.X[i]) @ thetas[i] / (2 * h) for i in range(3)]
-    beta = np.concatenate(thetas + ([np.array([tau])] if dX is not None else []))
+    h = 1e-4                                                            # s, one-sided at the search's edge
+    lo, hi = max(tau - h, 0.0), tau + h
+    up, dn = data.regression(hi), data.regression(lo)
+    dX = [(up.X[i] - dn.X[i]) @ thetas[i] / (hi - lo) for i in range(3)]
+    beta = np.concatenate(thetas + [np.array([tau])])
     cov = _sandwich(reg, thetas, rss, dX)
     q = float(student_t.ppf(0.5 + LEVEL / 2, blocks - 1))
 
@@ -464,8 +488,6 @@ def identify(flight: Flight, rig: HeliParams, table1: HeliParams | None = None) 
     se = np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", grad, cov, grad), 0.0))
     ests = []
     for p, v, s in zip(PARAMETERS, v0, se):
-        if p.name == "motor_lag" and dX is None:
-            s = float("nan")          # at the search's edge: no interval from the local curvature
         ests.append(Estimate(p.name, p.label, p.unit, float(v), float(s), float(v - q * s), float(v + q * s),
                              p.of_rig(rig), p.of_rig(table1)))
     coefs, _ = _coefficients(beta)
