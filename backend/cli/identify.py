@@ -136,7 +136,8 @@ def _check(args: argparse.Namespace) -> None:
 
 def cmd_identify(args: argparse.Namespace) -> int:
     from backend.recording.flight import read_flight
-    from backend.recording.identify import identify, predict
+    from backend.recording.identify import identify
+    from backend.recording.prediction import predict
     from backend.recording.reader import check_recording
     from plant.model import Coefficients
 
@@ -168,6 +169,6 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--plot", type=Path, default=None, metavar="OUT.png",
                    help="draw measured against model-predicted p, e and travel rate")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
-    p.add_argument("--from", dest="t_from", type=float, default=None, help="seconds from the first tick")
-    p.add_argument("--to", dest="t_to", type=float, default=None, help="seconds from the first tick")
+    p.add_argument("--from", dest="t_from", type=float, default=None, metavar="S", help="seconds from the first tick")
+    p.add_argument("--to", dest="t_to", type=float, default=None, metavar="S", help="seconds from the first tick")
     p.set_defaults(func=cmd_identify)

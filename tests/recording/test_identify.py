@@ -16,9 +16,10 @@ import pytest
 
 from backend.cli.main import main
 from backend.control.estimators import FilteredDerivative
-from backend.recording.flight import Flight, read_flight
+from backend.recording.flight import read_flight
 from backend.recording.flights import fly, write_recording
-from backend.recording.identify import (COEFS, EQUATION, LabFilter, flying_segments, identify, regressor)
+from backend.recording.identify import identify
+from backend.recording.regression import COEFS, EQUATION, LabFilter, flying_segments, regressor
 from backend.recording.writer import McapRecorder
 from plant.model import Coefficients, accelerations
 from plant.params import load_rig
