@@ -68,7 +68,8 @@ def _fmt(v: float) -> str:
 
 def print_text(s: dict[str, Any]) -> None:
     print(f"helilab identify: {s['file']}")
-    print(f"  {s['flying_s']:.1f} s of flight in {s['segments']} segments ({s['blocks']} blocks), "
+    print(f"  {s['flying_s']:.1f} s of flight in {s['segments']} segment{'s' if s['segments'] != 1 else ''} "
+          f"({s['blocks']} blocks), "
           f"loop {1 / s['dt']:.0f} Hz; rig file {s['rig']}")
     head = f"  {'parameter':<42} {'estimate':>10}  {'95 % interval':<24} {'rig file':>11} {'Table 1':>11}"
     print(head)
