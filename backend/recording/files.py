@@ -44,7 +44,6 @@ def info_of(path: Path) -> dict[str, Any]:
     meta: dict[str, dict[str, str]] = {}
     first = last = None
     faults: set[str] = set()
-    end = None
     try:
         from mcap.reader import make_reader
 
@@ -66,9 +65,11 @@ def info_of(path: Path) -> dict[str, Any]:
             last = r.log_time if last is None else max(last, r.log_time)
             if r.topic.endswith("/status") and r.message_encoding == "json":
                 try:
-                    faults.update(str(f)[:40] for f in json.loads(r.data).get("faults", [])[:32])
-                except (ValueError, AttributeError, TypeError):
-                    pass
+                    names = json.loads(r.data).get("faults", [])
+                except (ValueError, AttributeError):
+                    continue
+                if isinstance(names, list):
+                    faults.update(str(f)[:40] for f in names[:32])
         meta = report.metadata or meta
     head = meta.get("helilab", {})
     out = {"name": path.name, "size": path.stat().st_size, "start": _float(head.get("start_epoch_s")),

@@ -166,9 +166,10 @@ class RecorderService:
             return
         try:
             faults = json.loads(sample.payload.to_bytes()[:65536]).get("faults", [])
+        except (ValueError, AttributeError):
+            return
+        if isinstance(faults, list):                 # anything else is no list of fault names
             self._faults.update(str(f)[:40] for f in faults[:32])
-        except (ValueError, AttributeError, TypeError):
-            pass
 
     # --- recording ----------------------------------------------------------------------
     def start(self) -> Path:
