@@ -13,6 +13,7 @@ m_p        motor mass (each)                               kg         Table 1
 m_c        counterweight mass                              kg         Table 1
 V_s*       hover voltage sum measured on the rig           V          Part 1 P4
 e_off      elevation at rest below horizontal              rad        Part 1 P4
+V_d trim   the V_d that holds p = 0 (the pitch imbalance)  V          calibration
 K_f        thrust per volt                                 N/V        (19)
 J_p        inertia about the pitch axis                    kg m^2     (13a)
 J_e        inertia about the elevation axis                kg m^2     (13b)
@@ -110,6 +111,7 @@ class HeliParams:
     v_s_star: float = 6.88
     e_off: float = math.radians(29.5)
     p_off: float = 0.0
+    v_d_trim: float = 0.0             # V, the V_d that holds p = 0 at hover (the pitch imbalance)
     v_max: float = 5.0
     pitch_limit: float = math.radians(32.0)
     elevation_span: float = math.radians(63.5)
@@ -125,6 +127,8 @@ class HeliParams:
                 raise RigFileError(f"rig parameter {name} must be a positive finite number, got {value!r}")
         if not (math.isfinite(self.e_off) and math.isfinite(self.p_off)):
             raise RigFileError("rig offsets e_off and p_off must be finite")
+        if not (math.isfinite(self.v_d_trim) and abs(self.v_d_trim) <= self.v_max):
+            raise RigFileError(f"[calibration] v_d_trim must be a finite number within +-v_max, got {self.v_d_trim!r}")
         if self.l2 >= 0:
             raise RigFileError(
                 f"L2 = {self.l2:.4f} N m >= 0: the head must be heavier than the counterweight "
@@ -185,6 +189,11 @@ class HeliParams:
     def k3(self) -> float:
         """K3 = L4 V_s*/J_lam [1/s^2]: travel acceleration per radian of pitch at hover."""
         return self.l4 * self.v_s_star / self.j_lam
+
+    @property
+    def pitch_imbalance(self) -> float:
+        """The pitch torque the trim balances, L1 V_d trim [N m]."""
+        return self.l1 * self.v_d_trim
 
     @property
     def e_min(self) -> float:
@@ -256,6 +265,7 @@ def params_from_dict(data: dict) -> HeliParams:
             v_s_star=float(cal.get("v_s_star", base.v_s_star)),
             e_off=math.radians(float(cal.get("e_off_deg", math.degrees(base.e_off)))),
             p_off=math.radians(float(cal.get("p_off_deg", 0.0))),
+            v_d_trim=float(cal.get("v_d_trim", 0.0)),
             v_max=float(lim.get("v_max", base.v_max)),
             pitch_limit=math.radians(float(lim.get("pitch_deg", math.degrees(base.pitch_limit)))),
             elevation_span=math.radians(
@@ -271,13 +281,19 @@ def params_from_dict(data: dict) -> HeliParams:
     return HeliParams(**kwargs)
 
 
-def load_rig(name_or_path: str | Path | None = None) -> HeliParams:
-    """Load a rig by bundled name (``"default"``) or by TOML file path."""
+def rig_path(name_or_path: str | Path | None = None) -> Path:
+    """The file of a rig given by bundled name (``"default"``) or by TOML file path."""
     if name_or_path is None:
         name_or_path = "default"
     path = Path(name_or_path)
     if not path.suffix:
         path = RIGS_DIR / f"{name_or_path}.toml"
+    return path
+
+
+def load_rig(name_or_path: str | Path | None = None) -> HeliParams:
+    """Load a rig by bundled name (``"default"``) or by TOML file path."""
+    path = rig_path(name_or_path)
     if not path.is_file():
         raise RigFileError(f"rig file not found: {path}")
     try:

@@ -16,6 +16,7 @@ helilab/<rig>/cmd/arm         -> backend  application/json           {} : clear 
 helilab/<rig>/cmd/kill        -> backend  application/json           {} : 0 V, latched until arm
 helilab/<rig>/config          queryable   application/json           get; payload {"set": patch}
 helilab/<rig>/design          queryable   application/json           preview a patch, nothing applied
+helilab/<rig>/calibration     queryable   application/json           the calibration wizard's requests
 helilab/<rig>/alive           liveliness  -                          present while the loop runs
 helilab/<rig>/io/encoders     plant ->    application/octet-stream   I/O protocol: counts out
 helilab/<rig>/io/volts        -> plant    application/octet-stream   I/O protocol: volts in
@@ -40,6 +41,7 @@ SUFFIXES: dict[str, str] = {
     "telemetry": "telemetry", "status": "status", "health": "health", "event": "event",
     "config_changed": "config/changed", "joystick": "cmd/joystick", "reference": "cmd/reference",
     "arm": "cmd/arm", "kill": "cmd/kill", "manoeuvre": "cmd/manoeuvre", "commands": "cmd/*", "config": "config", "design": "design",
+    "calibration": "calibration",
     "alive": "alive", "io_encoders": "io/encoders", "io_volts": "io/volts", "record_cmd": "record/cmd",
     "record_status": "record/status", "replay_cmd": "replay/cmd", "replay_status": "replay/status",
     "all": "**",
@@ -71,6 +73,7 @@ class RigKeys:
     commands: str = field(init=False)      # cmd/*: the loop's one command subscriber
     config: str = field(init=False)
     design: str = field(init=False)
+    calibration: str = field(init=False)
     alive: str = field(init=False)
     io_encoders: str = field(init=False)
     io_volts: str = field(init=False)

@@ -52,7 +52,7 @@ def cmd_backend(args: argparse.Namespace) -> int:
     from backend.runtime.spec import backend_spec
     spec, mvar = backend_spec(args.rig, args.config, plant, args.mode, args.listen, args.connect,
                               args.rate, args.spin, args.seed, args.rt, args.log_level,
-                              credentials(args, "backend"), args.leases)
+                              credentials(args, "backend"), args.leases, args.sim_truth)
     return run_backend(spec, mvar)
 
 
@@ -172,6 +172,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--spin", action="store_true", help="spin-wait before each deadline (real hardware)")
     p.add_argument("--rt", action="store_true", help="ask for real-time scheduling for the loop process")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--sim-truth", default=None, metavar="FILE",
+                   help="a rig file the simulated plant flies instead of --rig's (a rig whose file is off; "
+                        "its [sim] table may set pitch_bias and noise_std)")
     p.add_argument("--leases", action="store_true",
                    help="obey the lease authority (helilab access): commands, arm and configuration "
                         "changes must carry the current lease's epoch; kill is always accepted")

@@ -43,7 +43,7 @@ from backend.control.signals import REFERENCE
 from plant.encoders import PlantFault
 from plant.io.drops import DropCounter
 from plant.io.interface import Plant, PlantTimeout
-from plant.signals import E
+from plant.signals import E, LAM, P, Y_E, Y_LAM, Y_P
 
 log = logging.getLogger(__name__)
 STATUS_EVERY_S = 0.1
@@ -122,6 +122,8 @@ class RealtimeLoop:
         self.spin_s, self.clock, self.sleep, self.control = spin_s, clock, sleep, control
         self.stall_s = stall_s if stall_s is not None else float("inf")
         self.limits = SoftLimits.of(plant.params)
+        self.limits_params = plant.params
+        self._reset_estimate = False             # the encoders were zeroed: start the estimate from the next reading
         self.stats = LoopStats(window=max(1, int(round(5.0 / dt))))
         self.drops = DropCounter(log)            # command payloads that did not decode, by key
         self.rejected: dict[str, int] = {}       # rejected commands by kind, since start
@@ -245,8 +247,24 @@ class RealtimeLoop:
                 ctl.send(("applied", request, self.seq))
                 self.bus.event({"event": "design_applied", "seq": self.seq, "mode": self.pipe.mode,
                                 "estimator": self.pipe.estimator_name})
+                if design.params != self.limits_params:     # a calibration changed the rig: its limits too
+                    self.limits, self.limits_params = SoftLimits.of(design.params), design.params
+            elif msg[0] == "zero":
+                ctl.send(self._zero_encoders(msg[1]))
             elif msg[0] == "stop":
                 self.stop_requested = True
+
+    def _zero_encoders(self, request: int) -> tuple[str, int, Any]:
+        """Zero the plant's encoders between two ticks, only while disarmed: the reply for ``control``."""
+        if self.pipe.armed:
+            return ("refused", request, "the rig is armed: zero the encoders only disarmed, the arm on the table")
+        try:
+            self.plant.zero_encoders()
+        except (PlantTimeout, PlantFault, AttributeError) as exc:
+            return ("refused", request, f"the encoders could not be zeroed: {exc}")
+        self._reset_estimate = True
+        self.bus.event({"event": "encoders_zeroed", "seq": self.seq})
+        return ("zeroed", request, self.seq)
 
     # --- faults -----------------------------------------------------------------------
     def _stalled(self, late: float) -> None:
@@ -270,6 +288,12 @@ class RealtimeLoop:
         except PlantFault as exc:
             flags |= F_PLANT_FAULT
             self.last_error = str(exc)
+        if self._reset_estimate and not flags:
+            self._reset_estimate = False
+            x = np.zeros(6)                        # at rest on the table: the new reading, no rates
+            x[P], x[E], x[LAM] = self.y[Y_P], self.y[Y_E], self.y[Y_LAM]
+            self.pipe.estimator.reset(x)
+            self.pipe.xhat = x
         cfg = self.pipe.design.config
         self.r, self.deadman = self.commands.reference(now, cfg, self.limits, float(self.pipe.xhat[E]))
         self._fly_manoeuvre(now)
@@ -319,7 +343,11 @@ class RealtimeLoop:
                 deadline = t0 + k * dt
                 self._wait_until(deadline)
                 start = clock()
-                late = start - deadline
+                if self.plant.paced:               # from the board's own sample times, not t0 + k dt
+                    late = self.plant.lateness()
+                    deadline = start - late
+                else:
+                    late = start - deadline
                 if self.stall_s is not None and late > self.stall_s:   # stall, SIGSTOP, suspend: 0 V until Arm
                     self._stalled(late)
                 if late > dt and not self.plant.paced:   # overrun: skip what was missed

@@ -5,6 +5,10 @@ loop (in this process), hands a finished :class:`~backend.lab_design.LabDesign` 
 which swaps it in between two ticks, and replies once the loop says it is applied. A rejected
 change replies with the error and leaves the loop flying on its last good design.
 
+It also serves the calibration wizard (``calibration``, :mod:`backend.runtime.calibration`):
+its measurements are made here from the loop's telemetry, and a saved calibration's design
+reaches the loop exactly as a configuration change does.
+
 Query payloads (JSON): none -> the active configuration and design; ``{"set": patch}`` ->
 apply; ``{"preview": patch}`` on ``design`` -> design and predicted step responses, nothing
 applied. Replies: ``{"ok": true, "config": .., "design": .., "applied_seq": ..}`` or, through
@@ -33,13 +37,16 @@ from backend.control.config import ConfigError, LabConfig
 from backend.control.designs import DesignCache, LabDesign, design_lab
 from backend.control.predict import step_responses
 from backend.control.synthesis import DesignError
+from backend.runtime.calibration import CalibrationError, Calibrator
 from backend.runtime.process import loop_main
 from backend.runtime.spec import LoopSpec
+from plant.params import HeliParams
 
 log = logging.getLogger(__name__)
 APPLY_TIMEOUT_S = 2.0
 PREVIEWS_KEPT = 16
 REPLY_ENCODING = encoding("json", "ConfigReply")
+CALIBRATION_ENCODING = encoding("json", "CalibrationReply")
 REPORT_CONFIG = LabConfig().to_dict()     # "Reset to report": the report's values
 
 
@@ -97,24 +104,63 @@ class ConfigService:
     def apply(self, patch: Any) -> dict[str, Any]:
         """Design, hand to the loop, wait for it to be applied (raises on a bad patch)."""
         with self._lock:
-            while self.control.poll(0):          # late acknowledgements first: patch what flies
-                self._follow(*self.control.recv())
+            self._catch_up()
             d, wire = self._designed(patch)
+            return self._install(d, wire, patch)
+
+    def design_for(self, params: HeliParams) -> LabDesign:
+        """The active configuration designed for another rig (a calibration's), off the loop."""
+        return design_lab(params, self.design.config, self.measurement_var, self.cache)
+
+    def install(self, design: LabDesign, patch: dict[str, Any]) -> dict[str, Any]:
+        """Hand a finished design (a recalibrated rig) to the loop and wait for it, as :meth:`apply`."""
+        wire = {"config": design.config.to_dict(), "design": design_to_dict(design),
+                "step": step_responses(design, design.config.mode)}
+        to_json(wire)
+        with self._lock:
+            self._catch_up()
+            with self._previews_lock:
+                self._previewed.clear()          # previews were designed for the rig as it was
+            return self._install(design, wire, patch)
+
+    def loop_request(self, kind: str) -> tuple[str, int, Any]:
+        """Ask the loop for ``kind`` between two ticks (``zero``); its reply ``(kind, seq, message)``."""
+        with self._lock:
+            self._catch_up()
             self._request += 1
             req = self._request
-            self._sent[req] = d
-            self.control.send(("design", d, req))
+            self.control.send((kind, req))
             deadline = time.monotonic() + APPLY_TIMEOUT_S
             while time.monotonic() < deadline:
                 if self.control.poll(max(0.0, deadline - time.monotonic())):
-                    kind, got, seq = self.control.recv()
-                    if self._follow(kind, got, seq) and got == req:
-                        out = {"ok": True, "version": self.version, **wire, "report": REPORT_CONFIG,
-                               "applied_seq": seq}
-                        self.publish_change({"version": self.version, "applied_seq": seq,
-                                             "patch": patch, **wire, "report": REPORT_CONFIG})
-                        return out
-            return _error("timeout", "the loop did not apply the design in time")
+                    got_kind, got, value = self.control.recv()
+                    if self._follow(got_kind, got, value):
+                        continue
+                    if got == req:
+                        return (got_kind, value if got_kind != "refused" else -1,
+                                value if got_kind == "refused" else "")
+            return ("refused", -1, "the loop did not answer in time")
+
+    def _catch_up(self) -> None:
+        while self.control.poll(0):          # late acknowledgements first: patch what flies
+            self._follow(*self.control.recv())
+
+    def _install(self, d: LabDesign, wire: dict[str, Any], patch: Any) -> dict[str, Any]:
+        self._request += 1
+        req = self._request
+        self._sent[req] = d
+        self.control.send(("design", d, req))
+        deadline = time.monotonic() + APPLY_TIMEOUT_S
+        while time.monotonic() < deadline:
+            if self.control.poll(max(0.0, deadline - time.monotonic())):
+                kind, got, seq = self.control.recv()
+                if self._follow(kind, got, seq) and got == req:
+                    out = {"ok": True, "version": self.version, **wire, "report": REPORT_CONFIG,
+                           "applied_seq": seq}
+                    self.publish_change({"version": self.version, "applied_seq": seq,
+                                         "patch": patch, **wire, "report": REPORT_CONFIG})
+                    return out
+        return _error("timeout", "the loop did not apply the design in time")
 
     def _follow(self, kind: str, got: Any, seq: int) -> bool:
         """Take the loop's acknowledgement of request ``got``: the service's design follows what
@@ -178,6 +224,37 @@ class ConfigService:
             log.exception("could not reply to a configuration query")
 
 
+def answer_calibration(calibrator: Calibrator, payload: bytes) -> tuple[bool, bytes]:
+    """The reply to one calibration request: (ok, JSON bytes). Never raises."""
+    try:
+        return True, to_json(calibrator.answer(payload))
+    except CalibrationError as exc:
+        reply = _error(exc.code, str(exc)[:400], exc.field)
+    except RecursionError:
+        reply = _error("malformed", "calibration: the request nests too deeply")
+    except Exception as exc:  # a reply must always go out; the loop is untouched
+        log.exception("calibration request failed")
+        reply = _error("internal", f"{type(exc).__name__}: {str(exc)[:200]}")
+    return False, to_json(reply)
+
+
+def handle_calibration(calibrator: Calibrator, query: zenoh.Query) -> None:
+    """Queryable callback of ``calibration`` (never raises)."""
+    try:
+        payload = query.payload
+        if payload is not None and len(payload) > MAX_QUERY_BYTES:
+            ok, data = False, to_json(_error("malformed", f"calibration: payload of {len(payload)} bytes "
+                                             f"exceeds {MAX_QUERY_BYTES}"))
+        else:
+            ok, data = answer_calibration(calibrator, payload.to_bytes() if payload is not None else b"")
+        if ok:
+            query.reply(query.key_expr, data, encoding=CALIBRATION_ENCODING)
+        else:
+            query.reply_err(data, encoding=CALIBRATION_ENCODING)
+    except Exception:
+        log.exception("could not reply to a calibration query")
+
+
 def run_backend(spec: LoopSpec, measurement_var: Any, stop: threading.Event | None = None) -> int:
     """Start the loop process and serve configuration until SIGINT/SIGTERM or ``stop``."""
     stop = stop or threading.Event()
@@ -197,6 +274,10 @@ def run_backend(spec: LoopSpec, measurement_var: Any, stop: threading.Event | No
         service = ConfigService(spec.design, parent, measurement_var, lambda obj: changed.put(to_json(obj)))
         q1 = session.declare_queryable(k.config, lambda q: service.handle(q, False))
         q2 = session.declare_queryable(k.design, lambda q: service.handle(q, True))
+        events = session.declare_publisher(k.event, encoding=encoding("json", "Event"))
+        calibrator = Calibrator(service, spec.rig_file, lambda obj: events.put(to_json(obj)))
+        tel_sub = session.declare_subscriber(k.telemetry, lambda s: calibrator.on_telemetry(s.payload.to_bytes()))
+        q3 = session.declare_queryable(k.calibration, lambda q: handle_calibration(calibrator, q))
         lease_sub = None
         if spec.leases:
             service.lease_epoch = -1
@@ -212,9 +293,12 @@ def run_backend(spec: LoopSpec, measurement_var: Any, stop: threading.Event | No
         try:
             while not stop.is_set() and proc.is_alive():
                 stop.wait(0.2)
+                calibrator.tick()
         finally:
             q1.undeclare()
             q2.undeclare()
+            q3.undeclare()
+            tel_sub.undeclare()
             if lease_sub is not None:
                 lease_sub.undeclare()
             if proc.is_alive():

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from backend.bus.keys import rig_key
 from backend.control.designs import LabDesign, load_design, measurement_variance
+from plant.params import rig_path
+from plant.rigfile import load_sim_truth
 from plant.sim.simulator import SimConfig
 
 
@@ -29,17 +31,27 @@ class LoopSpec:
     log_level: str = "info"
     auth: tuple[str, str] | None = None   # (user, password) the sessions sign in to the router with
     leases: bool = False          # obey the lease authority: commands must carry the lease's epoch
+    rig_file: str = ""            # the rig file the design was read from (a calibration writes it)
 
 
 def backend_spec(rig: str, config: str | None, plant: str, mode: str, listen: list[str], connect: list[str],
                  rate: float | None = None, spin: bool = False, seed: int = 0,
                  realtime: bool = False, log_level: str = "info",
-                 auth: tuple[str, str] | None = None, leases: bool = False) -> tuple[LoopSpec, np.ndarray]:
-    """Design at start-up (a bad file fails here, before anything moves) and the loop's spec."""
+                 auth: tuple[str, str] | None = None, leases: bool = False,
+                 sim_truth: str | None = None) -> tuple[LoopSpec, np.ndarray]:
+    """Design at start-up (a bad file fails here, before anything moves) and the loop's spec.
+
+    ``sim_truth``: a rig file the simulated plant flies instead of ``rig`` (with its ``[sim]``
+    imbalance and noise, :func:`plant.rigfile.load_sim_truth`): a rig whose file is off.
+    """
     sim_config = SimConfig(seed=seed)
+    if sim_truth:
+        truth, overrides = load_sim_truth(sim_truth)
+        sim_config = replace(sim_config, truth=truth, **overrides)  # type: ignore[arg-type]
     patch = {"rate_hz": rate} if rate else None
     design = load_design(rig, config, patch, sim_config)
     spec = LoopSpec(rig=rig_key(design.params.name), design=design, plant=plant, mode=mode,
                     listen=tuple(listen), connect=tuple(connect), spin=spin, sim_config=sim_config,
-                    realtime=realtime, log_level=log_level, auth=auth, leases=leases)
+                    realtime=realtime, log_level=log_level, auth=auth, leases=leases,
+                    rig_file=str(rig_path(rig).resolve()))
     return spec, measurement_variance(design.params, design.config, sim_config)

@@ -13,9 +13,13 @@ cleanup        close the I/O                                                   y
 =============  ==============================================================  ==============
 
 Between activate and deactivate the loop calls :meth:`Plant.read` and :meth:`Plant.write` once
-per tick. ``paced`` says whether :meth:`Plant.read` blocks until the plant's own next sample
+per tick, and :meth:`Plant.zero_encoders` between two ticks when a calibration asks for it
+(only while disarmed, the arm resting on the table: the reading then is p = p_off,
+e = -e_off, lam = 0). ``paced`` says whether :meth:`Plant.read` blocks until the plant's own next sample
 (a board clocked in hardware): the loop then does not sleep for it, and counts the samples
-such a plant took that no tick used (its ``missed``, since activate) as overruns. ``realtime`` says whether
+such a plant took that no tick used (its ``missed``, since activate) as overruns, and takes a
+tick's lateness from the plant's own sample times (its ``lateness()``), never from a
+schedule on the host's clock that the board's clock would drift away from. ``realtime`` says whether
 the plant moves while the loop does not (hardware, a bridge): only such a plant needs the
 loop's stall latch; a lockstep simulator is frozen with its loop.
 """
@@ -56,6 +60,9 @@ class Plant(Protocol):
 
     def write(self, volts: Sequence[float]) -> None:
         """Command motor voltages ``(Vf, Vb)`` [V], held until the next write."""
+
+    def zero_encoders(self) -> None:
+        """Make the present pose read as the rest pose (counts zero): the arm rests on the table."""
 
     def deactivate(self) -> None:
         """Put 0 V on both motors and stop sampling."""

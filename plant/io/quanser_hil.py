@@ -27,6 +27,10 @@ after expiry) is a :class:`~plant.encoders.PlantFault` at the next read, which t
 The board then holds 0 V by itself; the first non-zero command afterwards (the loop sends one
 only after an Arm has cleared its latched fault) clears the board's watchdog and starts it again.
 
+**Zeroing** (:meth:`QuanserHIL.zero_encoders`, a calibration's rest step, disarmed, the arm on
+the table): the encoder task is stopped, ``set_encoder_counts`` zeroes the three counters and
+the task starts afresh, so no sample taken before the zero is read after it.
+
 **Errors**: a ``HILError`` from a read puts 0 V on the outputs (as far as the board still
 accepts writes) and is a ``PlantFault`` with the SDK's own message
 (``get_error_message()``); a failed write is one at the next read. A failed read waits for the
@@ -222,6 +226,14 @@ class QuanserHIL:
             raise PlantTimeout("no plausible encoder sample from the board yet")
         return self._counts.copy()
 
+    def lateness(self) -> float:
+        """How long ago [s] the board took the sample the next read returns (negative: not yet).
+
+        From the board's own sample times (the anchor every waiting read re-sets), so a board
+        clock that runs slightly fast or slow against the host's never drifts into a stall.
+        """
+        return self.clock() - (self._t_start + self.samples * self.dt)
+
     def _restart_task(self, due: int) -> None:
         """The board took ``due`` samples since the last read, more than its buffer holds (a stall):
         count them as missed and restart the task, so the next read is a fresh sample."""
@@ -234,6 +246,26 @@ class QuanserHIL:
         self.samples += due
         self._t_start = self.clock() - self.samples * self.dt
         log.warning("the loop was away for %d samples: the board's encoder task restarted", due)
+
+    def zero_encoders(self) -> None:
+        """Zero the three encoder counters between two ticks (the task restarted around it)."""
+        if self.card is None or self.task is None:
+            raise PlantTimeout("the board is not sampling: nothing to zero")
+        card = self.card
+        try:
+            card.task_stop(self.task)
+            card.task_delete(self.task)
+            self.task = None
+            card.set_encoder_counts(self.encoder_channels, 3, array.array("i", [0, 0, 0]))
+            self.task = card.task_create_encoder_reader(self.size, self.encoder_channels, 3)
+            card.task_start(self.task, self.hw.Clock.HARDWARE_CLOCK_0, self.rate, self.hw.HIL.INFINITE)
+        except self.hw.HILError as exc:
+            self._zero()
+            raise PlantFault(f"the board's encoders could not be zeroed: {exc.get_error_message()}") from None
+        self._t_start = self.clock() - self.samples * self.dt     # the next read waits for the fresh task's first sample
+        self.plausibility.last_seq = None                         # the zeroed counts are the new baseline
+        self._counts = None
+        log.info("the board's encoders zeroed")
 
     def write(self, volts: Sequence[float]) -> None:
         if self.card is None:

@@ -1,4 +1,8 @@
-"""The simulator as a plant, in lockstep with the loop: each write advances it by one period."""
+"""The simulator as a plant, in lockstep with the loop: each write advances it by one period.
+
+Zeroing the encoders (:meth:`SimPlant.zero_encoders`) subtracts, from then on, whole counts
+of each joint's present reading beyond the rest pose, as a board's counters preset to 0 do.
+"""
 
 from __future__ import annotations
 
@@ -7,7 +11,9 @@ from typing import Sequence
 import numpy as np
 from numpy.typing import NDArray
 
+from plant.encoders import resolutions
 from plant.params import HeliParams
+from plant.signals import Y_E, Y_P
 from plant.sim.simulator import SimConfig, Simulator
 
 ZERO = (0.0, 0.0)
@@ -23,6 +29,7 @@ class SimPlant:
         self.params = params
         self.sim = Simulator(params, dt, config)
         self.last_volts: tuple[float, float] = ZERO
+        self.offset = np.zeros(3)        # rad on [p, e, lam], whole counts: subtracted from each reading
 
     def configure(self) -> None:
         self.last_volts = ZERO
@@ -31,7 +38,13 @@ class SimPlant:
         pass
 
     def read(self) -> NDArray[np.float64]:
-        return self.sim.measure()
+        return self.sim.measure() - self.offset
+
+    def zero_encoders(self) -> None:
+        rest = np.zeros(3)
+        rest[Y_P], rest[Y_E] = self.params.p_off, -self.params.e_off
+        res = resolutions(self.params)
+        self.offset = np.round((self.sim.measure() - rest) / res) * res
 
     def write(self, volts: Sequence[float]) -> None:
         self.last_volts = (float(volts[0]), float(volts[1]))

@@ -11,7 +11,9 @@ from a 0 V packet (:class:`plant.io.codec.BridgeGate`).
 
 Every encoder sample is judged by :class:`plant.encoders.Plausibility` on the Zenoh thread;
 a dropped one is counted by key (``drops``), and a fault makes the next :meth:`ZenohPlant.read`
-raise :class:`plant.encoders.PlantFault`.
+raise :class:`plant.encoders.PlantFault`. Zeroing the encoders (:meth:`ZenohPlant.zero_encoders`)
+keeps the bridge's latest counts as an offset subtracted from every sample from then on (the
+bridge's own counters are not touched), and the plausibility checks judge the zeroed counts.
 """
 
 from __future__ import annotations
@@ -63,6 +65,8 @@ class ZenohPlant:
         self._counts: tuple[int, int, int] | None = None
         self._heard = -np.inf
         self._seq = 0
+        self._offset = np.zeros(3, dtype=np.int64)   # raw counts that read as zero
+        self._raw: NDArray[np.int64] | None = None    # the latest raw counts that passed
         self._sub = self._pub = None
         self.plausibility = Plausibility(params, resync_s=timeout_s)
         self._fault: str | None = None
@@ -75,12 +79,14 @@ class ZenohPlant:
             return
         now = time.monotonic()
         with self._lock:
-            why = self.plausibility.check(seq, counts, now, source_of(sample))
+            raw = np.asarray(counts, dtype=np.int64)
+            zeroed = tuple(int(c) for c in raw - self._offset)
+            why = self.plausibility.check(seq, zeroed, now, source_of(sample))
             fault = self.plausibility.take_fault()
             if fault is not None:
                 self._fault = fault
             if why is None:
-                self._counts, self._heard = counts, now
+                self._counts, self._heard, self._raw = zeroed, now, raw
         if why is not None:
             self.drops.drop(self.encoders_key, why)
 
@@ -103,6 +109,14 @@ class ZenohPlant:
         if counts is None or time.monotonic() - heard > self.timeout_s:
             raise PlantTimeout(f"no encoder counts on {self.encoders_key} for {self.timeout_s * 1e3:.0f} ms")
         return counts_to_angles(counts, self.params)
+
+    def zero_encoders(self) -> None:
+        with self._lock:
+            if self._raw is None:
+                raise PlantTimeout(f"no encoder counts on {self.encoders_key} to zero")
+            self._offset = self._raw.copy()
+            self._counts = (0, 0, 0)
+            self.plausibility.last_counts = np.zeros(3)
 
     def write(self, volts: Sequence[float]) -> None:
         if self._pub is not None:

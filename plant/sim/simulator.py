@@ -55,6 +55,7 @@ class SimConfig:
     friction: tuple[float, float, float] = (2e-3, 1e-2, 2e-2)  # N m s/rad
     cubic_thrust: float = 0.0                # c in [0, 1)
     seed: int = 0
+    truth: HeliParams | None = None          # the rig simulated, when it differs from the file the backend reads
 
     def __post_init__(self) -> None:
         if self.integrator not in ("rk4", "euler"):
@@ -84,7 +85,7 @@ class Simulator:
 
     Parameters
     ----------
-    params : the rig simulated
+    params : the rig simulated (``config.truth`` instead, when given: a rig whose file is off)
     dt : step [s], the loop period
     config : effects and integrator
     x0 : (6,) initial state; default the arm resting on the table
@@ -94,6 +95,7 @@ class Simulator:
                  x0: Array | None = None) -> None:
         if not (dt > 0 and math.isfinite(dt)):
             raise ValueError(f"dt must be positive, got {dt}")
+        params = config.truth if config.truth is not None else params
         self.params, self.dt, self.config = params, dt, config
         self._c = Coefficients.from_params(params, config.friction, -config.pitch_bias)
         self._vsat = (config.v_sat if config.v_sat is not None else params.v_max) if config.saturation else math.inf
