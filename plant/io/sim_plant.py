@@ -13,7 +13,7 @@ from numpy.typing import NDArray
 
 from plant.encoders import resolutions
 from plant.params import HeliParams
-from plant.signals import Y_E, Y_P
+from plant.signals import E, LAM, P, Y_E, Y_LAM, Y_P
 from plant.sim.simulator import SimConfig, Simulator
 
 ZERO = (0.0, 0.0)
@@ -44,7 +44,10 @@ class SimPlant:
         rest = np.zeros(3)
         rest[Y_P], rest[Y_E] = self.params.p_off, -self.params.e_off
         res = resolutions(self.params)
-        self.offset = np.round((self.sim.measure() - rest) / res) * res
+        x = self.sim.state                      # the counters' own pose: noise is in the reading, not the counts
+        pose = np.zeros(3)
+        pose[Y_P], pose[Y_E], pose[Y_LAM] = x[P], x[E], x[LAM]
+        self.offset = np.round((pose - rest) / res) * res
 
     def write(self, volts: Sequence[float]) -> None:
         self.last_volts = (float(volts[0]), float(volts[1]))
