@@ -16,6 +16,7 @@ from typing import Any
 
 import viser
 
+from app.calibrate import CalibrationPanel
 from app.link import RigLink
 from app.plots import PlotPanel
 from app.scene import CAMERA_PRESETS
@@ -83,6 +84,7 @@ class ClientConsole:
             self.speed.on_update(lambda ev: None if ev.client is None else link.replay_cmd(speed=float(self.speed.value)))
             self.recorded = gui.add_markdown("")
         self.tuning = TuningPanel(client, link, pool)
+        self.calibration = CalibrationPanel(client, link, pool, allowed=not replay)
         self.stick: PilotStick | None = PilotStick(client, lambda: link.kill(self.who))
         self.set_camera("Three-quarter")
         if replay:

@@ -185,9 +185,9 @@ class Board:
         for ch, v in enumerate(self.expiration):
             if not math.isnan(v):
                 self.outputs[ch] = v
-        log.warning("emulated %s: watchdog expired %.0f ms after its last reload; analog outputs now %s V",
-                    self.params.hil.board_type, self.watchdog_timeout * 1e3,
-                    [self.outputs[c] for c in self.params.hil.analog_channels])
+        log.warning("emulated %s: watchdog expired %.0f ms after its last reload; analog outputs now %s V "
+                    "(from clock %.6f s)", self.params.hil.board_type, self.watchdog_timeout * 1e3,
+                    [self.outputs[c] for c in self.params.hil.analog_channels], self.expired_at)
 
     def _scheduled_faults(self, since_start: float) -> None:
         while self.scheduled and self.scheduled[0][0] <= since_start:

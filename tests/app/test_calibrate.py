@@ -1,0 +1,140 @@
+"""The calibration wizard as a person walks it in the browser, on a simulated rig whose truth differs
+from its file: zero at rest, feed-forward, Arm, hover, trim, KILL, review, name, Save; then the rig
+file, its backup and the backend's design are checked. A phone page then shows the saved values.
+
+The hover and trim steps need the arm held level for tens of seconds by feedback from what the
+rig does: the test's pilot holds it through the bus joystick (``cmd/joystick``, as a gamepad
+would), because the page's stick cannot be steered by feedback that long from the test."""
+
+from __future__ import annotations
+
+import re
+import socket
+import tomllib
+
+import pytest
+
+from backend.bus import keys
+from plant.params import params_from_dict
+from tests.app.conftest import PHONE, number_box, open_console, wait_until
+from tests.labproc import Client, helilab, router, stop, wait_for
+from tests.runtime.calib_pilot import LevelPilot
+from tests.runtime.test_calibration import NOISE, TRUE_VS, rig_files, true_trim
+from tests.labproc import free_port
+
+K = keys.RigKeys("calibtest")
+
+
+@pytest.fixture(scope="module")
+def calib_lab(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("calibui")
+    rig, truth = rig_files(tmp)
+    rt, endpoint = router()
+    port = free_port()
+    backend = helilab("backend", "--connect", endpoint, "--rig", str(rig), "--sim-truth", str(truth))
+    ui = helilab("ui", "--rig", str(rig), "--connect", endpoint, "--port", str(port))
+    client = Client(endpoint, "calibtest")
+    try:
+        try:
+            client.wait_alive(90)
+        except TimeoutError:
+            raise AssertionError(f"the backend did not come alive: {stop(backend)[-2000:]}") from None
+
+        def serving() -> bool:
+            with socket.socket() as s:
+                return s.connect_ex(("127.0.0.1", port)) == 0
+
+        wait_for(serving, 30, "the console")
+        yield client, rig, truth, f"http://127.0.0.1:{port}"
+    finally:
+        client.close()
+        stop(ui)
+        stop(backend)
+        stop(rt)
+
+
+def wizard_text(pg, pattern: str, timeout: float = 90.0, c: Client | None = None) -> str:
+    """The first paragraph of the page matching ``pattern`` (waited for; the wizard's state if not)."""
+    loc = pg.locator("p", has_text=re.compile(pattern)).first
+    try:
+        loc.wait_for(timeout=timeout * 1000)
+    except Exception:
+        raise AssertionError(f"no {pattern!r} on the page; the wizard: {state(c) if c else '?'}") from None
+    return loc.inner_text()
+
+
+def state(c: Client) -> dict:
+    return c.query(K.calibration, {})[1]["state"]
+
+
+def test_a_person_walks_the_wizard_and_saves_the_rig(browser, calib_lab):
+    c, rig, truth, url = calib_lab
+    pg = open_console(browser, url)
+    try:
+        pg.get_by_text("Calibration", exact=True).click()
+        pg.get_by_role("button", name="Zero encoders").wait_for(timeout=10000)
+        assert "V_s* 6.880 V" in wizard_text(pg, "^rig file")
+        pg.wait_for_timeout(1200)                                    # the arm at rest for a second
+        pg.get_by_role("button", name="Zero encoders").click()
+        rest = wizard_text(pg, "^zeroed at", 20)
+        assert "zeroed at" in rest and "not steady" not in rest, rest
+        pg.get_by_role("button", name="Feed-forward").click()
+        wait_until(lambda: c.status and c.status[-1]["mode"] == "feedforward", 10, "feed-forward")
+        pg.get_by_role("button", name="Arm").click()
+        wait_until(lambda: c.status[-1]["armed"], 10, "armed")
+        pilot = LevelPilot(c, "calibtest", joystick=True)
+        pilot.start()
+        try:
+            wait_until(lambda: abs(c.latest().y[1]) < 0.01, 60, "the arm held level")
+            pg.get_by_role("button", name="Measure hover").click()
+            wizard_text(pg, "measuring: ", 10)                        # it says it is measuring
+            hover = wizard_text(pg, "measured: V_s\\*", 120, c)
+            pg.get_by_role("button", name="Measure trim").click()
+            trim = wizard_text(pg, "measured: V_d trim", 120, c)
+        finally:
+            pilot.stop()
+        assert not pilot.errors
+        got = state(c)["steps"]
+        assert got["hover"]["value"] == pytest.approx(TRUE_VS, rel=0.01), got["hover"]
+        assert got["trim"]["value"] == pytest.approx(true_trim(truth), rel=0.10), got["trim"]
+        assert f"{got['hover']['value']:.3f} V" in hover and f"{got['trim']['value']:.3f} V" in trim
+        pg.get_by_role("button", name="KILL").first.click()
+        wait_until(lambda: not c.status[-1]["armed"], 10, "killed")
+        before = c.query(K.config, {})[1]["design"]
+        pg.get_by_role("button", name="Review").click()
+        table = pg.locator('table[data-review="1"]').first
+        table.wait_for(timeout=15000)
+        text = table.inner_text()
+        assert "6.8800" in text and f"{round(got['hover']['value'], 4):.4f}" in text and "LQR + I K" in text
+        box = number_box(pg, "Calibrated by")
+        box.fill("Tess TA")
+        box.press("Enter")
+        pg.wait_for_timeout(300)
+        pg.get_by_role("button", name="Save").click()
+        saved = wizard_text(pg, "saved by", 20)
+        assert "Tess TA" in saved and ".toml.bak" in saved
+    finally:
+        pg.context.close()
+    written = params_from_dict(tomllib.loads(rig.read_text()))
+    assert written.v_s_star == round(got["hover"]["value"], 4) and written.v_d_trim == round(got["trim"]["value"], 4)
+    assert "# calibrated by Tess TA at" in rig.read_text()
+    backups = list(rig.parent.glob("rig.*.toml.bak"))
+    assert len(backups) == 1 and params_from_dict(tomllib.loads(backups[0].read_text())).v_s_star == 6.88
+    after = c.query(K.config, {})[1]["design"]
+    assert after["rig_params"]["v_s_star"] == written.v_s_star and after["K1"] < before["K1"]
+    assert after["lqr_i"]["K"] != before["lqr_i"]["K"]
+    assert NOISE > 0                                                 # the truth flew with noise on
+
+
+def test_on_a_phone_the_wizard_shows_the_saved_rig(browser, calib_lab):
+    c, rig, _, url = calib_lab
+    pg = open_console(browser, url, **PHONE)
+    try:
+        pg.get_by_text("Calibration", exact=True).tap()
+        pg.get_by_role("button", name="Refresh").tap()
+        want = params_from_dict(tomllib.loads(rig.read_text())).v_s_star
+        wait_until(lambda: f"V_s* {want:.3f} V" in wizard_text(pg, "^rig file", 10), 15, "the saved V_s*")
+        pg.get_by_role("button", name="Zero encoders").tap()          # disarmed at rest: allowed from a phone
+        assert "steady" in wizard_text(pg, "^zeroed at", 20)
+    finally:
+        pg.context.close()
