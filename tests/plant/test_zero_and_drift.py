@@ -4,7 +4,6 @@ paced loop whose board clock runs slow against the host's: its lateness follows 
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 
 import numpy as np
 import pytest

@@ -105,7 +105,7 @@ def calibrate_offline(rig, truth, pitch_bias: float, noise: float, seed: int, ne
     from backend.control.designs import design_lab
     from backend.control.pipeline import Pipeline
     from backend.control.signals import R_VD, R_VS
-    from backend.runtime.calibration import Measurement
+    from backend.runtime.hover_fit import Measurement
     from plant.io.sim_plant import SimPlant
     from plant.sim.simulator import SimConfig
 

@@ -17,9 +17,9 @@ import pytest
 
 from backend.bus import keys
 from backend.bus.telemetry import pack_telemetry
-from backend.runtime.calibration import (BLOCK_S, LEVEL_E, LEVEL_EDOT, LEVEL_P, TRIM_PDOT, B_E, B_EDOT, B_OK, B_P,
-                                         B_PDOT, B_VD, B_VS, CalibrationError, Calibrator, estimate, fit_blocks,
-                                         level)
+from backend.runtime.calibration import Calibrator
+from backend.runtime.hover_fit import (B_E, B_EDOT, B_OK, B_P, B_PDOT, B_VD, B_VS, BLOCK_S, LEVEL_E, LEVEL_EDOT,
+                                       LEVEL_P, TRIM_PDOT, estimate, fit_blocks, level)
 from backend.runtime.service import answer_calibration
 from plant.params import RIGS_DIR, RigFileError, load_rig, params_from_dict
 from plant.rigfile import load_sim_truth, write_calibration
