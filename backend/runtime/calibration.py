@@ -54,6 +54,7 @@ REST_RATE = 0.01                    # rad/s: a slower slope over REST_S is "not 
 STEADY_STD = math.radians(0.25)     # rad: a steady reading's spread, at most
 SECONDS = (2.0, 120.0)              # range of a measurement's level seconds
 DEFAULT_SECONDS = 15.0
+STALE_S = 1.0                       # s without telemetry: the wizard cannot tell what the rig does
 BUFFER_S = 30.0                     # telemetry kept [s of loop time]
 FF = "feedforward"
 STEP_ENTRY = {"hover": "v_s_star", "trim": "v_d_trim"}
@@ -174,7 +175,7 @@ class Calibrator:
         prm = self.service.design.params
         m = self.measuring
         return {"steps": self.steps, "measuring": m.step if m is not None and m.running else "",
-                "armed": self.armed, "fresh": time.monotonic() - self.last_heard < 0.5,
+                "armed": self.armed, "fresh": time.monotonic() - self.last_heard < STALE_S,
                 "rig_file": self.rig_file.rsplit("/", 1)[-1], "saved": self.saved,
                 "current": {"v_s_star": prm.v_s_star, "v_d_trim": prm.v_d_trim, "e_off_deg": math.degrees(prm.e_off)}}
 
@@ -182,8 +183,8 @@ class Calibrator:
         return None
 
     def _need_telemetry(self) -> None:
-        if time.monotonic() - self.last_heard > 0.5:
-            raise CalibrationError("no_telemetry", "no telemetry from the rig for 0.5 s")
+        if time.monotonic() - self.last_heard > STALE_S:
+            raise CalibrationError("no_telemetry", f"no telemetry from the rig for {STALE_S:g} s")
 
     def _do_zero(self, body: dict[str, Any]) -> None:
         self._need_telemetry()

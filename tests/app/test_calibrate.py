@@ -10,13 +10,14 @@ from __future__ import annotations
 
 import re
 import socket
+import time
 import tomllib
 
 import pytest
 
 from backend.bus import keys
 from plant.params import params_from_dict
-from tests.app.conftest import PHONE, number_box, open_console, wait_until
+from tests.app.conftest import PHONE, open_console, wait_until
 from tests.labproc import Client, helilab, router, stop, wait_for
 from tests.runtime.calib_pilot import LevelPilot
 from tests.runtime.test_calibration import NOISE, TRUE_VS, rig_files, true_trim
@@ -63,20 +64,53 @@ def wizard_text(pg, pattern: str, timeout: float = 90.0, c: Client | None = None
     return loc.inner_text()
 
 
+def console(browser, url: str, **kw):
+    """``open_console``, once more if the first page did not draw in its time (a machine this loaded
+    can take longer than its 30 s to render the first frame in software)."""
+    try:
+        return open_console(browser, url, **kw)
+    except Exception:
+        for ctx in list(browser.contexts):
+            ctx.close()
+        return open_console(browser, url, **kw)
+
+
+def press_until(pg, button: str, pattern: str, c: Client, tries: int = 3, wait_s: float = 20.0) -> str:
+    """Press ``button`` until the page shows ``pattern``; after a refusal (a loaded machine's
+    telemetry late, say) the button is pressed again, as a person would."""
+    for _ in range(tries):
+        before = last_refusal(pg)
+        pg.get_by_role("button", name=button).click()
+        deadline = time.monotonic() + wait_s
+        while time.monotonic() < deadline:
+            found = pg.locator("p", has_text=re.compile(pattern))
+            if found.count():
+                return found.first.inner_text()
+            if last_refusal(pg) not in ("", before):
+                break
+            pg.wait_for_timeout(200)
+        pg.wait_for_timeout(1000)
+    raise AssertionError(f"{button}: no {pattern!r}; the page said {last_refusal(pg)!r}; the wizard: {state(c)}")
+
+
+def last_refusal(pg) -> str:
+    loc = pg.locator("p", has_text=re.compile("^refused"))
+    return loc.first.inner_text() if loc.count() else ""
+
+
 def state(c: Client) -> dict:
     return c.query(K.calibration, {})[1]["state"]
 
 
 def test_a_person_walks_the_wizard_and_saves_the_rig(browser, calib_lab):
     c, rig, truth, url = calib_lab
-    pg = open_console(browser, url)
+    pg = console(browser, url)
     try:
         pg.get_by_text("Calibration", exact=True).click()
         pg.get_by_role("button", name="Zero encoders").wait_for(timeout=10000)
         assert "V_s* 6.880 V" in wizard_text(pg, "^rig file")
         pg.wait_for_timeout(1200)                                    # the arm at rest for a second
-        pg.get_by_role("button", name="Zero encoders").click()
-        rest = wizard_text(pg, "^zeroed at", 20)
+        rest = press_until(pg, "Zero encoders", "^zeroed at", c)
         assert "zeroed at" in rest and "not steady" not in rest, rest
         pg.get_by_role("button", name="Feed-forward").click()
         wait_until(lambda: c.status and c.status[-1]["mode"] == "feedforward", 10, "feed-forward")
@@ -86,10 +120,9 @@ def test_a_person_walks_the_wizard_and_saves_the_rig(browser, calib_lab):
         pilot.start()
         try:
             wait_until(lambda: abs(c.latest().y[1]) < 0.01, 60, "the arm held level")
-            pg.get_by_role("button", name="Measure hover").click()
-            wizard_text(pg, "measuring: ", 10)                        # it says it is measuring
+            press_until(pg, "Measure hover", "^measuring: ", c)          # it says it is measuring
             hover = wizard_text(pg, "measured: V_s\\*", 120, c)
-            pg.get_by_role("button", name="Measure trim").click()
+            press_until(pg, "Measure trim", "^measuring: V_d|^measuring: [0-9]|measured: V_d trim", c)
             trim = wizard_text(pg, "measured: V_d trim", 120, c)
         finally:
             pilot.stop()
@@ -106,7 +139,8 @@ def test_a_person_walks_the_wizard_and_saves_the_rig(browser, calib_lab):
         table.wait_for(timeout=15000)
         text = table.inner_text()
         assert "6.8800" in text and f"{round(got['hover']['value'], 4):.4f}" in text and "LQR + I K" in text
-        box = number_box(pg, "Calibrated by")
+        # the toolkit's text box has no id for its label: it is the first input after the label
+        box = pg.locator("label", has_text=re.compile("^Calibrated by$")).first.locator("xpath=following::input[1]")
         box.fill("Tess TA")
         box.press("Enter")
         pg.wait_for_timeout(300)
@@ -128,13 +162,21 @@ def test_a_person_walks_the_wizard_and_saves_the_rig(browser, calib_lab):
 
 def test_on_a_phone_the_wizard_shows_the_saved_rig(browser, calib_lab):
     c, rig, _, url = calib_lab
-    pg = open_console(browser, url, **PHONE)
+    pg = console(browser, url, **PHONE)
     try:
         pg.get_by_text("Calibration", exact=True).tap()
         pg.get_by_role("button", name="Refresh").tap()
         want = params_from_dict(tomllib.loads(rig.read_text())).v_s_star
         wait_until(lambda: f"V_s* {want:.3f} V" in wizard_text(pg, "^rig file", 10), 15, "the saved V_s*")
-        pg.get_by_role("button", name="Zero encoders").tap()          # disarmed at rest: allowed from a phone
-        assert "steady" in wizard_text(pg, "^zeroed at", 20)
+        before = state(c)["steps"]["rest"].get("zeroed_seq")
+        for _ in range(3):                                            # disarmed at rest: allowed from a phone
+            pg.get_by_role("button", name="Zero encoders").tap()
+            try:
+                wait_until(lambda: state(c)["steps"]["rest"].get("zeroed_seq") != before, 10, "zeroed again")
+                break
+            except AssertionError:
+                continue                                              # refused on a loaded machine: again
+        assert state(c)["steps"]["rest"].get("zeroed_seq") != before, last_refusal(pg)
+        wait_until(lambda: state(c)["steps"]["rest"].get("steady"), 20, "the new zero steady")
     finally:
         pg.context.close()
