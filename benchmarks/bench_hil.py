@@ -31,7 +31,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from backend.bus import keys  # noqa: E402
 from benchmarks.table import Table  # noqa: E402
-from tests.labproc import Client, free_port, helilab, stop  # noqa: E402
+from tests.labproc import Client, helilab, router, stop  # noqa: E402
 
 K = keys.RigKeys("default")
 EXPIRED = re.compile(r"watchdog expired (\d+) ms after its last reload; analog outputs now \[([-0-9., ]+)\] V "
@@ -42,16 +42,19 @@ class HilRig:
     """Router + the backend on the emulated board + a client recording health."""
 
     def __init__(self, rate: float) -> None:
-        self.endpoint = f"tcp/127.0.0.1:{free_port()}"
-        self.router = helilab("router", "--listen", self.endpoint)
-        time.sleep(0.6)
+        self.router, self.endpoint = router()
         self.backend = helilab("backend", "--connect", self.endpoint, "--plant", "hil", "--hil-emulator",
                                "--rate", f"{rate:g}", "--rt")
-        self.client = Client(self.endpoint)
-        self.health: list[tuple[float, dict]] = []
-        self._sub = self.client.session.declare_subscriber(
-            K.health, lambda s: self.health.append((time.monotonic(), json.loads(s.payload.to_bytes()))))
-        self.client.wait_alive(60)
+        try:
+            self.client = Client(self.endpoint)
+            self.health: list[tuple[float, dict]] = []
+            self._sub = self.client.session.declare_subscriber(
+                K.health, lambda s: self.health.append((time.monotonic(), json.loads(s.payload.to_bytes()))))
+            self.client.wait_alive(60)
+        except BaseException:
+            stop(self.backend)
+            stop(self.router)
+            raise
 
     def window(self, seconds: float) -> dict:
         time.sleep(1.1)
@@ -148,13 +151,17 @@ def calibration_rows(seeds: int):
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="shorter windows, fewer stops and seeds")
+    ap.add_argument("--only", choices=("board", "calibration"), default=None,
+                    help="only the board's rows (real processes) or only the calibration's (offline)")
     args = ap.parse_args()
     seconds = 4.0 if args.quick else 8.0
     table = Table("HIL adapter on the emulated board, and calibration")
-    for rate in (500.0, 1000.0):
-        table.measure(f"{rate:g} Hz on the emulated board", lambda rate=rate: lateness_rows(rate, seconds))
-    table.measure("loop SIGSTOPped -> 0 V at the board", lambda: stall_rows(3 if args.quick else 5))
-    table.measure("calibration over seeds", lambda: calibration_rows(5 if args.quick else 20))
+    if args.only != "calibration":
+        for rate in (500.0, 1000.0):
+            table.measure(f"{rate:g} Hz on the emulated board", lambda rate=rate: lateness_rows(rate, seconds))
+        table.measure("loop SIGSTOPped -> 0 V at the board", lambda: stall_rows(3 if args.quick else 5))
+    if args.only != "board":
+        table.measure("calibration over seeds", lambda: calibration_rows(5 if args.quick else 20))
 
 
 if __name__ == "__main__":

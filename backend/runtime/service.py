@@ -44,6 +44,7 @@ from plant.params import HeliParams
 
 log = logging.getLogger(__name__)
 APPLY_TIMEOUT_S = 2.0
+LOOP_START_S = 60.0          # the loop process imports and builds its plant: slow on a loaded machine
 PREVIEWS_KEPT = 16
 REPLY_ENCODING = encoding("json", "ConfigReply")
 CALIBRATION_ENCODING = encoding("json", "CalibrationReply")
@@ -264,7 +265,7 @@ def run_backend(spec: LoopSpec, measurement_var: Any, stop: threading.Event | No
     parent, child = ctx.Pipe()
     proc = ctx.Process(target=loop_main, args=(replace(spec), child), name=f"helilab-loop-{spec.rig}")
     proc.start()
-    if not parent.poll(30.0):
+    if not parent.poll(LOOP_START_S):
         proc.terminate()
         raise RuntimeError("the loop process did not start")
     priority = parent.recv()[1]

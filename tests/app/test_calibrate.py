@@ -33,13 +33,14 @@ def calib_lab(tmp_path_factory):
     rt, endpoint = router()
     port = free_port()
     backend = helilab("backend", "--connect", endpoint, "--rig", str(rig), "--sim-truth", str(truth))
-    ui = helilab("ui", "--rig", str(rig), "--connect", endpoint, "--port", str(port))
     client = Client(endpoint, "calibtest")
+    ui = None
     try:
         try:
-            client.wait_alive(90)
+            client.wait_alive(120)
         except TimeoutError:
             raise AssertionError(f"the backend did not come alive: {stop(backend)[-2000:]}") from None
+        ui = helilab("ui", "--rig", str(rig), "--connect", endpoint, "--port", str(port))
 
         def serving() -> bool:
             with socket.socket() as s:
@@ -49,7 +50,8 @@ def calib_lab(tmp_path_factory):
         yield client, rig, truth, f"http://127.0.0.1:{port}"
     finally:
         client.close()
-        stop(ui)
+        if ui is not None:
+            stop(ui)
         stop(backend)
         stop(rt)
 
@@ -104,7 +106,8 @@ def state(c: Client) -> dict:
 
 def test_a_person_walks_the_wizard_and_saves_the_rig(browser, calib_lab):
     c, rig, truth, url = calib_lab
-    pg = console(browser, url)
+    pg = console(browser, url, viewport={"width": 1000, "height": 700})   # fewer pixels to render in software
+    pg.set_default_timeout(90000)                                  # a loaded machine's page answers slowly
     try:
         pg.get_by_text("Calibration", exact=True).click()
         pg.get_by_role("button", name="Zero encoders").wait_for(timeout=10000)
@@ -114,7 +117,7 @@ def test_a_person_walks_the_wizard_and_saves_the_rig(browser, calib_lab):
         assert "zeroed at" in rest and "not steady" not in rest, rest
         pg.get_by_role("button", name="Feed-forward").click()
         wait_until(lambda: c.status and c.status[-1]["mode"] == "feedforward", 10, "feed-forward")
-        pg.get_by_role("button", name="Arm").click()
+        pg.get_by_role("button", name="Arm", exact=True).click()
         wait_until(lambda: c.status[-1]["armed"], 10, "armed")
         pilot = LevelPilot(c, "calibtest", joystick=True)
         pilot.start()
@@ -163,6 +166,7 @@ def test_a_person_walks_the_wizard_and_saves_the_rig(browser, calib_lab):
 def test_on_a_phone_the_wizard_shows_the_saved_rig(browser, calib_lab):
     c, rig, _, url = calib_lab
     pg = console(browser, url, **PHONE)
+    pg.set_default_timeout(90000)
     try:
         pg.get_by_text("Calibration", exact=True).tap()
         pg.get_by_role("button", name="Refresh").tap()
