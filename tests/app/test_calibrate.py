@@ -17,7 +17,7 @@ import pytest
 
 from backend.bus import keys
 from plant.params import params_from_dict
-from tests.app.conftest import PHONE, open_console, wait_until
+from tests.app.conftest import PHONE, close_notices, open_console, wait_until
 from tests.labproc import Client, helilab, router, stop, wait_for
 from tests.runtime.calib_pilot import LevelPilot
 from tests.runtime.test_calibration import NOISE, TRUE_VS, rig_files, true_trim
@@ -58,7 +58,7 @@ def calib_lab(tmp_path_factory):
 
 def wizard_text(pg, pattern: str, timeout: float = 90.0, c: Client | None = None) -> str:
     """The first paragraph of the page matching ``pattern`` (waited for; the wizard's state if not)."""
-    loc = pg.locator("p", has_text=re.compile(pattern)).first
+    loc = pg.locator("p:visible", has_text=re.compile(pattern)).first
     try:
         loc.wait_for(timeout=timeout * 1000)
     except Exception:
@@ -85,7 +85,7 @@ def press_until(pg, button: str, pattern: str, c: Client, tries: int = 3, wait_s
         pg.get_by_role("button", name=button).click()
         deadline = time.monotonic() + wait_s
         while time.monotonic() < deadline:
-            found = pg.locator("p", has_text=re.compile(pattern))
+            found = pg.locator("p:visible", has_text=re.compile(pattern))
             if found.count():
                 return found.first.inner_text()
             if last_refusal(pg) not in ("", before):
@@ -96,7 +96,7 @@ def press_until(pg, button: str, pattern: str, c: Client, tries: int = 3, wait_s
 
 
 def last_refusal(pg) -> str:
-    loc = pg.locator("p", has_text=re.compile("^refused"))
+    loc = pg.locator("p:visible", has_text=re.compile("^refused"))
     return loc.first.inner_text() if loc.count() else ""
 
 
@@ -117,6 +117,7 @@ def test_a_person_walks_the_wizard_and_saves_the_rig(browser, calib_lab):
         assert "zeroed at" in rest and "not steady" not in rest, rest
         pg.get_by_role("button", name="Feed-forward").click()
         wait_until(lambda: c.status and c.status[-1]["mode"] == "feedforward", 10, "feed-forward")
+        close_notices(pg)                           # the toolkit's WebGL notice can come late, over Arm
         pg.get_by_role("button", name="Arm", exact=True).click()
         wait_until(lambda: c.status[-1]["armed"], 10, "armed")
         pilot = LevelPilot(c, "calibtest", joystick=True)
@@ -134,6 +135,7 @@ def test_a_person_walks_the_wizard_and_saves_the_rig(browser, calib_lab):
         assert got["hover"]["value"] == pytest.approx(TRUE_VS, rel=0.01), got["hover"]
         assert got["trim"]["value"] == pytest.approx(true_trim(truth), rel=0.10), got["trim"]
         assert f"{got['hover']['value']:.3f} V" in hover and f"{got['trim']['value']:.3f} V" in trim
+        close_notices(pg)
         pg.get_by_role("button", name="KILL").first.click()
         wait_until(lambda: not c.status[-1]["armed"], 10, "killed")
         before = c.query(K.config, {})[1]["design"]
