@@ -268,7 +268,7 @@ def rig_lab(tmp_path_factory):
     backend = helilab("backend", "--connect", endpoint, "--rig", str(rig), "--sim-truth", str(truth))
     client = Client(endpoint, "calibtest")
     try:
-        client.wait_alive()
+        client.wait_alive(120)                             # a loaded machine starts the loop slowly
         yield client, rig, truth, backend
     finally:
         client.close()
@@ -291,7 +291,11 @@ def test_the_wizard_recovers_the_true_hover_voltage_and_trim_and_saves_them(rig_
     c, rig, truth, backend = rig_lab
     K = keys.RigKeys("calibtest")
     time.sleep(1.5)                                        # a second of the arm resting on the table
-    ok, reply = c.query(K.calibration, {"do": "zero"})
+    for _ in range(20):                                    # a loaded machine's telemetry may come late: again
+        ok, reply = c.query(K.calibration, {"do": "zero"})
+        if ok or reply["error"]["code"] not in ("no_telemetry", "moving"):
+            break
+        time.sleep(1.0)
     assert ok, reply
     rest = wait_step(c, "rest", 10)
     assert rest["steady"] and rest["reading_deg"]["e"] == pytest.approx(-29.5, abs=0.3), rest
