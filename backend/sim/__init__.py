@@ -1,1 +1,1 @@
-"""Headless runs of the lab: the pipeline against the simulator, scenarios, step metrics, sweeps."""
+"""Headless runs of the lab: the pipeline against the simulator, scenarios, sweeps."""

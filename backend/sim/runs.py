@@ -18,7 +18,7 @@ from backend.control.signals import REFERENCE_NAMES
 from backend.control.designs import LabDesign
 from backend.control.manoeuvres import Manoeuvres
 from backend.control.safety import SoftLimits, limit_reference
-from backend.sim.metrics import StepMetrics, step_metrics
+from backend.control.metrics import StepMetrics, step_metrics
 from backend.control.pipeline import Pipeline
 from backend.sim.scenarios import STEP_TIME, Scenario
 from plant.io.sim_plant import SimPlant

@@ -1,4 +1,8 @@
-"""Step-response metrics of a logged signal (pure numpy)."""
+"""Step-response metrics of a logged signal (pure numpy).
+
+One function for every reader of a step: ``helilab sim`` prints them for a scenario's tracked
+signals, and the console writes them under the plot of a signal whose reference stepped.
+"""
 
 from __future__ import annotations
 
@@ -20,7 +24,34 @@ class StepMetrics:
 
 
 def step_metrics(t: NDArray, y: NDArray, r: NDArray, t_step: float, band: float = 0.02) -> StepMetrics:
-    """Metrics of ``y`` following the step of ``r`` at ``t_step`` (arrays of shape (n,))."""
+    r"""Metrics of ``y`` following the step of ``r`` at ``t_step``.
+
+    Parameters
+    ----------
+    t, y, r : array, shape (n,)
+        Time [s], the signal and its reference (same unit), in time order.
+    t_step : float
+        When the reference stepped [s].
+    band : float
+        Settling band, a fraction of the final deviation.
+
+    Returns
+    -------
+    StepMetrics
+        With the normalised response :math:`s(t)` and its final value :math:`s_f` (the mean of
+        the last 10 % of ``s``):
+
+        .. math::
+
+            s(t) = \frac{y(t) - y_0}{r_1 - y_0}, \qquad
+            t_r = t_{s \ge 0.9} - t_{s \ge 0.1}, \qquad
+            M_p = 100\,\max(0, \max_t s(t) - 1), \qquad
+            t_s = \min\{\tau : |s(t) - s_f| \le \mathrm{band}\,|s_f|\ \forall t > \tau\}
+
+        where :math:`y_0` is the mean of ``y`` over the 0.1 s before the step and :math:`r_1`
+        the reference's last value; NaN where a quantity is not reached (no step: all NaN but
+        the steady-state error).
+    """
     t, y, r = (np.asarray(a, dtype=float) for a in (t, y, r))
     after = t >= t_step
     y0 = float(np.mean(y[(t < t_step) & (t >= t_step - 0.1)])) if np.any(t < t_step) else float(y[0])
