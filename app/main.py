@@ -14,7 +14,7 @@ from app import origin
 from app.console import ClientConsole
 from app.link import RigLink
 from app.live_view import LiveView
-from app.plots import plot_data
+from app.plots import WINDOW_POINTS, plot_data
 from backend.bus.keys import rig_key
 from backend.bus.session import open_session
 from plant.params import load_rig
@@ -113,7 +113,7 @@ def _send_plots(link: RigLink, consoles: list[ClientConsole]) -> None:
     for console in consoles:
         win = float(console.plots.window.value)
         if win not in cache:
-            rows = link.buffer.window(win, max_points=160)
+            rows = link.buffer.window(win, max_points=WINDOW_POINTS)
             cache[win] = plot_data(rows, mode) if len(rows) > 1 else []
         if cache[win]:
             with console.client.atomic():

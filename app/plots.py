@@ -1,14 +1,20 @@
-"""Each browser's live plots, read like a scope: measured solid, estimate dashed, reference
-dotted, only the references the active mode follows, the latest values under each plot,
-and a pause of this browser's own.
+"""Each browser's live plots, read like a scope: measured solid and wide, estimate dashed on top,
+reference dotted, only the references the active mode follows; the latest value of every trace
+and the last step's rise, overshoot and settling written under its plot; a pause of this
+browser's own.
 
-The frame thread computes the decimated window once (:func:`plot_data`) and hands it to every
-browser's panel, which sends it unless that browser paused.
+The frame thread computes the window once (:func:`plot_data`, shared by every browser with the
+same window length) and hands it to every browser's :class:`PlotPanel`, which sends it unless
+that browser paused. The y axis is a scope's: a fixed range with round ticks at least the
+plot's smallest span wide, moved only when the data leaves it or fills less than a third of it
+(each move redraws the plot, so it must be rare), its tick labels written here (one label per
+tick, minus signs as U+2212).
 """
 
 from __future__ import annotations
 
 import html
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -16,7 +22,13 @@ import viser
 import viser.uplot as up
 
 from app.link import C
+from app.polemap import nice_step
+from backend.control.metrics import step_metrics
 from backend.control.signals import MODE_REFERENCES
+
+WINDOW_POINTS = 2000    # rows the step metrics read (20 s: every 10 ms)
+PLOT_POINTS = 160       # points drawn per trace
+MINUS = "\u2212"
 
 
 @dataclass(frozen=True)
@@ -29,23 +41,53 @@ class Trace:
     role: str
 
 
-STYLE = {"measured": {"width": 2.0}, "estimate": {"width": 1.5, "dash": (6.0, 4.0)},
+@dataclass(frozen=True)
+class Plot:
+    """One plot: title, unit, smallest y span shown [unit], its traces, and the step it measures
+    (the tracked column and its reference column), a change of at least ``min_step`` [unit]."""
+
+    title: str
+    unit: str
+    min_span: float
+    traces: tuple[Trace, ...]
+    step: tuple[str, str] | None = None
+    min_step: float = 0.02
+
+
+# the measured line is drawn first and widest: the estimate (dashed, on top) never hides it
+STYLE = {"measured": {"width": 3.0}, "estimate": {"width": 1.5, "dash": (6.0, 4.0)},
          "reference": {"width": 1.5, "dash": (2.0, 3.0)}, "input": {"width": 1.5}}
 M, EST, REF = "#1f77b4", "#ff7f0e", "#2ca02c"
-PLOTS: tuple[tuple[str, float, tuple[Trace, ...]], ...] = (   # title, smallest y span shown, traces
-    ("Pitch [rad]", 0.05, (Trace("p", "y_p", M, "measured"), Trace("p̂", "xhat_p", EST, "estimate"),
-                           Trace("p_c", "r_p_c", REF, "reference"))),
-    ("Elevation [rad]", 0.05, (Trace("e", "y_e", M, "measured"), Trace("ê", "xhat_e", EST, "estimate"),
-                               Trace("e_c", "r_e_c", REF, "reference"))),
-    ("Elevation rate [rad/s]", 0.05, (Trace("ė̂", "xhat_edot", EST, "estimate"),
-                                      Trace("ė_c", "r_edot_c", REF, "reference"))),
-    ("Travel [rad]", 0.1, (Trace("λ", "y_lam", M, "measured"), Trace("λ̂", "xhat_lam", EST, "estimate"))),
-    ("Travel rate [rad/s]", 0.05, (Trace("λ̇̂", "xhat_lamdot", EST, "estimate"),
-                                   Trace("λ̇_c", "r_lamdot_c", REF, "reference"))),
-    ("Motor volts [V]", 0.5, (Trace("V_f", "u_Vf", "#d62728", "input"), Trace("V_b", "u_Vb", "#9467bd", "input"))),
-    ("Estimation error y − C x̂ [rad]", 0.01, (Trace("p", "err_p", M, "measured"), Trace("e", "err_e", EST, "measured"),
-                                             Trace("λ", "err_lam", REF, "measured"))),
+PLOTS: tuple[Plot, ...] = (
+    Plot("Pitch [rad]", "rad", 0.05, (Trace("p", "y_p", M, "measured"), Trace("p̂", "xhat_p", EST, "estimate"),
+                                      Trace("p_c", "r_p_c", REF, "reference")), ("y_p", "r_p_c")),
+    Plot("Elevation [rad]", "rad", 0.05, (Trace("e", "y_e", M, "measured"), Trace("ê", "xhat_e", EST, "estimate"),
+                                          Trace("e_c", "r_e_c", REF, "reference")), ("y_e", "r_e_c")),
+    Plot("Elevation rate [rad/s]", "rad/s", 0.05, (Trace("ė̂", "xhat_edot", EST, "estimate"),
+                                                   Trace("ė_c", "r_edot_c", REF, "reference")),
+         ("xhat_edot", "r_edot_c")),
+    Plot("Travel [rad]", "rad", 0.1, (Trace("λ", "y_lam", M, "measured"), Trace("λ̂", "xhat_lam", EST, "estimate"))),
+    Plot("Travel rate [rad/s]", "rad/s", 0.05, (Trace("λ̇̂", "xhat_lamdot", EST, "estimate"),
+                                                Trace("λ̇_c", "r_lamdot_c", REF, "reference")),
+         ("xhat_lamdot", "r_lamdot_c")),
+    Plot("Motor volts [V]", "V", 0.5, (Trace("V_f", "u_Vf", "#d62728", "input"),
+                                       Trace("V_b", "u_Vb", "#9467bd", "input"))),
+    Plot("Estimation error y − C x̂ [mrad]", "mrad", 2.0, (Trace("p", "err_p", M, "measured"),
+                                                          Trace("e", "err_e", EST, "measured"),
+                                                          Trace("λ", "err_lam", REF, "measured"))),
 )
+
+
+@dataclass(frozen=True)
+class PlotFrame:
+    """One plot's share of a frame: its traces, the data (t, *curves) as float32, the data's y
+    extent (lo, hi) over finite values (None: nothing finite), the latest values and the last
+    step's metrics as HTML."""
+
+    traces: tuple[Trace, ...]
+    arrays: tuple[np.ndarray, ...]
+    extent: tuple[float, float] | None
+    html: str
 
 
 def traces_for(mode: str, traces: tuple[Trace, ...]) -> tuple[Trace, ...]:
@@ -55,43 +97,140 @@ def traces_for(mode: str, traces: tuple[Trace, ...]) -> tuple[Trace, ...]:
 
 
 def column(rows: np.ndarray, name: str) -> np.ndarray:
-    """One telemetry column (n,) of a window, or an estimation error ``err_<signal>``."""
+    """One telemetry column (n,) of a window, or an estimation error ``err_<signal>`` [mrad]."""
     if name.startswith("err_"):
         m = name[4:]
-        return rows[:, C["y_" + m]] - rows[:, C["xhat_" + m]]
+        return 1e3 * (rows[:, C["y_" + m]] - rows[:, C["xhat_" + m]])
     return rows[:, C[name]]
 
 
-def y_range(curves: list[np.ndarray], min_span: float) -> tuple[float, float]:
-    """A y range over ``curves`` at least ``min_span`` wide, centred on a flat signal."""
-    finite = [c[np.isfinite(c)] for c in curves]
-    finite = [c for c in finite if len(c)]
-    if not finite:
-        return -min_span / 2, min_span / 2
-    lo, hi = min(float(c.min()) for c in finite), max(float(c.max()) for c in finite)
-    mid, half = (lo + hi) / 2, max((hi - lo) * 0.55, min_span / 2)
-    return mid - half, mid + half
+def fmt(v: float, decimals: int = 3, sign: bool = False) -> str:
+    """A number as people read it: a true minus sign, no "−0", NaN and ∞ in words."""
+    if not math.isfinite(v):
+        return "NaN" if math.isnan(v) else ("+∞" if v > 0 else f"{MINUS}∞")
+    s = f"{v:+.{decimals}f}" if abs(v) < 1e9 else f"{v:+.3g}"
+    if float(s) == 0:
+        s = s.replace("-", "+")
+    s = s.replace("-", MINUS)
+    return s if sign else s.lstrip("+")
 
 
-def plot_data(rows: np.ndarray, mode: str) -> list[tuple[str, tuple[Trace, ...], tuple[np.ndarray, ...], tuple]]:
-    """For each plot: the latest values in words, its traces, the data (t, *curves), y range."""
+def ticks(lo: float, hi: float, step: float) -> tuple[tuple[float, ...], tuple[str, ...]]:
+    """Round ticks every ``step`` over [lo, hi] and their labels, one distinct label each."""
+    decimals = max(0, -math.floor(math.log10(step) + 1e-9))
+    first = math.ceil(lo / step - 1e-9)
+    splits = tuple(round(k * step, decimals + 2) for k in range(first, math.floor(hi / step + 1e-9) + 1))
+    return splits, tuple(fmt(v, decimals) for v in splits)
+
+
+def scope_range(extent: tuple[float, float] | None, min_span: float,
+                current: tuple[float, float] | None = None) -> tuple[float, float, float]:
+    """The y range (lo, hi) and its tick step for data spanning ``extent``.
+
+    The range keeps ``current`` while the data stays inside it and fills more than a third of
+    it; otherwise it is the data's extent widened by 20 %, at least ``min_span``, rounded out
+    to whole tick steps (1, 2 or 5 times a power of ten) so the ticks are round numbers.
+    """
+    lo, hi = extent if extent is not None else (0.0, 0.0)
+    need = max((hi - lo) * 1.2, min_span)
+    if current is not None:
+        c_lo, c_hi = current
+        if c_lo <= lo and hi <= c_hi and (c_hi - c_lo) <= 3.0 * need:
+            return c_lo, c_hi, nice_step((c_hi - c_lo) * (1 - 1e-9), 4)
+    step = nice_step(need, 4)
+    mid = (lo + hi) / 2
+    a, b = math.floor((mid - need / 2) / step) * step, math.ceil((mid + need / 2) / step) * step
+    return a, b, step
+
+
+def last_step(t: np.ndarray, r: np.ndarray, min_step: float, max_ramp: float = 0.5,
+              steady: float = 0.2) -> int | None:
+    """Where the last step of the reference ``r`` (n,) over times ``t`` (n,) [s] began, or None.
+
+    A step: ``r`` held within a tenth of ``min_step`` for ``steady`` s, then moved by at least
+    ``min_step`` within ``max_ramp`` s (the stick slews, so a stick step is a short ramp) and has
+    held its new value since.
+    """
+    if len(r) < 3 or not np.all(np.isfinite(r)):
+        return None
+    tol = 0.1 * min_step
+    off = np.flatnonzero(np.abs(r - r[-1]) > tol)
+    if not off.size:
+        return None
+    hold = off[-1] + 1                                     # the final hold's first sample
+    i0 = max(int(np.searchsorted(t, t[hold] - max_ramp)) - 1, 0)
+    if abs(r[-1] - r[i0]) < min_step:
+        return None
+    s = i0 + int(np.flatnonzero(np.abs(r[i0:] - r[i0]) > tol)[0])
+    before = (t >= t[s] - steady) & (t < t[s])
+    if t[s] - steady < t[0] or np.any(np.abs(r[before] - r[i0]) > tol):
+        return None                                        # no steady level before it
+    return s
+
+
+def step_text(t: np.ndarray, y: np.ndarray, r: np.ndarray, plot: Plot, ref_label: str, settle_s: float = 1.0) -> str:
+    """The last step of ``r`` and how ``y`` followed it, in words ('' without a step).
+
+    Rise, overshoot and settling are :func:`backend.control.metrics.step_metrics` (the ones
+    ``helilab sim`` prints) over the step's own data; settling is given once the signal has
+    stayed in its band for ``settle_s``.
+    """
+    s = last_step(t, r, plot.min_step)
+    if s is None:
+        return ""
+    sel = t >= t[s] - 0.5
+    m = step_metrics(t[sel], y[sel], r[sel], float(t[s]))
+    since = float(t[-1] - t[s])
+    rise = f"{m.rise_time:.2f} s" if math.isfinite(m.rise_time) else "not yet"
+    over = f"{m.overshoot:.1f} %" if math.isfinite(m.overshoot) else "—"
+    settled = math.isfinite(m.settling_time) and since - m.settling_time >= settle_s
+    settling = f"{m.settling_time:.2f} s" if settled else "not yet"
+    level = float(r[max(s - 1, 0)])
+    return (f"step {html.escape(ref_label)} {fmt(level)} → {fmt(float(r[-1]))} {plot.unit} at "
+            f"{fmt(float(t[s] - t[-1]), 1)} s: rise {rise} · overshoot {over} · settling {settling}")
+
+
+def decimate(rows: np.ndarray, max_points: int) -> np.ndarray:
+    """At most ``max_points`` rows, evenly spaced, the latest kept."""
+    stride = max(1, int(np.ceil(len(rows) / max_points)))
+    return rows[::-1][::stride][::-1]
+
+
+def plot_data(rows: np.ndarray, mode: str) -> list[PlotFrame]:
+    """Each plot's frame from a window of telemetry ``rows`` (n, columns) in time order.
+
+    The step metrics read every row given (up to :data:`WINDOW_POINTS`), the curves at most
+    :data:`PLOT_POINTS` of them (float32: half the bytes; time in seconds before the latest tick).
+    """
     out = []
-    # float32 (half the bytes; every array of a plot one dtype), seconds before the latest tick
-    t = np.ascontiguousarray(rows[:, C["t"]] - rows[-1, C["t"]], dtype=np.float32)
-    for title, span, traces in PLOTS:
-        shown = traces_for(mode, traces)
-        curves = [np.ascontiguousarray(column(rows, tr.column), dtype=np.float32) for tr in shown]
-        latest = " · ".join(f"{tr.label} {c[-1]:+.3f}" for tr, c in zip(shown, curves))
-        out.append((latest, shown, (t, *curves), y_range(curves, span)))
+    drawn = decimate(rows, PLOT_POINTS)
+    t = np.ascontiguousarray(drawn[:, C["t"]] - drawn[-1, C["t"]], dtype=np.float32)
+    for plot in PLOTS:
+        shown = traces_for(mode, plot.traces)
+        curves = [np.ascontiguousarray(column(drawn, tr.column), dtype=np.float32) for tr in shown]
+        finite = np.concatenate([c[np.isfinite(c)] for c in curves]) if curves else np.zeros(0)
+        extent = (float(finite.min()), float(finite.max())) if finite.size else None
+        latest = " · ".join(f'<span style="color:{tr.colour}">{html.escape(tr.label)} {fmt(float(c[-1]), sign=True)}'
+                            f"</span>" for tr, c in zip(shown, curves))
+        body = (f'<div class="helilab-latest" style="font:12px monospace;color:#333;margin:-2px 0 2px 4px">'
+                f"latest ({html.escape(plot.unit)}): {latest}</div>")
+        ref = next((tr for tr in shown if plot.step and tr.column == plot.step[1]), None)
+        if ref is not None and plot.step is not None:
+            text = step_text(rows[:, C["t"]], column(rows, plot.step[0]), column(rows, plot.step[1]), plot, ref.label)
+            if text:
+                body += (f'<div class="helilab-step" style="font:12px monospace;color:#333;margin:0 0 6px 4px">'
+                         f"{text}</div>")
+        out.append(PlotFrame(shown, (t, *curves), extent, body))
     return out
 
 
 class PlotPanel:
-    """One browser's plots in its own folder, with its own Pause."""
+    """One browser's plots in its own folder, with its own Pause, window and y ranges."""
 
     def __init__(self, gui: viser.GuiApi) -> None:
         self.folder = gui.add_folder("Live plots", order=0)
         self._shown: dict[int, tuple[Trace, ...]] = {}
+        self._ranges: dict[int, tuple[float, float]] = {}
         self._window = 20.0
         with self.folder:
             self.paused = gui.add_checkbox("Pause (this browser)", initial_value=False)
@@ -99,35 +238,48 @@ class PlotPanel:
             empty = np.zeros(1)
             self.handles = []
             self.values = []
-            for title, _, traces in PLOTS:
+            for i, plot in enumerate(PLOTS):
+                lo, hi, step = scope_range(None, plot.min_span)
+                self._ranges[i] = (lo, hi)
                 self.handles.append(gui.add_uplot(
-                    data=(empty, *[empty for _ in traces]), series=self._series(traces), title=title,
-                    scales=self._scales(20.0), legend=up.Legend(show=True), aspect=2.2))
+                    data=(empty, *[empty for _ in plot.traces]), series=self._series(plot.traces),
+                    title=plot.title, scales=self._scales(20.0, lo, hi), axes=self._axes(20.0, lo, hi, step),
+                    legend=up.Legend(show=True), aspect=2.2, padding=(10, 24, 0, 0)))   # the top tick whole
                 self.values.append(gui.add_html('<div class="helilab-latest"></div>'))
 
     @staticmethod
-    def _scales(window: float) -> dict:
-        """A fixed time axis, like a scope's: the last ``window`` seconds up to now (0)."""
-        return {"x": up.Scale(time=False, auto=False, range=(-float(window), 0.0))}
+    def _scales(window: float, lo: float, hi: float) -> dict:
+        """A scope's axes: the last ``window`` seconds up to now (0), and a fixed y range."""
+        return {"x": up.Scale(time=False, auto=False, range=(-float(window), 0.0)),
+                "y": up.Scale(auto=False, range=(float(lo), float(hi)))}
+
+    @staticmethod
+    def _axes(window: float, lo: float, hi: float, step: float) -> tuple:
+        xs, xl = ticks(-float(window), 0.0, nice_step(float(window), 4))
+        ys, yl = ticks(lo, hi, step)
+        width = min(90, 18 + 7 * max(len(v) for v in yl))       # wide enough for "−0.025"
+        return (up.Axis(splits=xs, values=xl), up.Axis(splits=ys, values=yl, size=width))
 
     @staticmethod
     def _series(traces: tuple[Trace, ...]) -> tuple:
         return (up.Series(label="t − now [s]"),
                 *[up.Series(label=tr.label, stroke=tr.colour, **STYLE[tr.role]) for tr in traces])  # type: ignore[arg-type]
 
-    def show(self, data: list) -> None:
+    def show(self, frames: list[PlotFrame]) -> None:
         """Send one frame of plots (frame thread), unless this browser paused."""
         if self.paused.value:
             return
         win = float(self.window.value)
-        if win != self._window:                   # the window changed (rare): a new time axis
-            self._window = win
-            for handle in self.handles:
-                handle.scales = self._scales(win)
-        for i, (handle, (latest, traces, arrays, _)) in enumerate(zip(self.handles, data)):
-            if self._shown.get(i) != traces:        # the mode changed: its references (rare)
-                self._shown[i] = traces
-                handle.series = self._series(traces)
-            handle.data = arrays
-            self.values[i].content = (f'<div class="helilab-latest" style="font:12px monospace;color:#333">'
-                                      f"latest: {html.escape(latest)}</div>")
+        rescale = win != self._window              # the window changed (rare): new time axes
+        self._window = win
+        for i, (handle, plot, frame) in enumerate(zip(self.handles, PLOTS, frames)):
+            if self._shown.get(i) != frame.traces:   # the mode changed: its references (rare)
+                self._shown[i] = frame.traces
+                handle.series = self._series(frame.traces)
+            lo, hi, step = scope_range(frame.extent, plot.min_span, self._ranges.get(i))
+            if rescale or (lo, hi) != self._ranges.get(i):
+                self._ranges[i] = (lo, hi)
+                handle.scales = self._scales(win, lo, hi)
+                handle.axes = self._axes(win, lo, hi, step)
+            handle.data = frame.arrays
+            self.values[i].content = frame.html
