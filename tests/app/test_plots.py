@@ -1,36 +1,75 @@
-"""Plots that read like a scope: they survive folding, draw only the mode's references, show
-travel, and pause per browser."""
+"""Plots that read like a scope, as a person sees them in Chromium: they survive folding, a reload
+and a console restart, draw only the mode's references and the travel angle, keep a flat signal
+on a sensible axis with clean ticks, show every trace's latest value without a hover, keep the
+measured line visible under the estimate, measure a reference step, and pause per browser."""
 
 from __future__ import annotations
 
+import threading
+import time
+
 import numpy as np
+import pytest
 
+from app.plots import MINUS, PLOTS
 from backend.bus import keys
-from tests.app.conftest import open_console, wait_until
+from backend.control.metrics import step_metrics
+from backend.control.signals import R_EDOTC
+from plant.signals import EDOT
+from tests.app.conftest import PHONE, open_console, wait_until
+from tests.labproc import free_port, helilab, stop
+
+K = keys.RigKeys("default")
+# every live plot's chart as the page holds it: title, y range, tick values and labels, axis size
+CHARTS_JS = """() => Object.values(window.__viserTestpoints?.uplots || {}).map(({chart: u}) => {
+  const ctx = document.createElement("canvas").getContext("2d");
+  const y = u.axes[1];
+  ctx.font = y.font[0];
+  return {title: u.root.querySelector(".u-title")?.innerText, lo: u.scales.y.min, hi: u.scales.y.max,
+          splits: y._splits, labels: y._values, xlabels: u.axes[0]._values, size: y._size,
+          widest: Math.max(...(y._values || []).map(v => ctx.measureText(v).width)),
+          legend: [...u.root.querySelectorAll(".u-legend .u-label")].map(e => e.innerText)};
+})"""
 
 
-def plot_titles(pg) -> list[str]:
+def latest_lines(pg) -> list[str]:
     """The latest values written under each plot."""
     return pg.locator(".helilab-latest").all_inner_texts()
 
 
-def coloured_pixels(pg, title: str) -> int:
-    """How many pixels of the plot titled ``title`` are drawn in its measured line's blue."""
+def charts(pg) -> dict[str, dict]:
+    return {c["title"]: c for c in pg.evaluate(CHARTS_JS) if c["title"] in {p.title for p in PLOTS}}
+
+
+def pixels(pg, title: str, rgb_want: tuple[int, int, int], tol: int = 40) -> int:
+    """How many pixels of the plot titled ``title`` are drawn in (about) ``rgb_want``."""
     import imageio.v3 as iio
 
     plot = pg.locator(".uplot", has=pg.locator(".u-title", has_text=title)).first
     plot.scroll_into_view_if_needed()
     rgb = iio.imread(plot.screenshot())[:, :, :3].astype(int)
-    return int(((abs(rgb[:, :, 0] - 31) < 40) & (abs(rgb[:, :, 1] - 119) < 40) & (rgb[:, :, 2] > 170)).sum())
+    return int(np.all(np.abs(rgb - np.array(rgb_want)) < tol, axis=2).sum())
+
+
+BLUE, ORANGE = (31, 119, 180), (255, 127, 14)
 
 
 def test_plots_survive_folding_and_show_travel(page):
-    wait_until(lambda: coloured_pixels(page, "Pitch [rad]") > 30, what="the pitch plot drawn")
+    wait_until(lambda: pixels(page, "Pitch [rad]", BLUE) > 30, what="the pitch plot drawn")
     page.get_by_text("Live plots", exact=True).click()
     page.wait_for_timeout(800)
     page.get_by_text("Live plots", exact=True).click()
-    wait_until(lambda: coloured_pixels(page, "Pitch [rad]") > 30, timeout=10, what="the plot drawn again")
+    wait_until(lambda: pixels(page, "Pitch [rad]", BLUE) > 30, timeout=10, what="the plot drawn again")
     assert "Travel [rad]" in page.locator(".u-title").all_inner_texts()
+
+
+def test_the_measured_line_shows_beside_the_estimate(page):
+    """Filtered derivative: p̂ is p, so the two lines coincide; the wide measured line still shows."""
+    wait_until(lambda: pixels(page, "Pitch [rad]", BLUE) > 30, what="the pitch plot drawn")
+    box = page.locator(".uplot", has=page.locator(".u-title", has_text="Pitch [rad]")).first.bounding_box()
+    blue, orange = pixels(page, "Pitch [rad]", BLUE, 30), pixels(page, "Pitch [rad]", ORANGE, 30)
+    assert orange > 0.2 * box["width"], "no estimate drawn"
+    assert blue > 0.6 * box["width"] and blue > orange, (blue, orange)
 
 
 def test_only_the_references_the_mode_uses(page):
@@ -39,19 +78,144 @@ def test_only_the_references_the_mode_uses(page):
     assert "e_c" not in legends.replace("ė_c", "") and "λ̇_c" not in legends
 
 
+def test_a_flat_signal_has_a_sensible_axis_and_clean_ticks(page):
+    """On the table everything is flat (the estimation error is exactly 0): no 0..100 axis and no
+    axis zoomed onto noise; every tick label distinct, the negative ones with their minus sign
+    and wide enough to be read whole."""
+    page.mouse.move(640, 150)
+    wait_until(lambda: len(charts(page)) == len(PLOTS), what="every plot's chart")
+    seen = charts(page)
+    for plot in PLOTS:
+        c = seen[plot.title]
+        span = c["hi"] - c["lo"]
+        assert plot.min_span * 0.999 <= span, (plot.title, c["lo"], c["hi"])
+        labels, splits = c["labels"], c["splits"]
+        assert len(labels) >= 2 and len(set(labels)) == len(labels), (plot.title, labels)
+        for v, s in zip(splits, labels):
+            assert s.startswith(MINUS) == (v < -1e-12), (plot.title, v, s)
+        assert c["widest"] + 10 <= c["size"], f"{plot.title}: labels {labels} wider than the axis ({c['size']} px)"
+        assert len(set(c["xlabels"])) == len(c["xlabels"]) and c["xlabels"][0].startswith(MINUS)
+    err = seen["Estimation error y − C x̂ [mrad]"]
+    assert err["lo"] < 0 < err["hi"] and err["hi"] - err["lo"] <= 3 * PLOTS[-1].min_span
+
+
+def test_every_traces_latest_value_shows_without_a_hover(page):
+    page.mouse.move(640, 150)                       # nowhere near a plot
+    page.wait_for_timeout(500)
+    seen = charts(page)
+    lines = latest_lines(page)
+    assert len(lines) == len(PLOTS)
+    for plot, line in zip(PLOTS, lines):
+        for label in seen[plot.title]["legend"][1:]:            # every trace of the legend (not t)
+            assert f"{label} +" in line or f"{label} {MINUS}" in line, (plot.title, label, line)
+
+
+def test_a_reference_step_is_measured_under_its_plot(lab, page):
+    """An elevation-rate step from the bus (as a scripted experiment sends it): the plot writes
+    its rise, overshoot and settling; the rise agrees with the metrics of the full-rate telemetry."""
+    lab.client.put(K.arm, {})
+    done = threading.Event()
+    flying = threading.Thread(target=_repeat, args=(lambda: lab.client.put(K.reference, {"edot_c": 0.15}), done),
+                              daemon=True)
+    t0 = time.monotonic()
+    flying.start()
+    step = page.locator(".helilab-step", has_text="ė_c")
+    try:
+        wait_until(lambda: step.count() and "rise 0." in step.first.inner_text(), timeout=8,
+                   what="the step's rise under the elevation-rate plot")
+        text = step.first.inner_text()
+        tel = [(tm.t, tm.xhat[EDOT], tm.r[R_EDOTC]) for t, tm in list(lab.client.telemetry) if t > t0 - 2]
+    finally:
+        done.set()
+        flying.join(2)
+        lab.client.put(K.kill, {})
+    assert "step ė_c" in text and "→ 0.150 rad/s" in text and "overshoot" in text, text
+    t, y, r = (np.array(v) for v in zip(*tel))
+    t_step = t[np.flatnonzero(r > 0.1)[0]]
+    m = step_metrics(t, y, r, t_step)
+    shown = float(text.split("rise ", 1)[1].split(" s", 1)[0])
+    assert shown == pytest.approx(m.rise_time, abs=0.1), (text, m)
+
+
+def _repeat(put, done: threading.Event, period: float = 0.02) -> None:
+    while not done.is_set():
+        put()
+        time.sleep(period)
+
+
 def test_pause_is_per_browser(lab, page, browser):
     b = open_console(browser, lab.url)
     try:
         b.get_by_label("Pause (this browser)").check()
         b.wait_for_timeout(500)
-        frozen = plot_titles(b)
-        lab.client.put(keys.RigKeys("default").arm, {})
-        seen = plot_titles(page)
-        lab.client.hold(keys.RigKeys("default").joystick, {"x": 0.5, "y": -0.5, "held": True}, 2.0)
-        assert plot_titles(page) != seen, "the other browser's plots stopped too"
-        assert plot_titles(b) == frozen, "the paused browser's plots moved"
+        frozen = latest_lines(b)
+        lab.client.put(K.arm, {})
+        seen = latest_lines(page)
+        lab.client.hold(K.joystick, {"x": 0.5, "y": -0.5, "held": True}, 2.0)
+        assert latest_lines(page) != seen, "the other browser's plots stopped too"
+        assert latest_lines(b) == frozen, "the paused browser's plots moved"
         b.get_by_label("Pause (this browser)").uncheck()
-        wait_until(lambda: plot_titles(b) != frozen, what="plots moving again after un-pausing")
+        wait_until(lambda: latest_lines(b) != frozen, what="plots moving again after un-pausing")
     finally:
-        lab.client.put(keys.RigKeys("default").kill, {})
+        lab.client.put(K.kill, {})
         b.context.close()
+
+
+def test_plots_come_back_after_a_reload(lab, browser):
+    pg = open_console(browser, lab.url)
+    try:
+        wait_until(lambda: pixels(pg, "Pitch [rad]", BLUE) > 30, what="the pitch plot drawn")
+        pg.reload()
+        pg.locator(".helilab-status").first.wait_for(timeout=60000)   # a loaded machine builds the panel slowly
+        wait_until(lambda: pixels(pg, "Pitch [rad]", BLUE) > 30, timeout=20, what="the plot drawn after the reload")
+        assert len(latest_lines(pg)) == len(PLOTS)
+    finally:
+        pg.context.close()
+
+
+def test_plots_come_back_after_the_console_restarts(lab, browser):
+    """The page's websocket drops (the console process restarts on the same port): the page
+    reconnects by itself and draws its plots again."""
+    port = free_port()
+    args = ("ui", "--rig", "default", "--connect", lab.endpoint, "--port", str(port))
+    ui = helilab(*args)
+    pg = None
+    try:
+        wait_until(lambda: _serving(port), timeout=30, what="the console serving")
+        pg = open_console(browser, f"http://127.0.0.1:{port}")
+        wait_until(lambda: pixels(pg, "Pitch [rad]", BLUE) > 30, what="the pitch plot drawn")
+        stop(ui, timeout=15)
+        pg.wait_for_timeout(1500)
+        before = latest_lines(pg)
+        ui = helilab(*args)
+        wait_until(lambda: latest_lines(pg) != before and len(latest_lines(pg)) == len(PLOTS), timeout=40,
+                   what="the plots moving again after the reconnect")
+        wait_until(lambda: pixels(pg, "Pitch [rad]", BLUE) > 30, timeout=20, what="the plot drawn after the reconnect")
+    finally:
+        if pg is not None:
+            pg.context.close()
+        text = stop(ui, timeout=15)
+    assert "Traceback" not in text, text[-2000:]
+
+
+def _serving(port: int) -> bool:
+    import socket
+
+    with socket.socket() as s:
+        return s.connect_ex(("127.0.0.1", port)) == 0
+
+
+def test_plots_on_a_phone(lab, browser):
+    """On the 390x844 touch page the plots sit in the bottom sheet: drawn, with their values."""
+    pg = open_console(browser, lab.url, **PHONE)
+    try:
+        title = pg.locator(".u-title", has_text="Pitch [rad]").first
+        title.scroll_into_view_if_needed()
+        wait_until(lambda: pixels(pg, "Pitch [rad]", BLUE) > 20, timeout=20, what="the pitch plot on the phone")
+        line = pg.locator(".helilab-latest").first
+        line.scroll_into_view_if_needed()
+        box = line.bounding_box()
+        assert box and 0 <= box["x"] and box["x"] + box["width"] <= 390 + 1, box
+        assert "p +" in line.inner_text() or f"p {MINUS}" in line.inner_text()
+    finally:
+        pg.context.close()
