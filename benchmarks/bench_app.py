@@ -2,8 +2,9 @@
 
 Loop lateness with 0 and 10 browser clients, console CPU per client, the websocket frames a
 browser receives per second, and a tuning preview's round trip (design + pole map).
-``--cost [ROOT]``: only what one 1280x800 page costs (bytes on connect, bytes per second while
-the rig flies), against the lab in ROOT (default: this checkout), for before/after figures.
+``--cost [ROOT ...]``: only what one 1280x800 page costs (bytes on connect, bytes per second while
+the rig flies), against the lab in each ROOT (default: this checkout) in turn, twice, so a
+before → after pair (``--cost OLD NEW``) is measured side by side on the same machine.
 """
 
 from __future__ import annotations
@@ -141,19 +142,26 @@ def wait_port(port: int, timeout: float = 60.0) -> None:
     raise TimeoutError(f"no console on port {port}")
 
 
-def cost_rows(root: Path) -> list[tuple[str, str, str]]:
-    on_connect, rate = page_cost(root)
-    return [("one 1280x800 page, its first 10 s (page, scripts, scene, GUI)", f"{on_connect / 1e6:.2f} MB",
-             "<= 1.5 MB"),
-            ("one page while the rig flies", f"{rate / 1e3:.0f} KB/s", "<= 150 KB/s")]
+def cost_rows(roots: list[Path], rounds: int = 2) -> list[tuple[str, str, str]]:
+    """What one page costs for each checkout in ``roots`` (before → after), measured in turn
+    ``rounds`` times so both see the same machine; each figure is the median of its rounds."""
+    got: dict[Path, list[tuple[float, float]]] = {r: [] for r in roots}
+    for _ in range(rounds):
+        for root in roots:
+            got[root].append(page_cost(root))
+    conn = [float(np.median([c for c, _ in got[r]])) for r in roots]
+    rate = [float(np.median([b for _, b in got[r]])) for r in roots]
+    return [("one 1280x800 page, its first 10 s (page, scripts, scene, GUI)",
+             " → ".join(f"{c / 1e6:.2f} MB" for c in conn), "<= 1.5 MB"),
+            ("one page while the rig flies", " → ".join(f"{b / 1e3:.0f} KB/s" for b in rate), "<= 150 KB/s")]
 
 
 def main() -> None:
     from playwright.sync_api import sync_playwright
 
     if "--cost" in sys.argv:
-        rest = sys.argv[sys.argv.index("--cost") + 1:]
-        print_table(cost_rows(Path(rest[0]) if rest else Path(__file__).resolve().parent.parent))
+        rest = [Path(a) for a in sys.argv[sys.argv.index("--cost") + 1:]]
+        print_table(cost_rows(rest or [Path(__file__).resolve().parent.parent]))
         return
 
     endpoint, port = f"tcp/127.0.0.1:{free_port()}", free_port()
