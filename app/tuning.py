@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import html
 import math
+import re
 import threading
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any
@@ -25,6 +26,8 @@ EST_LABELS = {"derivative": "filtered derivative", "full": "observer y = (p, e, 
               "elev_travel": "observer y = (e, λ)", "kalman": "Kalman", "custom": "observer, custom y"}
 
 
+# the beginning of a non-negative number still being typed ("", ".", "1e", "2.5e-")
+PARTIAL = re.compile(r"\+?(\d*\.?\d*([eE][+-]?\d*)?)?")
 LQR_STATES = ("p", "pdot", "edot")
 LQRI_STATES = ("p", "pdot", "edot", "gamma", "zeta")
 INPUTS = ("Vs", "Vd")
@@ -62,31 +65,43 @@ class TuningPanel:
         return h
 
     def _weight(self, label: str, path: tuple[str, ...], lo: float, hi: float, positive: bool) -> None:
-        """A weight as a number box (its linear value) with a log10 slider beside it."""
+        """A weight as a text box (its linear value, typed freely) with a log10 slider beside it."""
         gui = self.client.gui
-        box = gui.add_number(label, initial_value=1.0, step=0.001, hint=f"{label}: any number "
-                             + ("> 0 (R must be positive definite)" if positive else ">= 0 (Q must be PSD)"))
+        box = gui.add_text(label, initial_value="1", hint=f"{label}: any number "
+                           + ("> 0 (R must be positive definite)" if positive else ">= 0 (Q must be PSD)"))
         sl = gui.add_slider(f"{label} log10", min=lo, max=hi, step=0.05, initial_value=0.0)
+        name = f"{label} of {'LQR + I' if path[0] == 'lqr_i' else 'LQR'}"
 
         def typed(ev: viser.GuiEvent) -> None:
-            if ev.client is None:
+            if ev.client is None or self._loading:
                 return
-            v = float(box.value)
-            if not math.isfinite(v) or v < 0 or (positive and v == 0):
-                self.message.content = (f"**{label}**: {v:g} refused: it must be "
-                                        f"{'> 0' if positive else '>= 0'} (nothing changed)")
-                box.value = _get(self.draft, path) if self.draft else 1.0
+            value, problem, final = read_weight(box.value, positive)
+            if problem:
+                keeps = f"{_get(self.draft, path):g}" if self.draft else "its value"
+                if final:                        # no more typing can make it a weight: put the draft back
+                    self._invalid.pop(path, None)
+                    self._loading = True
+                    box.value = keeps
+                    self._loading = False
+                    self.message.content = f"**{name}**: {problem} (nothing changed: the draft keeps {keeps})"
+                else:                            # unfinished: wait for more, and Apply waits too
+                    self._invalid[path] = f"**{name}**: {problem}"
+                    self.message.content = f"{self._invalid[path]}; the draft keeps {keeps}, Apply waits for it"
                 return
+            self._invalid.pop(path, None)
             self._loading = True
-            sl.value = float(np.clip(math.log10(v), lo, hi)) if v > 0 else lo
+            sl.value = float(np.clip(math.log10(value), lo, hi)) if value > 0 else lo
             self._loading = False
-            self._edit(path, v)
+            self._edit(path, value)
 
         def slid(ev: viser.GuiEvent) -> None:
-            if ev.client is None:
+            if ev.client is None or self._loading:
                 return
             v = float(f"{10 ** sl.value:.4g}")
-            box.value = v
+            self._invalid.pop(path, None)
+            self._loading = True
+            box.value = f"{v:g}"
+            self._loading = False
             self._edit(path, v)
 
         box.on_update(typed)
@@ -96,6 +111,7 @@ class TuningPanel:
     def _build_tuning(self, gui: viser.GuiApi) -> None:
         self._sliders: list = []
         self._weights: list = []
+        self._invalid: dict[tuple, str] = {}    # boxes holding an unfinished entry: Apply waits
         with gui.add_folder("Tuning", order=10):
             self.mode = gui.add_dropdown("Controller", options=tuple(MODE_LABELS.values()))
             self.mode.on_update(lambda _: self._edit(("mode",), _key(MODE_LABELS, self.mode.value)))
@@ -200,9 +216,10 @@ class TuningPanel:
         self.est.value = EST_LABELS[cfg["estimator"]]
         for h, path, _ in self._sliders:
             h.value = float(np.clip(_get(cfg, path), h.min, h.max))
+        self._invalid.clear()
         for box, sl, path in self._weights:
             v = _get(cfg, path)
-            box.value = v
+            box.value = f"{v:g}"
             sl.value = float(np.clip(math.log10(v), sl.min, sl.max)) if v > 0 else sl.min
         outs = cfg["observer"].get("custom_outputs", ("p", "e", "lam"))
         for name, cb in self.custom.items():
@@ -253,6 +270,10 @@ class TuningPanel:
             self.request_preview()
             return
         self._note = ""
+        if self._invalid:
+            self.message.content = ("Apply refused: " + "; ".join(self._invalid.values())
+                                    + " (fix it, or Revert)")
+            return
         reply = self.link.set_config(self.draft)
         if reply.get("ok"):
             self.load_active(reply)
@@ -312,6 +333,27 @@ class TuningPanel:
                 *[up.Series(label=lbl, stroke=colours[i % 2], width=2) for i, lbl in enumerate(labels[:n_draft])],
                 *[up.Series(label=lbl, stroke=colours[i % 2], width=1, dash=[6, 4])
                   for i, lbl in enumerate(labels[n_draft:])])
+
+
+def read_weight(text: str, positive: bool) -> tuple[float, str, bool]:
+    """A typed weight: (value, problem, final). ``problem`` is '' for a valid weight; ``final``
+    says no further typing can make the text a valid weight (letters, a negative number, NaN)
+    rather than an entry still being typed ('', '1e', '0' on the way to '0.5')."""
+    t = text.strip()
+    if len(t) > 32:
+        return math.nan, "more than 32 characters is no weight", True
+    try:
+        v = float(t)
+    except ValueError:
+        unfinished = PARTIAL.fullmatch(t) is not None
+        return math.nan, (f"`{html.escape(t)}` is not a number" if t else "empty"), not unfinished
+    if not math.isfinite(v):
+        return v, f"`{html.escape(t)}` refused: a weight must be a finite number", True
+    if v < 0:
+        return v, f"{v:g} refused: it must be {'> 0' if positive else '>= 0'}".replace("-", "\u2212"), True
+    if positive and v == 0:
+        return v, "0 refused: it must be > 0 (R must be positive definite)", False
+    return v, "", False
 
 
 def error_text(err: dict[str, Any], consequence: str) -> str:

@@ -110,6 +110,18 @@ def test_every_traces_latest_value_shows_without_a_hover(page):
             assert f"{label} +" in line or f"{label} {MINUS}" in line, (plot.title, label, line)
 
 
+def test_the_cursor_reads_the_values_where_it_points(page):
+    plot = page.locator(".uplot", has=page.locator(".u-title", has_text="Pitch [rad]")).first
+    plot.scroll_into_view_if_needed()
+    over = plot.locator(".u-over").bounding_box()
+    page.mouse.move(over["x"] + 0.9 * over["width"], over["y"] + over["height"] / 2)
+    values = plot.locator(".u-legend .u-value")
+    wait_until(lambda: "--" not in values.all_inner_texts(), timeout=5, what="values in the legend under the cursor")
+    t, *ys = (float(v.replace(MINUS, "-").replace(",", "")) for v in values.all_inner_texts())
+    assert t == pytest.approx(-2.0, abs=1.5) and len(ys) == 3      # 9/10 of the way along 20 s
+    page.mouse.move(640, 150)
+
+
 def test_a_reference_step_is_measured_under_its_plot(lab, page):
     """An elevation-rate step from the bus (as a scripted experiment sends it): the plot writes
     its rise, overshoot and settling; the rise agrees with the metrics of the full-rate telemetry."""

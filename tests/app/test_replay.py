@@ -61,6 +61,9 @@ def test_record_replay_and_drag_the_timeline(lab, browser):
             wait_until(lambda: abs(statuses[-1]["t"] - 0.75 * dur) < 0.2 * dur, timeout=5,
                        what=f"the replay at 3/4 of {dur:.1f} s, got {statuses[-1]['t']:.2f}")
             # speed and play
+            rp.locator(f'[id="{rp.locator("label", has_text="Speed").first.get_attribute("for")}"]').click()
+            rp.get_by_role("option", name="2", exact=True).click()
+            wait_until(lambda: statuses[-1]["speed"] == 2.0, what="the replay at speed 2")
             rp.get_by_role("button", name="Play").click()
             wait_until(lambda: not statuses[-1]["paused"], what="playing")
         finally:

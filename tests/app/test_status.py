@@ -6,7 +6,8 @@ from __future__ import annotations
 import time
 
 from backend.bus import keys
-from tests.app.conftest import number_box, open_console, slider_thumb, wait_until
+from tests.app.conftest import open_console, slider_thumb, wait_until
+from tests.app.test_tuning import weight_box
 
 
 def badges_of(pg) -> list[str]:
@@ -69,7 +70,7 @@ def test_a_second_browser_follows_an_apply(lab, page, browser):
         for pg in (page, b):
             pg.get_by_text("Live plots", exact=True).click()      # folded: two pages draw less
             pg.get_by_text("LQR Q, R (Part 3 P2)").click()
-        field_b = number_box(b, "Q edot")
+        field_b = weight_box(b, "Q edot")
         before = field_b.input_value()
         thumb = slider_thumb(page, "Q edot log10", 0)
         thumb.focus()
@@ -84,7 +85,7 @@ def test_a_second_browser_follows_an_apply(lab, page, browser):
         dt = time.monotonic() - t_reply
         print(f"\nsecond browser showed the applied value {1e3 * dt:.0f} ms after the change was announced")
         assert dt < 1.0        # the target is ~0.2 s; 1 s holds on a loaded 2-core machine
-        assert field_b.input_value() == number_box(page, "Q edot").input_value()
+        assert field_b.input_value() == weight_box(page, "Q edot").input_value()
     finally:
         sub.undeclare()
         page.get_by_text("LQR Q, R (Part 3 P2)").click()
