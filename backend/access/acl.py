@@ -8,11 +8,12 @@ then allows, per identity, only what that part of the lab does, on its rigs' key
 ==========  ====================================================================================
 identity    may
 ==========  ====================================================================================
-backend     put telemetry, status, health, event, config/changed, io/volts; receive cmd/* and
-            io/encoders; answer config and design; hold the rig's ``alive`` token
+backend     put telemetry, status, health, event, config/changed, io/volts; receive cmd/*,
+            io/encoders, access/lease and its own telemetry (the calibration wizard measures it);
+            answer config, design and calibration; hold the rig's ``alive`` token
 plant       put io/encoders; receive io/volts (a hardware bridge or ``helilab plant``)
-console     put cmd/*, record/cmd, replay/cmd; receive everything; ask config, design, the lease
-            authority (access/signin, access/request) and the recorder's files (record/files)
+console     put cmd/*, record/cmd, replay/cmd; receive everything; ask config, design, calibration,
+            the lease authority (access/signin, access/request) and the recorder's files (record/files)
 recorder    put record/status; receive everything (access/lease and access/event included); ask
             config (for the recording's metadata); answer record/files
 replay      on replay rigs (``replay-…``) only: what a backend puts, answer config, hold ``alive``
@@ -56,11 +57,12 @@ class Grants:
 
 BACKEND_PUTS = ("telemetry", "status", "health", "event", "config/changed")
 GRANTS: dict[str, Grants] = {
-    "backend": Grants(put=BACKEND_PUTS + ("io/volts",), receive=("cmd/*", "io/encoders", "access/lease"),
-                      answer=("config", "design"), token=("alive",)),
+    "backend": Grants(put=BACKEND_PUTS + ("io/volts",), receive=("cmd/*", "io/encoders", "access/lease", "telemetry"),
+                      answer=("config", "design", "calibration"), token=("alive",)),
     "plant": Grants(put=("io/encoders",), receive=("io/volts",)),
     "console": Grants(put=("cmd/*", "record/cmd", "replay/cmd"), receive=("**",),
-                      ask=("config", "design", "access/signin", "access/request", "record/files"), watch=True),
+                      ask=("config", "design", "calibration", "access/signin", "access/request", "record/files"),
+                      watch=True),
     "recorder": Grants(put=("record/status",), receive=("**",), ask=("config",), answer=("record/files",),
                        watch=True),
     "access": Grants(put=("access/lease", "access/event", "cmd/manoeuvre", "cmd/kill"), receive=("status", "record/status"),

@@ -192,3 +192,25 @@ def test_a_publisher_declared_first_reaches_a_subscriber_of_all_the_rigs_keys(la
         sub.undeclare()
         pub.undeclare()
     assert b"declared first" in got
+
+
+def test_the_calibration_wizard_works_under_access_control(lab):
+    """The wizard's backend measures the rig's own telemetry and answers the console only."""
+    with signed_in(lab, "backend") as be:
+        heard: list[bytes] = []
+        sub = be.declare_subscriber(K.telemetry, lambda s: heard.append(s.payload.to_bytes()))
+        q = be.declare_queryable(K.calibration, lambda query: query.reply(query.key_expr, b"{}"))
+        time.sleep(0.4)
+        with signed_in(lab, "backend") as loop:
+            pub = loop.declare_publisher(K.telemetry)
+            time.sleep(0.3)
+            pub.put(b"tick")
+            answers = {}
+            for who in ("console", "recorder", "observer"):
+                with signed_in(lab, who) as s:
+                    answers[who] = [r.ok is not None for r in s.get(K.calibration, timeout=1.0)]
+            wait_for(lambda: heard == [b"tick"], 5.0, "the backend's own telemetry")
+            pub.undeclare()
+        q.undeclare()
+        sub.undeclare()
+    assert answers == {"console": [True], "recorder": [], "observer": []}
