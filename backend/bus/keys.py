@@ -23,6 +23,7 @@ helilab/<rig>/record/cmd      -> recorder application/json           {"start": t
 helilab/<rig>/record/status   recorder -> application/json           recording, file, sessions
 helilab/<rig>/replay/cmd      -> replay   application/json           {"pause"|"seek"|"speed": ..}
 helilab/<rig>/replay/status   replay ->   application/json           t, duration, paused, speed
+helilab/<rig>/camera/*        camera ->   protobuf, json, liveliness image, status, alive (bus/camera)
 ============================  ==========  =========================  ==================================
 """
 
@@ -42,6 +43,7 @@ SUFFIXES: dict[str, str] = {
     "arm": "cmd/arm", "kill": "cmd/kill", "manoeuvre": "cmd/manoeuvre", "commands": "cmd/*", "config": "config", "design": "design",
     "alive": "alive", "io_encoders": "io/encoders", "io_volts": "io/volts", "record_cmd": "record/cmd",
     "record_status": "record/status", "replay_cmd": "replay/cmd", "replay_status": "replay/status",
+    "camera_image": "camera/image", "camera_status": "camera/status", "camera_alive": "camera/alive",
     "all": "**",
 }
 
@@ -78,6 +80,9 @@ class RigKeys:
     record_status: str = field(init=False)
     replay_cmd: str = field(init=False)
     replay_status: str = field(init=False)
+    camera_image: str = field(init=False)  # the camera's frames (backend/bus/camera.py)
+    camera_status: str = field(init=False)
+    camera_alive: str = field(init=False)
     all: str = field(init=False)           # everything of the rig (the recorder's subscription)
 
     def __post_init__(self) -> None:
