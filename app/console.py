@@ -21,6 +21,7 @@ from app.plots import PlotPanel
 from app.scene import CAMERA_PRESETS
 from app.stick import PilotStick
 from app.tuning import TuningPanel
+from app.video import VideoPanel
 
 log = logging.getLogger(__name__)
 
@@ -53,6 +54,7 @@ class ClientConsole:
         self.bar = gui.add_folder("Status", order=-100) if self.phone else gui.add_panel(order=-100)
         with (self.bar if self.phone else self.bar.add_tab("Status")):
             self.status = gui.add_html("")
+            self.video = VideoPanel(client, link, phone=self.phone)
             self.operator = gui.add_folder("Operator", expand_by_default=True)
             with self.operator:
                 self.arm = gui.add_button("Arm", color="green", hint="enable the motors (the rig starts disarmed)")

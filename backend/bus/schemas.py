@@ -17,6 +17,7 @@ import typing
 from dataclasses import dataclass
 from typing import Any, Callable
 
+from backend.bus.camera import IMAGE_SCHEMA
 from backend.bus.messages import to_json
 from backend.bus.telemetry import TELEMETRY_MSG, TELEMETRY_SCHEMA
 from backend.control.config import LabConfig, Weights
@@ -153,6 +154,8 @@ def channel_spec(suffix: str) -> ChannelSpec | None:
     """The recording spec of a key suffix (``telemetry``, ``cmd/joystick``, ...); None: not recorded."""
     if suffix == "telemetry":
         return ChannelSpec(TELEMETRY_SCHEMA, "ros2msg", TELEMETRY_MSG.encode(), "cdr")
+    if suffix == "camera/image":         # already foxglove.CompressedImage protobuf on the bus
+        return ChannelSpec(IMAGE_SCHEMA.name, IMAGE_SCHEMA.encoding, bytes(IMAGE_SCHEMA.data), "protobuf")
     if suffix == "io/encoders":
         return json_spec("Encoders", _encoders_json)
     if suffix == "io/volts":

@@ -25,7 +25,7 @@ from backend.bus.messages import MessageError, encoding, from_json, to_json
 from backend.bus.telemetry import TELEMETRY_ENCODING
 from backend.recording.reader import check_recording, has_summary, metadata_of, repair
 
-REPUBLISHED = ("telemetry", "status", "health", "event", "config/changed")
+REPUBLISHED = ("telemetry", "status", "health", "event", "config/changed", "camera/image")
 SPEED_RANGE = (0.1, 10.0)
 
 
@@ -97,7 +97,9 @@ class Replayer:
     def _publisher(self, suffix: str, schema_name: str) -> Any:
         pub = self._pubs.get(suffix)
         if pub is None:
-            enc = TELEMETRY_ENCODING if suffix == "telemetry" else encoding("json", schema_name.rsplit("/", 1)[-1])
+            enc = TELEMETRY_ENCODING if suffix == "telemetry" else (
+                zenoh.Encoding.APPLICATION_PROTOBUF.with_schema(schema_name) if suffix == "camera/image"
+                else encoding("json", schema_name.rsplit("/", 1)[-1]))
             pub = self._pubs[suffix] = self.session.declare_publisher(f"{keys.ROOT}/{self.rig}/{suffix}", encoding=enc)
         return pub
 

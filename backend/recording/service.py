@@ -19,6 +19,7 @@ from typing import Any, BinaryIO
 import zenoh
 
 from backend.bus import keys
+from backend.bus.camera import image_time
 from backend.bus.messages import MessageError, encoding, from_json, to_json
 from backend.bus.telemetry import telemetry_time
 from backend.bus.version import SOFTWARE
@@ -45,7 +46,10 @@ def record_session(session: zenoh.Session, rig: str, path: Path, metadata: dict[
         t = telemetry_time(data) if key.endswith("/telemetry") else None
         tick = int(t * 1e9) if t is not None else None
         if tick is None:
-            rec.put(key, data, log_ns=now)
+            shown = image_time(data) if key.endswith("/camera/image") and anchor[1] >= 0 else None
+            # a camera frame is logged at the time of the tick it shows, on the telemetry's clock
+            rec.put(key, data, log_ns=now if shown is None else anchor[0] + int(shown * 1e9),
+                    publish_ns=None if shown is None else int(shown * 1e9))
             return
         if tick < anchor[1] or anchor[1] < 0:        # first tick, or the loop restarted
             anchor[0] = now - tick

@@ -1,0 +1,211 @@
+"""The rig's camera in the console, in Chromium: moving video with the tick read back from
+screenshots (glass-to-glass latency against telemetry), Enlarge and Hide, "no video" within 2 s
+of the camera's death with the loop flying on, the phone layout, and the replay console playing
+recorded video."""
+
+from __future__ import annotations
+
+import io
+import signal
+import statistics
+import time
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from backend.bus import keys
+from backend.camera.barcode import read
+from tests.app.conftest import PHONE, open_console, read_lines, wait_until
+from tests.labproc import free_port, helilab, stop
+
+LIVE = 'iframe[data-camera="live"]'
+NONE = '[data-camera="none"]'
+DT = 0.002                     # the loop's period [s] (500 Hz)
+
+
+class Camera:
+    """``helilab camera --source test`` on the lab's router, on a free port."""
+
+    def __init__(self, endpoint: str) -> None:
+        self.port = free_port()
+        self.proc = helilab("camera", "--connect", endpoint, "--source", "test", "--port", str(self.port))
+        self.out: list[str] = []
+        read_lines(self.proc, self.out)
+        wait_until(lambda: any("player at" in ln for ln in self.out) or self.proc.poll() is not None,
+                   timeout=30, what="the camera service")
+        assert self.proc.poll() is None, "".join(self.out)
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            self.proc.wait(10)
+
+
+@pytest.fixture(scope="module")
+def camera(lab):
+    cam = Camera(lab.endpoint)
+    yield cam
+    cam.close()
+
+
+def picture(pg):
+    """The player's visible picture element (video for WebRTC, img for MJPEG) inside the console."""
+    return pg.frame_locator(LIVE).locator("video:visible, img:visible").first
+
+
+def seq_shown(pg, element=None) -> int | None:
+    """The tick in a screenshot of the picture (of the page, clipped to the element: the 3D view
+    keeps the page busy, so Playwright's wait for a still element would not end)."""
+    box = (element or picture(pg)).bounding_box(timeout=5000)
+    if not box or box["width"] < 20:
+        return None
+    png = pg.screenshot(clip=box, timeout=10000)
+    return read(np.asarray(Image.open(io.BytesIO(png)).convert("RGB")))
+
+
+def arrival(lab, seq: int) -> float | None:
+    """When the test's own subscriber heard tick ``seq`` (monotonic s), or None if it did not."""
+    for t, tm in reversed(lab.client.telemetry):
+        if tm.seq <= seq:
+            return t if tm.seq == seq else None
+    return None
+
+
+def latencies(pg, lab, n: int) -> tuple[list[int], list[tuple[float, float]]]:
+    """``n`` screenshots of the picture: the ticks they show, and for each the bounds [ms] of its
+    glass-to-glass latency: from the tick's arrival on the bus to the start and to the end of the
+    screenshot that caught it (the picture was taken somewhere in between)."""
+    seqs, bounds = [], []
+    for _ in range(n):
+        t0 = time.monotonic()
+        seq = seq_shown(pg)
+        t1 = time.monotonic()
+        latest = lab.client.latest().seq
+        if seq is not None:
+            assert seq <= latest, f"the picture shows tick {seq}, telemetry has only reached {latest}"
+            at = arrival(lab, seq)
+            seqs.append(seq)
+            if at is not None:
+                bounds.append(((t0 - at) * 1000, (t1 - at) * 1000))
+        pg.wait_for_timeout(150)
+    return seqs, bounds
+
+
+def test_the_console_shows_moving_video_with_the_ticks_of_telemetry(lab, browser, camera):
+    pg = open_console(browser, lab.url)
+    try:
+        pg.locator(LIVE).wait_for(timeout=15000)
+        pg.frame_locator(LIVE).locator("body[data-transport=webrtc], body[data-transport=mjpeg]").wait_for(
+            timeout=20000)
+        wait_until(lambda: seq_shown(pg) is not None, timeout=20, what="a readable tick in the picture")
+        seqs, bounds = latencies(pg, lab, 12)
+        transport = pg.frame_locator(LIVE).locator("body").get_attribute("data-transport")
+        lo, hi = statistics.median(b[0] for b in bounds), statistics.median(b[1] for b in bounds)
+        print(f"\nglass-to-glass over {transport}, in the console: median between {lo:.0f} and {hi:.0f} ms "
+              f"(n = {len(bounds)}; the screenshot's own time is the spread)")
+        assert len(seqs) >= 10, f"only {len(seqs)} of 12 screenshots showed a readable tick"
+        assert seqs == sorted(seqs) and len(set(seqs)) >= 8, f"the picture does not move: {seqs}"
+        assert len(bounds) >= 8 and hi < 1500, f"glass-to-glass bounds {bounds} ms (loose; the target is in the benchmark)"
+        assert pg.locator('[data-badge="camera offline"]').count() == 0
+    finally:
+        pg.context.close()
+
+
+def test_the_video_enlarges_and_hides(lab, browser, camera):
+    pg = open_console(browser, lab.url)
+    try:
+        frame = pg.locator(LIVE)
+        frame.wait_for(timeout=15000)
+        small = frame.bounding_box()["width"]
+        pg.get_by_role("button", name="Enlarge").click()
+        wait_until(lambda: frame.bounding_box()["width"] > 1.6 * small, timeout=5, what="a larger video")
+        pg.get_by_role("button", name="Shrink").click()
+        wait_until(lambda: frame.bounding_box()["width"] < 1.2 * small, timeout=5, what="the video back to size")
+        pg.get_by_role("button", name="Hide video").click()
+        wait_until(lambda: pg.locator(LIVE).count() == 0, timeout=3, what="the video hidden")
+        pg.get_by_role("button", name="Show video").click()
+        pg.locator(LIVE).wait_for(timeout=5000)
+        wait_until(lambda: seq_shown(pg) is not None, timeout=20, what="the picture back")
+    finally:
+        pg.context.close()
+
+
+def test_a_phone_gets_the_video_in_its_sheet(lab, browser, camera):
+    pg = open_console(browser, lab.url, **PHONE)
+    try:
+        pg.get_by_text("Camera", exact=True).first.tap()
+        pg.locator(LIVE).wait_for(timeout=15000)
+        wait_until(lambda: seq_shown(pg) is not None, timeout=25, what="a readable tick on the phone")
+        box = pg.locator(LIVE).bounding_box()
+        assert box["width"] <= PHONE["viewport"]["width"] and box["width"] > 200, box
+    finally:
+        pg.context.close()
+
+
+def test_killing_the_camera_shows_no_video_within_2_s_and_the_loop_flies_on(lab, browser, camera):
+    pg = open_console(browser, lab.url)
+    try:
+        pg.locator(LIVE).wait_for(timeout=15000)
+        n0 = len(lab.client.telemetry)
+        seq0 = lab.client.latest().seq
+        t0 = time.monotonic()
+        camera.proc.send_signal(signal.SIGKILL)
+        pg.locator(NONE).first.wait_for(timeout=4000)
+        took = time.monotonic() - t0
+        pg.locator('[data-badge="camera offline"]').first.wait_for(timeout=2000)
+        print(f"\n'no video' {took:.2f} s after the camera was killed")
+        assert took < 2.0, f"'no video' took {took:.2f} s"
+        time.sleep(1.0)
+        ticks = lab.client.latest().seq - seq0
+        span = time.monotonic() - t0
+        assert ticks > 0.8 * span / DT, f"the loop slowed while the camera died: {ticks} ticks in {span:.1f} s"
+        assert len(lab.client.telemetry) > n0
+        assert not [e for e in lab.client.events if e.get("event") == "stalled"]
+        # a camera started again brings the video back
+        again = Camera(lab.endpoint)
+        try:
+            pg.locator(LIVE).wait_for(timeout=15000)
+            assert pg.locator('[data-badge="camera offline"]').count() == 0
+        finally:
+            again.close()
+    finally:
+        pg.context.close()
+
+
+def test_the_replay_console_plays_the_recorded_video(lab, browser, tmp_path):
+    cam = Camera(lab.endpoint)
+    rec = helilab("record", "--connect", lab.endpoint, "--out", str(tmp_path))
+    try:
+        time.sleep(5.0)
+    finally:
+        stop(rec)
+        cam.close()
+    files = sorted(tmp_path.glob("*.mcap"))
+    assert files, "no recording"
+    port = free_port()
+    proc = helilab("replay", str(files[-1]), "--connect", lab.endpoint, "--port", str(port))
+    out: list[str] = []
+    read_lines(proc, out)
+    try:
+        wait_until(lambda: any("replay console at http://" in ln for ln in out), timeout=40, what="the replay console")
+        rp = open_console(browser, f"http://127.0.0.1:{port}")
+        try:
+            rp.get_by_text("REPLAY").first.wait_for(timeout=10000)
+            img = rp.locator("img").filter(has_not=rp.locator("canvas"))
+
+            def shown() -> int | None:
+                for i in range(img.count()):
+                    el = img.nth(i)
+                    if el.is_visible() and (el.bounding_box() or {}).get("width", 0) > 150:
+                        return seq_shown(rp, el)
+                return None
+
+            wait_until(lambda: shown() is not None, timeout=20, what="a recorded frame in the replay console")
+            first = shown()
+            wait_until(lambda: (shown() or 0) > (first or 0), timeout=10, what="the recorded video moving")
+            assert rp.locator('[data-badge="camera offline"]').count() == 0
+        finally:
+            rp.context.close()
+    finally:
+        stop(proc)
