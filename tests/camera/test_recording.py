@@ -1,0 +1,99 @@
+"""A recording holds the camera's frames as ``foxglove.CompressedImage`` (decoded here with
+protobuf's own runtime from the schema in the file), each a JPEG that Pillow opens, logged at the
+time of the very telemetry tick it shows; the camera's death leaves the loop flying."""
+
+from __future__ import annotations
+
+import io
+import signal
+import time
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from PIL import Image
+
+from backend.bus.telemetry import unpack_telemetry
+from backend.camera.barcode import read
+from tests.labproc import Lab, free_port, helilab, stop, wait_for
+
+pb = pytest.importorskip("google.protobuf", reason="the test extra installs protobuf")
+from google.protobuf import descriptor_pb2, descriptor_pool, message_factory  # noqa: E402
+
+FPS, RECORD_FPS = 30.0, 10.0
+
+
+def message_class(schema):
+    fds = descriptor_pb2.FileDescriptorSet.FromString(schema.data)
+    pool = descriptor_pool.DescriptorPool()
+    for f in fds.file:
+        pool.Add(f)
+    return message_factory.GetMessageClass(pool.FindMessageTypeByName(schema.name))
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory):
+    out = tmp_path_factory.mktemp("rec")
+    lab = Lab()
+    cam = helilab("camera", "--connect", lab.endpoint, "--source", "test", "--port", str(free_port()))
+    rec = None
+    try:
+        wait_for(lambda: cam.poll() is None and lab.client.telemetry, 30, "the camera")
+        time.sleep(2.0)
+        rec = helilab("record", "--connect", lab.endpoint, "--out", str(out))
+        wait_for(lambda: any(out.glob("*.mcap")), 30, "a recording file")
+        time.sleep(5.0)
+        seq0 = lab.client.latest().seq
+        t0 = time.monotonic()
+        cam.send_signal(signal.SIGKILL)              # the camera dies mid-session
+        cam.wait(10)
+        time.sleep(1.5)
+        flown = (lab.client.latest().seq - seq0) * 0.002 / (time.monotonic() - t0)
+        stalls = [e for e in lab.client.events if e.get("event") == "stalled"]
+    finally:
+        if rec is not None:
+            stop(rec)
+        if cam.poll() is None:
+            stop(cam)
+        lab.close()
+    return sorted(out.glob("*.mcap"))[-1], flown, stalls
+
+
+def test_the_loop_flies_on_when_the_camera_dies(recording):
+    _, flown, stalls = recording
+    assert flown > 0.8, f"the loop ran at {flown:.2f}x real time while the camera died"
+    assert not stalls
+
+
+def test_recorded_frames_decode_and_sit_on_the_tick_they_show(recording):
+    path = recording[0]
+    ticks: dict[int, tuple[int, float]] = {}        # seq -> (log_time, t)
+    frames = []
+    with open(path, "rb") as fh:
+        for schema, channel, msg in make_reader(fh).iter_messages():
+            if channel.topic.endswith("/telemetry"):
+                tm = unpack_telemetry(msg.data)
+                ticks[tm.seq] = (msg.log_time, tm.t)
+            elif channel.topic.endswith("/camera/image"):
+                assert (schema.name, schema.encoding, channel.message_encoding) == \
+                    ("foxglove.CompressedImage", "protobuf", "protobuf")
+                frames.append((msg.log_time, msg.publish_time, message_class(schema).FromString(msg.data)))
+    assert ticks and frames
+    span = (max(lt for lt, _ in ticks.values()) - min(lt for lt, _ in ticks.values())) / 1e9
+    rate = len(frames) / span
+    assert 0.6 * RECORD_FPS < rate < 1.3 * RECORD_FPS, f"{len(frames)} frames in {span:.1f} s"
+    matched = 0
+    for log_time, publish_time, m in frames:
+        assert m.format == "jpeg"
+        with Image.open(io.BytesIO(m.data)) as img:
+            assert img.format == "JPEG" and img.size == (640, 480)
+            seq = read(np.asarray(img.convert("RGB")))
+        assert seq is not None, "a recorded frame without its tick"
+        t = m.timestamp.seconds + m.timestamp.nanos * 1e-9
+        assert t == pytest.approx(seq * 0.002, abs=1e-6)        # the timestamp is the tick's loop time
+        if seq in ticks:
+            matched += 1
+            tel_log, tel_t = ticks[seq]
+            assert abs(log_time - tel_log) <= 1e9 / FPS, "a frame logged more than a frame away from its tick"
+            assert publish_time == pytest.approx(tel_t * 1e9, abs=1e3)
+    assert matched >= 0.9 * len(frames), f"only {matched} of {len(frames)} frames show a recorded tick"
