@@ -181,7 +181,7 @@ class VideoPanel:
         gui = client.gui
         self.badge = gui.add_html("")
         self.window = gui.add_panel(order=-90)
-        with self.window.add_tab("Camera"):
+        with self.window.add_tab("Video"):
             self.view = gui.add_html(no_video("connecting"))
             self.image = gui.add_image(np.zeros((REPLAY_SIZE[1], REPLAY_SIZE[0], 3), np.uint8), format="jpeg",
                                        visible=False)

@@ -35,11 +35,8 @@ from pathlib import Path
 from typing import Any
 from urllib.parse import urlencode, urlsplit
 
-from foxglove.messages import CompressedImage, Timestamp
-
 from backend.bus.messages import MessageError, parse_bounded
 
-IMAGE_SCHEMA = CompressedImage.get_schema()
 MAX_IMAGE_BYTES = 2 * 1024 * 1024       # a 640x480 JPEG is 20-60 kB; a frame above this is refused
 MAX_STATUS_BYTES = 2048
 MAX_URL = 256
@@ -58,8 +55,17 @@ class Image:
     data: bytes
 
 
+def image_schema() -> Any:
+    """The Foxglove SDK's own ``foxglove.CompressedImage`` schema (name, encoding, data)."""
+    from foxglove.messages import CompressedImage     # only where images are made or recorded
+
+    return CompressedImage.get_schema()
+
+
 def encode_image(jpeg: bytes, t: float, frame_id: str = "camera") -> bytes:
     """``foxglove.CompressedImage`` protobuf bytes of one JPEG shown at loop time ``t`` [s]."""
+    from foxglove.messages import CompressedImage, Timestamp
+
     if not math.isfinite(t) or t < 0:
         raise ValueError(f"image time must be finite and not negative, got {t!r}")
     sec = int(t)

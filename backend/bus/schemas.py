@@ -17,7 +17,7 @@ import typing
 from dataclasses import dataclass
 from typing import Any, Callable
 
-from backend.bus.camera import IMAGE_SCHEMA
+from backend.bus.camera import image_schema
 from backend.bus.messages import to_json
 from backend.bus.telemetry import TELEMETRY_MSG, TELEMETRY_SCHEMA
 from backend.control.config import LabConfig, Weights
@@ -155,7 +155,8 @@ def channel_spec(suffix: str) -> ChannelSpec | None:
     if suffix == "telemetry":
         return ChannelSpec(TELEMETRY_SCHEMA, "ros2msg", TELEMETRY_MSG.encode(), "cdr")
     if suffix == "camera/image":         # already foxglove.CompressedImage protobuf on the bus
-        return ChannelSpec(IMAGE_SCHEMA.name, IMAGE_SCHEMA.encoding, bytes(IMAGE_SCHEMA.data), "protobuf")
+        schema = image_schema()
+        return ChannelSpec(schema.name, schema.encoding, bytes(schema.data), "protobuf")
     if suffix == "io/encoders":
         return json_spec("Encoders", _encoders_json)
     if suffix == "io/volts":

@@ -134,7 +134,7 @@ def test_the_video_enlarges_and_hides(lab, browser, camera):
 def test_a_phone_gets_the_video_in_its_sheet(lab, browser, camera):
     pg = open_console(browser, lab.url, **PHONE)
     try:
-        pg.get_by_text("Camera", exact=True).first.tap()
+        pg.get_by_text("Video", exact=True).first.tap()
         pg.locator(LIVE).wait_for(timeout=15000)
         wait_until(lambda: seq_shown(pg) is not None, timeout=25, what="a readable tick on the phone")
         box = pg.locator(LIVE).bounding_box()
