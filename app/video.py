@@ -9,7 +9,9 @@ recorded frames (``camera/image``, replayed in step with the telemetry) are show
 One :class:`CameraWatch` per rig link follows the camera's liveliness token, status and frames
 and updates every browser's :class:`VideoPanel` four times a second; the panels only set
 properties. The camera counts as offline when its token is gone, when its status has not been
-heard for :data:`STATUS_TIMEOUT_S` or when it reports no frames, so "no video" shows within 2 s.
+heard for :data:`STATUS_TIMEOUT_S` or when it reports no frames, so "no video" shows within 2 s;
+"camera offline" is said only of a rig whose camera this console has seen (a rig without one
+just has no video).
 """
 
 from __future__ import annotations
@@ -61,6 +63,7 @@ class CameraWatch:
         self.heard = -np.inf
         self.image: Image | None = None
         self.frame_no = 0
+        self.seen = False                 # a camera has been on this rig's bus since the console started
         self._rgb: tuple[int, np.ndarray] | None = None
         self.panels: weakref.WeakSet[VideoPanel] = weakref.WeakSet()
         self.lock = threading.Lock()
@@ -78,6 +81,7 @@ class CameraWatch:
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
         self.alive = sample.kind == zenoh.SampleKind.PUT
+        self.seen = self.seen or self.alive
 
     def _on_status(self, sample: zenoh.Sample) -> None:
         try:
@@ -100,6 +104,8 @@ class CameraWatch:
         if self.link.is_replay:
             return CameraView("replay", frame=self.frame_no) if self.image else CameraView("none", why="no recorded video")
         st = self.status
+        if not self.seen:
+            return CameraView("none", why="no camera on this rig (helilab camera starts one)")
         if not self.alive or st is None or now - self.heard > STATUS_TIMEOUT_S:
             return CameraView("none", why="camera offline")
         if st.error or st.fps <= 0:

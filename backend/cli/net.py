@@ -101,6 +101,9 @@ def cmd_up(args: argparse.Namespace) -> int:
     # last, so the console starts first; optional: the lab flies without it (its port may be taken)
     procs.insert(-1, subprocess.Popen([*py, "foxglove", "--rig", args.rig, "--connect", endpoint,
                                        "--port", str(args.foxglove_port)], env=env))
+    if args.camera == "test":                # optional too: the video panel says "no video" without it
+        procs.insert(-1, subprocess.Popen([*py, "camera", "--rig", args.rig, "--connect", endpoint, "--source", "test",
+                                           "--port", str(args.camera_port)], env=env))
     stop = stop_event()
     url, announced, t0 = f"http://{args.host}:{args.port}", False, time.monotonic()
     try:
@@ -156,6 +159,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                    help=f"router endpoint (default {DEFAULT_ENDPOINT})")
     p.add_argument("--recordings", default="recordings", help="folder for recorded sessions")
     p.add_argument("--foxglove-port", type=int, default=8765, help="Foxglove WebSocket port (read only)")
+    p.add_argument("--camera", choices=("none", "test"), default="none",
+                   help="test: a camera service drawing the simulated rig (helilab camera --source test)")
+    p.add_argument("--camera-port", type=int, default=8090, help="the camera player's port")
     p.set_defaults(func=cmd_up)
 
     p = sub.add_parser("backend", help="the real-time loop and its configuration service")

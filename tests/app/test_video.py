@@ -136,6 +136,7 @@ def test_a_phone_gets_the_video_in_its_sheet(lab, browser, camera):
     try:
         pg.get_by_text("Video", exact=True).first.tap()
         pg.locator(LIVE).wait_for(timeout=15000)
+        pg.locator(LIVE).scroll_into_view_if_needed()          # the section opens at the sheet's end
         wait_until(lambda: seq_shown(pg) is not None, timeout=25, what="a readable tick on the phone")
         box = pg.locator(LIVE).bounding_box()
         assert box["width"] <= PHONE["viewport"]["width"] and box["width"] > 200, box
