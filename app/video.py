@@ -7,7 +7,7 @@ browsers and renews every half link life. On a replay rig there is no camera ser
 recorded frames (``camera/image``, replayed in step with the telemetry) are shown as an image.
 
 One :class:`CameraWatch` per rig link follows the camera's liveliness token, status and frames
-and updates every browser's :class:`VideoPanel` four times a second; the panels only set
+and updates every browser's :class:`VideoPanel` ten times a second; the panels only set
 properties. The camera counts as offline when its token is gone, when its status has not been
 heard for :data:`STATUS_TIMEOUT_S` or when it reports no frames, so "no video" shows within 2 s;
 "camera offline" is said only of a rig whose camera this console has seen (a rig without one
@@ -35,8 +35,9 @@ from backend.bus.messages import MessageError
 log = logging.getLogger(__name__)
 
 STATUS_TIMEOUT_S = 1.5
-UPDATE_HZ = 4.0
-SMALL_W, LARGE_W = 340, 700
+UPDATE_HZ = 10.0
+SMALL_W, LARGE_W = 340, 640
+RIGHT_GAP = -410       # [px] the window's right edge this far from the view's: left of the control panel
 REPLAY_SIZE = (320, 240)
 BADGE = ('<span data-badge="camera offline" style="background:#3c4043;color:#fff;padding:2px 7px;'
          'border-radius:4px;margin:0 4px 4px 0;display:inline-block;font:600 13px sans-serif">CAMERA OFFLINE</span>')
@@ -178,7 +179,8 @@ def player(src: str, aspect: float) -> str:
 
 
 class VideoPanel:
-    """One browser's video: a floating window (top right; on a phone, a section of the sheet)
+    """One browser's video: a floating window (top, left of the control panel; enlarged, at the
+    bottom; on a phone, a section of the sheet)
     with Enlarge / Hide, and the "camera offline" badge where it is created (the status window)."""
 
     def __init__(self, client: viser.ClientHandle, link: Any, phone: bool = False) -> None:
@@ -199,7 +201,7 @@ class VideoPanel:
         self._shown: dict[str, Any] = {}
         self._signed_at = -np.inf
         if not phone:
-            self.window.float(x=-12, y=12, width=SMALL_W)
+            self.window.float(x=RIGHT_GAP, y=12, width=SMALL_W)
         with self.watch.lock:
             self.watch.panels.add(self)
 
@@ -207,7 +209,7 @@ class VideoPanel:
         self.large = not self.large
         self.size.label = "Shrink" if self.large else "Enlarge"
         if not self.phone:
-            self.window.float(x=-12, y=12, width=LARGE_W if self.large else SMALL_W)
+            self.window.float(x=RIGHT_GAP, y=-12 if self.large else 12, width=LARGE_W if self.large else SMALL_W)
 
     def _on_hide(self, _: viser.GuiEvent) -> None:
         self.hidden = not self.hidden
@@ -220,7 +222,7 @@ class VideoPanel:
             setattr(handle, attr, value)
 
     def show(self, view: CameraView) -> None:
-        """Follow the camera (the watch's thread, four times a second)."""
+        """Follow the camera (the watch's thread, ten times a second)."""
         self._set("badge", self.badge, "content", BADGE if view.why.startswith("camera offline") else "")
         if self.hidden:
             self._set("view", self.view, "content", "")

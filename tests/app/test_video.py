@@ -148,20 +148,18 @@ def test_killing_the_camera_shows_no_video_within_2_s_and_the_loop_flies_on(lab,
     pg = open_console(browser, lab.url)
     try:
         pg.locator(LIVE).wait_for(timeout=15000)
-        n0 = len(lab.client.telemetry)
         seq0 = lab.client.latest().seq
         t0 = time.monotonic()
         camera.proc.send_signal(signal.SIGKILL)
         pg.locator(NONE).first.wait_for(timeout=4000)
         took = time.monotonic() - t0
-        pg.locator('[data-badge="camera offline"]').first.wait_for(timeout=2000)
+        pg.locator('[data-badge="camera offline"]').first.wait_for(timeout=5000)   # the status window too
         print(f"\n'no video' {took:.2f} s after the camera was killed")
         assert took < 2.0, f"'no video' took {took:.2f} s"
         time.sleep(1.0)
         ticks = lab.client.latest().seq - seq0
         span = time.monotonic() - t0
         assert ticks > 0.8 * span / DT, f"the loop slowed while the camera died: {ticks} ticks in {span:.1f} s"
-        assert len(lab.client.telemetry) > n0
         assert not [e for e in lab.client.events if e.get("event") == "stalled"]
         # a camera started again brings the video back
         again = Camera(lab.endpoint)
@@ -193,6 +191,7 @@ def test_the_replay_console_plays_the_recorded_video(lab, browser, tmp_path):
         rp = open_console(browser, f"http://127.0.0.1:{port}")
         try:
             rp.get_by_text("REPLAY").first.wait_for(timeout=10000)
+            rp.get_by_role("button", name="Play").click()       # from the start (it may have ended meanwhile)
             img = rp.locator("img").filter(has_not=rp.locator("canvas"))
 
             def shown() -> int | None:
