@@ -209,3 +209,83 @@ def test_the_replay_console_plays_the_recorded_video(lab, browser, tmp_path):
             rp.context.close()
     finally:
         stop(proc)
+
+
+class _Payload:
+    def __init__(self, data: bytes) -> None:
+        self.data = data
+
+    def to_bytes(self) -> bytes:
+        return self.data
+
+
+class _Sample:
+    def __init__(self, data: bytes = b"", kind=None) -> None:
+        self.payload, self.kind = _Payload(data), kind
+
+
+class _Link:
+    """What the video panel uses of the console's link, on a session of its own."""
+
+    def __init__(self, session, rig: str) -> None:
+        from plant.io.drops import DropCounter
+
+        self.session, self.rig, self.keys = session, rig, keys.RigKeys(rig)
+        self.is_replay = False
+        self.drops = DropCounter(__import__("logging").getLogger("test"))
+
+
+@pytest.fixture(scope="module")
+def watch():
+    import zenoh
+
+    from app.video import CameraWatch
+    from backend.bus.session import open_session
+
+    with open_session("peer", [f"tcp/127.0.0.1:{free_port()}"]) as s:
+        w = CameraWatch(_Link(s, "vidunit"))
+        w.zenoh = zenoh
+        yield w
+
+
+def _status(**kw) -> bytes:
+    import json
+
+    return json.dumps({"fps": 30, "width": 640, "height": 480, "url": "http://127.0.0.1:8090", "source": "test",
+                       "error": ""} | kw).encode()
+
+
+def test_the_panel_follows_the_camera_states(watch):
+    now = time.monotonic()
+    assert watch.view(now).why.startswith("no camera on this rig")
+    watch._on_alive(_Sample(kind=watch.zenoh.SampleKind.PUT))
+    watch._on_status(_Sample(_status()))
+    v = watch.view(time.monotonic())
+    assert (v.state, v.url) == ("live", "http://127.0.0.1:8090")
+    assert watch.view(time.monotonic() + 2.0).why == "camera offline"           # status silent 2 s
+    watch._on_status(_Sample(_status(fps=0, error="no camera at /dev/video0")))
+    assert watch.view(time.monotonic()).why == "camera offline: no camera at /dev/video0"
+    watch._on_status(_Sample(_status()))
+    watch._on_alive(_Sample(kind=watch.zenoh.SampleKind.DELETE))                  # the token went
+    assert watch.view(time.monotonic()).why == "camera offline"
+    watch._on_alive(_Sample(kind=watch.zenoh.SampleKind.PUT))
+    assert watch.view(time.monotonic()).state == "live"
+
+
+@pytest.mark.parametrize("bad", [_status(url='http://x/"><img src=x onerror=alert(1)>'), _status(fps=float("nan")),
+                                 b"\xff\xfe", b"[" * 100, _status(url="javascript:alert(1)")])
+def test_hostile_camera_messages_change_nothing(watch, bad):
+    watch._on_alive(_Sample(kind=watch.zenoh.SampleKind.PUT))
+    watch._on_status(_Sample(_status(url="http://127.0.0.1:9999")))
+    watch._on_status(_Sample(bad))
+    watch._on_image(_Sample(bad))
+    v = watch.view(time.monotonic())
+    assert (v.state, v.url) == ("live", "http://127.0.0.1:9999")
+
+
+def test_what_reaches_the_page_is_escaped():
+    from app.video import no_video, player
+
+    assert "<script>" not in no_video("camera offline: <script>alert(1)</script>")
+    html_ = player('http://h/player?rig=a&exp=1&sig="x"', 4 / 3)
+    assert '"x"' not in html_ and "&amp;exp=1" in html_
