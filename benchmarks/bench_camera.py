@@ -161,7 +161,8 @@ def main() -> None:
             if "webrtc" in lat and "mjpeg" in lat:
                 table.row("glass-to-glass p50, MJPEG / WebRTC", f"{percentile(lat['mjpeg'], 50) / percentile(lat['webrtc'], 50):.2f}x", "")
 
-            def cpu(pages: list, label: str) -> float:
+            def cpu() -> float:
+                """The camera's CPU share [cores] over ``secs``, after 2 s to settle."""
                 time.sleep(2.0)
                 c0, t0 = cpu_seconds(rig.camera.pid), time.monotonic()
                 time.sleep(secs)
@@ -169,13 +170,13 @@ def main() -> None:
 
             def viewers() -> list:
                 rows = []
-                idle = cpu([], "idle")
+                idle = cpu()
                 rows.append(("camera CPU, capturing, no viewer", f"{100 * idle:.1f} % of a core", ""))
                 pg = browser.new_page()
                 pg.goto(rig.player("webrtc"))
                 pg.wait_for_function("document.body.dataset.transport === 'webrtc'", timeout=20000)
                 b0, t0 = webrtc_bytes(pg), time.monotonic()
-                one = cpu([pg], "one")
+                one = cpu()
                 rate = (webrtc_bytes(pg) - b0) / (time.monotonic() - t0)
                 rows.append(("camera CPU, one WebRTC viewer", f"{100 * one:.1f} % of a core "
                              f"(+{100 * (one - idle):.1f} % for the viewer)", ""))
@@ -190,7 +191,7 @@ def main() -> None:
                     pages.append(q)
                 for q in pages:
                     q.wait_for_function("document.body.dataset.transport === 'webrtc'", timeout=30000)
-                five = cpu(pages, "five")
+                five = cpu()
                 rows.append(("camera CPU, five WebRTC viewers", f"{100 * five:.1f} % of a core "
                              f"({100 * (five - idle) / 5:.1f} % per viewer)", ""))
                 p99, over = rig.lateness(secs)

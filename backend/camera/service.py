@@ -25,6 +25,7 @@ from backend.bus.telemetry import unpack_telemetry
 from backend.camera.hub import FrameHub
 from backend.camera.server import CameraServer
 from backend.camera.source import CameraError, LoopClock, Source, open_source
+from plant.io.drops import DropCounter
 from plant.params import HeliParams
 
 log = logging.getLogger(__name__)
@@ -54,7 +55,7 @@ class CameraService:
         self.recorded = 0
         self._times: deque[float] = deque(maxlen=240)
         self._stop = threading.Event()
-        self._drops = 0
+        self.drops = DropCounter(log)
         self._tel = session.declare_subscriber(self.keys.telemetry, self._on_telemetry)
         self._img = session.declare_publisher(self.keys.camera_image, encoding=IMAGE_ENCODING)
         self._status = session.declare_publisher(self.keys.camera_status, encoding=encoding("json", "CameraStatus"))
@@ -67,8 +68,8 @@ class CameraService:
     def _on_telemetry(self, sample: zenoh.Sample) -> None:
         try:
             self.clock.tick(unpack_telemetry(sample.payload.to_bytes()))
-        except MessageError:
-            self._drops += 1
+        except MessageError as exc:
+            self.drops.drop(self.keys.telemetry, exc)
 
     @property
     def measured_fps(self) -> float:

@@ -10,6 +10,7 @@ with what to do; the service retries.
 from __future__ import annotations
 
 import errno
+import io
 import logging
 import threading
 import time
@@ -17,6 +18,7 @@ from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
+from PIL import Image
 
 from backend.bus.telemetry import Telemetry
 from backend.camera.render import RigPainter
@@ -52,10 +54,6 @@ class Frame:
         with self._lock:
             out = self._jpeg.get(quality)
             if out is None:
-                import io
-
-                from PIL import Image
-
                 buf = io.BytesIO()
                 Image.fromarray(self.rgb).save(buf, "JPEG", quality=quality)
                 out = self._jpeg[quality] = buf.getvalue()
