@@ -202,7 +202,7 @@ class CameraServer:
                         ).encode() + data + b"\r\n"
                 await resp.write(part)           # waits while the browser is slow: frames are skipped
                 self.sent_bytes += len(part)
-        except (ConnectionResetError, asyncio.CancelledError):
+        except ConnectionResetError:           # the browser left (a closed tab cancels the handler instead)
             pass
         finally:
             self.mjpeg_viewers -= 1
