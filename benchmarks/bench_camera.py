@@ -62,9 +62,10 @@ class Rig:
     def lateness(self, seconds: float) -> tuple[float, int]:
         """Mean of the health's p99 lateness [ms] over ``seconds``, and overruns meanwhile."""
         time.sleep(5.5)                                 # a health window of this configuration only
-        n0, over0 = len(self.client.health), self.client.health[-1]["overruns"]
+        first = self.client.health[-1]
         time.sleep(seconds)
-        hs = list(self.client.health)[n0:]
+        hs = [h for h in list(self.client.health) if h["ticks"] > first["ticks"]]
+        over0 = first["overruns"]
         return statistics.mean(h["lateness_p99_ms"] for h in hs), hs[-1]["overruns"] - over0
 
     def close(self) -> None:
@@ -76,7 +77,7 @@ class Rig:
 
 
 def arrival(client: Client, seq: int) -> float | None:
-    for t, tm in reversed(client.telemetry):
+    for t, tm in reversed(list(client.telemetry)):        # a copy: the subscriber appends meanwhile
         if tm.seq <= seq:
             return t if tm.seq == seq else None
     return None

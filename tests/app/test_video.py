@@ -66,7 +66,7 @@ def seq_shown(pg, element=None) -> int | None:
 
 def arrival(lab, seq: int) -> float | None:
     """When the test's own subscriber heard tick ``seq`` (monotonic s), or None if it did not."""
-    for t, tm in reversed(lab.client.telemetry):
+    for t, tm in reversed(list(lab.client.telemetry)):    # a copy: the subscriber appends meanwhile
         if tm.seq <= seq:
             return t if tm.seq == seq else None
     return None
