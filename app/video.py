@@ -103,7 +103,7 @@ class CameraWatch:
     def view(self, now: float) -> CameraView:
         """What every panel shows now."""
         if self.link.is_replay:
-            return CameraView("replay", frame=self.frame_no) if self.image else CameraView("none", why="no recorded video")
+            return CameraView("replay", frame=self.frame_no) if self.image else CameraView("none", why="no recorded video so far")
         st = self.status
         if not self.seen:
             return CameraView("none", why="no camera on this rig (helilab camera starts one)")

@@ -183,16 +183,15 @@ def test_the_replay_console_plays_the_recorded_video(lab, browser, tmp_path):
     files = sorted(tmp_path.glob("*.mcap"))
     assert files, "no recording"
     port = free_port()
-    proc = helilab("replay", str(files[-1]), "--connect", lab.endpoint, "--port", str(port))
+    proc = helilab("replay", str(files[-1]), "--connect", lab.endpoint, "--port", str(port), "--speed", "0.1")
     out: list[str] = []
     read_lines(proc, out)
     try:
         wait_until(lambda: any("replay console at http://" in ln for ln in out), timeout=40, what="the replay console")
         rp = open_console(browser, f"http://127.0.0.1:{port}")
         try:
-            rp.get_by_text("REPLAY").first.wait_for(timeout=10000)
-            rp.get_by_role("button", name="Play").click()       # from the start (it may have ended meanwhile)
-            img = rp.locator("img").filter(has_not=rp.locator("canvas"))
+            rp.get_by_text("REPLAY playing").first.wait_for(timeout=30000)  # 5 s at 0.1x: 50 s of video
+            img = rp.locator("img")
 
             def shown() -> int | None:
                 for i in range(img.count()):
@@ -201,9 +200,11 @@ def test_the_replay_console_plays_the_recorded_video(lab, browser, tmp_path):
                         return seq_shown(rp, el)
                 return None
 
-            wait_until(lambda: shown() is not None, timeout=20, what="a recorded frame in the replay console")
-            first = shown()
-            wait_until(lambda: (shown() or 0) > (first or 0), timeout=10, what="the recorded video moving")
+            seen: list[int] = []
+            wait_until(lambda: seen.append(shown() or -1) or len(set(seen) - {-1}) >= 3,
+                       timeout=40, what="the recorded video playing in the replay console")
+            played = [x for x in seen if x >= 0]
+            assert played == sorted(played), f"the recorded frames came out of order: {played}"
             assert rp.locator('[data-badge="camera offline"]').count() == 0
         finally:
             rp.context.close()
