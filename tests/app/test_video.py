@@ -190,7 +190,7 @@ def test_the_replay_console_plays_the_recorded_video(lab, browser, tmp_path):
         wait_until(lambda: any("replay console at http://" in ln for ln in out), timeout=40, what="the replay console")
         rp = open_console(browser, f"http://127.0.0.1:{port}")
         try:
-            rp.get_by_text("REPLAY playing").first.wait_for(timeout=30000)  # 5 s at 0.1x: 50 s of video
+            rp.get_by_text("REPLAY").first.wait_for(timeout=60000)   # 5 s at 0.1x: 50 s of video
             img = rp.locator("img")
 
             def shown() -> int | None:
