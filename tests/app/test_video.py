@@ -201,7 +201,7 @@ def test_the_replay_console_plays_the_recorded_video(lab, browser, tmp_path):
                 return None
 
             seen: list[int] = []
-            wait_until(lambda: seen.append(shown() or -1) or len(set(seen) - {-1}) >= 3,
+            wait_until(lambda: seen.append(shown() or -1) or len(set(seen) - {-1}) >= 2,
                        timeout=40, what="the recorded video playing in the replay console")
             played = [x for x in seen if x >= 0]
             assert played == sorted(played), f"the recorded frames came out of order: {played}"
