@@ -27,6 +27,7 @@ helilab/<rig>/replay/cmd      -> replay   application/json           {"pause"|"s
 helilab/<rig>/replay/status   replay ->   application/json           t, duration, paused, speed
 helilab/<rig>/access/lease    access ->   application/json           the lease: state, operator, epoch
 helilab/<rig>/access/event    access ->   application/json           each audit entry: user, action, ...
+helilab/<rig>/camera/*        camera ->   protobuf, json, liveliness image, status, alive (bus/camera)
 ============================  ==========  =========================  ==================================
 """
 
@@ -47,7 +48,9 @@ SUFFIXES: dict[str, str] = {
     "calibration": "calibration",
     "alive": "alive", "io_encoders": "io/encoders", "io_volts": "io/volts", "record_cmd": "record/cmd",
     "record_status": "record/status", "record_files": "record/files", "replay_cmd": "replay/cmd", "replay_status": "replay/status",
-    "access_lease": "access/lease", "access_event": "access/event", "all": "**",
+    "access_lease": "access/lease", "access_event": "access/event",
+    "camera_image": "camera/image", "camera_status": "camera/status", "camera_alive": "camera/alive",
+    "all": "**",
 }
 
 
@@ -87,6 +90,9 @@ class RigKeys:
     replay_status: str = field(init=False)
     access_lease: str = field(init=False)  # the lease authority's lease
     access_event: str = field(init=False)  # every audit entry the lease authority writes
+    camera_image: str = field(init=False)  # the camera's frames (backend/bus/camera.py)
+    camera_status: str = field(init=False)
+    camera_alive: str = field(init=False)
     all: str = field(init=False)           # everything of the rig (the recorder's subscription)
 
     def __post_init__(self) -> None:

@@ -1,0 +1,292 @@
+"""The rig's camera in the console, in Chromium: moving video with the tick read back from
+screenshots (glass-to-glass latency against telemetry), Enlarge and Hide, "no video" within 2 s
+of the camera's death with the loop flying on, the phone layout, and the replay console playing
+recorded video."""
+
+from __future__ import annotations
+
+import io
+import signal
+import statistics
+import time
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from backend.bus import keys
+from backend.camera.barcode import read
+from tests.app.conftest import PHONE, open_console, read_lines, wait_until
+from tests.labproc import free_port, helilab, stop
+
+LIVE = 'iframe[data-camera="live"]'
+NONE = '[data-camera="none"]'
+DT = 0.002                     # the loop's period [s] (500 Hz)
+
+
+class Camera:
+    """``helilab camera --source test`` on the lab's router, on a free port."""
+
+    def __init__(self, endpoint: str) -> None:
+        self.port = free_port()
+        self.proc = helilab("camera", "--connect", endpoint, "--source", "test", "--port", str(self.port))
+        self.out: list[str] = []
+        read_lines(self.proc, self.out)
+        wait_until(lambda: any("player at" in ln for ln in self.out) or self.proc.poll() is not None,
+                   timeout=30, what="the camera service")
+        assert self.proc.poll() is None, "".join(self.out)
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            self.proc.wait(10)
+
+
+@pytest.fixture(scope="module")
+def camera(lab):
+    cam = Camera(lab.endpoint)
+    yield cam
+    cam.close()
+
+
+def picture(pg):
+    """The player's visible picture element (video for WebRTC, img for MJPEG) inside the console."""
+    return pg.frame_locator(LIVE).locator("video:visible, img:visible").first
+
+
+def seq_shown(pg, element=None) -> int | None:
+    """The tick in a screenshot of the picture (of the page, clipped to the element: the 3D view
+    keeps the page busy, so Playwright's wait for a still element would not end)."""
+    box = (element or picture(pg)).bounding_box(timeout=5000)
+    if not box or box["width"] < 20:
+        return None
+    png = pg.screenshot(clip=box, timeout=10000)
+    return read(np.asarray(Image.open(io.BytesIO(png)).convert("RGB")))
+
+
+def arrival(lab, seq: int) -> float | None:
+    """When the test's own subscriber heard tick ``seq`` (monotonic s), or None if it did not."""
+    for t, tm in reversed(list(lab.client.telemetry)):    # a copy: the subscriber appends meanwhile
+        if tm.seq <= seq:
+            return t if tm.seq == seq else None
+    return None
+
+
+def latencies(pg, lab, n: int) -> tuple[list[int], list[tuple[float, float]]]:
+    """``n`` screenshots of the picture: the ticks they show, and for each the bounds [ms] of its
+    glass-to-glass latency: from the tick's arrival on the bus to the start and to the end of the
+    screenshot that caught it (the picture was taken somewhere in between)."""
+    seqs, bounds = [], []
+    for _ in range(n):
+        t0 = time.monotonic()
+        seq = seq_shown(pg)
+        t1 = time.monotonic()
+        latest = lab.client.latest().seq
+        if seq is not None:
+            assert seq <= latest, f"the picture shows tick {seq}, telemetry has only reached {latest}"
+            at = arrival(lab, seq)
+            seqs.append(seq)
+            if at is not None:
+                bounds.append(((t0 - at) * 1000, (t1 - at) * 1000))
+        pg.wait_for_timeout(150)
+    return seqs, bounds
+
+
+def test_the_console_shows_moving_video_with_the_ticks_of_telemetry(lab, browser, camera):
+    pg = open_console(browser, lab.url)
+    try:
+        pg.locator(LIVE).wait_for(timeout=15000)
+        pg.frame_locator(LIVE).locator("body[data-transport=webrtc], body[data-transport=mjpeg]").wait_for(
+            timeout=20000)
+        wait_until(lambda: seq_shown(pg) is not None, timeout=20, what="a readable tick in the picture")
+        seqs, bounds = latencies(pg, lab, 12)
+        transport = pg.frame_locator(LIVE).locator("body").get_attribute("data-transport")
+        lo, hi = statistics.median(b[0] for b in bounds), statistics.median(b[1] for b in bounds)
+        print(f"\nglass-to-glass over {transport}, in the console: median between {lo:.0f} and {hi:.0f} ms "
+              f"(n = {len(bounds)}; the screenshot's own time is the spread)")
+        assert len(seqs) >= 10, f"only {len(seqs)} of 12 screenshots showed a readable tick"
+        assert seqs == sorted(seqs) and len(set(seqs)) >= 8, f"the picture does not move: {seqs}"
+        assert len(bounds) >= 8 and hi < 1500, f"glass-to-glass bounds {bounds} ms (loose; the target is in the benchmark)"
+        assert pg.locator('[data-badge="camera offline"]').count() == 0
+    finally:
+        pg.context.close()
+
+
+def test_the_video_enlarges_and_hides(lab, browser, camera):
+    pg = open_console(browser, lab.url)
+    try:
+        frame = pg.locator(LIVE)
+        frame.wait_for(timeout=15000)
+        small = frame.bounding_box()["width"]
+        pg.get_by_role("button", name="Enlarge").click()
+        wait_until(lambda: frame.bounding_box()["width"] > 1.6 * small, timeout=5, what="a larger video")
+        pg.get_by_role("button", name="Shrink").click()
+        wait_until(lambda: frame.bounding_box()["width"] < 1.2 * small, timeout=5, what="the video back to size")
+        pg.get_by_role("button", name="Hide video").click()
+        wait_until(lambda: pg.locator(LIVE).count() == 0, timeout=3, what="the video hidden")
+        pg.get_by_role("button", name="Show video").click()
+        pg.locator(LIVE).wait_for(timeout=5000)
+        wait_until(lambda: seq_shown(pg) is not None, timeout=20, what="the picture back")
+    finally:
+        pg.context.close()
+
+
+def test_a_phone_gets_the_video_in_its_sheet(lab, browser, camera):
+    pg = open_console(browser, lab.url, **PHONE)
+    try:
+        pg.get_by_text("Video", exact=True).first.tap()
+        pg.locator(LIVE).wait_for(timeout=15000)
+        pg.locator(LIVE).scroll_into_view_if_needed()          # the section opens at the sheet's end
+        wait_until(lambda: seq_shown(pg) is not None, timeout=25, what="a readable tick on the phone")
+        box = pg.locator(LIVE).bounding_box()
+        assert box["width"] <= PHONE["viewport"]["width"] and box["width"] > 200, box
+    finally:
+        pg.context.close()
+
+
+def test_killing_the_camera_shows_no_video_within_2_s_and_the_loop_flies_on(lab, browser, camera):
+    pg = open_console(browser, lab.url)
+    try:
+        pg.locator(LIVE).wait_for(timeout=15000)
+        seq0 = lab.client.latest().seq
+        t0 = time.monotonic()
+        camera.proc.send_signal(signal.SIGKILL)
+        pg.locator(NONE).first.wait_for(timeout=4000)
+        took = time.monotonic() - t0
+        pg.locator('[data-badge="camera offline"]').first.wait_for(timeout=5000)   # the status window too
+        print(f"\n'no video' {took:.2f} s after the camera was killed")
+        assert took < 2.0, f"'no video' took {took:.2f} s"
+        time.sleep(1.0)
+        ticks = lab.client.latest().seq - seq0
+        span = time.monotonic() - t0
+        assert ticks > 0.8 * span / DT, f"the loop slowed while the camera died: {ticks} ticks in {span:.1f} s"
+        assert not [e for e in lab.client.events if e.get("event") == "stalled"]
+        # a camera started again brings the video back
+        again = Camera(lab.endpoint)
+        try:
+            pg.locator(LIVE).wait_for(timeout=15000)
+            assert pg.locator('[data-badge="camera offline"]').count() == 0
+        finally:
+            again.close()
+    finally:
+        pg.context.close()
+
+
+def test_the_replay_console_plays_the_recorded_video(lab, browser, tmp_path):
+    cam = Camera(lab.endpoint)
+    rec = helilab("record", "--connect", lab.endpoint, "--out", str(tmp_path))
+    try:
+        time.sleep(5.0)
+    finally:
+        stop(rec)
+        cam.close()
+    files = sorted(tmp_path.glob("*.mcap"))
+    assert files, "no recording"
+    port = free_port()
+    proc = helilab("replay", str(files[-1]), "--connect", lab.endpoint, "--port", str(port), "--speed", "0.1")
+    out: list[str] = []
+    read_lines(proc, out)
+    try:
+        wait_until(lambda: any("replay console at http://" in ln for ln in out), timeout=40, what="the replay console")
+        rp = open_console(browser, f"http://127.0.0.1:{port}")
+        try:
+            rp.get_by_text("REPLAY").first.wait_for(timeout=60000)   # 5 s at 0.1x: 50 s of video
+            img = rp.locator("img")
+
+            def shown() -> int | None:
+                for i in range(img.count()):
+                    el = img.nth(i)
+                    if el.is_visible() and (el.bounding_box() or {}).get("width", 0) > 150:
+                        return seq_shown(rp, el)
+                return None
+
+            seen: list[int] = []
+            wait_until(lambda: seen.append(shown() or -1) or len(set(seen) - {-1}) >= 2,
+                       timeout=40, what="the recorded video playing in the replay console")
+            played = [x for x in seen if x >= 0]
+            assert played == sorted(played), f"the recorded frames came out of order: {played}"
+            assert rp.locator('[data-badge="camera offline"]').count() == 0
+        finally:
+            rp.context.close()
+    finally:
+        stop(proc)
+
+
+class _Payload:
+    def __init__(self, data: bytes) -> None:
+        self.data = data
+
+    def to_bytes(self) -> bytes:
+        return self.data
+
+
+class _Sample:
+    def __init__(self, data: bytes = b"", kind=None) -> None:
+        self.payload, self.kind = _Payload(data), kind
+
+
+class _Link:
+    """What the video panel uses of the console's link, on a session of its own."""
+
+    def __init__(self, session, rig: str) -> None:
+        from plant.io.drops import DropCounter
+
+        self.session, self.rig, self.keys = session, rig, keys.RigKeys(rig)
+        self.is_replay = False
+        self.drops = DropCounter(__import__("logging").getLogger("test"))
+
+
+@pytest.fixture(scope="module")
+def watch():
+    import zenoh
+
+    from app.video import CameraWatch
+    from backend.bus.session import open_session
+
+    with open_session("peer", [f"tcp/127.0.0.1:{free_port()}"]) as s:
+        w = CameraWatch(_Link(s, "vidunit"))
+        w.zenoh = zenoh
+        yield w
+
+
+def _status(**kw) -> bytes:
+    import json
+
+    return json.dumps({"fps": 30, "width": 640, "height": 480, "url": "http://127.0.0.1:8090", "source": "test",
+                       "error": ""} | kw).encode()
+
+
+def test_the_panel_follows_the_camera_states(watch):
+    now = time.monotonic()
+    assert watch.view(now).why.startswith("no camera on this rig")
+    watch._on_alive(_Sample(kind=watch.zenoh.SampleKind.PUT))
+    watch._on_status(_Sample(_status()))
+    v = watch.view(time.monotonic())
+    assert (v.state, v.url) == ("live", "http://127.0.0.1:8090")
+    assert watch.view(time.monotonic() + 2.0).why == "camera offline"           # status silent 2 s
+    watch._on_status(_Sample(_status(fps=0, error="no camera at /dev/video0")))
+    assert watch.view(time.monotonic()).why == "camera offline: no camera at /dev/video0"
+    watch._on_status(_Sample(_status()))
+    watch._on_alive(_Sample(kind=watch.zenoh.SampleKind.DELETE))                  # the token went
+    assert watch.view(time.monotonic()).why == "camera offline"
+    watch._on_alive(_Sample(kind=watch.zenoh.SampleKind.PUT))
+    assert watch.view(time.monotonic()).state == "live"
+
+
+@pytest.mark.parametrize("bad", [_status(url='http://x/"><img src=x onerror=alert(1)>'), _status(fps=float("nan")),
+                                 b"\xff\xfe", b"[" * 100, _status(url="javascript:alert(1)")])
+def test_hostile_camera_messages_change_nothing(watch, bad):
+    watch._on_alive(_Sample(kind=watch.zenoh.SampleKind.PUT))
+    watch._on_status(_Sample(_status(url="http://127.0.0.1:9999")))
+    watch._on_status(_Sample(bad))
+    watch._on_image(_Sample(bad))
+    v = watch.view(time.monotonic())
+    assert (v.state, v.url) == ("live", "http://127.0.0.1:9999")
+
+
+def test_what_reaches_the_page_is_escaped():
+    from app.video import no_video, player
+
+    assert "<script>" not in no_video("camera offline: <script>alert(1)</script>")
+    html_ = player('http://h/player?rig=a&exp=1&sig="x"', 4 / 3)
+    assert '"x"' not in html_ and "&amp;exp=1" in html_
