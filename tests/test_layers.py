@@ -17,7 +17,7 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = ("plant", "backend", "app")
 RANK = {"plant": 0, "backend.control": 1, "backend.sim": 2, "backend.bus": 2, "backend.runtime": 3,
-        "backend.recording": 3, "backend.access": 3, "backend.foxglove": 3, "backend.cli": 4, "app": 5}
+        "backend.recording": 3, "backend.access": 3, "backend.foxglove": 3, "backend.lab": 3.5, "backend.cli": 4, "app": 5}
 # what the console may import of the backend (the app talks to the backend over the bus)
 APP_MAY_IMPORT = ("backend.bus", "backend.control.faults", "backend.control.signals", "backend.access.acl",
                   "backend.cli.common")

@@ -179,3 +179,42 @@ def access_control(rigs: tuple[str, ...]) -> dict[str, Any]:
     subjects = [{"id": f"as_{i}", "usernames": [i]} for i in GRANTS]
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
             "policies": policies}
+
+
+# --- a lab network: routers linked to routers ----------------------------------------------
+LINK_MESSAGES = ("put", "declare_subscriber", "query", "reply", "declare_queryable", "liveliness_token",
+                 "liveliness_query", "declare_liveliness_subscriber")
+
+
+def router_zid(lab: LabAccess, host: str) -> str:
+    """The Zenoh id of the lab router on ``host``: derived from the lab's router secret, so only who
+    holds the access file can know it (16 bytes, hex)."""
+    import hashlib
+    import hmac
+
+    return hmac.new(lab.router_password.encode(), f"router:{host}".encode(), hashlib.sha256).hexdigest()[:32]
+
+
+def link_settings(lab: LabAccess, host: str, dials: tuple[str, ...] | list[str] = ()) -> dict[str, Any]:
+    """The settings of the router on ``host`` in a lab network (:meth:`LabAccess.router_settings`
+    and the links): it signs in to the routers it connects to as ``router`` (the connecting side
+    of ``transport/auth/usrpwd``), accepts routers signing in as ``router``, and lets the lab's
+    keys pass over both kinds of link. A router it dials (``dials``, by host) does not sign in
+    to it, so that link is known by the dialled router's id (:func:`router_zid`)."""
+    assert lab.path is not None
+    users = lab.path.with_suffix(".routers.users")
+    _write_private(users, "".join(f"{i}:{p}\n" for i, p in lab.passwords.items())
+                   + f"router:{lab.router_password}\n")
+    settings = lab.router_settings()
+    settings["id"] = router_zid(lab, host)
+    settings["transport/auth/usrpwd"] = {**settings["transport/auth/usrpwd"], "dictionary_file": str(users)}
+    acl = settings["access_control"]
+    chunks = list(lab.rigs) + [f"{REPLAY_PREFIX}$*"]
+    acl["rules"].append({"id": "router_link", "messages": list(LINK_MESSAGES), "flows": ["ingress", "egress"],
+                         "permission": "allow", "key_exprs": [f"{ROOT}/{c}/**" for c in chunks]})
+    subjects = [{"id": "as_router", "usernames": ["router"]}]
+    if dials:
+        subjects.append({"id": "as_dialled_router", "zids": [router_zid(lab, h) for h in dials]})
+    acl["subjects"] += subjects
+    acl["policies"].append({"rules": ["router_link"], "subjects": [s["id"] for s in subjects]})
+    return settings

@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
+import re
 import secrets
 import sqlite3
 import threading
@@ -49,7 +51,21 @@ MIGRATIONS: tuple[str, ...] = (
                            t_to REAL NOT NULL, created_by TEXT NOT NULL, created REAL NOT NULL);
     CREATE INDEX bookings_rig ON bookings (rig, t_from);
     """,
+    # 3: the index of every recorded session, from every rig of the lab
+    """
+    CREATE TABLE recordings (id INTEGER PRIMARY KEY, rig TEXT NOT NULL, file TEXT NOT NULL,
+                             operator TEXT NOT NULL DEFAULT '', grp TEXT NOT NULL DEFAULT '', epoch INTEGER,
+                             start REAL NOT NULL, duration_s REAL, size INTEGER, messages INTEGER,
+                             faults TEXT NOT NULL DEFAULT '[]', indexed REAL NOT NULL, UNIQUE (rig, file));
+    CREATE INDEX recordings_operator ON recordings (operator, start);
+    CREATE INDEX recordings_start ON recordings (start);
+    """,
 )
+RECORDING_FILE = re.compile(r"^[a-z0-9][a-z0-9_\-]{0,62}-[0-9]{8}-[0-9]{6}-[0-9]{3}(-[0-9]{1,4})?\.mcap$")
+FAULT_NAME = re.compile(r"^[a-z_]{1,32}$")
+MAX_FAULTS = 16
+MAX_SIZE = 1 << 44          # bytes of one recording (16 TiB)
+MAX_DURATION_S = 30 * 86400.0
 
 
 class Throttled(RuntimeError):
@@ -243,6 +259,50 @@ class LabDB:
         with self._lock:
             return [dict(r) for r in self._db.execute(q + " ORDER BY t_from", args).fetchall()]
 
+    # --- the index of recorded sessions -------------------------------------------------
+    def index_recording(self, rig: str, file: str, start: float, **facts: Any) -> None:
+        """Add a session to the index or complete its row: a fact not known (None, or an empty
+        operator or group) never replaces one already written."""
+        row = check_recording(rig, file, start, **facts)
+        with self._lock:
+            self._db.execute(
+                "INSERT INTO recordings (rig, file, operator, grp, epoch, start, duration_s, size, messages, faults, "
+                "indexed) VALUES (:rig, :file, :operator, :grp, :epoch, :start, :duration_s, :size, :messages, "
+                ":faults, :now) ON CONFLICT (rig, file) DO UPDATE SET "
+                "operator = CASE WHEN excluded.operator != '' THEN excluded.operator ELSE operator END, "
+                "grp = CASE WHEN excluded.grp != '' THEN excluded.grp ELSE grp END, "
+                "epoch = COALESCE(excluded.epoch, epoch), duration_s = COALESCE(excluded.duration_s, duration_s), "
+                "size = COALESCE(excluded.size, size), messages = COALESCE(excluded.messages, messages), "
+                "faults = CASE WHEN excluded.faults != '[]' THEN excluded.faults ELSE faults END, "
+                "indexed = excluded.indexed", {**row, "now": self.clock()})
+
+    def recordings(self, viewer: dict[str, Any], rig: str | None = None, since: float | None = None,
+                   limit: int = 200) -> list[dict[str, Any]]:
+        """The sessions ``viewer`` (a user: ``name``, ``role``) may see, newest first: a student
+        only those recorded under their own leases, a teaching assistant or admin every one."""
+        role, name = viewer.get("role"), viewer.get("name")
+        q, args = ("SELECT rig, file, operator, grp, epoch, start, duration_s, size, messages, faults "
+                   "FROM recordings WHERE 1 = 1"), []
+        if role not in ("ta", "admin"):
+            if not isinstance(name, str) or not name:
+                return []
+            q, args = q + " AND operator = ?", args + [name]
+        if rig:
+            q, args = q + " AND rig = ?", args + [rig]
+        if since is not None:
+            q, args = q + " AND start >= ?", args + [float(since)]
+        with self._lock:
+            rows = self._db.execute(q + " ORDER BY start DESC, id DESC LIMIT ?",
+                                    args + [max(1, min(int(limit), 10_000))]).fetchall()
+        out = [dict(r) for r in rows]
+        for r in out:
+            r["faults"] = json.loads(r["faults"])
+        return out
+
+    def indexed_files(self, rig: str) -> set[str]:
+        with self._lock:
+            return {r[0] for r in self._db.execute("SELECT file FROM recordings WHERE rig = ?", (rig,))}
+
     # --- audit trail --------------------------------------------------------------------
     def audit(self, user: str, rig: str, action: str, detail: dict[str, Any] | None = None) -> None:
         text = json.dumps(detail or {}, separators=(",", ":"), default=str)
@@ -266,6 +326,36 @@ class LabDB:
         for r in out:
             r["detail"] = json.loads(r["detail"])
         return out[::-1]
+
+
+def _number(value: Any, field: str, lo: float, hi: float, integer: bool = False) -> float | int | None:
+    """None stays None (not known); anything else must be a finite number in [lo, hi]."""
+    if value is None:
+        return None
+    ok = isinstance(value, int) if integer else isinstance(value, (int, float))
+    if isinstance(value, bool) or not ok or not math.isfinite(value) or not lo <= value <= hi:
+        raise FieldError(field, f"must be {'an integer' if integer else 'a number'} in [{lo:g}, {hi:g}], "
+                                f"got {str(value)[:40]!r}")
+    return value
+
+
+def check_recording(rig: Any, file: Any, start: Any, operator: Any = "", group: Any = "", epoch: Any = None,
+                    duration_s: Any = None, size: Any = None, messages: Any = None,
+                    faults: Any = ()) -> dict[str, Any]:
+    """One index row, every field checked (they arrive from the bus): a recorder's file name only."""
+    if not isinstance(file, str) or not RECORDING_FILE.match(file):
+        raise FieldError("file", f"is not a recording's file name (<rig>-YYYYmmdd-HHMMSS-mmm.mcap): {str(file)[:80]!r}")
+    rig = check_name(rig, "rig")
+    if not file.startswith(rig + "-"):
+        raise FieldError("file", f"{file!r} is not a recording of rig {rig!r}")
+    if not isinstance(faults, (list, tuple)) or len(faults) > MAX_FAULTS or \
+            not all(isinstance(f, str) and FAULT_NAME.match(f) for f in faults):
+        raise FieldError("faults", f"must be at most {MAX_FAULTS} fault names, got {str(faults)[:80]!r}")
+    return {"rig": rig, "file": file, "operator": check_name(operator, "operator") if operator else "",
+            "grp": check_group(group), "epoch": _number(epoch, "epoch", -1, 2**62, True),
+            "start": _number(start, "start", 0.0, 1e11), "duration_s": _number(duration_s, "duration_s", 0.0, MAX_DURATION_S),
+            "size": _number(size, "size", 0, MAX_SIZE, True), "messages": _number(messages, "messages", 0, 2**62, True),
+            "faults": json.dumps(sorted(set(faults)))}
 
 
 def default_data_dir() -> Path:

@@ -11,7 +11,7 @@ import argparse
 import logging
 
 from backend.bus.logs import LEVELS, configure_logging
-from backend.cli import access, foxglove, lab, net, rec
+from backend.cli import access, foxglove, lab, labnet, net, rec
 from backend.cli.common import die_with_parent, net_args, run_reporting
 
 log = logging.getLogger("backend.cli")
@@ -28,6 +28,7 @@ def build_parser() -> argparse.ArgumentParser:
     access.add_service_command(sub, net_args)
     access.add_lab_config_command(sub)
     foxglove.add_commands(sub)
+    labnet.add_commands(sub)
     return ap
 
 

@@ -1,0 +1,262 @@
+"""A lab of rigs from the command line: ``helilab lab check``, ``lab up``, ``lab node``, ``lab router``, ``lab index``.
+
+(``backend/cli/lab.py`` is the lab's maths: ``design`` and ``sim``.)
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from backend.cli.common import child_env, serving, stop_child, stop_event
+
+log = logging.getLogger("backend.cli")
+RETRY = {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}
+
+
+def cmd_check(args: argparse.Namespace) -> int:
+    from backend.lab.config import check_lab
+
+    lab, problems = check_lab(args.file)
+    for p in problems:
+        print(p.text(args.file), file=sys.stderr)
+    if lab is None:
+        print(f"helilab lab check: {len(problems)} problem{'s' * (len(problems) != 1)} in {args.file}", file=sys.stderr)
+        return 2
+    print(f"helilab lab check: {args.file}: lab {lab.name!r}, {len(lab.rigs)} rigs on {len(lab.hosts)} hosts, "
+          f"{len(lab.routers)} routers, {len(lab.links)} links, lab router on {lab.lobby!r}")
+    return 0
+
+
+def _access(lab, create: bool):
+    """The lab's access file: made with fresh credentials where the lab router runs, else copied there."""
+    from backend.access.acl import LabAccess
+    from backend.access.fields import FieldError
+
+    rigs = tuple(r.name for r in lab.rigs)
+    if not lab.access.exists():
+        if not create:
+            raise FieldError("access", f"{lab.access} is missing: copy it from the lab router's host "
+                             f"({lab.lobby}), where helilab lab node makes it")
+        return LabAccess.create(lab.access, rigs)
+    access = LabAccess.load(lab.access)
+    if access.rigs != rigs:
+        if create and _owns_access(lab):
+            return LabAccess.create(lab.access, rigs)
+        raise FieldError("access", f"{lab.access} is for rigs {', '.join(access.rigs)}, the lab file has "
+                         f"{', '.join(rigs)}: make it anew (helilab lab-config {lab.access} --force "
+                         + " ".join(f"--rig {r}" for r in rigs) + ") and copy it to every host")
+    return access
+
+
+def _owns_access(lab) -> bool:
+    """A demo lab (``lab up --rigs N``) owns its access file: a different number of rigs remakes it."""
+    return lab.name == "demo" and lab.path is not None and lab.path.parent == lab.data
+
+
+def cmd_router(args: argparse.Namespace) -> int:
+    """The router of one host of the lab, linked to the routers the lab file says, with the lab's ACL."""
+    from backend.access.acl import LabAccess, link_settings
+    from backend.bus.session import open_session
+    from backend.lab.config import load_lab
+
+    lab = load_lab(args.lab)
+    if args.host not in lab.routers:
+        from backend.access.fields import FieldError
+
+        raise FieldError("host", f"no router on host {args.host!r} in {args.lab}")
+    access = LabAccess.load(lab.access)
+    ups = lab.uplinks(args.host)
+    settings = link_settings(access, args.host, [u.target for u in ups])
+    lease_ms = int(lab.link_lease_s * 1000)
+    settings.update({"transport/link/tx/lease": lease_ms, "transport/link/tx/keep_alive": 4,
+                     "connect/retry": RETRY})
+    listen = list(lab.routers[args.host].listen)
+    stop = stop_event()
+    with open_session("router", listen, [u.endpoint for u in ups], settings=settings):
+        log.info("router of %s on %s%s, with the lab's sign-in and access control", args.host, ", ".join(listen),
+                 "".join(f"; linked to {u.target} at {u.endpoint}" for u in ups))
+        while not stop.wait(0.5):
+            pass
+    return 0
+
+
+def _listening(endpoint: str) -> bool:
+    hostport = endpoint.split("/", 1)[1]
+    host, port = hostport.rsplit(":", 1)
+    with socket.socket(socket.AF_INET6 if ":" in host.strip("[]") else socket.AF_INET) as s:
+        s.settimeout(0.3)
+        return s.connect_ex((host.strip("[]"), int(port))) == 0
+
+
+def start_lobby(lab, parts) -> subprocess.Popen | None:
+    """Where the lobby page (one URL for the whole lab) will start; until it exists, each rig's console
+    is printed instead."""
+    return None
+
+
+def _ensure_admin(db_path: Path) -> None:
+    """A first admin account, its password printed once, so that the lab can be signed in to."""
+    import secrets
+
+    from backend.access.db import LabDB
+
+    db = LabDB(db_path)
+    try:
+        if not any(u["role"] == "admin" for u in db.users()):
+            password = secrets.token_urlsafe(12)
+            db.add_user("admin", "admin", password=password)
+            db.audit("cli", "", "user_added", {"name": "admin", "role": "admin"})
+            print(f"helilab lab: first start: account admin, password {password} "
+                  "(change it with helilab users passwd admin)", flush=True)
+    finally:
+        db.close()
+
+
+def run_host(lab, host: str, console_host: str, log_level: str) -> int:
+    """Start what ``host`` runs for the lab, supervise it, and stop it all on Ctrl-C (backends first)."""
+    from backend.lab.plan import BACKEND, CONSOLE, ROUTER, SERVICE, host_parts
+
+    assert lab.path is not None
+    lab.data.mkdir(parents=True, exist_ok=True)
+    _access(lab, create=host == lab.lobby)
+    if host == lab.lobby and lab.rigs:
+        _ensure_admin(lab.data / "lab.db")
+    parts = host_parts(lab, host, lab.path, console_host)
+    py = [sys.executable, "-m", "backend.cli", "--log-level", log_level]
+    env = child_env()
+    stop = stop_event()
+    procs: list[tuple] = []
+    log.info("lab %r, host %s: %s", lab.name, host, ", ".join(p.name for p in parts))
+    t0 = time.monotonic()
+    try:
+        for stage in sorted({p.stage for p in parts}):
+            for part in (p for p in parts if p.stage == stage):
+                procs.append((part, subprocess.Popen([*py, *part.argv], env=env)))
+            if stage == ROUTER:
+                ep = lab.routers[host].listen[0]
+                deadline = time.monotonic() + 20
+                while not _listening(lab.endpoint_of(host)) and not stop.is_set():
+                    if time.monotonic() > deadline or procs[0][1].poll() is not None:
+                        log.error("the router did not start on %s", ep)
+                        return 1
+                    time.sleep(0.1)
+        lobby = start_lobby(lab, parts)
+        waiting = {part.name: part for part, _ in procs if part.url}
+        gone: set[str] = set()
+        while not stop.wait(0.3):
+            for part, proc in procs:
+                if proc.poll() is not None and part.name not in gone:
+                    gone.add(part.name)
+                    log.error("%s stopped (exit code %s)", part.name, proc.returncode)
+            if procs[0][1].poll() is not None:
+                log.error("the router stopped; stopping the rest")
+                break
+            for name, part in list(waiting.items()):
+                if serving(part.url):
+                    del waiting[name]
+                    print(f"helilab lab: rig {part.rig}: console at {part.url}", flush=True)
+                    if not waiting:
+                        log.info("the lab is ready after %.1f s: %d rigs%s (Ctrl-C stops everything, motors at "
+                                 "0 V first)", time.monotonic() - t0, len(lab.rigs_on(host)) or len(lab.rigs),
+                                 "" if lobby else "; the lobby page is not part of this release: open each "
+                                 "rig's console above")
+    finally:
+        for stages in ((BACKEND,), (CONSOLE, SERVICE), (ROUTER,)):    # 0 V first, the routers last
+            group = [proc for part, proc in procs if part.stage in stages]
+            for proc in group:
+                if proc.poll() is None:
+                    proc.send_signal(signal.SIGINT)
+            for proc in group:
+                stop_child(proc)
+    return 0
+
+
+def cmd_up(args: argparse.Namespace) -> int:
+    from backend.lab.config import load_lab
+    from backend.lab.plan import demo_lab_file
+
+    if args.lab:
+        lab = load_lab(args.lab)
+        if len(lab.hosts) > 1:
+            log.warning("%s has %d hosts: lab up runs only the lab router's host %r; run helilab lab node "
+                        "--lab %s --host NAME on the others", args.lab, len(lab.hosts), lab.lobby, args.lab)
+    else:
+        from backend.access.db import default_data_dir
+
+        data = Path(args.data) if args.data else default_data_dir() / "demo-lab"
+        lab = load_lab(demo_lab_file(args.rigs, data.resolve(), args.listen, args.lobby_port, args.console_port))
+    return run_host(lab, lab.lobby, args.host, args.log_level)
+
+
+def cmd_node(args: argparse.Namespace) -> int:
+    from backend.lab.config import load_lab
+
+    lab = load_lab(args.lab)
+    if args.host not in lab.hosts:
+        from backend.access.fields import FieldError
+
+        raise FieldError("host", f"no host {args.host!r} in {args.lab}; its hosts are {', '.join(lab.hosts)}")
+    return run_host(lab, args.host, args.console_host, args.log_level)
+
+
+def cmd_index(args: argparse.Namespace) -> int:
+    """The index of every session: follows each rig's recorder on the bus and writes the lab database."""
+    from backend.access.acl import LabAccess
+    from backend.access.db import LabDB
+    from backend.access.index import SessionIndex
+    from backend.bus.session import open_session
+    from backend.lab.config import load_lab
+    from backend.lab.files import local_file_facts
+
+    lab = load_lab(args.lab)
+    db = LabDB(lab.data / "lab.db")
+    stop = stop_event()
+    with open_session("client", connect=[lab.endpoint_of(lab.lobby)],
+                      auth=LabAccess.load(lab.access).credentials("observer")) as session:
+        index = SessionIndex(session, db, [r.name for r in lab.rigs],
+                             facts=local_file_facts(lab.data / "recordings"))
+        log.info("indexing the sessions of %s", ", ".join(r.name for r in lab.rigs))
+        try:
+            while not stop.wait(0.5):
+                index.tick()
+        finally:
+            index.close()
+            db.close()
+    return 0
+
+
+def add_commands(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("lab", help="a lab of rigs: check its file, run it on one machine or one host of many")
+    lsub = p.add_subparsers(dest="lab_command", required=True)
+    a = lsub.add_parser("check", help="check a lab file: one message per problem, exit 2 on any")
+    a.add_argument("file")
+    a.set_defaults(func=cmd_check)
+    a = lsub.add_parser("up", help="a whole lab on this machine: N simulated rigs, or a lab file's lab router host")
+    g = a.add_mutually_exclusive_group()
+    g.add_argument("--rigs", type=int, default=4, help="simulated rigs of a demo lab (default 4)")
+    g.add_argument("--lab", default=None, metavar="FILE", help="the lab file")
+    a.add_argument("--data", default=None, help="the demo lab's data folder (default: demo-lab in the data folder)")
+    a.add_argument("--listen", default="tcp/127.0.0.1:7447", help="the demo lab router's endpoint")
+    a.add_argument("--lobby-port", type=int, default=8080)
+    a.add_argument("--console-port", type=int, default=8081, help="the first rig's console port (one a rig)")
+    a.add_argument("--host", default="127.0.0.1", help="address the consoles bind to")
+    a.set_defaults(func=cmd_up)
+    a = lsub.add_parser("node", help="what the lab file puts on one host (a rig PC, or the lab router's host)")
+    a.add_argument("--lab", required=True, metavar="FILE")
+    a.add_argument("--host", required=True, help="this machine's name in the lab file")
+    a.add_argument("--console-host", default="127.0.0.1", help="address the consoles bind to")
+    a.set_defaults(func=cmd_node)
+    a = lsub.add_parser("router", help="one host's router of the lab network, linked and access-controlled")
+    a.add_argument("--lab", required=True, metavar="FILE")
+    a.add_argument("--host", required=True)
+    a.set_defaults(func=cmd_router)
+    a = lsub.add_parser("index", help="index every rig's recorded sessions in the lab database")
+    a.add_argument("--lab", required=True, metavar="FILE")
+    a.set_defaults(func=cmd_index)

@@ -1,0 +1,95 @@
+"""What each host of a lab runs: its router, its rigs' backends and recorders, and on the lobby's host
+the lease authority, the session index and the rigs' consoles.
+
+The plan is data (:class:`Part`: a name, a ``helilab`` command line, a stage); the command
+line runs it (``helilab lab up``, ``helilab lab node``). Stages start in order and stop in
+reverse, except that every backend stops first, so the motors are at 0 V before anything
+else goes; the routers go last.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+from backend.lab.config import Lab, Rig
+
+ROUTER, BACKEND, SERVICE, CONSOLE = 0, 1, 2, 3
+NAME_LINE = re.compile(r'^name\s*=.*$', re.M)
+
+
+@dataclass(frozen=True)
+class Part:
+    """One process of the lab: ``argv`` after ``helilab --log-level L``."""
+
+    name: str
+    argv: tuple[str, ...]
+    stage: int
+    rig: str = ""
+    url: str = ""                  # what it serves, once it answers
+
+
+def rig_file(rig: Rig, data: Path) -> Path:
+    """The rig's own rig file in the data folder: its rig file with ``name`` set to the lab's name
+    for it, so each rig of the lab has its own keys on the bus."""
+    from plant.params import RIGS_DIR, load_rig
+
+    src = Path(rig.rig) if Path(rig.rig).suffix else RIGS_DIR / f"{rig.rig}.toml"
+    text = src.read_text()
+    head, sep, rest = text.partition("\n[")              # the top-level entries come before any table
+    line = f'name = "{rig.name}"'
+    head = NAME_LINE.sub(line, head, count=1) if NAME_LINE.search(head) else f"{line}\n{head}"
+    out = data / "rigs" / f"{rig.name}.toml"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(head + sep + rest)
+    if load_rig(out).name != rig.name:        # the copy must be the rig it claims to be
+        raise ValueError(f"{out}: could not name the rig {rig.name!r}")
+    return out
+
+
+def host_parts(lab: Lab, host: str, lab_file: Path, console_host: str = "127.0.0.1") -> list[Part]:
+    """The processes ``host`` runs for ``lab``, in start order."""
+    if host not in lab.hosts:
+        raise KeyError(f"no host {host!r} in the lab file; its hosts are {', '.join(lab.hosts)}")
+    access = str(lab.access)
+    ep = lab.endpoint_of(host)
+    parts = [Part(f"router {host}", ("lab", "router", "--lab", str(lab_file), "--host", host), ROUTER)]
+    for rig in lab.rigs_on(host):
+        rf = str(rig_file(rig, lab.data))
+        net = ("--connect", ep, "--lab-config", access)
+        plant = ("--plant", rig.plant) + (("--hil-emulator",) if rig.hil_emulator else ())
+        parts.append(Part(f"backend {rig.name}", ("backend", "--rig", rf, *net, *plant, "--leases", "--rt"),
+                          BACKEND, rig.name))
+        parts.append(Part(f"recorder {rig.name}", ("record", "--service", "--rig", rf, *net,
+                                                   "--out", str(lab.data / "recordings" / rig.name)),
+                          SERVICE, rig.name))
+    if host == lab.lobby:
+        net = ("--connect", ep, "--lab-config", access)
+        rigs = [a for r in lab.rigs for a in ("--rig", str(rig_file(r, lab.data)))]
+        if lab.rigs:
+            parts.append(Part("lease authority", ("access", *rigs, *net, "--lab-db", str(lab.data / "lab.db")),
+                              SERVICE))
+            parts.append(Part("session index", ("lab", "index", "--lab", str(lab_file)), SERVICE))
+        for i, rig in enumerate(lab.rigs):
+            port = lab.console_port + i
+            parts.append(Part(f"console {rig.name}", ("ui", "--rig", str(rig_file(rig, lab.data)), *net,
+                                                       "--host", console_host, "--port", str(port)),
+                              CONSOLE, rig.name, f"http://{console_host}:{port}"))
+    return parts
+
+
+def demo_lab_file(rigs: int, data: Path, listen: str, lobby_port: int = 8080, console_port: int = 8081) -> Path:
+    """Write the lab file of a lab on this machine alone (one host, one router, ``rigs`` simulated
+    rigs ``rig1`` … ``rigN``) into ``data`` and return its path."""
+    if not 1 <= rigs <= 64:
+        raise ValueError(f"--rigs must be 1..64, got {rigs}")
+    rows = "".join(f'\n[[rigs]]\nname = "rig{i}"\nhost = "local"\n' for i in range(1, rigs + 1))
+    text = (f'# made by helilab lab up --rigs {rigs}\n[lab]\nname = "demo"\nlobby = "local"\n'
+            f'lobby_port = {lobby_port}\nconsole_port = {console_port}\ndata = "."\n\n'
+            f'[[hosts]]\nname = "local"\naddress = "127.0.0.1"\n\n'
+            f'[[routers]]\nhost = "local"\nlisten = ["{listen}"]\n{rows}')
+    data.mkdir(parents=True, exist_ok=True)
+    path = data / "lab.toml"
+    path.write_text(text)
+    return path
