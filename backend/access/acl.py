@@ -192,7 +192,8 @@ def router_zid(lab: LabAccess, host: str) -> str:
     import hashlib
     import hmac
 
-    return hmac.new(lab.router_password.encode(), f"router:{host}".encode(), hashlib.sha256).hexdigest()[:32]
+    digest = hmac.new(lab.router_password.encode(), f"router:{host}".encode(), hashlib.sha256).hexdigest()
+    return digest[:32].lstrip("0") or "1"      # Zenoh refuses an id with leading zeros
 
 
 def link_settings(lab: LabAccess, host: str, dials: tuple[str, ...] | list[str] = ()) -> dict[str, Any]:

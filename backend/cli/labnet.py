@@ -76,7 +76,7 @@ def cmd_router(args: argparse.Namespace) -> int:
     settings = link_settings(access, args.host, [u.target for u in ups])
     lease_ms = int(lab.link_lease_s * 1000)
     settings.update({"transport/link/tx/lease": lease_ms, "transport/link/tx/keep_alive": 4,
-                     "connect/retry": RETRY})
+                     "connect/retry": RETRY, "scouting/gossip/enabled": False})   # only the file's links
     listen = list(lab.routers[args.host].listen)
     stop = stop_event()
     with open_session("router", listen, [u.endpoint for u in ups], settings=settings):
