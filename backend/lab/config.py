@@ -173,9 +173,15 @@ def _parse_rows(data: dict[str, Any], lines: _Lines, problems: list[Problem]) ->
                 else:
                     parsed[e.name] = row[e.name]
             parsed["_line"] = lines.table(tname, idx)
+            parsed["_lines"] = {e.name: lines.entry(tname, idx, e.name) for e in entries if e.name in row}
             rows.append(parsed)
         out[tname] = rows
     return out
+
+
+def _at(row: dict, key: str) -> int | None:
+    """The line of a row's entry, else of the row's table header."""
+    return row["_lines"].get(key) or row["_line"]
 
 
 def _unique(rows: list[dict], key: str, table: str, problems: list[Problem]) -> None:
@@ -185,7 +191,7 @@ def _unique(rows: list[dict], key: str, table: str, problems: list[Problem]) -> 
         if v is None:
             continue
         if v in seen:
-            problems.append(Problem(r["_line"], f"{table}[{i}].{key}", f"{v!r} again (first in {table}[{seen[v]}])"))
+            problems.append(Problem(_at(r, key), f"{table}[{i}].{key}", f"{v!r} again (first in {table}[{seen[v]}])"))
         else:
             seen[v] = i
 
@@ -198,18 +204,18 @@ def _relations(rows: dict[str, list[dict]], problems: list[Problem]) -> None:
     routers = {r["host"]: r for r in rows["routers"] if r["host"]}
     for i, r in enumerate(rows["routers"]):
         if r["host"] and r["host"] not in hosts:
-            problems.append(Problem(r["_line"], f"routers[{i}].host", f"no host {r['host']!r} in [[hosts]]"))
+            problems.append(Problem(_at(r, "host"), f"routers[{i}].host", f"no host {r['host']!r} in [[hosts]]"))
         elif r["host"] and r["listen"] and hosts[r["host"]]["address"]:
             addr = hosts[r["host"]]["address"]
             for ep in r["listen"]:
                 if endpoint_host(ep) not in (addr, *WILDCARDS):
-                    problems.append(Problem(r["_line"], f"routers[{i}].listen",
+                    problems.append(Problem(_at(r, "listen"), f"routers[{i}].listen",
                                             f"{ep} is not on host {r['host']} ({addr})"))
     owner: dict[str, str] = {}
     for r in rows["routers"]:
         for ep in r["listen"] or ():
             if ep in owner:
-                problems.append(Problem(r["_line"], f"routers (host {r['host']})", f"{ep} is listened on by "
+                problems.append(Problem(_at(r, "listen"), f"routers (host {r['host']})", f"{ep} is listened on by "
                                         f"the router of {owner[ep]} too"))
             owner.setdefault(ep, str(r["host"]))
     if lab["lobby"] and lab["lobby"] not in routers:
@@ -217,12 +223,12 @@ def _relations(rows: dict[str, list[dict]], problems: list[Problem]) -> None:
                                 "runs the lab router"))
     for i, rig in enumerate(rows["rigs"]):
         if rig["host"] and rig["host"] not in hosts:
-            problems.append(Problem(rig["_line"], f"rigs[{i}].host", f"no host {rig['host']!r} in [[hosts]]"))
+            problems.append(Problem(_at(rig, "host"), f"rigs[{i}].host", f"no host {rig['host']!r} in [[hosts]]"))
         elif rig["host"] and rig["host"] not in routers:
-            problems.append(Problem(rig["_line"], f"rigs[{i}].host", f"host {rig['host']!r} has no router "
+            problems.append(Problem(_at(rig, "host"), f"rigs[{i}].host", f"host {rig['host']!r} has no router "
                                     "(each rig's backend talks to its own host's router)"))
         if rig["hil_emulator"] and rig["plant"] != "hil":
-            problems.append(Problem(rig["_line"], f"rigs[{i}].hil_emulator", "only with plant = \"hil\""))
+            problems.append(Problem(_at(rig, "hil_emulator"), f"rigs[{i}].hil_emulator", "only with plant = \"hil\""))
     _network(rows["links"], routers, lab["lobby"], problems)
 
 
@@ -235,7 +241,7 @@ def _network(links: list[dict], routers: dict[str, dict], root: str | None, prob
         bad = False
         for end, name in (("from", a), ("to", b)):
             if name and name not in routers:
-                problems.append(Problem(ln["_line"], f"links[{i}].{end}", f"no router on host {name!r}"))
+                problems.append(Problem(_at(ln, end), f"links[{i}].{end}", f"no router on host {name!r}"))
                 bad = True
         if not a or not b or bad:
             continue
@@ -272,7 +278,7 @@ def _reach(adj: dict[str, set[str]], start: str) -> set[str]:
     return seen
 
 
-def _rig_files(rows: list[dict], base: Path, lines: _Lines, problems: list[Problem]) -> None:
+def _rig_files(rows: list[dict], base: Path, problems: list[Problem]) -> None:
     from plant.params import RigFileError, load_rig
 
     for i, r in enumerate(rows):
@@ -282,7 +288,7 @@ def _rig_files(rows: list[dict], base: Path, lines: _Lines, problems: list[Probl
         try:
             load_rig(path)
         except RigFileError as exc:
-            problems.append(Problem(lines.entry("rigs", i, "rig") or r["_line"], f"rigs[{i}].rig", str(exc)))
+            problems.append(Problem(_at(r, "rig"), f"rigs[{i}].rig", str(exc)))
             continue
         r["rig"] = str(path)
 
@@ -310,7 +316,7 @@ def check_lab(path: str | Path) -> tuple[Lab | None, list[Problem]]:
     lines = _Lines(text)
     rows = _parse_rows(data, lines, problems)
     _relations(rows, problems)
-    _rig_files(rows["rigs"], path.resolve().parent, lines, problems)
+    _rig_files(rows["rigs"], path.resolve().parent, problems)
     if problems:
         return None, problems
     return _build(rows, path), []

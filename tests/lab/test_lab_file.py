@@ -1,0 +1,187 @@
+"""The lab file: a sound file loads as written; every kind of problem gets its own message naming the
+line and the entry, and ``helilab lab check`` exits 2 on any."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from backend.cli.main import main
+from backend.lab.config import LabFileError, check_lab, load_lab
+from backend.lab.schema import TABLES
+
+GOOD = """\
+[lab]
+name = "ttk4115"
+lobby = "lobby"
+lobby_port = 8080
+data = "data"
+
+[[hosts]]
+name = "lobby"
+address = "10.0.0.1"
+
+[[hosts]]
+name = "pc1"
+address = "10.0.0.11"
+
+[[hosts]]
+name = "pc2"
+address = "10.0.0.12"
+
+[[routers]]
+host = "lobby"
+listen = ["tcp/10.0.0.1:7447"]
+
+[[routers]]
+host = "pc1"
+listen = ["tcp/10.0.0.11:7447"]
+
+[[routers]]
+host = "pc2"
+listen = ["tcp/0.0.0.0:7447"]
+
+[[links]]
+from = "pc1"
+to = "lobby"
+
+[[links]]
+from = "pc2"
+to = "lobby"
+endpoint = "tcp/10.0.0.1:7447"
+
+[[rigs]]
+name = "heli1"
+host = "pc1"
+plant = "hil"
+
+[[rigs]]
+name = "heli2"
+host = "pc2"
+rig = "default"
+"""
+
+
+def write(tmp_path: Path, text: str) -> Path:
+    p = tmp_path / "lab.toml"
+    p.write_text(text)
+    return p
+
+
+def problems(tmp_path: Path, text: str) -> list[str]:
+    path = write(tmp_path, text)
+    lab, found = check_lab(path)
+    assert lab is None and found, "a bad file passed"
+    return [p.text("lab.toml") for p in found]
+
+
+def test_a_sound_lab_file_loads_as_written(tmp_path):
+    lab = load_lab(write(tmp_path, GOOD))
+    assert lab.name == "ttk4115" and lab.lobby == "lobby" and set(lab.hosts) == {"lobby", "pc1", "pc2"}
+    assert [r.name for r in lab.rigs] == ["heli1", "heli2"] and lab.rigs[0].plant == "hil"
+    assert lab.rigs[1].plant == "sim"                            # the default, written once in the schema
+    assert lab.data == (tmp_path / "data").resolve() and lab.access.parent == lab.data
+    assert lab.uplinks("pc1")[0].endpoint == "tcp/10.0.0.1:7447"   # the lobby router's first endpoint
+    assert lab.endpoint_of("pc2") == "tcp/127.0.0.1:7447"          # a wildcard is reached on loopback
+    assert lab.rigs_on("pc1") == (lab.rigs[0],)
+
+
+def test_every_entry_of_the_schema_has_a_kind_the_checks_know(tmp_path):
+    from backend.lab.schema import check_value
+
+    for _, (_, entries) in TABLES.items():
+        for e in entries:
+            check_value(e, e.default if e.default is not None else "")   # raises on an unknown kind
+
+
+def _with(old: str, new: str) -> str:
+    assert old in GOOD, old
+    return GOOD.replace(old, new, 1)
+
+
+@pytest.mark.parametrize("text,line,where,words", [
+    (_with('plant = "hil"', 'plant = "magic"'), 43, "rigs[0].plant", "one of sim, zenoh, hil"),
+    (_with('lobby_port = 8080', 'lobby_port = 70000'), 4, "lab.lobby_port", "[1, 65535]"),
+    (_with('lobby_port = 8080', 'lobby_port = "8080"'), 4, "lab.lobby_port", "integer"),
+    (_with('lobby_port = 8080', 'lobby_port = true'), 4, "lab.lobby_port", "integer"),
+    (_with('name = "heli2"', 'name = "heli1"'), 46, "rigs[1].name", "again"),
+    (_with('name = "pc2"', 'name = "pc1"'), 16, "hosts[2].name", "again"),
+    (_with('host = "pc2"\nrig', 'host = "pc9"\nrig'), 47, "rigs[1].host", "no host 'pc9'"),
+    (_with('to = "lobby"', 'to = "nowhere"'), 33, "links[0].to", "no router on host 'nowhere'"),
+    (_with('from = "pc1"', 'from = "lobby"'), 31, "links[0]", "linked to itself"),
+    (_with('listen = ["tcp/10.0.0.11:7447"]', 'listen = ["tcp/10.0.0.11"]'), 25, "routers[1].listen", "not an endpoint"),
+    (_with('listen = ["tcp/10.0.0.11:7447"]', 'listen = ["ftp/10.0.0.11:7447"]'), 25, "routers[1].listen", "PROTOCOL"),
+    (_with('listen = ["tcp/10.0.0.11:7447"]', 'listen = ["tcp/10.0.0.11:99999"]'), 25, "routers[1].listen", "port"),
+    (_with('listen = ["tcp/10.0.0.11:7447"]', 'listen = ["tcp/10.9.9.9:7447"]'), 25, "routers[1].listen", "not on host pc1"),
+    (_with('listen = ["tcp/10.0.0.11:7447"]', 'listen = []'), 25, "routers[1].listen", "1 to 16"),
+    (_with('address = "10.0.0.11"', 'address = "10.0.0.300"'), 13, "hosts[1].address", "neither"),
+    (_with('name = "ttk4115"', 'name = "TTK 4115"'), 2, "lab.name", "lowercase"),
+    (_with('name = "ttk4115"\n', ''), 1, "lab.name", "missing"),
+    (_with('[lab]\n', '[lab]\ncolour = "red"\n'), 2, "lab.colour", "unknown entry"),
+    (_with('data = "data"', 'data = "data"\n\n[lobby_page]\nx = 1'), 7, "lobby_page", "unknown table"),
+    (_with('rig = "default"', 'rig = "no-such-rig"'), 48, "rigs[1].rig", "rig file not found"),
+    (_with('rig = "default"', 'rig = "missing.toml"'), 48, "rigs[1].rig", "rig file not found"),
+    (_with('endpoint = "tcp/10.0.0.1:7447"', 'endpoint = 7447'), 38, "links[1].endpoint", "endpoint string"),
+])
+def test_each_problem_names_its_line_and_entry(tmp_path, text, line, where, words):
+    found = problems(tmp_path, text)
+    hits = [f for f in found if f"{where}:" in f]
+    assert hits, found
+    assert any(words in f for f in hits), hits
+    if line is not None:
+        assert any(f.startswith(f"lab.toml:{line}: ") for f in hits), hits
+
+
+@pytest.mark.parametrize("extra,words", [
+    ('\n[[links]]\nfrom = "pc1"\nto = "pc2"\n', "closes a loop"),
+    ('\n[[links]]\nfrom = "lobby"\nto = "pc1"\n', "linked already"),
+])
+def test_links_form_a_tree(tmp_path, extra, words):
+    found = problems(tmp_path, GOOD + extra)
+    assert len(found) == 1 and words in found[0] and found[0].startswith("lab.toml:50: links[2]"), found
+
+
+def test_a_router_cut_off_from_the_lab_router_is_named(tmp_path):
+    text = GOOD.replace('[[links]]\nfrom = "pc2"\nto = "lobby"\nendpoint = "tcp/10.0.0.1:7447"\n', "")
+    found = problems(tmp_path, text)
+    assert len(found) == 1 and "routers (host pc2)" in found[0] and "not linked to the lab router" in found[0]
+
+
+def test_several_problems_each_get_a_message(tmp_path):
+    text = _with('plant = "hil"', 'plant = 3').replace('lobby_port = 8080', 'lobby_port = -1')
+    text = text.replace('name = "heli2"', 'name = "heli1"')
+    found = problems(tmp_path, text)
+    assert len(found) == 3, found
+
+
+@pytest.mark.parametrize("body,words", [
+    ("x" * ((1 << 20) + 1), "at most"),
+    ("a = " + "[" * 5000 + "]" * 5000, ""),
+    ("[lab\nname=", "toml"),
+    ("hosts = 3\n", "array of tables"),
+    ("[[rigs]]\n" * 70 + 'name = "a"\n', ""),
+    ('rigs = [{name = {a = {b = {c = {d = 1}}}}}]\n', "must be a string"),
+    ("\xff\xfe", ""),
+])
+def test_hostile_files_get_clear_messages(tmp_path, body, words):
+    path = tmp_path / "lab.toml"
+    path.write_bytes(body.encode("latin-1") if body.startswith("\xff") else body.encode())
+    lab, found = check_lab(path)
+    assert lab is None and found
+    assert all(p.message for p in found)
+    assert words in " ".join(p.text("lab.toml") for p in found)
+
+
+def test_lab_check_prints_one_line_per_problem_and_exits_2(tmp_path, capsys):
+    good = write(tmp_path, GOOD)
+    assert main(["lab", "check", str(good)]) == 0
+    assert "2 rigs on 3 hosts" in capsys.readouterr().out
+    bad = tmp_path / "bad.toml"
+    bad.write_text(_with('plant = "hil"', 'plant = "magic"').replace('name = "heli2"', 'name = "heli1"'))
+    assert main(["lab", "check", str(bad)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 3 and err[-1].endswith("2 problems in " + str(bad))
+    with pytest.raises(LabFileError) as exc:
+        load_lab(bad)
+    assert len(exc.value.problems) == 2
