@@ -1,4 +1,4 @@
-"""A lab of rigs from the command line: ``helilab lab check``, ``lab up``, ``lab node``, ``lab router``, ``lab index``.
+"""A lab of rigs from the command line: ``helilab lab check``, ``up``, ``node``, ``router``, ``guard``, ``index``.
 
 (``backend/cli/lab.py`` is the lab's maths: ``design`` and ``sim``.)
 """
@@ -141,7 +141,7 @@ def run_host(lab, host: str, console_host: str, log_level: str) -> int:
                 procs.append((part, subprocess.Popen([*py, *part.argv], env=env)))
             if stage == ROUTER:
                 ep = lab.routers[host].listen[0]
-                deadline = time.monotonic() + 20
+                deadline = time.monotonic() + 90          # a loaded machine starts Python slowly
                 while not _listening(lab.endpoint_of(host)) and not stop.is_set():
                     if time.monotonic() > deadline or procs[0][1].poll() is not None:
                         log.error("the router did not start on %s", ep)
@@ -232,6 +232,31 @@ def cmd_index(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_guard(args: argparse.Namespace) -> int:
+    """The link guard of one host's rigs: lands a leased rig whose lease authority has gone silent."""
+    from backend.access.acl import LabAccess
+    from backend.bus.session import open_session
+    from backend.lab.config import load_lab
+    from backend.lab.guard import LinkGuard
+
+    lab = load_lab(args.lab)
+    rigs = [r.name for r in lab.rigs_on(args.host)]
+    access = LabAccess.load(lab.access)
+    ep = [lab.endpoint_of(args.host)]
+    stop = stop_event()
+    with open_session("client", connect=ep, auth=access.credentials("observer")) as listen, \
+            open_session("client", connect=ep, auth=access.credentials("access")) as act:
+        guard = LinkGuard(listen, act, rigs, lab.link_grace_s)
+        log.info("link guard for %s: a leased rig lands %g s after the lease authority's last word",
+                 ", ".join(rigs), lab.link_grace_s)
+        try:
+            while not stop.wait(0.25):
+                guard.tick()
+        finally:
+            guard.close()
+    return 0
+
+
 def add_commands(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("lab", help="a lab of rigs: check its file, run it on one machine or one host of many")
     lsub = p.add_subparsers(dest="lab_command", required=True)
@@ -257,6 +282,10 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     a.add_argument("--lab", required=True, metavar="FILE")
     a.add_argument("--host", required=True)
     a.set_defaults(func=cmd_router)
+    a = lsub.add_parser("guard", help="land a host's leased rigs when their lease authority falls silent")
+    a.add_argument("--lab", required=True, metavar="FILE")
+    a.add_argument("--host", required=True)
+    a.set_defaults(func=cmd_guard)
     a = lsub.add_parser("index", help="index every rig's recorded sessions in the lab database")
     a.add_argument("--lab", required=True, metavar="FILE")
     a.set_defaults(func=cmd_index)

@@ -62,6 +62,7 @@ class Lab:
     data: Path
     access: Path
     link_lease_s: float
+    link_grace_s: float
     hosts: dict[str, Host]
     routers: dict[str, Router]
     links: tuple[Link, ...]
@@ -328,6 +329,7 @@ def _build(rows: dict[str, list[dict]], path: Path) -> Lab:
     return Lab(
         name=lab["name"], lobby=lab["lobby"], lobby_port=lab["lobby_port"], console_port=lab["console_port"],
         data=data, access=data / lab["access"], link_lease_s=float(lab["link_lease_s"]),
+        link_grace_s=float(lab["link_grace_s"]),
         hosts={h["name"]: Host(h["name"], h["address"]) for h in rows["hosts"]},
         routers={r["host"]: Router(r["host"], tuple(r["listen"])) for r in rows["routers"]},
         links=tuple(Link(ln["from"], ln["to"], ln["endpoint"]) for ln in rows["links"]),

@@ -1,4 +1,4 @@
-"""What each host of a lab runs: its router, its rigs' backends and recorders, and on the lobby's host
+"""What each host of a lab runs: its router, its rigs' backends and recorders and their link guard, and on the lobby's host
 the lease authority, the session index and the rigs' consoles.
 
 The plan is data (:class:`Part`: a name, a ``helilab`` command line, a stage); the command
@@ -64,6 +64,8 @@ def host_parts(lab: Lab, host: str, lab_file: Path, console_host: str = "127.0.0
         parts.append(Part(f"recorder {rig.name}", ("record", "--service", "--rig", rf, *net,
                                                    "--out", str(lab.data / "recordings" / rig.name)),
                           SERVICE, rig.name))
+    if lab.rigs_on(host):
+        parts.append(Part(f"link guard {host}", ("lab", "guard", "--lab", str(lab_file), "--host", host), SERVICE))
     if host == lab.lobby:
         net = ("--connect", ep, "--lab-config", access)
         rigs = [a for r in lab.rigs for a in ("--rig", str(rig_file(r, lab.data)))]

@@ -48,6 +48,8 @@ TABLES: dict[str, tuple[bool, tuple[Entry, ...]]] = {
         Entry("data", "text", "data", doc="data folder: lab.db, recordings/, the access file (relative to the lab file)"),
         Entry("access", "text", "lab-access.json", doc="the lab's access file, in the data folder"),
         Entry("link_lease_s", "float", 2.0, 0.5, 60.0, doc="s without a word after which a router drops a link"),
+        Entry("link_grace_s", "float", 10.0, 1.0, 600.0,
+              doc="s a rig flies under a lease without hearing the lease authority before it lands"),
     )),
     "hosts": (True, (
         Entry("name", "name", doc="the machine's name in this file"),

@@ -1,5 +1,7 @@
 """Rigs on different machines: three hosts on three loopback addresses, their routers linked with the
-lab's sign-in and access control, one link through a proxy the test cuts and restores mid-flight.
+lab's sign-in and access control, one link through a proxy the test cuts and restores mid-flight:
+the lobby loses the rig within 2 s, the rig holds hover on its deadman, lands once the lease
+authority has been silent for the grace period, and the lobby gets it back.
 
 Hosts: ``lobby`` (127.0.0.2: the lab router, the lease authority, the index, the consoles),
 ``pc1`` (127.0.0.3: rig1, its link to the lobby through the proxy) and ``pc2`` (127.0.0.4:
@@ -26,6 +28,7 @@ from tests.lab.proxy import LinkProxy
 from tests.labproc import free_port, helilab, stop, wait_for
 
 V_MAX = 5.0
+GRACE_S = 3.0          # the lab file's link_grace_s: a silent lease authority lands the rig
 ADDR = {"lobby": "127.0.0.2", "pc1": "127.0.0.3", "pc2": "127.0.0.4"}
 
 
@@ -33,7 +36,7 @@ def lab_text(ports: dict[str, int], proxy_port: int, console_port: int) -> str:
     hosts = "".join(f'[[hosts]]\nname = "{h}"\naddress = "{a}"\n\n' for h, a in ADDR.items())
     routers = "".join(f'[[routers]]\nhost = "{h}"\nlisten = ["tcp/{ADDR[h]}:{ports[h]}"]\n\n' for h in ADDR)
     return (f'[lab]\nname = "netlab"\nlobby = "lobby"\nconsole_port = {console_port}\ndata = "data"\n'
-            f'link_lease_s = 1.0\n\n{hosts}{routers}'
+            f'link_lease_s = 1.0\nlink_grace_s = {GRACE_S}\n\n{hosts}{routers}'
             f'[[links]]\nfrom = "pc1"\nto = "lobby"\nendpoint = "tcp/127.0.0.1:{proxy_port}"\n\n'
             f'[[links]]\nfrom = "pc2"\nto = "lobby"\n\n'
             '[[rigs]]\nname = "rig1"\nhost = "pc1"\n\n[[rigs]]\nname = "rig2"\nhost = "pc2"\n')
@@ -189,14 +192,28 @@ def test_a_cut_link_costs_the_remote_console_the_rig_never_its_safety(net):
         assert all(tm.r[0] == 0.0 and tm.r[1] == 0.0 for tm in after[10:]), "hover is p_c = 0, ė_c = 0"
         assert any(st.get("deadman") for t, st in near.status["rig1"] if t > t_cut)
 
+        # the link stays down past the grace period: the rig PC's guard lands the leased rig
+        wait_for(lambda: any(st.get("manoeuvre") == "land" for t, st in list(near.status["rig1"]) if t > t_cut),
+                 GRACE_S + 5, "rig1 landing")
+        t_land = next(t for t, st in list(near.status["rig1"]) if t > t_cut and st.get("manoeuvre") == "land")
+        assert t_land - t_cut > GRACE_S - 0.5, "landed before the grace period"
+        wait_for(lambda: not near.tel["rig1"][-1][1].armed, 30, "rig1 landed and disarmed")
+        t_off = time.monotonic()
+        time.sleep(0.3)
+        landed = near.ticks("rig1", t_off)
+        assert landed and all(tm.u == (0.0, 0.0) for tm in landed)
+        assert all(abs(v) <= V_MAX + 1e-6 for tm in near.ticks("rig1") for v in tm.u)
+
         t_back = time.monotonic()
         proxy.restore()
         wait_for(lambda: far.fresh("rig1"), 15, "rig1 back at the lobby")
         wait_for(lambda: any(t > t_back and key == k1.alive and "PUT" in kind for t, key, kind in far.alive),
                  5, "rig1's liveliness back at the lobby")
         back = time.monotonic() - t_back
-        # the operator's stick reaches the rig again: the deadman lets go
+        # the operator's stick reaches the rig again: the deadman lets go, and the operator may arm again
         wait_for(lambda: not near.tel["rig1"][-1][1].flags & F_DEADMAN, 5, "the stick arriving again")
+        console.put(k1.arm, json.dumps({"epoch": epoch}).encode())
+        wait_for(lambda: near.tel["rig1"][-1][1].armed, 10, "rig1 armed again from the lobby")
         done.set()
         console.put(k1.kill, b"{}")
         wait_for(lambda: not near.tel["rig1"][-1][1].armed, 5, "rig1 killed from the lobby")
