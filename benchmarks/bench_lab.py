@@ -62,9 +62,10 @@ def lab_lateness(n: int, seconds: float) -> list[dict]:
 
 
 class Network:
-    """Two hosts' routers (the lab router and a rig PC's), the PC's link through a proxy, one backend there."""
+    """Two hosts' routers (the lab router and a rig PC's), the PC's link direct or through a proxy (the
+    benchmark's own process: it costs the measuring threads), one backend there."""
 
-    def __init__(self) -> None:
+    def __init__(self, proxied: bool = True) -> None:
         d = Path(tempfile.mkdtemp())
         self.ports = {"lobby": free_port(), "pc1": free_port()}
         proxy_port = free_port()
@@ -73,7 +74,8 @@ class Network:
             f'[[hosts]]\nname = "lobby"\naddress = "{LOBBY}"\n\n[[hosts]]\nname = "pc1"\naddress = "{PC}"\n\n'
             f'[[routers]]\nhost = "lobby"\nlisten = ["tcp/{LOBBY}:{self.ports["lobby"]}"]\n\n'
             f'[[routers]]\nhost = "pc1"\nlisten = ["tcp/{PC}:{self.ports["pc1"]}"]\n\n'
-            f'[[links]]\nfrom = "pc1"\nto = "lobby"\nendpoint = "tcp/127.0.0.1:{proxy_port}"\n\n'
+            f'[[links]]\nfrom = "pc1"\nto = "lobby"\n'
+            + (f'endpoint = "tcp/127.0.0.1:{proxy_port}"\n\n' if proxied else "\n") +
             '[[rigs]]\nname = "rig1"\nhost = "pc1"\n')
         from backend.lab.config import load_lab
         from backend.lab.plan import rig_file
@@ -183,21 +185,25 @@ def main() -> None:
     if want("lateness"):
         table.measure("lab lateness", lateness)
 
-    if want("link") or want("hops"):
-        net = Network()
+    for section in ("hops", "link"):
+        if not want(section):
+            continue
+        net = Network(proxied=section == "link")
         try:
-            if want("hops"):
+            if section == "hops":
                 def hops():
                     n = 60 if args.quick else 200
-                    same = round_trips(net, "pc1", n)
-                    far = round_trips(net, "lobby", n)
+                    same, far = [], []
+                    for _ in range(4):        # alternated, so that the machine's changing load hits both
+                        same += round_trips(net, "pc1", n // 4)
+                        far += round_trips(net, "lobby", n // 4)
                     yield ("joystick -> volts, client on the rig's router (one router)",
                            f"p50 {p(same, 50):.2f} ms, p99 {p(same, 99):.2f} ms (n={len(same)})", "")
                     yield ("joystick -> volts, client on the lab router (two routers)",
                            f"p50 {p(far, 50):.2f} ms, p99 {p(far, 99):.2f} ms (n={len(far)})",
                            f"the added hop: p50 {p(far, 50) - p(same, 50):+.2f} ms ({p(far, 50) / max(p(same, 50), 1e-9):.2f}x)")
                 table.measure("hops", hops)
-            if want("link"):
+            else:
                 def link():
                     lost, back = link_cycles(net, 3 if args.quick else 6)
                     yield ("link cut -> the lab router's client loses the rig (liveliness)",

@@ -41,6 +41,8 @@ class LinkProxy:
                 down.close()
                 continue
             up.settimeout(None)
+            for sock in (down, up):               # as Zenoh's own links: no Nagle delay on small messages
+                sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             with self._lock:
                 self._conns += [down, up]
                 self.accepted += 1
