@@ -257,6 +257,16 @@ def cmd_guard(args: argparse.Namespace) -> int:
     return 0
 
 
+def _rig_count(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        n = 0
+    if not 1 <= n <= 64:
+        raise argparse.ArgumentTypeError(f"a number of rigs 1..64, got {text[:20]!r}")
+    return n
+
+
 def add_commands(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("lab", help="a lab of rigs: check its file, run it on one machine or one host of many")
     lsub = p.add_subparsers(dest="lab_command", required=True)
@@ -265,7 +275,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     a.set_defaults(func=cmd_check)
     a = lsub.add_parser("up", help="a whole lab on this machine: N simulated rigs, or a lab file's lab router host")
     g = a.add_mutually_exclusive_group()
-    g.add_argument("--rigs", type=int, default=4, help="simulated rigs of a demo lab (default 4)")
+    g.add_argument("--rigs", type=_rig_count, default=4, help="simulated rigs of a demo lab (default 4)")
     g.add_argument("--lab", default=None, metavar="FILE", help="the lab file")
     a.add_argument("--data", default=None, help="the demo lab's data folder (default: demo-lab in the data folder)")
     a.add_argument("--listen", default="tcp/127.0.0.1:7447", help="the demo lab router's endpoint")

@@ -1,0 +1,59 @@
+"""What each host runs for a lab file (``lab node``): parts by host, stages, rig files named by the lab."""
+
+from __future__ import annotations
+
+import pytest
+
+from backend.cli.main import main
+from backend.lab.config import load_lab
+from backend.lab.plan import BACKEND, CONSOLE, ROUTER, SERVICE, host_parts
+from plant.params import load_rig
+from tests.lab.test_lab_file import GOOD
+
+
+@pytest.fixture
+def lab(tmp_path):
+    p = tmp_path / "lab.toml"
+    p.write_text(GOOD.replace('plant = "hil"', 'plant = "hil"\nhil_emulator = true'))
+    return load_lab(p)
+
+
+def names(parts):
+    return [p.name for p in parts]
+
+
+def test_a_rig_pc_runs_its_router_its_rigs_and_their_guard(lab):
+    parts = host_parts(lab, "pc1", lab.path)
+    assert names(parts) == ["router pc1", "backend heli1", "recorder heli1", "link guard pc1"]
+    assert [p.stage for p in parts] == [ROUTER, BACKEND, SERVICE, SERVICE]
+    backend = parts[1].argv
+    assert backend[:2] == ("backend", "--rig") and load_rig(backend[2]).name == "heli1"
+    assert ("--plant", "hil") == backend[backend.index("--plant"):backend.index("--plant") + 2]
+    assert "--hil-emulator" in backend and "--leases" in backend
+    assert backend[backend.index("--connect") + 1] == "tcp/10.0.0.11:7447"      # its own host's router
+    assert backend[backend.index("--lab-config") + 1] == str(lab.access)
+
+
+def test_the_lab_router_host_runs_the_authority_for_every_rig_the_index_and_one_console_a_rig(lab):
+    parts = host_parts(lab, "lobby", lab.path)
+    assert names(parts) == ["router lobby", "lease authority", "session index", "console heli1", "console heli2"]
+    access = parts[1].argv
+    rigs = [load_rig(access[i + 1]).name for i, a in enumerate(access) if a == "--rig"]
+    assert rigs == ["heli1", "heli2"]
+    consoles = [p for p in parts if p.stage == CONSOLE]
+    assert [p.url for p in consoles] == [f"http://127.0.0.1:{lab.console_port + i}" for i in range(2)]
+    assert all(not p.argv[0] == "backend" for p in parts)
+
+
+def test_an_unknown_host_is_refused(lab):
+    with pytest.raises(KeyError):
+        host_parts(lab, "pc9", lab.path)
+
+
+@pytest.mark.parametrize("argv", [["lab", "up", "--rigs", "0"], ["lab", "up", "--rigs", "65"],
+                                  ["lab", "up", "--rigs", "x"], ["lab", "up", "--rigs", "2", "--lab", "f"],
+                                  ["lab", "node", "--lab", "f"]])
+def test_bad_command_lines_are_refused_with_exit_code_2(argv, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code == 2 and "error" in capsys.readouterr().err
