@@ -48,7 +48,7 @@ def lab_lateness(n: int, seconds: float) -> list[dict]:
         with open_session("client", connect=[ep], auth=access.credentials("observer")) as s:
             subs = [s.declare_subscriber(RigKeys(r).health, lambda x, r=r: health[r].append(json.loads(x.payload.to_bytes())))
                     for r in rigs]
-            wait_for(lambda: all(health.values()), 180, "every rig's health")
+            wait_for(lambda: all(health.values()), 400, "every rig's health")
             time.sleep(5.5)
             first = {r: health[r][-1] for r in rigs}
             time.sleep(seconds)
@@ -98,8 +98,9 @@ class Network:
         self.proxy.close()
 
 
-def link_cycles(net: Network, cycles: int) -> tuple[list[float], list[float]]:
-    """Cut -> the lobby's client loses rig1's liveliness; restore -> telemetry again [s], per cycle."""
+def link_cycles(net: Network, cycles: int, silent: bool = False) -> tuple[list[float], list[float]]:
+    """Cut -> the lobby's client loses rig1's liveliness; restore -> telemetry again [s], per cycle.
+    ``silent``: the link swallows bytes instead of closing (only the routers' lease notices)."""
     k = RigKeys("rig1")
     lost, back = [], []
     events: list[tuple[float, str]] = []
@@ -111,12 +112,18 @@ def link_cycles(net: Network, cycles: int) -> tuple[list[float], list[float]]:
         for _ in range(cycles):
             time.sleep(1.0)
             t0 = time.monotonic()
-            net.proxy.cut()
+            if silent:
+                net.proxy.stalled = True
+            else:
+                net.proxy.cut()
             wait_for(lambda: any(t > t0 and "DELETE" in kind for t, kind in events), 15, "the rig lost")
             lost.append(min(t for t, kind in events if t > t0 and "DELETE" in kind) - t0)
             time.sleep(1.0)
             t1 = time.monotonic()
-            net.proxy.restore()
+            if silent:
+                net.proxy.stalled = False
+            else:
+                net.proxy.restore()
             wait_for(lambda: last_tel[0] > t1, 30, "the rig back")
             back.append(last_tel[0] - t1)
         for sub in subs:
@@ -209,6 +216,11 @@ def main() -> None:
                     yield ("link cut -> the lab router's client loses the rig (liveliness)",
                            f"median {statistics.median(lost):.3f} s, max {max(lost):.3f} s (n={len(lost)})", "<= 2 s")
                     yield ("link restored -> the rig's telemetry back at the lab router",
+                           f"median {statistics.median(back):.2f} s, max {max(back):.2f} s (n={len(back)})", "")
+                    lost, back = link_cycles(net, 3 if args.quick else 6, silent=True)
+                    yield ("link gone silent (bytes swallowed) -> rig lost, link_lease_s 1 s",
+                           f"median {statistics.median(lost):.2f} s, max {max(lost):.2f} s (n={len(lost)})", "<= 2 s")
+                    yield ("silent link speaking again -> telemetry back",
                            f"median {statistics.median(back):.2f} s, max {max(back):.2f} s (n={len(back)})", "")
                 table.measure("link", link)
         finally:

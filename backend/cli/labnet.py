@@ -17,6 +17,7 @@ from pathlib import Path
 from backend.cli.common import child_env, serving, stop_child, stop_event
 
 log = logging.getLogger("backend.cli")
+HANDSHAKE_MS = 3000
 RETRY = {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}
 
 
@@ -75,7 +76,10 @@ def cmd_router(args: argparse.Namespace) -> int:
     ups = lab.uplinks(args.host)
     settings = link_settings(access, args.host, [u.target for u in ups])
     lease_ms = int(lab.link_lease_s * 1000)
+    # a handshake this router opened on a link gone silent is given up after 3 s (Zenoh's default, 10 s, would
+    # hold the redial back that long once the link speaks again)
     settings.update({"transport/link/tx/lease": lease_ms, "transport/link/tx/keep_alive": 4,
+                     "transport/unicast/open_timeout": HANDSHAKE_MS,
                      "connect/retry": RETRY, "scouting/gossip/enabled": False})   # only the file's links
     listen = list(lab.routers[args.host].listen)
     stop = stop_event()

@@ -8,7 +8,8 @@ import threading
 
 class LinkProxy:
     """Forwards ``listen`` (host, port) to ``upstream``; :meth:`cut` drops every connection and stops
-    listening (the routers see the link close), :meth:`restore` listens again."""
+    listening (the routers see the link close), :meth:`restore` listens again; ``stalled`` swallows
+    every byte with the connections left open (a cable pulled: only the routers' lease notices)."""
 
     def __init__(self, listen: tuple[str, int], upstream: tuple[str, int]) -> None:
         self.listen, self.upstream = listen, upstream
@@ -16,6 +17,7 @@ class LinkProxy:
         self._lock = threading.Lock()
         self._server: socket.socket | None = None
         self.accepted = 0
+        self.stalled = False              # a silent link: bytes swallowed, connections left open
         self.restore()
 
     def restore(self) -> None:
@@ -49,11 +51,11 @@ class LinkProxy:
             for a, b in ((down, up), (up, down)):
                 threading.Thread(target=self._pump, args=(a, b), daemon=True).start()
 
-    @staticmethod
-    def _pump(src: socket.socket, dst: socket.socket) -> None:
+    def _pump(self, src: socket.socket, dst: socket.socket) -> None:
         try:
             while data := src.recv(65536):
-                dst.sendall(data)
+                if not self.stalled:
+                    dst.sendall(data)
         except OSError:
             pass
         for s in (src, dst):

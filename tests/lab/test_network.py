@@ -221,3 +221,25 @@ def test_a_cut_link_costs_the_remote_console_the_rig_never_its_safety(net):
         far.close()
         near.close()
     assert back < 10.0, f"rig1 took {back:.1f} s to come back"
+
+
+def test_a_link_gone_silent_is_dropped_within_the_link_lease_and_comes_back(net):
+    """A cable pulled closes nothing: only the routers' lease (the lab file's 1 s) notices."""
+    access, eps, proxy = net["access"], net["eps"], net["proxy"]
+    k1 = RigKeys("rig1")
+    with open_session("client", connect=[eps["lobby"]], auth=access.credentials("console")) as console:
+        far = Watch(console, ["rig1", "rig2"])
+        wait_for(lambda: far.fresh("rig1") and far.fresh("rig2"), 60, "both rigs at the lobby")
+        t0 = time.monotonic()
+        proxy.stalled = True
+        try:
+            wait_for(lambda: any(t > t0 and key == k1.alive and "DELETE" in kind for t, key, kind in far.alive),
+                     10, "the lobby losing rig1 over a silent link")
+            lost = min(t for t, key, kind in far.alive if t > t0 and key == k1.alive) - t0
+            assert far.fresh("rig2", 1.0)
+        finally:
+            proxy.stalled = False
+        t1 = time.monotonic()
+        wait_for(lambda: far.fresh("rig1", 0.3) and far.tel["rig1"][-1][0] > t1, 20, "rig1 back")
+        far.close()
+    assert lost < 2.0, f"a silent link took {lost:.2f} s to be dropped"
