@@ -57,3 +57,18 @@ def test_bad_command_lines_are_refused_with_exit_code_2(argv, capsys):
     with pytest.raises(SystemExit) as exc:
         main(argv)
     assert exc.value.code == 2 and "error" in capsys.readouterr().err
+
+
+def test_a_rig_pc_without_the_labs_access_file_says_where_to_get_it(lab, capsys):
+    assert not lab.access.exists()
+    assert main(["lab", "node", "--lab", str(lab.path), "--host", "pc1"]) == 2
+    err = capsys.readouterr().err
+    assert "copy it from the lab router's host (lobby)" in err and not lab.access.exists()
+
+
+def test_an_access_file_for_other_rigs_is_refused_with_the_command_that_remakes_it(lab, capsys):
+    from backend.access.acl import LabAccess
+
+    LabAccess.create(lab.access, ["heli1"])
+    assert main(["lab", "node", "--lab", str(lab.path), "--host", "pc1"]) == 2
+    assert "--force --rig heli1 --rig heli2" in capsys.readouterr().err
