@@ -43,6 +43,10 @@ def lab_lateness(n: int, seconds: float) -> list[dict]:
     rigs = [f"rig{i}" for i in range(1, n + 1)]
     try:
         wait_for(lambda: (data / "lab-access.json").exists(), 60, "the lab's access file")
+        import socket
+
+        port = int(ep.rsplit(":", 1)[1])
+        wait_for(lambda: socket.socket().connect_ex(("127.0.0.1", port)) == 0, 120, "the lab router")
         access = LabAccess.load(data / "lab-access.json")
         health: dict[str, list] = {r: [] for r in rigs}
         with open_session("client", connect=[ep], auth=access.credentials("observer")) as s:
