@@ -343,13 +343,13 @@ def check_recording(rig: Any, file: Any, start: Any, operator: Any = "", group: 
                     duration_s: Any = None, size: Any = None, messages: Any = None,
                     faults: Any = ()) -> dict[str, Any]:
     """One index row, every field checked (they arrive from the bus): a recorder's file name only."""
-    if not isinstance(file, str) or not RECORDING_FILE.match(file):
+    if not isinstance(file, str) or not RECORDING_FILE.fullmatch(file):
         raise FieldError("file", f"is not a recording's file name (<rig>-YYYYmmdd-HHMMSS-mmm.mcap): {str(file)[:80]!r}")
     rig = check_name(rig, "rig")
     if not file.startswith(rig + "-"):
         raise FieldError("file", f"{file!r} is not a recording of rig {rig!r}")
     if not isinstance(faults, (list, tuple)) or len(faults) > MAX_FAULTS or \
-            not all(isinstance(f, str) and FAULT_NAME.match(f) for f in faults):
+            not all(isinstance(f, str) and FAULT_NAME.fullmatch(f) for f in faults):
         raise FieldError("faults", f"must be at most {MAX_FAULTS} fault names, got {str(faults)[:80]!r}")
     return {"rig": rig, "file": file, "operator": check_name(operator, "operator") if operator else "",
             "grp": check_group(group), "epoch": _number(epoch, "epoch", -1, 2**62, True),

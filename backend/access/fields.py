@@ -26,7 +26,7 @@ class FieldError(ValueError):
 
 def check_name(name: object, field: str = "name") -> str:
     """1-64 letters, digits, '.', '_' or '-', starting with a letter or digit."""
-    if not isinstance(name, str) or not _NAME.match(name):
+    if not isinstance(name, str) or not _NAME.fullmatch(name):
         shown = name[:40] + "…" if isinstance(name, str) and len(name) > 40 else name
         raise FieldError(field, f"must be 1-{MAX_NAME} letters, digits, '.', '_' or '-' "
                                 f"(starting with a letter or digit), got {shown!r}")
@@ -44,7 +44,7 @@ def check_email(email: object) -> str:
     """An address of the plain form ``local@domain.tld`` (at most 254 characters); empty allowed."""
     if email in ("", None):
         return ""
-    if not isinstance(email, str) or len(email) > MAX_EMAIL or not _EMAIL.match(email):
+    if not isinstance(email, str) or len(email) > MAX_EMAIL or not _EMAIL.fullmatch(email):
         raise FieldError("email", f"is not an e-mail address: {str(email)[:60]!r}")
     return email
 

@@ -137,7 +137,7 @@ class SessionIndex:
                     cur.messages = messages
                 finished.append(cur)
                 st.open = cur = None
-            if recording and file and cur is None and RECORDING_FILE.match(file):
+            if recording and file and cur is None and RECORDING_FILE.fullmatch(file):
                 op, grp, epoch = st.lease
                 st.open = cur = _Open(file, now, op, grp, epoch, heard=now)
             if cur is not None:
@@ -149,7 +149,7 @@ class SessionIndex:
 
     def _catch_up(self, rig: str, sessions: list[str], recording: str) -> None:
         """Files a recorder lists that the index lacks (finished while no index ran): what is known."""
-        missing = [s for s in sessions if s != recording and RECORDING_FILE.match(s)]
+        missing = [s for s in sessions if s != recording and RECORDING_FILE.fullmatch(s)]
         if not missing:
             return
         have = self.db.indexed_files(rig)

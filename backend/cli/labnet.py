@@ -92,7 +92,7 @@ def cmd_router(args: argparse.Namespace) -> int:
 
 
 def _listening(endpoint: str) -> bool:
-    hostport = endpoint.split("/", 1)[1]
+    hostport = endpoint.split("/", 1)[1].split("#", 1)[0]
     host, port = hostport.rsplit(":", 1)
     with socket.socket(socket.AF_INET6 if ":" in host.strip("[]") else socket.AF_INET) as s:
         s.settimeout(0.3)

@@ -15,7 +15,7 @@ def local_file_facts(recordings: Path) -> Callable[[str, str], dict[str, Any]]:
     root = Path(recordings).resolve()
 
     def facts(rig: str, file: str) -> dict[str, Any]:
-        if not RECORDING_FILE.match(file) or "/" in rig or rig.startswith("."):
+        if not RECORDING_FILE.fullmatch(file) or "/" in rig or rig.startswith("."):
             return {}
         for path in (root / rig / file, root / file):
             if path.is_file():

@@ -18,7 +18,8 @@ from typing import Any
 REQUIRED = object()
 NAME = re.compile(r"^[a-z0-9][a-z0-9_\-]{0,62}$")         # the bus's rig names, and host names
 HOSTNAME = re.compile(r"^(?=.{1,253}$)[A-Za-z0-9]([A-Za-z0-9\-]{0,61}[A-Za-z0-9])?(\.[A-Za-z0-9]([A-Za-z0-9\-]{0,61}[A-Za-z0-9])?)*$")
-ENDPOINT = re.compile(r"^(tcp|tls|udp|quic)/(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9.\-]+):([0-9]{1,5})$")
+# Zenoh's endpoint: PROTOCOL/HOST:PORT, then optionally #entry=value;... (a tls/ endpoint's certificate files)
+ENDPOINT = re.compile(r"^(tcp|tls|udp|quic)/(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9.\-]+):([0-9]{1,5})(#[A-Za-z_]+=[^\s;#]+(;[A-Za-z_]+=[^\s;#]+)*)?$")
 PROTOCOLS = ("tcp", "tls", "udp", "quic")
 MAX_TEXT = 256
 MAX_LIST = 16
@@ -90,7 +91,7 @@ def check_endpoint(value: Any) -> str | None:
         return f"must be an endpoint string like tcp/10.0.0.2:7447, got {_type_name(value)}"
     if len(value) > MAX_TEXT:
         return f"is longer than {MAX_TEXT} characters"
-    m = ENDPOINT.match(value)
+    m = ENDPOINT.fullmatch(value)
     if not m:
         return (f"{value[:60]!r} is not an endpoint: expected PROTOCOL/HOST:PORT with PROTOCOL one of "
                 f"{', '.join(PROTOCOLS)}, e.g. tcp/10.0.0.2:7447")
@@ -107,14 +108,14 @@ def check_address(value: Any, prefix: str = "") -> str | None:
         return None
     except ValueError:
         pass
-    if re.fullmatch(r"[0-9.]+", value) or not HOSTNAME.match(value):
+    if re.fullmatch(r"[0-9.]+", value) or not HOSTNAME.fullmatch(value):
         return f"{prefix}{value[:60]!r} is neither an IP address nor a host name"
     return None
 
 
 def endpoint_host(endpoint: str) -> str:
     """The host part of an endpoint already checked by :func:`check_endpoint`."""
-    m = ENDPOINT.match(endpoint)
+    m = ENDPOINT.fullmatch(endpoint)
     assert m is not None
     return m.group(2).strip("[]")
 
@@ -127,7 +128,7 @@ def check_value(entry: Entry, value: Any) -> str | None:
             return f"must be a string, got {_type_name(value)}"
         if len(value) > MAX_TEXT:
             return f"is longer than {MAX_TEXT} characters"
-        if k == "name" and not NAME.match(value):
+        if k == "name" and not NAME.fullmatch(value):
             return f"{value[:60]!r} must be 1-63 lowercase letters, digits, '_' or '-'"
         if k == "address":
             return check_address(value)

@@ -94,6 +94,9 @@ def test_a_later_fact_completes_a_row_and_never_erases_one(db):
     ({"file": "rig2-20261214-101010-001.mcap"}, "file"),            # another rig's file
     ({"file": F1 + "'; DROP TABLE recordings; --"}, "file"),
     ({"rig": "rig1'; --"}, "rig"),
+    ({"file": F1 + "\n"}, "file"),
+    ({"operator": "ann\n"}, "operator"),
+    ({"faults": ["killed\n"]}, "faults"),
     ({"operator": "x" * 10_000}, "operator"),
     ({"group": "g'; DELETE FROM users; --"}, "group"),
     ({"start": float("nan")}, "start"),

@@ -117,6 +117,8 @@ def _with(old: str, new: str) -> str:
     (_with('listen = ["tcp/10.0.0.11:7447"]', 'listen = []'), 25, "routers[1].listen", "1 to 16"),
     (_with('address = "10.0.0.11"', 'address = "10.0.0.300"'), 13, "hosts[1].address", "neither"),
     (_with('name = "ttk4115"', 'name = "TTK 4115"'), 2, "lab.name", "lowercase"),
+    (_with('name = "ttk4115"', 'name = "ttk4115\\n"'), 2, "lab.name", "lowercase"),
+    (_with('address = "10.0.0.11"', 'address = "pc1.lab\\n"'), 13, "hosts[1].address", "neither"),
     (_with('name = "ttk4115"\n', ''), 1, "lab.name", "missing"),
     (_with('[lab]\n', '[lab]\ncolour = "red"\n'), 2, "lab.colour", "unknown entry"),
     (_with('data = "data"', 'data = "data"\n\n[lobby_page]\nx = 1'), 7, "lobby_page", "unknown table"),
@@ -185,3 +187,20 @@ def test_lab_check_prints_one_line_per_problem_and_exits_2(tmp_path, capsys):
     with pytest.raises(LabFileError) as exc:
         load_lab(bad)
     assert len(exc.value.problems) == 2
+
+
+@pytest.mark.parametrize("endpoint,ok", [
+    ("tcp/10.0.0.1:7447", True),
+    ("tls/heli.example.org:7447#listen_certificate_file=/etc/helilab/cert.pem;listen_private_key_file=/k.pem", True),
+    ("tcp/[::1]:7447", True),
+    ("tls/h:7447#x", False),
+    ("tcp/10.0.0.1:7447#a=b c", False),
+    ("tcp/10.0.0.1:0", False),
+    ("tcp/999.0.0.1:7447", False),
+    ("tcp/-bad-:7447", False),
+    ("tcp/10.0.0.1:7447\n", False),
+])
+def test_endpoints_as_zenoh_writes_them(endpoint, ok):
+    from backend.lab.schema import check_endpoint
+
+    assert (check_endpoint(endpoint) is None) is ok, check_endpoint(endpoint)
