@@ -11,14 +11,43 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
-from backend.cli.common import child_env, serving, stop_child, stop_event
+from backend.cli.common import child_env, serving, stop_child
 
 log = logging.getLogger("backend.cli")
 HANDSHAKE_MS = 3000
 RETRY = {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}
+
+
+class _Stop:
+    """Set by SIGINT or SIGTERM. The handler only assigns a flag: a ``threading.Event`` set from a
+    signal handler can deadlock on its own lock when the signal lands inside the main thread's
+    ``wait`` (seen here on a loaded machine: the lab hung after its children had stopped)."""
+
+    def __init__(self) -> None:
+        self.flag = False
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                signal.signal(sig, self._set)
+
+    def _set(self, *_: object) -> None:
+        self.flag = True
+
+    def is_set(self) -> bool:
+        return self.flag
+
+    def wait(self, seconds: float) -> bool:
+        end = time.monotonic() + seconds
+        while not self.flag and time.monotonic() < end:
+            time.sleep(min(0.05, max(0.0, end - time.monotonic())))
+        return self.flag
+
+
+def stop_event() -> _Stop:
+    return _Stop()
 
 
 def cmd_check(args: argparse.Namespace) -> int:
