@@ -18,6 +18,8 @@ recorder    put record/status; receive everything (access/lease and access/event
             config (for the recording's metadata); answer record/files
 replay      on replay rigs (``replay-…``) only: what a backend puts, answer config, hold ``alive``
 observer    receive everything and ask config and design (Foxglove's bridge, monitors, tests)
+camera      put camera/image and camera/status; receive telemetry (the test source draws it); hold
+            the ``camera/alive`` token
 access      the lease authority: put access/lease, access/event (its audit entries), cmd/manoeuvre
             and cmd/kill (to land and stop a rig between users); receive status and record/status
             (recordings started and stopped go to the audit trail); answer access/signin and
@@ -39,7 +41,7 @@ from typing import Any
 
 from backend.bus.keys import ROOT, check_rig
 
-IDENTITIES = ("backend", "plant", "console", "recorder", "replay", "observer", "access")
+IDENTITIES = ("backend", "plant", "console", "recorder", "replay", "observer", "access", "camera")
 REPLAY_PREFIX = "replay-"
 
 
@@ -70,7 +72,10 @@ GRANTS: dict[str, Grants] = {
     "replay": Grants(put=BACKEND_PUTS + ("replay/status",), receive=("replay/cmd",), answer=("config", "design"),
                      token=("alive",)),
     "observer": Grants(receive=("**",), ask=("config", "design"), watch=True),
+    "camera": Grants(put=("camera/image", "camera/status"), receive=("telemetry",), token=("camera/alive",)),
 }
+# the liveliness tokens a watching identity sees: the rigs' and their cameras'
+WATCHED_TOKENS = ("alive", "camera/alive")
 
 
 @dataclass
@@ -182,7 +187,7 @@ def access_control(rigs: tuple[str, ...]) -> dict[str, Any]:
         rule("reply", ["reply"], ["ingress"], _keys(chunks, g.answer))
         rule("token", ["liveliness_token"], ["ingress"], _keys(chunks, g.token))
         if g.watch:
-            alive = [f"{ROOT}/*/alive"]
+            alive = [f"{ROOT}/*/{t}" for t in WATCHED_TOKENS]
             rule("watch", ["declare_liveliness_subscriber", "liveliness_query"], ["ingress"], alive)
             rule("seen", ["liveliness_token"], ["egress"], alive)
         policies.append({"rules": mine, "subjects": [f"as_{ident}"]})

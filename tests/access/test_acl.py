@@ -86,6 +86,11 @@ def _delivered(lab, sender: str, key: str, payload: bytes, receiver: str = "obse
     ("backend", K.access_lease, False),
     ("console", K.access_event, False),
     ("recorder", K.record_cmd, False),
+    ("camera", K.camera_image, True),
+    ("camera", K.camera_status, True),
+    ("camera", K.telemetry, False),       # the camera draws telemetry, it cannot make it
+    ("camera", K.arm, False),
+    ("console", K.camera_image, False),   # only the camera shows the rig
 ])
 def test_each_identity_may_put_only_its_keys(lab, sender, key, allowed):
     assert _delivered(lab, sender, key, f"{sender}->{key}".encode()) is allowed
@@ -214,3 +219,19 @@ def test_the_calibration_wizard_works_under_access_control(lab):
         q.undeclare()
         sub.undeclare()
     assert answers == {"console": [True], "recorder": [], "observer": []}
+
+
+@pytest.mark.parametrize("holder,seen", [("camera", True), ("plant", False), ("console", False)])
+def test_only_the_camera_may_say_it_is_live(lab, holder, seen):
+    """The console follows the camera's token; a token another identity declares never reaches it."""
+    with signed_in(lab, holder) as h, signed_in(lab, "console") as co:
+        token = h.liveliness().declare_token(K.camera_alive)
+        time.sleep(0.5)
+        got = {str(r.ok.key_expr) for r in co.liveliness().get("helilab/*/camera/alive", timeout=1.0)
+               if r.ok is not None}
+        token.undeclare()
+    assert (K.camera_alive in got) is seen
+
+
+def test_the_camera_hears_the_telemetry_it_draws(lab):
+    assert _delivered(lab, "backend", K.telemetry, b"tick", receiver="camera")
