@@ -17,7 +17,7 @@ def test_page_has_the_3d_view_and_the_controls(page):
     assert page.locator("canvas").count() >= 1
     for text in ("KILL", "Arm", "Take off", "Land", "Apply", "Revert", "Reset to report", "Live plots",
                  "Pitch [rad]"):
-        assert page.get_by_text(text).first.is_visible(), text
+        assert page.get_by_text(text, exact=True).first.is_visible(), text
 
 
 def test_slider_and_apply_change_the_backend_gains(lab, page):
