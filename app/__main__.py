@@ -23,6 +23,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--public-origin", action="append", default=[], metavar="URL",
                     help="the address students open when a reverse proxy serves the console, e.g. "
                          "https://heli.example.org (repeatable); pages of other origins are refused")
+    ap.add_argument("--sign-in", action="store_true",
+                    help="browsers sign in through the lease authority (helilab access); controls follow roles")
     args = ap.parse_args(argv)
     configure_logging("ui", args.log_level)
     die_with_parent()
@@ -36,7 +38,8 @@ def main(argv: list[str] | None = None) -> int:
 
             auth = LabAccess.load(args.lab_config).credentials("console")
         return run_ui(args.rig, args.name, args.connect, args.listen, args.host, args.port, auth=auth,
-                      public_origins=tuple(args.public_origin), replay=args.replay)
+                      public_origins=tuple(args.public_origin), replay=args.replay,
+                      sign_in=args.sign_in)
 
     return run_reporting("ui", serve)
 

@@ -1,10 +1,12 @@
-"""Each browser's own controls: the pinned status bar with Arm, KILL, Take off and Land, camera
-presets, the stick, the recorder, the replay timeline and the tuning panel.
+"""Each browser's own controls: the pinned status bar with Arm, KILL, Take off and Land, the
+lease and its queue, camera presets, the stick, the recorder, the replay timeline, the tuning
+panel, the user's recordings and, for teaching assistants, their panel.
 
-Built per client (viser client handles), so operators and spectators can get different
-controls; a replay rig gets no motor controls at all (they are absent, not disabled).
-Callbacks stay short: they change the draft configuration, queue work on the pool, send a
-command or set a property.
+Built per client (viser client handles) once the browser has signed in; what it offers follows
+the browser's role (:mod:`app.roles`) live, as the lease moves: a spectator's motor controls are
+hidden and its stick absent, and every command is checked again by the link when sent. A replay
+rig gets no motor controls at all (they are absent, not disabled). Callbacks stay short: they
+change the draft configuration, queue work on the pool, send a command or set a property.
 """
 
 from __future__ import annotations
@@ -12,14 +14,17 @@ from __future__ import annotations
 import logging
 import time
 from concurrent.futures import ThreadPoolExecutor
-from typing import Any
+from typing import Any, Callable
 
 import viser
 
-from app.link import RigLink
+from app.live_view import ClientScene
 from app.plots import PlotPanel
+from app.recordings import RecordingsPanel
+from app.roles import ClientLink, Role, lease_text, warning
 from app.scene import CAMERA_PRESETS
 from app.stick import PilotStick
+from app.ta import TAPanel
 from app.tuning import TuningPanel
 
 log = logging.getLogger(__name__)
@@ -37,30 +42,46 @@ def is_phone(client: viser.ClientHandle, wait_s: float = 3.0) -> bool:
 
 
 class ClientConsole:
-    """One browser's panel. ``replay``: the rig is a replay (no operator controls)."""
+    """One browser's panel. ``link`` is this browser's :class:`~app.roles.ClientLink` (its account
+    and role); ``replay``: the rig is a replay (no operator controls); ``sign_out``: what the
+    Sign out button calls (None: an open console, no button)."""
 
-    def __init__(self, client: viser.ClientHandle, link: RigLink, pool: ThreadPoolExecutor,
-                 replay: bool = False) -> None:
+    def __init__(self, client: viser.ClientHandle, link: ClientLink, pool: ThreadPoolExecutor,
+                 replay: bool = False, sign_out: Callable[[], None] | None = None) -> None:
         self.client, self.link, self.pool = client, link, pool
-        self.who = f"browser {client.client_id}"
+        self.account = link.account
+        self.who = f"browser {client.client_id}" + (f" ({self.account.name})" if self.account else "")
         self.replay = False
         self.closed = False                     # the browser left
         self._shown: dict[Any, Any] = {}        # last value sent to each widget (send only changes)
+        self.role: Role | None = None
+        self._warned_epoch = -1
         gui = client.gui
         self.phone = is_phone(client)
+        params = getattr(link, "params", None)
+        self.scene = ClientScene(client, params) if params is not None else None
         # the bar: a floating window pinned top left on a desktop; on a phone, the top of the
         # bottom sheet (the toolkit shows extra windows at the sheet's end)
         self.bar = gui.add_folder("Status", order=-100) if self.phone else gui.add_panel(order=-100)
         with (self.bar if self.phone else self.bar.add_tab("Status")):
             self.status = gui.add_html("")
+            self.lease = gui.add_html("", visible=self.account is not None)
+            self.queue = gui.add_button("Join queue", visible=False, hint="wait for the rig: you fly when it is your turn")
+            self.queue.on_click(lambda _: self.pool.submit(self._queue))
             self.operator = gui.add_folder("Operator", expand_by_default=True)
             with self.operator:
                 self.arm = gui.add_button("Arm", color="green", hint="enable the motors (the rig starts disarmed)")
                 self.arm.on_click(lambda _: link.arm(self.who))
                 self.kill = gui.add_button("KILL", color="gray", hint="motors off, latched until Arm (space)")
                 self.kill.on_click(lambda _: link.kill(self.who))
-                man = gui.add_button_group("Manoeuvre", options=("Take off", "Land"))
-                man.on_click(lambda ev: link.manoeuvre("takeoff" if ev.target.value == "Take off" else "land"))
+                self.man = gui.add_button_group("Manoeuvre", options=("Take off", "Land"))
+                self.man.on_click(lambda ev: link.manoeuvre("takeoff" if ev.target.value == "Take off" else "land"))
+                self.release = gui.add_button("Release", visible=False, hint="land and hand the rig to the next")
+                self.release.on_click(lambda _: self.pool.submit(self._release))
+            self.note = gui.add_markdown("")
+            if sign_out is not None:
+                out = gui.add_button("Sign out", color="gray")
+                out.on_click(lambda _: self.pool.submit(sign_out))
         if not self.phone:
             self.bar.float(x=12, y=12, width=360)
         with gui.add_folder("View", order=-5):
@@ -83,10 +104,50 @@ class ClientConsole:
             self.speed.on_update(lambda ev: None if ev.client is None else link.replay_cmd(speed=float(self.speed.value)))
             self.recorded = gui.add_markdown("")
         self.tuning = TuningPanel(client, link, pool)
-        self.stick: PilotStick | None = PilotStick(client, lambda: link.kill(self.who))
+        self.files = RecordingsPanel(client, link, pool, self.account)
+        self.ta = TAPanel(client, link, pool) if self.account is not None and self.account.staff else None
+        self.stick: PilotStick | None = None
         self.set_camera("Three-quarter")
         if replay:
             self.become_replay()
+        self.apply_role(link.role)
+
+    # --- roles ----------------------------------------------------------------------------
+    def apply_role(self, role: Role) -> None:
+        """Show what ``role`` may use: motor controls and the stick only to who flies."""
+        if role == self.role or self.replay:
+            return
+        self.role = role
+        flies = role.flies
+        with self.client.atomic():
+            self.operator.visible = role.kills
+            self.arm.visible = self.man.visible = flies
+            self.release.visible = flies and self.account is not None
+            self.queue.visible = self.account is not None and not flies
+            self.recording.visible = flies
+            self.tuning.design_buttons.visible = flies
+        if flies and self.stick is None:
+            self.stick = PilotStick(self.client, lambda: self.link.kill(self.who))
+            self.stick.place()
+        elif not flies and self.stick is not None:
+            stick, self.stick = self.stick, None
+            stick.remove()
+            stick.place = lambda: None                   # type: ignore[method-assign]  # its camera callback
+        log.info("%s is %s%s", self.who, role.name, " (TA)" if role.ta else "")
+
+    def _queue(self) -> None:
+        """Join the queue, or leave it (pool thread)."""
+        if self.account is None or self.link.role.flies:
+            return
+        queued = self.account.name in self.link.lease.get("queue", [])
+        reply = self.link.ask("leave" if queued else "join")
+        err = reply.get("error") or {}
+        self.note.content = "" if reply.get("ok") else f"refused: {str(err.get('message', ''))[:200]}"
+
+    def _release(self) -> None:
+        if self.account is not None and self.link.role.name == "operator":
+            self.link.ask("leave")
+            self.note.content = "released: the rig lands and goes to the next in the queue"
 
     @property
     def held(self) -> bool:
@@ -101,6 +162,7 @@ class ClientConsole:
         if self.replay:
             return
         self.replay = True
+        self.queue.remove()
         self.operator.remove()
         self.recording.remove()
         if self.stick is not None:
@@ -133,6 +195,20 @@ class ClientConsole:
                           f"**recorded** `{rp.get('file', '')}`: {cfg.get('mode', '?')} + "
                           f"{cfg.get('estimator', '?')}, {dur:.1f} s")
             return
+        self.apply_role(self.link.role)
+        if self.account is not None:
+            lease = self.link.lease
+            text = lease_text(lease, self.account)
+            self._set("lease", self.lease, "content", f'<div class="helilab-lease" style="font:12px sans-serif">'
+                      f"{text}</div>")
+            queued = self.account.name in lease.get("queue", [])
+            self._set("queue", self.queue, "label", "Leave queue" if queued else "Join queue")
+            if self.ta is not None:
+                self._set("talease", self.ta.lease, "content", text)
+            if warning(lease, self.account) and self._warned_epoch != lease.get("epoch"):
+                self._warned_epoch = lease.get("epoch", -1)
+                self.client.add_notification("2 minutes left", "your lease ends soon: land the rig",
+                                             color="yellow", auto_close_seconds=15.0)
         armed = bool(self.link.status.get("armed")) and self.link.connected
         self._set("kill", self.kill, "color", "red" if armed else "gray")
         self._set("killlabel", self.kill, "label", "KILL (motors on)" if armed else "KILL")
@@ -157,4 +233,12 @@ class ClientConsole:
         self.tuning.follow(change)
 
     def close(self) -> None:
-        self.bar.remove()
+        """Take everything of this browser down (sign-out): controls, stick, scene."""
+        self.closed = True
+        if self.stick is not None:
+            stick, self.stick = self.stick, None
+            stick.remove()
+            stick.place = lambda: None                   # type: ignore[method-assign]
+        self.client.gui.reset()
+        if self.scene is not None:
+            self.scene.remove()

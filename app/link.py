@@ -26,6 +26,12 @@ log = logging.getLogger(__name__)
 COLS = COLUMNS
 C = {name: i for i, name in enumerate(COLS)}
 MANOEUVRES = ("takeoff", "land", "cancel")
+MAX_LEASE_BYTES = 65536
+MAX_REPLY_BYTES = 4 * 2**20
+
+
+def _with_epoch(body: dict[str, Any], epoch: int | None) -> dict[str, Any]:
+    return body if epoch is None else {**body, "epoch": int(epoch)}
 
 
 class TelemetryBuffer:
@@ -63,8 +69,9 @@ class TelemetryBuffer:
 class RigLink:
     """Subscriptions and commands for the rig ``rig`` on an open session."""
 
-    def __init__(self, session: zenoh.Session, rig: str) -> None:
+    def __init__(self, session: zenoh.Session, rig: str, params: Any = None) -> None:
         self.session, self.rig = session, rig
+        self.params = params                   # the rig's parameters (HeliParams), for the scene
         k = self.keys = keys.RigKeys(rig)
         # who the loop sees sending (Zenoh puts carry no source info): one console process
         self.client_id = f"console-{os.getpid()}"
@@ -81,6 +88,7 @@ class RigLink:
         self.last_change: dict[str, Any] = {}  # the last config/changed message
         self.event: dict[str, Any] = {}        # the last event message
         self.last_actor = ""                   # who armed or killed last, in words
+        self.lease: dict[str, Any] = {}        # the last access/lease message (where leases are kept)
         self._sent: dict[str, tuple[str, float]] = {}   # command -> (which browser, monotonic time)
         self._pub_joy = session.declare_publisher(k.joystick, encoding=encoding("json", "Joystick"), express=True)
         self._subs = [
@@ -91,6 +99,7 @@ class RigLink:
             session.declare_subscriber(k.replay_status, lambda s: self._json(s, "replay")),
             session.declare_subscriber(k.record_status, lambda s: self._json(s, "recorder")),
             session.declare_subscriber(k.event, self._on_event),
+            session.declare_subscriber(k.key("access/lease"), self._on_lease),
         ]
 
     def _on_telemetry(self, sample: zenoh.Sample) -> None:
@@ -137,30 +146,51 @@ class RigLink:
         for callback in list(self.on_config_changed):
             callback(change)
 
+    def _on_lease(self, sample: zenoh.Sample) -> None:
+        try:
+            obj = json.loads(sample.payload.to_bytes()[:MAX_LEASE_BYTES])
+            epoch = obj["epoch"]
+            if not isinstance(obj, dict) or not isinstance(epoch, int) or isinstance(epoch, bool) or epoch < 0:
+                raise ValueError("no epoch")
+            if not isinstance(obj.get("queue", []), list) or not isinstance(obj.get("operator", ""), str):
+                raise ValueError("queue or operator of the wrong type")
+        except (ValueError, KeyError, TypeError) as exc:
+            self.drops.drop(self.keys.key("access/lease"), exc)
+            return
+        self.lease = obj
+
+    @property
+    def lease_epoch(self) -> int | None:
+        """The current lease's epoch, once the lease authority was heard (None: an open lab)."""
+        return self.lease.get("epoch") if self.lease else None
+
     @property
     def connected(self) -> bool:
         return time.monotonic() - self.last_heard < 0.5
 
     # --- commands ----------------------------------------------------------------------
-    def joystick(self, x: float, y: float, held: bool) -> None:
+    # Each command carries ``epoch`` (the lease it is sent under) when one is given: where the rig
+    # obeys leases, it takes commands of the current lease only.
+    def joystick(self, x: float, y: float, held: bool, epoch: int | None = None) -> None:
         """Put one stick message; axes outside [-1, 1] are clipped, non-finite ones sent as 0."""
         ax = [min(max(float(v), -1.0), 1.0) if np.isfinite(v) else 0.0 for v in (x, y)]
-        self._pub_joy.put(to_json({"x": ax[0], "y": ax[1], "held": bool(held) and all(map(np.isfinite, (x, y))),
-                                   "client": self.client_id}))
+        self._pub_joy.put(to_json(_with_epoch({"x": ax[0], "y": ax[1], "client": self.client_id,
+                                               "held": bool(held) and all(map(np.isfinite, (x, y)))}, epoch)))
 
-    def arm(self, who: str = "this console") -> None:
+    def arm(self, who: str = "this console", epoch: int | None = None) -> None:
         self._sent["arm"] = (who, time.monotonic())
-        self.session.put(self.keys.arm, to_json({}), encoding=encoding("json", "Arm"))
+        self.session.put(self.keys.arm, to_json(_with_epoch({}, epoch)), encoding=encoding("json", "Arm"))
 
-    def kill(self, who: str = "this console") -> None:
+    def kill(self, who: str = "this console", epoch: int | None = None) -> None:
         self._sent["kill"] = (who, time.monotonic())
-        self.session.put(self.keys.kill, to_json({}), encoding=encoding("json", "Kill"))
+        self.session.put(self.keys.kill, to_json(_with_epoch({}, epoch)), encoding=encoding("json", "Kill"))
 
-    def manoeuvre(self, name: str) -> None:
+    def manoeuvre(self, name: str, epoch: int | None = None) -> None:
         """Ask the backend to fly a scripted manoeuvre: ``takeoff``, ``land`` or ``cancel``."""
         if name not in MANOEUVRES:
             raise ValueError(f"manoeuvre must be one of {', '.join(MANOEUVRES)}, got {name!r}")
-        self.session.put(self.keys.manoeuvre, to_json({"name": name}), encoding=encoding("json", "Manoeuvre"))
+        self.session.put(self.keys.manoeuvre, to_json(_with_epoch({"name": name}, epoch)),
+                         encoding=encoding("json", "Manoeuvre"))
 
     @property
     def is_replay(self) -> bool:
@@ -169,22 +199,40 @@ class RigLink:
     def replay_cmd(self, **cmd: Any) -> None:
         self.session.put(self.keys.replay_cmd, to_json(cmd), encoding=encoding("json", "ReplayCmd"))
 
-    def record(self, start: bool) -> None:
-        self.session.put(self.keys.record_cmd, to_json({"start": True} if start else {"stop": True}),
-                         encoding=encoding("json", "RecordCmd"))
+    def record(self, start: bool, epoch: int | None = None) -> None:
+        self.session.put(self.keys.record_cmd, to_json(_with_epoch({"start": True} if start else {"stop": True},
+                                                                   epoch)), encoding=encoding("json", "RecordCmd"))
 
-    def _query(self, key: str, body: dict | None, timeout: float = 5.0) -> dict[str, Any]:
+    def _query(self, key: str, body: dict | None, timeout: float = 5.0,
+               who: str = "the backend") -> dict[str, Any]:
         payload = to_json(body) if body is not None else None
-        for reply in self.session.get(key, payload=payload, timeout=timeout):
-            sample = reply.ok if reply.ok is not None else reply.err
-            return json.loads(sample.payload.to_bytes())
-        return {"ok": False, "error": {"code": "timeout", "field": "", "message": "the backend did not answer"}}
+        try:
+            for reply in self.session.get(key, payload=payload, timeout=timeout):
+                sample = reply.ok if reply.ok is not None else reply.err
+                obj = json.loads(sample.payload.to_bytes()[:MAX_REPLY_BYTES])
+                if isinstance(obj, dict):
+                    return obj
+                break
+        except (ValueError, zenoh.ZError) as exc:
+            log.warning("%s: %s", key, exc)
+        return {"ok": False, "error": {"code": "timeout", "field": "", "message": f"{who} did not answer"}}
+
+    # --- the lease authority (helilab access) -------------------------------------------
+    def signin(self, body: dict[str, Any]) -> dict[str, Any]:
+        """``access/signin``: ``name``/``password``, ``invite``, ``resume`` or ``signout``."""
+        return self._query(self.keys.key("access/signin"), body, who="the lease authority")
+
+    def request(self, token: str, do: str, **extra: Any) -> dict[str, Any]:
+        """``access/request``: ``join``, ``leave``, ``input``, ``browsers``, ``end``, ``extend``, ``hand_to``,
+        ``kill`` or ``audit``, with this user's session token."""
+        return self._query(self.keys.key("access/request"), {"token": token, "do": do, **extra},
+                           who="the lease authority")
 
     def get_config(self) -> dict[str, Any]:
         return self._query(self.keys.config, None)
 
-    def set_config(self, patch: dict[str, Any]) -> dict[str, Any]:
-        return self._query(self.keys.config, {"set": patch})
+    def set_config(self, patch: dict[str, Any], epoch: int | None = None) -> dict[str, Any]:
+        return self._query(self.keys.config, _with_epoch({"set": patch}, epoch))
 
     def preview(self, patch: dict[str, Any]) -> dict[str, Any]:
         return self._query(self.keys.design, {"preview": patch})

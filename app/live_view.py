@@ -1,15 +1,20 @@
-"""What every browser sees alike: the 3D rig with its ghosts, and the status bar's content.
+"""What every signed-in browser sees alike: the 3D rig with its ghosts, and the status bar's content.
 
-Updated by the console's frame thread at ~30 Hz from the link's decimated telemetry.
+The pose is computed once per frame (:class:`LiveView`, ~30 Hz, from the link's latest
+telemetry); each browser that may see the rig has its own copy of the scene
+(:class:`ClientScene`, on the client's scene), built when it signs in and removed when it signs
+out, so a page that never signed in receives no scene at all. A frame costs one ``atomic()``
+per browser.
 """
 
 from __future__ import annotations
 
-import numpy as np
+from dataclasses import dataclass
+
 import viser
 
 from app.link import RigLink
-from app.scene import HelicopterModel, add_helicopter, add_table
+from app.scene import HelicopterModel, add_helicopter, add_table, spun
 from app.status import SOFT_MARGIN, Limits, badges, bar_html
 from backend.control.signals import R_EC, R_PC
 from plant.params import HeliParams
@@ -18,21 +23,56 @@ from plant.signals import E, LAM, P, VB, VF, Y_E, Y_LAM, Y_P
 PLOT_EVERY = 6      # plots at 5 Hz, poses at 30 Hz
 
 
-class LiveView:
-    """The scene on the server (broadcast to every client), refreshed by :meth:`update`."""
+@dataclass(frozen=True)
+class Pose:
+    """One frame of the scene: measured, estimated and reference (p, e, λ) [rad], rotor angles [rad]."""
 
-    def __init__(self, server: viser.ViserServer, prm: HeliParams, rig: str) -> None:
-        self.server, self.rig = server, rig
+    measured: tuple[float, float, float]
+    estimate: tuple[float, float, float]
+    reference: tuple[float, float, float]
+    rotors: tuple[float, float]
+
+
+class ClientScene:
+    """One browser's rig, its ghosts and the table (client-scoped scene nodes)."""
+
+    def __init__(self, client: viser.ClientHandle, prm: HeliParams) -> None:
+        scene = client.scene
         # default lights without shadows and no environment map: a browser rendering in
         # software keeps its frame rate, and a connecting browser loads no HDR image
-        server.scene.configure_environment_map(None)
-        server.scene.configure_default_lights(enabled=True, cast_shadow=False)
-        add_table(server.scene)
-        self.heli: HelicopterModel = add_helicopter(server.scene, "/rig", prm)
-        self.ghost_est = add_helicopter(server.scene, "/ghost_estimate", prm, opacity=0.25, tint=(255, 160, 60))
-        self.ghost_ref = add_helicopter(server.scene, "/ghost_reference", prm, opacity=0.2, tint=(80, 200, 120))
+        scene.configure_environment_map(None)
+        scene.configure_default_lights(enabled=True, cast_shadow=False)
+        self.table = add_table(scene)
+        self.heli: HelicopterModel = add_helicopter(scene, "/rig", prm)
+        self.ghost_est = add_helicopter(scene, "/ghost_estimate", prm, opacity=0.25, tint=(255, 160, 60))
+        self.ghost_ref = add_helicopter(scene, "/ghost_reference", prm, opacity=0.2, tint=(80, 200, 120))
+        self.shown: Pose | None = None
+
+    def apply(self, pose: Pose) -> None:
+        """Pose the models (call inside the client's ``atomic()``); an unchanged pose sends nothing."""
+        if pose == self.shown:
+            return
+        self.heli.pose(*pose.measured)
+        self.heli.turn_rotors(pose.rotors)
+        self.ghost_est.pose(*pose.estimate)
+        self.ghost_ref.pose(*pose.reference)
+        self.shown = pose
+
+    def remove(self) -> None:
+        for model in (self.heli, self.ghost_est, self.ghost_ref):
+            model.remove()
+        self.table.remove()
+
+
+class LiveView:
+    """The frame's pose and status, computed once for every browser by :meth:`update`."""
+
+    def __init__(self, prm: HeliParams, rig: str) -> None:
+        self.prm, self.rig = prm, rig
         self.limits = Limits(e_top=prm.e_max - SOFT_MARGIN, pitch=prm.pitch_limit - SOFT_MARGIN)
         self.frames_sent = 0
+        self.pose: Pose | None = None
+        self._rotors = (0.0, 0.0)
 
     def status_html(self, link: RigLink) -> str:
         """The status bar every console shows (badges, then mode, rate and who armed or killed last)."""
@@ -47,16 +87,17 @@ class LiveView:
                   + (f" · {link.last_actor}" if link.last_actor else ""))
         return bar_html(items, detail)
 
-    def update(self, link: RigLink, dt: float) -> None:
+    def update(self, link: RigLink, dt: float) -> Pose | None:
+        """This frame's pose from the latest telemetry (None before the first)."""
         tm = link.latest
         if tm is not None:
-            p, e, lam = (tm.y[i] for i in (Y_P, Y_E, Y_LAM))
-            self.heli.pose(p, e, lam)
-            self.heli.spin_rotors(tm.u[VF], tm.u[VB], dt)
-            self.ghost_est.pose(tm.xhat[P], tm.xhat[E], tm.xhat[LAM])
-            e_ref = tm.r[R_EC] if tm.mode == "pd" else e
-            self.ghost_ref.pose(tm.r[R_PC], e_ref, lam)
+            p, e, lam = (float(tm.y[i]) for i in (Y_P, Y_E, Y_LAM))
+            self._rotors = spun(self._rotors, float(tm.u[VF]), float(tm.u[VB]), dt)
+            e_ref = float(tm.r[R_EC]) if tm.mode == "pd" else e
+            self.pose = Pose((p, e, lam), (float(tm.xhat[P]), float(tm.xhat[E]), float(tm.xhat[LAM])),
+                             (float(tm.r[R_PC]), e_ref, lam), self._rotors)
         self.frames_sent += 1
+        return self.pose
 
     def plots_due(self) -> bool:
         """Poses go out every frame (30 Hz), plots every PLOT_EVERY-th (5 Hz), so a browser

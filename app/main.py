@@ -15,6 +15,8 @@ from app.console import ClientConsole
 from app.link import RigLink
 from app.live_view import LiveView
 from app.plots import plot_data
+from app.roles import Account, ClientLink
+from app.signin import Gate
 from backend.bus.keys import rig_key
 from backend.bus.session import open_session
 from plant.params import load_rig
@@ -24,15 +26,18 @@ log = logging.getLogger(__name__)
 FRAME_HZ = 30.0
 JOYSTICK_HZ = 100.0
 HEARTBEAT_S = 0.2
+BROWSERS_EVERY_S = 5
 
 
 def run_ui(rig_file: str, rig: str | None, connect: list[str], listen: list[str], host: str, port: int,
            stop: threading.Event | None = None, auth: tuple[str, str] | None = None,
-           public_origins: tuple[str, ...] = (), replay: bool = False) -> int:
+           public_origins: tuple[str, ...] = (), replay: bool = False, sign_in: bool = False) -> int:
     """Serve the console for ``rig`` (default: the rig file's name) until SIGINT/SIGTERM or ``stop``.
 
     ``auth`` signs the console in to the lab's router; ``public_origins`` are the addresses a
-    reverse proxy serves it under; ``replay``: the rig is a replay, so no browser gets motor controls.
+    reverse proxy serves it under; ``replay``: the rig is a replay, so no browser gets motor controls;
+    ``sign_in``: browsers sign in through the lease authority and get their role's controls
+    (otherwise every browser gets every control, as on a lab of one).
     """
     stop = stop or threading.Event()
     if threading.current_thread() is threading.main_thread():
@@ -41,61 +46,88 @@ def run_ui(rig_file: str, rig: str | None, connect: list[str], listen: list[str]
     prm = load_rig(rig_file)
     rig = rig or rig_key(prm.name)
     with open_session("client" if not listen else "peer", listen, connect, auth) as session:
-        link = RigLink(session, rig)
+        link = RigLink(session, rig, params=prm)
         origin.install(origin.allowed_origins(host, port, public_origins))
         server = viser.ViserServer(host=host, port=port, label=f"helilab · {rig}", verbose=False)
         server.gui.configure_theme(control_width="large", dark_mode=False)
-        view = LiveView(server, prm, rig)
+        view = LiveView(prm, rig)
         pool = ThreadPoolExecutor(max_workers=4, thread_name_prefix="helilab-ui")
-        consoles: dict[int, ClientConsole] = {}
-        lock = threading.Lock()
+        consoles = Consoles()
 
-        def on_connect(client: viser.ClientHandle) -> None:
-            console = ClientConsole(client, link, pool, replay=replay or link.is_replay)
-            with lock:
-                consoles[client.client_id] = console
+        def enter(client: viser.ClientHandle, account: Account | None, gate: Gate | None) -> None:
+            clink = ClientLink(link, account, pool, on_expired=(lambda: pool.submit(gate.expired)) if gate else None)
+            console = ClientConsole(client, clink, pool, replay=replay or link.is_replay,
+                                    sign_out=gate.sign_out if gate else None)
+            if not consoles.add(client.client_id, console):
+                console.close()                      # the browser left meanwhile
+                return
             threading.Thread(target=_prove_alive, args=(console, stop), daemon=True,
                              name=f"helilab-alive-{client.client_id}").start()
+            consoles.report_browsers(console)
+
+        def leave(client: viser.ClientHandle) -> None:
+            console = consoles.pop(client.client_id)
+            if console is not None:
+                if console.held:
+                    console.link.joystick(0.0, 0.0, False)
+                console.close()
+                consoles.report_browsers(console)
+
+        def on_connect(client: viser.ClientHandle) -> None:
+            consoles.connected(client.client_id)
+            if not sign_in:
+                enter(client, None, None)
+                return
+            gate = Gate(client, link, pool, enter=lambda acc: enter(client, acc, gate), leave=lambda: leave(client))
+            consoles.gates[client.client_id] = gate
+            gate.start()
 
         def on_disconnect(client: viser.ClientHandle) -> None:
-            with lock:
-                console = consoles.pop(client.client_id, None)
+            gate = consoles.gates.pop(client.client_id, None)
+            if gate is not None:
+                gate.closed = True
+            console = consoles.pop(client.client_id, gone=True)
             if console is not None:
                 console.closed = True
-            if console is not None and console.held and not link.is_replay:
-                link.joystick(0.0, 0.0, False)
+                if console.held and not link.is_replay:
+                    console.link.joystick(0.0, 0.0, False)
+                consoles.report_browsers(console)
 
         def on_config_changed(change: dict) -> None:   # a Zenoh thread: hand the work to the pool
-            with lock:
-                current = list(consoles.values())
-            for console in current:
+            for console in consoles.all():
                 pool.submit(console.follow, change)
 
         link.on_config_changed.append(on_config_changed)
         server.on_client_connect(on_connect)
         server.on_client_disconnect(on_disconnect)
-        sender = threading.Thread(target=_joystick_sender, args=(link, consoles, lock, stop), daemon=True)
+        sender = threading.Thread(target=_joystick_sender, args=(link, consoles, stop), daemon=True)
         sender.start()
-        log.info("console for rig %r at http://%s:%d", rig, host, server.get_port())
+        log.info("console for rig %r at http://%s:%d%s", rig, host, server.get_port(),
+                 " (browsers sign in)" if sign_in else "")
         try:
             last = time.monotonic()
             frame = 0
             while not stop.is_set():
                 now = time.monotonic()
-                view.update(link, now - last)
+                pose = view.update(link, now - last)
                 last = now
                 frame += 1
-                with lock:
-                    current = list(consoles.values())
+                current = consoles.all()
                 for console in current:
-                    if console.stick is not None:
-                        console.stick.show()
+                    with console.client.atomic():    # one message group per browser per frame
+                        if console.scene is not None and pose is not None:
+                            console.scene.apply(pose)
+                        stick = console.stick
+                        if stick is not None:
+                            stick.show()
                 if view.plots_due():
                     _send_plots(link, current)
                 if frame % 6 == 0:
                     status = view.status_html(link)
                     for console in current:
                         console.refresh(status)
+                if frame % (int(FRAME_HZ) * BROWSERS_EVERY_S) == 0:
+                    consoles.report_operator_browsers(link.lease)
                 stop.wait(max(0.0, 1.0 / FRAME_HZ - (time.monotonic() - now)))
         finally:
             stop.set()
@@ -104,6 +136,55 @@ def run_ui(rig_file: str, rig: str | None, connect: list[str], listen: list[str]
             server.stop()
             link.close()
     return 0
+
+
+class Consoles:
+    """The signed-in browsers' consoles by client id (and the gates of those still signing in)."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._by_id: dict[int, ClientConsole] = {}
+        self._present: set[int] = set()
+        self.gates: dict[int, Gate] = {}
+
+    def connected(self, client_id: int) -> None:
+        with self._lock:
+            self._present.add(client_id)
+
+    def add(self, client_id: int, console: ClientConsole) -> bool:
+        with self._lock:
+            if client_id not in self._present:
+                return False
+            self._by_id[client_id] = console
+            return True
+
+    def pop(self, client_id: int, gone: bool = False) -> ClientConsole | None:
+        with self._lock:
+            if gone:
+                self._present.discard(client_id)
+            return self._by_id.pop(client_id, None)
+
+    def all(self) -> list[ClientConsole]:
+        with self._lock:
+            return list(self._by_id.values())
+
+    def of(self, name: str) -> list[ClientConsole]:
+        return [c for c in self.all() if c.account is not None and c.account.name == name]
+
+    def report_browsers(self, console: ClientConsole) -> None:
+        """Tell the lease authority how many browsers this console's user has open here (``do: browsers``),
+        with the token of the browser that came or went."""
+        if console.account is not None:
+            console.link.report("browsers", {"count": len(self.of(console.account.name))})
+
+    def report_operator_browsers(self, lease: dict) -> None:
+        """Every few seconds, the operator's browsers (a lost message must not end a lease)."""
+        op = lease.get("operator") if lease.get("state") == "leased" else None
+        if op:
+            mine = self.of(str(op))
+            if mine:
+                mine[0].link.report("browsers", {"count": len(mine)})
+
 
 
 def _send_plots(link: RigLink, consoles: list[ClientConsole]) -> None:
@@ -140,26 +221,29 @@ def _prove_alive(console: ClientConsole, stop: threading.Event) -> None:
             stop.wait(0.05)
 
 
-def _joystick_sender(link: RigLink, consoles: dict, lock: threading.Lock, stop: threading.Event) -> None:
+def _joystick_sender(link: RigLink, consoles: Consoles, stop: threading.Event) -> None:
     """100 Hz while a stick is held (and its page alive); a release at once when it stops
-    being held; heartbeats (``held: false``) at 5 Hz otherwise, only while a browser is connected."""
+    being held; heartbeats (``held: false``) at 5 Hz otherwise, only while a browser that may fly
+    is connected: a spectator's page keeps no deadman quiet. Each goes out under the sending
+    browser's link (its role and the lease's epoch)."""
     last_beat = 0.0
-    was_held = False
+    was_held = None
     while not stop.wait(1.0 / JOYSTICK_HZ):
         now = time.monotonic()
-        with lock:
-            sticks = [c.stick for c in consoles.values() if c.stick is not None]
-            any_client = bool(consoles)
         if link.is_replay:
             continue                      # a replay rig takes no commands
+        pilots = [c for c in consoles.all() if c.link.role.flies and not c.closed]
         held = None
-        for stick in sticks:
+        for console in pilots:
+            stick = console.stick
+            if stick is None:
+                continue
             x, y, h = stick.command(now)
             if h:
-                held = (x, y)
+                held = (console, x, y)
         if held is not None:
-            link.joystick(held[0], held[1], True)
-            was_held = True
-        elif was_held or (any_client and now - last_beat > HEARTBEAT_S):
-            link.joystick(0.0, 0.0, False)
-            last_beat, was_held = now, False
+            held[0].link.joystick(held[1], held[2], True)
+            was_held = held[0]
+        elif was_held is not None or (pilots and now - last_beat > HEARTBEAT_S):
+            (was_held or pilots[0]).link.joystick(0.0, 0.0, False)
+            last_beat, was_held = now, None

@@ -37,18 +37,27 @@ class HelicopterModel:
     elevation: viser.FrameHandle
     head: viser.FrameHandle
     rotors: tuple[viser.FrameHandle, viser.FrameHandle]
-    spin: list[float]
+    base: viser.SceneNodeHandle | None = None
 
     def pose(self, p: float, e: float, lam: float) -> None:
         self.travel.wxyz = quat((0, 0, 1), lam)
         self.elevation.wxyz = quat((0, -1, 0), e)
         self.head.wxyz = quat((1, 0, 0), p)
 
-    def spin_rotors(self, vf: float, vb: float, dt: float) -> None:
-        """Turn the propellers at a rate proportional to their volts (visual only)."""
-        for i, v in enumerate((vf, vb)):
-            self.spin[i] = (self.spin[i] + 6.0 * v * dt) % (2 * math.pi)
-            self.rotors[i].wxyz = quat((0, 0, 1), self.spin[i])
+    def turn_rotors(self, angles: tuple[float, float]) -> None:
+        """Set the propellers' angles [rad] (visual only)."""
+        for i, a in enumerate(angles):
+            self.rotors[i].wxyz = quat((0, 0, 1), a)
+
+    def remove(self) -> None:
+        for node in (self.travel, self.base):
+            if node is not None:
+                node.remove()
+
+
+def spun(angles: tuple[float, float], vf: float, vb: float, dt: float) -> tuple[float, float]:
+    """Propeller angles [rad] after ``dt`` [s], turning at a rate proportional to their volts."""
+    return ((angles[0] + 6.0 * vf * dt) % (2 * math.pi), (angles[1] + 6.0 * vb * dt) % (2 * math.pi))
 
 
 def pivot_height(prm: HeliParams) -> float:
@@ -62,8 +71,9 @@ def add_helicopter(scene: viser.SceneApi, name: str, prm: HeliParams, opacity: f
     h = pivot_height(prm)
     col = (lambda c: tint or c)  # noqa: E731
     kw = {"opacity": opacity, "cast_shadow": opacity is None}
+    base = None
     if opacity is None:
-        scene.add_cylinder(f"{name}/base", radius=0.16, height=0.04, color=DARK, position=(0, 0, 0.02))
+        base = scene.add_cylinder(f"{name}/base", radius=0.16, height=0.04, color=DARK, position=(0, 0, 0.02))
     travel = scene.add_frame(f"{name}/travel", show_axes=False)
     scene.add_cylinder(f"{name}/travel/column", radius=0.025, height=h, color=col(STEEL),
                        position=(0, 0, h / 2), **kw)
@@ -83,13 +93,14 @@ def add_helicopter(scene: viser.SceneApi, name: str, prm: HeliParams, opacity: f
         scene.add_box(f"{name}/travel/elev/head/{label}_rotor/blade", color=col(color),
                       dimensions=(0.203, 0.022, 0.004), **kw)
         rotors.append(hub)
-    return HelicopterModel(travel, elev, head, (rotors[0], rotors[1]), [0.0, 0.0])
+    return HelicopterModel(travel, elev, head, (rotors[0], rotors[1]), base)
 
 
-def add_table(scene: viser.SceneApi) -> None:
-    scene.add_box("/table", color=(190, 170, 140), dimensions=(2.4, 2.4, 0.02), position=(0, 0, -0.01),
-                  cast_shadow=False)
+def add_table(scene: viser.SceneApi) -> viser.SceneNodeHandle:
+    table = scene.add_box("/table", color=(190, 170, 140), dimensions=(2.4, 2.4, 0.02), position=(0, 0, -0.01),
+                          cast_shadow=False)
     scene.add_grid("/table/grid", width=2.4, height=2.4, cell_size=0.1, position=(0, 0, 0.001))
+    return table
 
 
 CAMERA_PRESETS: dict[str, tuple[tuple[float, float, float], tuple[float, float, float]]] = {

@@ -27,8 +27,20 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+_DATA: list[str] = []
+
+
+def test_data_dir() -> str:
+    """The lab data folder of this test run (tests never use the user's own ``~/.local/share/helilab``)."""
+    if not _DATA:
+        import tempfile
+
+        _DATA.append(os.environ.get("HELILAB_DATA") or tempfile.mkdtemp(prefix="helilab-test-data-"))
+    return _DATA[0]
+
+
 def helilab(*args: str) -> subprocess.Popen:
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    env = {**os.environ, "PYTHONUNBUFFERED": "1", "HELILAB_DATA": test_data_dir()}
     return subprocess.Popen([sys.executable, "-m", "backend.cli", *args], cwd=ROOT, env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
@@ -89,12 +101,25 @@ def stop(proc: subprocess.Popen, sig: int = signal.SIGINT, timeout: float = 10.0
 
 
 class Client:
-    """A test's own Zenoh session: collects a rig's telemetry, status and events."""
+    """A test's own Zenoh session: collects a rig's telemetry, status and events.
 
-    def __init__(self, endpoint: str, rig: str = "default", telemetry: bool = True) -> None:
+    With the lab's access file (``lab_config``) it signs in to the router as ``identity`` (the
+    console's by default, so it may put commands) and follows the rig's lease: commands and
+    configuration changes it sends carry the lease's epoch, as the operator's console does,
+    unless they carry one already.
+    """
+
+    def __init__(self, endpoint: str, rig: str = "default", telemetry: bool = True,
+                 lab_config: str | Path | None = None, identity: str = "console") -> None:
         self.rig = rig
-        self._cm = open_session("client", connect=[endpoint])
+        auth = None
+        if lab_config is not None:
+            from backend.access.acl import LabAccess
+
+            auth = LabAccess.load(lab_config).credentials(identity)
+        self._cm = open_session("client", connect=[endpoint], auth=auth)
         self.session = self._cm.__enter__()
+        self.lease: dict = {}
         self.telemetry: deque = deque(maxlen=20000)
         self.status: deque = deque(maxlen=1000)
         self.events: deque = deque(maxlen=1000)
@@ -106,15 +131,23 @@ class Client:
             s.declare_subscriber(keys.RigKeys(rig).event, lambda x: self.events.append(json.loads(x.payload.to_bytes()))),
             s.declare_subscriber(keys.RigKeys(rig).health, lambda x: self.health.append(json.loads(x.payload.to_bytes()))),
         ]
+        self._subs.append(s.declare_subscriber(keys.RigKeys(rig).key("access/lease"),
+                                               lambda x: setattr(self, "lease", json.loads(x.payload.to_bytes()))))
         if telemetry:
             self._subs.append(s.declare_subscriber(keys.RigKeys(rig).telemetry, lambda x: self.telemetry.append(
                 (time.monotonic(), unpack_telemetry(x.payload.to_bytes())))))
 
+    def _with_epoch(self, key: str, obj: dict) -> dict:
+        commands = "/cmd/" in key or key.endswith("/record/cmd") or (key.endswith("/config") and "set" in obj)
+        if commands and self.lease and "epoch" not in obj:
+            return {**obj, "epoch": self.lease["epoch"]}
+        return obj
+
     def put(self, key: str, obj: dict | bytes) -> None:
-        self.session.put(key, obj if isinstance(obj, bytes) else to_json(obj))
+        self.session.put(key, obj if isinstance(obj, bytes) else to_json(self._with_epoch(key, obj)))
 
     def query(self, key: str, payload: dict | bytes | None = None, timeout: float = 5.0) -> tuple[bool, dict]:
-        data = payload if isinstance(payload, (bytes, type(None))) else to_json(payload)
+        data = payload if isinstance(payload, (bytes, type(None))) else to_json(self._with_epoch(key, payload))
         for reply in self.session.get(key, payload=data, timeout=timeout):
             if reply.ok is not None:
                 return True, json.loads(reply.ok.payload.to_bytes())

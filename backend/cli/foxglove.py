@@ -26,14 +26,14 @@ def recorder_channels(rig: str) -> Callable[[], Any]:
 
 def cmd_foxglove(args: argparse.Namespace) -> int:
     from backend.bus.session import open_session
-    from backend.cli.common import stop_event
+    from backend.cli.common import credentials, stop_event
     from backend.foxglove.server import RigBridge
     from plant.params import load_rig
 
     prm = load_rig(args.rig)
     rig = args.name or rig_key_of(args.rig)
     stop = stop_event()
-    with open_session("client", args.listen, args.connect) as session:
+    with open_session("client", args.listen, args.connect, credentials(args, "observer")) as session:
         bridge = RigBridge(session, rig, prm, args.host, args.port, args.allow_tuning)
         log.info("Foxglove WebSocket server for rig %r at ws://%s:%d (%s%s); in Foxglove: Open connection, "
                  "Foxglove WebSocket", rig, args.host, bridge.port,

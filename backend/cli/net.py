@@ -8,11 +8,13 @@ import os
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 from backend.bus.session import DEFAULT_ENDPOINT, open_session
 from backend.cli.common import child_env, credentials, net_args, rig_key_of, serving, stop_child, stop_event
 
 log = logging.getLogger("backend.cli")
+ACCESS_FILE = "lab-access.json"
 
 
 def cmd_router(args: argparse.Namespace) -> int:
@@ -82,24 +84,73 @@ def cmd_plant(args: argparse.Namespace) -> int:
     return 0
 
 
+def lab_data(data: str | None) -> Path:
+    """The lab's data folder: ``--data``, else ``$HELILAB_DATA``, else ``~/.local/share/helilab``."""
+    from backend.access.db import default_data_dir
+
+    return Path(data).expanduser() if data else default_data_dir()
+
+
+def prepare_access(data: Path, rig: str) -> tuple[Path, str | None]:
+    """The lab access file in ``data`` (made once with fresh credentials, or again when it lacks
+    ``rig``) and, on a first start, a new ``admin`` account: (access file, admin's password or None).
+    """
+    import secrets
+
+    from backend.access.acl import AccessConfigError, LabAccess
+    from backend.access.db import LabDB
+    from backend.cli.common import rig_key_of
+
+    data.mkdir(parents=True, exist_ok=True)
+    path, key = data / ACCESS_FILE, rig_key_of(rig)
+    try:
+        lab = LabAccess.load(path) if path.exists() else None
+    except AccessConfigError as exc:
+        raise AccessConfigError(f"{exc}: move it away and helilab up makes a new one") from None
+    if lab is None or key not in lab.rigs:
+        LabAccess.create(path, (lab.rigs if lab else ()) + (key,))
+    db = LabDB(data / "lab.db")
+    try:
+        if any(u["role"] == "admin" for u in db.users()):
+            return path, None
+        if db.user("admin") is not None:
+            raise AccessConfigError(f"{data / 'lab.db'} has no admin, and a user named admin is not one: "
+                                    "add one with helilab users add NAME --role admin")
+        password = secrets.token_urlsafe(12)
+        db.add_user("admin", "admin", password=password)
+        db.audit("up", "", "user_added", {"name": "admin", "role": "admin"})
+        return path, password
+    finally:
+        db.close()
+
+
 def cmd_up(args: argparse.Namespace) -> int:
-    """Router, backend, recorder service and console, each its own process; Ctrl-C stops all."""
+    """Router, lease authority, backend, recorder service and console, each its own process, with
+    the lab's sign-in and access control; Ctrl-C stops all."""
     endpoint = args.listen[0] if args.listen else DEFAULT_ENDPOINT
+    data = lab_data(args.data)
+    access_file, admin_password = prepare_access(data, args.rig)
     py = [sys.executable, "-m", "backend.cli", "--log-level", args.log_level]
     env = child_env()          # each part dies with this process, even when it is killed
-    log.info("starting the lab on the simulated rig %r: router at %s, backend, recorder, console, "
-             "Foxglove server at ws://127.0.0.1:%d (read only)", args.rig, endpoint, args.foxglove_port)
-    procs = [subprocess.Popen([*py, "router", "--listen", endpoint], env=env)]
+    lab = ["--lab-config", str(access_file)]
+    net = ["--connect", endpoint, *lab]
+    log.info("starting the lab on the simulated rig %r: router at %s, lease authority, backend, recorder, "
+             "console, Foxglove server at ws://127.0.0.1:%d (read only); data in %s",
+             args.rig, endpoint, args.foxglove_port, data)
+    procs = [subprocess.Popen([*py, "router", "--listen", endpoint, *lab], env=env)]
     time.sleep(0.5)
+    procs.append(subprocess.Popen([*py, "access", "--rig", args.rig, *net, "--lab-db", str(data / "lab.db"),
+                                   "--slot", str(args.slot), "--idle", str(args.idle), "--grace", str(args.grace)],
+                                  env=env))
     # --rt: real-time scheduling for the loop where the OS allows it (it sleeps, so it costs nothing)
-    procs.append(subprocess.Popen([*py, "backend", "--rig", args.rig, "--connect", endpoint, "--rt"], env=env))
-    procs.append(subprocess.Popen([*py, "record", "--service", "--rig", args.rig, "--connect", endpoint,
+    procs.append(subprocess.Popen([*py, "backend", "--rig", args.rig, *net, "--rt", "--leases"], env=env))
+    procs.append(subprocess.Popen([*py, "record", "--service", "--rig", args.rig, *net,
                                    "--out", args.recordings], env=env))
-    procs.append(subprocess.Popen([*py, "ui", "--rig", args.rig, "--connect", endpoint,
+    procs.append(subprocess.Popen([*py, "ui", "--rig", args.rig, *net, "--sign-in",
                                    "--port", str(args.port), "--host", args.host], env=env))
     essential = list(procs)
     # last, so the console starts first; optional: the lab flies without it (its port may be taken)
-    procs.insert(-1, subprocess.Popen([*py, "foxglove", "--rig", args.rig, "--connect", endpoint,
+    procs.insert(-1, subprocess.Popen([*py, "foxglove", "--rig", args.rig, *net,
                                        "--port", str(args.foxglove_port)], env=env))
     stop = stop_event()
     url, announced, t0 = f"http://{args.host}:{args.port}", False, time.monotonic()
@@ -110,12 +161,24 @@ def cmd_up(args: argparse.Namespace) -> int:
                 break
             if not announced and serving(url):
                 announced = True
-                log.info("the lab is ready after %.1f s: open %s (press Arm, then fly; Ctrl-C stops "
+                log.info("the lab is ready after %.1f s: open %s, sign in, press Arm, then fly (Ctrl-C stops "
                          "everything, motors at 0 V first)", time.monotonic() - t0, url)
+                _say_admin(admin_password, data)
     finally:
         for p in reversed(procs):            # console and backend first, the router last
             stop_child(p)
     return 0
+
+
+def _say_admin(password: str | None, data: Path) -> None:
+    """The admin account, once: its password on the first start, how to reset it later (stdout)."""
+    if password is not None:
+        print(f"helilab up: first start: sign in as admin with password {password}\n"
+              f"helilab up: (shown once; change it with helilab users passwd admin --lab-db {data / 'lab.db'})",
+              flush=True)
+    else:
+        print(f"helilab up: sign in with your account; a forgotten admin password is reset with "
+              f"helilab users passwd admin --lab-db {data / 'lab.db'}", flush=True)
 
 
 def cmd_ui(args: argparse.Namespace) -> int:
@@ -132,6 +195,8 @@ def cmd_ui(args: argparse.Namespace) -> int:
         argv += ["--lab-config", args.lab_config]
     for url in args.public_origin:
         argv += ["--public-origin", url]
+    if args.sign_in:
+        argv += ["--sign-in"]
     sys.stdout.flush()
     sys.stderr.flush()
     os.execv(sys.executable, argv)
@@ -146,6 +211,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--name", default=None, help="rig name on the bus, e.g. a replay's (default: the rig's)")
     p.add_argument("--public-origin", action="append", default=[], metavar="URL",
                    help="the address students open through a reverse proxy (repeatable)")
+    p.add_argument("--sign-in", action="store_true",
+                   help="browsers sign in through the lease authority (helilab access) and get their role's controls")
     p.set_defaults(func=cmd_ui)
 
     p = sub.add_parser("up", help="start the whole lab on the simulated plant")
@@ -156,6 +223,13 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                    help=f"router endpoint (default {DEFAULT_ENDPOINT})")
     p.add_argument("--recordings", default="recordings", help="folder for recorded sessions")
     p.add_argument("--foxglove-port", type=int, default=8765, help="Foxglove WebSocket port (read only)")
+    p.add_argument("--data", default=None, metavar="DIR",
+                   help="the lab's data folder: database, access file (default $HELILAB_DATA, else "
+                        "~/.local/share/helilab)")
+    p.add_argument("--slot", type=float, default=20.0, help="minutes a lease lasts (default 20)")
+    p.add_argument("--idle", type=float, default=180.0, help="seconds without operator input that end a lease")
+    p.add_argument("--grace", type=float, default=10.0,
+                   help="seconds after the operator's last browser left that end a lease")
     p.set_defaults(func=cmd_up)
 
     p = sub.add_parser("backend", help="the real-time loop and its configuration service")

@@ -68,6 +68,8 @@ def _start_console(rig: str, args: argparse.Namespace) -> subprocess.Popen:
             "--log-level", args.log_level]
     for ep in args.connect:
         argv += ["--connect", ep]
+    if args.lab_config:                                   # the lab's router: sign in as its console
+        argv += ["--lab-config", args.lab_config]
     proc = subprocess.Popen(argv, env=child_env())       # it dies with the replay, even when that is killed
     url = f"http://{args.host}:{args.port}"
 

@@ -1,5 +1,6 @@
 """What the console's browser tests share: Debian's Chromium through Playwright, one ``helilab up``
-for the session on free loopback ports, pages at desktop and phone sizes, and a bus spy."""
+for the session on free loopback ports (with its sign-in, leases and access control, and a user
+who flies), pages at desktop and phone sizes that sign in, and a bus spy."""
 
 from __future__ import annotations
 
@@ -12,10 +13,13 @@ import time
 from collections import deque
 from pathlib import Path
 
+import subprocess
+import sys
+
 import pytest
 
 from backend.bus import keys
-from tests.labproc import ROOT, Client, free_port, helilab, stop
+from tests.labproc import ROOT, Client, free_port, helilab, stop, wait_for
 
 CHROMIUM = os.environ.get("HELILAB_CHROMIUM") or shutil.which("chromium") or "/usr/bin/chromium"
 ARTIFACTS = ROOT / "test-artifacts"
@@ -23,6 +27,7 @@ ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--d
         "--disable-sync", "--no-first-run", "--disable-quic"]
 DESKTOP = {"width": 1280, "height": 800}
 PHONE = {"viewport": {"width": 390, "height": 844}, "has_touch": True, "is_mobile": True}
+PILOT, PILOT_PASSWORD = "pilot", "pilot-test-password"      # the lab's admin in the shared lab
 
 playwright = pytest.importorskip("playwright.sync_api", reason="the test extra installs playwright")
 if not Path(CHROMIUM).exists():  # .ci/run installs Debian's chromium; say so rather than pass
@@ -57,14 +62,39 @@ class BusSpy:
             s.undeclare()
 
 
-class Lab:
-    """``helilab up`` on free ports, a client on its router and the console's URL."""
+def add_user(data: Path, name: str, role: str, password: str, group: str = "") -> None:
+    """``helilab users add`` against the lab's database in ``data`` (before or while the lab runs)."""
+    data.mkdir(parents=True, exist_ok=True)
+    res = subprocess.run([sys.executable, "-m", "backend.cli", "users", "add", name, "--role", role, "--group", group,
+                          "--password-stdin", "--lab-db", str(data / "lab.db")], input=password + "\n",
+                         capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert res.returncode == 0, res.stderr
 
-    def __init__(self, recordings: Path) -> None:
+
+def _listening(endpoint: str) -> bool:
+    import socket
+
+    host, port = endpoint.split("/", 1)[1].rsplit(":", 1)
+    with socket.socket() as sock:
+        return sock.connect_ex((host, int(port))) == 0
+
+
+class Lab:
+    """``helilab up`` on free ports with its data in ``data`` (a user ``pilot``, admin, made first),
+    a client on its router signed in as the console, and the console's URL. ``extra``: more
+    ``helilab up`` arguments (shorter slots and grace periods)."""
+
+    def __init__(self, recordings: Path, *extra: str, data: Path | None = None) -> None:
         self.endpoint, self.port = f"tcp/127.0.0.1:{free_port()}", free_port()
         self.recordings = recordings
-        self.proc = helilab("up", "--port", str(self.port), "--listen", self.endpoint, "--recordings", str(recordings))
-        self.client = Client(self.endpoint)
+        self.data = data or recordings.parent / f"{recordings.name}-data"
+        add_user(self.data, PILOT, "admin", PILOT_PASSWORD)
+        self.proc = helilab("up", "--port", str(self.port), "--listen", self.endpoint, "--recordings", str(recordings),
+                            "--data", str(self.data), "--foxglove-port", str(free_port()), *extra)
+        self.lab_config = self.data / "lab-access.json"
+        wait_for(self.lab_config.exists, 30, "the lab access file")
+        wait_for(lambda: _listening(self.endpoint), 60, "the lab's router")
+        self.client = Client(self.endpoint, lab_config=self.lab_config)
         self.client.wait_alive()
         self.url = f"http://127.0.0.1:{self.port}"
         self.spy = BusSpy(self.client, "cmd/joystick", "cmd/manoeuvre", "cmd/kill", "cmd/arm")
@@ -79,7 +109,8 @@ class Lab:
 # later packages' asyncio clients (the Foxglove tests) must not find
 @pytest.fixture(scope="package")
 def lab(tmp_path_factory):
-    lb = Lab(tmp_path_factory.mktemp("recordings"))
+    # leases that outlast the test run: the shared lab's tests fly as one user
+    lb = Lab(tmp_path_factory.mktemp("recordings"), "--slot", "1400", "--idle", "86000")
     yield lb
     lb.close()
 
@@ -92,16 +123,53 @@ def browser():
         b.close()
 
 
-def open_console(browser, url: str, **kw):
-    """A new page on the console, loaded: canvas, panel and the first status drawn."""
+def open_console(browser, url: str, user: str = PILOT, password: str = PILOT_PASSWORD, take: bool = True, **kw):
+    """A new page on the console, loaded: signed in as ``user`` (where the console asks), holding
+    the rig's lease (``take``: it joins the queue and waits for its turn), canvas, panel and the
+    first status drawn."""
     ctx = browser.new_context(**({"viewport": DESKTOP} | kw))
     pg = ctx.new_page()
     pg.goto(url)
+    form = pg.get_by_role("button", name="Sign in")
+    status = pg.locator(".helilab-status").first
+    wait_until(lambda: form.count() > 0 or status.count() > 0, 30, "the sign-in form or the console")
+    if not status.count():
+        sign_in(pg, user, password)
     pg.wait_for_selector("canvas", timeout=30000)
-    pg.locator(".helilab-status").first.wait_for(timeout=30000)
+    status.wait_for(timeout=30000)
     close_notices(pg)
+    if take:
+        take_lease(pg)
     pg.wait_for_timeout(800)
     return pg
+
+
+def text_box(pg, label: str):
+    """The text input labelled exactly ``label``."""
+    return pg.locator(f'div:has(> div > * > label[for="{_label(pg, label, 0).get_attribute("for")}"]) input').first
+
+
+def sign_in(pg, user: str, password: str, invite: str = "") -> None:
+    """Fill the sign-in form and send it."""
+    if invite:
+        text_box(pg, "Invite").fill(invite)
+    else:
+        text_box(pg, "Name").fill(user)
+        text_box(pg, "Password").fill(password)
+    pg.wait_for_timeout(300)                  # the last keystroke reaches the console first
+    pg.get_by_role("button", name="Sign in").click()
+
+
+def take_lease(pg, timeout: float = 90.0) -> None:
+    """Join the rig's queue unless this user flies already, and wait until it does (Arm shown);
+    a console without sign-in or a replay (no queue) is left as it is."""
+    arm, join = pg.get_by_role("button", name="Arm", exact=True), pg.get_by_role("button", name="Join queue")
+    wait_until(lambda: arm.count() or join.count() or pg.get_by_text("REPLAY").count(), 20, "the console's controls")
+    if arm.count() and arm.first.is_visible():
+        return
+    if join.count() and join.first.is_visible():
+        join.first.click()
+        wait_until(lambda: arm.count() and arm.first.is_visible(), timeout, "the lease (Arm shown)", step=0.2)
 
 
 def close_notices(pg) -> None:

@@ -1,0 +1,209 @@
+"""Who may do what in one browser: the signed-in account, its role on the rig from the lease, and
+the per-browser link that enforces it.
+
+=============  ==========================================================================
+role           what the page offers (and what :class:`ClientLink` lets through)
+=============  ==========================================================================
+open           a lab without sign-in (``helilab ui`` alone, replays): everything, no epoch
+spectator      a signed-in user not holding the lease: the rig, plots, status, the lease,
+               Join / Leave queue; no command reaches the bus
+operator       holds the lease: Arm, KILL, stick, Take off / Land, tuning Apply, Record,
+               Release; every command carries the lease's epoch
+ta             a teaching assistant or admin: KILL at any time and the TA panel; an operator
+               too while holding the lease
+=============  ==========================================================================
+
+The checks are made here, server side, when a command is sent, so a forged GUI message from a
+spectator's page changes nothing on the bus, whatever the page shows.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any, Callable
+
+log = logging.getLogger(__name__)
+
+INPUT_EVERY_S = 1.0          # operator input reported to the lease authority at most this often
+WARN_S = 120.0               # the operator is warned this long before the lease ends
+STAFF = ("ta", "admin")
+
+
+@dataclass(frozen=True)
+class Account:
+    """A signed-in user: ``name``, account ``role`` (student, ta, admin), ``group`` and session ``token``."""
+
+    name: str
+    role: str
+    group: str
+    token: str
+
+    @classmethod
+    def of(cls, user: dict[str, Any], token: str) -> "Account":
+        """From the lease authority's ``user`` reply (``name``, ``role``, ``grp``)."""
+        return cls(str(user.get("name", ""))[:100], str(user.get("role", "student"))[:20],
+                   str(user.get("grp", ""))[:100], token)
+
+    @property
+    def staff(self) -> bool:
+        return self.role in STAFF
+
+
+@dataclass(frozen=True)
+class Role:
+    """This browser's role on the rig now (see the module table)."""
+
+    name: str                # open, spectator, operator
+    ta: bool = False
+
+    @property
+    def flies(self) -> bool:
+        """Motor controls: Arm, stick, manoeuvres, Apply, Record."""
+        return self.name in ("open", "operator")
+
+    @property
+    def kills(self) -> bool:
+        return self.flies or self.ta
+
+
+def role_of(account: Account | None, lease: dict[str, Any]) -> Role:
+    """The role of ``account`` under the ``lease`` message (None: an open lab)."""
+    if account is None:
+        return Role("open")
+    holds = lease.get("state") == "leased" and lease.get("operator") == account.name
+    return Role("operator" if holds else "spectator", ta=account.staff)
+
+
+def _clock(seconds: Any) -> str:
+    s = max(0, int(seconds)) if isinstance(seconds, (int, float)) and not isinstance(seconds, bool) else 0
+    return f"{s // 60}:{s % 60:02d}"
+
+
+def lease_text(lease: dict[str, Any], account: Account | None) -> str:
+    """The lease in words (markdown): who flies, time left, the queue and this user's place."""
+    if not lease:
+        return "no lease authority heard yet"
+    state, op = lease.get("state"), str(lease.get("operator", ""))[:100]
+    queue = [str(u)[:100] for u in lease.get("queue", [])][:50]
+    me = account.name if account else ""
+    if state == "leased":
+        who = "you" if op == me else f"**{op}**"
+        head = f"flown by {who} · {_clock(lease.get('time_left_s'))} left"
+    elif state == "landing":
+        head = f"landing (lease ended: {str(lease.get('ended_why', ''))[:80]}); the next user gets the rig once it is down"
+    else:
+        head = "free: join the queue to fly"
+    if lease.get("booked_group"):
+        head += f" · booked by group {str(lease['booked_group'])[:40]}"
+    place = queue.index(me) + 1 if me in queue else 0
+    line = f"queue: {', '.join(queue)}" if queue else "queue: empty"
+    if place:
+        line += f" · you are number {place}"
+    return f"{head}<br>{line}"
+
+
+def warning(lease: dict[str, Any], account: Account | None) -> bool:
+    """True while ``account`` holds the lease with at most :data:`WARN_S` left."""
+    t = lease.get("time_left_s")
+    return (account is not None and lease.get("state") == "leased" and lease.get("operator") == account.name
+            and isinstance(t, (int, float)) and t <= WARN_S)
+
+
+class ClientLink:
+    """One browser's view of the :class:`~app.link.RigLink`: commands pass only for the role that
+    may send them, carry the lease's epoch, and count as operator input. Everything else (the
+    buffer, status, previews) is the rig link's own."""
+
+    def __init__(self, link: Any, account: Account | None, pool: Any = None,
+                 on_expired: Callable[[], None] | None = None, clock: Callable[[], float] = time.monotonic) -> None:
+        self._link, self.account, self._pool, self._clock = link, account, pool, clock
+        self.on_expired = on_expired
+        self._last_input = -float("inf")
+        self._lock = threading.Lock()
+        self.refused = 0                       # commands this browser's role did not allow
+
+    def ask(self, do: str, **extra: Any) -> dict[str, Any]:
+        """A request to the lease authority with this user's token; an unknown token signs the page out."""
+        if self.account is None:
+            return {"ok": False, "error": {"code": "token", "message": "no sign-in on an open console"}}
+        reply = self._link.request(self.account.token, do, **extra)
+        if not reply.get("ok"):
+            err = reply.get("error") or {}
+            if err.get("code") == "token" and self.on_expired is not None:
+                self.on_expired()
+            log.info("%s: %s refused: %s", self.account.name, do, str(err.get("message", ""))[:200])
+        return reply
+
+    def report(self, do: str, extra: dict[str, Any]) -> None:
+        """``ask`` on the pool: fire and forget."""
+        if self._pool is not None:
+            self._pool.submit(self.ask, do, **extra)
+
+    def __getattr__(self, name: str) -> Any:   # what is not a command is the rig link's
+        return getattr(self._link, name)
+
+    @property
+    def role(self) -> Role:
+        return role_of(self.account, self._link.lease)
+
+    def _epoch(self) -> int | None:
+        return None if self.account is None else self._link.lease_epoch
+
+    def _allowed(self, what: str, ok: bool) -> bool:
+        if not ok:
+            self.refused += 1
+            log.info("refused %s from %s (%s)", what, self.account.name if self.account else "?", self.role.name)
+        return ok
+
+    def input(self) -> None:
+        """The operator did something: tell the lease authority (at most once a second)."""
+        if self.account is None:
+            return
+        with self._lock:
+            now = self._clock()
+            if now - self._last_input < INPUT_EVERY_S:
+                return
+            self._last_input = now
+        self.report("input", {})
+
+    def arm(self, who: str = "this console") -> None:
+        if self._allowed("arm", self.role.flies):
+            self._link.arm(who, epoch=self._epoch())
+            self.input()
+
+    def kill(self, who: str = "this console") -> None:
+        """KILL: the operator's, or a TA's at any time (a TA's kill also goes through the lease authority)."""
+        role = self.role
+        if not self._allowed("kill", role.kills):
+            return
+        self._link.kill(who, epoch=self._epoch())
+        if role.ta and not role.flies:
+            self.report("kill", {})           # written to the audit trail by the lease authority
+        elif role.flies:
+            self.input()
+
+    def manoeuvre(self, name: str) -> None:
+        if self._allowed("manoeuvre", self.role.flies):
+            self._link.manoeuvre(name, epoch=self._epoch())
+            self.input()
+
+    def record(self, start: bool) -> None:
+        if self._allowed("record", self.role.flies):
+            self._link.record(start, epoch=self._epoch())
+            self.input()
+
+    def joystick(self, x: float, y: float, held: bool) -> None:
+        if self.role.flies:
+            self._link.joystick(x, y, held, epoch=self._epoch())
+            if held:
+                self.input()
+
+    def set_config(self, patch: dict[str, Any]) -> dict[str, Any]:
+        if not self._allowed("configuration", self.role.flies):
+            return {"ok": False, "error": {"code": "role", "field": "",
+                                           "message": "only the operator holding the lease may apply a design"}}
+        self.input()
+        return self._link.set_config(patch, epoch=self._epoch())

@@ -1,0 +1,107 @@
+"""The teaching assistant's panel: the lease and its queue, end, extend, hand over, the audit trail.
+
+Shown only to TA and admin accounts (whose KILL in the status bar works whoever flies); every
+button is a request to the lease authority, which checks the role again from the session token
+(a student's forged click is refused there).
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import html
+import logging
+from typing import Any
+
+import viser
+
+from app.roles import ClientLink
+
+log = logging.getLogger(__name__)
+
+EXTEND_S = 5 * 60.0
+AUDIT_SHOWN = 12
+
+
+def audit_table(entries: list[dict[str, Any]], limit: int = AUDIT_SHOWN) -> str:
+    """The newest ``limit`` audit entries as an HTML table (time, user, action, detail), escaped."""
+    rows = []
+    for e in list(entries)[:limit]:
+        try:
+            when = _dt.datetime.fromtimestamp(float(e.get("t", 0))).strftime("%H:%M:%S")
+        except (TypeError, ValueError, OverflowError, OSError):
+            when = "?"
+        detail = ", ".join(f"{k}={v}" for k, v in dict(e.get("detail") or {}).items())[:120]
+        rows.append("<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in
+                                      (when, str(e.get("user", ""))[:40], str(e.get("action", ""))[:40], detail))
+                    + "</tr>")
+    if not rows:
+        return "<div>no entries</div>"
+    return ('<table class="helilab-audit" style="font:11px sans-serif;border-collapse:collapse">'
+            "<tr><th>time</th><th>user</th><th>action</th><th>detail</th></tr>" + "".join(rows) + "</table>")
+
+
+class TAPanel:
+    """One TA's folder of lease controls on this browser."""
+
+    def __init__(self, client: viser.ClientHandle, link: ClientLink, pool: Any) -> None:
+        self.client, self.link, self.pool = client, link, pool
+        gui = client.gui
+        self.folder = gui.add_folder("Teaching assistant", order=-50)
+        with self.folder:
+            self.lease = gui.add_markdown("")
+            row = gui.add_button_group("Lease", options=("End", "Extend 5 min", "Hand to next", "Take the rig"))
+            row.on_click(lambda ev: self.pool.submit(self.lease_action, ev.target.value))
+            self.target = gui.add_text("Hand to user", initial_value="", hint="a user's name")
+            hand = gui.add_button("Hand to this user")
+            hand.on_click(lambda _: self.pool.submit(self.hand_to, self.target.value))
+            self.message = gui.add_markdown("")
+            refresh = gui.add_button("Refresh audit trail")
+            refresh.on_click(lambda _: self.pool.submit(self.load_audit))
+            self.audit = gui.add_html("")
+
+    def _say(self, reply: dict[str, Any], done: str) -> None:
+        err = reply.get("error") or {}
+        self.message.content = done if reply.get("ok") else f"refused: {str(err.get('message', ''))[:200]}"
+
+    def lease_action(self, which: str) -> None:
+        """End, extend, hand to the next in the queue, or take the rig (pool thread)."""
+        if not self._staff():
+            return
+        if which == "End":
+            self._say(self.link.ask("end"), "lease ended: the rig lands")
+        elif which == "Extend 5 min":
+            self._say(self.link.ask("extend", seconds=EXTEND_S), "lease extended by 5 min")
+        elif which == "Hand to next":
+            queue = list(self.link.lease.get("queue", []))
+            if not queue:
+                self.message.content = "nobody is queued"
+                return
+            self.hand_to(str(queue[0]))
+        elif which == "Take the rig":
+            self.hand_to(self.link.account.name)
+
+    def hand_to(self, name: str) -> None:
+        if not self._staff():
+            return
+        name = name.strip()[:100]
+        if not name:
+            self.message.content = "name a user to hand the rig to"
+            return
+        self._say(self.link.ask("hand_to", user=name), f"the rig goes to {name} once it has landed")
+        self.load_audit()
+
+    def load_audit(self) -> None:
+        if not self._staff():
+            return
+        reply = self.link.ask("audit")
+        if reply.get("ok"):
+            self.audit.content = audit_table(list(reply.get("entries") or []))
+
+    def _staff(self) -> bool:
+        ok = self.link.account is not None and self.link.account.staff
+        if not ok:
+            log.warning("a TA action from a page without a TA account was refused")
+        return ok
+
+    def remove(self) -> None:
+        self.folder.remove()
