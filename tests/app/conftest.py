@@ -92,10 +92,13 @@ class Lab:
         self.proc = helilab("up", "--port", str(self.port), "--listen", self.endpoint, "--recordings", str(recordings),
                             "--data", str(self.data), "--foxglove-port", str(free_port()), *extra)
         self.lab_config = self.data / "lab-access.json"
-        wait_for(self.lab_config.exists, 30, "the lab access file")
-        wait_for(lambda: _listening(self.endpoint), 60, "the lab's router")
-        self.client = Client(self.endpoint, lab_config=self.lab_config)
-        self.client.wait_alive()
+        try:
+            wait_for(self.lab_config.exists, 30, "the lab access file")
+            wait_for(lambda: _listening(self.endpoint), 60, "the lab's router")
+            self.client = Client(self.endpoint, lab_config=self.lab_config)
+            self.client.wait_alive(150)      # the backend designs everything first: slow on a busy machine
+        except Exception as exc:
+            raise AssertionError(f"{exc}; helilab up said:\n{stop(self.proc, timeout=20)[-4000:]}") from None
         self.url = f"http://127.0.0.1:{self.port}"
         self.spy = BusSpy(self.client, "cmd/joystick", "cmd/manoeuvre", "cmd/kill", "cmd/arm")
 
@@ -168,21 +171,27 @@ def take_lease(pg, timeout: float = 90.0) -> None:
     if arm.count() and arm.first.is_visible():
         return
     if join.count() and join.first.is_visible():
+        close_notices(pg, 500)
         join.first.click()
         wait_until(lambda: arm.count() and arm.first.is_visible(), timeout, "the lease (Arm shown)", step=0.2)
 
 
-def close_notices(pg) -> None:
-    """Dismiss the toolkit's software-WebGL notice, which covers the corner of the view."""
-    for _ in range(20):
-        btn = pg.locator(".mantine-Notification-closeButton")
-        if btn.count():
-            try:
-                btn.first.click(timeout=5000)
-            except playwright.Error:
-                pass             # it went by itself, or the page is too busy: it only covers a corner
-            return
+def close_notices(pg, wait_ms: int = 4000) -> None:
+    """Dismiss the toolkit's software-WebGL notice, which covers the corner of the view (and any
+    other notice open then), as a person would: with its close button."""
+    waited = 0
+    while waited < wait_ms:
+        buttons = pg.locator(".mantine-Notification-closeButton")
+        if buttons.count():
+            for i in reversed(range(buttons.count())):
+                try:
+                    buttons.nth(i).click(timeout=3000)
+                except playwright.Error:
+                    pass         # it went by itself, or the page is too busy: it only covers a corner
+            if not pg.locator("#webgl-software-rendering").count():
+                return
         pg.wait_for_timeout(100)
+        waited += 100
 
 
 def _label(pg, label: str, nth: int):
@@ -223,3 +232,67 @@ def read_lines(proc, into: list[str]) -> threading.Thread:
     th = threading.Thread(target=run, daemon=True)
     th.start()
     return th
+
+
+class RawPage:
+    """A page as the console's websocket sees it, without a browser: every message the console
+    sends it (decoded from viser's wire format), and GUI messages of its own making, as a forged
+    page would send them."""
+
+    def __init__(self, url: str) -> None:
+        import msgspec
+        import viser
+        import zstandard
+        from websockets.sync.client import connect
+
+        self._decode, self._dctx = msgspec.msgpack.decode, zstandard.ZstdDecompressor()
+        self._encode = msgspec.msgpack.encode
+        self.ws = connect(url.replace("http://", "ws://"), origin=url, subprotocols=[f"viser-v{viser.__version__}"],
+                          open_timeout=10, max_size=None)
+        self.messages: list[dict] = []
+        self._lock = threading.Lock()
+        self._thread = threading.Thread(target=self._read, daemon=True)
+        self._thread.start()
+
+    def _read(self) -> None:
+        while True:
+            try:
+                raw = self.ws.recv()
+            except Exception:
+                return
+            if isinstance(raw, str):
+                continue
+            size = int.from_bytes(raw[8:16], "little")
+            inner = self._decode(self._dctx.decompress(raw[16:16 + size]))
+            with self._lock:
+                self.messages.extend(m for m in inner.get("messages", []) if isinstance(m, dict))
+
+    def types(self) -> set[str]:
+        with self._lock:
+            return {str(m.get("type")) for m in self.messages}
+
+    def find(self, type_: str, label: str) -> dict | None:
+        """The last ``type_`` message whose props' label is ``label`` (a GUI element's creation)."""
+        with self._lock:
+            for m in reversed(self.messages):
+                if m.get("type") == type_ and (m.get("props") or {}).get("label") == label:
+                    return m
+        return None
+
+    def send(self, type_: str, **fields) -> None:
+        self.ws.send(self._encode({"type": type_, **fields}))
+
+    def set_value(self, uuid: str, value) -> None:
+        """What a page sends when a person edits a value or clicks a button (``True``)."""
+        self.send("GuiUpdateMessage", uuid=uuid, updates={"value": value})
+
+    def sign_in(self, user: str, password: str, timeout: float = 30.0) -> None:
+        wait_until(lambda: self.find("GuiButtonMessage", "Sign in") is not None, timeout, "the sign-in form")
+        self.set_value(self.find("GuiTextMessage", "Name")["uuid"], user)
+        self.set_value(self.find("GuiTextMessage", "Password")["uuid"], password)
+        time.sleep(0.2)
+        self.set_value(self.find("GuiButtonMessage", "Sign in")["uuid"], True)
+        wait_until(lambda: self.find("GuiButtonMessage", "Arm") is not None, timeout, "the console after sign-in")
+
+    def close(self) -> None:
+        self.ws.close()

@@ -1,0 +1,169 @@
+"""Roles in real browsers on one rig: an operator who flies, a spectator who sees it move and can
+do nothing (not even by forging a GUI message), a TA who kills and ends a lease; the lease moving
+to the next in the queue after the operator's page closes and the rig has landed; idle kick-out
+and expiry on a shortened slot. The lab is its own ``helilab up`` with short leases."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+from backend.bus import keys
+from tests.app.conftest import Lab, RawPage, add_user, open_console, wait_until
+
+PASSWORD = "a-test-password"
+SLOT_MIN, IDLE_S, GRACE_S = 1.5, 30.0, 4.0
+K = keys.RigKeys("default")
+MOTOR_CONTROLS = ("Arm", "Take off", "Land", "Apply", "Record", "Release")
+
+
+@pytest.fixture(scope="module")
+def short_lab(tmp_path_factory):
+    rec = tmp_path_factory.mktemp("roles-recordings")
+    data = rec.parent / "roles-data"
+    for name, role in (("alice", "student"), ("bob", "student"), ("tess", "ta")):
+        add_user(data, name, role, PASSWORD, group="g1")
+    lb = Lab(rec, "--slot", str(SLOT_MIN), "--idle", str(IDLE_S), "--grace", str(GRACE_S), data=data)
+    yield lb
+    lb.close()
+
+
+@pytest.fixture(scope="module")
+def pages(short_lab, browser):
+    out = {name: open_console(browser, short_lab.url, user=name, password=PASSWORD, take=False)
+           for name in ("bob", "tess")}
+    out["alice"] = open_console(browser, short_lab.url, user="alice", password=PASSWORD)   # last: idle from now
+    yield out
+    for pg in out.values():
+        if not pg.is_closed():
+            pg.context.close()
+
+
+def button(pg, name: str):
+    return pg.get_by_role("button", name=name, exact=True)
+
+
+def lease(lab) -> dict:
+    return dict(lab.client.lease)
+
+
+def elevation(lab) -> float:
+    return float(lab.client.latest().y[1])
+
+
+def fly_up(pg, seconds: float) -> None:
+    """Hold W (full climb) as a person holds a key: repeated presses."""
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        pg.keyboard.press("w")
+        pg.wait_for_timeout(40)
+
+
+def test_operator_flies_spectator_watches_without_controls_and_the_ta_has_its_panel(short_lab, pages):
+    alice, bob, tess = pages["alice"], pages["bob"], pages["tess"]
+    assert lease(short_lab)["operator"] == "alice"
+    for name in MOTOR_CONTROLS + ("KILL",):
+        assert button(bob, name).count() == 0, f"the spectator has {name}"
+    assert button(bob, "Join queue").count() == 1
+    assert "flown by alice" in bob.locator(".helilab-lease").inner_text()
+    assert tess.get_by_text("Teaching assistant").count() and button(tess, "KILL").count() == 1
+    assert button(tess, "Arm").count() == 0
+    # alice flies: Arm, then climb on the keys; the commands carry her lease's epoch
+    t0 = time.monotonic()
+    button(alice, "Arm").click()
+    wait_until(lambda: short_lab.client.status and short_lab.client.status[-1].get("armed"), 10, "armed")
+    e0 = elevation(short_lab)
+    latest = bob.get_by_text("latest: p").first
+    before = latest.inner_text()
+    fly_up(alice, 4.0)
+    assert elevation(short_lab) > e0 + 0.05, "the rig did not climb"
+    wait_until(lambda: latest.inner_text() != before, 5, "the spectator's plots following the rig")
+    held = [m for m in short_lab.spy.since("cmd/joystick", t0) if m["held"]]
+    assert held and all(m.get("epoch") == lease(short_lab)["epoch"] for m in held)
+    arms = short_lab.spy.since("cmd/arm", t0)
+    assert len(arms) == 1 and arms[0]["epoch"] == lease(short_lab)["epoch"]
+
+
+def test_a_forged_arm_from_a_spectator_page_changes_nothing_on_the_bus(short_lab, pages):
+    raw = RawPage(short_lab.url)
+    try:
+        raw.sign_in("bob", PASSWORD)
+        arm = raw.find("GuiButtonMessage", "Arm")
+        assert arm["props"]["visible"] is False            # sent hidden: the page shows none
+        t0 = time.monotonic()
+        for _ in range(3):
+            raw.set_value(arm["uuid"], True)
+            time.sleep(0.2)
+        time.sleep(2.0)
+        assert short_lab.spy.since("cmd/arm", t0) == [], "a spectator's forged Arm reached the bus"
+        beats = [m for m in short_lab.spy.since("cmd/joystick", t0) if m.get("epoch") != lease(short_lab)["epoch"]]
+        assert beats == [], "a joystick message under another epoch (a spectator's heartbeat)"
+    finally:
+        raw.close()
+
+
+def test_the_operator_leaving_lands_the_rig_and_the_next_in_the_queue_flies(short_lab, pages):
+    alice, bob = pages["alice"], pages["bob"]
+    button(bob, "Join queue").click()
+    wait_until(lambda: "bob" in lease(short_lab).get("queue", []), 10, "bob queued")
+    wait_until(lambda: "you are number 1" in bob.locator(".helilab-lease").inner_text(), 10, "bob's place shown")
+    epoch = lease(short_lab)["epoch"]
+    alice.context.close()
+    t_closed = time.monotonic()
+    time.sleep(GRACE_S / 2)
+    assert lease(short_lab)["operator"] == "alice" and lease(short_lab)["state"] == "leased", "ended before grace"
+    wait_until(lambda: lease(short_lab)["state"] != "leased", GRACE_S + 5, "the lease to end after the grace period")
+    assert time.monotonic() - t_closed >= GRACE_S - 0.5
+    assert lease(short_lab)["ended_why"] == "operator left"
+    short_lab.spy.wait("cmd/manoeuvre", lambda m: m["name"] == "land", t_closed, 5)
+    wait_until(lambda: not short_lab.client.status[-1].get("armed"), 40, "the rig landed and disarmed")
+    assert elevation(short_lab) < -0.4, "disarmed in the air"
+    wait_until(lambda: lease(short_lab)["operator"] == "bob", 10, "bob's lease")
+    assert lease(short_lab)["epoch"] > epoch
+    button(bob, "Arm").wait_for(timeout=10000)
+    assert button(bob, "Join queue").count() == 0
+    # the forged page of the same user now flies: what decides is the role, not the page
+    raw = RawPage(short_lab.url)
+    try:
+        raw.sign_in("bob", PASSWORD)
+        t0 = time.monotonic()
+        raw.set_value(raw.find("GuiButtonMessage", "Arm")["uuid"], True)
+        short_lab.spy.wait("cmd/arm", lambda m: m.get("epoch") == lease(short_lab)["epoch"], t0, 5)
+    finally:
+        raw.close()
+
+
+def test_the_ta_kills_and_ends_the_lease(short_lab, pages):
+    bob, tess = pages["bob"], pages["tess"]
+    assert lease(short_lab)["operator"] == "bob"
+    t0 = time.monotonic()
+    button(tess, "KILL").click()
+    short_lab.spy.wait("cmd/kill", lambda m: True, t0, 5)
+    wait_until(lambda: any(e.get("event") == "killed" for e in list(short_lab.client.events)[-20:]), 5, "killed")
+    tess.get_by_role("button", name="End").click()
+    wait_until(lambda: lease(short_lab)["state"] != "leased", 10, "the lease ended")
+    assert lease(short_lab)["ended_why"] == "ended by tess"
+    button(bob, "Join queue").wait_for(timeout=10000)
+    assert button(bob, "Arm").count() == 0
+    tess.get_by_role("button", name="Refresh audit trail").click()
+    tess.locator(".helilab-audit").get_by_text("lease_ended").first.wait_for(timeout=10000)
+
+
+def test_idle_kick_out_and_expiry_on_a_short_slot(short_lab, pages):
+    bob = pages["bob"]
+    wait_until(lambda: lease(short_lab)["state"] == "free", 40, "the rig free")
+    button(bob, "Join queue").click()
+    button(bob, "Arm").wait_for(timeout=15000)
+    t_grant = time.monotonic()
+    wait_until(lambda: lease(short_lab)["state"] != "leased", IDLE_S + 10, "the idle lease to end")
+    assert time.monotonic() - t_grant >= IDLE_S - 3 and lease(short_lab)["ended_why"] == "idle"
+    button(bob, "Join queue").wait_for(timeout=40000)
+    button(bob, "Join queue").click()
+    button(bob, "Arm").wait_for(timeout=40000)
+    t_grant = time.monotonic()
+    while lease(short_lab)["state"] == "leased" and time.monotonic() - t_grant < SLOT_MIN * 60 + 10:
+        button(bob, "Arm").click()            # input, so only the slot can end it
+        time.sleep(3.0)
+    assert lease(short_lab)["ended_why"] == "expired"
+    assert time.monotonic() - t_grant >= SLOT_MIN * 60 - 4

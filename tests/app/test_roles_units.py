@@ -1,0 +1,169 @@
+"""The console's roles without a browser: who is what under a lease, what each role's link lets
+through to the bus (and with which epoch), the lease in words, the sign-in form's query, the
+recordings a user may download and the audit table."""
+
+from __future__ import annotations
+
+import pytest
+
+from app.recordings import download_name, mine
+from app.roles import INPUT_EVERY_S, Account, ClientLink, Role, lease_text, role_of, warning
+from app.signin import invite_token, signin_body
+from app.ta import audit_table
+
+ALICE = Account("alice", "student", "g1", "tok-a")
+TESS = Account("tess", "ta", "", "tok-t")
+LEASED = {"state": "leased", "operator": "alice", "epoch": 7, "time_left_s": 600.0, "queue": ["bob", "carl"]}
+
+
+class FakeRig:
+    """What ClientLink forwards to: records each command with its epoch."""
+
+    def __init__(self, lease: dict) -> None:
+        self.lease, self.sent, self.asked = lease, [], []
+
+    @property
+    def lease_epoch(self):
+        return self.lease.get("epoch") if self.lease else None
+
+    def arm(self, who, epoch=None): self.sent.append(("arm", epoch))
+    def kill(self, who, epoch=None): self.sent.append(("kill", epoch))
+    def manoeuvre(self, name, epoch=None): self.sent.append(("manoeuvre", epoch))
+    def record(self, start, epoch=None): self.sent.append(("record", epoch))
+    def joystick(self, x, y, held, epoch=None): self.sent.append(("joystick", epoch))
+
+    def set_config(self, patch, epoch=None):
+        self.sent.append(("config", epoch))
+        return {"ok": True}
+
+    def request(self, token, do, **kw):
+        self.asked.append((token, do, kw))
+        return {"ok": True}
+
+
+class Now:
+    def __init__(self) -> None:
+        self.t = 100.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+class Inline:
+    """A pool that runs what it is given at once."""
+
+    def submit(self, fn, *a, **kw):
+        return fn(*a, **kw)
+
+
+@pytest.mark.parametrize("account,lease,want", [
+    (None, {}, Role("open")),
+    (ALICE, LEASED, Role("operator")),
+    (ALICE, {**LEASED, "state": "landing"}, Role("spectator")),
+    (ALICE, {**LEASED, "operator": "bob"}, Role("spectator")),
+    (TESS, LEASED, Role("spectator", ta=True)),
+    (TESS, {**LEASED, "operator": "tess"}, Role("operator", ta=True)),
+    (ALICE, {}, Role("spectator")),
+])
+def test_the_role_follows_the_lease(account, lease, want):
+    assert role_of(account, lease) == want
+
+
+COMMANDS = [("arm", lambda c: c.arm()), ("kill", lambda c: c.kill()), ("manoeuvre", lambda c: c.manoeuvre("land")),
+            ("record", lambda c: c.record(True)), ("joystick", lambda c: c.joystick(0.5, 0.0, True)),
+            ("config", lambda c: c.set_config({"mode": "lqr"}))]
+
+
+@pytest.mark.parametrize("kind,send", COMMANDS)
+@pytest.mark.parametrize("account,lease,passes,epoch", [
+    (ALICE, LEASED, True, 7),                       # the operator, under her epoch
+    (ALICE, {**LEASED, "operator": "bob"}, False, None),  # a spectator: nothing
+    (None, {}, True, None),                         # an open console: no epoch
+])
+def test_a_command_passes_only_for_a_role_that_may_send_it_and_carries_the_epoch(kind, send, account, lease,
+                                                                                   passes, epoch):
+    rig = FakeRig(lease)
+    send(ClientLink(rig, account, Inline()))
+    assert rig.sent == ([(kind, epoch)] if passes else [])
+
+
+@pytest.mark.parametrize("kind,send", COMMANDS)
+def test_a_ta_who_does_not_fly_may_kill_and_nothing_else(kind, send):
+    rig = FakeRig(LEASED)
+    send(ClientLink(rig, TESS, Inline()))
+    assert rig.sent == ([("kill", 7)] if kind == "kill" else [])
+    assert [a[1] for a in rig.asked] == (["kill"] if kind == "kill" else [])     # audited by the authority
+
+
+def test_a_refused_apply_says_why_and_operator_input_is_reported_at_most_once_a_second():
+    rig, now = FakeRig({**LEASED, "operator": "bob"}), Now()
+    reply = ClientLink(rig, ALICE, Inline(), clock=now).set_config({"mode": "lqr"})
+    assert reply["ok"] is False and reply["error"]["code"] == "role"
+    rig = FakeRig(LEASED)
+    link = ClientLink(rig, ALICE, Inline(), clock=now)
+    for _ in range(5):
+        link.joystick(0.3, 0.0, True)
+    now.t += INPUT_EVERY_S
+    link.arm()
+    assert [a[1] for a in rig.asked] == ["input", "input"]
+
+
+def test_an_unknown_token_signs_the_page_out():
+    gone = []
+    rig = FakeRig(LEASED)
+    rig.request = lambda token, do, **kw: {"ok": False, "error": {"code": "token", "message": "signed out"}}
+    ClientLink(rig, ALICE, Inline(), on_expired=lambda: gone.append(1)).ask("join")
+    assert gone == [1]
+
+
+@pytest.mark.parametrize("lease,account,says", [
+    (LEASED, ALICE, ["flown by you", "10:00 left", "queue: bob, carl"]),
+    (LEASED, Account("carl", "student", "", "t"), ["flown by **alice**", "you are number 2"]),
+    ({**LEASED, "state": "landing", "ended_why": "idle"}, ALICE, ["landing", "idle"]),
+    ({"state": "free", "epoch": 3, "queue": []}, ALICE, ["free", "queue: empty"]),
+    ({}, ALICE, ["no lease authority"]),
+])
+def test_the_lease_in_words(lease, account, says):
+    text = lease_text(lease, account)
+    for s in says:
+        assert s in text
+
+
+@pytest.mark.parametrize("left,warned", [(600.0, False), (120.0, True), (5.0, True)])
+def test_the_operator_is_warned_in_the_last_two_minutes(left, warned):
+    assert warning({**LEASED, "time_left_s": left}, ALICE) is warned
+    assert warning({**LEASED, "time_left_s": left}, TESS) is False
+
+
+@pytest.mark.parametrize("name,password,invite,want", [
+    ("alice", "pw", "", {"name": "alice", "password": "pw", "client": "b1"}),
+    ("  alice ", "pw", "", {"name": "alice", "password": "pw", "client": "b1"}),
+    ("", "", "http://h:8080/?invite=abc.def", {"invite": "abc.def", "client": "b1"}),
+    ("", "", "abc.def", {"invite": "abc.def", "client": "b1"}),
+    ("alice", "", "", "enter your name and password (or paste an invite link)"),
+    ("x" * 10_000, "pw", "", "wrong name or password"),       # never sent: the same answer as a wrong one
+])
+def test_the_form_becomes_one_query(name, password, invite, want):
+    assert signin_body(name, password, invite, "b1") == want
+
+
+def test_a_pasted_invite_link_gives_its_token():
+    assert invite_token("https://heli.example.org/?invite=T0K.S1G&x=1") == "T0K.S1G"
+    assert invite_token("x" * 5000) == "x" * 2000
+
+
+FILES = [{"name": "default-1.mcap", "operator": "alice"}, {"name": "default-2.mcap", "operator": "bob"},
+         {"name": 3, "operator": "alice"}, "junk"]
+
+
+@pytest.mark.parametrize("account,names", [(ALICE, ["default-1.mcap"]), (TESS, ["default-1.mcap", "default-2.mcap"]),
+                                           (None, ["default-1.mcap", "default-2.mcap"])])
+def test_a_student_gets_only_the_recordings_of_their_leases(account, names):
+    assert [f["name"] for f in mine(FILES, account)] == names
+
+
+def test_download_names_and_the_audit_table_escapes():
+    assert download_name("default-1.mcap", "mat", b"MATLAB") == "default-1.mat"
+    assert download_name("default-1.mcap", "csv", b"PK\x03\x04") == "default-1.zip"
+    table = audit_table([{"t": 0, "user": "<b>x</b>", "action": "signed_in", "detail": {"client": "<i>"}}])
+    assert "<b>x</b>" not in table and "&lt;b&gt;" in table and "signed_in" in table

@@ -1,0 +1,143 @@
+"""Sign-in in a real browser: a page that never signs in gets the form and no rig state at all
+(counted from what its websocket receives), one message for a wrong name or password, a reload
+stays signed in, Sign out returns to the form, an invite link signs a guest in, a phone-sized
+touch page signs in and flies; and ``helilab up``'s first admin account."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+import time
+
+import pytest
+
+from backend.access.db import LabDB
+from backend.cli.net import _say_admin, prepare_access
+from tests.app.conftest import (DESKTOP, PHONE, PILOT, PILOT_PASSWORD, RawPage, close_notices, open_console,
+                                sign_in, text_box, wait_until)
+from tests.labproc import ROOT
+
+# what a page gets only with the rig: scene nodes and their poses, plots, the status bar
+RIG_STATE = re.compile(r"(Frame|Box|Cylinder|Grid|Mesh|Label|SceneNode|Uplot|Transform|Orientation|Position"
+                       r"|Environment|Lights)")
+
+
+def fresh_page(browser, **kw):
+    ctx = browser.new_context(**({"viewport": DESKTOP} | kw))
+    pg = ctx.new_page()
+    return pg
+
+
+def test_a_page_that_never_signs_in_gets_the_form_and_no_rig_state(lab, browser):
+    raw = RawPage(lab.url)
+    signed = RawPage(lab.url)
+    pg = fresh_page(browser)
+    try:
+        pg.goto(lab.url)
+        pg.get_by_role("button", name="Sign in").wait_for(timeout=30000)
+        signed.sign_in(PILOT, PILOT_PASSWORD)
+        wait_until(lambda: raw.find("GuiButtonMessage", "Sign in") is not None, 30, "the raw page's form")
+        time.sleep(4.0)                                      # the rig flies on meanwhile: telemetry, status
+        got, control = raw.types(), signed.types()
+        assert "GuiButtonMessage" in got and "GuiTextMessage" in got, got          # the form
+        assert not {t for t in got if RIG_STATE.search(t)}, f"rig state sent before sign-in: {got}"
+        assert {t for t in control if RIG_STATE.search(t)}, f"the signed-in page got no scene: {control}"
+        html = [m for m in raw.messages if "helilab-status" in str(m) or "Arm" == (m.get("props") or {}).get("label")]
+        assert html == [], "status or motor controls sent before sign-in"
+        for absent in ("Arm", "KILL", "Record", "Apply"):
+            assert pg.get_by_role("button", name=absent, exact=True).count() == 0, absent
+        assert pg.locator(".helilab-status").count() == 0
+        masked = text_box(pg, "Password").evaluate("e => getComputedStyle(e).webkitTextSecurity")
+        assert masked == "disc", "the password is shown as typed"
+    finally:
+        raw.close()
+        signed.close()
+        pg.context.close()
+
+
+@pytest.mark.parametrize("name,password", [(PILOT, "not-the-password"), ("nobody-of-that-name", PILOT_PASSWORD),
+                                           ("x'; DROP TABLE users; --", "a")])
+def test_a_wrong_name_or_password_gets_one_message(lab, browser, name, password):
+    pg = fresh_page(browser)
+    try:
+        pg.goto(lab.url)
+        pg.get_by_role("button", name="Sign in").wait_for(timeout=30000)
+        close_notices(pg)
+        sign_in(pg, name, password)
+        pg.get_by_text("wrong name or password").wait_for(timeout=15000)
+        assert pg.locator(".helilab-status").count() == 0
+    finally:
+        pg.context.close()
+
+
+def test_a_reload_stays_signed_in_and_sign_out_returns_to_the_form(lab, browser):
+    pg = open_console(browser, lab.url)
+    try:
+        assert "token" not in pg.url and "session" not in pg.url
+        stored = pg.evaluate("Object.entries(localStorage).filter(([k]) => k.includes('helilab-session'))")
+        assert len(stored) == 1 and len(stored[0][1]) >= 20, stored
+        pg.reload()
+        pg.locator(".helilab-status").first.wait_for(timeout=30000)
+        assert pg.get_by_role("button", name="Sign in").count() == 0
+        assert pg.get_by_role("button", name="Arm", exact=True).count() == 1     # still the operator
+        close_notices(pg)
+        pg.get_by_role("button", name="Sign out").click()
+        pg.get_by_role("button", name="Sign in").wait_for(timeout=15000)
+        wait_until(lambda: pg.locator(".helilab-status").count() == 0, 10, "the console gone")
+        assert pg.get_by_text("signed out").count()
+        assert pg.evaluate("Object.keys(localStorage).filter(k => k.includes('helilab-session')).length") == 0
+        pg.reload()                                           # the old token is gone: the form again
+        pg.get_by_role("button", name="Sign in").wait_for(timeout=30000)
+    finally:
+        pg.context.close()
+
+
+def test_an_invite_link_signs_a_guest_in(lab, browser):
+    res = subprocess.run([sys.executable, "-m", "backend.cli", "invite", "--group", "g9", "--rig", "default",
+                          "--from", "2020-01-01T00:00", "--to", "2099-01-01T00:00", "--url", lab.url,
+                          "--lab-db", str(lab.data / "lab.db")], capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert res.returncode == 0, res.stderr
+    link = res.stdout.strip()
+    pg = fresh_page(browser)
+    try:
+        pg.goto(link)                                          # the link itself opens the console
+        pg.get_by_role("button", name="Sign in").wait_for(timeout=30000)
+        close_notices(pg)
+        sign_in(pg, "", "", invite=link)
+        pg.locator(".helilab-status").first.wait_for(timeout=30000)
+        assert pg.get_by_role("button", name="Join queue").count() == 1          # a student: a spectator
+    finally:
+        pg.context.close()
+
+
+def test_a_phone_sized_touch_page_signs_in_and_flies(lab, browser):
+    pg = open_console(browser, lab.url, **PHONE)
+    try:
+        t0 = time.monotonic()
+        pg.get_by_role("button", name="Arm", exact=True).tap()
+        _, msg = lab.spy.wait("cmd/arm", lambda m: True, t0, 10)
+        assert msg["epoch"] == lab.client.lease["epoch"]
+        wait_until(lambda: lab.client.status[-1].get("armed"), 10, "armed from the phone")
+        pg.get_by_role("button", name="KILL").tap()
+        lab.spy.wait("cmd/kill", lambda m: True, t0, 10)
+    finally:
+        pg.context.close()
+
+
+def test_the_first_start_makes_an_admin_and_later_starts_say_how_to_reset_it(tmp_path, capsys):
+    access, password = prepare_access(tmp_path, "default")
+    assert access.exists() and password
+    _say_admin(password, tmp_path)
+    first = capsys.readouterr().out
+    assert f"sign in as admin with password {password}" in first and "helilab users passwd admin" in first
+    db = LabDB(tmp_path / "lab.db")
+    try:
+        assert db.authenticate("admin", password)["role"] == "admin"
+    finally:
+        db.close()
+    again_access, again = prepare_access(tmp_path, "default")
+    assert again is None and again_access.read_bytes() == access.read_bytes()   # the same credentials
+    _say_admin(again, tmp_path)
+    later = capsys.readouterr().out
+    assert password not in later and "helilab users passwd admin" in later
