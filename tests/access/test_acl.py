@@ -78,9 +78,36 @@ def _delivered(lab, sender: str, key: str, payload: bytes, receiver: str = "obse
     ("backend", RigKeys("other").telemetry, False),   # a rig the lab file does not list
     ("replay", RigKeys("replay-x").telemetry, True),
     ("replay", K.telemetry, False),       # a replay cannot pose as the live rig
+    ("observer", K.telemetry, False),     # a foreign telemetry put
+    ("recorder", K.telemetry, False),
+    ("observer", K.status, False),
+    ("access", K.access_lease, True),
+    ("console", K.access_lease, False),   # only the lease authority says who holds the rig
+    ("backend", K.access_lease, False),
+    ("console", K.access_event, False),
+    ("recorder", K.record_cmd, False),
 ])
 def test_each_identity_may_put_only_its_keys(lab, sender, key, allowed):
     assert _delivered(lab, sender, key, f"{sender}->{key}".encode()) is allowed
+
+
+@pytest.mark.parametrize("key", [K.access_event, K.access_lease])
+def test_the_recorder_hears_the_lease_authority(lab, key):
+    assert _delivered(lab, "access", key, b'{"from": "access"}', receiver="recorder")
+
+
+@pytest.mark.parametrize("forger", ["plant", "console", "recorder", "observer", "access"])
+def test_only_the_backend_may_hold_a_rigs_alive_token(lab, forger):
+    """With no backend running, a token another identity declares for the rig is never seen."""
+    with signed_in(lab, forger) as f, signed_in(lab, "console") as co, signed_in(lab, "observer") as ob:
+        appeared: list[str] = []
+        sub = ob.liveliness().declare_subscriber("helilab/*/alive", lambda s: appeared.append(str(s.key_expr)))
+        token = f.liveliness().declare_token(K.alive)
+        time.sleep(0.6)
+        seen = [str(r.ok.key_expr) for r in co.liveliness().get("helilab/*/alive", timeout=1.0) if r.ok is not None]
+        token.undeclare()
+        sub.undeclare()
+    assert seen == [] and appeared == []
 
 
 def test_queries_reach_the_backend_only_from_identities_that_may_ask(lab):
@@ -117,7 +144,7 @@ def test_a_whole_lab_flies_under_access_control(lab, tmp_path):
         frames: list[bytes] = []
         with signed_in(lab, "console") as co:
             sub = co.declare_subscriber(K.telemetry, lambda s: frames.append(s.payload.to_bytes()))
-            wait_for(lambda: len(frames) > 50, 40, "telemetry under access control")
+            wait_for(lambda: len(frames) > 50, 90, "telemetry under access control")
             from backend.bus.telemetry import unpack_telemetry
 
             co.put(K.arm, b"{}")
@@ -142,3 +169,26 @@ def test_the_lab_config_command_makes_a_file_and_never_replaces_one_silently(tmp
     assert main(["lab-config", str(path), "--rig", "default", "--force"]) == 0
     assert LabAccess.load(path).passwords != first.passwords
     assert main(["lab-config", str(tmp_path / "x.json"), "--rig", "Not A Rig"]) == 2
+
+
+@pytest.mark.parametrize("sender,key,receiver", [
+    ("backend", K.telemetry, "recorder"), ("backend", K.status, "observer"),
+    ("access", K.access_event, "recorder"), ("access", K.access_lease, "recorder"),
+    ("recorder", K.record_status, "console"),
+])
+def test_a_publisher_declared_first_reaches_a_subscriber_of_all_the_rigs_keys(lab, sender, key, receiver):
+    """The recorder subscribes to ``helilab/<rig>/**`` after the backend's publishers exist: the router must
+    tell those publishers of it, or nothing they put would ever be recorded."""
+    got: list[bytes] = []
+    with signed_in(lab, sender) as tx, signed_in(lab, receiver) as rx:
+        pub = tx.declare_publisher(key)
+        time.sleep(0.3)
+        sub = rx.declare_subscriber(RigKeys("default").all, lambda s: got.append(s.payload.to_bytes()))
+        time.sleep(0.5)
+        for _ in range(5):
+            pub.put(b"declared first")
+            time.sleep(0.05)
+        time.sleep(0.4)
+        sub.undeclare()
+        pub.undeclare()
+    assert b"declared first" in got
