@@ -144,7 +144,7 @@ def cmd_up(args: argparse.Namespace) -> int:
                                   env=env))
     # --rt: real-time scheduling for the loop where the OS allows it (it sleeps, so it costs nothing)
     procs.append(subprocess.Popen([*py, "backend", "--rig", args.rig, *net, "--rt", "--leases"], env=env))
-    procs.append(subprocess.Popen([*py, "record", "--service", "--rig", args.rig, *net,
+    procs.append(subprocess.Popen([*py, "record", "--service", "--leases", "--rig", args.rig, *net,
                                    "--out", args.recordings], env=env))
     procs.append(subprocess.Popen([*py, "ui", "--rig", args.rig, *net, "--sign-in",
                                    "--port", str(args.port), "--host", args.host], env=env))

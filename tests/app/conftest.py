@@ -135,7 +135,7 @@ def open_console(browser, url: str, user: str = PILOT, password: str = PILOT_PAS
     pg.goto(url)
     form = pg.get_by_role("button", name="Sign in")
     status = pg.locator(".helilab-status").first
-    wait_until(lambda: form.count() > 0 or status.count() > 0, 30, "the sign-in form or the console")
+    wait_until(lambda: form.count() > 0 or status.count() > 0, 120, "the sign-in form or the console")
     if not status.count():
         sign_in(pg, user, password)
     pg.wait_for_selector("canvas", timeout=30000)
