@@ -253,6 +253,9 @@ class RawPage:
         self._lock = threading.Lock()
         self._thread = threading.Thread(target=self._read, daemon=True)
         self._thread.start()
+        # a page counts as connected from its first camera message, as a browser's
+        self.send("ViewerCameraMessage", wxyz=(1.0, 0.0, 0.0, 0.0), position=(2.0, -2.0, 1.2), fov=1.3, near=0.01,
+                  far=100.0, image_height=800, image_width=1280, look_at=(0.0, 0.0, 0.3), up_direction=(0.0, 0.0, 1.0))
 
     def _read(self) -> None:
         while True:

@@ -18,9 +18,16 @@ from tests.app.conftest import (DESKTOP, PHONE, PILOT, PILOT_PASSWORD, RawPage, 
                                 sign_in, text_box, wait_until)
 from tests.labproc import ROOT
 
-# what a page gets only with the rig: scene nodes and their poses, plots, the status bar
-RIG_STATE = re.compile(r"(Frame|Box|Cylinder|Grid|Mesh|Label|SceneNode|Uplot|Transform|Orientation|Position"
-                       r"|Environment|Lights)")
+# what a page gets only with the rig: its scene nodes (the toolkit's own world axes aside) and plots
+RIG_NODES = re.compile(r"^/(rig|ghost_estimate|ghost_reference|table|pilot)(/|$)")
+
+
+def rig_state(raw: RawPage) -> set[str]:
+    """The types of the messages ``raw`` got that carry rig state: scene nodes of the rig, plots."""
+    with raw._lock:
+        return {str(m.get("type")) for m in raw.messages
+                if RIG_NODES.match(str(m.get("name", ""))) or m.get("type") == "GuiUplotMessage"
+                or "helilab-status" in str((m.get("props") or {}).get("content", ""))}
 
 
 def fresh_page(browser, **kw):
@@ -39,12 +46,12 @@ def test_a_page_that_never_signs_in_gets_the_form_and_no_rig_state(lab, browser)
         signed.sign_in(PILOT, PILOT_PASSWORD)
         wait_until(lambda: raw.find("GuiButtonMessage", "Sign in") is not None, 30, "the raw page's form")
         time.sleep(4.0)                                      # the rig flies on meanwhile: telemetry, status
-        got, control = raw.types(), signed.types()
+        got = raw.types()
         assert "GuiButtonMessage" in got and "GuiTextMessage" in got, got          # the form
-        assert not {t for t in got if RIG_STATE.search(t)}, f"rig state sent before sign-in: {got}"
-        assert {t for t in control if RIG_STATE.search(t)}, f"the signed-in page got no scene: {control}"
-        html = [m for m in raw.messages if "helilab-status" in str(m) or "Arm" == (m.get("props") or {}).get("label")]
-        assert html == [], "status or motor controls sent before sign-in"
+        assert rig_state(raw) == set(), f"rig state sent before sign-in: {sorted(got)}"
+        assert {"CylinderMessage", "GuiUplotMessage", "SetOrientationMessage"} <= rig_state(signed), \
+            f"the signed-in page got no scene or plots: {sorted(signed.types())}"
+        assert raw.find("GuiButtonMessage", "Arm") is None, "motor controls sent before sign-in"
         for absent in ("Arm", "KILL", "Record", "Apply"):
             assert pg.get_by_role("button", name=absent, exact=True).count() == 0, absent
         assert pg.locator(".helilab-status").count() == 0
@@ -141,3 +148,26 @@ def test_the_first_start_makes_an_admin_and_later_starts_say_how_to_reset_it(tmp
     _say_admin(again, tmp_path)
     later = capsys.readouterr().out
     assert password not in later and "helilab users passwd admin" in later
+
+
+def test_my_recordings_list_and_download_as_mcap_csv_and_mat(lab, browser):
+    pg = open_console(browser, lab.url)
+    try:
+        pg.get_by_text("Recording", exact=True).first.click()
+        pg.get_by_role("button", name="Record").click()
+        wait_until(lambda: any(lab.recordings.glob("*.mcap")), 30, "a recording file")
+        pg.wait_for_timeout(2000)
+        pg.get_by_role("button", name="Stop").click()
+        pg.get_by_text("not recording").first.wait_for(timeout=30000)
+        pg.get_by_text("Recordings", exact=True).first.click()
+        pg.get_by_role("button", name="Refresh list").click()
+        pg.get_by_text("recording(s)").first.wait_for(timeout=20000)
+        newest = sorted(lab.recordings.glob("*.mcap"))[-1]
+        for fmt, magic in (("MCAP", b"\x89MCAP"), ("CSV", b"PK"), ("MAT", b"MATLAB")):
+            with pg.expect_download(timeout=120000) as dl:
+                pg.get_by_role("button", name=fmt, exact=True).click()
+            path = dl.value.path()
+            assert dl.value.suggested_filename == newest.stem + {"MCAP": ".mcap", "CSV": ".zip", "MAT": ".mat"}[fmt]
+            assert open(path, "rb").read(len(magic)) == magic, fmt
+    finally:
+        pg.context.close()
