@@ -26,7 +26,8 @@ def test_record_replay_and_drag_the_timeline(lab, browser):
     rec = files[-1]
 
     port = free_port()
-    proc = helilab("replay", str(rec), "--connect", lab.endpoint, "--port", str(port), "--speed", "1")
+    proc = helilab("replay", str(rec), "--connect", lab.endpoint, "--lab-config", str(lab.lab_config),
+                   "--port", str(port), "--speed", "1")
     out: list[str] = []
     read_lines(proc, out)
     try:

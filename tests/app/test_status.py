@@ -56,7 +56,7 @@ def test_take_off_and_land_put_their_payloads_on_the_bus(lab, page):
         t0 = time.monotonic()
         page.get_by_role("button", name=label).click()
         _, msg = lab.spy.wait("cmd/manoeuvre", lambda m: True, t0, 5.0)
-        assert msg == {"name": name}
+        assert msg == {"name": name, "epoch": lab.client.lease["epoch"]}      # under the page's lease
 
 
 def test_a_second_browser_follows_an_apply(lab, page, browser):
