@@ -138,7 +138,7 @@ def open_console(browser, url: str, user: str = PILOT, password: str = PILOT_PAS
     wait_until(lambda: form.count() > 0 or status.count() > 0, 120, "the sign-in form or the console")
     if not status.count():
         sign_in(pg, user, password)
-    pg.locator("canvas >> visible=true").first.wait_for(timeout=60000)
+    pg.wait_for_selector("canvas", state="attached", timeout=60000)
     status.wait_for(timeout=30000)
     close_notices(pg)
     if take:
