@@ -19,6 +19,7 @@ spectator's page changes nothing on the bus, whatever the page shows.
 
 from __future__ import annotations
 
+import html
 import logging
 import threading
 import time
@@ -83,23 +84,24 @@ def _clock(seconds: Any) -> str:
 
 
 def lease_text(lease: dict[str, Any], account: Account | None) -> str:
-    """The lease in words (markdown): who flies, time left, the queue and this user's place."""
+    """The lease in words (HTML, names escaped): who flies, time left, the queue and this user's place."""
     if not lease:
         return "no lease authority heard yet"
     state, op = lease.get("state"), str(lease.get("operator", ""))[:100]
     queue = [str(u)[:100] for u in lease.get("queue", [])][:50]
     me = account.name if account else ""
+    esc = html.escape
     if state == "leased":
-        who = "you" if op == me else f"**{op}**"
+        who = "you" if op == me else f"<b>{esc(op)}</b>"
         head = f"flown by {who} · {_clock(lease.get('time_left_s'))} left"
     elif state == "landing":
-        head = f"landing (lease ended: {str(lease.get('ended_why', ''))[:80]}); the next user gets the rig once it is down"
+        head = f"landing (lease ended: {esc(str(lease.get('ended_why', ''))[:80])}); the next user gets the rig once it is down"
     else:
         head = "free: join the queue to fly"
     if lease.get("booked_group"):
-        head += f" · booked by group {str(lease['booked_group'])[:40]}"
+        head += f" · booked by group {esc(str(lease['booked_group'])[:40])}"
     place = queue.index(me) + 1 if me in queue else 0
-    line = f"queue: {', '.join(queue)}" if queue else "queue: empty"
+    line = f"queue: {esc(', '.join(queue))}" if queue else "queue: empty"
     if place:
         line += f" · you are number {place}"
     return f"{head}<br>{line}"

@@ -48,7 +48,7 @@ class TAPanel:
         gui = client.gui
         self.folder = gui.add_folder("Teaching assistant", order=-50)
         with self.folder:
-            self.lease = gui.add_markdown("")
+            self.lease = gui.add_html("")
             row = gui.add_button_group("Lease", options=("End", "Extend 5 min", "Hand to next", "Take the rig"))
             row.on_click(lambda ev: self.pool.submit(self.lease_action, ev.target.value))
             self.target = gui.add_text("Hand to user", initial_value="", hint="a user's name")

@@ -118,7 +118,7 @@ def test_an_unknown_token_signs_the_page_out():
 
 @pytest.mark.parametrize("lease,account,says", [
     (LEASED, ALICE, ["flown by you", "10:00 left", "queue: bob, carl"]),
-    (LEASED, Account("carl", "student", "", "t"), ["flown by **alice**", "you are number 2"]),
+    (LEASED, Account("carl", "student", "", "t"), ["flown by <b>alice</b>", "you are number 2"]),
     ({**LEASED, "state": "landing", "ended_why": "idle"}, ALICE, ["landing", "idle"]),
     ({"state": "free", "epoch": 3, "queue": []}, ALICE, ["free", "queue: empty"]),
     ({}, ALICE, ["no lease authority"]),
@@ -127,6 +127,7 @@ def test_the_lease_in_words(lease, account, says):
     text = lease_text(lease, account)
     for s in says:
         assert s in text
+    assert "<script>" not in lease_text({**LEASED, "operator": "<script>", "queue": ["<script>"]}, ALICE)
 
 
 @pytest.mark.parametrize("left,warned", [(600.0, False), (120.0, True), (5.0, True)])
