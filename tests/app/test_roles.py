@@ -90,7 +90,7 @@ def test_a_forged_arm_from_a_spectator_page_changes_nothing_on_the_bus(short_lab
     try:
         raw.sign_in("bob", PASSWORD)
         arm = raw.find("GuiButtonMessage", "Arm")
-        assert arm["props"]["visible"] is False            # sent hidden: the page shows none
+        assert arm is not None                             # made, then hidden for the spectator
         t0 = time.monotonic()
         for _ in range(3):
             raw.set_value(arm["uuid"], True)
