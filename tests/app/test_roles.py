@@ -141,7 +141,7 @@ def test_the_ta_kills_and_ends_the_lease(short_lab, pages):
     button(tess, "KILL").click()
     short_lab.spy.wait("cmd/kill", lambda m: True, t0, 5)
     wait_until(lambda: any(e.get("event") == "killed" for e in list(short_lab.client.events)[-20:]), 5, "killed")
-    tess.get_by_role("button", name="End").click()
+    tess.get_by_role("button", name="End", exact=True).click()
     wait_until(lambda: lease(short_lab)["state"] != "leased", 10, "the lease ended")
     assert lease(short_lab)["ended_why"] == "ended by tess"
     button(bob, "Join queue").wait_for(timeout=10000)
