@@ -19,6 +19,7 @@ from app.roles import Account, ClientLink
 from app.signin import Gate
 from backend.bus.keys import rig_key
 from backend.bus.session import open_session
+from backend.cli.common import set_from_handler
 from plant.params import load_rig
 
 log = logging.getLogger(__name__)
@@ -42,7 +43,7 @@ def run_ui(rig_file: str, rig: str | None, connect: list[str], listen: list[str]
     stop = stop or threading.Event()
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, lambda *_: stop.set())
+            signal.signal(sig, lambda *_: set_from_handler(stop))
     prm = load_rig(rig_file)
     rig = rig or rig_key(prm.name)
     with open_session("client" if not listen else "peer", listen, connect, auth) as session:
