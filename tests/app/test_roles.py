@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import time
 
+from playwright.sync_api import TimeoutError as PlaywrightTimeout
+
 import pytest
 
 from backend.bus import keys
@@ -74,7 +76,7 @@ def test_operator_flies_spectator_watches_without_controls_and_the_ta_has_its_pa
     button(alice, "Arm").click()
     wait_until(lambda: short_lab.client.status and short_lab.client.status[-1].get("armed"), 10, "armed")
     e0 = elevation(short_lab)
-    latest = bob.get_by_text("latest: p").first
+    latest = bob.locator(".helilab-latest").nth(1)          # the elevation plot's latest values
     before = latest.inner_text()
     fly_up(alice, 4.0)
     assert elevation(short_lab) > e0 + 0.05, "the rig did not climb"
@@ -163,7 +165,10 @@ def test_idle_kick_out_and_expiry_on_a_short_slot(short_lab, pages):
     button(bob, "Arm").wait_for(timeout=40000)
     t_grant = time.monotonic()
     while lease(short_lab)["state"] == "leased" and time.monotonic() - t_grant < SLOT_MIN * 60 + 10:
-        button(bob, "Arm").click()            # input, so only the slot can end it
+        try:                                  # input, so only the slot can end it
+            button(bob, "Arm").click(timeout=3000)
+        except PlaywrightTimeout:             # the lease ended meanwhile: Arm went with it
+            break
         time.sleep(3.0)
     assert lease(short_lab)["ended_why"] == "expired"
     assert time.monotonic() - t_grant >= SLOT_MIN * 60 - 4

@@ -6,6 +6,8 @@ recorded video."""
 from __future__ import annotations
 
 import io
+import contextlib
+import os
 import signal
 import statistics
 import time
@@ -24,12 +26,29 @@ NONE = '[data-camera="none"]'
 DT = 0.002                     # the loop's period [s] (500 Hz)
 
 
-class Camera:
-    """``helilab camera --source test`` on the lab's router, on a free port."""
+@contextlib.contextmanager
+def data_folder(path):
+    """``$HELILAB_DATA`` set to ``path`` while a process is started."""
+    old = os.environ.get("HELILAB_DATA")
+    os.environ["HELILAB_DATA"] = str(path)
+    try:
+        yield
+    finally:
+        if old is None:
+            os.environ.pop("HELILAB_DATA", None)
+        else:
+            os.environ["HELILAB_DATA"] = old
 
-    def __init__(self, endpoint: str) -> None:
+
+class Camera:
+    """``helilab camera --source test`` on the lab's router (signed in as the camera, with the
+    lab's data folder, where the key of its signed links is), on a free port."""
+
+    def __init__(self, lab) -> None:
         self.port = free_port()
-        self.proc = helilab("camera", "--connect", endpoint, "--source", "test", "--port", str(self.port))
+        with data_folder(lab.data):
+            self.proc = helilab("camera", "--connect", lab.endpoint, "--lab-config", str(lab.lab_config),
+                                "--source", "test", "--port", str(self.port))
         self.out: list[str] = []
         read_lines(self.proc, self.out)
         wait_until(lambda: any("player at" in ln for ln in self.out) or self.proc.poll() is not None,
@@ -44,7 +63,7 @@ class Camera:
 
 @pytest.fixture(scope="module")
 def camera(lab):
-    cam = Camera(lab.endpoint)
+    cam = Camera(lab)
     yield cam
     cam.close()
 
@@ -162,7 +181,7 @@ def test_killing_the_camera_shows_no_video_within_2_s_and_the_loop_flies_on(lab,
         assert ticks > 0.8 * span / DT, f"the loop slowed while the camera died: {ticks} ticks in {span:.1f} s"
         assert not [e for e in lab.client.events if e.get("event") == "stalled"]
         # a camera started again brings the video back
-        again = Camera(lab.endpoint)
+        again = Camera(lab)
         try:
             pg.locator(LIVE).wait_for(timeout=15000)
             assert pg.locator('[data-badge="camera offline"]').count() == 0
@@ -173,7 +192,7 @@ def test_killing_the_camera_shows_no_video_within_2_s_and_the_loop_flies_on(lab,
 
 
 def test_the_replay_console_plays_the_recorded_video(lab, browser, tmp_path):
-    cam = Camera(lab.endpoint)
+    cam = Camera(lab)
     rec = helilab("record", "--connect", lab.endpoint, "--out", str(tmp_path))
     try:
         time.sleep(5.0)
