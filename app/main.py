@@ -17,6 +17,7 @@ from app.live_view import LiveView
 from app.plots import WINDOW_POINTS, plot_data
 from backend.bus.keys import rig_key
 from backend.bus.session import open_session
+from backend.cli.common import set_from_handler
 from plant.params import load_rig
 
 log = logging.getLogger(__name__)
@@ -37,7 +38,7 @@ def run_ui(rig_file: str, rig: str | None, connect: list[str], listen: list[str]
     stop = stop or threading.Event()
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, lambda *_: stop.set())
+            signal.signal(sig, lambda *_: set_from_handler(stop))
     prm = load_rig(rig_file)
     rig = rig or rig_key(prm.name)
     with open_session("client" if not listen else "peer", listen, connect, auth) as session:

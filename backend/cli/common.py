@@ -14,8 +14,15 @@ def stop_event() -> threading.Event:
     stop = threading.Event()
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, lambda *_: stop.set())
+            signal.signal(sig, lambda *_: set_from_handler(stop))
     return stop
+
+
+def set_from_handler(event: threading.Event) -> None:
+    """Set ``event`` from a signal handler: from another thread, since the handler runs in the main
+    thread between two bytecodes, possibly while that thread holds the event's own lock (inside
+    ``wait``), where setting it directly would wait on itself forever."""
+    threading.Thread(target=event.set, name="helilab-stop", daemon=True).start()
 
 
 def design_args(p: argparse.ArgumentParser) -> None:
