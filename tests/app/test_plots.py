@@ -51,6 +51,19 @@ def pixels(pg, title: str, rgb_want: tuple[int, int, int], tol: int = 40) -> int
     return int(np.all(np.abs(rgb - np.array(rgb_want)) < tol, axis=2).sum())
 
 
+def hue_columns(pg, title: str) -> tuple[np.ndarray, np.ndarray]:
+    """Which pixel columns of the plot titled ``title`` (its chart, above the legend) hold a bluish
+    (measured) and an orange (estimate) pixel: two (width,) bool arrays. By hue rather than exact
+    colour: a thin dashed line over another is drawn in blends of the two."""
+    import imageio.v3 as iio
+
+    plot = pg.locator(".uplot", has=pg.locator(".u-title", has_text=title)).first
+    plot.scroll_into_view_if_needed()
+    rgb = iio.imread(plot.screenshot())[:, :, :3].astype(int)
+    r, _, b = np.moveaxis(rgb[: int(0.75 * rgb.shape[0])], 2, 0)     # the legend's swatches sit below
+    return np.any(b - r > 50, axis=0), np.any((r - b > 80) & (r > 150), axis=0)
+
+
 BLUE, ORANGE = (31, 119, 180), (255, 127, 14)
 
 
@@ -66,10 +79,12 @@ def test_plots_survive_folding_and_show_travel(page):
 def test_the_measured_line_shows_beside_the_estimate(page):
     """Filtered derivative: p̂ is p, so the two lines coincide; the wide measured line still shows."""
     wait_until(lambda: pixels(page, "Pitch [rad]", BLUE) > 30, what="the pitch plot drawn")
-    box = page.locator(".uplot", has=page.locator(".u-title", has_text="Pitch [rad]")).first.bounding_box()
-    blue, orange = pixels(page, "Pitch [rad]", BLUE, 30), pixels(page, "Pitch [rad]", ORANGE, 30)
-    assert orange > 0.2 * box["width"], "no estimate drawn"
-    assert blue > 0.6 * box["width"] and blue > orange, (blue, orange)
+    blue, orange = hue_columns(page, "Pitch [rad]")
+    line = blue | orange                                  # the columns the two lines run through
+    assert line.sum() > 100, "no line drawn"
+    assert orange.sum() > 0.3 * line.sum(), ("no estimate drawn", orange.sum(), line.sum())
+    # the dashed estimate lies on the measured line: the measured one shows in its gaps and beside it
+    assert blue.sum() > 0.6 * line.sum() and blue.sum() > orange.sum(), (blue.sum(), orange.sum(), line.sum())
 
 
 def test_only_the_references_the_mode_uses(page):
