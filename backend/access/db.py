@@ -359,10 +359,8 @@ def check_recording(rig: Any, file: Any, start: Any, operator: Any = "", group: 
 
 
 def default_data_dir() -> Path:
-    """The lab's data folder: ``$HELILAB_DATA``, else ``$XDG_DATA_HOME/helilab`` (``~/.local/share``)."""
-    import os
+    """The lab's data folder: ``$HELILAB_DATA``, else ``$XDG_DATA_HOME/helilab`` (``~/.local/share``);
+    one rule for the database and the camera's key (:func:`backend.bus.camera.data_dir`)."""
+    from backend.bus.camera import data_dir
 
-    if os.environ.get("HELILAB_DATA"):
-        return Path(os.environ["HELILAB_DATA"])
-    base = os.environ.get("XDG_DATA_HOME") or str(Path.home() / ".local" / "share")
-    return Path(base) / "helilab"
+    return data_dir()
