@@ -34,8 +34,12 @@ def test_telemetry_streams_at_the_loop_rate(lab):
     time.sleep(1.0)
     rate = (len(c.telemetry) - n0) / (time.monotonic() - t0)
     assert 400 < rate < 600
-    seqs = [tm.seq for _, tm in list(c.telemetry)[-200:]]
-    assert np.all(np.diff(seqs) == 1)
+    # Telemetry is published with congestion control "drop": the loop never waits for a slow
+    # subscriber, so on a loaded machine a sample may be lost. What must hold is order (no
+    # sample twice, none out of turn) and that losses are rare.
+    steps = np.diff([tm.seq for _, tm in list(c.telemetry)[-400:]])
+    assert np.all(steps >= 1)
+    assert np.count_nonzero(steps > 1) <= 4
     assert c.status[-1]["mode"] == "lqr_i"
 
 
