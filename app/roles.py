@@ -141,8 +141,12 @@ class ClientLink:
 
     def report(self, do: str, extra: dict[str, Any]) -> None:
         """``ask`` on the pool: fire and forget."""
-        if self._pool is not None:
+        if self._pool is None:
+            return
+        try:
             self._pool.submit(self.ask, do, **extra)
+        except RuntimeError:         # the console is shutting down: the lease authority sees it go
+            log.debug("%s not reported: the console is closing", do)
 
     def __getattr__(self, name: str) -> Any:   # what is not a command is the rig link's
         return getattr(self._link, name)

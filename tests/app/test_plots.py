@@ -205,7 +205,8 @@ def test_plots_come_back_after_the_console_restarts(lab, browser):
     """The page's websocket drops (the console process restarts on the same port): the page
     reconnects by itself and draws its plots again."""
     port = free_port()
-    args = ("ui", "--rig", "default", "--connect", lab.endpoint, "--port", str(port))
+    args = ("ui", "--rig", "default", "--connect", lab.endpoint, "--lab-config", str(lab.lab_config), "--sign-in",
+            "--port", str(port))
     ui = helilab(*args)
     pg = None
     try:

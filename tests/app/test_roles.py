@@ -12,7 +12,7 @@ from playwright.sync_api import TimeoutError as PlaywrightTimeout
 import pytest
 
 from backend.bus import keys
-from tests.app.conftest import Lab, RawPage, add_user, open_console, wait_until
+from tests.app.conftest import Lab, RawPage, add_user, close_notices, open_console, wait_until
 
 PASSWORD = "a-test-password"
 SLOT_MIN, IDLE_S, GRACE_S = 1.5, 30.0, 4.0
@@ -165,10 +165,11 @@ def test_idle_kick_out_and_expiry_on_a_short_slot(short_lab, pages):
     button(bob, "Arm").wait_for(timeout=40000)
     t_grant = time.monotonic()
     while lease(short_lab)["state"] == "leased" and time.monotonic() - t_grant < SLOT_MIN * 60 + 10:
+        close_notices(bob, 300)               # the slot's end warning may cover the button
         try:                                  # input, so only the slot can end it
             button(bob, "Arm").click(timeout=3000)
-        except PlaywrightTimeout:             # the lease ended meanwhile: Arm went with it
-            break
+        except PlaywrightTimeout:             # covered, or the lease ended meanwhile: look again
+            pass
         time.sleep(3.0)
-    assert lease(short_lab)["ended_why"] == "expired"
+    assert lease(short_lab)["ended_why"] == "expired", lease(short_lab)
     assert time.monotonic() - t_grant >= SLOT_MIN * 60 - 4

@@ -6,8 +6,6 @@ recorded video."""
 from __future__ import annotations
 
 import io
-import contextlib
-import os
 import signal
 import statistics
 import time
@@ -26,29 +24,14 @@ NONE = '[data-camera="none"]'
 DT = 0.002                     # the loop's period [s] (500 Hz)
 
 
-@contextlib.contextmanager
-def data_folder(path):
-    """``$HELILAB_DATA`` set to ``path`` while a process is started."""
-    old = os.environ.get("HELILAB_DATA")
-    os.environ["HELILAB_DATA"] = str(path)
-    try:
-        yield
-    finally:
-        if old is None:
-            os.environ.pop("HELILAB_DATA", None)
-        else:
-            os.environ["HELILAB_DATA"] = old
-
-
 class Camera:
     """``helilab camera --source test`` on the lab's router (signed in as the camera, with the
-    lab's data folder, where the key of its signed links is), on a free port."""
+    lab's data folder, where the key of the console's signed links is), on a free port."""
 
     def __init__(self, lab) -> None:
         self.port = free_port()
-        with data_folder(lab.data):
-            self.proc = helilab("camera", "--connect", lab.endpoint, "--lab-config", str(lab.lab_config),
-                                "--source", "test", "--port", str(self.port))
+        self.proc = helilab("camera", "--connect", lab.endpoint, "--lab-config", str(lab.lab_config),
+                            "--data", str(lab.data), "--source", "test", "--port", str(self.port))
         self.out: list[str] = []
         read_lines(self.proc, self.out)
         wait_until(lambda: any("player at" in ln for ln in self.out) or self.proc.poll() is not None,
@@ -193,7 +176,7 @@ def test_killing_the_camera_shows_no_video_within_2_s_and_the_loop_flies_on(lab,
 
 def test_the_replay_console_plays_the_recorded_video(lab, browser, tmp_path):
     cam = Camera(lab)
-    rec = helilab("record", "--connect", lab.endpoint, "--out", str(tmp_path))
+    rec = helilab("record", "--connect", lab.endpoint, "--lab-config", str(lab.lab_config), "--out", str(tmp_path))
     try:
         time.sleep(5.0)
     finally:
@@ -202,7 +185,8 @@ def test_the_replay_console_plays_the_recorded_video(lab, browser, tmp_path):
     files = sorted(tmp_path.glob("*.mcap"))
     assert files, "no recording"
     port = free_port()
-    proc = helilab("replay", str(files[-1]), "--connect", lab.endpoint, "--port", str(port), "--speed", "0.1")
+    proc = helilab("replay", str(files[-1]), "--connect", lab.endpoint, "--lab-config", str(lab.lab_config),
+                   "--port", str(port), "--speed", "0.1")
     out: list[str] = []
     read_lines(proc, out)
     try:
