@@ -67,7 +67,7 @@ class ClientConsole:
         self.bar = gui.add_folder("Status", order=-100) if self.phone else gui.add_panel(order=-100)
         with (self.bar if self.phone else self.bar.add_tab("Status")):
             self.status = gui.add_html("")
-            self.video = VideoPanel(client, link, phone=self.phone)
+            self.video = VideoPanel(client, getattr(link, "rig_link", link), phone=self.phone)   # one watch a rig
             self.lease = gui.add_html("", visible=self.account is not None)
             self.queue = gui.add_button("Join queue", visible=False, hint="wait for the rig: you fly when it is your turn")
             self.queue.on_click(lambda _: self.pool.submit(self._queue))

@@ -27,6 +27,7 @@ COLS = COLUMNS
 C = {name: i for i, name in enumerate(COLS)}
 MANOEUVRES = ("takeoff", "land", "cancel")
 MAX_LEASE_BYTES = 65536
+RESTART_SILENCE_S = 1.0        # a live rig silent this long may start its ticks again (a restart)
 MAX_REPLY_BYTES = 4 * 2**20
 
 
@@ -108,8 +109,15 @@ class RigLink:
         except MessageError as exc:
             self.drops.drop(self.keys.telemetry, exc)
             return
-        if self.latest is not None and tm.t < self.latest.t:
-            self.buffer.clear()          # a replay seeked back: start the plots afresh
+        last = self.latest
+        if last is not None and tm.seq <= last.seq and not self.is_replay \
+                and time.monotonic() - self.last_heard < RESTART_SILENCE_S:
+            # a live rig's ticks only go forward: an older one while the rig still talks is a
+            # reordered or foreign sample (a restarted backend starts again after its silence)
+            self.drops.drop(self.keys.telemetry, MessageError(f"seq {tm.seq} after {last.seq}"))
+            return
+        if last is not None and tm.t < last.t:
+            self.buffer.clear()          # a replay seeked back, or the backend restarted: plots afresh
         self.latest = tm
         self.last_heard = time.monotonic()
         self.buffer.append(tm.row())
@@ -154,6 +162,9 @@ class RigLink:
                 raise ValueError("no epoch")
             if not isinstance(obj.get("queue", []), list) or not isinstance(obj.get("operator", ""), str):
                 raise ValueError("queue or operator of the wrong type")
+            left = obj.get("time_left_s", 0.0)
+            if isinstance(left, bool) or not isinstance(left, (int, float)) or not 0 <= left <= 86400:
+                raise ValueError("time_left_s must be a finite number of seconds within 0..86400")
         except (ValueError, KeyError, TypeError) as exc:
             self.drops.drop(self.keys.key("access/lease"), exc)
             return
@@ -220,7 +231,8 @@ class RigLink:
     # --- the lease authority (helilab access) -------------------------------------------
     def signin(self, body: dict[str, Any]) -> dict[str, Any]:
         """``access/signin``: ``name``/``password``, ``invite``, ``resume`` or ``signout``."""
-        return self._query(self.keys.key("access/signin"), body, who="the lease authority")
+        # a password's hash is the sign-in's cost by design (about 2 s on a loaded machine)
+        return self._query(self.keys.key("access/signin"), body, timeout=15.0, who="the lease authority")
 
     def request(self, token: str, do: str, **extra: Any) -> dict[str, Any]:
         """``access/request``: ``join``, ``leave``, ``input``, ``browsers``, ``end``, ``extend``, ``hand_to``,

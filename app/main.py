@@ -7,6 +7,7 @@ import signal
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
+from typing import Any, Callable
 
 import viser
 
@@ -72,7 +73,7 @@ def run_ui(rig_file: str, rig: str | None, connect: list[str], listen: list[str]
                 if console.held:
                     console.link.joystick(0.0, 0.0, False)
                 console.close()
-                consoles.report_browsers(console)
+                consoles.report_browsers(console, wait=True)   # before a sign-out ends the token
 
         def on_connect(client: viser.ClientHandle) -> None:
             consoles.connected(client.client_id)
@@ -113,20 +114,15 @@ def run_ui(rig_file: str, rig: str | None, connect: list[str], listen: list[str]
                 pose = view.update(link, now - last)
                 last = now
                 frame += 1
-                current = consoles.all()
+                current = [c for c in consoles.all() if not c.closed]
                 for console in current:
-                    with console.client.atomic():    # one message group per browser per frame
-                        if console.scene is not None and pose is not None:
-                            console.scene.apply(pose)
-                        stick = console.stick
-                        if stick is not None:
-                            stick.show()
+                    _each(console, "pose", _show_pose, console, pose)
                 if view.plots_due():
                     _send_plots(link, current)
                 if frame % 6 == 0:
                     status = view.status_html(link)
                     for console in current:
-                        console.refresh(status)
+                        _each(console, "refresh", console.refresh, status)
                 if frame % (int(FRAME_HZ) * BROWSERS_EVERY_S) == 0:
                     consoles.report_operator_browsers(link.lease)
                 stop.wait(max(0.0, 1.0 / FRAME_HZ - (time.monotonic() - now)))
@@ -172,11 +168,15 @@ class Consoles:
     def of(self, name: str) -> list[ClientConsole]:
         return [c for c in self.all() if c.account is not None and c.account.name == name]
 
-    def report_browsers(self, console: ClientConsole) -> None:
+    def report_browsers(self, console: ClientConsole, wait: bool = False) -> None:
         """Tell the lease authority how many browsers this console's user has open here (``do: browsers``),
-        with the token of the browser that came or went."""
+        with the token of the browser that came or went; ``wait``: on this thread, answered."""
         if console.account is not None:
-            console.link.report("browsers", {"count": len(self.of(console.account.name))})
+            count = len(self.of(console.account.name))
+            if wait:
+                console.link.ask("browsers", count=count)
+            else:
+                console.link.report("browsers", {"count": count})
 
     def report_operator_browsers(self, lease: dict) -> None:
         """Every few seconds, the operator's browsers (a lost message must not end a lease)."""
@@ -186,6 +186,25 @@ class Consoles:
             if mine:
                 mine[0].link.report("browsers", {"count": len(mine)})
 
+
+
+def _show_pose(console: ClientConsole, pose: Any) -> None:
+    with console.client.atomic():    # one message group per browser per frame
+        if console.scene is not None and pose is not None:
+            console.scene.apply(pose)
+        stick = console.stick
+        if stick is not None:
+            stick.show()
+
+
+def _each(console: ClientConsole, what: str, fn: Callable[..., None], *args: Any) -> None:
+    """One browser's part of a frame: what goes wrong there (a page closing meanwhile) is that
+    browser's, logged, and never stops the other browsers' frames."""
+    try:
+        fn(*args)
+    except Exception:                       # noqa: BLE001: one page must not end the console
+        if not console.closed:
+            log.exception("%s of %s failed", what, console.who)
 
 
 def _send_plots(link: RigLink, consoles: list[ClientConsole]) -> None:

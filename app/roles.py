@@ -20,6 +20,7 @@ spectator's page changes nothing on the bus, whatever the page shows.
 from __future__ import annotations
 
 import html
+import math
 import logging
 import threading
 import time
@@ -79,7 +80,8 @@ def role_of(account: Account | None, lease: dict[str, Any]) -> Role:
 
 
 def _clock(seconds: Any) -> str:
-    s = max(0, int(seconds)) if isinstance(seconds, (int, float)) and not isinstance(seconds, bool) else 0
+    ok = isinstance(seconds, (int, float)) and not isinstance(seconds, bool) and math.isfinite(seconds)
+    s = min(max(0, int(seconds)), 99 * 3600) if ok else 0
     return f"{s // 60}:{s % 60:02d}"
 
 
@@ -148,20 +150,38 @@ class ClientLink:
         except RuntimeError:         # the console is shutting down: the lease authority sees it go
             log.debug("%s not reported: the console is closing", do)
 
-    def __getattr__(self, name: str) -> Any:   # what is not a command is the rig link's
+    # what the rig link does on the bus is passed on only through this class's own methods
+    _NOT_PASSED = frozenset({"joystick", "arm", "kill", "manoeuvre", "record", "set_config", "calibration",
+                             "replay_cmd", "signin", "request", "close"})
+
+    def __getattr__(self, name: str) -> Any:   # what is not a command is the rig link's (buffer, status, previews)
+        if name in ClientLink._NOT_PASSED or name.startswith("_"):
+            raise AttributeError(f"{name} is not passed on to a browser's link")
         return getattr(self._link, name)
+
+    @property
+    def rig_link(self) -> Any:
+        """The shared rig link, for what every browser of the rig shares (the camera's watch)."""
+        return self._link
 
     @property
     def role(self) -> Role:
         return role_of(self.account, self._link.lease)
 
-    def _epoch(self) -> int | None:
-        return None if self.account is None else self._link.lease_epoch
+    def _may(self, what: str, kills: bool = False) -> tuple[bool, Role, int | None]:
+        """One read of the lease: may this browser send ``what`` under it, as which role, and with
+        that same lease's epoch (a lease that moves between two reads could lend an old operator
+        the epoch of the landing)."""
+        lease = self._link.lease
+        role = role_of(self.account, lease)
+        epoch = None if self.account is None or not lease else lease.get("epoch")
+        return self._allowed(what, role.kills if kills else role.flies, role), role, epoch
 
-    def _allowed(self, what: str, ok: bool) -> bool:
+    def _allowed(self, what: str, ok: bool, role: Role | None = None) -> bool:
         if not ok:
             self.refused += 1
-            log.info("refused %s from %s (%s)", what, self.account.name if self.account else "?", self.role.name)
+            log.info("refused %s from %s (%s)", what, self.account.name if self.account else "?",
+                     (role or self.role).name)
         return ok
 
     def input(self) -> None:
@@ -176,50 +196,61 @@ class ClientLink:
         self.report("input", {})
 
     def arm(self, who: str = "this console") -> None:
-        if self._allowed("arm", self.role.flies):
-            self._link.arm(who, epoch=self._epoch())
+        ok, _, epoch = self._may("arm")
+        if ok:
+            self._link.arm(who, epoch=epoch)
             self.input()
 
     def kill(self, who: str = "this console") -> None:
         """KILL: the operator's, or a TA's at any time (a TA's kill also goes through the lease authority)."""
-        role = self.role
-        if not self._allowed("kill", role.kills):
+        ok, role, epoch = self._may("kill", kills=True)
+        if not ok:
             return
-        self._link.kill(who, epoch=self._epoch())
+        self._link.kill(who, epoch=epoch)
         if role.ta and not role.flies:
             self.report("kill", {})           # written to the audit trail by the lease authority
         elif role.flies:
             self.input()
 
     def manoeuvre(self, name: str) -> None:
-        if self._allowed("manoeuvre", self.role.flies):
-            self._link.manoeuvre(name, epoch=self._epoch())
+        ok, _, epoch = self._may("manoeuvre")
+        if ok:
+            self._link.manoeuvre(name, epoch=epoch)
             self.input()
 
     def record(self, start: bool) -> None:
-        if self._allowed("record", self.role.flies):
-            self._link.record(start, epoch=self._epoch())
+        ok, _, epoch = self._may("record")
+        if ok:
+            self._link.record(start, epoch=epoch)
             self.input()
 
     def joystick(self, x: float, y: float, held: bool) -> None:
-        if self.role.flies:
-            self._link.joystick(x, y, held, epoch=self._epoch())
+        lease = self._link.lease
+        if role_of(self.account, lease).flies:
+            self._link.joystick(x, y, held, epoch=None if self.account is None or not lease else lease.get("epoch"))
             if held:
                 self.input()
 
+    def replay_cmd(self, **cmd: Any) -> None:
+        """Play, pause, seek a replay: an open console's only (a replay's console has no sign-in)."""
+        if self._allowed("replay", self.account is None):
+            self._link.replay_cmd(**cmd)
+
     def set_config(self, patch: dict[str, Any]) -> dict[str, Any]:
-        if not self._allowed("configuration", self.role.flies):
+        ok, _, epoch = self._may("configuration")
+        if not ok:
             return {"ok": False, "error": {"code": "role", "field": "",
                                            "message": "only the operator holding the lease may apply a design"}}
         self.input()
-        return self._link.set_config(patch, epoch=self._epoch())
+        return self._link.set_config(patch, epoch=epoch)
 
     def calibration(self, body: dict[str, Any]) -> dict[str, Any]:
         """A calibration request: reading the wizard's state is anyone's; every step that acts
         (zero, measure, save, ...) is the operator's, under the lease's epoch."""
+        ok, _, epoch = self._may("calibration")
         if body.get("do", "state") != "state":
-            if not self._allowed("calibration", self.role.flies):
+            if not ok:
                 return {"ok": False, "error": {"code": "role", "field": "",
                                                "message": "only the operator holding the lease may calibrate"}}
             self.input()
-        return self._link.calibration(body, epoch=self._epoch())
+        return self._link.calibration(body, epoch=epoch)

@@ -106,8 +106,11 @@ class Gate:
             if reply.get("ok") and reply.get("user"):
                 self._signed_in(Account.of(reply["user"], str(token)[:200]))
                 return
-            self.client.local_storage.remove_item(TOKEN_KEY)
-            self._show_form("your session ended: sign in again")
+            if (reply.get("error") or {}).get("code") == "token":       # ended or expired: forget it
+                self.client.local_storage.remove_item(TOKEN_KEY)
+                self._show_form("your session ended: sign in again")
+            else:                     # the lease authority is busy or restarting: the token may still be good
+                self._show_form("the lab did not answer: reload the page, or sign in again")
             return
         self._show_form("")
 
@@ -159,9 +162,9 @@ class Gate:
         account, self.account = self.account, None
         if account is None:
             return
+        self.leave()            # the lease authority hears the browser go while the token is valid
         self.link.signin({"signout": account.token})
         self.client.local_storage.remove_item(TOKEN_KEY)
-        self.leave()
         self._show_form("signed out")
 
     def expired(self) -> None:

@@ -62,7 +62,7 @@ def host_parts(lab: Lab, host: str, lab_file: Path, console_host: str = "127.0.0
         parts.append(Part(f"backend {rig.name}", ("backend", "--rig", rf, *net, *plant, "--leases", "--rt"),
                           BACKEND, rig.name))
         parts.append(Part(f"recorder {rig.name}", ("record", "--service", "--rig", rf, *net,
-                                                   "--out", str(lab.data / "recordings" / rig.name)),
+                                                   "--out", str(lab.data / "recordings" / rig.name), "--leases"),
                           SERVICE, rig.name))
     if lab.rigs_on(host):
         parts.append(Part(f"link guard {host}", ("lab", "guard", "--lab", str(lab_file), "--host", host), SERVICE))
@@ -76,7 +76,7 @@ def host_parts(lab: Lab, host: str, lab_file: Path, console_host: str = "127.0.0
         for i, rig in enumerate(lab.rigs):
             port = lab.console_port + i
             parts.append(Part(f"console {rig.name}", ("ui", "--rig", str(rig_file(rig, lab.data)), *net,
-                                                       "--host", console_host, "--port", str(port)),
+                                                       "--host", console_host, "--port", str(port), "--sign-in"),
                               CONSOLE, rig.name, f"http://{console_host}:{port}"))
     return parts
 

@@ -168,3 +168,44 @@ def test_download_names_and_the_audit_table_escapes():
     assert download_name("default-1.mcap", "csv", b"PK\x03\x04") == "default-1.zip"
     table = audit_table([{"t": 0, "user": "<b>x</b>", "action": "signed_in", "detail": {"client": "<i>"}}])
     assert "<b>x</b>" not in table and "&lt;b&gt;" in table and "signed_in" in table
+
+
+class MovingLease(FakeRig):
+    """A lease that moves between any two reads: the first read sees alice's lease, every later
+    one the landing after it (a Zenoh thread swapping it in the middle of a command)."""
+
+    def __init__(self) -> None:
+        super().__init__(LEASED)
+        self.reads = 0
+
+    @property
+    def lease(self):
+        self.reads += 1
+        return LEASED if self.reads == 1 else {"state": "landing", "operator": "", "epoch": 8, "queue": []}
+
+    @lease.setter
+    def lease(self, value):
+        pass
+
+
+@pytest.mark.parametrize("send", [lambda c: c.arm(), lambda c: c.kill(), lambda c: c.manoeuvre("land"),
+                                  lambda c: c.record(True), lambda c: c.joystick(0.0, -1.0, True),
+                                  lambda c: c.set_config({"mode": "lqr"})])
+def test_a_command_takes_its_role_and_epoch_from_one_read_of_the_lease(send):
+    rig = MovingLease()
+    send(ClientLink(rig, ALICE, Inline(), clock=Now()))
+    assert [epoch for _, epoch in rig.sent] == [LEASED["epoch"]], rig.sent    # never the landing's 8
+
+
+@pytest.mark.parametrize("account,passes", [(None, True), (ALICE, False), (TESS, False)])
+def test_replay_commands_pass_only_on_an_open_console(account, passes):
+    sent = []
+
+    class Rig(FakeRig):
+        def replay_cmd(self, **cmd): sent.append(cmd)
+
+    link = ClientLink(Rig(LEASED), account, Inline(), clock=Now())
+    link.replay_cmd(pause=True)
+    assert sent == ([{"pause": True}] if passes else [])
+    with pytest.raises(AttributeError):
+        link.signin                                           # not passed on to a browser's link

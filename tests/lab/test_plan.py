@@ -30,6 +30,7 @@ def test_a_rig_pc_runs_its_router_its_rigs_and_their_guard(lab):
     assert backend[:2] == ("backend", "--rig") and load_rig(backend[2]).name == "heli1"
     assert ("--plant", "hil") == backend[backend.index("--plant"):backend.index("--plant") + 2]
     assert "--hil-emulator" in backend and "--leases" in backend
+    assert "--leases" in parts[2].argv                     # the recorder follows the lease too
     assert backend[backend.index("--connect") + 1] == "tcp/10.0.0.11:7447"      # its own host's router
     assert backend[backend.index("--lab-config") + 1] == str(lab.access)
 
@@ -42,6 +43,7 @@ def test_the_lab_router_host_runs_the_authority_for_every_rig_the_index_and_one_
     assert rigs == ["heli1", "heli2"]
     consoles = [p for p in parts if p.stage == CONSOLE]
     assert [p.url for p in consoles] == [f"http://127.0.0.1:{lab.console_port + i}" for i in range(2)]
+    assert all("--sign-in" in p.argv for p in consoles)    # backends take leased commands only
     assert all(not p.argv[0] == "backend" for p in parts)
 
 

@@ -1,0 +1,88 @@
+"""The console's rig link without a bus: telemetry only goes forward on a live rig (an older
+tick while the rig talks is dropped), a restarted backend is heard again after its silence, a
+replay may seek back, and a lease message with a time left that is no number is dropped."""
+
+from __future__ import annotations
+
+import json
+import time
+
+import pytest
+
+from app.link import RESTART_SILENCE_S, RigLink
+from backend.bus.telemetry import pack_telemetry
+from backend.control.signals import REFERENCE
+from plant.signals import INPUT, OUTPUT, STATE
+
+
+class Bus:
+    """The part of a Zenoh session a RigLink uses at start: it keeps the callbacks by key."""
+
+    def __init__(self) -> None:
+        self.callbacks: dict[str, object] = {}
+
+    def declare_publisher(self, key, **_):
+        return self
+
+    def declare_subscriber(self, key, callback):
+        self.callbacks[str(key)] = callback
+        return self
+
+
+class Sample:
+    def __init__(self, key: str, data: bytes) -> None:
+        self.key_expr, self.payload = key, self
+
+    def to_bytes(self) -> bytes:
+        return self.data
+
+
+def tick(seq: int) -> bytes:
+    return pack_telemetry(seq * 0.002, seq, 0, [0.0] * len(OUTPUT), [0.0] * len(STATE), [0.0] * len(REFERENCE),
+                          [0.0] * len(INPUT), "lqr_i", "derivative", False)
+
+
+def feed(link: RigLink, key: str, data: bytes) -> None:
+    s = Sample(key, data)
+    s.data = data
+    link.session.callbacks[key](s)
+
+
+@pytest.fixture()
+def link():
+    return RigLink(Bus(), "default")
+
+
+def test_a_live_rigs_ticks_only_go_forward(link):
+    k = link.keys.telemetry
+    for seq in (10, 11, 12):
+        feed(link, k, tick(seq))
+    feed(link, k, tick(5))                       # spoofed or reordered: dropped, the plots keep theirs
+    assert link.latest.seq == 12 and len(link.buffer.window(10.0)) == 3
+    feed(link, k, tick(13))
+    assert link.latest.seq == 13
+
+
+def test_a_restarted_backend_is_heard_after_its_silence(link):
+    k = link.keys.telemetry
+    feed(link, k, tick(500))
+    link.last_heard = time.monotonic() - RESTART_SILENCE_S - 0.1    # the rig was silent
+    feed(link, k, tick(0))
+    assert link.latest.seq == 0
+
+
+def test_a_replay_may_seek_back(link):
+    link.replay = {"t": 1.0}
+    k = link.keys.telemetry
+    feed(link, k, tick(500))
+    feed(link, k, tick(3))
+    assert link.latest.seq == 3 and len(link.buffer.window(10.0)) == 1    # plots afresh
+
+
+@pytest.mark.parametrize("left", [float("inf"), float("nan"), -1.0, 1e9, "10", True])
+def test_a_lease_whose_time_left_is_no_number_of_seconds_is_dropped(link, left):
+    key = link.keys.key("access/lease")
+    good = {"state": "leased", "operator": "alice", "epoch": 3, "queue": [], "time_left_s": 60.0}
+    feed(link, key, json.dumps(good).encode())
+    feed(link, key, json.dumps({**good, "epoch": 4, "time_left_s": left}).encode())
+    assert link.lease["epoch"] == 3
