@@ -9,6 +9,7 @@ import signal
 import time
 
 import pytest
+from argon2 import PasswordHasher
 
 from backend.access.acl import LabAccess
 from backend.access.db import LabDB
@@ -23,6 +24,11 @@ RIGS = ["rig1", "rig2"]          # two: this shared machine starts more backends
 @pytest.fixture(scope="module")
 def lab(tmp_path_factory):
     data = tmp_path_factory.mktemp("demo-lab")
+    db = LabDB(data / "lab.db")          # a student who flies rig2 (a cheap hash: the test signs in quickly)
+    db.add_user("ann", "student", "g1")
+    db._db.execute("UPDATE users SET pw_hash = ? WHERE name = 'ann'",
+                   (PasswordHasher(time_cost=1, memory_cost=1024, parallelism=1).hash("ann's password"),))
+    db.close()
     ep = f"tcp/127.0.0.1:{free_port()}"
     port = free_port()
     proc = helilab("lab", "up", "--rigs", str(len(RIGS)), "--data", str(data), "--listen", ep,
@@ -75,6 +81,12 @@ def test_each_rig_has_its_console_on_consecutive_ports(lab):
         wait_for(lambda i=i: serving(f"http://127.0.0.1:{lab['port'] + i}"), 90, f"console {i}")
 
 
+def ask(session, key: str, body: dict) -> dict:
+    for reply in session.get(key, payload=json.dumps(body).encode(), timeout=10.0):
+        return json.loads((reply.ok or reply.err).payload.to_bytes())
+    raise TimeoutError(key)
+
+
 def test_a_recorded_session_lands_in_the_lab_index(lab):
     access = LabAccess.load(lab["data"] / "lab-access.json")
     k = RigKeys("rig2")
@@ -82,18 +94,28 @@ def test_a_recorded_session_lands_in_the_lab_index(lab):
     with open_session("client", connect=[lab["ep"]], auth=access.credentials("console")) as s:
         sub = s.declare_subscriber(k.record_status, lambda x: status.append(json.loads(x.payload.to_bytes())))
         wait_for(lambda: status, 30, "rig2's recorder")
-        s.put(k.record_cmd, b'{"start": true}')
+        # the recorder takes record/cmd under the lease only: ann signs in and takes rig2
+        signin = ask(s, k.key("access/signin"), {"name": "ann", "password": "ann's password", "client": "t"})
+        assert signin["ok"], signin
+        got = ask(s, k.key("access/request"), {"token": signin["token"], "do": "join"})
+        assert got["ok"] and got["lease"]["operator"] == "ann", got
+        epoch = got["lease"]["epoch"]
+        s.put(k.record_cmd, json.dumps({"start": True}).encode())             # no epoch: refused
+        time.sleep(1.0)
+        assert not status[-1]["recording"]
+        s.put(k.record_cmd, json.dumps({"start": True, "epoch": epoch}).encode())
         wait_for(lambda: status[-1]["recording"], 15, "recording")
         file = status[-1]["file"]
         time.sleep(2.0)
-        s.put(k.record_cmd, b'{"stop": true}')
+        s.put(k.record_cmd, json.dumps({"stop": True, "epoch": epoch}).encode())
         wait_for(lambda: not status[-1]["recording"] and file in status[-1]["sessions"], 15, "stopped")
         sub.undeclare()
     db = LabDB(lab["data"] / "lab.db")
     try:
         wait_for(lambda: db.recordings({"role": "ta", "name": "t"}), 15, "the session in the index")
         (row,) = db.recordings({"role": "ta", "name": "t"})
-        assert db.recordings({"role": "student", "name": "ann"}) == []       # nobody's lease: not a student's
+        assert [r["file"] for r in db.recordings({"role": "student", "name": "ann"})] == [file]   # her lease's
+        assert db.recordings({"role": "student", "name": "bob"}) == []
     finally:
         db.close()
     size = (lab["data"] / "recordings" / "rig2" / file).stat().st_size
