@@ -138,6 +138,8 @@ def cmd_up(args: argparse.Namespace) -> int:
     log.info("starting the lab on the simulated rig %r: router at %s, lease authority, backend, recorder, "
              "console, Foxglove server at ws://127.0.0.1:%d (read only); data in %s",
              args.rig, endpoint, args.foxglove_port, data)
+    if admin_password is not None:       # at once: a lab that then fails to start must not lose it
+        _say_admin(admin_password, data)
     procs = [subprocess.Popen([*py, "router", "--listen", endpoint, *lab], env=env)]
     time.sleep(0.5)
     procs.append(subprocess.Popen([*py, "access", "--rig", args.rig, *net, "--lab-db", str(data / "lab.db"),
@@ -167,7 +169,8 @@ def cmd_up(args: argparse.Namespace) -> int:
                 announced = True
                 log.info("the lab is ready after %.1f s: open %s, sign in, press Arm, then fly (Ctrl-C stops "
                          "everything, motors at 0 V first)", time.monotonic() - t0, url)
-                _say_admin(admin_password, data)
+                if admin_password is None:
+                    _say_admin(None, data)
     finally:
         for p in reversed(procs):            # console and backend first, the router last
             stop_child(p)
