@@ -126,20 +126,32 @@ def browser():
         b.close()
 
 
-def open_console(browser, url: str, user: str = PILOT, password: str = PILOT_PASSWORD, take: bool = True, **kw):
-    """A new page on the console, loaded: signed in as ``user`` (where the console asks), holding
-    the rig's lease (``take``: it joins the queue and waits for its turn), canvas, panel and the
-    first status drawn."""
-    ctx = browser.new_context(**({"viewport": DESKTOP} | kw))
+# (console URL, user) -> the browser storage of a page that signed in there: later pages of the
+# same user start with it and resume the session as a reload does (each sign-in hashes the
+# password at its production cost, seconds on a loaded machine; test_signin.py tests the form)
+_SIGNED_IN: dict[tuple[str, str], dict] = {}
+
+
+def open_console(browser, url: str, user: str = PILOT, password: str = PILOT_PASSWORD, take: bool = True,
+                 fresh: bool = False, **kw):
+    """A new page on the console, loaded: signed in as ``user`` (where the console asks; with the
+    session of this user's last page here unless ``fresh``), holding the rig's lease (``take``: it
+    joins the queue and waits for its turn), canvas, panel and the first status drawn."""
+    state = None if fresh else _SIGNED_IN.get((url, user))
+    ctx = browser.new_context(**({"viewport": DESKTOP} | kw | ({"storage_state": state} if state else {})))
     pg = ctx.new_page()
     pg.goto(url)
     form = pg.get_by_role("button", name="Sign in")
     status = pg.locator(".helilab-status").first
     wait_until(lambda: form.count() > 0 or status.count() > 0, 120, "the sign-in form or the console")
+    signed = False
     if not status.count():
         sign_in(pg, user, password)
+        signed = True
     pg.wait_for_selector("canvas", state="attached", timeout=60000)
     status.wait_for(timeout=30000)
+    if signed and not fresh:
+        _SIGNED_IN[(url, user)] = ctx.storage_state()
     close_notices(pg)
     if take:
         take_lease(pg)

@@ -123,7 +123,7 @@ def test_the_operator_leaving_lands_the_rig_and_the_next_in_the_queue_flies(shor
     assert elevation(short_lab) < -0.4, "disarmed in the air"
     wait_until(lambda: lease(short_lab)["operator"] == "bob", 10, "bob's lease")
     assert lease(short_lab)["epoch"] > epoch
-    button(bob, "Arm").wait_for(timeout=10000)
+    button(bob, "Arm").wait_for(timeout=30000)             # the page follows the lease (a busy machine: slowly)
     assert button(bob, "Join queue").count() == 0
     # the forged page of the same user now flies: what decides is the role, not the page
     raw = RawPage(short_lab.url)

@@ -79,7 +79,7 @@ def test_a_wrong_name_or_password_gets_one_message(lab, browser, name, password)
 
 
 def test_a_reload_stays_signed_in_and_sign_out_returns_to_the_form(lab, browser):
-    pg = open_console(browser, lab.url)
+    pg = open_console(browser, lab.url, fresh=True)       # its own session: it signs out
     try:
         assert "token" not in pg.url and "session" not in pg.url
         stored = pg.evaluate("Object.entries(localStorage).filter(([k]) => k.includes('helilab-session'))")
@@ -87,7 +87,7 @@ def test_a_reload_stays_signed_in_and_sign_out_returns_to_the_form(lab, browser)
         pg.reload()
         pg.locator(".helilab-status").first.wait_for(timeout=30000)
         assert pg.get_by_role("button", name="Sign in").count() == 0
-        assert pg.get_by_role("button", name="Arm", exact=True).count() == 1     # still the operator
+        pg.get_by_role("button", name="Arm", exact=True).wait_for(timeout=15000)    # still the operator
         close_notices(pg)
         pg.get_by_role("button", name="Sign out").click()
         pg.get_by_role("button", name="Sign in").wait_for(timeout=15000)
