@@ -9,7 +9,8 @@ key                                kind        payload
 helilab/<rig>/access/signin        queryable   ``{"name", "password", "client"}``, ``{"invite", "client"}``,
                                                ``{"resume": token}`` or ``{"signout": token}``
 helilab/<rig>/access/request       queryable   ``{"token", "do": join|leave|input|browsers|end|extend|
-                                               hand_to|kill|audit, ...}``
+                                               hand_to|kill|audit|
+                                               recordings, ...}``
 helilab/<rig>/access/lease         put, 2 Hz   the lease: state, operator, epoch, time left, queue
 helilab/<rig>/access/event         put         every audit entry as it is written: ``{"user", "rig",
                                                "time", "action", "detail"}`` (recordings keep them)
@@ -43,6 +44,7 @@ log = logging.getLogger(__name__)
 PUBLISH_EVERY_S = 0.5
 GUEST_TTL_S = 4 * 3600
 TA_ACTIONS = ("end", "extend", "hand_to", "audit")
+RECORDINGS_LISTED = 200
 
 
 def access_keys(rig: str) -> dict[str, str]:
@@ -256,6 +258,8 @@ class AccessService:
                 self._audit(user["name"], rig, "killed")
             elif do == "audit":
                 return {"ok": True, "entries": self.db.audit_entries(rig=rig, limit=50)}
+            elif do == "recordings":          # the lab's index, by role: a student's own leases', a TA's all
+                return {"ok": True, "recordings": self.db.recordings(user, limit=RECORDINGS_LISTED)}
             else:
                 return _error("malformed", f"unknown request {str(do)[:40]!r}")
             self._act(rig, acts)

@@ -128,10 +128,9 @@ def _listening(endpoint: str) -> bool:
         return s.connect_ex((host.strip("[]"), int(port))) == 0
 
 
-def start_lobby(lab, parts) -> subprocess.Popen | None:
-    """Where the lobby page (one URL for the whole lab) will start; until it exists, each rig's console
-    is printed instead."""
-    return None
+def start_lobby(lab, parts) -> str:
+    """The lobby's address when this host runs it (the plan starts it with the consoles), else ""."""
+    return next((p.url for p in parts if p.name == "lobby"), "")
 
 
 def _ensure_admin(db_path: Path) -> None:
@@ -194,12 +193,12 @@ def run_host(lab, host: str, console_host: str, log_level: str) -> int:
             for name, part in list(waiting.items()):
                 if serving(part.url):
                     del waiting[name]
-                    print(f"helilab lab: rig {part.rig}: console at {part.url}", flush=True)
+                    print(f"helilab lab: rig {part.rig}: console at {part.url}" if part.rig else
+                          f"helilab lab: the lobby (every rig, sign in) at {part.url}", flush=True)
                     if not waiting:
                         log.info("the lab is ready after %.1f s: %d rigs%s (Ctrl-C stops everything, motors at "
                                  "0 V first)", time.monotonic() - t0, len(lab.rigs_on(host)) or len(lab.rigs),
-                                 "" if lobby else "; the lobby page is not part of this release: open each "
-                                 "rig's console above")
+                                 f"; the lobby at {lobby}" if lobby else "")
     finally:
         for stages in ((BACKEND,), (CONSOLE, SERVICE), (ROUTER,)):    # 0 V first, the routers last
             group = [proc for part, proc in procs if part.stage in stages]

@@ -11,7 +11,7 @@ import argparse
 import logging
 
 from backend.bus.logs import LEVELS, configure_logging
-from backend.cli import access, camera, foxglove, identify, lab, labnet, net, rec
+from backend.cli import access, camera, foxglove, identify, lab, labnet, lobby, net, rec
 from backend.cli.common import die_with_parent, net_args, run_reporting
 
 log = logging.getLogger("backend.cli")
@@ -31,6 +31,7 @@ def build_parser() -> argparse.ArgumentParser:
     identify.add_commands(sub)
     camera.add_commands(sub)
     labnet.add_commands(sub)
+    lobby.add_commands(sub)
     return ap
 
 

@@ -73,12 +73,31 @@ def host_parts(lab: Lab, host: str, lab_file: Path, console_host: str = "127.0.0
             parts.append(Part("lease authority", ("access", *rigs, *net, "--lab-db", str(lab.data / "lab.db")),
                               SERVICE))
             parts.append(Part("session index", ("lab", "index", "--lab", str(lab_file)), SERVICE))
+        urls = console_urls(lab, console_host)
         for i, rig in enumerate(lab.rigs):
             port = lab.console_port + i
             parts.append(Part(f"console {rig.name}", ("ui", "--rig", str(rig_file(rig, lab.data)), *net,
-                                                       "--host", console_host, "--port", str(port)),
-                              CONSOLE, rig.name, f"http://{console_host}:{port}"))
+                                                       "--host", console_host, "--port", str(port), "--sign-in"),
+                              CONSOLE, rig.name, urls[rig.name]))
+        if lab.rigs:
+            parts.append(Part("lobby", ("lobby", "--lab", str(lab_file), "--host", console_host), CONSOLE,
+                              url=f"http://{console_host}:{lab.lobby_port}"))
     return parts
+
+
+def console_urls(lab: Lab, console_host: str = "127.0.0.1") -> dict[str, str]:
+    """Each rig's console address, in file order: one port a rig from ``console_port``."""
+    return {rig.name: f"http://{console_host}:{lab.console_port + i}" for i, rig in enumerate(lab.rigs)}
+
+
+def lobby_argv(lab: Lab, consoles: dict[str, str], host: str, port: int | None = None) -> list[str]:
+    """``python -m app.lobby``'s arguments for ``lab``: its rigs and their consoles, the lab router, the
+    access file (the lobby signs in as the console), its address."""
+    out = ["--connect", lab.endpoint_of(lab.lobby), "--lab-config", str(lab.access), "--host", host,
+           "--port", str(lab.lobby_port if port is None else port), "--title", lab.name]
+    for rig, url in consoles.items():
+        out += ["--rig", f"{rig}={url}"]
+    return out
 
 
 def demo_lab_file(rigs: int, data: Path, listen: str, lobby_port: int = 8080, console_port: int = 8081) -> Path:

@@ -36,12 +36,16 @@ def test_a_rig_pc_runs_its_router_its_rigs_and_their_guard(lab):
 
 def test_the_lab_router_host_runs_the_authority_for_every_rig_the_index_and_one_console_a_rig(lab):
     parts = host_parts(lab, "lobby", lab.path)
-    assert names(parts) == ["router lobby", "lease authority", "session index", "console heli1", "console heli2"]
+    assert names(parts) == ["router lobby", "lease authority", "session index", "console heli1", "console heli2",
+                            "lobby"]
     access = parts[1].argv
     rigs = [load_rig(access[i + 1]).name for i, a in enumerate(access) if a == "--rig"]
     assert rigs == ["heli1", "heli2"]
-    consoles = [p for p in parts if p.stage == CONSOLE]
+    consoles = [p for p in parts if p.stage == CONSOLE and p.rig]
     assert [p.url for p in consoles] == [f"http://127.0.0.1:{lab.console_port + i}" for i in range(2)]
+    assert all("--sign-in" in p.argv for p in consoles)          # the lab's consoles sign their browsers in
+    (lobby,) = [p for p in parts if p.name == "lobby"]
+    assert lobby.url == f"http://127.0.0.1:{lab.lobby_port}" and lobby.argv[:3] == ("lobby", "--lab", str(lab.path))
     assert all(not p.argv[0] == "backend" for p in parts)
 
 

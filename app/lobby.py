@@ -1,0 +1,200 @@
+"""``python -m app.lobby`` (what ``helilab lobby`` runs): one page for the whole lab.
+
+A browser first gets the sign-in form and nothing else (:class:`~app.signin.Gate`, through the
+lease authority, which serves every rig of the lab); once signed in, a card per rig with its
+live state (:mod:`app.lobby_state`), the filters, the queue buttons and the link to the rig's
+own console, for teaching assistants the overview of every rig with Kill, Kill all and the
+lease actions, and the lab's recordings (:mod:`app.lobby_page`). The lobby talks to the lab
+only over the bus, as the ``console`` identity.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import signal
+import sys
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
+from typing import Any
+
+import viser
+import zenoh
+
+from app import origin
+from app.lobby_page import LobbyPage
+from app.lobby_state import LabWatch
+from app.roles import Account
+from app.signin import Gate
+from backend.bus import keys
+from backend.bus.logs import LEVELS, configure_logging
+from backend.bus.messages import encoding, to_json
+from backend.bus.session import open_session
+from backend.cli.common import die_with_parent, run_reporting, set_from_handler
+
+log = logging.getLogger(__name__)
+
+FRAME_HZ = 4.0               # cards redrawn 4 times a second: an offline rig shows within 0.25 s of its token
+MAX_REPLY_BYTES = 4 * 2**20
+MAX_RIGS = 64
+
+
+class LabLink:
+    """The lobby's requests to the lab: sign-in and lease requests to the lease authority, kills."""
+
+    def __init__(self, session: zenoh.Session, watch: LabWatch, rigs: list[str]) -> None:
+        self.session, self.watch, self.rigs = session, watch, rigs
+
+    def _query(self, key: str, body: dict[str, Any], timeout: float = 5.0) -> dict[str, Any]:
+        try:
+            for reply in self.session.get(key, payload=to_json(body), timeout=timeout):
+                sample = reply.ok if reply.ok is not None else reply.err
+                obj = json.loads(sample.payload.to_bytes()[:MAX_REPLY_BYTES])
+                if isinstance(obj, dict):
+                    return obj
+                break
+        except (ValueError, zenoh.ZError) as exc:
+            log.warning("%s: %s", key, exc)
+        return {"ok": False, "error": {"code": "timeout", "message": "the lease authority did not answer"}}
+
+    def signin(self, body: dict[str, Any]) -> dict[str, Any]:
+        """Sign in (or resume, or sign out) through the lease authority, at the lab's first rig."""
+        return self._query(keys.RigKeys(self.rigs[0]).key("access/signin"), body)
+
+    def request(self, rig: str, token: str, do: str, **extra: Any) -> dict[str, Any]:
+        if rig not in self.rigs:
+            return {"ok": False, "error": {"code": "malformed", "message": "no such rig in this lab"}}
+        return self._query(keys.RigKeys(rig).key("access/request"), {"token": token, "do": do, **extra})
+
+    def kill(self, rig: str) -> None:
+        """``cmd/kill`` straight to the rig (a kill needs no lease epoch; it latches 0 V until Arm)."""
+        if rig in self.rigs:
+            self.session.put(keys.RigKeys(rig).kill, to_json({}), encoding=encoding("json", "Kill"))
+
+    def queue_of(self, rig: str) -> list[str]:
+        return self.watch.view(rig).queue
+
+
+def run_lobby(consoles: dict[str, str], connect: list[str], host: str, port: int, auth: tuple[str, str] | None,
+              title: str = "lab", public_origins: tuple[str, ...] = (),
+              stop: threading.Event | None = None) -> int:
+    """Serve the lobby of the rigs ``consoles`` (rig -> console URL) until SIGINT/SIGTERM or ``stop``."""
+    if not 1 <= len(consoles) <= MAX_RIGS:
+        raise ValueError(f"a lobby shows 1..{MAX_RIGS} rigs, got {len(consoles)}")
+    stop = stop or threading.Event()
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda *_: set_from_handler(stop))
+    rigs = list(consoles)
+    with open_session("client", [], connect, auth) as session:
+        watch = LabWatch(session, consoles)
+        lab = LabLink(session, watch, rigs)
+        origin.install(origin.allowed_origins(host, port, public_origins))
+        server = viser.ViserServer(host=host, port=port, label=f"helilab lobby · {title}", verbose=False)
+        server.gui.configure_theme(control_width="large", dark_mode=False, control_layout="fixed")
+        pool = ThreadPoolExecutor(max_workers=4, thread_name_prefix="helilab-lobby")
+        pages: dict[int, LobbyPage] = {}
+        gates: dict[int, Gate] = {}
+        lock = threading.Lock()
+
+        def enter(client: viser.ClientHandle, account: Account) -> None:
+            gate = gates.get(client.client_id)
+            if gate is None:
+                return                                  # the browser left meanwhile
+            page = LobbyPage(client, account, lab, pool, rigs, sign_out=gate.sign_out)
+            with lock:
+                if client.client_id in gates:
+                    pages[client.client_id] = page
+                    return
+            page.close()
+
+        def leave(client: viser.ClientHandle) -> None:
+            with lock:
+                page = pages.pop(client.client_id, None)
+            if page is not None:
+                page.close()
+
+        def on_connect(client: viser.ClientHandle) -> None:
+            gate = Gate(client, lab, pool, enter=lambda acc: enter(client, acc), leave=lambda: leave(client))
+            with lock:
+                gates[client.client_id] = gate
+            pool.submit(gate.start)
+
+        def on_disconnect(client: viser.ClientHandle) -> None:
+            with lock:
+                gate = gates.pop(client.client_id, None)
+                page = pages.pop(client.client_id, None)
+            if gate is not None:
+                gate.closed = True
+            if page is not None:
+                page.closed = True
+
+        server.on_client_connect(on_connect)
+        server.on_client_disconnect(on_disconnect)
+        log.info("lobby of %d rigs (%s) at http://%s:%d", len(rigs), ", ".join(rigs), host, server.get_port())
+        try:
+            while not stop.is_set():
+                t0 = time.monotonic()
+                with lock:
+                    current = list(pages.values())
+                if current:
+                    views = watch.snapshot()
+                    audit = (watch.audit_seq, watch.audit_entries())
+                    for page in current:
+                        try:
+                            page.refresh(views, audit)
+                        except Exception:            # one page's trouble never stops the others
+                            log.exception("a lobby page could not be drawn")
+                stop.wait(max(0.0, 1.0 / FRAME_HZ - (time.monotonic() - t0)))
+        finally:
+            stop.set()
+            pool.shutdown(wait=False, cancel_futures=True)
+            server.stop()
+            watch.close()
+    return 0
+
+
+def rig_url(text: str) -> tuple[str, str]:
+    """``NAME=URL`` of one rig and its console (argparse type)."""
+    from backend.bus.keys import rig_key
+
+    name, sep, url = text.partition("=")
+    if not sep or not url.startswith(("http://", "https://")) or len(text) > 500:
+        raise argparse.ArgumentTypeError(f"a rig as NAME=http://HOST:PORT, got {text[:60]!r}")
+    try:
+        return rig_key(name), url
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="helilab lobby", description="one page for the whole lab")
+    ap.add_argument("--rig", action="append", type=rig_url, required=True, metavar="NAME=URL",
+                    help="a rig of the lab and its console's address (repeatable, in card order)")
+    ap.add_argument("--connect", action="append", default=[], metavar="ENDPOINT")
+    ap.add_argument("--host", default="127.0.0.1")
+    ap.add_argument("--port", type=int, default=8080)
+    ap.add_argument("--title", default="lab")
+    ap.add_argument("--lab-config", default=None, help="the lab's access file: sign in as the console")
+    ap.add_argument("--public-origin", action="append", default=[], metavar="URL")
+    ap.add_argument("--log-level", choices=LEVELS, default="info")
+    args = ap.parse_args(argv)
+    configure_logging("lobby", args.log_level)
+    die_with_parent()
+
+    def serve() -> int:
+        auth = None
+        if args.lab_config:
+            from backend.access.acl import LabAccess
+
+            auth = LabAccess.load(args.lab_config).credentials("console")
+        return run_lobby(dict(args.rig), args.connect, args.host, args.port, auth, args.title[:60],
+                         tuple(args.public_origin))
+
+    return run_reporting("lobby", serve)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

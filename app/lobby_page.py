@@ -1,0 +1,228 @@
+"""One signed-in browser's lobby: the rig cards and their filter, the TA overview, the recordings.
+
+Built only after the browser signed in (a page that never signs in has none of it, and so
+receives no rig state). GUI callbacks only hand work to the pool; every action is checked here
+against the account (a student's forged click on a TA button does nothing) and again by the
+lease authority from the session token.
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import Any, Callable
+
+import viser
+
+from app.lobby_state import FILTERS, RigView, card_html, matches, overview_html
+from app.recordings import FORMATS, MAX_DOWNLOAD, download_name
+from app.roles import Account
+from app.ta import EXTEND_S, audit_table
+
+log = logging.getLogger(__name__)
+
+try:
+    from backend.bus import record_files
+except ImportError:            # pragma: no cover - the recorder's file service is part of the bus layer
+    record_files = None
+
+LEASE_ACTIONS = ("Kill", "End", "Extend 5 min", "Hand to next")
+NONE = "(none)"
+
+
+def recording_label(r: dict[str, Any]) -> str:
+    return f"{str(r.get('rig', ''))[:40]}/{str(r.get('file', ''))[:120]}"
+
+
+class RigCard:
+    """One rig's folder on one page: the card and its queue buttons."""
+
+    def __init__(self, gui: Any, rig: str, order: float, on_queue: Callable[[str, str], None]) -> None:
+        self.rig = rig
+        self.folder = gui.add_folder(rig, order=order)
+        with self.folder:
+            self.html = gui.add_html("")
+            buttons = gui.add_button_group(f"Queue {rig}", options=("Join queue", "Leave queue"))
+            buttons.on_click(lambda ev: on_queue(rig, "join" if ev.target.value == "Join queue" else "leave"))
+        self.shown = ""
+        self.visible = True
+
+    def show(self, content: str, visible: bool) -> None:
+        if content != self.shown:
+            self.html.content = self.shown = content
+        if visible != self.visible:
+            self.folder.visible = self.visible = visible
+
+
+class LobbyPage:
+    """The signed-in lobby of one browser. ``lab`` is the :class:`~app.lobby.LabLink`."""
+
+    def __init__(self, client: viser.ClientHandle, account: Account, lab: Any, pool: Any, rigs: list[str],
+                 sign_out: Callable[[], None]) -> None:
+        self.client, self.account, self.lab, self.pool = client, account, lab, pool
+        self.filter = "all"
+        self.closed = False
+        self.recordings: dict[str, dict[str, Any]] = {}
+        gui = client.gui
+        self.head = gui.add_markdown(f"**helilab lobby** · signed in as {account.name} ({account.role})", order=-100)
+        self.handles: list[Any] = [self.head]
+        out = gui.add_button("Sign out", order=-99)
+        out.on_click(lambda _: pool.submit(sign_out))
+        show = gui.add_button_group("Show", options=tuple(f.capitalize() for f in FILTERS), order=-98)
+        show.on_click(lambda ev: self.set_filter(ev.target.value.lower()))
+        self.shown_filter = gui.add_markdown("showing all rigs", order=-97)
+        self.message = gui.add_markdown("", order=-96)
+        self.handles += [out, show, self.shown_filter, self.message]
+        self.cards = {r: RigCard(gui, r, i, self._queue) for i, r in enumerate(rigs)}
+        self.handles += [c.folder for c in self.cards.values()]
+        self.overview = self.audit = None
+        self._audit_seq = -1
+        if account.staff:
+            self._build_overview(gui, rigs)
+        self._build_recordings(gui)
+
+    # --- the cards ----------------------------------------------------------------------
+    def set_filter(self, which: str) -> None:
+        if which in FILTERS:
+            self.filter = which
+            self.shown_filter.content = f"showing {which} rigs"
+
+    def _queue(self, rig: str, do: str) -> None:
+        self.pool.submit(self.queue, rig, do)
+
+    def queue(self, rig: str, do: str) -> None:
+        """Join or leave ``rig``'s queue (pool thread)."""
+        if do not in ("join", "leave") or rig not in self.cards:
+            return
+        reply = self.lab.request(rig, self.account.token, do)
+        if reply.get("ok"):
+            place = reply.get("place")
+            self.message.content = (f"{rig}: " + ("you left the queue" if do == "leave" else
+                                    "the rig is yours: open its console" if reply.get("lease", {}).get("operator")
+                                    == self.account.name else f"you are number {place} in the queue"))
+        else:
+            self.message.content = f"{rig}: refused: {str((reply.get('error') or {}).get('message', ''))[:200]}"
+
+    def refresh(self, views: list[RigView], audit: tuple[int, list[dict[str, Any]]]) -> None:
+        """Draw this frame's state (the lobby's loop thread)."""
+        if self.closed:
+            return
+        me = self.account.name
+        with self.client.atomic():
+            for v in views:
+                card = self.cards.get(v.rig)
+                if card is not None:
+                    card.show(card_html(v, me), matches(v, self.filter, me))
+            if self.overview is not None:
+                content = overview_html(views)
+                if content != self.overview.content:
+                    self.overview.content = content
+                seq, entries = audit
+                if seq != self._audit_seq:
+                    self._audit_seq = seq
+                    self.audit.content = audit_table(entries, limit=20)
+
+    # --- the TA overview ----------------------------------------------------------------
+    def _build_overview(self, gui: Any, rigs: list[str]) -> None:
+        self.ta_folder = gui.add_folder("Teaching assistant: all rigs", order=-90)
+        with self.ta_folder:
+            self.overview = gui.add_html("")
+            kill_all = gui.add_button("KILL ALL", color="red")
+            kill_all.on_click(lambda _: self.pool.submit(self.kill_all))
+            for rig in rigs:
+                row = gui.add_button_group(f"{rig} lease", options=LEASE_ACTIONS)
+                row.on_click(lambda ev, rig=rig: self.pool.submit(self.lease_action, rig, ev.target.value))
+            self.ta_message = gui.add_markdown("")
+            gui.add_markdown("**Audit trail** (live)")
+            self.audit = gui.add_html("<div>no entries</div>")
+        self.handles.append(self.ta_folder)
+
+    def _staff(self) -> bool:
+        if not self.account.staff:
+            log.warning("a TA action from %s (%s) was refused", self.account.name, self.account.role)
+        return self.account.staff
+
+    def kill_all(self) -> None:
+        """Kill every rig at once (pool thread): the kills first, then the audit requests."""
+        if not self._staff():
+            return
+        rigs = list(self.cards)
+        for rig in rigs:
+            self.lab.kill(rig)
+        for rig in rigs:
+            self.lab.request(rig, self.account.token, "kill")
+        self.ta_message.content = f"killed {len(rigs)} rigs: {', '.join(rigs)}"
+
+    def lease_action(self, rig: str, which: str) -> None:
+        """Kill, end, extend or hand ``rig`` to the next in its queue (pool thread)."""
+        if not self._staff() or rig not in self.cards or which not in LEASE_ACTIONS:
+            return
+        token = self.account.token
+        if which == "Kill":
+            self.lab.kill(rig)
+            reply, done = self.lab.request(rig, token, "kill"), f"{rig} killed"
+        elif which == "End":
+            reply, done = self.lab.request(rig, token, "end"), f"{rig}: lease ended, the rig lands"
+        elif which == "Extend 5 min":
+            reply, done = self.lab.request(rig, token, "extend", seconds=EXTEND_S), f"{rig}: lease extended by 5 min"
+        else:
+            queue = self.lab.queue_of(rig)
+            if not queue:
+                self.ta_message.content = f"{rig}: nobody is queued"
+                return
+            reply = self.lab.request(rig, token, "hand_to", user=queue[0])
+            done = f"{rig} goes to {queue[0]} once it has landed"
+        err = reply.get("error") or {}
+        self.ta_message.content = done if reply.get("ok") else f"{rig}: refused: {str(err.get('message', ''))[:200]}"
+
+    # --- recordings ---------------------------------------------------------------------
+    def _build_recordings(self, gui: Any) -> None:
+        folder = gui.add_folder("Recordings", order=100, expand_by_default=False)
+        with folder:
+            refresh = gui.add_button("Refresh recordings")
+            refresh.on_click(lambda _: self.pool.submit(self.load_recordings))
+            self.pick = gui.add_dropdown("Recording", options=(NONE,), initial_value=NONE)
+            fmt = gui.add_button_group("Download as", options=tuple(f.upper() for f in FORMATS))
+            fmt.on_click(lambda ev: self.pool.submit(self.download, self.pick.value, ev.target.value.lower()))
+            self.rec_message = gui.add_markdown("")
+        self.handles.append(folder)
+
+    def load_recordings(self) -> None:
+        """The lab index's sessions this user may see (the lease authority filters by role; pool thread)."""
+        reply = self.lab.request(next(iter(self.cards)), self.account.token, "recordings")
+        if not reply.get("ok"):
+            self.rec_message.content = f"no list: {str((reply.get('error') or {}).get('message', ''))[:200]}"
+            return
+        rows = [r for r in reply.get("recordings") or [] if isinstance(r, dict) and r.get("rig") in self.cards
+                and isinstance(r.get("file"), str)]
+        if not self.account.staff:              # the authority's filter, held here too
+            rows = [r for r in rows if r.get("operator") == self.account.name]
+        self.recordings = {recording_label(r): r for r in rows}
+        names = tuple(self.recordings) or (NONE,)
+        self.pick.options = names
+        self.pick.value = names[0]
+        self.rec_message.content = f"{len(rows)} recording(s)" + ("" if self.account.staff else
+                                                                  " made under your leases")
+
+    def download(self, label: str, fmt: str) -> None:
+        """Send one of this user's listed recordings to the browser (pool thread)."""
+        r = self.recordings.get(label)
+        if r is None or fmt not in FORMATS or record_files is None:
+            self.rec_message.content = "pick one of your recordings first"
+            return
+        self.rec_message.content = f"fetching {label} as {fmt.upper()} ..."
+        try:
+            content = record_files.fetch_file(self.lab.session, r["rig"], r["file"], fmt, max_bytes=MAX_DOWNLOAD)
+        except (ValueError, TimeoutError) as exc:
+            self.rec_message.content = f"download failed: {str(exc)[:200]}"
+            return
+        name = download_name(r["file"], fmt, content)
+        self.client.send_file_download(name, content, save_immediately=True)
+        self.rec_message.content = f"sent {name} ({len(content) / 1e6:.1f} MB)"
+
+    def close(self) -> None:
+        self.closed = True
+        for h in self.handles:
+            try:
+                h.remove()
+            except Exception:          # the browser left meanwhile
+                log.debug("handle already gone")
