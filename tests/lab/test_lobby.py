@@ -1,0 +1,189 @@
+"""The lobby in Chromium, on ``helilab lab up --rigs 2``: a page that never signs in gets nothing of
+the rigs; a student signs in, sees both cards live and joins a queue from a card; a TA's Kill all
+kills both rigs on the bus; a phone-sized touch page shows the cards; a rig whose backend stops
+says offline within 2 s."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import time
+from collections import deque
+
+import pytest
+
+from backend.access.acl import LabAccess
+from backend.bus.keys import RigKeys
+from backend.bus.session import open_session
+from tests.app.conftest import ARGS, CHROMIUM, DESKTOP, PHONE, RawPage, add_user, playwright, sign_in, wait_until
+from tests.labproc import free_port, helilab, stop, wait_for
+
+RIGS = ["rig1", "rig2"]
+STUDENT, TA, PASSWORD = "sam", "tess", "lobby-test-password"
+
+
+@pytest.fixture(scope="module")
+def lab(tmp_path_factory):
+    data = tmp_path_factory.mktemp("lobby-lab")
+    add_user(data, STUDENT, "student", PASSWORD, group="g1")
+    add_user(data, TA, "ta", PASSWORD)
+    ep, lobby, consoles = f"tcp/127.0.0.1:{free_port()}", free_port(), free_port()
+    proc = helilab("lab", "up", "--rigs", str(len(RIGS)), "--data", str(data), "--listen", ep,
+                   "--lobby-port", str(lobby), "--console-port", str(consoles))
+    try:
+        wait_for(lambda: (data / "lab-access.json").exists() or proc.poll() is not None, 60, "the access file")
+        port = int(ep.rsplit(":", 1)[1])
+        wait_for(lambda: socket.socket().connect_ex(("127.0.0.1", port)) == 0 or proc.poll() is not None, 90,
+                 "the lab router")
+        assert proc.poll() is None, stop(proc)
+        access = LabAccess.load(data / "lab-access.json")
+        got: dict[str, deque] = {}
+        with open_session("client", connect=[ep], auth=access.credentials("observer")) as s:
+            subs = []
+            for rig in RIGS:
+                k = RigKeys(rig)
+                for name, key in (("kill", k.kill), ("event", k.access_event), ("lease", k.access_lease)):
+                    q = got.setdefault(f"{rig}/{name}", deque(maxlen=5000))
+                    subs.append(s.declare_subscriber(key, lambda x, q=q: q.append(
+                        (time.monotonic(), json.loads(x.payload.to_bytes())))))
+            yield {"proc": proc, "data": data, "url": f"http://127.0.0.1:{lobby}", "bus": got,
+                   "consoles": {r: f"http://127.0.0.1:{consoles + i}" for i, r in enumerate(RIGS)}}
+            for sub in subs:
+                sub.undeclare()
+    finally:
+        if proc.poll() is None:
+            stop(proc, timeout=40)
+
+
+@pytest.fixture(scope="module")
+def browser():
+    with playwright.sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+        yield b
+        b.close()
+
+
+def lobby_page(browser, url: str, user: str, **context):
+    ctx = browser.new_context(**({"viewport": DESKTOP} | context))
+    pg = ctx.new_page()
+    pg.goto(url)
+    wait_until(lambda: pg.get_by_role("button", name="Sign in").count() > 0, 120, "the sign-in form")
+    sign_in(pg, user, PASSWORD)
+    wait_until(lambda: pg.locator(".helilab-card").count() == len(RIGS), 60, "a card per rig")
+    return pg
+
+
+def state_of(pg, rig: str) -> str:
+    card = pg.locator(f'.helilab-card[data-rig="{rig}"] .helilab-rig-state')
+    return card.first.get_attribute("data-state") if card.count() else ""
+
+
+@pytest.fixture(scope="module")
+def student(lab, browser):
+    pg = lobby_page(browser, lab["url"], STUDENT)
+    yield pg
+    pg.context.close()
+
+
+def test_a_page_that_never_signs_in_receives_no_rig_state(lab):
+    wait_for(lambda: _serving(lab["url"]), 120, "the lobby")
+    raw = RawPage(lab["url"])
+    try:
+        wait_until(lambda: raw.find("GuiButtonMessage", "Sign in") is not None, 60, "the sign-in form")
+        time.sleep(3.0)                 # a few of the lobby's frames go by
+        with raw._lock:
+            text = json.dumps([m for m in raw.messages], default=str)
+    finally:
+        raw.close()
+    assert "helilab-card" not in text and "Join queue" not in text
+    assert not any(r in text for r in RIGS), "a rig's name reached a page that has not signed in"
+
+
+def _serving(url: str) -> bool:
+    from backend.cli.common import serving
+
+    return serving(url)
+
+
+def test_a_student_sees_every_rig_live_and_joins_a_queue_from_its_card(lab, student):
+    wait_until(lambda: all(state_of(student, r) == "free" for r in RIGS), 240, "both rigs online and free",
+               step=0.25)
+    assert student.locator(".helilab-card svg.helilab-pose line").count() >= 3 * len(RIGS)   # the pose sketches
+    link = student.locator('.helilab-card[data-rig="rig1"] a.helilab-console-link')
+    assert link.get_attribute("href") == lab["consoles"]["rig1"]
+    assert student.get_by_role("button", name="KILL ALL").count() == 0        # no TA overview for a student
+    student.get_by_role("button", name="Join queue").first.click()
+    t0 = time.monotonic() - 1.0
+    wait_for(lambda: any(m.get("operator") == STUDENT for t, m in lab["bus"]["rig1/lease"] if t > t0), 15,
+             "rig1's lease to the student")
+    wait_until(lambda: state_of(student, "rig1") == "leased", 10, "rig1's card to show the lease")
+    assert "operator: you" in student.locator('.helilab-card[data-rig="rig1"]').inner_text()
+    # the filters: "mine" leaves rig1's card only, "free" rig2's only
+    student.get_by_role("button", name="Mine").click()
+    wait_until(lambda: not student.locator('.helilab-card[data-rig="rig2"]').is_visible(), 5, "rig2 filtered out")
+    assert student.locator('.helilab-card[data-rig="rig1"]').is_visible()
+    student.get_by_role("button", name="Free").click()
+    wait_until(lambda: not student.locator('.helilab-card[data-rig="rig1"]').is_visible(), 5, "rig1 filtered out")
+    student.get_by_role("button", name="All").click()
+    wait_until(lambda: student.locator('.helilab-card[data-rig="rig1"]').is_visible(), 5, "every card again")
+
+
+def test_a_phone_sized_touch_page_shows_the_cards(lab, browser):
+    pg = lobby_page(browser, lab["url"], STUDENT, **PHONE)
+    try:
+        wait_until(lambda: all(state_of(pg, r) in ("free", "leased") for r in RIGS), 60, "live cards")
+        for rig in RIGS:
+            box = pg.locator(f'.helilab-card[data-rig="{rig}"]').bounding_box()
+            assert box is not None and box["width"] > 150 and box["x"] >= 0 and box["x"] + box["width"] <= 390 + 1
+        pg.get_by_role("button", name="Join queue").nth(1).tap()                 # a thumb joins rig2's queue
+        wait_until(lambda: state_of(pg, "rig2") == "leased", 15, "rig2 leased from the phone")
+    finally:
+        pg.context.close()
+
+
+def test_the_tas_kill_all_kills_every_rig(lab, browser):
+    pg = lobby_page(browser, lab["url"], TA)
+    try:
+        overview = pg.locator(".helilab-overview")
+        wait_until(lambda: overview.count() and all(overview.locator(f'tr[data-rig="{r}"]').count() for r in RIGS),
+                   30, "the TA overview")
+        t0 = time.monotonic()
+        pg.get_by_role("button", name="KILL ALL").click()
+        bus = lab["bus"]
+        for rig in RIGS:
+            wait_for(lambda rig=rig: any(t > t0 for t, _ in bus[f"{rig}/kill"]), 10, f"cmd/kill on {rig}")
+            wait_for(lambda rig=rig: any(t > t0 and m.get("action") == "killed" and m.get("user") == TA
+                                         for t, m in bus[f"{rig}/event"]), 10, f"{rig}'s audit entry")
+        # the audit trail shows the kills live
+        wait_until(lambda: pg.locator(".helilab-audit").filter(has_text="killed").count() > 0, 10,
+                   "the kills in the audit trail")
+        wait_until(lambda: "killed" in overview.inner_text(), 10, "the latched kill in the overview")
+    finally:
+        pg.context.close()
+
+
+def _backend_of(parent: int, rig: str) -> int:
+    for pid in filter(str.isdigit, os.listdir("/proc")):
+        try:
+            with open(f"/proc/{pid}/stat") as f:
+                ppid = int(f.read().rsplit(")", 1)[1].split()[1])
+            with open(f"/proc/{pid}/cmdline", "rb") as f:
+                argv = f.read().split(b"\0")
+        except (OSError, ValueError, IndexError):
+            continue
+        if ppid == parent and b"backend" in argv and any(a.endswith(f"{rig}.toml".encode()) for a in argv):
+            return int(pid)
+    raise AssertionError(f"no backend process of {rig} under {parent}")
+
+
+def test_a_rig_whose_backend_stops_says_offline_within_2_s(lab, student):
+    wait_until(lambda: state_of(student, "rig2") not in ("", "offline", "silent"), 30, "rig2 online")
+    pid = _backend_of(lab["proc"].pid, "rig2")
+    t0 = time.monotonic()
+    os.kill(pid, signal.SIGINT)        # the backend the lab started, stopped as Ctrl-C would
+    wait_until(lambda: state_of(student, "rig2") in ("offline", "silent"), 10, "rig2's card offline", step=0.05)
+    took = time.monotonic() - t0
+    assert took <= 2.0, f"rig2 shown offline only after {took:.2f} s"
+    assert state_of(student, "rig1") not in ("offline", "silent")
