@@ -1,0 +1,143 @@
+"""The lobby's parts without a browser: cards, filters, the pose sketch, what the bus may tell it
+(hostile payloads dropped, the last good state kept, liveliness followed), its arguments, and
+the lease authority's list of the lab index by role."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+
+import pytest
+
+from app.lobby import LabLink, rig_url
+from app.lobby_state import LabWatch, RigView, card_html, matches, overview_html, pose_svg
+from backend.access.db import LabDB
+from backend.access.service import AccessService, access_keys
+from backend.bus.keys import RigKeys
+from backend.bus.session import open_session
+from tests.labproc import free_port, wait_for
+
+LEASED = {"state": "leased", "operator": "ann", "queue": ["bob"], "time_left_s": 75.0, "epoch": 3}
+
+
+def view(**kw) -> RigView:
+    base = dict(rig="rig1", console="http://127.0.0.1:8081", alive=True, camera=True, fresh=True, lease={"state": "free"})
+    return RigView(**(base | kw))
+
+
+@pytest.mark.parametrize("v, which, me, shown", [
+    (view(), "free", "ann", True),
+    (view(lease=LEASED), "free", "ann", False),
+    (view(lease={"state": "free", "queue": ["bob"]}), "free", "ann", False),
+    (view(lease={"state": "free", "booked_group": "g4"}), "free", "ann", False),
+    (view(alive=False), "free", "ann", False),
+    (view(lease=LEASED), "mine", "ann", True),
+    (view(lease=LEASED), "mine", "bob", True),
+    (view(lease=LEASED), "mine", "cid", False),
+    (view(lease=LEASED), "mine", "", False),
+    (view(lease={"state": "free", "next_booking": 1e9}), "booked", "x", True),
+    (view(), "booked", "x", False),
+    (view(alive=False), "all", "x", True),
+])
+def test_the_filters_pass_the_cards_they_name(v, which, me, shown):
+    assert matches(v, which, me) is shown
+
+
+@pytest.mark.parametrize("v, state", [(view(alive=False), "offline"), (view(fresh=False), "silent"),
+                                      (view(), "free"), (view(lease=LEASED), "leased"),
+                                      (view(alive=False, lease=LEASED), "offline")])
+def test_a_card_says_offline_before_anything_else(v, state):
+    assert v.state == state
+    assert f'data-state="{state}"' in card_html(v, "ann")
+
+
+def test_a_card_escapes_what_the_bus_says_and_links_only_web_addresses():
+    hostile = "<script>alert(1)</script>"
+    v = view(lease={**LEASED, "operator": hostile, "queue": [hostile]}, faults=("killed",), camera=False)
+    out = card_html(v, "ann")
+    assert "<script>" not in out and "&lt;script&gt;" in out
+    assert "faults: killed" in out and "camera down" in out
+    assert 'href="http://127.0.0.1:8081"' in out
+    assert "href" not in card_html(view(console="javascript:alert(1)"), "ann")
+    assert "<script>" not in overview_html([v])
+
+
+@pytest.mark.parametrize("pose, lines", [(None, 1), ((0.1, 0.2, 1.0), 4), ((math.nan, 0.0, 0.0), 1),
+                                         ((0.0, math.inf, 0.0), 1)])
+def test_the_pose_sketch_draws_the_rig_only_from_finite_angles(pose, lines):
+    svg = pose_svg(pose)
+    assert svg.startswith("<svg") and svg.count("<line") == lines and "nan" not in svg and "inf" not in svg
+
+
+@pytest.mark.parametrize("text, ok", [("rig1=http://127.0.0.1:8081", True), ("RIG1=https://h.example.org", True),
+                                      ("rig1", False), ("rig1=ftp://x", False), ("a/b=http://x", False),
+                                      ("rig1=http://" + "x" * 600, False)])
+def test_the_lobby_takes_rigs_only_as_name_and_web_address(text, ok):
+    if ok:
+        name, url = rig_url(text)
+        assert name == name.lower() and url.startswith("http")
+    else:
+        with pytest.raises(argparse.ArgumentTypeError):
+            rig_url(text)
+
+
+@pytest.fixture(scope="module")
+def session():
+    with open_session("peer", listen=[f"tcp/127.0.0.1:{free_port()}"]) as s:
+        yield s
+
+
+def test_the_watch_keeps_the_last_good_lease_and_follows_liveliness(session):
+    watch = LabWatch(session, {"rig9": "http://127.0.0.1:1"})
+    k = RigKeys("rig9")
+    try:
+        assert watch.view("rig9").state == "offline"
+        session.put(k.access_lease, json.dumps(LEASED))
+        wait_for(lambda: watch.view("rig9").lease.get("operator") == "ann", 5, "the lease")
+        for bad in (b"not json", b"[1, 2]", json.dumps({"state": "mine", "queue": []}).encode(),
+                    json.dumps({"state": "free", "queue": "everyone"}).encode(), b"{" + b" " * 70000 + b"}"):
+            session.put(k.access_lease, bad)
+        session.put(k.health, json.dumps({"lateness_p99_ms": float("nan")}).replace("NaN", "1e999"))
+        time.sleep(0.5)
+        assert watch.view("rig9").lease == LEASED and watch.view("rig9").lateness_ms is None
+        token = session.liveliness().declare_token(k.alive)
+        wait_for(lambda: watch.view("rig9").alive, 5, "the rig's token")
+        token.undeclare()
+        wait_for(lambda: not watch.view("rig9").alive, 2, "the token gone")
+        session.put(k.access_event, json.dumps({"user": "tess", "time": 1.0, "action": "killed", "detail": "x"}))
+        wait_for(lambda: watch.audit_entries(), 5, "the audit entry")
+        assert watch.audit_entries()[0] == {"t": 1.0, "user": "tess", "rig": "rig9", "action": "killed", "detail": {}}
+    finally:
+        watch.close()
+
+
+def test_lab_link_refuses_rigs_outside_the_lab(session):
+    link = LabLink(session, None, ["rig1"])
+    assert link.request("rig7", "t", "join")["error"]["code"] == "malformed"
+
+
+def test_the_lease_authority_lists_the_index_by_role(session, tmp_path):
+    db = LabDB(tmp_path / "lab.db")
+    ann = db.add_user("ann", "student", "g1", "", "ann's password")
+    tess = db.add_user("tess", "ta", "", "", "tess's password")
+    for i, op in enumerate(("ann", "bob")):
+        db.index_recording("rig5", f"rig5-2026121{i}-100000-000.mcap", 1.7e9 + i, operator=op, duration_s=5.0)
+    svc = AccessService(session, db, ["rig5"], secret=b"s" * 32)
+    key = access_keys("rig5")["request"]
+
+    def ask(token: str) -> dict:
+        for reply in session.get(key, payload=json.dumps({"token": token, "do": "recordings"}).encode(), timeout=5):
+            return json.loads((reply.ok or reply.err).payload.to_bytes())
+        raise TimeoutError(key)
+
+    try:
+        mine = ask(db.create_session(ann))
+        everyone = ask(db.create_session(tess))
+        assert [r["operator"] for r in mine["recordings"]] == ["ann"]
+        assert sorted(r["operator"] for r in everyone["recordings"]) == ["ann", "bob"]
+        assert ask("forged")["error"]["code"] == "token"
+    finally:
+        svc.close()
+        db.close()
