@@ -48,7 +48,7 @@ def lab(tmp_path_factory):
                     q = got.setdefault(f"{rig}/{name}", deque(maxlen=5000))
                     subs.append(s.declare_subscriber(key, lambda x, q=q: q.append(
                         (time.monotonic(), json.loads(x.payload.to_bytes())))))
-            yield {"proc": proc, "data": data, "url": f"http://127.0.0.1:{lobby}", "bus": got,
+            yield {"proc": proc, "data": data, "ep_port": port, "url": f"http://127.0.0.1:{lobby}", "bus": got,
                    "consoles": {r: f"http://127.0.0.1:{consoles + i}" for i, r in enumerate(RIGS)}}
             for sub in subs:
                 sub.undeclare()
@@ -128,6 +128,41 @@ def test_a_student_sees_every_rig_live_and_joins_a_queue_from_its_card(lab, stud
     wait_until(lambda: not student.locator('.helilab-card[data-rig="rig1"]').is_visible(), 5, "rig1 filtered out")
     student.get_by_role("button", name="All").click()
     wait_until(lambda: student.locator('.helilab-card[data-rig="rig1"]').is_visible(), 5, "every card again")
+
+
+def test_the_students_recordings_from_the_lab_index_download_as_mcap_csv_and_mat(lab, student):
+    """rig1 is the student's (the test above): a session recorded under that lease is theirs to download."""
+    access = LabAccess.load(lab["data"] / "lab-access.json")
+    k = RigKeys("rig1")
+    status: list[dict] = []
+    with open_session("client", connect=[_endpoint(lab)], auth=access.credentials("console")) as s:
+        sub = s.declare_subscriber(k.record_status, lambda x: status.append(json.loads(x.payload.to_bytes())))
+        wait_for(lambda: status, 30, "rig1's recorder")
+        s.put(k.record_cmd, b'{"start": true}')
+        wait_for(lambda: status[-1]["recording"], 15, "recording")
+        file = status[-1]["file"]
+        time.sleep(2.0)
+        s.put(k.record_cmd, b'{"stop": true}')
+        wait_for(lambda: not status[-1]["recording"], 15, "stopped")
+        sub.undeclare()
+    student.get_by_text("Recordings", exact=True).first.click()
+    listed = student.get_by_text("1 recording(s) made under your leases")
+
+    def refreshed() -> bool:
+        student.get_by_role("button", name="Refresh recordings").click()
+        student.wait_for_timeout(1000)
+        return listed.count() > 0
+
+    wait_until(refreshed, 30, "the session in the student's list", step=0.5)
+    for fmt, magic in (("MCAP", b"\x89MCAP"), ("CSV", b"PK"), ("MAT", b"MATLAB")):
+        with student.expect_download(timeout=120000) as dl:
+            student.get_by_role("button", name=fmt, exact=True).click()
+        assert dl.value.suggested_filename == file[:-5] + {"MCAP": ".mcap", "CSV": ".zip", "MAT": ".mat"}[fmt]
+        assert open(dl.value.path(), "rb").read(len(magic)) == magic, fmt
+
+
+def _endpoint(lab) -> str:
+    return "tcp/127.0.0.1:" + str(lab["ep_port"])
 
 
 def test_a_phone_sized_touch_page_shows_the_cards(lab, browser):
