@@ -39,7 +39,7 @@ def lab_lateness(n: int, seconds: float) -> list[dict]:
     data = Path(tempfile.mkdtemp())
     ep = f"tcp/127.0.0.1:{free_port()}"
     proc = helilab("lab", "up", "--rigs", str(n), "--data", str(data), "--listen", ep,
-                   "--console-port", str(free_port()))
+                   "--console-port", str(free_port()), "--lobby-port", str(free_port()))
     rigs = [f"rig{i}" for i in range(1, n + 1)]
     try:
         wait_for(lambda: (data / "lab-access.json").exists(), 60, "the lab's access file")

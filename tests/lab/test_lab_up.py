@@ -26,7 +26,7 @@ def lab(tmp_path_factory):
     ep = f"tcp/127.0.0.1:{free_port()}"
     port = free_port()
     proc = helilab("lab", "up", "--rigs", str(len(RIGS)), "--data", str(data), "--listen", ep,
-                   "--console-port", str(port))
+                   "--console-port", str(port), "--lobby-port", str(free_port()))
     try:
         wait_for(lambda: (data / "lab-access.json").exists() or proc.poll() is not None, 60, "the access file")
         assert proc.poll() is None, stop(proc)
