@@ -39,6 +39,7 @@ log = logging.getLogger(__name__)
 FRAME_HZ = 4.0               # cards redrawn 4 times a second: an offline rig shows within 0.25 s of its token
 MAX_REPLY_BYTES = 4 * 2**20
 MAX_RIGS = 64
+SIGNIN_TIMEOUT_S = 30.0      # a password's hash (argon2id, 64 MiB) takes seconds on a busy lab machine
 
 
 class LabLink:
@@ -61,7 +62,7 @@ class LabLink:
 
     def signin(self, body: dict[str, Any]) -> dict[str, Any]:
         """Sign in (or resume, or sign out) through the lease authority, at the lab's first rig."""
-        return self._query(keys.RigKeys(self.rigs[0]).key("access/signin"), body)
+        return self._query(keys.RigKeys(self.rigs[0]).key("access/signin"), body, timeout=SIGNIN_TIMEOUT_S)
 
     def request(self, rig: str, token: str, do: str, **extra: Any) -> dict[str, Any]:
         if rig not in self.rigs:

@@ -100,7 +100,7 @@ def pose_svg(pose: tuple[float, float, float] | None, size: int = 64) -> str:
         p, e, lam = pose
         x, y = c + r * math.sin(lam), c - r * math.cos(lam)
         parts.append(f'<line x1="{c}" y1="{c}" x2="{x:.1f}" y2="{y:.1f}" stroke="#1c7ed6" stroke-width="3"/>')
-        hx, hy = s + 8 + (s - 16) * math.cos(e) , c - (s - 16) * math.sin(e)      # the arm, pivot at the left
+        hx, hy = s + 8 + (s - 16) * math.cos(e), c - (s - 16) * math.sin(e)      # the arm, pivot at the left
         parts.append(f'<line x1="{s + 8}" y1="{c}" x2="{hx:.1f}" y2="{hy:.1f}" stroke="#555" stroke-width="2"/>')
         dx, dy = 10 * math.cos(p), 10 * math.sin(p)                               # the rotor bar, rolled by p
         parts.append(f'<line x1="{hx - dx:.1f}" y1="{hy - dy:.1f}" x2="{hx + dx:.1f}" y2="{hy + dy:.1f}" '

@@ -167,7 +167,7 @@ def main() -> int:
             idle = lateness(health, rigs, args.window)
             cpu_idle = (cpu_s(lobby_pid) - c0) / (time.monotonic() - t0)
             pages = [Page(url, f"s{i}") for i in range(args.pages)]
-            wait_for(lambda: all(p.signed_in() for p in pages), 60 + 10 * args.pages, "every page signed in")
+            wait_for(lambda: all(p.signed_in() for p in pages), 120 + 30 * args.pages, "every page signed in")
             time.sleep(5.5)
             c0, t0 = cpu_s(lobby_pid), time.monotonic()
             busy = lateness(health, rigs, args.window)
