@@ -120,4 +120,4 @@ def test_ctrl_c_stops_every_rig_at_0_v_before_the_router(lab):
     assert lab["proc"].returncode == 0, out
     assert "Traceback" not in out, out
     assert re.search(r"first start: account admin, password \S+", out)
-    assert "rig rig1: console at http://127.0.0.1:" in out and "the lobby page is not part of this release" in out
+    assert "rig rig1: console at http://127.0.0.1:" in out and "the lobby (every rig, sign in) at http://127.0.0.1:" in out
