@@ -141,3 +141,57 @@ def test_the_lease_authority_lists_the_index_by_role(session, tmp_path):
     finally:
         svc.close()
         db.close()
+
+
+class FakeLab:
+    """What a lobby page asks of the lab, written down."""
+
+    def __init__(self) -> None:
+        self.calls: list[tuple] = []
+
+    def kill(self, rig: str) -> None:
+        self.calls.append(("kill", rig))
+
+    def request(self, rig: str, token: str, do: str, **extra) -> dict:
+        self.calls.append((do, rig))
+        return {"ok": True}
+
+    def queue_of(self, rig: str) -> list[str]:
+        return ["bob"]
+
+
+def page_of(role: str):
+    from types import SimpleNamespace
+
+    from app.lobby_page import LobbyPage
+    from app.roles import Account
+
+    ns = SimpleNamespace(account=Account("sam", role, "", "tok"), lab=FakeLab(), cards={"rig1": None, "rig2": None},
+                         ta_message=SimpleNamespace(content=""), message=SimpleNamespace(content=""))
+    ns._staff = lambda: LobbyPage._staff(ns)
+    return LobbyPage, ns
+
+
+@pytest.mark.parametrize("action", ["Kill", "End", "Extend 5 min", "Hand to next"])
+def test_a_students_forged_ta_click_reaches_nothing(action):
+    LobbyPage, ns = page_of("student")
+    LobbyPage.kill_all(ns)
+    LobbyPage.lease_action(ns, "rig1", action)
+    assert ns.lab.calls == []
+
+
+@pytest.mark.parametrize("rig, action, calls", [
+    ("rig1", "Kill", [("kill", "rig1"), ("kill", "rig1")]), ("rig2", "End", [("end", "rig2")]),
+    ("rig1", "Extend 5 min", [("extend", "rig1")]), ("rig1", "Hand to next", [("hand_to", "rig1")]),
+    ("rig9", "Kill", []), ("rig1", "Explode", [])])
+def test_a_tas_lease_actions_go_to_the_named_rig_only(rig, action, calls):
+    LobbyPage, ns = page_of("ta")
+    LobbyPage.lease_action(ns, rig, action)
+    assert ns.lab.calls == calls
+
+
+def test_kill_all_kills_every_rig_before_it_writes_the_audit():
+    LobbyPage, ns = page_of("admin")
+    LobbyPage.kill_all(ns)
+    assert ns.lab.calls == [("kill", "rig1"), ("kill", "rig2"), ("kill", "rig1"), ("kill", "rig2")]
+    assert "killed 2 rigs" in ns.ta_message.content
