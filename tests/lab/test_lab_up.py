@@ -32,7 +32,7 @@ def lab(tmp_path_factory):
     ep = f"tcp/127.0.0.1:{free_port()}"
     port = free_port()
     proc = helilab("lab", "up", "--rigs", str(len(RIGS)), "--data", str(data), "--listen", ep,
-                   "--console-port", str(port))
+                   "--console-port", str(port), "--lobby-port", str(free_port()))
     try:
         wait_for(lambda: (data / "lab-access.json").exists() or proc.poll() is not None, 60, "the access file")
         assert proc.poll() is None, stop(proc)
@@ -142,4 +142,4 @@ def test_ctrl_c_stops_every_rig_at_0_v_before_the_router(lab):
     assert lab["proc"].returncode == 0, out
     assert "Traceback" not in out, out
     assert re.search(r"first start: account admin, password \S+", out)
-    assert "rig rig1: console at http://127.0.0.1:" in out and "the lobby page is not part of this release" in out
+    assert "rig rig1: console at http://127.0.0.1:" in out and "the lobby (every rig, sign in) at http://127.0.0.1:" in out
