@@ -11,6 +11,7 @@ SHA-256 only, so a copy of the database signs nobody in.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import math
@@ -76,6 +77,12 @@ class Throttled(RuntimeError):
 
 def _sha(token: str) -> str:
     return hashlib.sha256(token.encode()).hexdigest()
+
+
+@functools.lru_cache(maxsize=1)
+def _unknown_user_hash() -> str:
+    """A hash of a random password at the current cost, checked when a name is unknown."""
+    return hash_password(secrets.token_urlsafe(24))
 
 
 class LabDB:
@@ -193,7 +200,9 @@ class LabDB:
                                        (check_name(name),)).fetchone()
             except FieldError:
                 pass
-            if row is None or not verify_password(row["pw_hash"], password):
+            # an unknown name costs the same hash as a known one: the time taken tells nobody which names exist
+            stored = row["pw_hash"] if row is not None and row["pw_hash"] else _unknown_user_hash()
+            if not verify_password(stored, password) or row is None:
                 self._db.executemany("INSERT INTO failed (key, t) VALUES (?, ?)", [(k, now) for k in keys])
                 return None
             if needs_rehash(row["pw_hash"]):

@@ -60,6 +60,19 @@ def test_sign_in_gives_the_same_answer_for_a_wrong_name_and_a_wrong_password(db)
     assert db.authenticate("nobody", "correct horse") is None
 
 
+@pytest.mark.parametrize("name", ["alice", "nobody", "x" * 10_000, "'; DROP TABLE users; --"])
+def test_every_sign_in_checks_one_hash_whether_the_name_exists_or_not(db, monkeypatch, name):
+    """A wrong password for a known name and any password for an unknown one cost the same
+    (one argon2 check), so the time a sign-in takes tells nobody which names exist."""
+    import backend.access.db as dbmod
+
+    checked = []
+    real = dbmod.verify_password
+    monkeypatch.setattr(dbmod, "verify_password", lambda stored, pw: checked.append(stored) or real(stored, pw))
+    assert db.authenticate(name, "wrong horse") is None
+    assert len(checked) == 1 and checked[0].startswith("$argon2id$")
+
+
 def test_passwords_are_stored_hashed(db, tmp_path):
     raw = sqlite3.connect(tmp_path / "lab.db").execute("SELECT pw_hash FROM users WHERE name='alice'").fetchone()[0]
     assert raw.startswith("$argon2id$") and "correct horse" not in raw
