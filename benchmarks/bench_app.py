@@ -13,8 +13,8 @@ change every frame. Measured, in one run:
 - the websocket frames a signed-in client receives, and a tuning preview's round trip.
 
 ``--quick``: a short run (2 pages, 3 raw clients, 2 sign-ins, 1 s windows) to check it works.
-``--cost [ROOT ...]``: only what one 1280x800 signed-in page costs (bytes in its first 10 s,
-bytes per second while the rig flies), against the lab of each checkout ROOT (default: this
+``--cost [ROOT ...]``: only what one 1280x800 signed-in page costs (bytes in its first 10 s from
+the click on "Sign in", bytes per second while the rig flies), against the lab of each checkout ROOT (default: this
 one) in turn, twice, so a before → after pair (``--cost OLD NEW``) is measured side by side.
 """
 
@@ -60,7 +60,8 @@ def marks(pg, timeout: float = 120.0, click: bool = False) -> dict:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         h = pg.evaluate("window.__helilab_bench")
-        if h and h["status"] is not None and h["latest"] is not None and (h["click"] is not None or not click):
+        drawn = h and h["status"] is not None and h["latest"] is not None
+        if drawn and (not click or None not in (h["click"], h["gone"])):
             return h
         time.sleep(0.05)
     raise TimeoutError(f"no first frame within {timeout} s: {pg.evaluate('window.__helilab_bench')}")
@@ -68,7 +69,7 @@ def marks(pg, timeout: float = 120.0, click: bool = False) -> dict:
 
 def first_frames(browser, url: str, users: list[str]):
     """Sign in on a fresh 1280x800 page per user, then reload it: rows of sign-in and resume to first frame."""
-    signin, status, resume = [], [], []
+    signin, status, gone, resume = [], [], [], []
     for user in users:
         ctx = browser.new_context(viewport=DESKTOP)
         ctx.add_init_script(FIRST_FRAME_JS)
@@ -80,6 +81,7 @@ def first_frames(browser, url: str, users: list[str]):
             h = marks(pg, click=True)
             signin.append(max(h["status"], h["latest"]) - h["click"])
             status.append(h["status"] - h["click"])
+            gone.append(h["gone"] - h["click"])
             pg.reload()
             h = marks(pg)
             resume.append(max(h["status"], h["latest"]))           # from the reload's navigation start
@@ -87,8 +89,8 @@ def first_frames(browser, url: str, users: list[str]):
             ctx.close()
     n = len(users)
     yield ("sign-in to first frame: click → status bar and first plot values",
-           f"p50 {pct(signin, 50):.0f} ms, max {max(signin):.0f} ms (n = {n}); the bar alone p50 "
-           f"{pct(status, 50):.0f} ms", "<= 1 s")
+           f"p50 {pct(signin, 50):.0f} ms, max {max(signin):.0f} ms (n = {n}); the form gone p50 "
+           f"{pct(gone, 50):.0f} ms, the bar p50 {pct(status, 50):.0f} ms", "<= 1 s")
     yield ("reload (resume from the session token) to first frame", f"p50 {pct(resume, 50):.0f} ms, "
            f"max {max(resume):.0f} ms (n = {n}), from the reload's start: page, scripts, websocket", "")
 
@@ -230,8 +232,10 @@ def bytes_sent(port: int) -> int:
 
 
 def page_cost(root: Path, settle_s: float = 10.0, measure_s: float = 10.0) -> tuple[float, float]:
-    """(bytes the console sends one 1280x800 page in its first ``settle_s``, sign-in included,
-    bytes/s after that); the page signs in as a student where the lab asks."""
+    """(bytes the console sends one 1280x800 page in its first ``settle_s``: page, scripts and the
+    sign-in form, then ``settle_s`` from the click on "Sign in" (the scene, GUI, the flight so
+    far), at least until its first frame; bytes/s after that); the page signs in as a student
+    where the lab asks (a checkout without sign-in shows the console at once, from its load)."""
     from playwright.sync_api import sync_playwright
 
     with tempfile.TemporaryDirectory(prefix="helilab-bench-cost-") as d:
@@ -240,15 +244,19 @@ def page_cost(root: Path, settle_s: float = 10.0, measure_s: float = 10.0) -> tu
             lab.fly()
             with sync_playwright() as p:
                 browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
-                pg = browser.new_page(viewport=DESKTOP)
+                ctx = browser.new_context(viewport=DESKTOP)
+                ctx.add_init_script(FIRST_FRAME_JS)
+                pg = ctx.new_page()
                 t0 = time.monotonic()
                 pg.goto(lab.url)
                 form, status = pg.get_by_role("button", name="Sign in"), pg.locator(".helilab-status")
-                while not (form.count() or status.count()) and time.monotonic() - t0 < settle_s:
+                while not (form.count() or status.count()) and time.monotonic() - t0 < 120:
                     pg.wait_for_timeout(100)
                 if form.count():
-                    close_notices(pg, 3000)
+                    ready_form(pg)
+                    t0 = time.monotonic()              # its first seconds signed in, from the click
                     sign_in(pg, "viewer", STUDENT_PASSWORD)
+                marks(pg)
                 pg.wait_for_timeout(max(0.0, 1e3 * (settle_s - (time.monotonic() - t0))))
                 on_connect = bytes_sent(lab.port)        # page, scripts, sign-in and the websocket so far
                 pg.wait_for_timeout(1e3 * measure_s)
@@ -268,7 +276,7 @@ def cost_rows(roots: list[Path], rounds: int = 2) -> list[tuple[str, str, str]]:
             got[root].append(page_cost(root))
     conn = [float(np.median([c for c, _ in got[r]])) for r in roots]
     rate = [float(np.median([b for _, b in got[r]])) for r in roots]
-    return [("one 1280x800 page, its first 10 s (page, scripts, sign-in, scene, GUI)",
+    return [("one 1280x800 page, its first 10 s signed in (page, scripts, sign-in, scene, GUI)",
              " → ".join(f"{c / 1e6:.2f} MB" for c in conn), "<= 1.5 MB"),
             ("one page while the rig flies", " → ".join(f"{b / 1e3:.0f} KB/s" for b in rate), "<= 150 KB/s")]
 

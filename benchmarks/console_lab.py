@@ -31,10 +31,10 @@ STUDENT_PASSWORD = "spectator-bench-password"
 AK = access_keys("default")
 
 # installed in every page before its scripts: the page's own clock (ms since its navigation
-# started) at the click on "Sign in", at the status bar's first drawing and at the first plot
-# values (the first telemetry-driven change)
+# started) at the click on "Sign in", when the form has gone (the lease authority answered), at
+# the status bar's first drawing and at the first plot values (the first telemetry-driven change)
 FIRST_FRAME_JS = """(() => {
-  const h = window.__helilab_bench = {click: null, status: null, latest: null};
+  const h = window.__helilab_bench = {click: null, gone: null, status: null, latest: null};
   document.addEventListener('click', ev => {
     const b = ev.target && ev.target.closest ? ev.target.closest('button') : null;
     if (b && b.textContent.trim() === 'Sign in' && h.click === null) h.click = performance.now();
@@ -46,7 +46,9 @@ FIRST_FRAME_JS = """(() => {
         if (el.textContent.trim()) { h.latest = performance.now(); break; }
       }
     }
-    if (h.status !== null && h.latest !== null) obs.disconnect();
+    if (h.click !== null && h.gone === null &&
+        ![...document.querySelectorAll('button')].some(b => b.textContent.trim() === 'Sign in')) h.gone = performance.now();
+    if (h.status !== null && h.latest !== null && (h.click === null || h.gone !== null)) obs.disconnect();
   });
   obs.observe(document, {subtree: true, childList: true, characterData: true});
 })();"""
