@@ -124,10 +124,12 @@ def authority_signin(lab: SignedLab, user: str, n: int):
            f"p50 {pct(xs, 50):.0f} ms, max {max(xs):.0f} ms (n = {n})", "")
 
 
-def frame_rate(counter: Spectator, seconds: float) -> float:
-    f0, t0 = counter.frames, time.monotonic()
+def rates(counter: Spectator, seconds: float) -> tuple[float, float]:
+    """(websocket frames/s, rig pose updates/s) the counter receives over ``seconds``."""
+    f0, p0, t0 = counter.frames, counter.poses, time.monotonic()
     time.sleep(seconds)
-    return (counter.frames - f0) / (time.monotonic() - t0)
+    dt = time.monotonic() - t0
+    return (counter.frames - f0) / dt, (counter.poses - p0) / dt
 
 
 def preview_rows(lab: SignedLab, n: int):
@@ -172,10 +174,10 @@ def run(quick: bool) -> int:
                 yield ("loop lateness p99, the rig flying, no page", f"{got['p99_idle']:.3f} ms", "")
 
             table.measure("idle", idle)
-            counter = Spectator(lab.url)
+            counter = Spectator(lab.url, poses=True)
             counter.sign_in(raws[0], STUDENT_PASSWORD)
             time.sleep(2)
-            got["fps_alone"] = frame_rate(counter, 3.0 if quick else 5.0)
+            got["fps_alone"], got["poses_alone"] = rates(counter, 3.0 if quick else 5.0)
             with sync_playwright() as p:
                 browser = launch_on(p, student_cpu)
                 table.measure("sign-in", lambda: first_frames(browser, lab.url, signers))
@@ -186,18 +188,21 @@ def run(quick: bool) -> int:
                 time.sleep(3)
 
                 def loaded():
-                    f0, cpu0, t0 = counter.frames, cpu_seconds(pid), time.monotonic()
+                    f0, n0, cpu0, t0 = counter.frames, counter.poses, cpu_seconds(pid), time.monotonic()
                     p99 = lab.lateness_p99(win)
                     dt = time.monotonic() - t0
                     fps, cpu = (counter.frames - f0) / dt, (cpu_seconds(pid) - cpu0) / dt
+                    poses = (counter.poses - n0) / dt
                     n = n_pages + n_raw
                     yield (f"loop lateness p99, {n} signed-in spectators ({n_pages} pages, {n_raw} raw)",
                            f"{p99:.3f} ms vs {got['p99_idle']:.3f} ms idle", f"{p99 / max(got['p99_idle'], 1e-9):.2f}x "
                            "(<= 1.5x)")
                     yield (f"console CPU, no page / {n} spectators", f"{got['cpu_idle'] * 100:.0f} % / {cpu * 100:.0f} % "
                            f"of a core", f"{(cpu - got['cpu_idle']) * 100 / n:.2f} % of a core per spectator")
-                    yield ("websocket frames a signed-in client receives", f"{got['fps_alone']:.0f}/s alone, "
-                           f"{fps:.0f}/s with {n} spectators", ">= 30 state updates/s")
+                    yield ("rig pose updates a signed-in client receives", f"{got['poses_alone']:.0f}/s alone, "
+                           f"{poses:.0f}/s with {n} spectators", ">= 30 state updates/s")
+                    yield ("websocket frames it receives (messages batched)", f"{got['fps_alone']:.0f}/s alone, "
+                           f"{fps:.0f}/s with {n} spectators", "")
 
                 t_loaded = time.monotonic()
                 table.measure("loaded", loaded)

@@ -178,12 +178,20 @@ def cpu_seconds(pid: int) -> float:
 
 
 class Spectator(RawPage):
-    """A raw websocket page that signs in as a person's page would, then only counts the
-    websocket frames it is sent (decoding them would cost this machine more than the console)."""
+    """A raw websocket page that signs in as a person's page would, then counts the websocket
+    frames it is sent; with ``poses`` it goes on decoding them and counts the rig's pose updates
+    (the orientation messages of its busiest ``/rig`` node), else it stops decoding (that would
+    cost this machine more than the console)."""
 
-    def __init__(self, url: str) -> None:
-        self.frames, self.decoding = 0, True
+    def __init__(self, url: str, poses: bool = False) -> None:
+        self.frames, self.decoding, self.keep_decoding = 0, True, poses
+        self.orientations: dict[str, int] = {}
         super().__init__(url)
+
+    @property
+    def poses(self) -> int:
+        """Pose updates of the rig received so far."""
+        return max((n for k, n in self.orientations.items() if k.startswith("/rig")), default=0)
 
     def _read(self) -> None:
         while True:
@@ -196,14 +204,20 @@ class Spectator(RawPage):
                 continue
             size = int.from_bytes(raw[8:16], "little")
             inner = self._decode(self._dctx.decompress(raw[16:16 + size]))
+            got = [m for m in inner.get("messages", []) if isinstance(m, dict)]
+            for m in got:
+                if m.get("type") == "SetOrientationMessage":
+                    name = str(m.get("name"))
+                    self.orientations[name] = self.orientations.get(name, 0) + 1
             with self._lock:
-                self.messages.extend(m for m in inner.get("messages", []) if isinstance(m, dict))
+                if self.messages is not None:
+                    self.messages.extend(got)
 
     def sign_in(self, user: str, password: str, timeout: float = 180.0) -> None:
         super().sign_in(user, password, timeout)
-        self.decoding = False
+        self.decoding = self.keep_decoding
         with self._lock:
-            self.messages.clear()
+            self.messages = None        # nothing kept from here on
 
 
 class RawSpectators:
