@@ -39,10 +39,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from backend.bus.keys import ROOT, check_rig
+from backend.bus.keys import REPLAY_PREFIX, ROOT, check_rig
 
 IDENTITIES = ("backend", "plant", "console", "recorder", "replay", "observer", "access", "camera")
-REPLAY_PREFIX = "replay-"
 
 
 @dataclass(frozen=True)
@@ -69,7 +68,7 @@ GRANTS: dict[str, Grants] = {
                        watch=True),
     "access": Grants(put=("access/lease", "access/event", "cmd/manoeuvre", "cmd/kill"), receive=("status", "record/status"),
                      answer=("access/signin", "access/request")),
-    "replay": Grants(put=BACKEND_PUTS + ("replay/status",), receive=("replay/cmd",), answer=("config", "design"),
+    "replay": Grants(put=BACKEND_PUTS + ("replay/status", "camera/image"), receive=("replay/cmd",), answer=("config", "design"),
                      token=("alive",)),
     "observer": Grants(receive=("**",), ask=("config", "design"), watch=True),
     "camera": Grants(put=("camera/image", "camera/status"), receive=("telemetry",), token=("camera/alive",)),

@@ -54,6 +54,9 @@ SUFFIXES: dict[str, str] = {
 }
 
 
+REPLAY_PREFIX = "replay-"       # a replayed recording's rig name starts so: the ACL lets replays use only these
+
+
 def check_rig(rig: str) -> str:
     """A rig name usable as one key chunk: lowercase letters, digits, ``_`` and ``-`` (at most 63)."""
     if not isinstance(rig, str) or not _RIG_NAME.match(rig):

@@ -28,7 +28,9 @@ def parse_size(text: str) -> tuple[int, int]:
 
 
 def cmd_camera(args: argparse.Namespace) -> int:
-    from backend.bus.camera import check_url, load_secret
+    from pathlib import Path
+
+    from backend.bus.camera import SECRET_FILE, check_url, load_secret
     from backend.bus.session import open_session
     from backend.camera.service import CameraService
     from plant.params import load_rig
@@ -44,7 +46,7 @@ def cmd_camera(args: argparse.Namespace) -> int:
         raise CameraArgError(f"--port must be within 0..65535, got {args.port}")
     source = "test" if args.source == "test" else args.device
     prm = load_rig(args.rig)
-    secret = load_secret()
+    secret = load_secret(Path(args.data) / SECRET_FILE if args.data else None)
     stop = stop_event()
     with open_session("client", args.listen, args.connect, credentials(args, "camera")) as session:
         svc = CameraService(session, rig_key_of(args.rig), prm, source, size, args.fps, secret, args.host,
@@ -74,4 +76,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--port", type=int, default=8090, help="the player's port (default 8090)")
     p.add_argument("--public-url", default="", metavar="URL",
                    help="where browsers reach the player through a reverse proxy, e.g. https://heli.example.org/camera")
+    p.add_argument("--data", default=None, metavar="DIR",
+                   help="the lab's data folder, where the key of the console's signed links is (default "
+                        "$HELILAB_DATA, else ~/.local/share/helilab)")
     p.set_defaults(func=cmd_camera)

@@ -10,11 +10,16 @@ import threading
 import time
 from pathlib import Path
 
+from backend.bus.keys import REPLAY_PREFIX
 from backend.bus.session import open_session
 from backend.cli.common import child_env, credentials, net_args, rig_key_of, serving, stop_child, stop_event
 
 DEFAULT_DIR = Path("recordings")
 log = logging.getLogger("backend.cli")
+
+
+class ReplayArgError(ValueError):
+    user_facing = True
 
 
 def cmd_record(args: argparse.Namespace) -> int:
@@ -45,6 +50,9 @@ def cmd_replay(args: argparse.Namespace) -> int:
     from backend.recording.replay import Replayer
 
     check_recording(args.file)          # a wrong file is an error before anything connects
+    if args.name is not None and getattr(args, "lab_config", None) and not args.name.startswith(REPLAY_PREFIX):
+        raise ReplayArgError(f"--name {args.name!r}: in a lab with access control a replay's name starts with "
+                             f"{REPLAY_PREFIX!r} (it may not pose as a live rig)")
     stop = stop_event()
     with open_session("client", args.listen, args.connect, credentials(args, "replay")) as session:
         rep = Replayer(session, args.file, args.name, args.speed)

@@ -30,9 +30,10 @@ SPEED_RANGE = (0.1, 10.0)
 
 
 def replay_rig_name(path: Path) -> str:
-    """A rig name from the file name: lowercase, ``[a-z0-9_-]``."""
+    """A rig name from the file name: ``replay-`` and the name lowercased, ``[a-z0-9_-]``, at most
+    63 characters (a replay never poses as a live rig, and the lab's ACL lets it use only these)."""
     name = re.sub(r"[^a-z0-9_\-]+", "-", path.stem.lower()).strip("-")
-    return keys.check_rig(name or "replay")
+    return keys.check_rig((keys.REPLAY_PREFIX + name)[:63].rstrip("-") if name else keys.REPLAY_PREFIX + "recording")
 
 
 class Replayer:

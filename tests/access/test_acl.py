@@ -78,6 +78,8 @@ def _delivered(lab, sender: str, key: str, payload: bytes, receiver: str = "obse
     ("backend", RigKeys("other").telemetry, False),   # a rig the lab file does not list
     ("replay", RigKeys("replay-x").telemetry, True),
     ("replay", K.telemetry, False),       # a replay cannot pose as the live rig
+    ("replay", RigKeys("replay-x").camera_image, True),     # it plays the recorded video back
+    ("replay", K.camera_image, False),
     ("observer", K.telemetry, False),     # a foreign telemetry put
     ("recorder", K.telemetry, False),
     ("observer", K.status, False),

@@ -45,7 +45,8 @@ def proxied(tmp_path_factory):
     camera_port, https_port = free_port(), free_port()
     public = f"https://localhost:{https_port}/camera"
     router, ep = start_router()
-    cam = helilab("camera", "--connect", ep, "--source", "test", "--port", str(camera_port), "--public-url", public)
+    cam = helilab("camera", "--connect", ep, "--source", "test", "--port", str(camera_port), "--public-url", public,
+                  "--data", str(d))
     (d / "Caddyfile").write_text(CADDYFILE.format(data=d / "data", https_port=https_port, camera_port=camera_port,
                                                   console_port=free_port()))
     proxy = subprocess.Popen([caddy, "run", "--config", str(d / "Caddyfile"), "--adapter", "caddyfile"],
@@ -63,7 +64,7 @@ def proxied(tmp_path_factory):
         root = d / "data" / "pki" / "authorities" / "local" / "root.crt"
         wait_for(root.exists, 30, "caddy's internal CA")
         wait_for(lambda: statuses, 30, "the camera's status")
-        yield public, ssl.create_default_context(cafile=str(root)), statuses
+        yield public, ssl.create_default_context(cafile=str(root)), statuses, bc.load_secret(d / bc.SECRET_FILE)
     finally:
         sub.undeclare()
         client.close()
@@ -82,13 +83,13 @@ def fetch(url: str, ctx: ssl.SSLContext, timeout: float = 5.0) -> tuple[int, byt
 
 
 def test_the_camera_names_its_public_address(proxied):
-    public, _, statuses = proxied
+    public, _, statuses, _ = proxied
     assert statuses[-1]["url"] == public
 
 
 def test_the_signed_player_and_a_frame_come_through_the_proxy(proxied):
-    public, ctx, _ = proxied
-    q = bc.signed_query(bc.load_secret(), "default")
+    public, ctx, _, secret = proxied
+    q = bc.signed_query(secret, "default")
     code, body, ctype = fetch(f"{public}/player?{q}", ctx)
     # the player asks for its streams by relative URL, so they come through the same route
     assert code == 200 and ctype.startswith("text/html") and b'"mjpeg" + q' in body
@@ -98,8 +99,8 @@ def test_the_signed_player_and_a_frame_come_through_the_proxy(proxied):
 
 
 def test_the_mjpeg_stream_comes_through_the_proxy(proxied):
-    public, ctx, _ = proxied
-    q = bc.signed_query(bc.load_secret(), "default")
+    public, ctx, _, secret = proxied
+    q = bc.signed_query(secret, "default")
     with urllib.request.urlopen(f"{public}/mjpeg?{q}", context=ctx, timeout=10) as r:
         assert r.headers["Content-Type"].startswith("multipart/x-mixed-replace")
         got = b""
@@ -109,6 +110,6 @@ def test_the_mjpeg_stream_comes_through_the_proxy(proxied):
 
 @pytest.mark.parametrize("path", ["player", "mjpeg", "frame.jpg"])
 def test_unsigned_requests_are_refused_through_the_proxy(proxied, path):
-    public, ctx, _ = proxied
+    public, ctx, _, _ = proxied
     code, body, _ = fetch(f"{public}/{path}?rig=default", ctx)
     assert code == 403 and b"refused" in body
