@@ -68,8 +68,8 @@ GRANTS: dict[str, Grants] = {
                        watch=True),
     "access": Grants(put=("access/lease", "access/event", "cmd/manoeuvre", "cmd/kill"), receive=("status", "record/status"),
                      answer=("access/signin", "access/request")),
-    "replay": Grants(put=BACKEND_PUTS + ("replay/status", "camera/image"), receive=("replay/cmd",), answer=("config", "design"),
-                     token=("alive",)),
+    "replay": Grants(put=BACKEND_PUTS + ("replay/status", "camera/image"), receive=("replay/cmd",),
+                     answer=("config", "design"), token=("alive",)),
     "observer": Grants(receive=("**",), ask=("config", "design"), watch=True),
     "camera": Grants(put=("camera/image", "camera/status"), receive=("telemetry",), token=("camera/alive",)),
 }

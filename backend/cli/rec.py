@@ -45,14 +45,20 @@ def cmd_record(args: argparse.Namespace) -> int:
     return 0
 
 
+def check_replay_name(name: str | None, lab_config: str | None) -> None:
+    """A replay's ``--name`` in a lab with access control must start with ``replay-``: the ACL lets a
+    replay use only those names (it may never pose as a live rig), so any other would publish nothing."""
+    if name is not None and lab_config and not name.startswith(REPLAY_PREFIX):
+        raise ReplayArgError(f"--name {name!r}: in a lab with access control a replay's name starts with "
+                             f"{REPLAY_PREFIX!r} (it may not pose as a live rig)")
+
+
 def cmd_replay(args: argparse.Namespace) -> int:
     from backend.recording.reader import check_recording
     from backend.recording.replay import Replayer
 
     check_recording(args.file)          # a wrong file is an error before anything connects
-    if args.name is not None and getattr(args, "lab_config", None) and not args.name.startswith(REPLAY_PREFIX):
-        raise ReplayArgError(f"--name {args.name!r}: in a lab with access control a replay's name starts with "
-                             f"{REPLAY_PREFIX!r} (it may not pose as a live rig)")
+    check_replay_name(args.name, args.lab_config)
     stop = stop_event()
     with open_session("client", args.listen, args.connect, credentials(args, "replay")) as session:
         rep = Replayer(session, args.file, args.name, args.speed)

@@ -144,3 +144,21 @@ def test_the_parts_of_up_stop_when_up_itself_is_killed():
     finally:
         if up.poll() is None:
             up.kill()
+
+
+@pytest.mark.parametrize("name,lab_config,ok", [
+    (None, "lab-access.json", True),            # the default name: replay-<file>
+    ("replay-flight-3", "lab-access.json", True),
+    ("default", "lab-access.json", False),      # a live rig's name
+    ("replay", "lab-access.json", False),       # the prefix is "replay-"
+    ("default", None, True),                    # an open bus has no ACL to refuse it
+])
+def test_a_replays_name_under_access_control_keeps_the_replay_prefix(name, lab_config, ok):
+    from backend.cli.rec import ReplayArgError, check_replay_name
+
+    if ok:
+        check_replay_name(name, lab_config)
+    else:
+        with pytest.raises(ReplayArgError, match="replay-"):
+            check_replay_name(name, lab_config)
+
