@@ -45,14 +45,20 @@ def cmd_record(args: argparse.Namespace) -> int:
     return 0
 
 
+def check_replay_name(name: str | None, lab_config: str | None) -> None:
+    """A replay's ``--name`` in a lab with access control must start with ``replay-``: the ACL lets a
+    replay use only those names (it may never pose as a live rig), so any other would publish nothing."""
+    if name is not None and lab_config and not name.startswith(REPLAY_PREFIX):
+        raise ReplayArgError(f"--name {name!r}: in a lab with access control a replay's name starts with "
+                             f"{REPLAY_PREFIX!r} (it may not pose as a live rig)")
+
+
 def cmd_replay(args: argparse.Namespace) -> int:
     from backend.recording.reader import check_recording
     from backend.recording.replay import Replayer
 
     check_recording(args.file)          # a wrong file is an error before anything connects
-    if args.name is not None and getattr(args, "lab_config", None) and not args.name.startswith(REPLAY_PREFIX):
-        raise ReplayArgError(f"--name {args.name!r}: in a lab with access control a replay's name starts with "
-                             f"{REPLAY_PREFIX!r} (it may not pose as a live rig)")
+    check_replay_name(args.name, args.lab_config)
     stop = stop_event()
     with open_session("client", args.listen, args.connect, credentials(args, "replay")) as session:
         rep = Replayer(session, args.file, args.name, args.speed)
@@ -77,8 +83,6 @@ def _start_console(rig: str, args: argparse.Namespace) -> subprocess.Popen:
             "--log-level", args.log_level]
     for ep in args.connect:
         argv += ["--connect", ep]
-    if args.lab_config:                                   # the lab's router: sign in as its console
-        argv += ["--lab-config", args.lab_config]
     proc = subprocess.Popen(argv, env=child_env())       # it dies with the replay, even when that is killed
     url = f"http://{args.host}:{args.port}"
 
