@@ -214,10 +214,12 @@ def test_plots_come_back_after_the_console_restarts(lab, browser):
         wait_until(lambda: pixels(pg, "Pitch [rad]", BLUE) > 30, what="the pitch plot drawn")
         stop(ui, timeout=15)
         pg.wait_for_timeout(1500)
-        before = latest_lines(pg)
+        # mark what the page drew before: the rig may sit still, so the values alone need not change
+        pg.evaluate("() => document.querySelectorAll('.helilab-latest').forEach(e => e.dataset.old = '1')")
         ui = helilab(*args)
-        wait_until(lambda: latest_lines(pg) != before and len(latest_lines(pg)) == len(PLOTS), timeout=40,
-                   what="the plots moving again after the reconnect")
+        wait_until(lambda: _serving(port), timeout=60, what="the restarted console serving")
+        fresh = pg.locator(".helilab-latest:not([data-old])", has_text="latest")
+        wait_until(lambda: fresh.count() == len(PLOTS), timeout=40, what="the plots built again after the reconnect")
         wait_until(lambda: pixels(pg, "Pitch [rad]", BLUE) > 30, timeout=20, what="the plot drawn after the reconnect")
     finally:
         if pg is not None:
@@ -227,10 +229,14 @@ def test_plots_come_back_after_the_console_restarts(lab, browser):
 
 
 def _serving(port: int) -> bool:
-    import socket
+    """Whether the console answers an HTTP request (a bare TCP probe would log a failed handshake)."""
+    import urllib.request
 
-    with socket.socket() as s:
-        return s.connect_ex(("127.0.0.1", port)) == 0
+    try:
+        with urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=2) as r:
+            return r.status == 200
+    except OSError:
+        return False
 
 
 def test_plots_on_a_phone(lab, browser):

@@ -76,7 +76,11 @@ def test_live_telemetry_at_the_loop_rate_with_the_recordings_schemas(lab):
     seq = np.array([unpack_telemetry(p).seq for _, p, _ in tel])
     gaps = np.diff(seq)
     assert np.all(gaps > 0), "out of order"
-    assert len(seq) / (seq[-1] - seq[0] + 1) > 0.98, f"ticks missing: {np.unique(gaps, return_counts=True)}"
+    # The bus drops rather than stall the loop (congestion control "drop"), so on a loaded machine
+    # a few batches of ticks are lost on the way to this server: most arrive, no hole is long.
+    holes = np.unique(gaps, return_counts=True)
+    assert len(seq) / (seq[-1] - seq[0] + 1) > 0.85, f"ticks missing: {holes}"
+    assert gaps.max() <= 50, f"a hole of {gaps.max()} ticks: {holes}"
     # messages per second of wall time: the loop's rate (500 Hz), not a trickle; loose for a busy machine
     wall = tel[-1][2] - tel[0][2]
     assert len(tel) / wall > 0.5 * 500, (len(tel), wall)

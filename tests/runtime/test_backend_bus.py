@@ -109,11 +109,17 @@ def test_good_configuration_is_applied_with_new_gains(lab):
 def test_kill_is_latched_until_arm(lab):
     c = lab.client
     c.put(keys.RigKeys(RIG).kill, {})
-    time.sleep(0.1)
+    deadline = time.monotonic() + 3
+    while time.monotonic() < deadline and not c.latest().flags & F_KILLED:
+        time.sleep(0.01)
+    first = c.latest().seq          # a tick at or after the kill's (telemetry may lag on a busy machine)
+    assert c.latest().flags & F_KILLED
     c.hold(keys.RigKeys(RIG).joystick, {"x": 0.0, "y": -1.0, "held": True}, 1.0)
-    recent = [tm for _, tm in list(c.telemetry)[-400:]]
-    assert all(tm.u == (0.0, 0.0) for tm in recent)
-    assert all(tm.flags & F_KILLED and not tm.armed for tm in recent)
+    # every tick since the kill showed, through a second of full stick: no voltage, killed, disarmed
+    since = [tm for _, tm in list(c.telemetry) if tm.seq >= first]
+    assert len(since) > 250, len(since)
+    bad = [(tm.seq, tm.u, tm.flags, tm.armed) for tm in since if tm.u != (0.0, 0.0) or not tm.flags & F_KILLED or tm.armed]
+    assert not bad, bad[:5]
     arm_and_wait(c)
     c.hold(keys.RigKeys(RIG).joystick, {"x": 0.0, "y": -1.0, "held": True}, 0.3)
     assert any(v != 0.0 for v in c.latest().u)
