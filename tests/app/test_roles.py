@@ -15,7 +15,7 @@ from backend.bus import keys
 from tests.app.conftest import Lab, RawPage, add_user, close_notices, open_console, wait_until
 
 PASSWORD = "a-test-password"
-SLOT_MIN, IDLE_S, GRACE_S = 1.5, 30.0, 4.0
+SLOT_MIN, IDLE_S, GRACE_S = 0.75, 20.0, 4.0
 K = keys.RigKeys("default")
 MOTOR_CONTROLS = ("Arm", "Take off", "Land", "Apply", "Record", "Release")
 
