@@ -83,6 +83,8 @@ def _start_console(rig: str, args: argparse.Namespace) -> subprocess.Popen:
             "--log-level", args.log_level]
     for ep in args.connect:
         argv += ["--connect", ep]
+    if getattr(args, "lab_config", None):
+        argv += ["--lab-config", str(args.lab_config)]       # signs in to the router as the console
     proc = subprocess.Popen(argv, env=child_env())       # it dies with the replay, even when that is killed
     url = f"http://{args.host}:{args.port}"
 

@@ -237,3 +237,37 @@ def test_only_the_camera_may_say_it_is_live(lab, holder, seen):
 
 def test_the_camera_hears_the_telemetry_it_draws(lab):
     assert _delivered(lab, "backend", K.telemetry, b"tick", receiver="camera")
+
+
+def test_a_replay_and_its_own_console_work_under_access_control(lab, tmp_path):
+    """``helilab replay --lab-config`` plays as ``replay-<file>`` and starts its console, which
+    signs in to the router as the console (without credentials it could not connect at all)."""
+    import threading
+
+    from backend.bus.telemetry import pack_telemetry, unpack_telemetry
+    from backend.recording.writer import McapRecorder
+    from tests.labproc import free_port
+
+    access, endpoint = lab
+    path = tmp_path / "flight.mcap"
+    rec = McapRecorder(path, "default", {"rig": "default"})
+    for k in range(2500):                                    # five seconds resting on the table
+        rec.put(K.telemetry, pack_telemetry(k * 0.002, k, 0, (0.0, -0.5, 0.0), (0.0,) * 6, (0.0,) * 6,
+                                            (0.0, 0.0), "pd", "derivative", False), log_ns=10**9 + k * 2_000_000)
+    rec.close()
+    frames: list[bytes] = []
+    with signed_in(lab, "console") as co:
+        sub = co.declare_subscriber(RigKeys("replay-flight").telemetry, lambda s: frames.append(s.payload.to_bytes()))
+        proc = helilab("replay", str(path), "--connect", endpoint, "--lab-config", str(access.path),
+                       "--port", str(free_port()), "--speed", "1")
+        out: list[str] = []
+        threading.Thread(target=lambda: out.extend(iter(proc.stdout.readline, "")), daemon=True).start()
+        try:
+            wait_for(lambda: any("replay console at http://" in ln for ln in out), 60, "the replay's console")
+            wait_for(lambda: len(frames) > 50, 20, "the replay's telemetry")
+            assert unpack_telemetry(frames[-1]).y[1] == pytest.approx(-0.5)
+        finally:
+            sub.undeclare()
+            stop(proc, timeout=20)
+    text = "".join(out)
+    assert "did not start" not in text and "Traceback" not in text, text[-3000:]
