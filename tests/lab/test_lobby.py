@@ -138,11 +138,13 @@ def test_the_students_recordings_from_the_lab_index_download_as_mcap_csv_and_mat
     with open_session("client", connect=[_endpoint(lab)], auth=access.credentials("console")) as s:
         sub = s.declare_subscriber(k.record_status, lambda x: status.append(json.loads(x.payload.to_bytes())))
         wait_for(lambda: status, 30, "rig1's recorder")
-        s.put(k.record_cmd, b'{"start": true}')
+        # the recorder takes record/cmd under the current lease only: the student's, from the bus
+        epoch = [m for _, m in lab["bus"]["rig1/lease"] if m.get("operator") == STUDENT][-1]["epoch"]
+        s.put(k.record_cmd, json.dumps({"start": True, "epoch": epoch}).encode())
         wait_for(lambda: status[-1]["recording"], 15, "recording")
         file = status[-1]["file"]
         time.sleep(2.0)
-        s.put(k.record_cmd, b'{"stop": true}')
+        s.put(k.record_cmd, json.dumps({"stop": True, "epoch": epoch}).encode())
         wait_for(lambda: not status[-1]["recording"], 15, "stopped")
         sub.undeclare()
     student.get_by_text("Recordings", exact=True).first.click()
