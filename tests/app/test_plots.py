@@ -99,7 +99,11 @@ def test_a_flat_signal_has_a_sensible_axis_and_clean_ticks(page):
     axis zoomed onto noise; every tick label distinct, the negative ones with their minus sign
     and wide enough to be read whole."""
     page.mouse.move(640, 150)
-    wait_until(lambda: len(charts(page)) == len(PLOTS), what="every plot's chart")
+    def drawn() -> bool:              # each chart made and its axis drawn once (labels set)
+        seen = charts(page)
+        return len(seen) == len(PLOTS) and all(c["labels"] and c["xlabels"] for c in seen.values())
+
+    wait_until(drawn, what="every plot's chart drawn")
     seen = charts(page)
     for plot in PLOTS:
         c = seen[plot.title]
