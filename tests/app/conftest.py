@@ -188,18 +188,24 @@ def take_lease(pg, timeout: float = 90.0) -> None:
         wait_until(lambda: arm.count() and arm.first.is_visible(), timeout, "the lease (Arm shown)", step=0.2)
 
 
-def close_notices(pg, wait_ms: int = 4000) -> None:
+def close_notices(pg, wait_ms: int = 2000) -> None:
     """Dismiss the toolkit's software-WebGL notice, which covers the corner of the view (and any
-    other notice open then), as a person would: with its close button."""
+    other notice open then), as a person would: with its close button. A closed notice slides out
+    for about half a second; it is waited for, not clicked again (a click on a leaving notice
+    waits for it to stand still)."""
     waited = 0
     while waited < wait_ms:
         buttons = pg.locator(".mantine-Notification-closeButton")
         if buttons.count():
             for i in reversed(range(buttons.count())):
                 try:
-                    buttons.nth(i).click(timeout=3000)
+                    buttons.nth(i).click(timeout=1000)
                 except playwright.Error:
                     pass         # it went by itself, or the page is too busy: it only covers a corner
+            try:
+                pg.locator(".mantine-Notification-root").first.wait_for(state="detached", timeout=2000)
+            except playwright.Error:
+                pass
             if not pg.locator("#webgl-software-rendering").count():
                 return
         pg.wait_for_timeout(100)
