@@ -111,6 +111,7 @@ def test_the_operator_leaving_lands_the_rig_and_the_next_in_the_queue_flies(shor
     wait_until(lambda: "bob" in lease(short_lab).get("queue", []), 10, "bob queued")
     wait_until(lambda: "you are number 1" in bob.locator(".helilab-lease").inner_text(), 10, "bob's place shown")
     epoch = lease(short_lab)["epoch"]
+    fly_up(alice, 0.3)                  # she flies until she closes the tab: leaving, not idle, ends it
     alice.context.close()
     t_closed = time.monotonic()
     time.sleep(GRACE_S / 2)
