@@ -11,7 +11,6 @@ the pool; while a step runs the panel follows it from a short-lived thread of it
 from __future__ import annotations
 
 import html
-import json
 import logging
 import threading
 import time
@@ -21,7 +20,6 @@ from typing import Any
 import viser
 
 from app.link import RigLink
-from backend.bus.messages import to_json
 
 log = logging.getLogger(__name__)
 FOLLOW_S = 0.5          # how often a running step is asked for its progress
@@ -146,14 +144,8 @@ class CalibrationPanel:
 
     # --- requests (on the pool) ---------------------------------------------------------
     def _query(self, body: dict[str, Any]) -> dict[str, Any]:
-        try:
-            for reply in self.link.session.get(self.link.keys.calibration, payload=to_json(body), timeout=5.0):
-                sample = reply.ok if reply.ok is not None else reply.err
-                obj = json.loads(sample.payload.to_bytes()[:1 << 20])
-                return obj if isinstance(obj, dict) else {"ok": False, "error": {"code": "malformed"}}
-        except (ValueError, RuntimeError) as exc:
-            return {"ok": False, "error": {"code": "malformed", "message": str(exc)[:200]}}
-        return {"ok": False, "error": {"code": "timeout", "message": "no backend answers calibration requests"}}
+        """One request through the browser's link (which checks the role and adds the lease's epoch)."""
+        return self.link.calibration(body)
 
     def ask(self, body: dict[str, Any]) -> dict[str, Any]:
         """Send one request, show the reply; follow the wizard while a step runs."""

@@ -1,5 +1,6 @@
 """What the console's browser tests share: Debian's Chromium through Playwright, one ``helilab up``
-for the session on free loopback ports, pages at desktop and phone sizes, and a bus spy."""
+for the session on free loopback ports (with its sign-in, leases and access control, and a user
+who flies), pages at desktop and phone sizes that sign in, and a bus spy."""
 
 from __future__ import annotations
 
@@ -12,10 +13,13 @@ import time
 from collections import deque
 from pathlib import Path
 
+import subprocess
+import sys
+
 import pytest
 
 from backend.bus import keys
-from tests.labproc import ROOT, Client, free_port, helilab, stop
+from tests.labproc import ROOT, Client, free_port, helilab, stop, wait_for
 
 CHROMIUM = os.environ.get("HELILAB_CHROMIUM") or shutil.which("chromium") or "/usr/bin/chromium"
 ARTIFACTS = ROOT / "test-artifacts"
@@ -23,6 +27,7 @@ ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--d
         "--disable-sync", "--no-first-run", "--disable-quic"]
 DESKTOP = {"width": 1280, "height": 800}
 PHONE = {"viewport": {"width": 390, "height": 844}, "has_touch": True, "is_mobile": True}
+PILOT, PILOT_PASSWORD = "pilot", "pilot-test-password"      # the lab's admin in the shared lab
 
 playwright = pytest.importorskip("playwright.sync_api", reason="the test extra installs playwright")
 if not Path(CHROMIUM).exists():  # .ci/run installs Debian's chromium; say so rather than pass
@@ -57,15 +62,43 @@ class BusSpy:
             s.undeclare()
 
 
-class Lab:
-    """``helilab up`` on free ports, a client on its router and the console's URL."""
+def add_user(data: Path, name: str, role: str, password: str, group: str = "") -> None:
+    """``helilab users add`` against the lab's database in ``data`` (before or while the lab runs)."""
+    data.mkdir(parents=True, exist_ok=True)
+    res = subprocess.run([sys.executable, "-m", "backend.cli", "users", "add", name, "--role", role, "--group", group,
+                          "--password-stdin", "--lab-db", str(data / "lab.db")], input=password + "\n",
+                         capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert res.returncode == 0, res.stderr
 
-    def __init__(self, recordings: Path) -> None:
+
+def _listening(endpoint: str) -> bool:
+    import socket
+
+    host, port = endpoint.split("/", 1)[1].rsplit(":", 1)
+    with socket.socket() as sock:
+        return sock.connect_ex((host, int(port))) == 0
+
+
+class Lab:
+    """``helilab up`` on free ports with its data in ``data`` (a user ``pilot``, admin, made first),
+    a client on its router signed in as the console, and the console's URL. ``extra``: more
+    ``helilab up`` arguments (shorter slots and grace periods)."""
+
+    def __init__(self, recordings: Path, *extra: str, data: Path | None = None) -> None:
         self.endpoint, self.port = f"tcp/127.0.0.1:{free_port()}", free_port()
         self.recordings = recordings
-        self.proc = helilab("up", "--port", str(self.port), "--listen", self.endpoint, "--recordings", str(recordings))
-        self.client = Client(self.endpoint)
-        self.client.wait_alive()
+        self.data = data or recordings.parent / f"{recordings.name}-data"
+        add_user(self.data, PILOT, "admin", PILOT_PASSWORD)
+        self.proc = helilab("up", "--port", str(self.port), "--listen", self.endpoint, "--recordings", str(recordings),
+                            "--data", str(self.data), "--foxglove-port", str(free_port()), *extra)
+        self.lab_config = self.data / "lab-access.json"
+        try:
+            wait_for(self.lab_config.exists, 30, "the lab access file")
+            wait_for(lambda: _listening(self.endpoint), 60, "the lab's router")
+            self.client = Client(self.endpoint, lab_config=self.lab_config)
+            self.client.wait_alive(150)      # the backend designs everything first: slow on a busy machine
+        except Exception as exc:
+            raise AssertionError(f"{exc}; helilab up said:\n{stop(self.proc, timeout=20)[-4000:]}") from None
         self.url = f"http://127.0.0.1:{self.port}"
         self.spy = BusSpy(self.client, "cmd/joystick", "cmd/manoeuvre", "cmd/kill", "cmd/arm")
 
@@ -79,7 +112,8 @@ class Lab:
 # later packages' asyncio clients (the Foxglove tests) must not find
 @pytest.fixture(scope="package")
 def lab(tmp_path_factory):
-    lb = Lab(tmp_path_factory.mktemp("recordings"))
+    # leases that outlast the test run: the shared lab's tests fly as one user
+    lb = Lab(tmp_path_factory.mktemp("recordings"), "--slot", "1400", "--idle", "86000")
     yield lb
     lb.close()
 
@@ -92,29 +126,90 @@ def browser():
         b.close()
 
 
-def open_console(browser, url: str, **kw):
-    """A new page on the console, loaded: canvas, panel and the first status drawn."""
-    ctx = browser.new_context(**({"viewport": DESKTOP} | kw))
+# (console URL, user) -> the browser storage of a page that signed in there: later pages of the
+# same user start with it and resume the session as a reload does (each sign-in hashes the
+# password at its production cost, seconds on a loaded machine; test_signin.py tests the form)
+_SIGNED_IN: dict[tuple[str, str], dict] = {}
+
+
+def open_console(browser, url: str, user: str = PILOT, password: str = PILOT_PASSWORD, take: bool = True,
+                 fresh: bool = False, **kw):
+    """A new page on the console, loaded: signed in as ``user`` (where the console asks; with the
+    session of this user's last page here unless ``fresh``), holding the rig's lease (``take``: it
+    joins the queue and waits for its turn), canvas, panel and the first status drawn."""
+    state = None if fresh else _SIGNED_IN.get((url, user))
+    ctx = browser.new_context(**({"viewport": DESKTOP} | kw | ({"storage_state": state} if state else {})))
     pg = ctx.new_page()
     pg.goto(url)
-    pg.wait_for_selector("canvas", timeout=30000)
-    pg.locator(".helilab-status").first.wait_for(timeout=30000)
+    form = pg.get_by_role("button", name="Sign in")
+    status = pg.locator(".helilab-status").first
+    wait_until(lambda: form.count() > 0 or status.count() > 0, 120, "the sign-in form or the console")
+    signed = False
+    if not status.count():
+        sign_in(pg, user, password)
+        signed = True
+    pg.wait_for_selector("canvas", state="attached", timeout=60000)
+    status.wait_for(timeout=30000)
+    if signed and not fresh:
+        _SIGNED_IN[(url, user)] = ctx.storage_state()
     close_notices(pg)
+    if take:
+        take_lease(pg)
     pg.wait_for_timeout(800)
     return pg
 
 
-def close_notices(pg) -> None:
-    """Dismiss the toolkit's software-WebGL notice, which covers the corner of the view."""
-    for _ in range(20):
-        btn = pg.locator(".mantine-Notification-closeButton")
-        if btn.count():
+def text_box(pg, label: str):
+    """The text input labelled exactly ``label``."""
+    return pg.locator(f'div:has(> div > * > label[for="{_label(pg, label, 0).get_attribute("for")}"]) input').first
+
+
+def sign_in(pg, user: str, password: str, invite: str = "") -> None:
+    """Fill the sign-in form and send it."""
+    if invite:
+        text_box(pg, "Invite").fill(invite)
+    else:
+        text_box(pg, "Name").fill(user)
+        text_box(pg, "Password").fill(password)
+    pg.wait_for_timeout(300)                  # the last keystroke reaches the console first
+    pg.get_by_role("button", name="Sign in").click()
+
+
+def take_lease(pg, timeout: float = 90.0) -> None:
+    """Join the rig's queue unless this user flies already, and wait until it does (Arm shown);
+    a console without sign-in or a replay (no queue) is left as it is."""
+    arm, join = pg.get_by_role("button", name="Arm", exact=True), pg.get_by_role("button", name="Join queue")
+    wait_until(lambda: arm.count() or join.count() or pg.get_by_text("REPLAY").count(), 20, "the console's controls")
+    if arm.count() and arm.first.is_visible():
+        return
+    if join.count() and join.first.is_visible():
+        close_notices(pg, 500)
+        join.first.click()
+        wait_until(lambda: arm.count() and arm.first.is_visible(), timeout, "the lease (Arm shown)", step=0.2)
+
+
+def close_notices(pg, wait_ms: int = 2000) -> None:
+    """Dismiss the toolkit's software-WebGL notice, which covers the corner of the view (and any
+    other notice open then), as a person would: with its close button. A closed notice slides out
+    for about half a second; it is waited for, not clicked again (a click on a leaving notice
+    waits for it to stand still)."""
+    waited = 0
+    while waited < wait_ms:
+        buttons = pg.locator(".mantine-Notification-closeButton")
+        if buttons.count():
+            for i in reversed(range(buttons.count())):
+                try:
+                    buttons.nth(i).click(timeout=1000)
+                except playwright.Error:
+                    pass         # it went by itself, or the page is too busy: it only covers a corner
             try:
-                btn.first.click(timeout=5000)
+                pg.locator(".mantine-Notification-root").first.wait_for(state="detached", timeout=2000)
             except playwright.Error:
-                pass             # it went by itself, or the page is too busy: it only covers a corner
-            return
+                pass
+            if not pg.locator("#webgl-software-rendering").count():
+                return
         pg.wait_for_timeout(100)
+        waited += 100
 
 
 def _label(pg, label: str, nth: int):
@@ -155,3 +250,70 @@ def read_lines(proc, into: list[str]) -> threading.Thread:
     th = threading.Thread(target=run, daemon=True)
     th.start()
     return th
+
+
+class RawPage:
+    """A page as the console's websocket sees it, without a browser: every message the console
+    sends it (decoded from viser's wire format), and GUI messages of its own making, as a forged
+    page would send them."""
+
+    def __init__(self, url: str) -> None:
+        import msgspec
+        import viser
+        import zstandard
+        from websockets.sync.client import connect
+
+        self._decode, self._dctx = msgspec.msgpack.decode, zstandard.ZstdDecompressor()
+        self._encode = msgspec.msgpack.encode
+        self.ws = connect(url.replace("http://", "ws://"), origin=url, subprotocols=[f"viser-v{viser.__version__}"],
+                          open_timeout=10, max_size=None)
+        self.messages: list[dict] = []
+        self._lock = threading.Lock()
+        self._thread = threading.Thread(target=self._read, daemon=True)
+        self._thread.start()
+        # a page counts as connected from its first camera message, as a browser's
+        self.send("ViewerCameraMessage", wxyz=(1.0, 0.0, 0.0, 0.0), position=(2.0, -2.0, 1.2), fov=1.3, near=0.01,
+                  far=100.0, image_height=800, image_width=1280, look_at=(0.0, 0.0, 0.3), up_direction=(0.0, 0.0, 1.0))
+
+    def _read(self) -> None:
+        while True:
+            try:
+                raw = self.ws.recv()
+            except Exception:
+                return
+            if isinstance(raw, str):
+                continue
+            size = int.from_bytes(raw[8:16], "little")
+            inner = self._decode(self._dctx.decompress(raw[16:16 + size]))
+            with self._lock:
+                self.messages.extend(m for m in inner.get("messages", []) if isinstance(m, dict))
+
+    def types(self) -> set[str]:
+        with self._lock:
+            return {str(m.get("type")) for m in self.messages}
+
+    def find(self, type_: str, label: str) -> dict | None:
+        """The last ``type_`` message whose props' label is ``label`` (a GUI element's creation)."""
+        with self._lock:
+            for m in reversed(self.messages):
+                if m.get("type") == type_ and (m.get("props") or {}).get("label") == label:
+                    return m
+        return None
+
+    def send(self, type_: str, **fields) -> None:
+        self.ws.send(self._encode({"type": type_, **fields}))
+
+    def set_value(self, uuid: str, value) -> None:
+        """What a page sends when a person edits a value or clicks a button (``True``)."""
+        self.send("GuiUpdateMessage", uuid=uuid, updates={"value": value})
+
+    def sign_in(self, user: str, password: str, timeout: float = 30.0) -> None:
+        wait_until(lambda: self.find("GuiButtonMessage", "Sign in") is not None, timeout, "the sign-in form")
+        self.set_value(self.find("GuiTextMessage", "Name")["uuid"], user)
+        self.set_value(self.find("GuiTextMessage", "Password")["uuid"], password)
+        time.sleep(0.2)
+        self.set_value(self.find("GuiButtonMessage", "Sign in")["uuid"], True)
+        wait_until(lambda: self.find("GuiButtonMessage", "Arm") is not None, timeout, "the console after sign-in")
+
+    def close(self) -> None:
+        self.ws.close()

@@ -25,11 +25,13 @@ DT = 0.002                     # the loop's period [s] (500 Hz)
 
 
 class Camera:
-    """``helilab camera --source test`` on the lab's router, on a free port."""
+    """``helilab camera --source test`` on the lab's router (signed in as the camera, with the
+    lab's data folder, where the key of the console's signed links is), on a free port."""
 
-    def __init__(self, endpoint: str) -> None:
+    def __init__(self, lab) -> None:
         self.port = free_port()
-        self.proc = helilab("camera", "--connect", endpoint, "--source", "test", "--port", str(self.port))
+        self.proc = helilab("camera", "--connect", lab.endpoint, "--lab-config", str(lab.lab_config),
+                            "--data", str(lab.data), "--source", "test", "--port", str(self.port))
         self.out: list[str] = []
         read_lines(self.proc, self.out)
         wait_until(lambda: any("player at" in ln for ln in self.out) or self.proc.poll() is not None,
@@ -44,7 +46,7 @@ class Camera:
 
 @pytest.fixture(scope="module")
 def camera(lab):
-    cam = Camera(lab.endpoint)
+    cam = Camera(lab)
     yield cam
     cam.close()
 
@@ -162,7 +164,7 @@ def test_killing_the_camera_shows_no_video_within_2_s_and_the_loop_flies_on(lab,
         assert ticks > 0.8 * span / DT, f"the loop slowed while the camera died: {ticks} ticks in {span:.1f} s"
         assert not [e for e in lab.client.events if e.get("event") == "stalled"]
         # a camera started again brings the video back
-        again = Camera(lab.endpoint)
+        again = Camera(lab)
         try:
             pg.locator(LIVE).wait_for(timeout=15000)
             assert pg.locator('[data-badge="camera offline"]').count() == 0
@@ -173,8 +175,8 @@ def test_killing_the_camera_shows_no_video_within_2_s_and_the_loop_flies_on(lab,
 
 
 def test_the_replay_console_plays_the_recorded_video(lab, browser, tmp_path):
-    cam = Camera(lab.endpoint)
-    rec = helilab("record", "--connect", lab.endpoint, "--out", str(tmp_path))
+    cam = Camera(lab)
+    rec = helilab("record", "--connect", lab.endpoint, "--lab-config", str(lab.lab_config), "--out", str(tmp_path))
     try:
         time.sleep(5.0)
     finally:
@@ -183,7 +185,8 @@ def test_the_replay_console_plays_the_recorded_video(lab, browser, tmp_path):
     files = sorted(tmp_path.glob("*.mcap"))
     assert files, "no recording"
     port = free_port()
-    proc = helilab("replay", str(files[-1]), "--connect", lab.endpoint, "--port", str(port), "--speed", "0.1")
+    proc = helilab("replay", str(files[-1]), "--connect", lab.endpoint, "--lab-config", str(lab.lab_config),
+                   "--port", str(port), "--speed", "0.1")
     out: list[str] = []
     read_lines(proc, out)
     try:
