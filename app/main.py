@@ -109,22 +109,28 @@ def run_ui(rig_file: str, rig: str | None, connect: list[str], listen: list[str]
         try:
             last = time.monotonic()
             frame = 0
+            failed_at = 0.0
             while not stop.is_set():
                 now = time.monotonic()
-                pose = view.update(link, now - last)
-                last = now
                 frame += 1
-                current = [c for c in consoles.all() if not c.closed]
-                for console in current:
-                    _each(console, "pose", _show_pose, console, pose)
-                if view.plots_due():
-                    _send_plots(link, current)
-                if frame % 6 == 0:
-                    status = view.status_html(link)
+                try:
+                    pose = view.update(link, now - last)
+                    current = [c for c in consoles.all() if not c.closed]
                     for console in current:
-                        _each(console, "refresh", console.refresh, status)
-                if frame % (int(FRAME_HZ) * BROWSERS_EVERY_S) == 0:
-                    consoles.report_operator_browsers(link.lease)
+                        _each(console, "pose", _show_pose, console, pose)
+                    if view.plots_due():
+                        _send_plots(link, current)
+                    if frame % 6 == 0:
+                        status = view.status_html(link)
+                        for console in current:
+                            _each(console, "refresh", console.refresh, status)
+                    if frame % (int(FRAME_HZ) * BROWSERS_EVERY_S) == 0:
+                        consoles.report_operator_browsers(link.lease)
+                except Exception:               # noqa: BLE001: a frame's fault must not end the console
+                    if now - failed_at > 5.0:   # (and with it the whole lab): say so, at most every 5 s
+                        log.exception("a frame failed; the console goes on")
+                        failed_at = now
+                last = now
                 stop.wait(max(0.0, 1.0 / FRAME_HZ - (time.monotonic() - now)))
         finally:
             stop.set()
@@ -212,13 +218,22 @@ def _send_plots(link: RigLink, consoles: list[ClientConsole]) -> None:
     mode = link.latest.mode if link.latest is not None else "lqr_i"
     cache: dict[float, list] = {}
     for console in consoles:
-        win = float(console.plots.window.value)
+        if console.closed:                # signed out or gone since the frame began
+            continue
+        try:
+            win = float(console.plots.window.value)
+        except Exception:                 # noqa: BLE001: its panel went meanwhile
+            continue
         if win not in cache:
             rows = link.buffer.window(win, max_points=WINDOW_POINTS)
             cache[win] = plot_data(rows, mode) if len(rows) > 1 else []
         if cache[win]:
-            with console.client.atomic():
-                console.plots.show(cache[win])
+            _each(console, "plots", _show_plots, console, cache[win])
+
+
+def _show_plots(console: ClientConsole, data: list) -> None:
+    with console.client.atomic():
+        console.plots.show(data)
 
 
 def _prove_alive(console: ClientConsole, stop: threading.Event) -> None:

@@ -115,7 +115,9 @@ def lab(tmp_path_factory):
     # leases that outlast the test run: the shared lab's tests fly as one user
     lb = Lab(tmp_path_factory.mktemp("recordings"), "--slot", "1400", "--idle", "86000")
     yield lb
-    lb.close()
+    log = lb.close()
+    # a part that stopped (helilab up then stops the rest) or a traceback fails the run with its log
+    assert "a part stopped" not in log and "Traceback" not in log, log[-6000:]
 
 
 @pytest.fixture(scope="package")

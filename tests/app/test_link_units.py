@@ -86,3 +86,55 @@ def test_a_lease_whose_time_left_is_no_number_of_seconds_is_dropped(link, left):
     feed(link, key, json.dumps(good).encode())
     feed(link, key, json.dumps({**good, "epoch": 4, "time_left_s": left}).encode())
     assert link.lease["epoch"] == 3
+
+
+class _Window:
+    def __init__(self, fails: bool) -> None:
+        self.fails = fails
+
+    @property
+    def value(self) -> float:
+        if self.fails:
+            raise RuntimeError("the handle was removed")
+        return 10.0
+
+
+class _Plots:
+    def __init__(self, window_fails: bool = False, show_fails: bool = False) -> None:
+        self.window, self.show_fails, self.shown = _Window(window_fails), show_fails, []
+
+    def show(self, data) -> None:
+        if self.show_fails:
+            raise RuntimeError("the plot was removed")
+        self.shown.append(data)
+
+
+class _Client:
+    def atomic(self):
+        import contextlib
+
+        return contextlib.nullcontext()
+
+
+class _Console:
+    def __init__(self, plots: _Plots, closed: bool = False) -> None:
+        self.plots, self.closed, self.client, self.who = plots, closed, _Client(), "browser"
+
+
+@pytest.mark.parametrize("gone", [dict(window_fails=True), dict(show_fails=True), dict(closed=True)])
+def test_a_console_signed_out_mid_frame_costs_the_others_no_plots(link, gone):
+    """A browser that signs out while a frame is sent (its panel removed on the pool) neither raises
+    out of the frame, which would stop the console process and with it the lab, nor keeps the
+    other browsers from their plots."""
+    from app.main import _send_plots
+
+    for seq in range(1, 400):
+        feed(link, link.keys.telemetry, tick(seq))
+    closed = gone.pop("closed", False)
+    leaving = _Console(_Plots(**gone), closed=closed)
+    if closed:
+        leaving.plots.show_fails = True
+    staying = _Console(_Plots())
+    _send_plots(link, [leaving, staying])
+    assert len(staying.plots.shown) == 1 and staying.plots.shown[0]
+    assert leaving.plots.shown == []
