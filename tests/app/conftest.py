@@ -8,6 +8,7 @@ import json
 import re
 import os
 import shutil
+import signal
 import threading
 import time
 from collections import deque
@@ -19,7 +20,7 @@ import sys
 import pytest
 
 from backend.bus import keys
-from tests.labproc import ROOT, Client, free_port, helilab, stop, wait_for
+from tests.labproc import ROOT, Client, free_port, helilab, wait_for
 
 CHROMIUM = os.environ.get("HELILAB_CHROMIUM") or shutil.which("chromium") or "/usr/bin/chromium"
 ARTIFACTS = ROOT / "test-artifacts"
@@ -91,6 +92,10 @@ class Lab:
         add_user(self.data, PILOT, "admin", PILOT_PASSWORD)
         self.proc = helilab("up", "--port", str(self.port), "--listen", self.endpoint, "--recordings", str(recordings),
                             "--data", str(self.data), "--foxglove-port", str(free_port()), *extra)
+        # every part of the lab logs into this one pipe: read it all along, or a full pipe would
+        # stop each part at its next log line
+        self.lines: list[str] = []
+        self._reader = read_lines(self.proc, self.lines)
         self.lab_config = self.data / "lab-access.json"
         try:
             wait_for(self.lab_config.exists, 30, "the lab access file")
@@ -98,22 +103,34 @@ class Lab:
             self.client = Client(self.endpoint, lab_config=self.lab_config)
             self.client.wait_alive(150)      # the backend designs everything first: slow on a busy machine
         except Exception as exc:
-            raise AssertionError(f"{exc}; helilab up said:\n{stop(self.proc, timeout=20)[-4000:]}") from None
+            raise AssertionError(f"{exc}; helilab up said:\n{self._stop()[-4000:]}") from None
         self.url = f"http://127.0.0.1:{self.port}"
         self.spy = BusSpy(self.client, "cmd/joystick", "cmd/manoeuvre", "cmd/kill", "cmd/arm")
+
+    def _stop(self) -> str:
+        """Ctrl-C to ``helilab up`` (it stops its parts, motors at 0 V first); all it said."""
+        self.proc.send_signal(signal.SIGINT)
+        try:
+            self.proc.wait(20)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+        self._reader.join(10)                # the pipe ends once the last part has exited
+        return "".join(self.lines)
 
     def close(self) -> str:
         self.spy.close()
         self.client.close()
-        return stop(self.proc, timeout=20)
+        return self._stop()
 
 
 # package scope: Playwright's sync API keeps an asyncio loop running while it is open, which
 # later packages' asyncio clients (the Foxglove tests) must not find
 @pytest.fixture(scope="package")
 def lab(tmp_path_factory):
-    # leases that outlast the test run: the shared lab's tests fly as one user
-    lb = Lab(tmp_path_factory.mktemp("recordings"), "--slot", "1400", "--idle", "86000")
+    # leases that outlast the test run (no slot end, idle limit or grace period after the user's
+    # last page closed): the shared lab's tests fly as one user, page after page
+    lb = Lab(tmp_path_factory.mktemp("recordings"), "--slot", "1400", "--idle", "86000", "--grace", "86000")
     yield lb
     log = lb.close()
     # a part that stopped (helilab up then stops the rest) or a traceback fails the run with its log
@@ -195,8 +212,8 @@ def close_notices(pg, wait_ms: int = 2000) -> None:
     other notice open then), as a person would: with its close button. A closed notice slides out
     for about half a second; it is waited for, not clicked again (a click on a leaving notice
     waits for it to stand still)."""
-    waited = 0
-    while waited < wait_ms:
+    deadline = time.monotonic() + wait_ms / 1000
+    while time.monotonic() < deadline:
         buttons = pg.locator(".mantine-Notification-closeButton")
         if buttons.count():
             for i in reversed(range(buttons.count())):
@@ -211,7 +228,6 @@ def close_notices(pg, wait_ms: int = 2000) -> None:
             if not pg.locator("#webgl-software-rendering").count():
                 return
         pg.wait_for_timeout(100)
-        waited += 100
 
 
 def _label(pg, label: str, nth: int):

@@ -130,6 +130,7 @@ def test_a_console_signed_out_mid_frame_costs_the_others_no_plots(link, gone):
 
     for seq in range(1, 400):
         feed(link, link.keys.telemetry, tick(seq))
+    gone = dict(gone)                       # the parametrized case stays as it is
     closed = gone.pop("closed", False)
     leaving = _Console(_Plots(**gone), closed=closed)
     if closed:

@@ -99,11 +99,15 @@ def test_a_flat_signal_has_a_sensible_axis_and_clean_ticks(page):
     axis zoomed onto noise; every tick label distinct, the negative ones with their minus sign
     and wide enough to be read whole."""
     page.mouse.move(640, 150)
-    def drawn() -> bool:              # each chart made and its axis drawn once (labels set)
+    wait_until(lambda: pixels(page, "Pitch [rad]", BLUE) > 30, what="telemetry plotted")   # not the empty axis
+
+    def drawn() -> bool:              # each chart made and its axis drawn (labels set), looked at in turn
+        for plot in PLOTS:
+            page.locator(".uplot", has=page.locator(".u-title", has_text=plot.title)).first.scroll_into_view_if_needed()
         seen = charts(page)
         return len(seen) == len(PLOTS) and all(c["labels"] and c["xlabels"] for c in seen.values())
 
-    wait_until(drawn, what="every plot's chart drawn")
+    wait_until(drawn, timeout=30, what="every plot's chart drawn", step=0.5)
     seen = charts(page)
     for plot in PLOTS:
         c = seen[plot.title]

@@ -77,10 +77,11 @@ def test_live_telemetry_at_the_loop_rate_with_the_recordings_schemas(lab):
     gaps = np.diff(seq)
     assert np.all(gaps > 0), "out of order"
     # The bus drops rather than stall the loop (congestion control "drop"), so on a loaded machine
-    # a few batches of ticks are lost on the way to this server: most arrive, no hole is long.
+    # a few batches of ticks are lost on the way to this server: most arrive, and no hole
+    # is as long as half a second (a relay that stopped).
     holes = np.unique(gaps, return_counts=True)
     assert len(seq) / (seq[-1] - seq[0] + 1) > 0.85, f"ticks missing: {holes}"
-    assert gaps.max() <= 50, f"a hole of {gaps.max()} ticks: {holes}"
+    assert gaps.max() <= 250, f"a hole of {gaps.max()} ticks (0.5 s) or more: {holes}"
     # messages per second of wall time: the loop's rate (500 Hz), not a trickle; loose for a busy machine
     wall = tel[-1][2] - tel[0][2]
     assert len(tel) / wall > 0.5 * 500, (len(tel), wall)

@@ -139,7 +139,7 @@ def test_the_students_recordings_from_the_lab_index_download_as_mcap_csv_and_mat
         sub = s.declare_subscriber(k.record_status, lambda x: status.append(json.loads(x.payload.to_bytes())))
         wait_for(lambda: status, 30, "rig1's recorder")
         # the recorder takes record/cmd under the current lease only: the student's, from the bus
-        epoch = [m for _, m in lab["bus"]["rig1/lease"] if m.get("operator") == STUDENT][-1]["epoch"]
+        epoch = [m for _, m in list(lab["bus"]["rig1/lease"]) if m.get("operator") == STUDENT][-1]["epoch"]
         s.put(k.record_cmd, json.dumps({"start": True, "epoch": epoch}).encode())
         wait_for(lambda: status[-1]["recording"], 15, "recording")
         file = status[-1]["file"]
