@@ -7,6 +7,7 @@ Zenoh client sessions signing in with an identity's credentials (or none, or wro
 from __future__ import annotations
 
 import contextlib
+import signal
 import time
 
 import pytest
@@ -261,13 +262,16 @@ def test_a_replay_and_its_own_console_work_under_access_control(lab, tmp_path):
         proc = helilab("replay", str(path), "--connect", endpoint, "--lab-config", str(access.path),
                        "--port", str(free_port()), "--speed", "1")
         out: list[str] = []
-        threading.Thread(target=lambda: out.extend(iter(proc.stdout.readline, "")), daemon=True).start()
+        reader = threading.Thread(target=lambda: out.extend(iter(proc.stdout.readline, "")), daemon=True)
+        reader.start()
         try:
             wait_for(lambda: any("replay console at http://" in ln for ln in out), 60, "the replay's console")
             wait_for(lambda: len(frames) > 50, 20, "the replay's telemetry")
             assert unpack_telemetry(frames[-1]).y[1] == pytest.approx(-0.5)
         finally:
             sub.undeclare()
-            stop(proc, timeout=20)
+            proc.send_signal(signal.SIGINT)
+            proc.wait(20)
+            reader.join(10)                      # this thread alone reads the pipe, to its end
     text = "".join(out)
     assert "did not start" not in text and "Traceback" not in text, text[-3000:]
