@@ -20,12 +20,17 @@ def lab():
     lab.close()
 
 
+def until_latest(c, cond, timeout: float = 3.0) -> None:
+    """Wait until the latest telemetry sample satisfies ``cond`` (at most ``timeout`` s), and assert it."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and not cond(c.latest()):
+        time.sleep(0.01)
+    assert cond(c.latest())
+
+
 def arm_and_wait(c):
     c.put(keys.RigKeys(RIG).arm, {})
-    deadline = time.monotonic() + 3
-    while time.monotonic() < deadline and not c.latest().armed:
-        time.sleep(0.02)
-    assert c.latest().armed
+    until_latest(c, lambda tm: tm.armed)
 
 
 def test_telemetry_streams_at_the_loop_rate(lab):
@@ -109,11 +114,8 @@ def test_good_configuration_is_applied_with_new_gains(lab):
 def test_kill_is_latched_until_arm(lab):
     c = lab.client
     c.put(keys.RigKeys(RIG).kill, {})
-    deadline = time.monotonic() + 3
-    while time.monotonic() < deadline and not c.latest().flags & F_KILLED:
-        time.sleep(0.01)
+    until_latest(c, lambda tm: tm.flags & F_KILLED)
     first = c.latest().seq          # a tick at or after the kill's (telemetry may lag on a busy machine)
-    assert c.latest().flags & F_KILLED
     c.hold(keys.RigKeys(RIG).joystick, {"x": 0.0, "y": -1.0, "held": True}, 1.0)
     # every tick since the kill showed, through a second of full stick: no voltage, killed, disarmed
     since = [tm for _, tm in list(c.telemetry) if tm.seq >= first]
