@@ -8,7 +8,11 @@ from argon2.exceptions import InvalidHashError, VerificationError
 from backend.access.fields import FieldError
 
 MIN_LENGTH, MAX_LENGTH = 8, 256
-PRODUCTION = PasswordHasher()   # argon2id with the library's current recommended cost (RFC 9106)
+# argon2id at OWASP's recommended cost (19 MiB, 2 passes, 1 lane). The library's default (RFC 9106's
+# 64 MiB, 3 passes, 4 lanes) spends both cores of a lab PC for a fifth of a second a sign-in, beside a
+# real-time loop; one lane of 19 MiB keeps a core free. Stored hashes carry their own cost, so older
+# ones still verify and are rehashed at this cost at their next sign-in.
+PRODUCTION = PasswordHasher(time_cost=2, memory_cost=19456, parallelism=1)
 _HASHER = PRODUCTION
 
 

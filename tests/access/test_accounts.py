@@ -217,9 +217,22 @@ def test_the_users_commands(tmp_path, capsys, monkeypatch):
     assert "user_added" in out and "users_imported" in out and "booked" in out
 
 
-def test_production_hashing_is_argon2id_at_the_recommended_cost():
+def test_production_hashing_is_argon2id_at_owasps_recommended_cost():
     from backend.access import passwords
 
     stored = passwords.PRODUCTION.hash("correct horse")
-    assert stored.startswith("$argon2id$v=19$m=65536,t=3,p=4$")
+    assert stored.startswith("$argon2id$v=19$m=19456,t=2,p=1$")
     assert passwords.PRODUCTION.verify(stored, "correct horse")
+
+
+def test_a_hash_at_another_cost_still_signs_in_and_is_rehashed_at_the_current_one(db, tmp_path):
+    from argon2 import PasswordHasher
+
+    from backend.access import passwords
+
+    old = PasswordHasher(time_cost=3, memory_cost=2048, parallelism=2).hash("correct horse")
+    db._db.execute("UPDATE users SET pw_hash = ? WHERE name = 'alice'", (old,))
+    assert db.authenticate("alice", "correct horse")["name"] == "alice"
+    raw = sqlite3.connect(tmp_path / "lab.db").execute("SELECT pw_hash FROM users WHERE name='alice'").fetchone()[0]
+    assert raw != old and not passwords.needs_rehash(raw)
+    assert db.authenticate("alice", "correct horse")["name"] == "alice"
