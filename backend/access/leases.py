@@ -28,12 +28,13 @@ class LeasePolicy:
     warn_s: float = 2 * 60.0         # warn this long before the end
     idle_s: float = 3 * 60.0         # no operator input this long ends the lease
     grace_s: float = 10.0            # the operator's last browser gone this long ends it
+    claim_s: float = 60.0            # a user granted the rig with no console open has this long (at least grace_s) to open one
     landing_timeout_s: float = 60.0  # a landing not confirmed by then: the rig is killed
 
     def __post_init__(self) -> None:
         import math
 
-        for name in ("slot_s", "warn_s", "idle_s", "grace_s", "landing_timeout_s"):
+        for name in ("slot_s", "warn_s", "idle_s", "grace_s", "claim_s", "landing_timeout_s"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and 0 < v <= 86400):
                 raise ValueError(f"lease policy {name} must be within 0..86400 s, got {v!r}")
@@ -63,10 +64,13 @@ class LeaseBook:
     expires: float = 0.0
     last_input: float = 0.0
     away_since: float | None = None
+    away_for_s: float = 0.0          # how long the operator may stay away from away_since ...
+    away_why: str = ""               # ... and why the lease ends after that
     warned: bool = False
     ended_why: str = ""
     landing_since: float = 0.0
     queue: list[tuple[str, str]] = field(default_factory=list)     # (user, group) in order
+    present: dict[str, int] = field(default_factory=dict)          # browsers open per user, as consoles report
     bookings: list[Booking] = field(default_factory=list)
 
     # --- users ------------------------------------------------------------------------------
@@ -96,13 +100,17 @@ class LeaseBook:
             self.last_input = now
 
     def browsers(self, user: str, count: int, now: float) -> None:
-        """How many browsers ``user`` has open (the grace period starts when it drops to 0)."""
+        """How many browsers ``user`` has open (the grace period starts when the operator's drops to 0)."""
+        if count > 0:
+            self.present[user] = count
+        else:
+            self.present.pop(user, None)
         if user != self.operator:
             return
         if count > 0:
             self.away_since = None
         elif self.away_since is None:
-            self.away_since = now
+            self.away_since, self.away_for_s, self.away_why = now, self.policy.grace_s, "operator left"
 
     # --- teaching assistants ----------------------------------------------------------------
     def end(self, why: str, now: float) -> list[tuple]:
@@ -142,8 +150,8 @@ class LeaseBook:
             return self._end("expired", now)
         if now - self.last_input >= p.idle_s:
             return self._end("idle", now)
-        if self.away_since is not None and now - self.away_since >= p.grace_s:
-            return self._end("operator left", now)
+        if self.away_since is not None and now - self.away_since >= self.away_for_s:
+            return self._end(self.away_why, now)
         if booked is not None and self.group != booked.group:
             return self._end(f"booked by group {booked.group}", now)
         if not self.warned and self.expires - now <= p.warn_s:
@@ -186,7 +194,12 @@ class LeaseBook:
         self.state, self.operator, self.group = "leased", user, group
         self.since = self.last_input = now
         self.expires = now + self.policy.slot_s
-        self.away_since, self.warned, self.ended_why = None, False, ""
+        self.warned, self.ended_why = False, ""
+        if self.present.get(user, 0) > 0:
+            self.away_since = None
+        else:                            # granted while away (queued from the lobby, or the page closed)
+            self.away_since, self.away_why = now, "not claimed"
+            self.away_for_s = max(self.policy.claim_s, self.policy.grace_s)
         return [("grant", user, self.epoch)]
 
     def _end(self, why: str, now: float) -> list[tuple]:

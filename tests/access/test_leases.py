@@ -6,11 +6,15 @@ import pytest
 
 from backend.access.leases import Booking, LeaseBook, LeasePolicy
 
-P = LeasePolicy(slot_s=600, warn_s=120, idle_s=180, grace_s=10, landing_timeout_s=60)
+P = LeasePolicy(slot_s=600, warn_s=120, idle_s=180, grace_s=10, claim_s=60, landing_timeout_s=60)
 
 
-def book() -> LeaseBook:
-    return LeaseBook("default", P)
+def book(away: tuple[str, ...] = ()) -> LeaseBook:
+    """A rig's lease book whose users have a console open, except those ``away``."""
+    b = LeaseBook("default", P)
+    for user in {"ann", "bob", "cid", "zed"} - set(away):
+        b.browsers(user, 1, 0.0)
+    return b
 
 
 def test_the_first_user_gets_a_free_rig_and_the_next_one_queues():
@@ -114,3 +118,33 @@ def test_epochs_only_grow():
         seen.append(b.epoch)
         b.landed(i * 10.0 + 2)
     assert seen == sorted(seen) and len(set(seen)) == len(seen)
+
+
+def test_a_user_granted_the_rig_with_no_console_open_has_the_claim_period_to_open_one():
+    b = book(away=("bob",))
+    b.join("ann", "g1", 0)
+    b.join("bob", "g2", 1)                    # queued from the lobby: no console open
+    b.leave("ann", 10)
+    assert b.landed(20) == [("grant", "bob", 3)]
+    assert b.tick(20 + P.claim_s - 1) == []
+    assert b.tick(20 + P.claim_s) == [("land", 3, "not claimed")]
+    # one who opens the console meanwhile keeps it, and the grace period holds again once they leave
+    b.landed(90)
+    b.join("bob", "g2", 91)
+    b.browsers("bob", 1, 100)
+    assert b.tick(91 + P.claim_s + 1) == []
+    b.browsers("bob", 0, 160)
+    assert b.tick(160 + P.grace_s - 1) == [] and b.tick(160 + P.grace_s) == [("land", 5, "operator left")]
+
+
+@pytest.mark.parametrize("claim, grace", [(1.0, 10.0), (60.0, 10.0)])
+def test_the_claim_period_is_never_shorter_than_the_grace_period(claim, grace):
+    b = LeaseBook("default", LeasePolicy(grace_s=grace, claim_s=claim))
+    b.join("ann", "g1", 0)
+    wait = max(claim, grace)
+    assert b.tick(wait - 0.5) == [] and b.tick(wait) == [("land", 1, "not claimed")]
+
+
+def test_a_policy_refuses_a_claim_period_out_of_range():
+    with pytest.raises(ValueError, match="claim_s"):
+        LeasePolicy(claim_s=float("nan"))
