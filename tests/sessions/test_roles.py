@@ -15,7 +15,7 @@ from backend.bus import keys
 from tests.app.conftest import Lab, RawPage, add_user, close_notices, open_console, wait_until
 
 PASSWORD = "a-test-password"
-SLOT_MIN, IDLE_S, GRACE_S = 0.75, 20.0, 4.0
+SLOT_MIN, IDLE_S, GRACE_S = 0.5, 20.0, 4.0       # 30 s slots (the TA extends alice's), 20 s idle limit
 K = keys.RigKeys("default")
 MOTOR_CONTROLS = ("Arm", "Take off", "Land", "Apply", "Record", "Release")
 
@@ -65,6 +65,10 @@ def fly_up(pg, seconds: float) -> None:
 def test_operator_flies_spectator_watches_without_controls_and_the_ta_has_its_panel(short_lab, pages):
     alice, bob, tess = pages["alice"], pages["bob"], pages["tess"]
     assert lease(short_lab)["operator"] == "alice"
+    # the TA gives alice more than the short slot, from the TA panel
+    left = lease(short_lab)["time_left_s"]
+    tess.get_by_role("button", name="Extend 5 min", exact=True).click()
+    wait_until(lambda: lease(short_lab)["time_left_s"] > left + 200, 10, "alice's lease extended by 5 min")
     for name in MOTOR_CONTROLS + ("KILL",):
         assert button(bob, name).count() == 0, f"the spectator has {name}"
     assert button(bob, "Join queue").count() == 1
@@ -107,6 +111,7 @@ def test_a_forged_arm_from_a_spectator_page_changes_nothing_on_the_bus(short_lab
 
 def test_the_operator_leaving_lands_the_rig_and_the_next_in_the_queue_flies(short_lab, pages):
     alice, bob = pages["alice"], pages["bob"]
+    fly_up(alice, 0.2)
     button(bob, "Join queue").click()
     wait_until(lambda: "bob" in lease(short_lab).get("queue", []), 10, "bob queued")
     wait_until(lambda: "you are number 1" in bob.locator(".helilab-lease").inner_text(), 10, "bob's place shown")
