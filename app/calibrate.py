@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import html
 import logging
+import math
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -24,13 +25,14 @@ from app.link import RigLink
 log = logging.getLogger(__name__)
 FOLLOW_S = 0.5          # how often a running step is asked for its progress
 FOLLOW_FOR_S = 180.0    # a step followed longer than this is left to the Refresh button
+LEVEL_S = (2.0, 120.0, 15.0)   # a measurement's level seconds: min, max (the backend refuses others), default
 
 REST = ("**1 · Rest.** Land and disarm, rest the arm on the table and let it come to a stop. "
         "*Zero encoders* makes this pose read p = 0, λ = 0 and e = −e_off (the rig file's); the wizard "
         "then checks the reading stays steady for a second.")
 HOVER = ("**2 · Hover.** Switch to feed-forward, Arm, climb with the stick and hold the arm level. "
          "*Measure hover* averages V_s over half-second windows where |e| < 1°, |ė| < 0.02 rad/s and "
-         "|p| < 2°, until 15 s of them: that is V_s*.")
+         "|p| < 2°, until *Level* seconds of them (15 by default): that is V_s*.")
 TRIM = ("**3 · Pitch trim.** Keep it level and hold the pitch at 0 with the stick's sideways axis. "
         "*Measure trim* averages the V_d that holds it there (the imbalance that shows as drift).")
 REVIEW = ("**4 · Review and save.** *Review* shows the rig as it is and as measured, with the gains each "
@@ -39,6 +41,18 @@ REVIEW = ("**4 · Review and save.** *Review* shows the rig as it is and as meas
 ROWS = (("v_s_star", "V_s* [V]", "{:.4f}"), ("v_d_trim", "V_d trim [V]", "{:+.4f}"), ("k_f", "K_f [N/V]", "{:.4f}"),
         ("pitch_imbalance", "imbalance [N m]", "{:+.2e}"), ("K1", "K1", "{:.4f}"), ("K2", "K2", "{:.4f}"),
         ("K3", "K3", "{:.4f}"))
+
+
+def level_seconds(value: Any) -> float:
+    """A browser's level seconds as the backend takes them: within :data:`LEVEL_S`, the default
+    for anything that is not a finite number."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError, OverflowError):
+        return LEVEL_S[2]
+    if isinstance(value, bool) or not math.isfinite(v):
+        return LEVEL_S[2]
+    return min(max(v, LEVEL_S[0]), LEVEL_S[1])
 
 
 def _fmt_k(rows: list[list[float]]) -> str:
@@ -117,13 +131,15 @@ class CalibrationPanel:
             gui.add_markdown(HOVER)
             ff = gui.add_button("Feed-forward", hint="switch the controller to feed-forward (Part 1)")
             ff.on_click(lambda _: self.pool.submit(self._feedforward))
+            self.level_s = gui.add_number("Level [s]", initial_value=LEVEL_S[2], min=LEVEL_S[0], max=LEVEL_S[1],
+                                          step=1.0, hint="seconds of level flight each measurement averages")
             hover = gui.add_button_group("Hover", options=("Measure hover", "Stop"))
-            hover.on_click(lambda ev: self.pool.submit(self.ask, {"do": "measure", "step": "hover"}
+            hover.on_click(lambda ev: self.pool.submit(self.ask, self._measure("hover")
                                                        if ev.target.value == "Measure hover" else {"do": "stop"}))
             self.hover_md = gui.add_markdown("")
             gui.add_markdown(TRIM)
             trim = gui.add_button_group("Trim", options=("Measure trim", "Stop"))
-            trim.on_click(lambda ev: self.pool.submit(self.ask, {"do": "measure", "step": "trim"}
+            trim.on_click(lambda ev: self.pool.submit(self.ask, self._measure("trim")
                                                       if ev.target.value == "Measure trim" else {"do": "stop"}))
             self.trim_md = gui.add_markdown("")
             gui.add_markdown(REVIEW)
@@ -143,6 +159,11 @@ class CalibrationPanel:
             self.pool.submit(self.ask, {})
 
     # --- requests (on the pool) ---------------------------------------------------------
+    def _measure(self, step: str) -> dict[str, Any]:
+        """The measure request for ``step`` with the page's level seconds (a browser's number: kept
+        within :data:`LEVEL_S`, the default when it is not a finite number)."""
+        return {"do": "measure", "step": step, "seconds": level_seconds(self.level_s.value)}
+
     def _query(self, body: dict[str, Any]) -> dict[str, Any]:
         """One request through the browser's link (which checks the role and adds the lease's epoch)."""
         return self.link.calibration(body)

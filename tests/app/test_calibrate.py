@@ -17,13 +17,14 @@ import pytest
 
 from backend.bus import keys
 from plant.params import params_from_dict
-from tests.app.conftest import PHONE, close_notices, open_console, wait_until
+from tests.app.conftest import PHONE, close_notices, number_box, open_console, wait_until
 from tests.labproc import Client, helilab, router, stop, wait_for
 from tests.runtime.calib_pilot import LevelPilot
 from tests.runtime.test_calibration import NOISE, TRUE_VS, rig_files, true_trim
 from tests.labproc import free_port
 
 K = keys.RigKeys("calibtest")
+LEVEL_S = 6                           # seconds of level flight per measurement
 
 
 @pytest.fixture(scope="module")
@@ -123,6 +124,11 @@ def test_a_person_walks_the_wizard_and_saves_the_rig(browser, calib_lab):
         pilot = LevelPilot(c, "calibtest", joystick=True)
         pilot.start()
         try:
+            # six seconds of level flight per measurement rather than fifteen (the backend test
+            # checks the fifteen-second accuracy); typed as a person types a number
+            box = number_box(pg, "Level [s]")
+            box.fill(str(LEVEL_S))
+            box.press("Enter")
             wait_until(lambda: abs(c.latest().y[1]) < 0.01, 60, "the arm held level")
             press_until(pg, "Measure hover", "^measuring: ", c)          # it says it is measuring
             hover = wizard_text(pg, "measured: V_s\\*", 120, c)
@@ -132,6 +138,7 @@ def test_a_person_walks_the_wizard_and_saves_the_rig(browser, calib_lab):
             pilot.stop()
         assert not pilot.errors
         got = state(c)["steps"]
+        assert LEVEL_S <= got["hover"]["level_s"] < 15 and LEVEL_S <= got["trim"]["level_s"] < 15, got
         assert got["hover"]["value"] == pytest.approx(TRUE_VS, rel=0.01), got["hover"]
         assert got["trim"]["value"] == pytest.approx(true_trim(truth), rel=0.10), got["trim"]
         assert f"{got['hover']['value']:.3f} V" in hover and f"{got['trim']['value']:.3f} V" in trim
