@@ -63,17 +63,26 @@ def test_a_page_that_never_signs_in_gets_the_form_and_no_rig_state(lab, browser)
         pg.context.close()
 
 
-@pytest.mark.parametrize("name,password", [(PILOT, "not-the-password"), ("nobody-of-that-name", PILOT_PASSWORD),
-                                           ("x'; DROP TABLE users; --", "a")])
-def test_a_wrong_name_or_password_gets_one_message(lab, browser, name, password):
+WRONG = [(PILOT, "not-the-password"), ("nobody-of-that-name", PILOT_PASSWORD), ("x'; DROP TABLE users; --", "a")]
+
+
+def test_a_wrong_name_or_password_gets_one_message(lab, browser):
+    """A wrong password, an unknown name and SQL in the name, tried one after another on one form as
+    a person retries: the same message each time, the password box emptied, and no console."""
     pg = fresh_page(browser)
     try:
         pg.goto(lab.url)
         pg.get_by_role("button", name="Sign in").wait_for(timeout=30000)
         close_notices(pg)
-        sign_in(pg, name, password)
-        pg.get_by_text("wrong name or password").wait_for(timeout=15000)
-        assert pg.locator(".helilab-status").count() == 0
+        said = []
+        for name, password in WRONG:
+            sign_in(pg, name, password)
+            wait_until(lambda: text_box(pg, "Password").input_value() == "", 15, "the reply (password emptied)")
+            msg = pg.get_by_text("wrong name or password")
+            msg.wait_for(timeout=15000)
+            said.append(msg.inner_text())
+            assert pg.locator(".helilab-status").count() == 0
+        assert said == [said[0]] * len(WRONG), said
     finally:
         pg.context.close()
 
