@@ -62,7 +62,9 @@ def _delivered(lab, sender: str, key: str, payload: bytes, receiver: str = "obse
         for _ in range(5):
             tx.put(key, payload)
             time.sleep(0.05)
-        time.sleep(0.4)
+        deadline = time.monotonic() + 0.4          # a denied put is given the same time to arrive
+        while payload not in got and time.monotonic() < deadline:
+            time.sleep(0.02)
         sub.undeclare()
     return payload in got
 
