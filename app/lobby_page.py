@@ -97,7 +97,7 @@ class LobbyPage:
         if reply.get("ok"):
             place = reply.get("place")
             self.message.content = (f"{rig}: " + ("you left the queue" if do == "leave" else
-                                    "the rig is yours: open its console" if reply.get("lease", {}).get("operator")
+                                    "the rig is yours: open its console within a minute" if reply.get("lease", {}).get("operator")
                                     == self.account.name else f"you are number {place} in the queue"))
         else:
             self.message.content = f"{rig}: refused: {str((reply.get('error') or {}).get('message', ''))[:200]}"

@@ -29,6 +29,7 @@ FRAME_HZ = 30.0
 JOYSTICK_HZ = 100.0
 HEARTBEAT_S = 0.2
 BROWSERS_EVERY_S = 5
+MAX_REPORTED = 50        # users whose browsers are reported each time (the operator and the queue's head)
 
 
 def run_ui(rig_file: str, rig: str | None, connect: list[str], listen: list[str], host: str, port: int,
@@ -185,10 +186,12 @@ class Consoles:
                 console.link.report("browsers", {"count": count})
 
     def report_operator_browsers(self, lease: dict) -> None:
-        """Every few seconds, the operator's browsers (a lost message must not end a lease)."""
+        """Every few seconds, the browsers of the operator and of everyone queued (a lost message must
+        not end a lease, and the lease authority forgets a presence that is not repeated)."""
         op = lease.get("operator") if lease.get("state") == "leased" else None
-        if op:
-            mine = self.of(str(op))
+        queue = lease.get("queue") if isinstance(lease.get("queue"), list) else []
+        for name in dict.fromkeys([op, *queue][:MAX_REPORTED]):
+            mine = self.of(str(name)) if name else []
             if mine:
                 mine[0].link.report("browsers", {"count": len(mine)})
 

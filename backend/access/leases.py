@@ -9,7 +9,8 @@ landing         the lease ended (``ended_why``): the rig is being landed; nobody
 ==============  =============================================================================
 
 A lease ends at expiry, on release, when a TA ends it, after :attr:`LeasePolicy.idle_s` without
-operator input, :attr:`LeasePolicy.grace_s` after the operator's last browser went away, or when
+operator input, :attr:`LeasePolicy.grace_s` after the operator's last browser went away,
+:attr:`LeasePolicy.claim_s` after a grant to a user with no console open (not claimed), or when
 a booked group's slot starts. Ending a lease never hands the rig over in the air: the book asks
 for a landing (``("land", epoch)``) and waits until the rig reports itself down and disarmed
 (:meth:`LeaseBook.landed`), and only then grants the next user. Each grant gets a new ``epoch``;
@@ -18,8 +19,17 @@ the rig accepts commands carrying the current epoch only, so a stale console can
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any
+
+PRESENT_S = 15.0     # a report of an open browser counts this long (consoles repeat it every 5 s)
+
+
+class PolicyError(ValueError):
+    """A lease setting out of range (a command line's or a lab file's): said without a traceback."""
+
+    user_facing = True
 
 
 @dataclass(frozen=True)
@@ -28,16 +38,15 @@ class LeasePolicy:
     warn_s: float = 2 * 60.0         # warn this long before the end
     idle_s: float = 3 * 60.0         # no operator input this long ends the lease
     grace_s: float = 10.0            # the operator's last browser gone this long ends it
-    claim_s: float = 60.0            # a user granted the rig with no console open has this long (at least grace_s) to open one
+    # a user granted the rig with no console open has this long (never less than grace_s) to open one
+    claim_s: float = 60.0
     landing_timeout_s: float = 60.0  # a landing not confirmed by then: the rig is killed
 
     def __post_init__(self) -> None:
-        import math
-
         for name in ("slot_s", "warn_s", "idle_s", "grace_s", "claim_s", "landing_timeout_s"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and 0 < v <= 86400):
-                raise ValueError(f"lease policy {name} must be within 0..86400 s, got {v!r}")
+                raise PolicyError(f"lease policy {name} must be within 0..86400 s, got {v!r}")
 
 
 @dataclass(frozen=True)
@@ -70,7 +79,7 @@ class LeaseBook:
     ended_why: str = ""
     landing_since: float = 0.0
     queue: list[tuple[str, str]] = field(default_factory=list)     # (user, group) in order
-    present: dict[str, int] = field(default_factory=dict)          # browsers open per user, as consoles report
+    present: dict[str, float] = field(default_factory=dict)        # user -> last report of an open browser
     bookings: list[Booking] = field(default_factory=list)
 
     # --- users ------------------------------------------------------------------------------
@@ -100,9 +109,11 @@ class LeaseBook:
             self.last_input = now
 
     def browsers(self, user: str, count: int, now: float) -> None:
-        """How many browsers ``user`` has open (the grace period starts when the operator's drops to 0)."""
+        """How many browsers ``user`` has open, as consoles report (again every few seconds for the
+        operator and the queue): the grace period starts when the operator's drops to 0, and a
+        grant to a user not reported present within :data:`PRESENT_S` starts the claim period."""
         if count > 0:
-            self.present[user] = count
+            self.present[user] = now
         else:
             self.present.pop(user, None)
         if user != self.operator:
@@ -195,7 +206,7 @@ class LeaseBook:
         self.since = self.last_input = now
         self.expires = now + self.policy.slot_s
         self.warned, self.ended_why = False, ""
-        if self.present.get(user, 0) > 0:
+        if now - self.present.get(user, -math.inf) <= PRESENT_S:
             self.away_since = None
         else:                            # granted while away (queued from the lobby, or the page closed)
             self.away_since, self.away_why = now, "not claimed"

@@ -172,13 +172,14 @@ def cmd_access(args: argparse.Namespace) -> int:
 
     db = _db(args)
     secret = lab_secret(Path(args.lab_db).parent / "secret" if args.lab_db else default_data_dir() / "secret")
-    policy = LeasePolicy(slot_s=args.slot * 60.0, idle_s=args.idle, grace_s=args.grace)
+    policy = LeasePolicy(slot_s=args.slot * 60.0, idle_s=args.idle, grace_s=args.grace, claim_s=args.claim)
     rigs = [rig_key_of(r) for r in args.rig]
     stop = stop_event()
     with open_session("client", args.listen, args.connect, credentials(args, "access")) as session:
         svc = AccessService(session, db, rigs, secret, policy)
-        logging.getLogger("backend.cli").info("lease authority for %s: %g min slots, idle %g s, grace %g s",
-                                              ", ".join(rigs), args.slot, args.idle, args.grace)
+        logging.getLogger("backend.cli").info("lease authority for %s: %g min slots, idle %g s, grace %g s, "
+                                              "claim %g s", ", ".join(rigs), args.slot, args.idle, args.grace,
+                                              max(args.claim, args.grace))
         try:
             while not stop.wait(0.5):
                 pass
@@ -195,6 +196,8 @@ def add_service_command(sub: argparse._SubParsersAction, net_args) -> None:
     p.add_argument("--slot", type=float, default=20.0, help="minutes a lease lasts (default 20)")
     p.add_argument("--idle", type=float, default=180.0, help="seconds without input that end a lease")
     p.add_argument("--grace", type=float, default=10.0, help="seconds after the operator's last browser leaves")
+    p.add_argument("--claim", type=float, default=60.0,
+                   help="seconds a user granted the rig with no console open has to open one (at least --grace)")
     p.set_defaults(func=cmd_access)
 
 

@@ -127,6 +127,9 @@ def prepare_access(data: Path, rig: str) -> tuple[Path, str | None]:
 def cmd_up(args: argparse.Namespace) -> int:
     """Router, lease authority, backend, recorder service and console, each its own process, with
     the lab's sign-in and access control; Ctrl-C stops all."""
+    from backend.access.leases import LeasePolicy
+
+    LeasePolicy(slot_s=args.slot * 60.0, idle_s=args.idle, grace_s=args.grace, claim_s=args.claim)  # before any part
     endpoint = args.listen[0] if args.listen else DEFAULT_ENDPOINT
     data = lab_data(args.data)
     access_file, admin_password = prepare_access(data, args.rig)
@@ -143,7 +146,8 @@ def cmd_up(args: argparse.Namespace) -> int:
     procs = [subprocess.Popen([*py, "router", "--listen", endpoint, *lab], env=env)]
     time.sleep(0.5)
     procs.append(subprocess.Popen([*py, "access", "--rig", args.rig, *net, "--lab-db", str(data / "lab.db"),
-                                   "--slot", str(args.slot), "--idle", str(args.idle), "--grace", str(args.grace)],
+                                   "--slot", str(args.slot), "--idle", str(args.idle), "--grace", str(args.grace),
+                                   "--claim", str(args.claim)],
                                   env=env))
     # --rt: real-time scheduling for the loop where the OS allows it (it sleeps, so it costs nothing)
     procs.append(subprocess.Popen([*py, "backend", "--rig", args.rig, *net, "--rt", "--leases"], env=env))
@@ -240,6 +244,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--idle", type=float, default=180.0, help="seconds without operator input that end a lease")
     p.add_argument("--grace", type=float, default=10.0,
                    help="seconds after the operator's last browser left that end a lease")
+    p.add_argument("--claim", type=float, default=60.0,
+                   help="seconds a user granted the rig with no console open has to open one (at least --grace)")
     p.set_defaults(func=cmd_up)
 
     p = sub.add_parser("backend", help="the real-time loop and its configuration service")

@@ -148,3 +148,12 @@ def test_the_claim_period_is_never_shorter_than_the_grace_period(claim, grace):
 def test_a_policy_refuses_a_claim_period_out_of_range():
     with pytest.raises(ValueError, match="claim_s"):
         LeasePolicy(claim_s=float("nan"))
+
+
+def test_a_presence_report_goes_stale_so_a_crashed_console_does_not_claim_for_ever():
+    from backend.access.leases import PRESENT_S
+
+    b = LeaseBook("default", P)
+    b.browsers("ann", 1, 0.0)                 # ann's console said so once, then went silent
+    b.join("ann", "g1", PRESENT_S + 1)
+    assert b.tick(PRESENT_S + 1 + P.claim_s) == [("land", 1, "not claimed")]

@@ -162,3 +162,17 @@ def test_a_replays_name_under_access_control_keeps_the_replay_prefix(name, lab_c
         with pytest.raises(ReplayArgError, match="replay-"):
             check_replay_name(name, lab_config)
 
+
+
+@pytest.mark.parametrize("command", ["up", "access --rig default"])
+@pytest.mark.parametrize("flag, value, name", [("--slot", "-1", "slot_s"), ("--idle", "nan", "idle_s"),
+                                               ("--grace", "inf", "grace_s"), ("--claim", "0", "claim_s"),
+                                               ("--claim", "1e9", "claim_s")])
+def test_a_lease_setting_out_of_range_is_a_clear_error_before_anything_starts(capsys, tmp_path, command, flag,
+                                                                              value, name):
+    argv = [*command.split(), "--lab-db" if command != "up" else "--data",
+            str(tmp_path / ("lab.db" if command != "up" else "data")), flag, value]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert f"lease policy {name} must be within" in err and "Traceback" not in err
+    assert not (tmp_path / "data").exists()          # up refused before making the lab's data folder
