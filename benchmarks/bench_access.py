@@ -169,6 +169,11 @@ def handover(runs: int, from_hover: bool, folder: Path):
         tok = {u: ask(lab.s, AK["signin"], {"name": u, "password": f"{u}'s password"})["token"] for u in ("ann", "bob")}
         landed, armed = [], []
         holder, other = "ann", "bob"
+
+        def here(user: str) -> None:      # a console open, as consoles report it: each grant is claimed
+            ask(lab.s, AK["request"], {"token": tok[user], "do": "browsers", "count": 1})
+
+        here(holder)
         ask(lab.s, AK["request"], {"token": tok[holder], "do": "join"})
         for _ in range(runs):
             wait_for(lambda: lab.lease[0].get("operator") == holder and lab.lease[0]["state"] == "leased", 30, "a lease")
@@ -179,6 +184,7 @@ def handover(runs: int, from_hover: bool, folder: Path):
                 lab.s.put(K.manoeuvre, to_json({"name": "takeoff", "epoch": epoch}))
                 wait_for(lambda: abs(lab.tel[0].xhat[2]) < 0.05, 60, "hover")
                 time.sleep(1.5)
+            here(other)
             ask(lab.s, AK["request"], {"token": tok[other], "do": "join"})
             t0 = time.monotonic()
             ask(lab.s, AK["request"], {"token": tok[holder], "do": "leave"})

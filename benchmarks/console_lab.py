@@ -117,6 +117,8 @@ class SignedLab:
             tok = ask(c.session, AK["signin"], {"name": PILOT, "password": PILOT_PASSWORD, "client": "bench"})
             if not tok.get("token"):
                 raise RuntimeError(f"the pilot's sign-in failed: {tok}")
+            # the pilot's console is open (as a console reports it), so the lease is claimed and lasts
+            ask(c.session, AK["request"], {"token": tok["token"], "do": "browsers", "count": 1})
             ask(c.session, AK["request"], {"token": tok["token"], "do": "join"})
             wait_for(lambda: c.lease.get("operator") == PILOT and c.lease.get("state") == "leased", 60, "the lease")
         threading.Thread(target=self._weave, daemon=True, name="bench-stick").start()

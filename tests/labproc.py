@@ -21,6 +21,13 @@ from backend.bus.session import open_session
 ROOT = Path(__file__).resolve().parent.parent
 
 
+def ask(session, key: str, body: dict, timeout: float = 10.0) -> dict:
+    """One query's JSON reply (its answer or its error), e.g. to the lease authority."""
+    for reply in session.get(key, payload=json.dumps(body).encode(), timeout=timeout):
+        return json.loads((reply.ok or reply.err).payload.to_bytes())
+    raise TimeoutError(key)
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

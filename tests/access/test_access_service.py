@@ -95,12 +95,13 @@ def test_the_operator_going_away_ends_the_lease_after_the_grace_period(lab):
     tess = ask(console, AK["signin"], {"name": "tess", "password": "tess's password", "client": "t4"})
     ask(console, AK["request"], {"token": tess["token"], "do": "end"})          # whoever holds it
     wait_for(lambda: seen["lease"][-1]["state"] == "free", 10, "a free rig")
+    ask(console, AK["request"], {"token": tess["token"], "do": "browsers", "count": 1})   # her page, as a console says
     ask(console, AK["request"], {"token": tess["token"], "do": "join"})
     wait_for(lambda: seen["lease"][-1]["operator"] == "tess", 5, "tess's lease")
     ask(console, AK["request"], {"token": tess["token"], "do": "browsers", "count": 0})
     t0 = time.monotonic()
     wait_for(lambda: seen["lease"][-1]["state"] != "leased", 10, "the grace period to end the lease")
-    assert time.monotonic() - t0 >= 1.0
+    assert time.monotonic() - t0 >= 1.0 and seen["lease"][-1]["ended_why"] == "operator left"
     assert ask(console, AK["request"], {"token": tess["token"], "do": "browsers", "count": "x"})["ok"] is False
 
 

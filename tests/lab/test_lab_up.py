@@ -16,7 +16,7 @@ from backend.access.db import LabDB
 from backend.bus.keys import ALIVE_ANY, RigKeys
 from backend.bus.session import open_session
 from backend.bus.telemetry import unpack_telemetry
-from tests.labproc import free_port, helilab, stop, wait_for
+from tests.labproc import ask, free_port, helilab, stop, wait_for
 
 RIGS = ["rig1", "rig2"]          # two: this shared machine starts more backends only slowly
 
@@ -81,12 +81,6 @@ def test_each_rig_has_its_console_on_consecutive_ports(lab):
         wait_for(lambda i=i: serving(f"http://127.0.0.1:{lab['port'] + i}"), 90, f"console {i}")
 
 
-def ask(session, key: str, body: dict) -> dict:
-    for reply in session.get(key, payload=json.dumps(body).encode(), timeout=10.0):
-        return json.loads((reply.ok or reply.err).payload.to_bytes())
-    raise TimeoutError(key)
-
-
 def test_a_recorded_session_lands_in_the_lab_index(lab):
     access = LabAccess.load(lab["data"] / "lab-access.json")
     k = RigKeys("rig2")
@@ -97,6 +91,7 @@ def test_a_recorded_session_lands_in_the_lab_index(lab):
         # the recorder takes record/cmd under the lease only: ann signs in and takes rig2
         signin = ask(s, k.key("access/signin"), {"name": "ann", "password": "ann's password", "client": "t"})
         assert signin["ok"], signin
+        ask(s, k.key("access/request"), {"token": signin["token"], "do": "browsers", "count": 1})  # her console
         got = ask(s, k.key("access/request"), {"token": signin["token"], "do": "join"})
         assert got["ok"] and got["lease"]["operator"] == "ann", got
         epoch = got["lease"]["epoch"]

@@ -18,7 +18,7 @@ from backend.access.acl import LabAccess
 from backend.bus.keys import RigKeys
 from backend.bus.session import open_session
 from tests.app.conftest import ARGS, CHROMIUM, DESKTOP, PHONE, RawPage, add_user, playwright, sign_in, wait_until
-from tests.labproc import free_port, helilab, stop, wait_for
+from tests.labproc import ask, free_port, helilab, stop, wait_for
 
 RIGS = ["rig1", "rig2"]
 STUDENT, TA, PASSWORD = "sam", "tess", "lobby-test-password"
@@ -119,6 +119,13 @@ def test_a_student_sees_every_rig_live_and_joins_a_queue_from_its_card(lab, stud
     wait_for(lambda: any(m.get("operator") == STUDENT for t, m in lab["bus"]["rig1/lease"] if t > t0), 15,
              "rig1's lease to the student")
     wait_until(lambda: state_of(student, "rig1") == "leased", 10, "rig1's card to show the lease")
+    # the student then has rig1's console open (as its console reports it, over the bus): the lease
+    # is claimed and lasts into the next test, which records under it
+    access = LabAccess.load(lab["data"] / "lab-access.json")
+    with open_session("client", connect=[_endpoint(lab)], auth=access.credentials("console")) as s:
+        k = RigKeys("rig1")
+        me = ask(s, k.key("access/signin"), {"name": STUDENT, "password": PASSWORD, "client": "console"})
+        assert ask(s, k.key("access/request"), {"token": me["token"], "do": "browsers", "count": 1})["ok"]
     assert "operator: you" in student.locator('.helilab-card[data-rig="rig1"]').inner_text()
     # the filters: "mine" leaves rig1's card only, "free" rig2's only
     student.get_by_role("button", name="Mine").click()

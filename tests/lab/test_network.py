@@ -25,7 +25,7 @@ from backend.bus.session import SessionError, open_session
 from backend.bus.telemetry import unpack_telemetry
 from backend.control.faults import F_DEADMAN
 from tests.lab.proxy import LinkProxy
-from tests.labproc import free_port, helilab, stop, wait_for
+from tests.labproc import ask, free_port, helilab, stop, wait_for
 
 V_MAX = 5.0
 GRACE_S = 3.0          # the lab file's link_grace_s: a silent lease authority lands the rig
@@ -69,12 +69,6 @@ class Watch:
     def close(self) -> None:
         for s in self.subs:
             s.undeclare()
-
-
-def ask(session, key: str, body: dict) -> dict:
-    for reply in session.get(key, payload=json.dumps(body).encode(), timeout=10.0):
-        return json.loads((reply.ok or reply.err).payload.to_bytes())
-    raise TimeoutError(key)
 
 
 @pytest.fixture(scope="module")
@@ -148,6 +142,7 @@ def test_a_cut_link_costs_the_remote_console_the_rig_never_its_safety(net):
         # the lease, over the network, from the authority on the lobby
         signin = ask(console, k1.key("access/signin"), {"name": "ann", "password": "ann's password", "client": "t"})
         assert signin["ok"], signin
+        ask(console, k1.key("access/request"), {"token": signin["token"], "do": "browsers", "count": 1})  # her console
         got = ask(console, k1.key("access/request"), {"token": signin["token"], "do": "join"})
         assert got["ok"] and got["lease"]["operator"] == "ann", got
         epoch = got["lease"]["epoch"]
