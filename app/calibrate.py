@@ -34,7 +34,8 @@ HOVER = ("**2 · Hover.** Switch to feed-forward, Arm, climb with the stick and 
          "*Measure hover* averages V_s over half-second windows where |e| < 1°, |ė| < 0.02 rad/s and "
          "|p| < 2°, until *Level* seconds of them (15 by default): that is V_s*.")
 TRIM = ("**3 · Pitch trim.** Keep it level and hold the pitch at 0 with the stick's sideways axis. "
-        "*Measure trim* averages the V_d that holds it there (the imbalance that shows as drift).")
+        "*Measure trim* averages the V_d that holds it there (the imbalance that shows as drift), for the "
+        "same *Level* seconds.")
 REVIEW = ("**4 · Review and save.** *Review* shows the rig as it is and as measured, with the gains each "
           "gives. Land and disarm, then *Save*: the rig file is rewritten (the old one kept as a dated "
           "backup) and the backend flies the new design from the next tick.")

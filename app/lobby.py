@@ -39,7 +39,7 @@ log = logging.getLogger(__name__)
 FRAME_HZ = 4.0               # cards redrawn 4 times a second: an offline rig shows within 0.25 s of its token
 MAX_REPLY_BYTES = 4 * 2**20
 MAX_RIGS = 64
-SIGNIN_TIMEOUT_S = 30.0      # a password's hash (argon2id, 64 MiB) takes seconds on a busy lab machine
+SIGNIN_TIMEOUT_S = 30.0      # the lease authority may be busy (a hash each sign-in) on a loaded lab machine
 
 
 class LabLink:

@@ -98,6 +98,7 @@ class LabDB:
             self._db.execute("PRAGMA journal_mode=WAL")
             self._db.execute("PRAGMA foreign_keys=ON")
             self._migrate()
+        _unknown_user_hash()        # made now: the first unknown name must not cost a second hash
 
     # --- schema -------------------------------------------------------------------------
     @property

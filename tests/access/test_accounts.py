@@ -220,9 +220,12 @@ def test_the_users_commands(tmp_path, capsys, monkeypatch):
 def test_production_hashing_is_argon2id_at_owasps_recommended_cost():
     from backend.access import passwords
 
+    from argon2 import PasswordHasher
+
     stored = passwords.PRODUCTION.hash("correct horse")
     assert stored.startswith("$argon2id$v=19$m=19456,t=2,p=1$")
     assert passwords.PRODUCTION.verify(stored, "correct horse")
+    assert passwords.PRODUCTION.check_needs_rehash(PasswordHasher().hash("x"))   # the old default: rehashed
 
 
 def test_a_hash_at_another_cost_still_signs_in_and_is_rehashed_at_the_current_one(db, tmp_path):

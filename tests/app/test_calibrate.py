@@ -138,6 +138,7 @@ def test_a_person_walks_the_wizard_and_saves_the_rig(browser, calib_lab):
             pilot.stop()
         assert not pilot.errors
         got = state(c)["steps"]
+        assert got["hover"]["need_s"] == LEVEL_S and got["trim"]["need_s"] == LEVEL_S, got   # the page's number
         assert LEVEL_S <= got["hover"]["level_s"] < 15 and LEVEL_S <= got["trim"]["level_s"] < 15, got
         assert got["hover"]["value"] == pytest.approx(TRUE_VS, rel=0.01), got["hover"]
         assert got["trim"]["value"] == pytest.approx(true_trim(truth), rel=0.10), got["trim"]
