@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import socket
 import time
@@ -187,25 +188,61 @@ def test_a_phone_sized_touch_page_shows_the_cards(lab, browser):
         pg.context.close()
 
 
-def test_the_tas_kill_all_kills_every_rig(lab, browser):
+@pytest.fixture(scope="module")
+def ta(lab, browser):
     pg = lobby_page(browser, lab["url"], TA)
-    try:
-        overview = pg.locator(".helilab-overview")
-        wait_until(lambda: overview.count() and all(overview.locator(f'tr[data-rig="{r}"]').count() for r in RIGS),
-                   30, "the TA overview")
-        t0 = time.monotonic()
-        pg.get_by_role("button", name="KILL ALL").click()
-        bus = lab["bus"]
-        for rig in RIGS:
-            wait_for(lambda rig=rig: any(t > t0 for t, _ in bus[f"{rig}/kill"]), 10, f"cmd/kill on {rig}")
-            wait_for(lambda rig=rig: any(t > t0 and m.get("action") == "killed" and m.get("user") == TA
-                                         for t, m in bus[f"{rig}/event"]), 10, f"{rig}'s audit entry")
-        # the audit trail shows the kills live
-        wait_until(lambda: pg.locator(".helilab-audit").filter(has_text="killed").count() > 0, 10,
-                   "the kills in the audit trail")
-        wait_until(lambda: "killed" in overview.inner_text(), 10, "the latched kill in the overview")
-    finally:
-        pg.context.close()
+    yield pg
+    pg.context.close()
+
+
+def row_button(pg, rig: str, name: str):
+    """The ``name`` button in ``rig``'s row of the TA overview (every row has the same buttons)."""
+    label = pg.locator("label").filter(has_text=re.compile(f"^{re.escape(rig)} lease$"))
+    button = pg.get_by_role("button", name=name, exact=True)
+    return pg.locator("div").filter(has=label).filter(has=button).last.get_by_role("button", name=name, exact=True)
+
+
+def lease_of(lab, rig: str) -> dict:
+    return lab["bus"][f"{rig}/lease"][-1][1]
+
+
+def test_the_tas_kill_all_kills_every_rig(lab, ta):
+    pg = ta
+    overview = pg.locator(".helilab-overview")
+    wait_until(lambda: overview.count() and all(overview.locator(f'tr[data-rig="{r}"]').count() for r in RIGS),
+               30, "the TA overview")
+    t0 = time.monotonic()
+    pg.get_by_role("button", name="KILL ALL").click()
+    bus = lab["bus"]
+    for rig in RIGS:
+        wait_for(lambda rig=rig: any(t > t0 for t, _ in bus[f"{rig}/kill"]), 10, f"cmd/kill on {rig}")
+        wait_for(lambda rig=rig: any(t > t0 and m.get("action") == "killed" and m.get("user") == TA
+                                     for t, m in bus[f"{rig}/event"]), 10, f"{rig}'s audit entry")
+    # the audit trail shows the kills live
+    wait_until(lambda: pg.locator(".helilab-audit").filter(has_text="killed").count() > 0, 10,
+               "the kills in the audit trail")
+    wait_until(lambda: "killed" in overview.inner_text(), 10, "the latched kill in the overview")
+
+
+def test_the_tas_buttons_for_one_rig_extend_hand_over_kill_and_end_that_rig_only(lab, ta, student):
+    assert lease_of(lab, "rig1")["operator"] == STUDENT                 # the student's, from the card
+    other = lease_of(lab, "rig2")
+    left = lease_of(lab, "rig1")["time_left_s"]
+    row_button(ta, "rig1", "Extend 5 min").click()
+    wait_for(lambda: lease_of(lab, "rig1")["time_left_s"] > left + 200, 10, "rig1's lease extended by 5 min")
+    row_button(ta, "rig1", "Hand to next").click()
+    ta.get_by_text("rig1: nobody is queued").wait_for(timeout=10000)
+    t0 = time.monotonic()
+    row_button(ta, "rig2", "Kill").click()
+    wait_for(lambda: any(t > t0 for t, _ in lab["bus"]["rig2/kill"]), 10, "cmd/kill on rig2")
+    time.sleep(1.0)
+    assert not any(t > t0 for t, _ in lab["bus"]["rig1/kill"]), "rig2's Kill reached rig1"
+    row_button(ta, "rig1", "End").click()
+    wait_for(lambda: lease_of(lab, "rig1")["state"] != "leased", 10, "rig1's lease ended")
+    assert lease_of(lab, "rig1")["ended_why"] == f"ended by {TA}"
+    after = lease_of(lab, "rig2")                                       # the other rig's lease untouched
+    assert (after["state"], after["operator"], after["epoch"]) == (other["state"], other["operator"], other["epoch"])
+    wait_until(lambda: state_of(student, "rig1") != "leased", 20, "the student's card following")
 
 
 def _backend_of(parent: int, rig: str) -> int:
