@@ -190,8 +190,9 @@ class Consoles:
         not end a lease, and the lease authority forgets a presence that is not repeated)."""
         op = lease.get("operator") if lease.get("state") == "leased" else None
         queue = lease.get("queue") if isinstance(lease.get("queue"), list) else []
-        for name in dict.fromkeys([op, *queue][:MAX_REPORTED]):
-            mine = self.of(str(name)) if name else []
+        names = [n for n in [op, *queue] if isinstance(n, str) and n][:MAX_REPORTED]
+        for name in dict.fromkeys(names):
+            mine = self.of(name)
             if mine:
                 mine[0].link.report("browsers", {"count": len(mine)})
 

@@ -139,3 +139,41 @@ def test_a_console_signed_out_mid_frame_costs_the_others_no_plots(link, gone):
     _send_plots(link, [leaving, staying])
     assert len(staying.plots.shown) == 1 and staying.plots.shown[0]
     assert leaving.plots.shown == []
+
+
+class _Link:
+    def __init__(self) -> None:
+        self.reports: list[tuple[str, dict]] = []
+
+    def report(self, do: str, body: dict) -> None:
+        self.reports.append((do, body))
+
+
+class _Signed:
+    def __init__(self, name: str) -> None:
+        import types
+
+        self.account, self.link = types.SimpleNamespace(name=name), _Link()
+
+
+@pytest.mark.parametrize("lease, expected", [
+    ({"state": "leased", "operator": "ann", "queue": ["bob"]}, {"ann": 2, "bob": 1}),
+    ({"state": "landing", "operator": "ann", "queue": ["bob", "cid"]}, {"bob": 1}),     # nobody flies: the queue
+    ({"state": "leased", "operator": "ann", "queue": [{"x": 1}, ["bob"], 7, None, "bob", "bob"]}, {"ann": 2, "bob": 1}),
+    ({"state": "leased", "operator": 5, "queue": "bob"}, {}),
+])
+def test_the_browsers_of_the_operator_and_the_queue_are_reported_again_and_odd_names_are_skipped(lease, expected):
+    """The lease authority forgets a presence that is not repeated, so every few seconds the console
+    says again how many pages the operator and each queued user have open here; a lease message
+    with names of another type neither raises out of the frame nor reports anything for them."""
+    from app.main import Consoles
+
+    consoles = Consoles()
+    pages = [_Signed("ann"), _Signed("ann"), _Signed("bob"), _Signed("dan")]
+    for i, c in enumerate(pages):
+        consoles.connected(i)
+        assert consoles.add(i, c)
+    consoles.report_operator_browsers(lease)
+    said = {c.account.name: body["count"] for c in pages for do, body in c.link.reports if do == "browsers"}
+    assert said == expected
+    assert sum(len(c.link.reports) for c in pages) == len(expected)        # one report per user
