@@ -4,6 +4,7 @@ who flies), pages at desktop and phone sizes that sign in, and a bus spy."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import re
 import os
@@ -137,12 +138,21 @@ def lab(tmp_path_factory):
     assert "a part stopped" not in log and "Traceback" not in log, log[-6000:]
 
 
-@pytest.fixture(scope="package")
-def browser():
+@contextlib.contextmanager
+def chromium():
+    """Debian's Chromium under Playwright, launched as every browser test launches it."""
     with playwright.sync_playwright() as p:
         b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+        try:
+            yield b
+        finally:
+            b.close()
+
+
+@pytest.fixture(scope="package")
+def browser():
+    with chromium() as b:
         yield b
-        b.close()
 
 
 # (console URL, user) -> the browser storage of a page that signed in there: later pages of the

@@ -18,7 +18,7 @@ import pytest
 from backend.access.acl import LabAccess
 from backend.bus.keys import RigKeys
 from backend.bus.session import open_session
-from tests.app.conftest import ARGS, CHROMIUM, DESKTOP, PHONE, RawPage, add_user, playwright, sign_in, wait_until
+from tests.app.conftest import DESKTOP, PHONE, RawPage, add_user, chromium, sign_in, wait_until
 from tests.labproc import ask, free_port, helilab, stop, wait_for
 
 RIGS = ["rig1", "rig2"]
@@ -60,10 +60,8 @@ def lab(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def browser():
-    with playwright.sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+    with chromium() as b:
         yield b
-        b.close()
 
 
 def lobby_page(browser, url: str, user: str, **context):

@@ -6,12 +6,10 @@ from __future__ import annotations
 
 import pytest
 
-from tests.app.conftest import ARGS, CHROMIUM, playwright
+from tests.app.conftest import chromium
 
 
 @pytest.fixture(scope="module")
 def browser():
-    with playwright.sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+    with chromium() as b:
         yield b
-        b.close()
