@@ -48,6 +48,11 @@ class LeasePolicy:
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and 0 < v <= 86400):
                 raise PolicyError(f"lease policy {name} must be within 0..86400 s, got {v!r}")
 
+    @property
+    def claim_after_s(self) -> float:
+        """How long a user granted the rig with no console open has to open one."""
+        return max(self.claim_s, self.grace_s)
+
 
 @dataclass(frozen=True)
 class Booking:
@@ -210,7 +215,7 @@ class LeaseBook:
             self.away_since = None
         else:                            # granted while away (queued from the lobby, or the page closed)
             self.away_since, self.away_why = now, "not claimed"
-            self.away_for_s = max(self.policy.claim_s, self.policy.grace_s)
+            self.away_for_s = self.policy.claim_after_s
         return [("grant", user, self.epoch)]
 
     def _end(self, why: str, now: float) -> list[tuple]:

@@ -9,6 +9,10 @@ import getpass
 import json
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from backend.access.leases import LeasePolicy
 
 MAX_CSV_BYTES = 5 * 1024 * 1024
 
@@ -164,28 +168,34 @@ def cmd_access(args: argparse.Namespace) -> int:
     import logging
 
     from backend.access.db import default_data_dir
-    from backend.access.leases import LeasePolicy
     from backend.access.service import AccessService
     from backend.access.tokens import lab_secret
     from backend.bus.session import open_session
     from backend.cli.common import credentials, rig_key_of, stop_event
 
+    policy = lease_policy(args)          # checked before the database is opened
     db = _db(args)
     secret = lab_secret(Path(args.lab_db).parent / "secret" if args.lab_db else default_data_dir() / "secret")
-    policy = LeasePolicy(slot_s=args.slot * 60.0, idle_s=args.idle, grace_s=args.grace, claim_s=args.claim)
     rigs = [rig_key_of(r) for r in args.rig]
     stop = stop_event()
     with open_session("client", args.listen, args.connect, credentials(args, "access")) as session:
         svc = AccessService(session, db, rigs, secret, policy)
         logging.getLogger("backend.cli").info("lease authority for %s: %g min slots, idle %g s, grace %g s, "
                                               "claim %g s", ", ".join(rigs), args.slot, args.idle, args.grace,
-                                              max(args.claim, args.grace))
+                                              policy.claim_after_s)
         try:
             while not stop.wait(0.5):
                 pass
         finally:
             svc.close()
     return 0
+
+
+def lease_policy(args: argparse.Namespace) -> LeasePolicy:
+    """The lease settings of a command line (``--slot`` in minutes, the others in seconds), checked."""
+    from backend.access.leases import LeasePolicy
+
+    return LeasePolicy(slot_s=args.slot * 60.0, idle_s=args.idle, grace_s=args.grace, claim_s=args.claim)
 
 
 def add_service_command(sub: argparse._SubParsersAction, net_args) -> None:

@@ -127,9 +127,9 @@ def prepare_access(data: Path, rig: str) -> tuple[Path, str | None]:
 def cmd_up(args: argparse.Namespace) -> int:
     """Router, lease authority, backend, recorder service and console, each its own process, with
     the lab's sign-in and access control; Ctrl-C stops all."""
-    from backend.access.leases import LeasePolicy
+    from backend.cli.access import lease_policy
 
-    LeasePolicy(slot_s=args.slot * 60.0, idle_s=args.idle, grace_s=args.grace, claim_s=args.claim)  # before any part
+    lease_policy(args)                   # checked before any part starts
     endpoint = args.listen[0] if args.listen else DEFAULT_ENDPOINT
     data = lab_data(args.data)
     access_file, admin_password = prepare_access(data, args.rig)

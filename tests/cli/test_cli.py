@@ -175,4 +175,4 @@ def test_a_lease_setting_out_of_range_is_a_clear_error_before_anything_starts(ca
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert f"lease policy {name} must be within" in err and "Traceback" not in err
-    assert not (tmp_path / "data").exists()          # up refused before making the lab's data folder
+    assert not any(tmp_path.iterdir())              # refused before a data folder or database was made
