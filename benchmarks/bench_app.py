@@ -36,7 +36,7 @@ from app.polemap import pole_map_svg  # noqa: E402
 from benchmarks.console_lab import (AK, FIRST_FRAME_JS, ROOT, STUDENT_PASSWORD, RawSpectators,  # noqa: E402
                                     SignedLab, Spectator, ask, cpu_seconds)
 from benchmarks.table import Table, print_table  # noqa: E402
-from tests.app.conftest import ARGS, CHROMIUM, DESKTOP, close_notices, sign_in, text_box  # noqa: E402
+from tests.app.conftest import ARGS, CHROMIUM, DESKTOP, close_notices, sign_in  # noqa: E402
 
 SMALL = {"width": 200, "height": 150}     # ten software-rendered WebGL pages share two cores
 
@@ -106,12 +106,7 @@ def open_small(browser, url: str, user: str):
     pg = browser.new_context(viewport=SMALL).new_page()
     pg.goto(url)
     ready_form(pg)
-    # the form is sent with Enter: on a page this small a late WebGL notice covers the button
-    text_box(pg, "Name").fill(user)
-    password = text_box(pg, "Password")
-    password.fill(STUDENT_PASSWORD)
-    pg.wait_for_timeout(300)
-    password.press("Enter")
+    sign_in(pg, user, STUDENT_PASSWORD, enter=True)     # a late WebGL notice covers a 200x150 page's button
     pg.locator(".helilab-status").first.wait_for(state="attached", timeout=120000)
     return pg
 

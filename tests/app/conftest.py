@@ -193,15 +193,20 @@ def text_box(pg, label: str):
     return pg.locator(f'div:has(> div > * > label[for="{_label(pg, label, 0).get_attribute("for")}"]) input').first
 
 
-def sign_in(pg, user: str, password: str, invite: str = "") -> None:
-    """Fill the sign-in form and send it."""
+def sign_in(pg, user: str, password: str, invite: str = "", enter: bool = False) -> None:
+    """Fill the sign-in form and send it: with its button, or (``enter``) with Enter in the last box
+    filled, as on a page so small that a notice may cover the button."""
+    last = text_box(pg, "Invite" if invite else "Password")
     if invite:
-        text_box(pg, "Invite").fill(invite)
+        last.fill(invite)
     else:
         text_box(pg, "Name").fill(user)
-        text_box(pg, "Password").fill(password)
+        last.fill(password)
     pg.wait_for_timeout(300)                  # the last keystroke reaches the console first
-    pg.get_by_role("button", name="Sign in").click()
+    if enter:
+        last.press("Enter")
+    else:
+        pg.get_by_role("button", name="Sign in").click()
 
 
 def take_lease(pg, timeout: float = 90.0) -> None:

@@ -75,8 +75,8 @@ def test_a_wrong_name_or_password_gets_one_message(lab, browser):
         pg.get_by_role("button", name="Sign in").wait_for(timeout=30000)
         close_notices(pg)
         said = []
-        for name, password in WRONG:
-            sign_in(pg, name, password)
+        for i, (name, password) in enumerate(WRONG):
+            sign_in(pg, name, password, enter=i == len(WRONG) - 1)     # the last one sent with Enter
             wait_until(lambda: text_box(pg, "Password").input_value() == "", 15, "the reply (password emptied)")
             msg = pg.get_by_text("wrong name or password")
             msg.wait_for(timeout=15000)

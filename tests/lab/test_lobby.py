@@ -126,6 +126,7 @@ def test_a_student_sees_every_rig_live_and_joins_a_queue_from_its_card(lab, stud
         me = ask(s, k.key("access/signin"), {"name": STUDENT, "password": PASSWORD, "client": "console"})
         assert ask(s, k.key("access/request"), {"token": me["token"], "do": "browsers", "count": 1})["ok"]
     assert "operator: you" in student.locator('.helilab-card[data-rig="rig1"]').inner_text()
+    student.get_by_text("the rig is yours: open its console within a minute").wait_for(timeout=10000)
     # the filters: "mine" leaves rig1's card only, "free" rig2's only
     student.get_by_role("button", name="Mine").click()
     wait_until(lambda: not student.locator('.helilab-card[data-rig="rig2"]').is_visible(), 5, "rig2 filtered out")
