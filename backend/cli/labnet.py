@@ -215,6 +215,13 @@ def cmd_up(args: argparse.Namespace) -> int:
     from backend.lab.plan import demo_lab_file
 
     if args.lab:
+        given = [f"--{flag}" for flag, _ in DEMO_SETTINGS if getattr(args, flag) is not None]
+        if given:
+            from backend.access.fields import FieldError
+
+            entries = ", ".join(e for f, e in DEMO_SETTINGS if f"--{f}" in given)
+            raise FieldError("--lab", f"{', '.join(given)} set a demo lab's settings (lab up --rigs N); a lab "
+                             f"file sets its own in its [lab] table ({entries})")
         lab = load_lab(args.lab)
         if len(lab.hosts) > 1:
             log.warning("%s has %d hosts: lab up runs only the lab router's host %r; run helilab lab node "
@@ -223,7 +230,9 @@ def cmd_up(args: argparse.Namespace) -> int:
         from backend.access.db import default_data_dir
 
         data = Path(args.data) if args.data else default_data_dir() / "demo-lab"
-        lab = load_lab(demo_lab_file(args.rigs, data.resolve(), args.listen, args.lobby_port, args.console_port))
+        settings = {entry: getattr(args, flag) for flag, entry in DEMO_SETTINGS if getattr(args, flag) is not None}
+        lab = load_lab(demo_lab_file(args.rigs, data.resolve(), args.listen, args.lobby_port, args.console_port,
+                                     settings))
     return run_host(lab, lab.lobby, args.host, args.log_level)
 
 
@@ -289,6 +298,16 @@ def cmd_guard(args: argparse.Namespace) -> int:
     return 0
 
 
+# lab up's flags for a demo lab's [lab] entries
+DEMO_SETTINGS = (("slot", "slot_min"), ("idle", "idle_s"), ("grace", "grace_s"), ("claim", "claim_s"))
+
+
+def _default(entry: str):
+    from backend.lab.schema import TABLES
+
+    return next(e.default for e in TABLES["lab"][1] if e.name == entry)
+
+
 def _rig_count(text: str) -> int:
     try:
         n = int(text)
@@ -314,6 +333,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     a.add_argument("--lobby-port", type=int, default=8080)
     a.add_argument("--console-port", type=int, default=8081, help="the first rig's console port (one a rig)")
     a.add_argument("--host", default="127.0.0.1", help="address the consoles bind to")
+    for flag, entry in DEMO_SETTINGS:
+        a.add_argument(f"--{flag}", type=float, default=None, metavar="MIN" if entry.endswith("_min") else "S",
+                       help=f"the demo lab's {entry} (default {_default(entry):g}; a lab file sets its own)")
     a.set_defaults(func=cmd_up)
     a = lsub.add_parser("node", help="what the lab file puts on one host (a rig PC, or the lab router's host)")
     a.add_argument("--lab", required=True, metavar="FILE")

@@ -20,6 +20,7 @@ from typing import Any
 from backend.lab.schema import MAX_ROWS, REQUIRED, TABLES, check_value, endpoint_host
 
 MAX_FILE_BYTES = 1 << 20
+LEASE_ENTRIES = ("slot_min", "idle_s", "grace_s", "claim_s")
 WILDCARDS = ("0.0.0.0", "::")
 
 
@@ -63,6 +64,10 @@ class Lab:
     access: Path
     link_lease_s: float
     link_grace_s: float
+    slot_min: float                # the lease authority's settings
+    idle_s: float
+    grace_s: float
+    claim_s: float
     hosts: dict[str, Host]
     routers: dict[str, Router]
     links: tuple[Link, ...]
@@ -330,6 +335,7 @@ def _build(rows: dict[str, list[dict]], path: Path) -> Lab:
         name=lab["name"], lobby=lab["lobby"], lobby_port=lab["lobby_port"], console_port=lab["console_port"],
         data=data, access=data / lab["access"], link_lease_s=float(lab["link_lease_s"]),
         link_grace_s=float(lab["link_grace_s"]),
+        **{k: float(lab[k]) for k in LEASE_ENTRIES},
         hosts={h["name"]: Host(h["name"], h["address"]) for h in rows["hosts"]},
         routers={r["host"]: Router(r["host"], tuple(r["listen"])) for r in rows["routers"]},
         links=tuple(Link(ln["from"], ln["to"], ln["endpoint"]) for ln in rows["links"]),

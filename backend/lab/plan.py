@@ -10,10 +10,12 @@ else goes; the routers go last.
 from __future__ import annotations
 
 import re
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
 from backend.lab.config import Lab, Rig
+from backend.lab.schema import TABLES
 
 ROUTER, BACKEND, SERVICE, CONSOLE = 0, 1, 2, 3
 NAME_LINE = re.compile(r'^name\s*=.*$', re.M)
@@ -70,8 +72,8 @@ def host_parts(lab: Lab, host: str, lab_file: Path, console_host: str = "127.0.0
         net = ("--connect", ep, "--lab-config", access)
         rigs = [a for r in lab.rigs for a in ("--rig", str(rig_file(r, lab.data)))]
         if lab.rigs:
-            parts.append(Part("lease authority", ("access", *rigs, *net, "--lab-db", str(lab.data / "lab.db")),
-                              SERVICE))
+            parts.append(Part("lease authority", ("access", *rigs, *net, "--lab-db", str(lab.data / "lab.db"),
+                                                  *lease_argv(lab)), SERVICE))
             parts.append(Part("session index", ("lab", "index", "--lab", str(lab_file)), SERVICE))
         urls = console_urls(lab, console_host)
         for i, rig in enumerate(lab.rigs):
@@ -83,6 +85,12 @@ def host_parts(lab: Lab, host: str, lab_file: Path, console_host: str = "127.0.0
             parts.append(Part("lobby", ("lobby", "--lab", str(lab_file), "--host", console_host), CONSOLE,
                               url=f"http://{console_host}:{lab.lobby_port}"))
     return parts
+
+
+def lease_argv(lab: Lab) -> tuple[str, ...]:
+    """The lab file's lease settings as ``helilab access`` takes them (``--slot`` in minutes)."""
+    return ("--slot", repr(lab.slot_min), "--idle", repr(lab.idle_s), "--grace", repr(lab.grace_s),
+            "--claim", repr(lab.claim_s))
 
 
 def console_urls(lab: Lab, console_host: str = "127.0.0.1") -> dict[str, str]:
@@ -100,14 +108,22 @@ def lobby_argv(lab: Lab, consoles: dict[str, str], host: str, port: int | None =
     return out
 
 
-def demo_lab_file(rigs: int, data: Path, listen: str, lobby_port: int = 8080, console_port: int = 8081) -> Path:
+def demo_lab_file(rigs: int, data: Path, listen: str, lobby_port: int = 8080, console_port: int = 8081,
+                  settings: Mapping[str, float | int | bool] | None = None) -> Path:
     """Write the lab file of a lab on this machine alone (one host, one router, ``rigs`` simulated
-    rigs ``rig1`` … ``rigN``) into ``data`` and return its path."""
+    rigs ``rig1`` … ``rigN``) into ``data`` and return its path. ``settings``: more ``[lab]``
+    entries (the lease settings, the proxy's port), checked with the rest when the file loads."""
     if not 1 <= rigs <= 64:
         raise ValueError(f"--rigs must be 1..64, got {rigs}")
+    known = {e.name for e in TABLES["lab"][1]}
+    extra = ""
+    for key, value in (settings or {}).items():
+        if key not in known or isinstance(value, str):
+            raise ValueError(f"{key!r} is no [lab] entry a demo lab takes")
+        extra += f"{key} = {str(value).lower() if isinstance(value, bool) else value!r}\n"
     rows = "".join(f'\n[[rigs]]\nname = "rig{i}"\nhost = "local"\n' for i in range(1, rigs + 1))
     text = (f'# made by helilab lab up --rigs {rigs}\n[lab]\nname = "demo"\nlobby = "local"\n'
-            f'lobby_port = {lobby_port}\nconsole_port = {console_port}\ndata = "."\n\n'
+            f'lobby_port = {lobby_port}\nconsole_port = {console_port}\ndata = "."\n{extra}\n'
             f'[[hosts]]\nname = "local"\naddress = "127.0.0.1"\n\n'
             f'[[routers]]\nhost = "local"\nlisten = ["{listen}"]\n{rows}')
     data.mkdir(parents=True, exist_ok=True)

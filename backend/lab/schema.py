@@ -37,6 +37,7 @@ class Entry:
     hi: float | None = None
     choices: tuple[str, ...] = ()
     doc: str = ""
+    lo_open: bool = False              # lo itself is outside the range (a duration above 0)
 
 
 TABLES: dict[str, tuple[bool, tuple[Entry, ...]]] = {
@@ -51,6 +52,14 @@ TABLES: dict[str, tuple[bool, tuple[Entry, ...]]] = {
         Entry("link_lease_s", "float", 2.0, 0.5, 60.0, doc="s without a word after which a router drops a link"),
         Entry("link_grace_s", "float", 10.0, 1.0, 600.0,
               doc="s a rig flies under a lease without hearing the lease authority before it lands"),
+        # the lease authority's settings (helilab access --slot, --idle, --grace, --claim): their
+        # defaults are the command line's, their ranges LeasePolicy's (above 0, at most a day)
+        Entry("slot_min", "float", 20.0, 0.0, 1440.0, lo_open=True, doc="min a lease lasts"),
+        Entry("idle_s", "float", 180.0, 0.0, 86400.0, lo_open=True, doc="s without operator input that end a lease"),
+        Entry("grace_s", "float", 10.0, 0.0, 86400.0, lo_open=True,
+              doc="s after the operator's last browser left that end a lease"),
+        Entry("claim_s", "float", 60.0, 0.0, 86400.0, lo_open=True,
+              doc="s a user granted the rig with no console open has to open one (never less than grace_s)"),
     )),
     "hosts": (True, (
         Entry("name", "name", doc="the machine's name in this file"),
@@ -145,8 +154,9 @@ def check_value(entry: Entry, value: Any) -> str | None:
             return f"must be {'an integer' if k == 'int' else 'a number'}, got {_type_name(value)}"
         if not math.isfinite(value):
             return f"must be finite, got {value!r}"
-        if (entry.lo is not None and value < entry.lo) or (entry.hi is not None and value > entry.hi):
-            return f"must lie in [{entry.lo:g}, {entry.hi:g}], got {value!r}"
+        low = entry.lo is not None and (value <= entry.lo if entry.lo_open else value < entry.lo)
+        if low or (entry.hi is not None and value > entry.hi):
+            return f"must lie in {'(' if entry.lo_open else '['}{entry.lo:g}, {entry.hi:g}], got {value!r}"
         return None
     if k == "endpoint":
         return None if value == "" and entry.default == "" else check_endpoint(value)

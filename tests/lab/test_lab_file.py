@@ -135,6 +135,64 @@ def test_each_problem_names_its_line_and_entry(tmp_path, text, line, where, word
         assert any(f.startswith(f"lab.toml:{line}: ") for f in hits), hits
 
 
+LEASE = ("slot_min", "idle_s", "grace_s", "claim_s")
+
+
+def _lab_entry(text: str) -> str:
+    """GOOD with ``text`` (one or more ``key = value`` lines) at the end of its [lab] table (line 6 on)."""
+    return _with('data = "data"', f'data = "data"\n{text}')
+
+
+@pytest.mark.parametrize("text,want", [
+    ("slot_min = 45", {"slot_min": 45.0}),
+    ("slot_min = 1440.0\nidle_s = 86400\ngrace_s = 86400.0\nclaim_s = 86400", {"slot_min": 1440.0,
+                                                                               "idle_s": 86400.0}),
+    ("slot_min = 0.5\nidle_s = 0.001\ngrace_s = 1e-3\nclaim_s = 0.01", {"idle_s": 0.001, "claim_s": 0.01}),
+    ("grace_s = 90\nclaim_s = 30", {"grace_s": 90.0, "claim_s": 30.0}),   # the claim period is then 90 s
+])
+def test_the_lease_settings_load_as_written_and_the_lease_authority_takes_them(tmp_path, text, want):
+    from backend.access.leases import LeasePolicy
+
+    lab = load_lab(write(tmp_path, _lab_entry(text)))
+    assert {k: getattr(lab, k) for k in want} == want
+    policy = LeasePolicy(slot_s=lab.slot_min * 60, idle_s=lab.idle_s, grace_s=lab.grace_s, claim_s=lab.claim_s)
+    assert policy.claim_after_s == max(lab.claim_s, lab.grace_s)
+
+
+@pytest.mark.parametrize("entry,value,words", [
+    ("slot_min", "0", "(0, 1440]"),
+    ("slot_min", "-5", "(0, 1440]"),
+    ("slot_min", "1440.5", "(0, 1440]"),          # more than LeasePolicy's day
+    ("idle_s", "0.0", "(0, 86400]"),
+    ("idle_s", "86401", "(0, 86400]"),
+    ("grace_s", "nan", "finite"),
+    ("grace_s", "inf", "finite"),
+    ("claim_s", '"60"', "a number"),
+    ("claim_s", "true", "a number"),
+    ("claim_s", "[60]", "a number"),
+])
+def test_a_bad_lease_setting_names_its_line_and_entry(tmp_path, entry, value, words):
+    found = problems(tmp_path, _lab_entry(f"{entry} = {value}"))
+    assert len(found) == 1 and found[0].startswith(f"lab.toml:6: lab.{entry}: ") and words in found[0], found
+
+
+def test_the_lease_settings_default_to_the_command_lines_and_range_as_the_lease_authority_checks():
+    from backend.access.leases import LeasePolicy, PolicyError
+    from backend.cli.main import build_parser
+
+    entries = {e.name: e for e in TABLES["lab"][1]}
+    access = build_parser().parse_args(["access", "--rig", "r"])
+    assert [entries[k].default for k in LEASE] == [access.slot, access.idle, access.grace, access.claim]
+    d = LeasePolicy()
+    assert [entries[k].default for k in LEASE] == [d.slot_s / 60, d.idle_s, d.grace_s, d.claim_s]
+    for k, field in zip(LEASE, ("slot_s", "idle_s", "grace_s", "claim_s")):
+        scale = 60.0 if k == "slot_min" else 1.0
+        LeasePolicy(**{field: entries[k].hi * scale})                 # the table's top is the policy's
+        for outside in (entries[k].hi * scale * 1.0001, entries[k].lo * scale):
+            with pytest.raises(PolicyError):
+                LeasePolicy(**{field: outside})
+
+
 @pytest.mark.parametrize("extra,words", [
     ('\n[[links]]\nfrom = "pc1"\nto = "pc2"\n', "closes a loop"),
     ('\n[[links]]\nfrom = "lobby"\nto = "pc1"\n', "linked already"),

@@ -50,6 +50,33 @@ def test_the_lab_router_host_runs_the_authority_for_every_rig_the_index_and_one_
     assert all(not p.argv[0] == "backend" for p in parts)
 
 
+def test_the_lease_authority_runs_with_the_lab_files_lease_settings(tmp_path):
+    from backend.cli.main import build_parser
+    from tests.lab.test_lab_file import GOOD
+
+    p = tmp_path / "lab.toml"
+    p.write_text(GOOD.replace('data = "data"', 'data = "data"\nslot_min = 45\nidle_s = 90.5\ngrace_s = 25\n'
+                                               'claim_s = 120'))
+    lab = load_lab(p)
+    (authority,) = [q for q in host_parts(lab, "lobby", lab.path) if q.name == "lease authority"]
+    args = build_parser().parse_args(list(authority.argv))       # as helilab access reads its command line
+    assert (args.slot, args.idle, args.grace, args.claim) == (45.0, 90.5, 25.0, 120.0)
+
+
+def test_a_demo_lab_file_carries_lab_ups_settings(tmp_path):
+    from backend.lab.plan import demo_lab_file
+
+    lab = load_lab(demo_lab_file(2, tmp_path, "tcp/127.0.0.1:7447", settings={"slot_min": 5.0, "claim_s": 30.0}))
+    assert (lab.slot_min, lab.idle_s, lab.grace_s, lab.claim_s) == (5.0, 180.0, 10.0, 30.0)
+    with pytest.raises(ValueError):
+        demo_lab_file(2, tmp_path, "tcp/127.0.0.1:7447", settings={"rigs": 3})
+
+
+def test_lab_up_refuses_a_demo_labs_settings_beside_a_lab_file(lab, capsys):
+    assert main(["lab", "up", "--lab", str(lab.path), "--slot", "5"]) == 2
+    assert "--slot" in capsys.readouterr().err and not lab.access.exists()      # nothing started
+
+
 def test_an_unknown_host_is_refused(lab):
     with pytest.raises(KeyError):
         host_parts(lab, "pc9", lab.path)
