@@ -1,4 +1,5 @@
-"""A lab of rigs from the command line: ``helilab lab check``, ``up``, ``node``, ``router``, ``guard``, ``index``.
+"""A lab of rigs from the command line: ``helilab lab check``, ``up``, ``node``, ``router``, ``guard``, ``proxy``,
+``index``.
 
 (``backend/cli/lab.py`` is the lab's maths: ``design`` and ``sim``.)
 """
@@ -130,7 +131,15 @@ def _listening(endpoint: str) -> bool:
 
 def start_lobby(lab, parts) -> str:
     """The lobby's address when this host runs it (the plan starts it with the consoles), else ""."""
-    return next((p.url for p in parts if p.name == "lobby"), "")
+    return next((p.public or p.url for p in parts if p.name == "lobby"), "")
+
+
+def _proxy_up(lab) -> bool:
+    """The lab's proxy accepts connections (on its own address, else on loopback)."""
+    from backend.lab.proxy import listen_address
+
+    host, port = listen_address(lab)
+    return _listening(f"tcp/{host or '127.0.0.1'}:{port}")
 
 
 def _ensure_admin(db_path: Path) -> None:
@@ -157,10 +166,15 @@ def run_host(lab, host: str, console_host: str, log_level: str) -> int:
 
     assert lab.path is not None
     lab.data.mkdir(parents=True, exist_ok=True)
+    parts = host_parts(lab, host, lab.path, console_host)
+    proxied = any(p.name == "proxy" for p in parts)
+    if proxied:
+        from backend.lab.proxy import find_caddy
+
+        find_caddy()                    # no caddy: said before anything starts
     _access(lab, create=host == lab.lobby)
     if host == lab.lobby and lab.rigs:
         _ensure_admin(lab.data / "lab.db")
-    parts = host_parts(lab, host, lab.path, console_host)
     py = [sys.executable, "-m", "backend.cli", "--log-level", log_level]
     env = child_env()
     stop = stop_event()
@@ -191,10 +205,11 @@ def run_host(lab, host: str, console_host: str, log_level: str) -> int:
                 log.error("the router stopped; stopping the rest")
                 break
             for name, part in list(waiting.items()):
-                if serving(part.url):
+                if serving(part.url) and (not part.public or _proxy_up(lab)):
                     del waiting[name]
-                    print(f"helilab lab: rig {part.rig}: console at {part.url}" if part.rig else
-                          f"helilab lab: the lobby (every rig, sign in) at {part.url}", flush=True)
+                    url = part.public or part.url
+                    print(f"helilab lab: rig {part.rig}: console at {url}" if part.rig else
+                          f"helilab lab: the lobby (every rig, sign in) at {url}", flush=True)
                     if not waiting:
                         log.info("the lab is ready after %.1f s: %d rigs%s (Ctrl-C stops everything, motors at "
                                  "0 V first)", time.monotonic() - t0, len(lab.rigs_on(host)) or len(lab.rigs),
@@ -215,13 +230,13 @@ def cmd_up(args: argparse.Namespace) -> int:
     from backend.lab.plan import demo_lab_file
 
     if args.lab:
-        given = [f"--{flag}" for flag, _ in DEMO_SETTINGS if getattr(args, flag) is not None]
+        given = _demo_settings(args)
         if given:
             from backend.access.fields import FieldError
 
-            entries = ", ".join(e for f, e in DEMO_SETTINGS if f"--{f}" in given)
-            raise FieldError("--lab", f"{', '.join(given)} set a demo lab's settings (lab up --rigs N); a lab "
-                             f"file sets its own in its [lab] table ({entries})")
+            raise FieldError("--lab", f"{', '.join('--' + f for f, _, _ in given)} set a demo lab's settings (lab "
+                             f"up --rigs N); a lab file sets its own in its [lab] table "
+                             f"({', '.join(e for _, e, _ in given)})")
         lab = load_lab(args.lab)
         if len(lab.hosts) > 1:
             log.warning("%s has %d hosts: lab up runs only the lab router's host %r; run helilab lab node "
@@ -230,7 +245,7 @@ def cmd_up(args: argparse.Namespace) -> int:
         from backend.access.db import default_data_dir
 
         data = Path(args.data) if args.data else default_data_dir() / "demo-lab"
-        settings = {entry: getattr(args, flag) for flag, entry in DEMO_SETTINGS if getattr(args, flag) is not None}
+        settings = {entry: value for _, entry, value in _demo_settings(args)}
         lab = load_lab(demo_lab_file(args.rigs, data.resolve(), args.listen, args.lobby_port, args.console_port,
                                      settings))
     return run_host(lab, lab.lobby, args.host, args.log_level)
@@ -245,6 +260,36 @@ def cmd_node(args: argparse.Namespace) -> int:
 
         raise FieldError("host", f"no host {args.host!r} in {args.lab}; its hosts are {', '.join(lab.hosts)}")
     return run_host(lab, args.host, args.console_host, args.log_level)
+
+
+def cmd_proxy(args: argparse.Namespace) -> int:
+    """The lab's one address: the Caddyfile from the lab file, in the data folder, and Caddy running it
+    (a child of this process, stopped with it; Caddy keeps its files in the data folder too)."""
+    import os
+
+    from backend.access.fields import FieldError
+    from backend.lab.config import load_lab
+    from backend.lab.proxy import find_caddy, write_caddyfile
+
+    lab = load_lab(args.lab)
+    if not lab.proxy_port or not lab.rigs:
+        raise FieldError("--lab", f"{args.lab} sets no proxy_port (or no rigs): the lab has no proxy")
+    caddy = find_caddy()
+    path = write_caddyfile(lab, args.console_host)
+    home = str(lab.data / "caddy")
+    env = {**os.environ, "XDG_CONFIG_HOME": home, "XDG_DATA_HOME": home}
+    stop = stop_event()
+    proc = subprocess.Popen([caddy, "run", "--config", str(path), "--adapter", "caddyfile"], env=env)
+    log.info("the lab's one address %s: the lobby at /, the consoles at /rig/<rig>/ (Caddy, %s)",
+             lab.public_url, path)
+    try:
+        while not stop.wait(0.3):
+            if proc.poll() is not None:
+                log.error("caddy stopped (exit code %s): see its lines above", proc.returncode)
+                return 1
+    finally:
+        stop_child(proc)
+    return 0
 
 
 def cmd_index(args: argparse.Namespace) -> int:
@@ -299,7 +344,14 @@ def cmd_guard(args: argparse.Namespace) -> int:
 
 
 # lab up's flags for a demo lab's [lab] entries
-DEMO_SETTINGS = (("slot", "slot_min"), ("idle", "idle_s"), ("grace", "grace_s"), ("claim", "claim_s"))
+DEMO_SETTINGS = (("slot", "slot_min"), ("idle", "idle_s"), ("grace", "grace_s"), ("claim", "claim_s"),
+                 ("proxy-port", "proxy_port"), ("proxy-tls", "proxy_tls"))
+
+
+def _demo_settings(args: argparse.Namespace) -> list[tuple[str, str, object]]:
+    """(flag, [lab] entry, value) of each demo lab setting given on lab up's command line."""
+    out = [(flag, entry, getattr(args, flag.replace("-", "_"))) for flag, entry in DEMO_SETTINGS]
+    return [row for row in out if row[2] is not None]
 
 
 def _default(entry: str):
@@ -333,9 +385,13 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     a.add_argument("--lobby-port", type=int, default=8080)
     a.add_argument("--console-port", type=int, default=8081, help="the first rig's console port (one a rig)")
     a.add_argument("--host", default="127.0.0.1", help="address the consoles bind to")
-    for flag, entry in DEMO_SETTINGS:
+    for flag, entry in DEMO_SETTINGS[:4]:
         a.add_argument(f"--{flag}", type=float, default=None, metavar="MIN" if entry.endswith("_min") else "S",
                        help=f"the demo lab's {entry} (default {_default(entry):g}; a lab file sets its own)")
+    a.add_argument("--proxy-port", type=int, default=None, metavar="P", dest="proxy_port",
+                   help="one address for the demo lab: Caddy on P serves the lobby and every console (default: none)")
+    a.add_argument("--proxy-tls", action="store_const", const=True, default=None, dest="proxy_tls",
+                   help="with --proxy-port: https, Caddy's own CA")
     a.set_defaults(func=cmd_up)
     a = lsub.add_parser("node", help="what the lab file puts on one host (a rig PC, or the lab router's host)")
     a.add_argument("--lab", required=True, metavar="FILE")
@@ -350,6 +406,10 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     a.add_argument("--lab", required=True, metavar="FILE")
     a.add_argument("--host", required=True)
     a.set_defaults(func=cmd_guard)
+    a = lsub.add_parser("proxy", help="the lab's one address: Caddy in front of the lobby and every console")
+    a.add_argument("--lab", required=True, metavar="FILE")
+    a.add_argument("--console-host", default="127.0.0.1", help="address the consoles and the lobby bind to")
+    a.set_defaults(func=cmd_proxy)
     a = lsub.add_parser("index", help="index every rig's recorded sessions in the lab database")
     a.add_argument("--lab", required=True, metavar="FILE")
     a.set_defaults(func=cmd_index)

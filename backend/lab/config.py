@@ -16,6 +16,7 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+from urllib.parse import urlsplit
 
 from backend.lab.schema import MAX_ROWS, REQUIRED, TABLES, check_value, endpoint_host
 
@@ -68,6 +69,9 @@ class Lab:
     idle_s: float
     grace_s: float
     claim_s: float
+    proxy_port: int                # Caddy's port on the lab router's host, 0: none
+    proxy_tls: bool
+    public_url: str                # the lab's one address with a proxy ("" without), no trailing /
     hosts: dict[str, Host]
     routers: dict[str, Router]
     links: tuple[Link, ...]
@@ -236,6 +240,48 @@ def _relations(rows: dict[str, list[dict]], problems: list[Problem]) -> None:
         if rig["hil_emulator"] and rig["plant"] != "hil":
             problems.append(Problem(_at(rig, "hil_emulator"), f"rigs[{i}].hil_emulator", "only with plant = \"hil\""))
     _network(rows["links"], routers, lab["lobby"], problems)
+    _ports(rows, problems)
+
+
+def public_url(lab: dict, hosts: list[dict]) -> str:
+    """The lab's one address: ``public_url`` as ``scheme://host[:port]``, by default the lobby host's
+    address on ``proxy_port`` (https with ``proxy_tls``); "" without a proxy."""
+    if not lab["proxy_port"]:
+        return ""
+    if lab["public_url"]:
+        parts = urlsplit(lab["public_url"])
+        scheme, host, port = parts.scheme, parts.hostname or "", parts.port
+    else:
+        scheme = "https" if lab["proxy_tls"] else "http"
+        host = next(h["address"] for h in hosts if h["name"] == lab["lobby"])
+        port = lab["proxy_port"]
+    host = f"[{host}]" if ":" in host else host
+    return f"{scheme}://{host}" + ("" if port in (None, {"http": 80, "https": 443}[scheme]) else f":{port}")
+
+
+def _ports(rows: dict[str, list[dict]], problems: list[Problem]) -> None:
+    """The lab router's host serves the lobby, one console a rig and the proxy, each on its own port."""
+    lab = rows["lab"][0]
+    n = len(rows["rigs"])
+    first, last = lab["console_port"], lab["console_port"] + n - 1
+    if n and last > 65535:
+        problems.append(Problem(_at(lab, "console_port"), "lab.console_port", f"{n} rigs need ports {first}.."
+                                f"{last}, past 65535"))
+    for key in ("lobby_port", "proxy_port"):
+        port = lab[key]
+        if key == "proxy_port" and port and port == lab["lobby_port"]:
+            problems.append(Problem(_at(lab, key), f"lab.{key}", f"{port} is the lobby's port (lobby_port)"))
+        elif port and n and first <= port <= last:
+            problems.append(Problem(_at(lab, key), f"lab.{key}", f"{port} is the console port of rig "
+                                    f"{rows['rigs'][port - first]['name']!r} (console_port {first} and up, "
+                                    "one a rig)"))
+    if not lab["proxy_port"]:
+        for key in ("proxy_tls", "public_url"):
+            if key in lab["_lines"] and lab[key]:
+                problems.append(Problem(_at(lab, key), f"lab.{key}", "only with a proxy: set proxy_port"))
+    elif lab["proxy_tls"] and lab["public_url"].startswith("http://"):
+        problems.append(Problem(_at(lab, "public_url"), "lab.public_url", "with proxy_tls Caddy serves https: "
+                                "the address is https://..."))
 
 
 def _network(links: list[dict], routers: dict[str, dict], root: str | None, problems: list[Problem]) -> None:
@@ -336,6 +382,8 @@ def _build(rows: dict[str, list[dict]], path: Path) -> Lab:
         data=data, access=data / lab["access"], link_lease_s=float(lab["link_lease_s"]),
         link_grace_s=float(lab["link_grace_s"]),
         **{k: float(lab[k]) for k in LEASE_ENTRIES},
+        proxy_port=lab["proxy_port"], proxy_tls=lab["proxy_tls"],
+        public_url=public_url(lab, rows["hosts"]),
         hosts={h["name"]: Host(h["name"], h["address"]) for h in rows["hosts"]},
         routers={r["host"]: Router(r["host"], tuple(r["listen"])) for r in rows["routers"]},
         links=tuple(Link(ln["from"], ln["to"], ln["endpoint"]) for ln in rows["links"]),

@@ -1,5 +1,5 @@
 """What each host of a lab runs: its router, its rigs' backends and recorders and their link guard, and on the lobby's host
-the lease authority, the session index and the rigs' consoles.
+the lease authority, the session index, the rigs' consoles, the lobby and (with ``proxy_port``) the proxy.
 
 The plan is data (:class:`Part`: a name, a ``helilab`` command line, a stage); the command
 line runs it (``helilab lab up``, ``helilab lab node``). Stages start in order and stop in
@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from backend.lab.config import Lab, Rig
+from backend.lab.proxy import public_console_urls
 from backend.lab.schema import TABLES
 
 ROUTER, BACKEND, SERVICE, CONSOLE = 0, 1, 2, 3
@@ -30,6 +31,7 @@ class Part:
     stage: int
     rig: str = ""
     url: str = ""                  # what it serves, once it answers
+    public: str = ""               # where students open it (the lab's one address), if not at url
 
 
 def rig_file(rig: Rig, data: Path) -> Path:
@@ -75,15 +77,21 @@ def host_parts(lab: Lab, host: str, lab_file: Path, console_host: str = "127.0.0
             parts.append(Part("lease authority", ("access", *rigs, *net, "--lab-db", str(lab.data / "lab.db"),
                                                   *lease_argv(lab)), SERVICE))
             parts.append(Part("session index", ("lab", "index", "--lab", str(lab_file)), SERVICE))
-        urls = console_urls(lab, console_host)
+        public = public_console_urls(lab) if lab.proxy_port else {}
+        origin = ("--public-origin", lab.public_url) if lab.proxy_port else ()
+        if lab.rigs and lab.proxy_port:
+            parts.append(Part("proxy", ("lab", "proxy", "--lab", str(lab_file), "--console-host", console_host),
+                              CONSOLE))
         for i, rig in enumerate(lab.rigs):
             port = lab.console_port + i
             parts.append(Part(f"console {rig.name}", ("ui", "--rig", str(rig_file(rig, lab.data)), *net,
-                                                       "--host", console_host, "--port", str(port), "--sign-in"),
-                              CONSOLE, rig.name, urls[rig.name]))
+                                                       "--host", console_host, "--port", str(port), "--sign-in",
+                                                       *origin),
+                              CONSOLE, rig.name, f"http://{console_host}:{port}", public.get(rig.name, "")))
         if lab.rigs:
             parts.append(Part("lobby", ("lobby", "--lab", str(lab_file), "--host", console_host), CONSOLE,
-                              url=f"http://{console_host}:{lab.lobby_port}"))
+                              url=f"http://{console_host}:{lab.lobby_port}",
+                              public=lab.public_url + "/" if lab.proxy_port else ""))
     return parts
 
 
@@ -94,7 +102,10 @@ def lease_argv(lab: Lab) -> tuple[str, ...]:
 
 
 def console_urls(lab: Lab, console_host: str = "127.0.0.1") -> dict[str, str]:
-    """Each rig's console address, in file order: one port a rig from ``console_port``."""
+    """Each rig's console address as students open it, in file order: under the lab's one address
+    with a proxy, else its own port (one a rig from ``console_port``)."""
+    if lab.proxy_port:
+        return public_console_urls(lab)
     return {rig.name: f"http://{console_host}:{lab.console_port + i}" for i, rig in enumerate(lab.rigs)}
 
 
@@ -105,6 +116,8 @@ def lobby_argv(lab: Lab, consoles: dict[str, str], host: str, port: int | None =
            "--port", str(lab.lobby_port if port is None else port), "--title", lab.name]
     for rig, url in consoles.items():
         out += ["--rig", f"{rig}={url}"]
+    if lab.proxy_port:
+        out += ["--public-origin", lab.public_url]          # its page comes through the proxy
     return out
 
 
@@ -120,7 +133,7 @@ def demo_lab_file(rigs: int, data: Path, listen: str, lobby_port: int = 8080, co
     for key, value in (settings or {}).items():
         if key not in known or isinstance(value, str):
             raise ValueError(f"{key!r} is no [lab] entry a demo lab takes")
-        extra += f"{key} = {str(value).lower() if isinstance(value, bool) else value!r}\n"
+        extra += f"{key} = {str(value).lower() if isinstance(value, bool) else repr(value)}\n"
     rows = "".join(f'\n[[rigs]]\nname = "rig{i}"\nhost = "local"\n' for i in range(1, rigs + 1))
     text = (f'# made by helilab lab up --rigs {rigs}\n[lab]\nname = "demo"\nlobby = "local"\n'
             f'lobby_port = {lobby_port}\nconsole_port = {console_port}\ndata = "."\n{extra}\n'

@@ -14,6 +14,7 @@ import math
 import re
 from dataclasses import dataclass
 from typing import Any
+from urllib.parse import urlsplit
 
 REQUIRED = object()
 NAME = re.compile(r"^[a-z0-9][a-z0-9_\-]{0,62}$")         # the bus's rig names, and host names
@@ -32,7 +33,7 @@ class Entry:
 
     name: str
     kind: str                          # "text", "name", "int", "float", "bool", "endpoint", "address",
-    default: Any = REQUIRED            # "endpoints" (a list of endpoints)
+    default: Any = REQUIRED            # "endpoints" (a list of endpoints), "origin" (http(s)://HOST[:PORT])
     lo: float | None = None
     hi: float | None = None
     choices: tuple[str, ...] = ()
@@ -60,6 +61,11 @@ TABLES: dict[str, tuple[bool, tuple[Entry, ...]]] = {
               doc="s after the operator's last browser left that end a lease"),
         Entry("claim_s", "float", 60.0, 0.0, 86400.0, lo_open=True,
               doc="s a user granted the rig with no console open has to open one (never less than grace_s)"),
+        # one address for the lab: Caddy on the lab router's host serves the lobby and every console
+        Entry("proxy_port", "int", 0, 0, 65535, doc="the port of the lab's one address (Caddy); 0: no proxy"),
+        Entry("proxy_tls", "bool", False, doc="Caddy serves https with its own CA (tls internal)"),
+        Entry("public_url", "origin", "",
+              doc="the address students type (default http(s)://<the lobby host's address>:<proxy_port>)"),
     )),
     "hosts": (True, (
         Entry("name", "name", doc="the machine's name in this file"),
@@ -122,6 +128,29 @@ def check_address(value: Any, prefix: str = "") -> str | None:
     return None
 
 
+def check_origin(value: Any) -> str | None:
+    """None for a web origin ``http(s)://HOST[:PORT]`` (no path, query or user), else what is wrong."""
+    if not isinstance(value, str):
+        return f"must be an address string like https://heli.example.org, got {_type_name(value)}"
+    if len(value) > MAX_TEXT:
+        return f"is longer than {MAX_TEXT} characters"
+    shown = repr(value[:60])
+    if any(ord(c) < 33 for c in value):
+        return f"{shown} holds spaces or control characters"
+    parts = urlsplit(value)
+    if parts.scheme not in ("http", "https") or not parts.netloc:
+        return f"{shown} is not an address: expected http://HOST[:PORT] or https://HOST[:PORT]"
+    if parts.path not in ("", "/") or parts.query or parts.fragment or "@" in parts.netloc:
+        return f"{shown}: only the scheme, host and port (the lab serves its own paths)"
+    try:
+        port = parts.port
+    except ValueError:
+        return f"{shown}: the port is not a number in 1..65535"
+    if port == 0:
+        return f"{shown}: the port is not a number in 1..65535"
+    return check_address(parts.hostname or "", prefix=f"{shown}: ")
+
+
 def endpoint_host(endpoint: str) -> str:
     """The host part of an endpoint already checked by :func:`check_endpoint`."""
     m = ENDPOINT.fullmatch(endpoint)
@@ -160,6 +189,8 @@ def check_value(entry: Entry, value: Any) -> str | None:
         return None
     if k == "endpoint":
         return None if value == "" and entry.default == "" else check_endpoint(value)
+    if k == "origin":
+        return None if value == "" and entry.default == "" else check_origin(value)
     if k == "endpoints":
         if not isinstance(value, list):
             return f"must be an array of endpoints, got {_type_name(value)}"

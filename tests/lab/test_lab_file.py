@@ -193,6 +193,39 @@ def test_the_lease_settings_default_to_the_command_lines_and_range_as_the_lease_
                 LeasePolicy(**{field: outside})
 
 
+@pytest.mark.parametrize("text,url", [
+    ("", ""),                                                        # no proxy: every page on its own port
+    ("proxy_port = 8443", "http://10.0.0.1:8443"),                  # the lobby host's address
+    ("proxy_port = 443\nproxy_tls = true", "https://10.0.0.1"),
+    ('proxy_port = 8443\npublic_url = "HTTPS://Heli.Example.org:443/"', "https://heli.example.org"),
+    ('proxy_port = 8443\npublic_url = "http://[fd00::1]:8000"', "http://[fd00::1]:8000"),
+])
+def test_the_labs_one_address(tmp_path, text, url):
+    lab = load_lab(write(tmp_path, _lab_entry(text)))
+    assert lab.public_url == url and lab.proxy_port == (8443 if "8443" in text else 443 if text else 0)
+
+
+@pytest.mark.parametrize("text,line,where,words", [
+    ("proxy_port = 70000", 6, "lab.proxy_port", "[0, 65535]"),
+    ("proxy_port = 8080", 6, "lab.proxy_port", "the lobby's port"),
+    ("proxy_port = 8082", 6, "lab.proxy_port", "console port of rig 'heli2'"),
+    ("console_port = 8079", 4, "lab.lobby_port", "console port of rig 'heli2'"),
+    ("console_port = 65535", 6, "lab.console_port", "past 65535"),
+    ("proxy_tls = true", 6, "lab.proxy_tls", "only with a proxy"),
+    ('public_url = "https://heli.example.org"', 6, "lab.public_url", "only with a proxy"),
+    ('proxy_port = 8443\nproxy_tls = true\npublic_url = "http://heli.example.org"', 8, "lab.public_url", "https"),
+    ('proxy_port = 8443\npublic_url = "https://heli.example.org/lab"', 7, "lab.public_url", "only the scheme"),
+    ('proxy_port = 8443\npublic_url = "heli.example.org"', 7, "lab.public_url", "not an address"),
+    ('proxy_port = 8443\npublic_url = "https://heli example.org"', 7, "lab.public_url", "spaces"),
+    ('proxy_port = 8443\npublic_url = "https://10.0.0.300"', 7, "lab.public_url", "neither"),
+    ('proxy_port = 8443\npublic_url = "https://heli.example.org:0"', 7, "lab.public_url", "port"),
+    ("proxy_port = 8443\npublic_url = 8443", 7, "lab.public_url", "address string"),
+])
+def test_a_bad_proxy_setting_names_its_line_and_entry(tmp_path, text, line, where, words):
+    found = problems(tmp_path, _lab_entry(text))
+    assert len(found) == 1 and found[0].startswith(f"lab.toml:{line}: {where}: ") and words in found[0], found
+
+
 @pytest.mark.parametrize("extra,words", [
     ('\n[[links]]\nfrom = "pc1"\nto = "pc2"\n', "closes a loop"),
     ('\n[[links]]\nfrom = "lobby"\nto = "pc1"\n', "linked already"),

@@ -77,6 +77,47 @@ def test_lab_up_refuses_a_demo_labs_settings_beside_a_lab_file(lab, capsys):
     assert "--slot" in capsys.readouterr().err and not lab.access.exists()      # nothing started
 
 
+def test_with_a_proxy_the_lobby_host_runs_caddy_and_every_page_is_opened_at_the_labs_one_address(tmp_path):
+    from backend.lab.plan import console_urls, lobby_argv
+
+    p = tmp_path / "lab.toml"
+    p.write_text(GOOD.replace('data = "data"', 'data = "data"\nproxy_port = 8443'))
+    lab = load_lab(p)
+    parts = host_parts(lab, "lobby", lab.path)
+    (proxy,) = [q for q in parts if q.name == "proxy"]
+    assert proxy.stage == CONSOLE and proxy.argv == ("lab", "proxy", "--lab", str(lab.path), "--console-host",
+                                                      "127.0.0.1")
+    consoles = [q for q in parts if q.rig and q.stage == CONSOLE]
+    assert [q.public for q in consoles] == ["http://10.0.0.1:8443/rig/heli1/", "http://10.0.0.1:8443/rig/heli2/"]
+    assert [q.url for q in consoles] == ["http://127.0.0.1:8081", "http://127.0.0.1:8082"]   # checked directly
+    for q in consoles:
+        assert q.argv[q.argv.index("--public-origin") + 1] == "http://10.0.0.1:8443"
+    (lobby,) = [q for q in parts if q.name == "lobby"]
+    assert lobby.public == "http://10.0.0.1:8443/"
+    argv = lobby_argv(lab, console_urls(lab), "127.0.0.1")          # what helilab lobby --lab runs
+    assert argv[argv.index("--public-origin") + 1] == "http://10.0.0.1:8443"
+    assert [argv[i + 1] for i, a in enumerate(argv) if a == "--rig"] == [
+        "heli1=http://10.0.0.1:8443/rig/heli1/", "heli2=http://10.0.0.1:8443/rig/heli2/"]
+    assert all(q.name != "proxy" for q in host_parts(lab, "pc1", lab.path))        # the lab router's host only
+
+
+def test_without_a_proxy_nothing_is_proxied(lab):
+    from backend.lab.plan import console_urls, lobby_argv
+
+    parts = host_parts(lab, "lobby", lab.path)
+    assert all(q.name != "proxy" and not q.public and "--public-origin" not in q.argv for q in parts)
+    assert "--public-origin" not in lobby_argv(lab, console_urls(lab), "127.0.0.1")
+
+
+def test_a_proxied_lab_without_caddy_says_so_before_anything_starts(tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("PATH", str(tmp_path / "empty"))
+    data = tmp_path / "demo"
+    assert main(["lab", "up", "--rigs", "1", "--data", str(data), "--proxy-port", "8443"]) == 2
+    err = capsys.readouterr().err
+    assert "no caddy command" in err and "apt-get install caddy" in err, err
+    assert not (data / "lab-access.json").exists() and not (data / "lab.db").exists()
+
+
 def test_an_unknown_host_is_refused(lab):
     with pytest.raises(KeyError):
         host_parts(lab, "pc9", lab.path)

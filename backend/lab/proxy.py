@@ -1,0 +1,119 @@
+"""One address for the lab: the Caddyfile of the reverse proxy (Debian's Caddy) on the lab router's host.
+
+With ``proxy_port`` set, Caddy serves the lobby at ``PUBLIC/`` and rig R's console at
+``PUBLIC/rig/R/``, so every page of the lab has one origin and shares one ``localStorage``: the
+session token a page keeps there after its sign-in is found by the lobby and by every console.
+A console's page opens its websocket at its own path without the trailing slash
+(``/rig/R``), so each rig's route takes ``/rig/R`` and ``/rig/R/*`` (and nothing of ``/rig/R10``),
+strips the prefix and proxies to the console's own port; a browser that asks for ``/rig/R``
+itself (no websocket) is sent to ``/rig/R/``, where the page's own relative addresses work.
+The file is data from the :class:`~backend.lab.config.Lab`; ``helilab lab proxy`` writes it
+into the data folder and runs ``caddy run`` on it.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import shutil
+from pathlib import Path
+from urllib.parse import urlsplit
+
+from backend.lab.config import Lab
+
+RIG_PREFIX = "/rig/"
+WILDCARDS = ("0.0.0.0", "::")
+
+
+class ProxyError(RuntimeError):
+    """The lab's proxy cannot run (no Caddy on this machine): said before anything starts."""
+
+    user_facing = True
+
+
+def find_caddy() -> str:
+    """The ``caddy`` command's path, or :class:`ProxyError` saying how to get it."""
+    path = shutil.which("caddy")
+    if path is None:
+        raise ProxyError("the lab file sets proxy_port, but there is no caddy command on this machine: install "
+                         "Debian's caddy package (apt-get install caddy), or set proxy_port = 0")
+    return path
+
+
+def rig_path(rig: str) -> str:
+    """Where the proxy serves ``rig``'s console (a rig name is a path-safe name of the lab file)."""
+    return f"{RIG_PREFIX}{rig}/"
+
+
+def public_console_urls(lab: Lab) -> dict[str, str]:
+    """Each rig's console at the lab's one address, in file order."""
+    return {r.name: lab.public_url + rig_path(r.name) for r in lab.rigs}
+
+
+def listen_address(lab: Lab) -> tuple[str, int]:
+    """(host, port) Caddy listens on: the public address's host when it is an IP address, else every
+    interface ("")."""
+    host = urlsplit(lab.public_url).hostname or ""
+    try:
+        ipaddress.ip_address(host)
+    except ValueError:
+        return "", lab.proxy_port
+    return host, lab.proxy_port
+
+
+def site_address(lab: Lab) -> str:
+    """Caddy's site address: the public host on ``proxy_port``, https with ``proxy_tls``."""
+    host = urlsplit(lab.public_url).hostname or ""
+    host = f"[{host}]" if ":" in host else host
+    return f"{'https' if lab.proxy_tls else 'http'}://{host}:{lab.proxy_port}"
+
+
+def _upstream(host: str, port: int) -> str:
+    host = {"0.0.0.0": "127.0.0.1", "::": "::1"}.get(host, host)
+    return f"[{host}]:{port}" if ":" in host else f"{host}:{port}"
+
+
+def caddyfile(lab: Lab, console_host: str = "127.0.0.1") -> str:
+    """The Caddyfile of ``lab``'s proxy; the consoles and the lobby bind to ``console_host``."""
+    if not lab.proxy_port:
+        raise ValueError(f"lab {lab.name!r} has no proxy (proxy_port = 0)")
+    storage = lab.data / "caddy"
+    tls = ("\tauto_https disable_redirects\n\tskip_install_trust\n" if lab.proxy_tls else "\tauto_https off\n")
+    out = [f"# the lab {lab.name!r} at {lab.public_url}: the lobby at /, rig R's console at {RIG_PREFIX}R/",
+           "# (written by helilab lab proxy from the lab file at each start: edit the lab file instead)",
+           "{", "\tadmin off", tls.rstrip("\n"), f'\tstorage file_system "{storage}"',
+           "\tlog {", "\t\tlevel ERROR", "\t}", "}", "", f"{site_address(lab)} {{"]
+    bind, _ = listen_address(lab)
+    if bind:
+        out.append(f"\tbind {bind}")
+    if lab.proxy_tls:
+        out.append("\ttls internal")
+    for i, rig in enumerate(lab.rigs):
+        path = rig_path(rig.name).rstrip("/")
+        out += [f"\t# rig {rig.name}",
+                f"\t@rig{i} path {path} {path}/*",
+                f"\thandle @rig{i} {{",
+                f"\t\t@rig{i}_page {{",
+                f"\t\t\tpath {path}",
+                "\t\t\tnot header Upgrade *",
+                "\t\t}",
+                f"\t\tredir @rig{i}_page {path}/ 308",
+                f"\t\turi strip_prefix {path}",
+                f"\t\treverse_proxy {_upstream(console_host, lab.console_port + i)}",
+                "\t}"]
+    out += ["\t@norig path /rig /rig/*",
+            "\thandle @norig {",
+            '\t\trespond "no such rig in this lab" 404',
+            "\t}",
+            "\thandle {",
+            f"\t\treverse_proxy {_upstream(console_host, lab.lobby_port)}",
+            "\t}",
+            "}", ""]
+    return "\n".join(out)
+
+
+def write_caddyfile(lab: Lab, console_host: str = "127.0.0.1") -> Path:
+    """Write the proxy's Caddyfile into the lab's data folder and return its path."""
+    path = lab.data / "Caddyfile"
+    lab.data.mkdir(parents=True, exist_ok=True)
+    path.write_text(caddyfile(lab, console_host))
+    return path

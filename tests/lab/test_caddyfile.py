@@ -1,0 +1,163 @@
+"""The lab's one address: the Caddyfile built from a lab file routes every rig's console and the lobby,
+no rig's route catches another's (rig1 and rig10), and Caddy (Debian's) runs it as written."""
+
+from __future__ import annotations
+
+import http.client
+import shutil
+import subprocess
+import threading
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+
+import pytest
+
+from backend.lab.config import load_lab
+from backend.lab.plan import demo_lab_file
+from backend.lab.proxy import caddyfile, listen_address, public_console_urls, site_address, write_caddyfile
+from tests.labproc import free_port, wait_for
+
+CADDY = shutil.which("caddy")
+if CADDY is None:      # .ci/run installs Debian's caddy package; say so rather than pass
+    pytest.fail("no caddy: install Debian's caddy package (apt-get install caddy)", pytrace=False)
+
+RIGS = 11              # rig1 ... rig11: rig1's route must take neither rig10's nor rig11's paths
+
+
+def demo(tmp_path, rigs: int = RIGS, **settings):
+    return load_lab(demo_lab_file(rigs, tmp_path, "tcp/127.0.0.1:7447", lobby_port=settings.pop("lobby", 8080),
+                                  console_port=settings.pop("consoles", 8081),
+                                  settings={"proxy_port": 8443, **settings}))
+
+
+def test_every_rig_gets_its_own_route_to_its_own_console(tmp_path):
+    lab = demo(tmp_path)
+    text = caddyfile(lab)
+    for i in range(RIGS):
+        name = f"rig{i + 1}"
+        assert f"\t@rig{i} path /rig/{name} /rig/{name}/*\n" in text             # the websocket's path and the page's
+        block = text.split(f"\thandle @rig{i} {{\n", 1)[1].split("\n\t}\n", 1)[0]
+        assert f"uri strip_prefix /rig/{name}\n" in block and block.endswith(f"reverse_proxy 127.0.0.1:{8081 + i}")
+        assert f"redir @rig{i}_page /rig/{name}/ 308" in block
+    assert text.rstrip().endswith("handle {\n\t\treverse_proxy 127.0.0.1:8080\n\t}\n}")      # the lobby, last
+    assert "tls internal" not in text and "\tauto_https off\n" in text and "\tadmin off\n" in text
+    assert f'storage file_system "{lab.data / "caddy"}"' in text
+    assert lab.public_url == "http://127.0.0.1:8443" and site_address(lab) == "http://127.0.0.1:8443"
+    assert listen_address(lab) == ("127.0.0.1", 8443)                           # a loopback lab stays on loopback
+    assert public_console_urls(lab)["rig10"] == "http://127.0.0.1:8443/rig/rig10/"
+
+
+def test_tls_and_a_public_name_make_an_https_site_on_every_interface(tmp_path):
+    lab = demo(tmp_path, 2, proxy_tls=True)
+    assert lab.public_url == "https://127.0.0.1:8443" and "\ttls internal\n" in caddyfile(lab)
+    text = (tmp_path / "lab.toml").read_text().replace("proxy_tls = true", 'proxy_tls = true\n'
+                                                       'public_url = "https://heli.example.org"')
+    (tmp_path / "lab.toml").write_text(text)
+    lab = load_lab(tmp_path / "lab.toml")
+    assert lab.public_url == "https://heli.example.org"        # what students type: Caddy's port behind a NAT
+    assert site_address(lab) == "https://heli.example.org:8443" and listen_address(lab) == ("", 8443)
+    assert "\tbind " not in caddyfile(lab) and "disable_redirects" in caddyfile(lab)
+    assert caddyfile(lab, "0.0.0.0").count("reverse_proxy 127.0.0.1:") == 3       # a wildcard bind: loopback
+
+
+@pytest.mark.parametrize("tls", [False, True])
+def test_caddy_reads_the_file_without_a_warning(tmp_path, tls):
+    lab = demo(tmp_path, 3, proxy_tls=tls)
+    path = write_caddyfile(lab)
+    res = subprocess.run([CADDY, "adapt", "--config", str(path), "--adapter", "caddyfile"], capture_output=True,
+                         text=True, timeout=30)
+    assert res.returncode == 0 and '"apps"' in res.stdout, res.stderr
+    assert "WARN" not in res.stderr and "not formatted" not in res.stderr, res.stderr
+
+
+class _Named(BaseHTTPRequestHandler):
+    def do_GET(self) -> None:              # noqa: N802 (http.server's name)
+        body = f"{self.server.name} {self.path}".encode()          # type: ignore[attr-defined]
+        self.send_response(200)
+        self.send_header("Content-Length", str(len(body)))
+        self.end_headers()
+        self.wfile.write(body)
+
+    def log_message(self, *_: object) -> None:
+        pass
+
+
+@pytest.fixture(scope="module")
+def caddy(tmp_path_factory):
+    """Caddy on the demo lab's file, with a small web server answering its own name on each console's
+    port and the lobby's."""
+    tmp = tmp_path_factory.mktemp("caddy-lab")
+    lobby, consoles = free_port(), free_port()
+    while any(_taken(consoles + i) for i in range(RIGS)) or lobby in range(consoles, consoles + RIGS):
+        consoles = free_port()
+    port = free_port()
+    lab = demo(tmp, lobby=lobby, consoles=consoles, proxy_port=port)
+    servers = []
+    for name, p in [("lobby", lobby)] + [(f"rig{i + 1}", consoles + i) for i in range(RIGS)]:
+        srv = ThreadingHTTPServer(("127.0.0.1", p), _Named)
+        srv.name = name                                           # type: ignore[attr-defined]
+        threading.Thread(target=srv.serve_forever, args=(0.05,), daemon=True).start()
+        servers.append(srv)
+    proc = subprocess.Popen([CADDY, "run", "--config", str(write_caddyfile(lab)), "--adapter", "caddyfile"],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            env={"PATH": "/usr/bin:/bin", "HOME": str(tmp), "XDG_CONFIG_HOME": str(tmp / "cfg")})
+    try:
+        wait_for(lambda: not _free(port) or proc.poll() is not None, 30, "caddy")
+        assert proc.poll() is None, proc.stdout.read() if proc.stdout else ""
+        yield port
+    finally:
+        proc.terminate()
+        proc.wait(10)
+        for srv in servers:
+            srv.shutdown()
+            srv.server_close()
+
+
+def _taken(port: int) -> bool:
+    return not _free(port)
+
+
+def _free(port: int) -> bool:
+    import socket
+
+    with socket.socket() as s:
+        return s.connect_ex(("127.0.0.1", port)) != 0
+
+
+def get(port: int, path: str, **headers: str) -> tuple[int, str, str]:
+    """(status, body, Location) of ``GET path`` through the proxy."""
+    conn = http.client.HTTPConnection("127.0.0.1", port, timeout=5)
+    try:
+        conn.request("GET", path, headers=headers)
+        r = conn.getresponse()
+        return r.status, r.read().decode(), r.getheader("Location") or ""
+    finally:
+        conn.close()
+
+
+@pytest.mark.parametrize("path,answer", [
+    ("/rig/rig1/", "rig1 /"),
+    ("/rig/rig1/assets/index.js", "rig1 /assets/index.js"),
+    ("/rig/rig10/", "rig10 /"),
+    ("/rig/rig10/x", "rig10 /x"),
+    ("/rig/rig11/", "rig11 /"),
+    ("/", "lobby /"),
+    ("/assets/index.js", "lobby /assets/index.js"),
+    ("/rig1/", "lobby /rig1/"),                # the lobby's own paths stay the lobby's
+])
+def test_each_path_reaches_its_own_server_with_the_prefix_taken_off(caddy, path, answer):
+    assert get(caddy, path)[:2] == (200, answer)
+
+
+def test_the_websocket_path_reaches_its_console_and_a_bare_page_path_gets_its_slash(caddy):
+    # a console's page at /rig/rig1/ opens its websocket at /rig/rig1 (no slash)
+    status, body, _ = get(caddy, "/rig/rig1", Upgrade="websocket", Connection="Upgrade")
+    assert body.startswith("rig1 ") and "rig10" not in body, (status, body)
+    assert get(caddy, "/rig/rig10", Upgrade="websocket", Connection="Upgrade")[1].startswith("rig10 ")
+    assert get(caddy, "/rig/rig1")[0::2] == (308, "/rig/rig1/")     # typed by hand: the page's own folder
+    assert get(caddy, "/rig/rig10")[0::2] == (308, "/rig/rig10/")
+
+
+@pytest.mark.parametrize("path", ["/rig/rig12/", "/rig/rig1x/", "/rig/", "/rig", "/rig/rig1-/a"])
+def test_a_path_of_no_rig_of_the_lab_is_not_found(caddy, path):
+    status, body, _ = get(caddy, path)
+    assert status == 404 and "no such rig" in body, (status, body)
