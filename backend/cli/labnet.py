@@ -16,6 +16,7 @@ import threading
 import time
 from pathlib import Path
 
+from backend.cli import labproxy
 from backend.cli.common import child_env, serving, stop_child
 
 log = logging.getLogger("backend.cli")
@@ -61,7 +62,8 @@ def cmd_check(args: argparse.Namespace) -> int:
         print(f"helilab lab check: {len(problems)} problem{'s' * (len(problems) != 1)} in {args.file}", file=sys.stderr)
         return 2
     print(f"helilab lab check: {args.file}: lab {lab.name!r}, {len(lab.rigs)} rigs on {len(lab.hosts)} hosts, "
-          f"{len(lab.routers)} routers, {len(lab.links)} links, lab router on {lab.lobby!r}")
+          f"{len(lab.routers)} routers, {len(lab.links)} links, lab router on {lab.lobby!r}"
+          + (f", one address {lab.public_url} (Caddy on port {lab.proxy_port})" if lab.proxy_port else ""))
     return 0
 
 
@@ -262,36 +264,6 @@ def cmd_node(args: argparse.Namespace) -> int:
     return run_host(lab, args.host, args.console_host, args.log_level)
 
 
-def cmd_proxy(args: argparse.Namespace) -> int:
-    """The lab's one address: the Caddyfile from the lab file, in the data folder, and Caddy running it
-    (a child of this process, stopped with it; Caddy keeps its files in the data folder too)."""
-    import os
-
-    from backend.access.fields import FieldError
-    from backend.lab.config import load_lab
-    from backend.lab.proxy import find_caddy, write_caddyfile
-
-    lab = load_lab(args.lab)
-    if not lab.proxy_port or not lab.rigs:
-        raise FieldError("--lab", f"{args.lab} sets no proxy_port (or no rigs): the lab has no proxy")
-    caddy = find_caddy()
-    path = write_caddyfile(lab, args.console_host)
-    home = str(lab.data / "caddy")
-    env = {**os.environ, "XDG_CONFIG_HOME": home, "XDG_DATA_HOME": home}
-    stop = stop_event()
-    proc = subprocess.Popen([caddy, "run", "--config", str(path), "--adapter", "caddyfile"], env=env)
-    log.info("the lab's one address %s: the lobby at /, the consoles at /rig/<rig>/ (Caddy, %s)",
-             lab.public_url, path)
-    try:
-        while not stop.wait(0.3):
-            if proc.poll() is not None:
-                log.error("caddy stopped (exit code %s): see its lines above", proc.returncode)
-                return 1
-    finally:
-        stop_child(proc)
-    return 0
-
-
 def cmd_index(args: argparse.Namespace) -> int:
     """The index of every session: follows each rig's recorder on the bus and writes the lab database."""
     from backend.access.acl import LabAccess
@@ -406,10 +378,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     a.add_argument("--lab", required=True, metavar="FILE")
     a.add_argument("--host", required=True)
     a.set_defaults(func=cmd_guard)
-    a = lsub.add_parser("proxy", help="the lab's one address: Caddy in front of the lobby and every console")
-    a.add_argument("--lab", required=True, metavar="FILE")
-    a.add_argument("--console-host", default="127.0.0.1", help="address the consoles and the lobby bind to")
-    a.set_defaults(func=cmd_proxy)
+    labproxy.add_command(lsub)
     a = lsub.add_parser("index", help="index every rig's recorded sessions in the lab database")
     a.add_argument("--lab", required=True, metavar="FILE")
     a.set_defaults(func=cmd_index)

@@ -5,8 +5,9 @@ the line and the entry (``lab.toml:12: rigs[1].plant: must be one of sim, zenoh,
 :func:`load_lab` returns the :class:`Lab` or raises :class:`LabFileError` with all of them.
 Entries are checked against :data:`backend.lab.schema.TABLES`; then the relations: names
 unique, every host, router and link end known, a router on every host that runs a rig, listen
-endpoints on their own host's address, and the routers' links a tree (no loop, no router cut
-off) rooted at the lobby's router, the lab router.
+endpoints on their own host's address, the routers' links a tree (no loop, no router cut
+off) rooted at the lobby's router, the lab router, the lab router's host's pages each on a port of
+its own (lobby, consoles, proxy) and the proxy's entries only with a proxy.
 """
 
 from __future__ import annotations

@@ -59,6 +59,15 @@ def test_tls_and_a_public_name_make_an_https_site_on_every_interface(tmp_path):
     assert caddyfile(lab, "0.0.0.0").count("reverse_proxy 127.0.0.1:") == 3       # a wildcard bind: loopback
 
 
+def test_a_data_folder_a_caddyfile_cannot_carry_is_refused(tmp_path):
+    from backend.lab.proxy import ProxyError
+
+    lab = demo(tmp_path / 'say "hi"', 1)
+    with pytest.raises(ProxyError) as exc:
+        caddyfile(lab)
+    assert exc.value.user_facing and "quote" in str(exc.value)
+
+
 @pytest.mark.parametrize("tls", [False, True])
 def test_caddy_reads_the_file_without_a_warning(tmp_path, tls):
     lab = demo(tmp_path, 3, proxy_tls=tls)

@@ -200,9 +200,11 @@ def test_the_lease_settings_default_to_the_command_lines_and_range_as_the_lease_
     ('proxy_port = 8443\npublic_url = "HTTPS://Heli.Example.org:443/"', "https://heli.example.org"),
     ('proxy_port = 8443\npublic_url = "http://[fd00::1]:8000"', "http://[fd00::1]:8000"),
 ])
-def test_the_labs_one_address(tmp_path, text, url):
+def test_the_labs_one_address(tmp_path, text, url, capsys):
     lab = load_lab(write(tmp_path, _lab_entry(text)))
     assert lab.public_url == url and lab.proxy_port == (8443 if "8443" in text else 443 if text else 0)
+    assert main(["lab", "check", str(lab.path)]) == 0
+    assert (f"one address {url} (Caddy on port {lab.proxy_port})" in capsys.readouterr().out) is bool(url)
 
 
 @pytest.mark.parametrize("text,line,where,words", [
