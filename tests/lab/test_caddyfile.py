@@ -1,5 +1,6 @@
 """The lab's one address: the Caddyfile built from a lab file routes every rig's console and the lobby,
-no rig's route catches another's (rig1 and rig10), and Caddy (Debian's) runs it as written."""
+no rig's route catches another's (rig1 and rig10), and Caddy (Debian's) runs it as written, over https
+with its own CA in the lab's data folder too."""
 
 from __future__ import annotations
 
@@ -170,3 +171,31 @@ def test_the_websocket_path_reaches_its_console_and_a_bare_page_path_gets_its_sl
 def test_a_path_of_no_rig_of_the_lab_is_not_found(caddy, path):
     status, body, _ = get(caddy, path)
     assert status == 404 and "no such rig" in body, (status, body)
+
+
+def test_with_tls_the_page_comes_over_https_signed_by_caddys_ca_in_the_data_folder(tmp_path):
+    import ssl
+    import urllib.request
+
+    console, port = free_port(), free_port()
+    lab = demo(tmp_path, 1, lobby=free_port(), consoles=console, proxy_port=port, proxy_tls=True)
+    srv = ThreadingHTTPServer(("127.0.0.1", console), _Named)
+    srv.name = "rig1"                                             # type: ignore[attr-defined]
+    threading.Thread(target=srv.serve_forever, args=(0.05,), daemon=True).start()
+    proc = subprocess.Popen([CADDY, "run", "--config", str(write_caddyfile(lab)), "--adapter", "caddyfile"],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            env={"PATH": "/usr/bin:/bin", "HOME": str(tmp_path), "XDG_CONFIG_HOME": str(tmp_path)})
+    root = lab.data / "caddy" / "pki" / "authorities" / "local" / "root.crt"
+    try:
+        wait_for(lambda: (root.exists() and not _free(port)) or proc.poll() is not None, 30, "caddy's CA")
+        assert proc.poll() is None, proc.stdout.read() if proc.stdout else ""
+        ctx = ssl.create_default_context(cafile=str(root))
+        url = public_console_urls(lab)["rig1"]
+        assert url == f"https://127.0.0.1:{port}/rig/rig1/"
+        with urllib.request.urlopen(url, context=ctx, timeout=10) as r:
+            assert r.read().decode() == "rig1 /"
+    finally:
+        proc.terminate()
+        proc.wait(10)
+        srv.shutdown()
+        srv.server_close()

@@ -5,7 +5,9 @@ ends the session, and the lobby asks for the sign-in again."""
 
 from __future__ import annotations
 
+import signal
 import socket
+import subprocess
 import time
 
 import pytest
@@ -13,7 +15,7 @@ from argon2 import PasswordHasher
 
 from backend.access.db import LabDB
 from tests.app.conftest import DESKTOP, chromium, read_lines, sign_in, wait_until
-from tests.labproc import free_port, helilab, stop, wait_for
+from tests.labproc import free_port, helilab, wait_for
 
 RIGS = ["rig1", "rig2"]
 STUDENT, PASSWORD = "una", "one-address-password"
@@ -45,11 +47,17 @@ def lab(tmp_path_factory):
         assert proc.poll() is None, "".join(lines)[-4000:]
         yield {"url": url, "lines": lines, "proxy": proxy}
     finally:
-        stop(proc, timeout=40)
-        reader.join(10)
+        proc.send_signal(signal.SIGINT)          # Ctrl-C: the lab stops its parts, Caddy with the consoles
+        try:
+            proc.wait(40)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+        reader.join(10)                          # the pipe ends once the last part has exited
+    wait_for(lambda: not _listening(proxy), 10, "Caddy to stop with the lab")
 
 
-def test_the_lab_prints_its_one_address_and_caddy_stops_with_it(lab):
+def test_the_lab_prints_its_one_address(lab):
     text = "".join(lab["lines"])
     assert f"the lobby (every rig, sign in) at {lab['url']}/" in text
     wait_for(lambda: all(f"rig {r}: console at {lab['url']}/rig/{r}/" in "".join(lab["lines"]) for r in RIGS), 120,
