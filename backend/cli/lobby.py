@@ -1,7 +1,7 @@
 """``helilab lobby --lab FILE``: the lab's one page (the app's own process, ``python -m app.lobby``).
 
 The lab file says which rigs the lobby shows, where each rig's console is, the lab router it
-connects to, the access file it signs in with and its port; this command turns that into the
+connects to, the access file it signs in with, its port and its replay slots; this command turns that into the
 lobby's arguments and runs it in this process (no import of the app).
 """
 
@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+from pathlib import Path
 
 from backend.lab.plan import console_urls, lobby_argv
 
@@ -19,7 +20,8 @@ def cmd_lobby(args: argparse.Namespace) -> int:
 
     lab = load_lab(args.lab)
     argv = [sys.executable, "-m", "app.lobby", "--log-level", args.log_level,
-            *lobby_argv(lab, console_urls(lab, args.host), args.host, args.port)]
+            *lobby_argv(lab, console_urls(lab, args.host), args.host, args.port,
+                        Path(args.replay_dir) if args.replay_dir else None)]
     for url in args.public_origin:
         argv += ["--public-origin", url]
     sys.stdout.flush()
@@ -35,4 +37,6 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--port", type=int, default=None, help="the lobby's port (default: the lab file's lobby_port)")
     p.add_argument("--public-origin", action="append", default=[], metavar="URL",
                    help="the address a reverse proxy serves the lobby under (repeatable)")
+    p.add_argument("--replay-dir", default=None, metavar="DIR",
+                   help="where the lobby keeps the recordings it replays (default: replays in the lab's data folder)")
     p.set_defaults(func=cmd_lobby)

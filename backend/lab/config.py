@@ -5,8 +5,9 @@ the line and the entry (``lab.toml:12: rigs[1].plant: must be one of sim, zenoh,
 :func:`load_lab` returns the :class:`Lab` or raises :class:`LabFileError` with all of them.
 Entries are checked against :data:`backend.lab.schema.TABLES`; then the relations: names
 unique, every host, router and link end known, a router on every host that runs a rig, listen
-endpoints on their own host's address, and the routers' links a tree (no loop, no router cut
-off) rooted at the lobby's router, the lab router.
+endpoints on their own host's address, the routers' links a tree (no loop, no router cut
+off) rooted at the lobby's router, the lab router, and the replay slots' ports clear of the
+consoles' and the lobby's.
 """
 
 from __future__ import annotations
@@ -68,6 +69,9 @@ class Lab:
     links: tuple[Link, ...]
     rigs: tuple[Rig, ...]
     path: Path | None = None
+    replay_port: int = 0             # the first replay slot's port (resolved: never 0)
+    replays: int = 0                 # replay slots
+    replay_idle_s: float = 120.0
 
     def rigs_on(self, host: str) -> tuple[Rig, ...]:
         return tuple(r for r in self.rigs if r.host == host)
@@ -231,6 +235,31 @@ def _relations(rows: dict[str, list[dict]], problems: list[Problem]) -> None:
         if rig["hil_emulator"] and rig["plant"] != "hil":
             problems.append(Problem(_at(rig, "hil_emulator"), f"rigs[{i}].hil_emulator", "only with plant = \"hil\""))
     _network(rows["links"], routers, lab["lobby"], problems)
+    _replay_ports(lab, len(rows["rigs"]), problems)
+
+
+def replay_first_port(replay_port: int, console_port: int, rigs: int) -> int:
+    """The first replay slot's port: the lab file's ``replay_port``, or (0) the one after the consoles'."""
+    return replay_port or console_port + rigs
+
+
+def _replay_ports(lab: dict, rigs: int, problems: list[Problem]) -> None:
+    """The replay slots' ports are ports of their own: not a console's, not the lobby's, all valid."""
+    n = lab["replays"]
+    if not n or not all(isinstance(lab[k], int) for k in ("replay_port", "console_port", "lobby_port")):
+        return
+    first = replay_first_port(lab["replay_port"], lab["console_port"], rigs)
+    last = first + n - 1
+    where = "lab.replay_port" if lab["replay_port"] else "lab.replays"
+    line = _at(lab, "replay_port" if lab["replay_port"] else "replays")
+    ports = f"the replay ports {first}..{last}" + ("" if lab["replay_port"] else " (right after the consoles)")
+    if last > 65535:
+        problems.append(Problem(line, where, f"{ports} go past 65535"))
+    c0, c1 = lab["console_port"], lab["console_port"] + rigs - 1
+    if rigs and first <= c1 and c0 <= last:
+        problems.append(Problem(line, where, f"{ports} overlap the consoles' ports {c0}..{c1}"))
+    if first <= lab["lobby_port"] <= last:
+        problems.append(Problem(line, where, f"{ports} include the lobby's port {lab['lobby_port']}"))
 
 
 def _network(links: list[dict], routers: dict[str, dict], root: str | None, problems: list[Problem]) -> None:
@@ -334,7 +363,8 @@ def _build(rows: dict[str, list[dict]], path: Path) -> Lab:
         routers={r["host"]: Router(r["host"], tuple(r["listen"])) for r in rows["routers"]},
         links=tuple(Link(ln["from"], ln["to"], ln["endpoint"]) for ln in rows["links"]),
         rigs=tuple(Rig(r["name"], r["host"], r["rig"], r["plant"], r["hil_emulator"]) for r in rows["rigs"]),
-        path=path)
+        path=path, replay_port=replay_first_port(lab["replay_port"], lab["console_port"], len(rows["rigs"])),
+        replays=lab["replays"], replay_idle_s=float(lab["replay_idle_s"]))
 
 
 def load_lab(path: str | Path) -> Lab:

@@ -80,7 +80,8 @@ def host_parts(lab: Lab, host: str, lab_file: Path, console_host: str = "127.0.0
                                                        "--host", console_host, "--port", str(port), "--sign-in"),
                               CONSOLE, rig.name, urls[rig.name]))
         if lab.rigs:
-            parts.append(Part("lobby", ("lobby", "--lab", str(lab_file), "--host", console_host), CONSOLE,
+            parts.append(Part("lobby", ("lobby", "--lab", str(lab_file), "--host", console_host,
+                                        "--replay-dir", str(replay_dir(lab))), CONSOLE,
                               url=f"http://{console_host}:{lab.lobby_port}"))
     return parts
 
@@ -90,13 +91,34 @@ def console_urls(lab: Lab, console_host: str = "127.0.0.1") -> dict[str, str]:
     return {rig.name: f"http://{console_host}:{lab.console_port + i}" for i, rig in enumerate(lab.rigs)}
 
 
-def lobby_argv(lab: Lab, consoles: dict[str, str], host: str, port: int | None = None) -> list[str]:
+def replay_urls(lab: Lab, console_host: str = "127.0.0.1") -> list[str]:
+    """Each replay slot's console address, in slot order: one port a slot from ``replay_port``."""
+    return [f"http://{console_host}:{port}" for port in replay_ports(lab)]
+
+
+def replay_ports(lab: Lab) -> list[int]:
+    """The ports the replay slots' consoles bind to (``replays`` of them from ``replay_port``)."""
+    return [lab.replay_port + i for i in range(lab.replays)]
+
+
+def replay_dir(lab: Lab) -> Path:
+    """Where the lobby keeps the recordings it replays (fetched from the rigs' recorders)."""
+    return lab.data / "replays"
+
+
+def lobby_argv(lab: Lab, consoles: dict[str, str], host: str, port: int | None = None,
+               replays: Path | None = None) -> list[str]:
     """``python -m app.lobby``'s arguments for ``lab``: its rigs and their consoles, the lab router, the
-    access file (the lobby signs in as the console), its address."""
+    access file (the lobby signs in as the console), its address, and its replay slots (port and
+    address each), their folder (``replays``, default :func:`replay_dir`) and idle limit."""
     out = ["--connect", lab.endpoint_of(lab.lobby), "--lab-config", str(lab.access), "--host", host,
            "--port", str(lab.lobby_port if port is None else port), "--title", lab.name]
     for rig, url in consoles.items():
         out += ["--rig", f"{rig}={url}"]
+    if lab.replays:
+        out += ["--replay-dir", str(replays or replay_dir(lab)), "--replay-idle", f"{lab.replay_idle_s:g}"]
+        for p, url in zip(replay_ports(lab), replay_urls(lab, host)):
+            out += ["--replay-slot", f"{p}={url}"]
     return out
 
 

@@ -85,6 +85,7 @@ def test_a_sound_lab_file_loads_as_written(tmp_path):
     assert lab.uplinks("pc1")[0].endpoint == "tcp/10.0.0.1:7447"   # the lobby router's first endpoint
     assert lab.endpoint_of("pc2") == "tcp/127.0.0.1:7447"          # a wildcard is reached on loopback
     assert lab.rigs_on("pc1") == (lab.rigs[0],)
+    assert (lab.replay_port, lab.replays, lab.replay_idle_s) == (8083, 2, 120.0)   # after the consoles 8081, 8082
 
 
 def test_every_entry_of_the_schema_has_a_kind_the_checks_know(tmp_path):
@@ -133,6 +134,30 @@ def test_each_problem_names_its_line_and_entry(tmp_path, text, line, where, word
     assert any(words in f for f in hits), hits
     if line is not None:
         assert any(f.startswith(f"lab.toml:{line}: ") for f in hits), hits
+
+
+@pytest.mark.parametrize("entries,where,words", [
+    ("replay_port = 8082", "lab.replay_port", "the replay ports 8082..8083 overlap the consoles' ports 8081..8082"),
+    ("replay_port = 8079", "lab.replay_port", "the replay ports 8079..8080 include the lobby's port 8080"),
+    ("replay_port = 65535", "lab.replay_port", "the replay ports 65535..65536 go past 65535"),
+    ("console_port = 8077\nreplays = 3", "lab.replays", "the replay ports 8079..8081 (right after the consoles) "
+                                                       "include the lobby's port"),
+    ("replays = 17", "lab.replays", "[0, 16]"),
+    ("replay_idle_s = 1.0", "lab.replay_idle_s", "[5, 3600]"),
+])
+def test_the_replay_slots_ports_are_their_own(tmp_path, entries, where, words):
+    found = problems(tmp_path, _with('lobby_port = 8080', 'lobby_port = 8080\n' + entries))
+    assert len(found) == 1 and f"{where}: " in found[0] and words in found[0], found
+
+
+@pytest.mark.parametrize("entries,first,slots", [
+    ("replay_port = 9000\nreplays = 16", 9000, 16),
+    ("replays = 0\nreplay_port = 8081", 8081, 0),             # no replays: no ports to clash
+    ("replay_port = 8090", 8090, 2),
+])
+def test_replay_slots_clear_of_the_consoles_and_the_lobby_load(tmp_path, entries, first, slots):
+    lab = load_lab(write(tmp_path, _with('lobby_port = 8080', 'lobby_port = 8080\n' + entries)))
+    assert (lab.replay_port, lab.replays) == (first, slots)
 
 
 @pytest.mark.parametrize("extra,words", [

@@ -6,7 +6,7 @@ import pytest
 
 from backend.cli.main import main
 from backend.lab.config import load_lab
-from backend.lab.plan import BACKEND, CONSOLE, ROUTER, SERVICE, host_parts
+from backend.lab.plan import BACKEND, CONSOLE, ROUTER, SERVICE, console_urls, host_parts, lobby_argv, replay_urls
 from plant.params import load_rig
 from tests.lab.test_lab_file import GOOD
 
@@ -47,7 +47,24 @@ def test_the_lab_router_host_runs_the_authority_for_every_rig_the_index_and_one_
     assert all("--sign-in" in p.argv for p in consoles)          # the lab's consoles sign their browsers in
     (lobby,) = [p for p in parts if p.name == "lobby"]
     assert lobby.url == f"http://127.0.0.1:{lab.lobby_port}" and lobby.argv[:3] == ("lobby", "--lab", str(lab.path))
+    assert lobby.argv[lobby.argv.index("--replay-dir") + 1] == str(lab.data / "replays")   # the lab's data folder
     assert all(not p.argv[0] == "backend" for p in parts)
+
+
+def test_the_lobby_gets_its_replay_slots_from_one_table_of_their_addresses(lab):
+    assert replay_urls(lab, "10.0.0.1") == ["http://10.0.0.1:8083", "http://10.0.0.1:8084"]
+    argv = lobby_argv(lab, console_urls(lab), "127.0.0.1")
+    slots = [argv[i + 1] for i, a in enumerate(argv) if a == "--replay-slot"]
+    assert slots == ["8083=http://127.0.0.1:8083", "8084=http://127.0.0.1:8084"]
+    assert argv[argv.index("--replay-dir") + 1] == str(lab.data / "replays")
+    assert argv[argv.index("--replay-idle") + 1] == "120"
+
+
+def test_a_lab_without_replays_gives_the_lobby_no_slots(tmp_path):
+    p = tmp_path / "lab.toml"
+    p.write_text(GOOD.replace('lobby_port = 8080', 'lobby_port = 8080\nreplays = 0'))
+    lab = load_lab(p)
+    assert replay_urls(lab) == [] and "--replay-slot" not in lobby_argv(lab, console_urls(lab), "127.0.0.1")
 
 
 def test_an_unknown_host_is_refused(lab):
