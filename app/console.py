@@ -108,8 +108,9 @@ class ClientConsole:
             self.recorded = gui.add_markdown("")
         self.tuning = TuningPanel(client, link, pool)
         self.calibration = CalibrationPanel(client, link, pool, allowed=False)
-        self.files = RecordingsPanel(client, link, pool, self.account)
-        self.ta = TAPanel(client, link, pool) if self.account is not None and self.account.staff else None
+        self.files = RecordingsPanel(client, link, pool, self.account) if not replay else None
+        self.ta = TAPanel(client, link, pool) if self.account is not None and self.account.staff and not replay \
+            else None
         self.stick: PilotStick | None = None
         self.set_camera("Three-quarter")
         if replay:
@@ -163,7 +164,8 @@ class ClientConsole:
             self.link.replay_cmd(seek=float(self.timeline.value))
 
     def become_replay(self) -> None:
-        """The rig turned out to be a replay: remove every motor control and the stick."""
+        """The rig turned out to be a replay: remove every motor control, the stick, the TA panel
+        and the recorder's files."""
         if self.replay:
             return
         self.replay = True
@@ -173,6 +175,11 @@ class ClientConsole:
         if self.stick is not None:
             self.stick.remove()
             self.stick = None
+        if self.files is not None:                 # a replay has no recorder and no lease to act on
+            self.files.folder.remove()
+        if self.ta is not None:
+            self.ta.remove()
+        self.files = self.ta = None
         self.replay_folder.visible = True
         self.tuning.become_replay()
         self.calibration.set_allowed(False)

@@ -68,12 +68,14 @@ class TelemetryBuffer:
 
 
 class RigLink:
-    """Subscriptions and commands for the rig ``rig`` on an open session."""
+    """Subscriptions and commands for the rig ``rig`` on an open session; ``signin_rig``: the lab rig
+    whose lease authority signs browsers in (a replay's, which has none of its own; default ``rig``)."""
 
-    def __init__(self, session: zenoh.Session, rig: str, params: Any = None) -> None:
+    def __init__(self, session: zenoh.Session, rig: str, params: Any = None, signin_rig: str | None = None) -> None:
         self.session, self.rig = session, rig
         self.params = params                   # the rig's parameters (HeliParams), for the scene
         k = self.keys = keys.RigKeys(rig)
+        self.signin_keys = keys.RigKeys(signin_rig) if signin_rig else k
         # who the loop sees sending (Zenoh puts carry no source info): one console process
         self.client_id = f"console-{os.getpid()}"
         self.drops = DropCounter(log)
@@ -232,11 +234,14 @@ class RigLink:
     def signin(self, body: dict[str, Any]) -> dict[str, Any]:
         """``access/signin``: ``name``/``password``, ``invite``, ``resume`` or ``signout``."""
         # a password's hash is the sign-in's cost by design (about 2 s on a loaded machine)
-        return self._query(self.keys.key("access/signin"), body, timeout=15.0, who="the lease authority")
+        return self._query(self.signin_keys.key("access/signin"), body, timeout=15.0, who="the lease authority")
 
     def request(self, token: str, do: str, **extra: Any) -> dict[str, Any]:
         """``access/request``: ``join``, ``leave``, ``input``, ``browsers``, ``end``, ``extend``, ``hand_to``,
-        ``kill`` or ``audit``, with this user's session token."""
+        ``kill`` or ``audit``, with this user's session token. A replay rig has no leases: nothing is
+        asked, the answer is a refusal."""
+        if self.rig.startswith(keys.REPLAY_PREFIX):
+            return {"ok": False, "error": {"code": "replay", "field": "", "message": "a replay has no lease"}}
         return self._query(self.keys.key("access/request"), {"token": token, "do": do, **extra},
                            who="the lease authority")
 

@@ -13,12 +13,14 @@ import viser
 
 from app import origin
 from app.console import ClientConsole
+from app.consoles import Consoles
 from app.link import RigLink
 from app.live_view import LiveView
 from app.plots import WINDOW_POINTS, plot_data
 from app.roles import Account, ClientLink
 from app.signin import Gate
-from backend.bus.keys import rig_key
+from app.watchers import IdleClock, may_watch, show_refusal
+from backend.bus.keys import REPLAY_PREFIX, rig_key
 from backend.bus.session import open_session
 from backend.cli.common import set_from_handler
 from plant.params import load_rig
@@ -29,18 +31,21 @@ FRAME_HZ = 30.0
 JOYSTICK_HZ = 100.0
 HEARTBEAT_S = 0.2
 BROWSERS_EVERY_S = 5
-MAX_REPORTED = 50        # users whose browsers are reported each time (the operator and the queue's head)
 
 
 def run_ui(rig_file: str, rig: str | None, connect: list[str], listen: list[str], host: str, port: int,
            stop: threading.Event | None = None, auth: tuple[str, str] | None = None,
-           public_origins: tuple[str, ...] = (), replay: bool = False, sign_in: bool = False) -> int:
+           public_origins: tuple[str, ...] = (), replay: bool = False, sign_in: bool = False,
+           sign_in_at: str | None = None, viewer: str | None = None, idle_exit_s: float | None = None) -> int:
     """Serve the console for ``rig`` (default: the rig file's name) until SIGINT/SIGTERM or ``stop``.
 
     ``auth`` signs the console in to the lab's router; ``public_origins`` are the addresses a
     reverse proxy serves it under; ``replay``: the rig is a replay, so no browser gets motor controls;
     ``sign_in``: browsers sign in through the lease authority and get their role's controls
-    (otherwise every browser gets every control, as on a lab of one).
+    (otherwise every browser gets every control, as on a lab of one); ``sign_in_at``: the lab rig
+    whose lease authority signs them in (a replay's; implies ``sign_in``); ``viewer``: only this
+    user and staff get the console (:mod:`app.watchers`); ``idle_exit_s``: stop once no browser has
+    had the console open that long.
     """
     stop = stop or threading.Event()
     if threading.current_thread() is threading.main_thread():
@@ -48,16 +53,25 @@ def run_ui(rig_file: str, rig: str | None, connect: list[str], listen: list[str]
             signal.signal(sig, lambda *_: set_from_handler(stop))
     prm = load_rig(rig_file)
     rig = rig or rig_key(prm.name)
+    sign_in = sign_in or sign_in_at is not None
+    if viewer is not None and not sign_in:
+        raise ValueError("a console for one viewer signs its browsers in")
     with open_session("client" if not listen else "peer", listen, connect, auth) as session:
-        link = RigLink(session, rig, params=prm)
+        link = RigLink(session, rig, params=prm, signin_rig=sign_in_at)
         origin.install(origin.allowed_origins(host, port, public_origins))
         server = viser.ViserServer(host=host, port=port, label=f"helilab · {rig}", verbose=False)
         server.gui.configure_theme(control_width="large", dark_mode=False)
         view = LiveView(prm, rig)
         pool = ThreadPoolExecutor(max_workers=4, thread_name_prefix="helilab-ui")
-        consoles = Consoles()
+        consoles = Consoles(leases=not replay and not rig.startswith(REPLAY_PREFIX))
+        idle = IdleClock(idle_exit_s) if idle_exit_s else None
 
         def enter(client: viser.ClientHandle, account: Account | None, gate: Gate | None) -> None:
+            if account is not None and not may_watch(account, viewer):
+                log.info("%s may not watch %s's replay", account.name, viewer)
+                consoles.refuse(client.client_id, show_refusal(client, account, str(viewer),
+                                                               gate.sign_out if gate else None, pool))
+                return
             clink = ClientLink(link, account, pool, on_expired=(lambda: pool.submit(gate.expired)) if gate else None)
             console = ClientConsole(client, clink, pool, replay=replay or link.is_replay,
                                     sign_out=gate.sign_out if gate else None)
@@ -69,6 +83,7 @@ def run_ui(rig_file: str, rig: str | None, connect: list[str], listen: list[str]
             consoles.report_browsers(console)
 
         def leave(client: viser.ClientHandle) -> None:
+            consoles.unrefuse(client.client_id)
             console = consoles.pop(client.client_id)
             if console is not None:
                 if console.held:
@@ -125,8 +140,11 @@ def run_ui(rig_file: str, rig: str | None, connect: list[str], listen: list[str]
                         status = view.status_html(link)
                         for console in current:
                             _each(console, "refresh", console.refresh, status)
-                    if frame % (int(FRAME_HZ) * BROWSERS_EVERY_S) == 0:
+                    if frame % (int(FRAME_HZ) * BROWSERS_EVERY_S) == 0 and not link.is_replay:
                         consoles.report_operator_browsers(link.lease)
+                    if idle is not None and idle.expired(consoles.watching(), now):
+                        log.info("no browser has had the console open for %g s: it stops", idle.limit)
+                        stop.set()
                 except Exception:               # noqa: BLE001: a frame's fault must not end the console
                     if now - failed_at > 5.0:   # (and with it the whole lab): say so, at most every 5 s
                         log.exception("a frame failed; the console goes on")
@@ -140,62 +158,6 @@ def run_ui(rig_file: str, rig: str | None, connect: list[str], listen: list[str]
             server.stop()
             link.close()
     return 0
-
-
-class Consoles:
-    """The signed-in browsers' consoles by client id (and the gates of those still signing in)."""
-
-    def __init__(self) -> None:
-        self._lock = threading.Lock()
-        self._by_id: dict[int, ClientConsole] = {}
-        self._present: set[int] = set()
-        self.gates: dict[int, Gate] = {}
-
-    def connected(self, client_id: int) -> None:
-        with self._lock:
-            self._present.add(client_id)
-
-    def add(self, client_id: int, console: ClientConsole) -> bool:
-        with self._lock:
-            if client_id not in self._present:
-                return False
-            self._by_id[client_id] = console
-            return True
-
-    def pop(self, client_id: int, gone: bool = False) -> ClientConsole | None:
-        with self._lock:
-            if gone:
-                self._present.discard(client_id)
-            return self._by_id.pop(client_id, None)
-
-    def all(self) -> list[ClientConsole]:
-        with self._lock:
-            return list(self._by_id.values())
-
-    def of(self, name: str) -> list[ClientConsole]:
-        return [c for c in self.all() if c.account is not None and c.account.name == name]
-
-    def report_browsers(self, console: ClientConsole, wait: bool = False) -> None:
-        """Tell the lease authority how many browsers this console's user has open here (``do: browsers``),
-        with the token of the browser that came or went; ``wait``: on this thread, answered."""
-        if console.account is not None:
-            count = len(self.of(console.account.name))
-            if wait:
-                console.link.ask("browsers", count=count)
-            else:
-                console.link.report("browsers", {"count": count})
-
-    def report_operator_browsers(self, lease: dict) -> None:
-        """Every few seconds, the browsers of the operator and of everyone queued (a lost message must
-        not end a lease, and the lease authority forgets a presence that is not repeated)."""
-        op = lease.get("operator") if lease.get("state") == "leased" else None
-        queue = lease.get("queue") if isinstance(lease.get("queue"), list) else []
-        names = [n for n in [op, *queue] if isinstance(n, str) and n][:MAX_REPORTED]
-        for name in dict.fromkeys(names):
-            mine = self.of(name)
-            if mine:
-                mine[0].link.report("browsers", {"count": len(mine)})
-
 
 
 def _show_pose(console: ClientConsole, pose: Any) -> None:

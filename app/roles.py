@@ -13,6 +13,8 @@ ta             a teaching assistant or admin: KILL at any time and the TA panel;
                too while holding the lease
 =============  ==========================================================================
 
+On a replay rig every motor control is absent, and Play, Pause, seek and speed are every
+browser's that got the console (an open one's, or a signed-in watcher's: :mod:`app.watchers`).
 The checks are made here, server side, when a command is sent, so a forged GUI message from a
 spectator's page changes nothing on the bus, whatever the page shows.
 """
@@ -232,8 +234,9 @@ class ClientLink:
                 self.input()
 
     def replay_cmd(self, **cmd: Any) -> None:
-        """Play, pause, seek a replay: an open console's only (a replay's console has no sign-in)."""
-        if self._allowed("replay", self.account is None):
+        """Play, pause, seek a replay: on an open console, or on a replay rig's, whose signed-in
+        browsers are its watchers (its console admits only them: :mod:`app.watchers`)."""
+        if self._allowed("replay", self.account is None or self._link.is_replay):
             self._link.replay_cmd(**cmd)
 
     def set_config(self, patch: dict[str, Any]) -> dict[str, Any]:

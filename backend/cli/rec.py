@@ -53,22 +53,32 @@ def check_replay_name(name: str | None, lab_config: str | None) -> None:
                              f"{REPLAY_PREFIX!r} (it may not pose as a live rig)")
 
 
+def check_console_args(args: argparse.Namespace) -> None:
+    """``--viewer`` and ``--idle-exit`` are the replay console's: they need one (and ``--viewer`` a sign-in)."""
+    if args.no_ui and (args.sign_in_at or args.viewer or args.idle_exit):
+        raise ReplayArgError("--sign-in-at, --viewer and --idle-exit are the replay console's: not with --no-ui")
+    if args.viewer and not args.sign_in_at:
+        raise ReplayArgError("--viewer needs --sign-in-at RIG: the lease authority that signs the viewers in")
+
+
 def cmd_replay(args: argparse.Namespace) -> int:
     from backend.recording.reader import check_recording
     from backend.recording.replay import Replayer
 
     check_recording(args.file)          # a wrong file is an error before anything connects
     check_replay_name(args.name, args.lab_config)
+    check_console_args(args)
     stop = stop_event()
     with open_session("client", args.listen, args.connect, credentials(args, "replay")) as session:
-        rep = Replayer(session, args.file, args.name, args.speed)
+        rep = Replayer(session, args.file, args.name, args.speed, paused=args.paused)
         where = "".join(f" --connect {ep}" for ep in args.connect)
-        log.info("%s as rig %r, %.1f s at %gx", args.file, rep.rig, rep.duration, rep.speed)
+        log.info("%s as rig %r, %.1f s at %gx%s", args.file, rep.rig, rep.duration, rep.speed,
+                 ", paused" if args.paused else "")
         ui = None
         if args.no_ui:
             log.info("open a console with: helilab ui --name %s%s", rep.rig, where)
         else:
-            ui = _start_console(rep.rig, args)
+            ui = _start_console(rep.rig, args, stop)
         try:
             rep.run(stop)
         finally:
@@ -77,15 +87,28 @@ def cmd_replay(args: argparse.Namespace) -> int:
     return 0
 
 
-def _start_console(rig: str, args: argparse.Namespace) -> subprocess.Popen:
-    """The replay's own console (``python -m app --replay``); its URL is logged once it answers."""
+def console_argv(rig: str, args: argparse.Namespace) -> list[str]:
+    """The replay console's command line (``python -m app --replay``): its address, the router, and
+    who signs its browsers in (``--sign-in-at``), who may watch (``--viewer``), when it stops."""
     argv = [sys.executable, "-m", "app", "--replay", "--name", rig, "--port", str(args.port), "--host", args.host,
             "--log-level", args.log_level]
     for ep in args.connect:
         argv += ["--connect", ep]
     if getattr(args, "lab_config", None):
         argv += ["--lab-config", str(args.lab_config)]       # signs in to the router as the console
-    proc = subprocess.Popen(argv, env=child_env())       # it dies with the replay, even when that is killed
+    if getattr(args, "sign_in_at", None):
+        argv += ["--sign-in-at", args.sign_in_at]
+    if getattr(args, "viewer", None):
+        argv += ["--viewer", args.viewer]
+    if getattr(args, "idle_exit", None):
+        argv += ["--idle-exit", f"{args.idle_exit:g}"]
+    return argv
+
+
+def _start_console(rig: str, args: argparse.Namespace, stop: threading.Event) -> subprocess.Popen:
+    """The replay's own console; its URL is logged once it answers, and the replay ends (``stop``)
+    when the console does (``--idle-exit``: nobody watched it for that long)."""
+    proc = subprocess.Popen(console_argv(rig, args), env=child_env())   # it dies with the replay, even killed
     url = f"http://{args.host}:{args.port}"
 
     def announce() -> None:
@@ -93,12 +116,46 @@ def _start_console(rig: str, args: argparse.Namespace) -> subprocess.Popen:
         while time.monotonic() < deadline and proc.poll() is None:
             if serving(url):
                 log.info("replay console at %s", url)
-                return
+                break
             time.sleep(0.2)
-        log.error("the replay console did not start at %s", url)
+        else:
+            log.error("the replay console did not start at %s", url)
+        code = proc.wait()
+        if not stop.is_set():
+            log.info("the replay console stopped (exit code %s): the replay ends", code)
+            stop.set()
 
     threading.Thread(target=announce, daemon=True).start()
     return proc
+
+
+def _seconds(text: str) -> float:
+    """``--idle-exit`` (argparse type): 5 s to a day."""
+    try:
+        s = float(text)
+    except ValueError:
+        s = -1.0
+    if not 5.0 <= s <= 86400.0:
+        raise argparse.ArgumentTypeError(f"seconds 5..86400, got {text[:20]!r}")
+    return s
+
+
+def _rig_arg(text: str) -> str:
+    from backend.bus.keys import check_rig
+
+    try:
+        return check_rig(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _user_arg(text: str) -> str:
+    from backend.access.fields import FieldError, check_name
+
+    try:
+        return check_name(text, "viewer")
+    except FieldError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def cmd_export(args: argparse.Namespace) -> int:
@@ -138,6 +195,13 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--port", type=int, default=8081, help="the replay console's web port")
     p.add_argument("--host", default="127.0.0.1", help="address the replay console binds to")
     p.add_argument("--no-ui", action="store_true", help="republish only; start no console")
+    p.add_argument("--paused", action="store_true", help="start paused at the beginning (Play in the console)")
+    p.add_argument("--sign-in-at", type=_rig_arg, default=None, metavar="RIG",
+                   help="the console signs its browsers in through the lease authority of this lab rig")
+    p.add_argument("--viewer", type=_user_arg, default=None, metavar="NAME",
+                   help="only this user (and teaching assistants and admins) may watch (with --sign-in-at)")
+    p.add_argument("--idle-exit", type=_seconds, default=None, metavar="S",
+                   help="stop (console and replay) once no browser has had the console open for S seconds")
     p.set_defaults(func=cmd_replay)
 
     p = sub.add_parser("export", help="export a recording to CSV (per channel) or MATLAB .mat")

@@ -37,9 +37,11 @@ def replay_rig_name(path: Path) -> str:
 
 
 class Replayer:
-    """Plays ``path`` onto ``session`` as rig ``rig``; :meth:`run` blocks until ``stop``."""
+    """Plays ``path`` onto ``session`` as rig ``rig`` (from the start, or ``paused`` there until a
+    Play); :meth:`run` blocks until ``stop``."""
 
-    def __init__(self, session: zenoh.Session, path: str | Path, rig: str | None = None, speed: float = 1.0) -> None:
+    def __init__(self, session: zenoh.Session, path: str | Path, rig: str | None = None, speed: float = 1.0,
+                 paused: bool = False) -> None:
         path = Path(path)
         check_recording(path)
         if not has_summary(path):      # a crash left no index: replay a repaired copy
@@ -56,7 +58,7 @@ class Replayer:
         self.duration = ((stats.message_end_time - stats.message_start_time) / 1e9) if stats else 0.0
         self.metadata = metadata_of(path).get("helilab", {})
         self.speed = self._check_speed(speed)
-        self.paused = False
+        self.paused = bool(paused)   # paused: waits at the start for a Play
         self.position = 0.0          # s into the recording
         self._seek: float | None = None
         self._lock = threading.Lock()

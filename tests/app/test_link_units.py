@@ -166,7 +166,7 @@ def test_the_browsers_of_the_operator_and_the_queue_are_reported_again_and_odd_n
     """The lease authority forgets a presence that is not repeated, so every few seconds the console
     says again how many pages the operator and each queued user have open here; a lease message
     with names of another type neither raises out of the frame nor reports anything for them."""
-    from app.main import Consoles
+    from app.consoles import Consoles
 
     consoles = Consoles()
     pages = [_Signed("ann"), _Signed("ann"), _Signed("bob"), _Signed("dan")]

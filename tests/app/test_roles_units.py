@@ -197,11 +197,16 @@ def test_a_command_takes_its_role_and_epoch_from_one_read_of_the_lease(send):
     assert [epoch for _, epoch in rig.sent] == [LEASED["epoch"]], rig.sent    # never the landing's 8
 
 
-@pytest.mark.parametrize("account,passes", [(None, True), (ALICE, False), (TESS, False)])
-def test_replay_commands_pass_only_on_an_open_console(account, passes):
+@pytest.mark.parametrize("account,replay,passes", [(None, False, True), (ALICE, False, False), (TESS, False, False),
+                                                   (ALICE, True, True), (TESS, True, True)])
+def test_replay_commands_pass_on_an_open_console_or_to_a_replays_signed_in_watchers(account, replay, passes):
+    """A signed-in page of a live rig cannot work a timeline; a replay's console admits only its
+    watchers (app.watchers), so there every signed-in page may."""
     sent = []
 
     class Rig(FakeRig):
+        is_replay = replay
+
         def replay_cmd(self, **cmd): sent.append(cmd)
 
     link = ClientLink(Rig(LEASED), account, Inline(), clock=Now())

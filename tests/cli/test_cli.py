@@ -163,6 +163,36 @@ def test_a_replays_name_under_access_control_keeps_the_replay_prefix(name, lab_c
             check_replay_name(name, lab_config)
 
 
+@pytest.mark.parametrize("extra,ok,words", [
+    (["--sign-in-at", "rig1", "--viewer", "sam", "--idle-exit", "120"], True, ""),
+    (["--viewer", "sam"], False, "--viewer needs --sign-in-at"),
+    (["--no-ui", "--sign-in-at", "rig1"], False, "not with --no-ui"),
+    (["--sign-in-at", "../rig1"], None, ""),            # refused by the parser, as the lab's rig names
+    (["--sign-in-at", "rig1", "--viewer", "sam sue"], None, ""),
+    (["--idle-exit", "1"], None, ""),
+    (["--idle-exit", "nan"], None, ""),
+])
+def test_a_replays_console_options_are_checked(extra, ok, words):
+    """Who signs the replay console's browsers in, who may watch, and when it stops: its own options."""
+    from backend.cli.main import build_parser
+    from backend.cli.rec import ReplayArgError, check_console_args, console_argv
+
+    parser = build_parser()
+    if ok is None:
+        with pytest.raises(SystemExit):
+            parser.parse_args(["replay", "f.mcap", *extra])
+        return
+    args = parser.parse_args(["replay", "f.mcap", *extra])
+    if ok:
+        check_console_args(args)
+        argv = console_argv("replay-slot1", args)
+        assert argv[argv.index("--sign-in-at") + 1] == "rig1" and argv[argv.index("--viewer") + 1] == "sam"
+        assert argv[argv.index("--idle-exit") + 1] == "120" and "--replay" in argv
+    else:
+        with pytest.raises(ReplayArgError, match=words):
+            check_console_args(args)
+
+
 
 @pytest.mark.parametrize("command", ["up", "access --rig default"])
 @pytest.mark.parametrize("flag, value, name", [("--slot", "-1", "slot_s"), ("--idle", "nan", "idle_s"),

@@ -1,0 +1,97 @@
+"""The console process's browsers: their consoles by client id, the gates of those still signing
+in, the pages refused a replay, and what the lease authority is told of them."""
+
+from __future__ import annotations
+
+import logging
+import threading
+from typing import Any
+
+from app.console import ClientConsole
+from app.signin import Gate
+
+log = logging.getLogger(__name__)
+
+MAX_REPORTED = 50        # users whose browsers are reported each time (the operator and the queue's head)
+
+
+class Consoles:
+    """The signed-in browsers' consoles by client id (and the gates of those still signing in, and
+    the pages refused a replay). ``leases``: the rig has a lease authority to tell of browsers
+    (a replay has none)."""
+
+    def __init__(self, leases: bool = True) -> None:
+        self._lock = threading.Lock()
+        self._by_id: dict[int, ClientConsole] = {}
+        self._present: set[int] = set()
+        self._refused: dict[int, list[Any]] = {}
+        self.gates: dict[int, Gate] = {}
+        self.leases = leases
+
+    def refuse(self, client_id: int, handles: list[Any]) -> None:
+        """``client_id``'s page was refused the console; ``handles``: what it shows instead."""
+        with self._lock:
+            self._refused[client_id] = handles
+
+    def unrefuse(self, client_id: int) -> None:
+        """Take a refused page's notice down (it signed out, or left)."""
+        with self._lock:
+            handles = self._refused.pop(client_id, [])
+        for h in handles:
+            try:
+                h.remove()
+            except Exception:          # noqa: BLE001: the browser left meanwhile
+                log.debug("a refusal's handle was gone")
+
+    def watching(self) -> int:
+        """The browsers that have this console open (at the sign-in form or in it, not refused)."""
+        with self._lock:
+            return len(self._present - set(self._refused))
+
+    def connected(self, client_id: int) -> None:
+        with self._lock:
+            self._present.add(client_id)
+
+    def add(self, client_id: int, console: ClientConsole) -> bool:
+        with self._lock:
+            if client_id not in self._present:
+                return False
+            self._by_id[client_id] = console
+            return True
+
+    def pop(self, client_id: int, gone: bool = False) -> ClientConsole | None:
+        with self._lock:
+            if gone:
+                self._present.discard(client_id)
+                self._refused.pop(client_id, None)
+            return self._by_id.pop(client_id, None)
+
+    def all(self) -> list[ClientConsole]:
+        with self._lock:
+            return list(self._by_id.values())
+
+    def of(self, name: str) -> list[ClientConsole]:
+        return [c for c in self.all() if c.account is not None and c.account.name == name]
+
+    def report_browsers(self, console: ClientConsole, wait: bool = False) -> None:
+        """Tell the lease authority how many browsers this console's user has open here (``do: browsers``),
+        with the token of the browser that came or went; ``wait``: on this thread, answered."""
+        if console.account is not None and self.leases:
+            count = len(self.of(console.account.name))
+            if wait:
+                console.link.ask("browsers", count=count)
+            else:
+                console.link.report("browsers", {"count": count})
+
+    def report_operator_browsers(self, lease: dict) -> None:
+        """Every few seconds, the browsers of the operator and of everyone queued (a lost message must
+        not end a lease, and the lease authority forgets a presence that is not repeated)."""
+        if not self.leases:
+            return
+        op = lease.get("operator") if lease.get("state") == "leased" else None
+        queue = lease.get("queue") if isinstance(lease.get("queue"), list) else []
+        names = [n for n in [op, *queue] if isinstance(n, str) and n][:MAX_REPORTED]
+        for name in dict.fromkeys(names):
+            mine = self.of(name)
+            if mine:
+                mine[0].link.report("browsers", {"count": len(mine)})
