@@ -4,8 +4,9 @@ A browser first gets the sign-in form and nothing else (:class:`~app.signin.Gate
 lease authority, which serves every rig of the lab); once signed in, a card per rig with its
 live state (:mod:`app.lobby_state`), the filters, the queue buttons and the link to the rig's
 own console, for teaching assistants the overview of every rig with Kill, Kill all and the
-lease actions, and the lab's recordings (:mod:`app.lobby_page`). The lobby talks to the lab
-only over the bus, as the ``console`` identity.
+lease actions, and the lab's recordings (:mod:`app.lobby_page`), each of which may be replayed
+in a console of its own (:mod:`app.replays`, its replays the lobby's child processes). The
+lobby talks to the lab only over the bus, as the ``console`` identity.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import sys
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
 from typing import Any
 
 import viser
@@ -26,6 +28,7 @@ import zenoh
 from app import origin
 from app.lobby_page import LobbyPage
 from app.lobby_state import LabWatch
+from app.replays import MAX_SLOTS, ReplaySettings, ReplaySlots
 from app.roles import Account
 from app.signin import Gate
 from backend.bus import keys
@@ -80,8 +83,9 @@ class LabLink:
 
 def run_lobby(consoles: dict[str, str], connect: list[str], host: str, port: int, auth: tuple[str, str] | None,
               title: str = "lab", public_origins: tuple[str, ...] = (),
-              stop: threading.Event | None = None) -> int:
-    """Serve the lobby of the rigs ``consoles`` (rig -> console URL) until SIGINT/SIGTERM or ``stop``."""
+              stop: threading.Event | None = None, replays: ReplaySlots | None = None) -> int:
+    """Serve the lobby of the rigs ``consoles`` (rig -> console URL) until SIGINT/SIGTERM or ``stop``;
+    ``replays``: its replay slots (None: no Replay button), every replay stopped when the lobby stops."""
     if not 1 <= len(consoles) <= MAX_RIGS:
         raise ValueError(f"a lobby shows 1..{MAX_RIGS} rigs, got {len(consoles)}")
     stop = stop or threading.Event()
@@ -104,7 +108,7 @@ def run_lobby(consoles: dict[str, str], connect: list[str], host: str, port: int
             gate = gates.get(client.client_id)
             if gate is None:
                 return                                  # the browser left meanwhile
-            page = LobbyPage(client, account, lab, pool, rigs, sign_out=gate.sign_out)
+            page = LobbyPage(client, account, lab, pool, rigs, sign_out=gate.sign_out, replays=replays)
             with lock:
                 if client.client_id in gates:
                     pages[client.client_id] = page
@@ -135,9 +139,13 @@ def run_lobby(consoles: dict[str, str], connect: list[str], host: str, port: int
         server.on_client_connect(on_connect)
         server.on_client_disconnect(on_disconnect)
         log.info("lobby of %d rigs (%s) at http://%s:%d", len(rigs), ", ".join(rigs), host, server.get_port())
+        reaped = 0.0
         try:
             while not stop.is_set():
                 t0 = time.monotonic()
+                if replays is not None and t0 - reaped >= 1.0:
+                    reaped = t0
+                    replays.reap()
                 with lock:
                     current = list(pages.values())
                 if current:
@@ -152,6 +160,8 @@ def run_lobby(consoles: dict[str, str], connect: list[str], host: str, port: int
         finally:
             stop.set()
             pool.shutdown(wait=False, cancel_futures=True)
+            if replays is not None:
+                replays.close()
             server.stop()
             watch.close()
     return 0
@@ -170,6 +180,15 @@ def rig_url(text: str) -> tuple[str, str]:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
+def replay_slot(text: str) -> tuple[int, str]:
+    """``PORT=URL`` of one replay slot: the port its console binds to, the address users open (argparse type)."""
+    port, sep, url = text.partition("=")
+    if not sep or not port.isdigit() or not 1 <= int(port) <= 65535 or len(text) > 500 \
+            or not url.startswith(("http://", "https://")) or any(c in url for c in "\"'<> "):
+        raise argparse.ArgumentTypeError(f"a replay slot as PORT=http://HOST:PORT, got {text[:60]!r}")
+    return int(port), url
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="helilab lobby", description="one page for the whole lab")
     ap.add_argument("--rig", action="append", type=rig_url, required=True, metavar="NAME=URL",
@@ -180,8 +199,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--title", default="lab")
     ap.add_argument("--lab-config", default=None, help="the lab's access file: sign in as the console")
     ap.add_argument("--public-origin", action="append", default=[], metavar="URL")
+    ap.add_argument("--replay-slot", action="append", type=replay_slot, default=[], metavar="PORT=URL",
+                    help=f"a replay slot: its console's port and address (repeatable, at most {MAX_SLOTS})")
+    ap.add_argument("--replay-dir", default=None, metavar="DIR", help="the lobby's folder for the recordings it replays")
+    ap.add_argument("--replay-idle", type=float, default=120.0, metavar="S",
+                    help="a replay stops once nobody has had its console open for S seconds")
     ap.add_argument("--log-level", choices=LEVELS, default="info")
     args = ap.parse_args(argv)
+    if len(args.replay_slot) > MAX_SLOTS or (args.replay_slot and not args.replay_dir):
+        ap.error(f"at most {MAX_SLOTS} --replay-slot, and they need --replay-dir")
+    if not 5.0 <= args.replay_idle <= 86400.0:
+        ap.error(f"--replay-idle must be 5..86400 s, got {args.replay_idle:g}")
     configure_logging("lobby", args.log_level)
     die_with_parent()
 
@@ -191,8 +219,12 @@ def main(argv: list[str] | None = None) -> int:
             from backend.access.acl import LabAccess
 
             auth = LabAccess.load(args.lab_config).credentials("console")
+        replays = None
+        if args.replay_slot:
+            replays = ReplaySlots(args.replay_slot, Path(args.replay_dir), ReplaySettings(
+                tuple(args.connect), args.lab_config, args.host, args.replay_idle, args.log_level))
         return run_lobby(dict(args.rig), args.connect, args.host, args.port, auth, args.title[:60],
-                         tuple(args.public_origin))
+                         tuple(args.public_origin), replays=replays)
 
     return run_reporting("lobby", serve)
 

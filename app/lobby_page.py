@@ -1,13 +1,15 @@
 """One signed-in browser's lobby: the rig cards and their filter, the TA overview, the recordings.
 
 Built only after the browser signed in (a page that never signs in has none of it, and so
-receives no rig state). GUI callbacks only hand work to the pool; every action is checked here
+receives no rig state). A recording of the list may also be replayed in a console of its own
+(:mod:`app.replays`), which only this user and staff may watch. GUI callbacks only hand work to the pool; every action is checked here
 against the account (a student's forged click on a TA button does nothing) and again by the
 lease authority from the session token.
 """
 
 from __future__ import annotations
 
+import html
 import logging
 from typing import Any, Callable
 
@@ -57,8 +59,10 @@ class LobbyPage:
     """The signed-in lobby of one browser. ``lab`` is the :class:`~app.lobby.LabLink`."""
 
     def __init__(self, client: viser.ClientHandle, account: Account, lab: Any, pool: Any, rigs: list[str],
-                 sign_out: Callable[[], None]) -> None:
+                 sign_out: Callable[[], None], replays: Any = None) -> None:
         self.client, self.account, self.lab, self.pool = client, account, lab, pool
+        self.replays = replays if replays is not None and replays.slots else None    # ReplaySlots
+        self.replay: tuple[Any, int] | None = None          # this page's replay: (slot, generation)
         self.filter = "all"
         self.closed = False
         self.recordings: dict[str, dict[str, Any]] = {}
@@ -106,6 +110,10 @@ class LobbyPage:
         """Draw this frame's state (the lobby's loop thread)."""
         if self.closed:
             return
+        if self.replay is not None and not self.replays.running(*self.replay):
+            self.replay = None
+            self.replay_link.content = ""
+            self.rec_message.content = "the replay has ended (nobody had its console open)"
         me = self.account.name
         with self.client.atomic():
             for v in views:
@@ -183,7 +191,11 @@ class LobbyPage:
             self.pick = gui.add_dropdown("Recording", options=(NONE,), initial_value=NONE)
             fmt = gui.add_button_group("Download as", options=tuple(f.upper() for f in FORMATS))
             fmt.on_click(lambda ev: self.pool.submit(self.download, self.pick.value, ev.target.value.lower()))
+            if self.replays is not None:
+                play = gui.add_button("Replay", hint="play it in a console of its own, for you (and the TAs) only")
+                play.on_click(lambda _: self.pool.submit(self.start_replay, self.pick.value))
             self.rec_message = gui.add_markdown("")
+            self.replay_link = gui.add_html("")
         self.handles.append(folder)
 
     def load_recordings(self) -> None:
@@ -218,6 +230,50 @@ class LobbyPage:
         name = download_name(r["file"], fmt, content)
         self.client.send_file_download(name, content, save_immediately=True)
         self.rec_message.content = f"sent {name} ({len(content) / 1e6:.1f} MB)"
+
+    def start_replay(self, label: str) -> None:
+        """Replay one of this user's listed recordings in a slot of its own (pool thread): fetch it,
+        start its replay, say when its console serves and link to it."""
+        r = self.recordings.get(label)
+        rig = next((k for k in self.cards if r is not None and k == r.get("rig")), None)
+        if r is None or rig is None or self.replays is None or record_files is None:
+            self.rec_message.content = "pick one of your recordings first"
+            return
+        claim = self.replays.claim(self.account.name)
+        if claim is None:
+            n = len(self.replays.slots)
+            self.rec_message.content = (f"all {n} replay slot{'s' * (n != 1)} are busy: try again later (a replay "
+                                        "ends when nobody has had its console open for a while)")
+            return
+        slot, gen, replaced = claim
+        self.replay = (slot, gen)
+        self.replay_link.content = ""
+        self.rec_message.content = f"fetching {label} for its replay ..." + (
+            " (your previous replay was stopped)" if replaced else "")
+        try:
+            content = record_files.fetch_file(self.lab.session, rig, r["file"], "mcap", max_bytes=MAX_DOWNLOAD)
+            started = self.replays.start(slot, gen, rig, content)
+        except (ValueError, TimeoutError, OSError) as exc:
+            self._give_up(slot, gen, f"replay failed: {str(exc)[:200]}")
+            return
+        if not started:
+            return                                       # the claim moved on meanwhile
+        self.rec_message.content = f"starting the replay of {label} ..."
+        if not self.replays.wait_ready(slot, gen, closed=lambda: self.closed):
+            self._give_up(slot, gen, "the replay's console did not start: try again")
+            return
+        url = html.escape(slot.url, quote=True)
+        self.replay_link.content = (f'<a class="helilab-replay-link" href="{url}" target="_blank" rel="noopener" '
+                                    f'style="font:13px sans-serif">Open the replay of {html.escape(label)}</a>')
+        self.rec_message.content = (f"the replay is ready (slot {slot.number}): sign in there; only you and the TAs "
+                                    "may watch it, and it ends once nobody has had it open for "
+                                    f"{self.replays.settings.idle_s:g} s")
+
+    def _give_up(self, slot: Any, gen: int, why: str) -> None:
+        if self.replay == (slot, gen):
+            self.replay = None
+        self.replays.release(slot, gen)
+        self.rec_message.content = why
 
     def close(self) -> None:
         self.closed = True

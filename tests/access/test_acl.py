@@ -133,6 +133,23 @@ def test_queries_reach_the_backend_only_from_identities_that_may_ask(lab):
     assert answers["plant"] == []
 
 
+def test_a_replays_console_signs_in_at_a_lab_rigs_lease_authority_since_a_replay_rig_has_none(lab):
+    """The lease authority answers access/signin on the lab's rigs only: a replay's console (the
+    console identity) asks at a lab rig's key (``--sign-in-at``), where it is answered; nobody may
+    answer at the replay rig's own key."""
+    replay = RigKeys("replay-slot1")
+    with signed_in(lab, "access") as au:
+        qs = [au.declare_queryable(k.key("access/signin"), lambda query: query.reply(query.key_expr, b'{"ok": true}'))
+              for k in (K, replay)]
+        time.sleep(0.4)
+        with signed_in(lab, "console") as co:
+            at_lab = [r.ok is not None for r in co.get(K.key("access/signin"), timeout=1.0)]
+            at_replay = [r.ok is not None for r in co.get(replay.key("access/signin"), timeout=1.0)]
+        for q in qs:
+            q.undeclare()
+    assert at_lab == [True] and at_replay == []
+
+
 def test_liveliness_tokens_obey_the_rules(lab):
     """Only the backend may say a rig is alive; the console sees its token, not a forged one."""
     with signed_in(lab, "backend") as be, signed_in(lab, "plant") as forger, signed_in(lab, "console") as co:

@@ -1,7 +1,8 @@
 """The lobby in Chromium, on ``helilab lab up --rigs 2``: a page that never signs in gets nothing of
-the rigs; a student signs in, sees both cards live and joins a queue from a card; a TA's Kill all
-kills both rigs on the bus; a phone-sized touch page shows the cards; a rig whose backend stops
-says offline within 2 s."""
+the rigs; a student signs in, sees both cards live and joins a queue from a card, downloads the
+session they flew and replays it in a console of its own, which another student may not watch; a
+TA's Kill all kills both rigs on the bus; a phone-sized touch page shows the cards; a rig whose
+backend stops says offline within 2 s."""
 
 from __future__ import annotations
 
@@ -18,11 +19,12 @@ import pytest
 from backend.access.acl import LabAccess
 from backend.bus.keys import RigKeys
 from backend.bus.session import open_session
-from tests.app.conftest import DESKTOP, PHONE, RawPage, add_user, chromium, sign_in, wait_until
+from tests.app.conftest import DESKTOP, PHONE, RawPage, add_user, chromium, read_lines, sign_in, wait_until
 from tests.labproc import ask, free_port, helilab, stop, wait_for
 
 RIGS = ["rig1", "rig2"]
 STUDENT, TA, PASSWORD = "sam", "tess", "lobby-test-password"
+OTHER = "sue"                   # another student of the same group
 
 
 @pytest.fixture(scope="module")
@@ -30,15 +32,18 @@ def lab(tmp_path_factory):
     data = tmp_path_factory.mktemp("lobby-lab")
     add_user(data, STUDENT, "student", PASSWORD, group="g1")
     add_user(data, TA, "ta", PASSWORD)
+    add_user(data, OTHER, "student", PASSWORD, group="g1")
     ep, lobby, consoles = f"tcp/127.0.0.1:{free_port()}", free_port(), free_port()
     proc = helilab("lab", "up", "--rigs", str(len(RIGS)), "--data", str(data), "--listen", ep,
                    "--lobby-port", str(lobby), "--console-port", str(consoles))
+    said: list[str] = []
+    read_lines(proc, said)       # every part logs into this pipe: read it all along, or a full pipe stops them
     try:
         wait_for(lambda: (data / "lab-access.json").exists() or proc.poll() is not None, 60, "the access file")
         port = int(ep.rsplit(":", 1)[1])
         wait_for(lambda: socket.socket().connect_ex(("127.0.0.1", port)) == 0 or proc.poll() is not None, 90,
                  "the lab router")
-        assert proc.poll() is None, stop(proc)
+        assert proc.poll() is None, "".join(said)[-4000:]
         access = LabAccess.load(data / "lab-access.json")
         got: dict[str, deque] = {}
         with open_session("client", connect=[ep], auth=access.credentials("observer")) as s:
@@ -50,12 +55,17 @@ def lab(tmp_path_factory):
                     subs.append(s.declare_subscriber(key, lambda x, q=q: q.append(
                         (time.monotonic(), json.loads(x.payload.to_bytes())))))
             yield {"proc": proc, "data": data, "ep_port": port, "url": f"http://127.0.0.1:{lobby}", "bus": got,
-                   "consoles": {r: f"http://127.0.0.1:{consoles + i}" for i, r in enumerate(RIGS)}}
+                   "consoles": {r: f"http://127.0.0.1:{consoles + i}" for i, r in enumerate(RIGS)},
+                   "replay": f"http://127.0.0.1:{consoles + len(RIGS)}",      # the first slot: after the consoles
+                   "log": said}
             for sub in subs:
                 sub.undeclare()
     finally:
         if proc.poll() is None:
             stop(proc, timeout=40)
+    # the lobby stopping ended its replays: their consoles gone, their files deleted
+    assert not _serving(f"http://127.0.0.1:{consoles + len(RIGS)}")
+    assert not list((data / "replays").glob("*.mcap"))
 
 
 @pytest.fixture(scope="module")
@@ -150,7 +160,12 @@ def test_the_students_recordings_from_the_lab_index_download_as_mcap_csv_and_mat
         s.put(k.record_cmd, json.dumps({"start": True, "epoch": epoch}).encode())
         wait_for(lambda: status[-1]["recording"], 15, "recording")
         file = status[-1]["file"]
-        time.sleep(2.0)
+        # a short flight, so that its replay moves: armed, the stick held up and to the side
+        s.put(k.arm, json.dumps({"epoch": epoch}).encode())
+        end = time.monotonic() + 2.5
+        while time.monotonic() < end:
+            s.put(k.joystick, json.dumps({"x": 0.3, "y": -0.8, "held": True, "epoch": epoch}).encode())
+            time.sleep(0.02)
         s.put(k.record_cmd, json.dumps({"stop": True, "epoch": epoch}).encode())
         wait_for(lambda: not status[-1]["recording"], 15, "stopped")
         sub.undeclare()
@@ -267,3 +282,50 @@ def test_a_rig_whose_backend_stops_says_offline_within_2_s(lab, student):
     took = time.monotonic() - t0
     assert took <= 2.0, f"rig2 shown offline only after {took:.2f} s"
     assert state_of(student, "rig1") not in ("offline", "silent")
+
+
+def test_the_student_replays_their_session_from_the_lobby_and_nobody_else_may_watch_it(lab, student, browser):
+    """The session the student flew (the recordings test), replayed last (its seconds would bring the
+    student's lease in the TA tests near its idle limit): Replay in the lobby, its console's link once
+    it serves, the student signs in there and plays it; another student signing in there is told
+    whose it is."""
+    student.get_by_role("button", name="Replay", exact=True).click()
+    link = student.locator("a.helilab-replay-link")
+    wait_until(lambda: link.count() > 0, 120, "the replay console's link", step=0.25)
+    assert link.get_attribute("href") == lab["replay"] and link.get_attribute("target") == "_blank"
+    assert student.get_by_text("the replay is ready").count() > 0
+    rp = browser.new_context(viewport=DESKTOP).new_page()
+    try:
+        rp.goto(link.get_attribute("href"))
+        wait_until(lambda: rp.get_by_role("button", name="Sign in").count() > 0, 60, "the replay's sign-in form")
+        sign_in(rp, STUDENT, PASSWORD)
+        rp.get_by_text("REPLAY paused").first.wait_for(timeout=60000)       # at its start, waiting for Play
+        assert rp.locator("label").filter(has_text=re.compile(r"^Time \[s\]$")).count() == 1
+        for absent in ("Arm", "KILL", "Join queue", "Take off"):
+            assert rp.get_by_role("button", name=absent, exact=True).count() == 0, absent
+        status = rp.locator(".helilab-status").first
+        play = rp.get_by_role("button", name="Play", exact=True)
+        play.click()
+        rp.get_by_text(re.compile("REPLAY (playing|ended)")).first.wait_for(timeout=10000)
+        seen: set[str] = set()
+
+        def moving() -> bool:                 # the plots' latest values change as the recording plays
+            if "REPLAY ended" in status.inner_text():
+                play.click()                  # Play at the end plays it again
+            seen.add(" | ".join(rp.locator(".helilab-latest").all_inner_texts()))
+            return len({v for v in seen if "latest" in v}) >= 3
+
+        wait_until(moving, 30, "the replayed telemetry moving in the plots", step=0.2)
+    finally:
+        rp.context.close()
+    other = browser.new_context(viewport=DESKTOP).new_page()
+    try:
+        other.goto(lab["replay"])
+        wait_until(lambda: other.get_by_role("button", name="Sign in").count() > 0, 60, "the sign-in form")
+        sign_in(other, OTHER, PASSWORD)
+        other.get_by_text(f"this replay belongs to {STUDENT}").wait_for(timeout=30000)
+        other.wait_for_timeout(500)                               # a few of the console's frames go by
+        assert other.locator(".helilab-status").count() == 0 and other.locator(".helilab-latest").count() == 0
+        assert other.get_by_role("button", name="Play", exact=True).count() == 0
+    finally:
+        other.context.close()
