@@ -29,9 +29,11 @@ class Consoles:
         self.leases = leases
 
     def refuse(self, client_id: int, handles: list[Any]) -> None:
-        """``client_id``'s page was refused the console; ``handles``: what it shows instead."""
+        """``client_id``'s page was refused the console; ``handles``: what it shows instead (kept only
+        while the page is connected)."""
         with self._lock:
-            self._refused[client_id] = handles
+            if client_id in self._present:
+                self._refused[client_id] = handles
 
     def unrefuse(self, client_id: int) -> None:
         """Take a refused page's notice down (it signed out, or left)."""

@@ -261,7 +261,8 @@ def test_the_camera_hears_the_telemetry_it_draws(lab):
 
 def test_a_replay_and_its_own_console_work_under_access_control(lab, tmp_path):
     """``helilab replay --lab-config`` plays as ``replay-<file>`` and starts its console, which
-    signs in to the router as the console (without credentials it could not connect at all)."""
+    signs in to the router as the console (without credentials it could not connect at all); a
+    console for one viewer that no browser opens stops after its idle limit, and the replay with it."""
     import threading
 
     from backend.bus.telemetry import pack_telemetry, unpack_telemetry
@@ -279,7 +280,8 @@ def test_a_replay_and_its_own_console_work_under_access_control(lab, tmp_path):
     with signed_in(lab, "console") as co:
         sub = co.declare_subscriber(RigKeys("replay-flight").telemetry, lambda s: frames.append(s.payload.to_bytes()))
         proc = helilab("replay", str(path), "--connect", endpoint, "--lab-config", str(access.path),
-                       "--port", str(free_port()), "--speed", "1")
+                       "--port", str(free_port()), "--speed", "1", "--sign-in-at", "default", "--viewer", "ann",
+                       "--idle-exit", "5")
         out: list[str] = []
         reader = threading.Thread(target=lambda: out.extend(iter(proc.stdout.readline, "")), daemon=True)
         reader.start()
@@ -287,10 +289,14 @@ def test_a_replay_and_its_own_console_work_under_access_control(lab, tmp_path):
             wait_for(lambda: any("replay console at http://" in ln for ln in out), 60, "the replay's console")
             wait_for(lambda: len(frames) > 50, 20, "the replay's telemetry")
             assert unpack_telemetry(frames[-1]).y[1] == pytest.approx(-0.5)
+            proc.wait(30)                        # nobody opened its console: it ends by itself
         finally:
             sub.undeclare()
-            proc.send_signal(signal.SIGINT)
-            proc.wait(20)
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
+                proc.wait(20)
             reader.join(10)                      # this thread alone reads the pipe, to its end
     text = "".join(out)
     assert "did not start" not in text and "Traceback" not in text, text[-3000:]
+    assert proc.returncode == 0 and "no browser has had the console open for 5 s" in text, text[-3000:]
+    assert "the replay ends" in text

@@ -64,6 +64,7 @@ def test_a_refused_page_does_not_count_as_watching_and_a_replays_consoles_report
     consoles.refuse(1, [])
     consoles.pop(1, gone=True)
     consoles.pop(0, gone=True)
+    consoles.refuse(7, [])                        # a page that left while it signed in
     assert consoles.watching() == 1
 
     reports = []
