@@ -7,7 +7,7 @@ Entries are checked against :data:`backend.lab.schema.TABLES`; then the relation
 unique, every host, router and link end known, a router on every host that runs a rig, listen
 endpoints on their own host's address, the routers' links a tree (no loop, no router cut
 off) rooted at the lobby's router, the lab router, the lab router's host's pages each on a port of
-its own (lobby, consoles, proxy) and the proxy's entries only with a proxy.
+its own (lobby, consoles, replay slots, proxy) and the proxy's entries only with a proxy.
 """
 
 from __future__ import annotations
@@ -78,6 +78,9 @@ class Lab:
     links: tuple[Link, ...]
     rigs: tuple[Rig, ...]
     path: Path | None = None
+    replay_port: int = 0             # the first replay slot's port (resolved: never 0)
+    replays: int = 0                 # replay slots
+    replay_idle_s: float = 120.0
 
     def rigs_on(self, host: str) -> tuple[Rig, ...]:
         return tuple(r for r in self.rigs if r.host == host)
@@ -242,6 +245,7 @@ def _relations(rows: dict[str, list[dict]], problems: list[Problem]) -> None:
             problems.append(Problem(_at(rig, "hil_emulator"), f"rigs[{i}].hil_emulator", "only with plant = \"hil\""))
     _network(rows["links"], routers, lab["lobby"], problems)
     _ports(rows, problems)
+    _replay_ports(lab, len(rows["rigs"]), problems)
 
 
 def public_url(lab: dict, hosts: list[dict]) -> str:
@@ -283,6 +287,34 @@ def _ports(rows: dict[str, list[dict]], problems: list[Problem]) -> None:
     elif lab["proxy_tls"] and lab["public_url"].startswith("http://"):
         problems.append(Problem(_at(lab, "public_url"), "lab.public_url", "with proxy_tls Caddy serves https: "
                                 "the address is https://..."))
+
+
+def replay_first_port(replay_port: int, console_port: int, rigs: int) -> int:
+    """The first replay slot's port: the lab file's ``replay_port``, or (0) the one after the consoles'."""
+    return replay_port or console_port + rigs
+
+
+def _replay_ports(lab: dict, rigs: int, problems: list[Problem]) -> None:
+    """The replay slots' ports are ports of their own: not a console's, not the lobby's, all valid."""
+    n = lab["replays"]
+    if not n or not all(isinstance(lab[k], int) for k in ("replay_port", "console_port", "lobby_port")):
+        return
+    first = replay_first_port(lab["replay_port"], lab["console_port"], rigs)
+    last = first + n - 1
+    if not lab["replay_port"] and first - 1 > 65535:
+        return                                   # the consoles pass 65535 already: said for console_port
+    where = "lab.replay_port" if lab["replay_port"] else "lab.replays"
+    line = _at(lab, "replay_port" if lab["replay_port"] else "replays" if "replays" in lab["_lines"] else "console_port")
+    ports = f"the replay ports {first}..{last}" + ("" if lab["replay_port"] else " (right after the consoles)")
+    if last > 65535:
+        problems.append(Problem(line, where, f"{ports} go past 65535"))
+    c0, c1 = lab["console_port"], lab["console_port"] + rigs - 1
+    if rigs and first <= c1 and c0 <= last:
+        problems.append(Problem(line, where, f"{ports} overlap the consoles' ports {c0}..{c1}"))
+    if first <= lab["lobby_port"] <= last:
+        problems.append(Problem(line, where, f"{ports} include the lobby's port {lab['lobby_port']}"))
+    if isinstance(lab["proxy_port"], int) and first <= lab["proxy_port"] <= last:
+        problems.append(Problem(line, where, f"{ports} include the proxy's port {lab['proxy_port']}"))
 
 
 def _network(links: list[dict], routers: dict[str, dict], root: str | None, problems: list[Problem]) -> None:
@@ -389,7 +421,8 @@ def _build(rows: dict[str, list[dict]], path: Path) -> Lab:
         routers={r["host"]: Router(r["host"], tuple(r["listen"])) for r in rows["routers"]},
         links=tuple(Link(ln["from"], ln["to"], ln["endpoint"]) for ln in rows["links"]),
         rigs=tuple(Rig(r["name"], r["host"], r["rig"], r["plant"], r["hil_emulator"]) for r in rows["rigs"]),
-        path=path)
+        path=path, replay_port=replay_first_port(lab["replay_port"], lab["console_port"], len(rows["rigs"])),
+        replays=lab["replays"], replay_idle_s=float(lab["replay_idle_s"]))
 
 
 def load_lab(path: str | Path) -> Lab:

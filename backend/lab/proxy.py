@@ -1,7 +1,7 @@
 """One address for the lab: the Caddyfile of the reverse proxy (Debian's Caddy) on the lab router's host.
 
-With ``proxy_port`` set, Caddy serves the lobby at ``PUBLIC/`` and rig R's console at
-``PUBLIC/rig/R/``, so every page of the lab has one origin and shares one ``localStorage``: the
+With ``proxy_port`` set, Caddy serves the lobby at ``PUBLIC/``, rig R's console at
+``PUBLIC/rig/R/`` and replay slot N's console at ``PUBLIC/replay/N/``, so every page of the lab has one origin and shares one ``localStorage``: the
 session token a page keeps there after its sign-in is found by the lobby and by every console.
 A console's page opens its websocket at its own path without the trailing slash
 (``/rig/R``), so each rig's route takes ``/rig/R`` and ``/rig/R/*`` (and nothing of ``/rig/R10``),
@@ -21,6 +21,7 @@ from urllib.parse import urlsplit
 from backend.lab.config import Lab
 
 RIG_PREFIX = "/rig/"
+REPLAY_PREFIX = "/replay/"
 WILDCARDS = ("0.0.0.0", "::")
 
 
@@ -47,6 +48,36 @@ def rig_path(rig: str) -> str:
 def public_console_urls(lab: Lab) -> dict[str, str]:
     """Each rig's console at the lab's one address, in file order."""
     return {r.name: lab.public_url + rig_path(r.name) for r in lab.rigs}
+
+
+def replay_ports(lab: Lab) -> list[int]:
+    """The ports the replay slots' consoles bind to (``replays`` of them from ``replay_port``)."""
+    return [lab.replay_port + i for i in range(lab.replays)]
+
+
+def replay_path(slot: int) -> str:
+    """Where the proxy serves replay slot ``slot``'s console (slots count from 1)."""
+    return f"{REPLAY_PREFIX}{slot}/"
+
+
+def public_replay_urls(lab: Lab) -> list[str]:
+    """Each replay slot's console at the lab's one address, in slot order."""
+    return [lab.public_url + replay_path(i + 1) for i in range(lab.replays)]
+
+
+def _route(name: str, path: str, upstream: str) -> list[str]:
+    """One page's route: ``path`` (its websocket, which the page opens at its own path without the
+    slash) and ``path/*``, the prefix taken off; a browser asking for ``path`` itself goes to ``path/``."""
+    return [f"\t@{name} path {path} {path}/*",
+            f"\thandle @{name} {{",
+            f"\t\t@{name}_page {{",
+            f"\t\t\tpath {path}",
+            "\t\t\tnot header Upgrade *",
+            "\t\t}",
+            f"\t\tredir @{name}_page {path}/ 308",
+            f"\t\turi strip_prefix {path}",
+            f"\t\treverse_proxy {upstream}",
+            "\t}"]
 
 
 def listen_address(lab: Lab) -> tuple[str, int]:
@@ -91,21 +122,14 @@ def caddyfile(lab: Lab, console_host: str = "127.0.0.1") -> str:
     if lab.proxy_tls:
         out.append("\ttls internal")
     for i, rig in enumerate(lab.rigs):
-        path = rig_path(rig.name).rstrip("/")
-        out += [f"\t# rig {rig.name}",
-                f"\t@rig{i} path {path} {path}/*",
-                f"\thandle @rig{i} {{",
-                f"\t\t@rig{i}_page {{",
-                f"\t\t\tpath {path}",
-                "\t\t\tnot header Upgrade *",
-                "\t\t}",
-                f"\t\tredir @rig{i}_page {path}/ 308",
-                f"\t\turi strip_prefix {path}",
-                f"\t\treverse_proxy {_upstream(console_host, lab.console_port + i)}",
-                "\t}"]
-    out += ["\t@norig path /rig /rig/*",
+        out += [f"\t# rig {rig.name}", *_route(f"rig{i}", rig_path(rig.name).rstrip("/"),
+                                               _upstream(console_host, lab.console_port + i))]
+    for i, port in enumerate(replay_ports(lab)):
+        out += [f"\t# replay slot {i + 1}", *_route(f"replay{i + 1}", replay_path(i + 1).rstrip("/"),
+                                                    _upstream(console_host, port))]
+    out += ["\t@norig path /rig /rig/* /replay /replay/*",
             "\thandle @norig {",
-            '\t\trespond "no such rig in this lab" 404',
+            '\t\trespond "no such page in this lab" 404',
             "\t}",
             "\thandle {",
             f"\t\treverse_proxy {_upstream(console_host, lab.lobby_port)}",

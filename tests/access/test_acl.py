@@ -133,6 +133,23 @@ def test_queries_reach_the_backend_only_from_identities_that_may_ask(lab):
     assert answers["plant"] == []
 
 
+def test_a_replays_console_signs_in_at_a_lab_rigs_lease_authority_since_a_replay_rig_has_none(lab):
+    """The lease authority answers access/signin on the lab's rigs only: a replay's console (the
+    console identity) asks at a lab rig's key (``--sign-in-at``), where it is answered; nobody may
+    answer at the replay rig's own key."""
+    replay = RigKeys("replay-slot1")
+    with signed_in(lab, "access") as au:
+        qs = [au.declare_queryable(k.key("access/signin"), lambda query: query.reply(query.key_expr, b'{"ok": true}'))
+              for k in (K, replay)]
+        time.sleep(0.4)
+        with signed_in(lab, "console") as co:
+            at_lab = [r.ok is not None for r in co.get(K.key("access/signin"), timeout=1.0)]
+            at_replay = [r.ok is not None for r in co.get(replay.key("access/signin"), timeout=1.0)]
+        for q in qs:
+            q.undeclare()
+    assert at_lab == [True] and at_replay == []
+
+
 def test_liveliness_tokens_obey_the_rules(lab):
     """Only the backend may say a rig is alive; the console sees its token, not a forged one."""
     with signed_in(lab, "backend") as be, signed_in(lab, "plant") as forger, signed_in(lab, "console") as co:
@@ -244,7 +261,8 @@ def test_the_camera_hears_the_telemetry_it_draws(lab):
 
 def test_a_replay_and_its_own_console_work_under_access_control(lab, tmp_path):
     """``helilab replay --lab-config`` plays as ``replay-<file>`` and starts its console, which
-    signs in to the router as the console (without credentials it could not connect at all)."""
+    signs in to the router as the console (without credentials it could not connect at all); a
+    console for one viewer that no browser opens stops after its idle limit, and the replay with it."""
     import threading
 
     from backend.bus.telemetry import pack_telemetry, unpack_telemetry
@@ -262,7 +280,8 @@ def test_a_replay_and_its_own_console_work_under_access_control(lab, tmp_path):
     with signed_in(lab, "console") as co:
         sub = co.declare_subscriber(RigKeys("replay-flight").telemetry, lambda s: frames.append(s.payload.to_bytes()))
         proc = helilab("replay", str(path), "--connect", endpoint, "--lab-config", str(access.path),
-                       "--port", str(free_port()), "--speed", "1")
+                       "--port", str(free_port()), "--speed", "1", "--sign-in-at", "default", "--viewer", "ann",
+                       "--idle-exit", "5")
         out: list[str] = []
         reader = threading.Thread(target=lambda: out.extend(iter(proc.stdout.readline, "")), daemon=True)
         reader.start()
@@ -270,10 +289,14 @@ def test_a_replay_and_its_own_console_work_under_access_control(lab, tmp_path):
             wait_for(lambda: any("replay console at http://" in ln for ln in out), 60, "the replay's console")
             wait_for(lambda: len(frames) > 50, 20, "the replay's telemetry")
             assert unpack_telemetry(frames[-1]).y[1] == pytest.approx(-0.5)
+            proc.wait(30)                        # nobody opened its console: it ends by itself
         finally:
             sub.undeclare()
-            proc.send_signal(signal.SIGINT)
-            proc.wait(20)
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
+                proc.wait(20)
             reader.join(10)                      # this thread alone reads the pipe, to its end
     text = "".join(out)
     assert "did not start" not in text and "Traceback" not in text, text[-3000:]
+    assert proc.returncode == 0 and "no browser has had the console open for 5 s" in text, text[-3000:]
+    assert "the replay ends" in text

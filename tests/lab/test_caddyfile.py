@@ -14,7 +14,8 @@ import pytest
 
 from backend.lab.config import load_lab
 from backend.lab.plan import demo_lab_file
-from backend.lab.proxy import caddyfile, listen_address, public_console_urls, site_address, write_caddyfile
+from backend.lab.proxy import (caddyfile, listen_address, public_console_urls, public_replay_urls, site_address,
+                               write_caddyfile)
 from tests.labproc import free_port, wait_for
 
 CADDY = shutil.which("caddy")
@@ -22,6 +23,7 @@ if CADDY is None:      # .ci/run installs Debian's caddy package; say so rather 
     pytest.fail("no caddy: install Debian's caddy package (apt-get install caddy)", pytrace=False)
 
 RIGS = 11              # rig1 ... rig11: rig1's route must take neither rig10's nor rig11's paths
+REPLAYS = 2            # the lab file's default replay slots, on the ports after the consoles'
 
 
 def demo(tmp_path, rigs: int = RIGS, **settings):
@@ -45,6 +47,10 @@ def test_every_rig_gets_its_own_route_to_its_own_console(tmp_path):
     assert lab.public_url == "http://127.0.0.1:8443" and site_address(lab) == "http://127.0.0.1:8443"
     assert listen_address(lab) == ("127.0.0.1", 8443)                           # a loopback lab stays on loopback
     assert public_console_urls(lab)["rig10"] == "http://127.0.0.1:8443/rig/rig10/"
+    for n in range(1, REPLAYS + 1):                                            # the replay slots after them
+        block = text.split(f"\thandle @replay{n} {{\n", 1)[1].split("\n\t}\n", 1)[0]
+        assert block.endswith(f"reverse_proxy 127.0.0.1:{8081 + RIGS + n - 1}") and f"strip_prefix /replay/{n}\n" in block
+    assert public_replay_urls(lab) == [f"http://127.0.0.1:8443/replay/{n}/" for n in range(1, REPLAYS + 1)]
 
 
 def test_tls_and_a_public_name_make_an_https_site_on_every_interface(tmp_path):
@@ -57,7 +63,7 @@ def test_tls_and_a_public_name_make_an_https_site_on_every_interface(tmp_path):
     assert lab.public_url == "https://heli.example.org"        # what students type: Caddy's port behind a NAT
     assert site_address(lab) == "https://heli.example.org:8443" and listen_address(lab) == ("", 8443)
     assert "\tbind " not in caddyfile(lab) and "disable_redirects" in caddyfile(lab)
-    assert caddyfile(lab, "0.0.0.0").count("reverse_proxy 127.0.0.1:") == 3       # a wildcard bind: loopback
+    assert caddyfile(lab, "0.0.0.0").count("reverse_proxy 127.0.0.1:") == 3 + REPLAYS   # a wildcard bind: loopback
 
 
 def test_a_data_folder_a_caddyfile_cannot_carry_is_refused(tmp_path):
@@ -97,12 +103,13 @@ def caddy(tmp_path_factory):
     port and the lobby's."""
     tmp = tmp_path_factory.mktemp("caddy-lab")
     lobby, consoles = free_port(), free_port()
-    while any(_taken(consoles + i) for i in range(RIGS)) or lobby in range(consoles, consoles + RIGS):
+    while any(_taken(consoles + i) for i in range(RIGS + REPLAYS)) or lobby in range(consoles, consoles + RIGS + REPLAYS):
         consoles = free_port()
     port = free_port()
     lab = demo(tmp, lobby=lobby, consoles=consoles, proxy_port=port)
     servers = []
-    for name, p in [("lobby", lobby)] + [(f"rig{i + 1}", consoles + i) for i in range(RIGS)]:
+    pages = [("lobby", lobby)] + [(f"rig{i + 1}", consoles + i) for i in range(RIGS)]
+    for name, p in pages + [(f"replay{n}", consoles + RIGS + n - 1) for n in range(1, REPLAYS + 1)]:
         srv = ThreadingHTTPServer(("127.0.0.1", p), _Named)
         srv.name = name                                           # type: ignore[attr-defined]
         threading.Thread(target=srv.serve_forever, args=(0.05,), daemon=True).start()
@@ -153,6 +160,8 @@ def get(port: int, path: str, **headers: str) -> tuple[int, str, str]:
     ("/", "lobby /"),
     ("/assets/index.js", "lobby /assets/index.js"),
     ("/rig1/", "lobby /rig1/"),                # the lobby's own paths stay the lobby's
+    ("/replay/1/", "replay1 /"),
+    ("/replay/2/assets/x.js", "replay2 /assets/x.js"),
 ])
 def test_each_path_reaches_its_own_server_with_the_prefix_taken_off(caddy, path, answer):
     assert get(caddy, path)[:2] == (200, answer)
@@ -165,12 +174,15 @@ def test_the_websocket_path_reaches_its_console_and_a_bare_page_path_gets_its_sl
     assert get(caddy, "/rig/rig10", Upgrade="websocket", Connection="Upgrade")[1].startswith("rig10 ")
     assert get(caddy, "/rig/rig1")[0::2] == (308, "/rig/rig1/")     # typed by hand: the page's own folder
     assert get(caddy, "/rig/rig10")[0::2] == (308, "/rig/rig10/")
+    assert get(caddy, "/replay/2", Upgrade="websocket", Connection="Upgrade")[1].startswith("replay2 ")
+    assert get(caddy, "/replay/1")[0::2] == (308, "/replay/1/")
 
 
-@pytest.mark.parametrize("path", ["/rig/rig12/", "/rig/rig1x/", "/rig/", "/rig", "/rig/rig1-/a"])
-def test_a_path_of_no_rig_of_the_lab_is_not_found(caddy, path):
+@pytest.mark.parametrize("path", ["/rig/rig12/", "/rig/rig1x/", "/rig/", "/rig", "/rig/rig1-/a", "/replay/3/",
+                                  "/replay/", "/replay/10/"])
+def test_a_path_of_no_rig_or_slot_of_the_lab_is_not_found(caddy, path):
     status, body, _ = get(caddy, path)
-    assert status == 404 and "no such rig" in body, (status, body)
+    assert status == 404 and "no such page" in body, (status, body)
 
 
 def test_with_tls_the_page_comes_over_https_signed_by_caddys_ca_in_the_data_folder(tmp_path):

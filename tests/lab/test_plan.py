@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import pytest
 
-from backend.cli.main import main
+from backend.cli.main import build_parser, main
 from backend.lab.config import load_lab
-from backend.lab.plan import BACKEND, CONSOLE, ROUTER, SERVICE, host_parts
+from backend.lab.plan import BACKEND, CONSOLE, ROUTER, SERVICE, console_urls, host_parts, lobby_argv, replay_urls
 from plant.params import load_rig
 from tests.lab.test_lab_file import GOOD
 
@@ -47,6 +47,7 @@ def test_the_lab_router_host_runs_the_authority_for_every_rig_the_index_and_one_
     assert all("--sign-in" in p.argv for p in consoles)          # the lab's consoles sign their browsers in
     (lobby,) = [p for p in parts if p.name == "lobby"]
     assert lobby.url == f"http://127.0.0.1:{lab.lobby_port}" and lobby.argv[:3] == ("lobby", "--lab", str(lab.path))
+    assert lobby.argv[lobby.argv.index("--replay-dir") + 1] == str(lab.data / "replays")   # the lab's data folder
     assert all(not p.argv[0] == "backend" for p in parts)
 
 
@@ -118,6 +119,22 @@ def test_a_proxied_lab_without_caddy_says_so_before_anything_starts(tmp_path, mo
     assert not (data / "lab-access.json").exists() and not (data / "lab.db").exists()
 
 
+def test_the_lobby_gets_its_replay_slots_from_one_table_of_their_addresses(lab):
+    assert replay_urls(lab, "10.0.0.1") == ["http://10.0.0.1:8083", "http://10.0.0.1:8084"]
+    argv = lobby_argv(lab, console_urls(lab), "127.0.0.1")
+    slots = [argv[i + 1] for i, a in enumerate(argv) if a == "--replay-slot"]
+    assert slots == ["8083=http://127.0.0.1:8083", "8084=http://127.0.0.1:8084"]
+    assert argv[argv.index("--replay-dir") + 1] == str(lab.data / "replays")
+    assert argv[argv.index("--replay-idle") + 1] == "120"
+
+
+def test_a_lab_without_replays_gives_the_lobby_no_slots(tmp_path):
+    p = tmp_path / "lab.toml"
+    p.write_text(GOOD.replace('lobby_port = 8080', 'lobby_port = 8080\nreplays = 0'))
+    lab = load_lab(p)
+    assert replay_urls(lab) == [] and "--replay-slot" not in lobby_argv(lab, console_urls(lab), "127.0.0.1")
+
+
 def test_an_unknown_host_is_refused(lab):
     with pytest.raises(KeyError):
         host_parts(lab, "pc9", lab.path)
@@ -145,3 +162,24 @@ def test_an_access_file_for_other_rigs_is_refused_with_the_command_that_remakes_
     LabAccess.create(lab.access, ["heli1"])
     assert main(["lab", "node", "--lab", str(lab.path), "--host", "pc1"]) == 2
     assert "--force --rig heli1 --rig heli2" in capsys.readouterr().err
+
+
+def test_with_a_proxy_the_replay_slots_are_opened_at_the_labs_one_address(tmp_path):
+    from app.replays import ReplaySettings, Slot, replay_argv
+
+    p = tmp_path / "lab.toml"
+    p.write_text(GOOD.replace('data = "data"', 'data = "data"\nproxy_port = 8443'))
+    lab = load_lab(p)
+    assert replay_urls(lab) == ["http://10.0.0.1:8443/replay/1/", "http://10.0.0.1:8443/replay/2/"]
+    argv = lobby_argv(lab, console_urls(lab), "127.0.0.1")
+    slots = [argv[i + 1] for i, a in enumerate(argv) if a == "--replay-slot"]
+    assert slots == ["8083=http://10.0.0.1:8443/replay/1/", "8084=http://10.0.0.1:8443/replay/2/"]  # bound, shown
+    # the lobby passes its public origin on: the replay's console accepts pages that came through Caddy
+    replay = replay_argv(Slot(1, 8083, slots[0]), tmp_path / "f.mcap", "ann", "heli1",
+                         ReplaySettings((), None, public_origins=("http://10.0.0.1:8443",)))
+    assert replay[replay.index("--public-origin") + 1] == "http://10.0.0.1:8443"
+    args = build_parser().parse_args(replay[replay.index("replay"):])
+    from backend.cli.rec import console_argv
+
+    ui = console_argv("replay-slot1", args)
+    assert ui[ui.index("--public-origin") + 1] == "http://10.0.0.1:8443" and ui[ui.index("--port") + 1] == "8083"
