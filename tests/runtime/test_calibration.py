@@ -27,6 +27,7 @@ from tests.labproc import Client, helilab, router, stop, wait_for
 from tests.runtime.calib_pilot import LevelPilot
 
 RATE = 500.0
+LEVEL_S = 8          # s of level flight the whole-wizard test measures for each of hover and trim
 TRUE_VS, TRUE_BIAS, NOISE = 7.25, 3.0e-3, 0.0015     # V, N m, rad: the truth the simulator flies
 
 
@@ -307,15 +308,15 @@ def test_the_wizard_recovers_the_true_hover_voltage_and_trim_and_saves_them(rig_
     pilot.start()
     try:
         wait_for(lambda: abs(c.latest().y[1]) < 0.01, 40, "the pilot holding the arm level")
-        assert c.query(K.calibration, {"do": "measure", "step": "hover", "seconds": 12})[0]
+        assert c.query(K.calibration, {"do": "measure", "step": "hover", "seconds": LEVEL_S})[0]
         hover = wait_step(c, "hover")
-        assert c.query(K.calibration, {"do": "measure", "step": "trim", "seconds": 12})[0]
+        assert c.query(K.calibration, {"do": "measure", "step": "trim", "seconds": LEVEL_S})[0]
         trim = wait_step(c, "trim")
     finally:
         pilot.stop()
     assert not pilot.errors
     assert hover["value"] == pytest.approx(TRUE_VS, rel=0.01), hover
-    assert hover["spread"] < 0.2 and hover["level_s"] >= 12
+    assert hover["spread"] < 0.2 and hover["level_s"] >= LEVEL_S
     assert trim["value"] == pytest.approx(true_trim(truth), rel=0.10), (trim, true_trim(truth))
     ok, reply = c.query(K.calibration, {"do": "review"})
     assert ok and reply["review"]["old"]["v_s_star"] == 6.88

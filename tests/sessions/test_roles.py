@@ -15,7 +15,7 @@ from backend.bus import keys
 from tests.app.conftest import Lab, RawPage, add_user, close_notices, open_console, wait_until
 
 PASSWORD = "a-test-password"
-SLOT_MIN, IDLE_S, GRACE_S = 0.5, 20.0, 4.0       # 30 s slots (the TA extends alice's), 20 s idle limit
+SLOT_MIN, IDLE_S, GRACE_S = 0.3, 12.0, 4.0       # 18 s slots (the TA extends alice's), 12 s idle limit
 K = keys.RigKeys("default")
 MOTOR_CONTROLS = ("Arm", "Take off", "Land", "Apply", "Record", "Release")
 
@@ -92,6 +92,7 @@ def test_operator_flies_spectator_watches_without_controls_and_the_ta_has_its_pa
 
 
 def test_a_forged_arm_from_a_spectator_page_changes_nothing_on_the_bus(short_lab, pages):
+    fly_up(pages["alice"], 0.2)         # input: alice's lease outlasts this test's seconds within the idle limit
     raw = RawPage(short_lab.url)
     try:
         raw.sign_in("bob", PASSWORD)
