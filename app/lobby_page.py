@@ -265,8 +265,9 @@ class LobbyPage:
         url = html.escape(slot.url, quote=True)
         self.replay_link.content = (f'<a class="helilab-replay-link" href="{url}" target="_blank" rel="noopener" '
                                     f'style="font:13px sans-serif">Open the replay of {html.escape(label)}</a>')
-        self.rec_message.content = (f"the replay is ready (slot {slot.number}): sign in there; only you and the TAs "
-                                    "may watch it, and it ends once nobody has had it open for "
+        self.rec_message.content = (f"the replay is ready (slot {slot.number}): only you and the TAs may watch it "
+                                    "(it asks for your sign-in unless the lab has one address), and it ends once "
+                                    "nobody has had it open for "
                                     f"{self.replays.settings.idle_s:g} s")
 
     def _give_up(self, slot: Any, gen: int, why: str) -> None:

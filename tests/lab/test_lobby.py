@@ -1,8 +1,10 @@
-"""The lobby in Chromium, on ``helilab lab up --rigs 2``: a page that never signs in gets nothing of
-the rigs; a student signs in, sees both cards live and joins a queue from a card, downloads the
-session they flew and replays it in a console of its own, which another student may not watch; a
-TA's Kill all kills both rigs on the bus; a phone-sized touch page shows the cards; a rig whose
-backend stops says offline within 2 s."""
+"""The lobby in Chromium, on ``helilab lab up --rigs 2 --proxy-port P``: every page through Caddy, the
+lab's one address. A page that never signs in gets nothing of the rigs; a student signs in, sees both
+cards live and joins a queue from a card, downloads the session they flew; a phone-sized touch page
+shows the cards; a TA's Kill all kills both rigs on the bus, and the TA's row buttons act on one rig;
+a card's Open console comes up signed in (one sign-in for the lab); a rig whose backend stops says
+offline within 2 s; the student replays the session in a console of its own, signed in already,
+which another student may not watch, and signing out there ends the session for the lobby too."""
 
 from __future__ import annotations
 
@@ -19,7 +21,8 @@ import pytest
 from backend.access.acl import LabAccess
 from backend.bus.keys import RigKeys
 from backend.bus.session import open_session
-from tests.app.conftest import DESKTOP, PHONE, RawPage, add_user, chromium, read_lines, sign_in, wait_until
+from tests.app.conftest import (DESKTOP, PHONE, RawPage, add_user, chromium, close_notices, read_lines, sign_in,
+                                wait_until)
 from tests.labproc import ask, free_port, helilab, stop, wait_for
 
 RIGS = ["rig1", "rig2"]
@@ -33,9 +36,9 @@ def lab(tmp_path_factory):
     add_user(data, STUDENT, "student", PASSWORD, group="g1")
     add_user(data, TA, "ta", PASSWORD)
     add_user(data, OTHER, "student", PASSWORD, group="g1")
-    ep, lobby, consoles = f"tcp/127.0.0.1:{free_port()}", free_port(), free_port()
+    ep, lobby, consoles, proxy = f"tcp/127.0.0.1:{free_port()}", free_port(), free_port(), free_port()
     proc = helilab("lab", "up", "--rigs", str(len(RIGS)), "--data", str(data), "--listen", ep,
-                   "--lobby-port", str(lobby), "--console-port", str(consoles))
+                   "--lobby-port", str(lobby), "--console-port", str(consoles), "--proxy-port", str(proxy))
     said: list[str] = []
     read_lines(proc, said)       # every part logs into this pipe: read it all along, or a full pipe stops them
     try:
@@ -54,18 +57,20 @@ def lab(tmp_path_factory):
                     q = got.setdefault(f"{rig}/{name}", deque(maxlen=5000))
                     subs.append(s.declare_subscriber(key, lambda x, q=q: q.append(
                         (time.monotonic(), json.loads(x.payload.to_bytes())))))
-            yield {"proc": proc, "data": data, "ep_port": port, "url": f"http://127.0.0.1:{lobby}", "bus": got,
-                   "consoles": {r: f"http://127.0.0.1:{consoles + i}" for i, r in enumerate(RIGS)},
-                   "replay": f"http://127.0.0.1:{consoles + len(RIGS)}",      # the first slot: after the consoles
-                   "log": said}
+            # every page through Caddy, the lab's one address: the lobby at /, the consoles at /rig/R/,
+            # the replay slots at /replay/N/ (each bound to its own port behind it)
+            one = f"http://127.0.0.1:{proxy}"
+            yield {"proc": proc, "data": data, "ep_port": port, "url": f"{one}/", "bus": got, "proxy": proxy,
+                   "consoles": {r: f"{one}/rig/{r}/" for r in RIGS}, "replay": f"{one}/replay/1/", "log": said}
             for sub in subs:
                 sub.undeclare()
     finally:
         if proc.poll() is None:
             stop(proc, timeout=40)
-    # the lobby stopping ended its replays: their consoles gone, their files deleted
+    # the lobby stopping ended its replays: their consoles gone, their files deleted; Caddy stopped with it
     assert not _serving(f"http://127.0.0.1:{consoles + len(RIGS)}")
     assert not list((data / "replays").glob("*.mcap"))
+    wait_for(lambda: socket.socket().connect_ex(("127.0.0.1", proxy)) != 0, 10, "Caddy to stop with the lab")
 
 
 @pytest.fixture(scope="module")
@@ -98,7 +103,7 @@ def student(lab, browser):
 
 def test_a_page_that_never_signs_in_receives_no_rig_state(lab):
     wait_for(lambda: _serving(lab["url"]), 120, "the lobby")
-    raw = RawPage(lab["url"])
+    raw = RawPage(lab["url"].rstrip("/"))
     try:
         wait_until(lambda: raw.find("GuiButtonMessage", "Sign in") is not None, 60, "the sign-in form")
         time.sleep(3.0)                 # a few of the lobby's frames go by
@@ -108,6 +113,31 @@ def test_a_page_that_never_signs_in_receives_no_rig_state(lab):
         raw.close()
     assert "helilab-card" not in text and "Join queue" not in text
     assert not any(r in text for r in RIGS), "a rig's name reached a page that has not signed in"
+
+
+def test_the_lab_prints_its_one_address(lab):
+    text = "".join(lab["log"])
+    assert f"the lobby (every rig, sign in) at {lab['url']}" in text
+    wait_for(lambda: all(f"rig {r}: console at {lab['consoles'][r]}" in "".join(lab["log"]) for r in RIGS), 120,
+             "every console's line")
+
+
+def stored(pg) -> tuple[str | None, str | None]:
+    """The page's stored session: (its localStorage key, the token). The toolkit prefixes the console's
+    key (``helilab-session``) with its own name, which is its business: the key is found by its end."""
+    return tuple(pg.evaluate("() => { const k = Object.keys(localStorage).find(k => k.endsWith('helilab-session'));"
+                             " return [k ?? null, k ? localStorage.getItem(k) : null]; }"))
+
+
+def opened_without_a_form(pg, timeout: float = 120.0) -> None:
+    """Wait for the console's status on ``pg``; the sign-in form must never have shown meanwhile."""
+    form, status = pg.get_by_role("button", name="Sign in"), pg.locator(".helilab-status").first
+    deadline, saw_form = time.monotonic() + timeout, False
+    while not status.count() and time.monotonic() < deadline:
+        saw_form = saw_form or form.count() > 0
+        time.sleep(0.05)
+    assert status.count(), "the console's status was not drawn"
+    assert not saw_form and form.count() == 0, "the console asked for a sign-in the lobby had made"
 
 
 def _serving(url: str) -> bool:
@@ -194,7 +224,10 @@ def test_a_phone_sized_touch_page_shows_the_cards(lab, browser):
     try:
         wait_until(lambda: all(state_of(pg, r) in ("free", "leased") for r in RIGS), 60, "live cards")
         for rig in RIGS:
-            box = pg.locator(f'.helilab-card[data-rig="{rig}"]').bounding_box()
+            boxes: list = []                # a card redrawn as its rig moves is a new element: look again
+            wait_until(lambda: boxes.append(pg.locator(f'.helilab-card[data-rig="{rig}"]').bounding_box())
+                       or boxes[-1] is not None, 10, f"{rig}'s card on the phone")
+            box = boxes[-1]
             assert box is not None and box["width"] > 150 and box["x"] >= 0 and box["x"] + box["width"] <= 390 + 1
         pg.get_by_role("button", name="Join queue").nth(1).tap()                 # a thumb joins rig2's queue
         wait_until(lambda: state_of(pg, "rig2") == "leased", 15, "rig2 leased from the phone")
@@ -273,6 +306,30 @@ def _backend_of(parent: int, rig: str) -> int:
     raise AssertionError(f"no backend process of {rig} under {parent}")
 
 
+def test_a_cards_open_console_comes_up_signed_in_at_the_labs_one_address(lab, student):
+    """One origin, one sign-in: rig2's card links to its console under the proxy, which opens (a new
+    tab) signed in as the student, with the controls of rig2's operator; no sign-in form."""
+    if lease_of(lab, "rig2").get("operator") != STUDENT or lease_of(lab, "rig2").get("state") != "leased":
+        student.get_by_role("button", name="Join queue").nth(1).click()          # rig2's card
+    wait_until(lambda: state_of(student, "rig2") == "leased", 15, "rig2 the student's")
+    link = student.locator('.helilab-card[data-rig="rig2"] a.helilab-console-link')
+    assert link.get_attribute("href") == lab["consoles"]["rig2"] and link.get_attribute("target") == "_blank"
+    with student.context.expect_page() as opened:
+        link.click()
+    console = opened.value
+    try:
+        assert console.url == lab["consoles"]["rig2"]                           # the lab's one origin
+        opened_without_a_form(console)
+        lease = console.locator(".helilab-lease").first
+        wait_until(lambda: lease.count() and "flown by you" in lease.inner_text(), 20, "the student's lease")
+        arm = console.get_by_role("button", name="Arm", exact=True)
+        wait_until(lambda: arm.count() and arm.first.is_visible(), 20, "the operator's controls")
+        key, token = stored(console)
+        assert token and stored(student) == (key, token)          # one origin, one storage, one session
+    finally:
+        console.close()
+
+
 def test_a_rig_whose_backend_stops_says_offline_within_2_s(lab, student):
     wait_until(lambda: state_of(student, "rig2") not in ("", "offline", "silent"), 30, "rig2 online")
     pid = _backend_of(lab["proc"].pid, "rig2")
@@ -294,11 +351,11 @@ def test_the_student_replays_their_session_from_the_lobby_and_nobody_else_may_wa
     wait_until(lambda: link.count() > 0, 120, "the replay console's link", step=0.25)
     assert link.get_attribute("href") == lab["replay"] and link.get_attribute("target") == "_blank"
     assert student.get_by_text("the replay is ready").count() > 0
-    rp = browser.new_context(viewport=DESKTOP).new_page()
+    with student.context.expect_page() as opened:
+        link.click()
+    rp = opened.value
     try:
-        rp.goto(link.get_attribute("href"))
-        wait_until(lambda: rp.get_by_role("button", name="Sign in").count() > 0, 60, "the replay's sign-in form")
-        sign_in(rp, STUDENT, PASSWORD)
+        opened_without_a_form(rp)                        # the lab's one address: the lobby's sign-in holds
         rp.get_by_text("REPLAY paused").first.wait_for(timeout=60000)       # at its start, waiting for Play
         assert rp.locator("label").filter(has_text=re.compile(r"^Time \[s\]$")).count() == 1
         for absent in ("Arm", "KILL", "Join queue", "Take off"):
@@ -316,8 +373,22 @@ def test_the_student_replays_their_session_from_the_lobby_and_nobody_else_may_wa
             return len({v for v in seen if "latest" in v}) >= 3
 
         wait_until(moving, 30, "the replayed telemetry moving in the plots", step=0.2)
+        key, token = stored(rp)
+        assert token and stored(student) == (key, token)
+        # signing out in the replay's console ends the session for the lobby too
+        close_notices(rp)                                  # the software-WebGL notice covers the corner
+        rp.get_by_role("button", name="Sign out").click()
+        rp.get_by_text("signed out").wait_for(timeout=15000)
+        assert stored(student) == (None, None)
     finally:
-        rp.context.close()
+        rp.close()
+    student.reload()
+    wait_until(lambda: student.get_by_role("button", name="Sign in").count() > 0, 60, "the lobby's sign-in again")
+    assert student.locator(".helilab-card").count() == 0
+    student.evaluate("([k, v]) => localStorage.setItem(k, v)", [key, token])     # ended, not only forgotten
+    student.reload()
+    student.get_by_text("your session ended: sign in again").wait_for(timeout=60000)
+    assert student.locator(".helilab-card").count() == 0
     other = browser.new_context(viewport=DESKTOP).new_page()
     try:
         other.goto(lab["replay"])
