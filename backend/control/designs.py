@@ -11,7 +11,6 @@ import threading
 from dataclasses import dataclass
 from pathlib import Path
 
-import control
 import numpy as np
 from numpy.typing import NDArray
 from scipy.linalg import expm
@@ -185,6 +184,8 @@ def design_kalman(params: HeliParams, cfg: LabConfig, measurement_var: Array) ->
         rvar = np.maximum(np.asarray(measurement_var, dtype=float), MIN_MEASUREMENT_STD**2)
     G = np.zeros((6, 3))       # process noise enters the accelerations
     G[PDOT, 0] = G[EDOT, 1] = G[LAMDOT, 2] = 1.0
+    import control            # here, not at the top: the loop process unpickles designs without it
+
     try:
         L, _, poles = control.lqe(A, G, C, np.diag(qstd**2), np.diag(rvar))
     except (ValueError, np.linalg.LinAlgError) as exc:

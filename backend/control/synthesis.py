@@ -25,10 +25,8 @@ from __future__ import annotations
 import warnings
 from collections import Counter
 
-import control
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.signal import place_poles
 
 Array = NDArray[np.float64]
 CArray = NDArray[np.complex128]
@@ -105,6 +103,8 @@ def check_stabilisable(A: Array, B: Array, field: str = "") -> None:
 
 
 def observability_rank(A: Array, C: Array) -> int:
+    import control            # here, not at the top: the loop process unpickles designs without it
+
     O = control.obsv(A, C)
     return int(np.linalg.matrix_rank(O, tol=1e-9 * max(1.0, np.abs(O).max())))
 
@@ -152,6 +152,8 @@ def place(A: Array, B: Array, poles: ArrayLike, field: str) -> Array:
     check_stabilisable(A, B, field)
     if uncontrollable_modes(A, B, tol=np.inf):
         raise DesignError("placement", "(A, B) is not controllable: every pole cannot be placed", field)
+    from scipy.signal import place_poles
+
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         try:
@@ -229,6 +231,8 @@ def lqr(A: Array, B: Array, Q: ArrayLike, R: ArrayLike, field: str = "") -> tupl
     check_q(Qm, f"{field}.q" if field else "Q")
     check_r(Rm, f"{field}.r" if field else "R")
     check_stabilisable(A, B, field)
+    import control
+
     try:
         K, S, _ = control.lqr(A, B, Qm, Rm)
     except Exception as exc:  # python-control raises several types for a bad Riccati problem
