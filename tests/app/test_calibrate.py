@@ -116,6 +116,8 @@ def test_a_person_walks_the_wizard_and_saves_the_rig(browser, calib_lab):
         pg.wait_for_timeout(1200)                                    # the arm at rest for a second
         rest = press_until(pg, "Zero encoders", "^zeroed at", c)
         assert "zeroed at" in rest and "not steady" not in rest, rest
+        at_rest = state(c)["steps"]["rest"]                      # the arm on its table stop, -29.5 degrees
+        assert at_rest["steady"] and at_rest["reading_deg"]["e"] == pytest.approx(-29.5, abs=0.3), at_rest
         pg.get_by_role("button", name="Feed-forward").click()
         wait_until(lambda: c.status and c.status[-1]["mode"] == "feedforward", 10, "feed-forward")
         close_notices(pg)                           # the toolkit's WebGL notice can come late, over Arm
@@ -124,8 +126,8 @@ def test_a_person_walks_the_wizard_and_saves_the_rig(browser, calib_lab):
         pilot = LevelPilot(c, "calibtest", joystick=True)
         pilot.start()
         try:
-            # six seconds of level flight per measurement rather than fifteen (the backend test
-            # checks the fifteen-second accuracy); typed as a person types a number
+            # six seconds of level flight per measurement rather than the default fifteen (within
+            # 1 % of the truth all the same); typed as a person types a number
             box = number_box(pg, "Level [s]")
             box.fill(str(LEVEL_S))
             box.press("Enter")
@@ -160,6 +162,7 @@ def test_a_person_walks_the_wizard_and_saves_the_rig(browser, calib_lab):
         pg.get_by_role("button", name="Save").click()
         saved = wizard_text(pg, "saved by", 20)
         assert "Tess TA" in saved and ".toml.bak" in saved
+        wait_for(lambda: any(e.get("event") == "calibrated" for e in list(c.events)), 5, "the calibrated event")
     finally:
         pg.context.close()
     written = params_from_dict(tomllib.loads(rig.read_text()))

@@ -1,12 +1,12 @@
-"""The calibration wizard's backend: block fits, the rig file's writing, every refusal, and the whole
-wizard over the bus on a simulated rig whose true V_s* and imbalance differ from its file."""
+"""The calibration wizard's backend: block fits, the rig file's writing and every refusal; the whole
+wizard, on a simulated rig whose true V_s* and imbalance differ from its file, is walked by a person
+in the browser (``tests/app/test_calibrate.py``), which shares this module's rig files and truth."""
 
 from __future__ import annotations
 
 import json
 import math
 import re
-import time
 import tomllib
 from dataclasses import replace
 from datetime import datetime, timezone
@@ -15,19 +15,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from backend.bus import keys
 from backend.bus.telemetry import pack_telemetry
 from backend.runtime.calibration import Calibrator
 from backend.runtime.hover_fit import (B_E, B_EDOT, B_OK, B_P, B_PDOT, B_VD, B_VS, BLOCK_S, LEVEL_E, LEVEL_EDOT,
                                        LEVEL_P, TRIM_PDOT, estimate, fit_blocks, level)
 from backend.runtime.service import answer_calibration
-from plant.params import RIGS_DIR, RigFileError, load_rig, params_from_dict
+from plant.params import RIGS_DIR, RigFileError, load_rig
 from plant.rigfile import load_sim_truth, write_calibration
-from tests.labproc import Client, helilab, router, stop, wait_for
-from tests.runtime.calib_pilot import LevelPilot
 
 RATE = 500.0
-LEVEL_S = 8          # s of level flight the whole-wizard test measures for each of hover and trim
 TRUE_VS, TRUE_BIAS, NOISE = 7.25, 3.0e-3, 0.0015     # V, N m, rad: the truth the simulator flies
 
 
@@ -258,81 +254,3 @@ def test_a_measurement_in_feed_forward_gives_the_mean_volts_and_save_needs_a_lan
     assert ok and load_rig(rig).v_s_star == 7.3 and cal.service.design.params.v_s_star == 7.3
     assert events[-1]["event"] == "calibrated" and events[-1]["changes"] == {"v_s_star": [6.88, 7.3]}
     assert len(list(tmp_path.glob("rig.*.toml.bak"))) == 1
-
-
-# --- over the bus: the whole wizard --------------------------------------------------------------
-@pytest.fixture(scope="module")
-def rig_lab(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("calib")
-    rig, truth = rig_files(tmp)
-    rt, endpoint = router()
-    backend = helilab("backend", "--connect", endpoint, "--rig", str(rig), "--sim-truth", str(truth))
-    client = Client(endpoint, "calibtest")
-    try:
-        client.wait_alive(120)                             # a loaded machine starts the loop slowly
-        yield client, rig, truth, backend
-    finally:
-        client.close()
-        stop(backend)
-        stop(rt)
-
-
-def wait_step(c: Client, step: str, timeout: float = 90.0) -> dict:
-    K = keys.RigKeys("calibtest")
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        time.sleep(0.5)
-        res = c.query(K.calibration, {})[1]["state"]["steps"][step]
-        if res and not res.get("running") and not res.get("checking"):
-            return res
-    raise AssertionError(f"the {step} step did not finish: {res}")
-
-
-def test_the_wizard_recovers_the_true_hover_voltage_and_trim_and_saves_them(rig_lab):
-    c, rig, truth, backend = rig_lab
-    K = keys.RigKeys("calibtest")
-    time.sleep(1.5)                                        # a second of the arm resting on the table
-    for _ in range(20):                                    # a loaded machine's telemetry may come late: again
-        ok, reply = c.query(K.calibration, {"do": "zero"})
-        if ok or reply["error"]["code"] not in ("no_telemetry", "moving"):
-            break
-        time.sleep(1.0)
-    assert ok, reply
-    rest = wait_step(c, "rest", 10)
-    assert rest["steady"] and rest["reading_deg"]["e"] == pytest.approx(-29.5, abs=0.3), rest
-    assert c.query(K.config, {"set": {"mode": "feedforward"}})[0]
-    c.put(K.arm, {})
-    wait_for(lambda: c.status and c.status[-1]["armed"], 5, "armed")
-    assert c.query(K.calibration, {"do": "zero"})[1]["error"]["code"] == "armed"
-    pilot = LevelPilot(c, "calibtest")
-    pilot.start()
-    try:
-        wait_for(lambda: abs(c.latest().y[1]) < 0.01, 40, "the pilot holding the arm level")
-        assert c.query(K.calibration, {"do": "measure", "step": "hover", "seconds": LEVEL_S})[0]
-        hover = wait_step(c, "hover")
-        assert c.query(K.calibration, {"do": "measure", "step": "trim", "seconds": LEVEL_S})[0]
-        trim = wait_step(c, "trim")
-    finally:
-        pilot.stop()
-    assert not pilot.errors
-    assert hover["value"] == pytest.approx(TRUE_VS, rel=0.01), hover
-    assert hover["spread"] < 0.2 and hover["level_s"] >= LEVEL_S
-    assert trim["value"] == pytest.approx(true_trim(truth), rel=0.10), (trim, true_trim(truth))
-    ok, reply = c.query(K.calibration, {"do": "review"})
-    assert ok and reply["review"]["old"]["v_s_star"] == 6.88
-    assert reply["review"]["new"]["lqr_K"] != reply["review"]["old"]["lqr_K"]
-    assert c.query(K.calibration, {"do": "save", "who": "tess"})[1]["error"]["code"] == "armed"
-    before = c.query(K.config, {})[1]["design"]
-    c.put(K.kill, {})
-    wait_for(lambda: not c.status[-1]["armed"], 5, "disarmed")
-    ok, reply = c.query(K.calibration, {"do": "save", "who": "tess"})
-    assert ok, reply
-    saved = params_from_dict(tomllib.loads(rig.read_text()))
-    assert saved.v_s_star == round(hover["value"], 4) and saved.v_d_trim == round(trim["value"], 4)
-    backups = list(rig.parent.glob("rig.*.toml.bak"))
-    assert len(backups) == 1 and params_from_dict(tomllib.loads(backups[0].read_text())).v_s_star == 6.88
-    assert "# calibrated by tess at" in rig.read_text()
-    after = c.query(K.config, {})[1]["design"]
-    assert after["rig_params"]["v_s_star"] == saved.v_s_star and after["K1"] != before["K1"]
-    assert after["lqr"]["K"] != before["lqr"]["K"]
-    wait_for(lambda: any(e.get("event") == "calibrated" for e in list(c.events)), 5, "the calibrated event")
