@@ -46,15 +46,26 @@ class Consoles:
                 log.debug("a refusal's handle was gone")
 
     def watching(self) -> int:
-        """The browsers that have this console open (at the sign-in form or in it, not refused)."""
+        """The browsers in this console (signed in and admitted): a page left at the sign-in form, or
+        refused, keeps no replay running."""
         with self._lock:
-            return len(self._present - set(self._refused))
+            return len(self._by_id)
+
+    def recheck_sessions(self, link: Any, pool: Any) -> None:
+        """Ask the lease authority whether each signed-in browser's session still holds (pool threads):
+        a replay's requests go to no lease authority, so a sign-out in another page of the lab, or a
+        session ended, is noticed here, every few seconds, and that page goes back to the form."""
+        for console in self.all():
+            if console.account is not None and console.link.on_expired is not None and not console.closed:
+                pool.submit(_still_signed_in, link, console)
 
     def connected(self, client_id: int) -> None:
+        """``client_id``'s page connected (it may sign in and get a console from now on)."""
         with self._lock:
             self._present.add(client_id)
 
     def add(self, client_id: int, console: ClientConsole) -> bool:
+        """Keep ``console`` for ``client_id``; False when that page left meanwhile."""
         with self._lock:
             if client_id not in self._present:
                 return False
@@ -62,6 +73,7 @@ class Consoles:
             return True
 
     def pop(self, client_id: int, gone: bool = False) -> ClientConsole | None:
+        """Take ``client_id``'s console out (``gone``: the page itself left)."""
         with self._lock:
             if gone:
                 self._present.discard(client_id)
@@ -69,10 +81,12 @@ class Consoles:
             return self._by_id.pop(client_id, None)
 
     def all(self) -> list[ClientConsole]:
+        """Every signed-in browser's console, now."""
         with self._lock:
             return list(self._by_id.values())
 
     def of(self, name: str) -> list[ClientConsole]:
+        """The consoles of the user ``name``."""
         return [c for c in self.all() if c.account is not None and c.account.name == name]
 
     def report_browsers(self, console: ClientConsole, wait: bool = False) -> None:
@@ -97,3 +111,14 @@ class Consoles:
             mine = self.of(name)
             if mine:
                 mine[0].link.report("browsers", {"count": len(mine)})
+
+
+def _still_signed_in(link: Any, console: ClientConsole) -> None:
+    """``console``'s session, asked of the lease authority through the rig ``link`` (``resume``
+    changes nothing there); a session it no longer knows ends the page's console."""
+    account = console.account
+    if account is None or console.closed:
+        return
+    reply = link.signin({"resume": account.token, "client": "replay console"})
+    if not reply.get("ok") and (reply.get("error") or {}).get("code") == "token" and console.link.on_expired:
+        console.link.on_expired()

@@ -193,7 +193,7 @@ class LobbyPage:
             fmt.on_click(lambda ev: self.pool.submit(self.download, self.pick.value, ev.target.value.lower()))
             if self.replays is not None:
                 play = gui.add_button("Replay", hint="play it in a console of its own, for you (and the TAs) only")
-                play.on_click(lambda _: self.pool.submit(self.start_replay, self.pick.value))
+                play.on_click(lambda _: self.pool.submit(self.ask_replay, self.pick.value))
             self.rec_message = gui.add_markdown("")
             self.replay_link = gui.add_html("")
         self.handles.append(folder)
@@ -231,6 +231,12 @@ class LobbyPage:
         self.client.send_file_download(name, content, save_immediately=True)
         self.rec_message.content = f"sent {name} ({len(content) / 1e6:.1f} MB)"
 
+    def ask_replay(self, label: str) -> None:
+        """Replay was pressed (pool thread): its start runs on the replays' own threads, one at a time
+        for a user."""
+        if self.replays is not None and not self.replays.submit(self.account.name, self.start_replay, label):
+            self.rec_message.content = "your replay is being started: wait for its link"
+
     def start_replay(self, label: str) -> None:
         """Replay one of this user's listed recordings in a slot of its own (pool thread): fetch it,
         start its replay, say when its console serves and link to it."""
@@ -253,13 +259,19 @@ class LobbyPage:
         try:
             content = record_files.fetch_file(self.lab.session, rig, r["file"], "mcap", max_bytes=MAX_DOWNLOAD)
             started = self.replays.start(slot, gen, rig, content)
+            del content
+            if not started:
+                return                                   # the claim moved on meanwhile
+            self.rec_message.content = f"starting the replay of {label} ..."
+            ready = self.replays.wait_ready(slot, gen, closed=lambda: self.closed)
         except (ValueError, TimeoutError, OSError) as exc:
             self._give_up(slot, gen, f"replay failed: {str(exc)[:200]}")
             return
-        if not started:
-            return                                       # the claim moved on meanwhile
-        self.rec_message.content = f"starting the replay of {label} ..."
-        if not self.replays.wait_ready(slot, gen, closed=lambda: self.closed):
+        except Exception:                                # noqa: BLE001: never a slot held by nothing
+            log.exception("the replay of %s for %s failed", label, self.account.name)
+            self._give_up(slot, gen, "replay failed: see the lobby's log")
+            return
+        if not ready:
             self._give_up(slot, gen, "the replay's console did not start: try again")
             return
         url = html.escape(slot.url, quote=True)

@@ -140,8 +140,11 @@ def run_ui(rig_file: str, rig: str | None, connect: list[str], listen: list[str]
                         status = view.status_html(link)
                         for console in current:
                             _each(console, "refresh", console.refresh, status)
-                    if frame % (int(FRAME_HZ) * BROWSERS_EVERY_S) == 0 and not link.is_replay:
-                        consoles.report_operator_browsers(link.lease)
+                    if frame % (int(FRAME_HZ) * BROWSERS_EVERY_S) == 0:
+                        if not link.is_replay:
+                            consoles.report_operator_browsers(link.lease)
+                        elif sign_in:
+                            consoles.recheck_sessions(link, pool)
                     if idle is not None and idle.expired(consoles.watching(), now):
                         log.info("no browser has had the console open for %g s: it stops", idle.limit)
                         stop.set()

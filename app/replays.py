@@ -19,6 +19,7 @@ import subprocess
 import sys
 import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
@@ -90,11 +91,35 @@ class ReplaySlots:
         self.folder, self.settings = Path(folder), settings
         self.launch = launch or (lambda argv: subprocess.Popen(argv, env=child_env()))   # dies with the lobby
         self._lock = threading.Lock()
+        self._starting: set[str] = set()         # users whose replay is being started now
+        # a start fetches a recording and waits for a console (a minute or more on a loaded machine):
+        # on threads of its own, never the lobby's pool, which serves Kill all and the lease actions
+        self._starter = ThreadPoolExecutor(max_workers=2, thread_name_prefix="helilab-replay")
         if self.slots:
             self.folder.mkdir(parents=True, exist_ok=True, mode=0o700)
             for old in self.folder.glob("*-slot*.mcap"):       # left by a lobby that was killed
                 if old.is_file() and not old.is_symlink():
                     old.unlink()
+
+    def submit(self, owner: str, start: Callable[..., None], *args: Any) -> bool:
+        """Run ``start(*args)``, one user's replay start, on the replays' own threads; False (nothing
+        run) while that user's previous start still runs. What it raises is logged, never lost."""
+        with self._lock:
+            if owner in self._starting:
+                return False
+            self._starting.add(owner)
+
+        def run() -> None:
+            try:
+                start(*args)
+            except Exception:                    # noqa: BLE001: the start's own fault, said in the log
+                log.exception("the replay start of %s failed", owner)
+            finally:
+                with self._lock:
+                    self._starting.discard(owner)
+
+        self._starter.submit(run)
+        return True
 
     def claim(self, owner: str) -> tuple[Slot, int, bool] | None:
         """A slot for ``owner``: the one they hold (its replay stopped: one a user), else a free one,
@@ -183,6 +208,7 @@ class ReplaySlots:
 
     def close(self) -> None:
         """Stop every replay (all signalled at once, then each awaited) and delete their files."""
+        self._starter.shutdown(wait=False, cancel_futures=True)
         with self._lock:
             ending = [(s.proc, s.file) for s in self.slots if s.owner]
             for s in self.slots:

@@ -54,6 +54,43 @@ def children(parent: int) -> dict[int, list[bytes]]:
     return out
 
 
+PARTS = ((b"app.lobby", "lobby"), (b"ui", "console"), (b"backend", "backend"), (b"record", "recorder"),
+         (b"router", "router"), (b"access", "lease authority"), (b"index", "session index"), (b"guard", "link guard"))
+
+
+def part_of(argv: list[bytes]) -> str:
+    """What a process of ``lab up`` is, from its command line."""
+    return next((name for word, name in PARTS if word in argv or any(a == word for a in argv)), "other")
+
+
+def tree_cpu(roots: list[int]) -> dict[int, float]:
+    """CPU seconds of each root and all its descendants (a backend's loop process is its child)."""
+    ppid: dict[int, int] = {}
+    for pid in filter(str.isdigit, os.listdir("/proc")):
+        try:
+            with open(f"/proc/{pid}/stat") as f:
+                ppid[int(pid)] = int(f.read().rsplit(")", 1)[1].split()[1])
+        except (OSError, ValueError, IndexError):
+            continue
+    out = {}
+    for root in roots:
+        tree, more = {root}, True
+        while more:
+            more = False
+            for pid, pp in ppid.items():
+                if pp in tree and pid not in tree:
+                    tree.add(pid)
+                    more = True
+        total = 0.0
+        for pid in tree:
+            try:
+                total += cpu_s(pid)
+            except OSError:
+                pass
+        out[root] = total
+    return out
+
+
 class Page:
     """A signed-in lobby page without a browser, counting the card updates it is sent."""
 
@@ -164,8 +201,14 @@ def main() -> int:
             lobby_pid = next(p for p, a in kids.items() if b"app.lobby" in a)
             time.sleep(5.5)
             c0, t0 = cpu_s(lobby_pid), time.monotonic()
+            parts0 = tree_cpu(list(kids))
             idle = lateness(health, rigs, args.window)
-            cpu_idle = (cpu_s(lobby_pid) - c0) / (time.monotonic() - t0)
+            dt = time.monotonic() - t0
+            cpu_idle = (cpu_s(lobby_pid) - c0) / dt
+            by_part: dict[str, float] = {}
+            for pid, cpu in tree_cpu(list(kids)).items():
+                name = part_of(kids[pid])
+                by_part[name] = by_part.get(name, 0.0) + (cpu - parts0.get(pid, cpu)) / dt
             pages = [Page(url, f"s{i}") for i in range(args.pages)]
             wait_for(lambda: all(p.signed_in() for p in pages), 120 + 30 * args.pages, "every page signed in")
             time.sleep(5.5)
@@ -185,6 +228,13 @@ def main() -> int:
             finally:
                 for pilot in pilots:
                     pilot.close()
+            per_rig = sum(by_part.get(k, 0.0) for k in ("backend", "console", "recorder")) / len(rigs)
+            shared = sum(v for k, v in by_part.items() if k not in ("backend", "console", "recorder"))
+            table.row("CPU of the whole lab at rest, no page, by part (% of a core)", ", ".join(
+                f"{k} {100 * v:.1f}" for k, v in sorted(by_part.items(), key=lambda kv: -kv[1])))
+            table.row("CPU a rig adds at rest (its backend and loop, console, recorder) / the shared parts",
+                      f"{100 * per_rig:.1f} % / {100 * shared:.1f} % of a core: {os.cpu_count()} cores hold about "
+                      f"{max(0.0, (os.cpu_count() or 1) - shared) / max(1e-9, per_rig):.0f} rigs at rest")
             table.row("lobby CPU, no page / N signed-in pages", f"{100 * cpu_idle:.1f} % / {100 * cpu_busy:.1f} % of a "
                       f"core ({100 * (cpu_busy - cpu_idle) / max(1, args.pages):.2f} % per page)")
             table.row("lobby CPU, N pages, every rig flying", f"{100 * cpu_fly:.1f} % of a core")

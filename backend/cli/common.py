@@ -75,6 +75,18 @@ def stop_child(proc: subprocess.Popen, timeout: float = 8.0) -> None:
         proc.wait(timeout)
     except subprocess.TimeoutExpired:
         proc.kill()
+        proc.wait(5.0)                   # reaped: gone (its ports free) when this returns
+
+
+def dies_with_this_process() -> None:
+    """``preexec_fn`` for a program that cannot call :func:`die_with_parent` itself (Caddy): in the
+    child, before it runs, SIGTERM is asked for when its parent dies, even by SIGKILL (Linux; else nothing)."""
+    import ctypes
+
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM, 0, 0, 0)    # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
 
 
 PARENT_ENV = "HELILAB_PARENT_PID"

@@ -10,7 +10,7 @@ import argparse
 import logging
 import subprocess
 
-from backend.cli.common import stop_child, stop_event
+from backend.cli.common import dies_with_this_process, stop_child, stop_event
 
 log = logging.getLogger("backend.cli")
 
@@ -32,7 +32,9 @@ def cmd_proxy(args: argparse.Namespace) -> int:
     home = str(lab.data / "caddy")
     env = {**os.environ, "XDG_CONFIG_HOME": home, "XDG_DATA_HOME": home}
     stop = stop_event()
-    proc = subprocess.Popen([caddy, "run", "--config", str(path), "--adapter", "caddyfile"], env=env)
+    # Caddy dies with this process, even a killed one: it would keep the lab's port otherwise
+    proc = subprocess.Popen([caddy, "run", "--config", str(path), "--adapter", "caddyfile"], env=env,
+                            preexec_fn=dies_with_this_process)
     log.info("the lab's one address %s: the lobby at /, the consoles at /rig/<rig>/ (Caddy, %s)",
              lab.public_url, path)
     try:

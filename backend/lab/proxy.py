@@ -19,10 +19,10 @@ from pathlib import Path
 from urllib.parse import urlsplit
 
 from backend.lab.config import Lab
+from backend.lab.schema import check_address
 
 RIG_PREFIX = "/rig/"
 REPLAY_PREFIX = "/replay/"
-WILDCARDS = ("0.0.0.0", "::")
 
 
 class ProxyError(RuntimeError):
@@ -108,9 +108,12 @@ def caddyfile(lab: Lab, console_host: str = "127.0.0.1") -> str:
     if not lab.proxy_port:
         raise ValueError(f"lab {lab.name!r} has no proxy (proxy_port = 0)")
     storage = lab.data / "caddy"
-    if any(c in str(storage) for c in '"\\') or any(ord(c) < 32 for c in str(storage)):
-        raise ProxyError(f"the data folder {str(lab.data)[:200]!r} holds a quote, a backslash or a control "
-                         "character, which a Caddyfile cannot carry: name it otherwise")
+    if any(c in str(storage) for c in '"\\{}') or any(ord(c) < 32 for c in str(storage)):
+        raise ProxyError(f"the data folder {str(lab.data)[:200]!r} holds a quote, a backslash, a brace or a "
+                         "control character, which a Caddyfile cannot carry: name it otherwise")
+    why = check_address(console_host)
+    if why:                           # the consoles' address goes into every reverse_proxy line
+        raise ProxyError(f"the consoles' address: {why}")
     tls = ("\tauto_https disable_redirects\n\tskip_install_trust\n" if lab.proxy_tls else "\tauto_https off\n")
     out = [f"# the lab {lab.name!r} at {lab.public_url}: the lobby at /, rig R's console at {RIG_PREFIX}R/",
            "# (written by helilab lab proxy from the lab file at each start: edit the lab file instead)",

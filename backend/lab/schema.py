@@ -123,6 +123,8 @@ def check_endpoint(value: Any) -> str | None:
 def check_address(value: Any, prefix: str = "") -> str | None:
     if not isinstance(value, str):
         return f"must be an address string, got {_type_name(value)}"
+    if "%" in value:              # an IPv6 zone: any text after it, which no file built from this may carry
+        return f"{prefix}{value[:60]!r}: an address with a zone (%) is not taken; give the plain address"
     try:
         ipaddress.ip_address(value)
         return None

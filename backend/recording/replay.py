@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import re
+import shutil
 import tempfile
 import threading
 import time
@@ -44,10 +45,11 @@ class Replayer:
                  paused: bool = False) -> None:
         path = Path(path)
         check_recording(path)
-        if not has_summary(path):      # a crash left no index: replay a repaired copy
-            fixed = Path(tempfile.mkdtemp()) / path.name
+        self._repaired: Path | None = None
+        if not has_summary(path):      # a crash left no index: replay a repaired copy (deleted after the run)
+            fixed = Path(tempfile.mkdtemp(prefix="helilab-replay-")) / path.name
             repair(path, fixed)
-            path = fixed
+            path = self._repaired = fixed
         self.path, self.session = path, session
         self.rig = rig or replay_rig_name(path)
         self._fh = open(path, "rb")
@@ -152,6 +154,8 @@ class Replayer:
                 sub.undeclare()
             status_thread.join(1.0)
             self._fh.close()
+            if self._repaired is not None:
+                shutil.rmtree(self._repaired.parent, ignore_errors=True)
 
     def _status_loop(self, pub: Any, stop: threading.Event) -> None:
         while not stop.wait(0.1):

@@ -19,7 +19,7 @@ from app.lobby import replay_slot
 from app.replays import ReplaySettings, ReplaySlots, replay_argv
 from app.roles import Account
 from app.watchers import IdleClock, may_watch, refusal_html
-from tests.labproc import free_port
+from tests.labproc import free_port, wait_for
 
 OWNER = Account("sam", "student", "g1", "tok-s")
 OTHER = Account("sue", "student", "g1", "tok-u")
@@ -52,29 +52,52 @@ def test_the_idle_clock_counts_from_the_start_and_from_the_last_page_leaving():
         IdleClock(0.0)
 
 
-def test_a_refused_page_does_not_count_as_watching_and_a_replays_consoles_report_no_browsers():
+def test_only_a_page_in_the_console_counts_as_watching_and_a_replays_consoles_report_no_browsers():
     consoles = Consoles(leases=False)
     for i in range(3):
         consoles.connected(i)
+    assert consoles.watching() == 0               # at the sign-in form: keeps no replay running
     gone = []
     consoles.refuse(2, [types.SimpleNamespace(remove=lambda: gone.append(2))])
-    assert consoles.watching() == 2
     consoles.unrefuse(2)
-    assert gone == [2] and consoles.watching() == 3
-    consoles.refuse(1, [])
-    consoles.pop(1, gone=True)
-    consoles.pop(0, gone=True)
-    consoles.refuse(7, [])                        # a page that left while it signed in
-    assert consoles.watching() == 1
+    assert gone == [2] and consoles.watching() == 0
 
     reports = []
     page = types.SimpleNamespace(account=OWNER, link=types.SimpleNamespace(
         report=lambda do, body: reports.append(do), ask=lambda do, **kw: reports.append(do)))
-    assert consoles.add(2, page)
+    assert consoles.add(2, page) and consoles.watching() == 1
+    assert not consoles.add(7, page) and consoles.watching() == 1     # a page that left while it signed in
     consoles.report_browsers(page)
     consoles.report_browsers(page, wait=True)
     consoles.report_operator_browsers({"state": "leased", "operator": "sam", "queue": []})
     assert reports == []
+    consoles.pop(2, gone=True)
+    assert consoles.watching() == 0
+
+
+class _Now:
+    """A pool that runs what it is given at once."""
+
+    def submit(self, fn, *args):
+        fn(*args)
+
+
+@pytest.mark.parametrize("reply, ended", [
+    ({"ok": True, "user": {"name": "sam", "role": "student"}}, False),
+    ({"ok": False, "error": {"code": "token", "message": "signed out or expired"}}, True),
+    ({"ok": False, "error": {"code": "timeout", "message": "the lease authority did not answer"}}, False),
+])
+def test_a_replays_browsers_sessions_are_asked_again_and_an_ended_one_goes_back_to_the_form(reply, ended):
+    asked, expired = [], []
+    link = types.SimpleNamespace(signin=lambda body: asked.append(body) or reply)
+    consoles = Consoles(leases=False)
+    consoles.connected(1)
+    page = types.SimpleNamespace(account=OWNER, closed=False,
+                                 link=types.SimpleNamespace(on_expired=lambda: expired.append(1)))
+    consoles.add(1, page)
+    consoles.recheck_sessions(link, _Now())
+    assert asked == [{"resume": OWNER.token, "client": "replay console"}]
+    assert expired == ([1] if ended else [])     # a lease authority that did not answer ends nothing
 
 
 class Asked:
@@ -227,3 +250,22 @@ def test_a_replays_command_line_carries_its_viewer_and_its_sign_in():
     assert argv[argv.index("--host") + 1] == "0.0.0.0" and argv[argv.index("--idle-exit") + 1] == "30"
     with pytest.raises(ValueError):
         replay_argv(Slot(3, 9000, "u"), "/r/f.mcap", "ann", "../x", ReplaySettings((), None))
+
+
+def test_a_users_replay_starts_one_at_a_time_off_the_lobbys_pool_and_a_failure_is_logged(pool, caplog):
+    import threading
+
+    release, ran = threading.Event(), []
+
+    def slow(label):
+        ran.append(label)
+        release.wait(10)
+
+    assert pool.submit("ann", slow, "a")
+    wait_for(lambda: ran == ["a"], 5, "the first start running")
+    assert not pool.submit("ann", slow, "b")            # ann's first start still runs: refused
+    assert pool.submit("bob", lambda: ran.append("bob"))  # another user's is not held back
+    wait_for(lambda: "bob" in ran, 5, "bob's start")
+    release.set()
+    wait_for(lambda: pool.submit("ann", lambda: 1 / 0), 5, "ann's next start accepted")
+    wait_for(lambda: "replay start of ann failed" in caplog.text, 5, "the failure logged")

@@ -75,6 +75,22 @@ def test_a_data_folder_a_caddyfile_cannot_carry_is_refused(tmp_path):
     assert exc.value.user_facing and "quote" in str(exc.value)
 
 
+@pytest.mark.parametrize("folder", ["data {$HOME}", "data}"])
+def test_a_data_folder_with_a_brace_is_refused(tmp_path, folder):
+    from backend.lab.proxy import ProxyError
+
+    with pytest.raises(ProxyError, match="brace"):
+        caddyfile(demo(tmp_path / folder, 1))
+
+
+@pytest.mark.parametrize("host", ["127.0.0.1 }\n\thandle {", "fe80::1%x", "{$HOST}", ""])
+def test_a_consoles_address_that_is_no_address_is_refused(tmp_path, host):
+    from backend.lab.proxy import ProxyError
+
+    with pytest.raises(ProxyError, match="consoles' address"):
+        caddyfile(demo(tmp_path, 1), host)
+
+
 @pytest.mark.parametrize("tls", [False, True])
 def test_caddy_reads_the_file_without_a_warning(tmp_path, tls):
     lab = demo(tmp_path, 3, proxy_tls=tls)
@@ -211,3 +227,24 @@ def test_with_tls_the_page_comes_over_https_signed_by_caddys_ca_in_the_data_fold
         proc.wait(10)
         srv.shutdown()
         srv.server_close()
+
+
+def test_caddy_dies_with_a_killed_lab_proxy(tmp_path):
+    """``helilab lab proxy`` killed outright (SIGKILL: no clean stop) takes its Caddy with it, so the
+    lab's port is free for the next start."""
+    import signal as sig
+
+    from tests.labproc import helilab
+
+    port = free_port()
+    lab = demo(tmp_path, 1, lobby=free_port(), consoles=free_port(), proxy_port=port)
+    proc = helilab("lab", "proxy", "--lab", str(lab.path))
+    try:
+        wait_for(lambda: _taken(port) or proc.poll() is not None, 30, "caddy on the lab's port")
+        assert proc.poll() is None, proc.stdout.read() if proc.stdout else ""
+        proc.send_signal(sig.SIGKILL)
+        proc.wait(10)
+        wait_for(lambda: _free(port), 10, "caddy gone with its parent")
+    finally:
+        if proc.poll() is None:
+            proc.kill()

@@ -120,6 +120,7 @@ def _with(old: str, new: str) -> str:
     (_with('name = "ttk4115"', 'name = "TTK 4115"'), 2, "lab.name", "lowercase"),
     (_with('name = "ttk4115"', 'name = "ttk4115\\n"'), 2, "lab.name", "lowercase"),
     (_with('address = "10.0.0.11"', 'address = "pc1.lab\\n"'), 13, "hosts[1].address", "neither"),
+    (_with('address = "10.0.0.11"', 'address = "fe80::1%x }"'), 13, "hosts[1].address", "zone"),
     (_with('name = "ttk4115"\n', ''), 1, "lab.name", "missing"),
     (_with('[lab]\n', '[lab]\ncolour = "red"\n'), 2, "lab.colour", "unknown entry"),
     (_with('data = "data"', 'data = "data"\n\n[lobby_page]\nx = 1'), 7, "lobby_page", "unknown table"),

@@ -116,8 +116,7 @@ def test_a_page_that_never_signs_in_receives_no_rig_state(lab):
 
 
 def test_the_lab_prints_its_one_address(lab):
-    text = "".join(lab["log"])
-    assert f"the lobby (every rig, sign in) at {lab['url']}" in text
+    wait_for(lambda: f"the lobby (every rig, sign in) at {lab['url']}" in "".join(lab["log"]), 120, "the lobby's line")
     wait_for(lambda: all(f"rig {r}: console at {lab['consoles'][r]}" in "".join(lab["log"]) for r in RIGS), 120,
              "every console's line")
 
@@ -363,7 +362,7 @@ def test_the_student_replays_their_session_from_the_lobby_and_nobody_else_may_wa
         status = rp.locator(".helilab-status").first
         play = rp.get_by_role("button", name="Play", exact=True)
         play.click()
-        rp.get_by_text(re.compile("REPLAY (playing|ended)")).first.wait_for(timeout=10000)
+        rp.get_by_text(re.compile("REPLAY (playing|ended)")).first.wait_for(timeout=30000)
         seen: set[str] = set()
 
         def moving() -> bool:                 # the plots' latest values change as the recording plays

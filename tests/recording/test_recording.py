@@ -258,3 +258,25 @@ def test_replay_pause_seek_speed_and_bad_commands(recorded):
     finally:
         c.close()
         stop(rep)
+
+
+def test_a_replay_of_a_file_without_its_index_plays_a_repaired_copy_and_deletes_it(recorded, tmp_path):
+    """A recording cut short (a crash: no summary) is replayed from a repaired copy in a folder of its
+    own, which the replay removes when it ends: repeated replays leave nothing behind."""
+    import threading
+
+    from backend.bus.session import open_session
+    from backend.recording.replay import Replayer
+
+    path, lab = recorded
+    data = path.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) * 3 // 4])
+    with open_session("client", [], [lab.endpoint]) as session:
+        rep = Replayer(session, cut, "replay-cut", speed=10.0)
+        copy = rep.path
+        assert copy != cut and copy.exists() and rep.duration > 0
+        stop = threading.Event()
+        threading.Timer(0.5, stop.set).start()
+        rep.run(stop)
+    assert not copy.exists() and not copy.parent.exists() and cut.read_bytes() == data[: len(data) * 3 // 4]
