@@ -4,7 +4,7 @@ cards live and joins a queue from a card, downloads the session they flew; a pho
 shows the cards; a TA's Kill all kills both rigs on the bus, and the TA's row buttons act on one rig;
 a card's Open console comes up signed in (one sign-in for the lab); a rig whose backend stops says
 offline within 2 s; the student replays the session in a console of its own, signed in already,
-which another student may not watch, and signing out there ends the session for the lobby too."""
+which another student may not watch, and signing out in the lobby ends the session there too."""
 
 from __future__ import annotations
 
@@ -21,8 +21,7 @@ import pytest
 from backend.access.acl import LabAccess
 from backend.bus.keys import RigKeys
 from backend.bus.session import open_session
-from tests.app.conftest import (DESKTOP, PHONE, RawPage, add_user, chromium, close_notices, read_lines, sign_in,
-                                wait_until)
+from tests.app.conftest import DESKTOP, PHONE, RawPage, add_user, chromium, read_lines, sign_in, wait_until
 from tests.labproc import ask, free_port, helilab, stop, wait_for
 
 RIGS = ["rig1", "rig2"]
@@ -374,14 +373,12 @@ def test_the_student_replays_their_session_from_the_lobby_and_nobody_else_may_wa
         wait_until(moving, 30, "the replayed telemetry moving in the plots", step=0.2)
         key, token = stored(rp)
         assert token and stored(student) == (key, token)
-        # signing out in the replay's console ends the session for the lobby too
-        close_notices(rp)                                  # the software-WebGL notice covers the corner
-        rp.get_by_role("button", name="Sign out").click()
-        rp.get_by_text("signed out").wait_for(timeout=15000)
-        assert stored(student) == (None, None)
+        # signing out in the lobby ends the session in the replay's console too (it asks every 5 s)
+        student.get_by_role("button", name="Sign out").click()
+        rp.get_by_text("your session ended: sign in again").wait_for(timeout=30000)
+        assert rp.locator(".helilab-status").count() == 0 and stored(rp) == (None, None)
     finally:
         rp.close()
-    student.reload()
     wait_until(lambda: student.get_by_role("button", name="Sign in").count() > 0, 60, "the lobby's sign-in again")
     assert student.locator(".helilab-card").count() == 0
     student.evaluate("([k, v]) => localStorage.setItem(k, v)", [key, token])     # ended, not only forgotten
