@@ -155,3 +155,17 @@ def test_console_and_recorder_start_without_the_design_stack(module):
     code = f"import sys, {module}; print(sorted(m for m in ('scipy', 'control') if m in sys.modules))"
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]", out.stdout
+
+
+def test_the_loop_process_starts_without_python_control():
+    """The loop process unpickles a finished design and never designs: python-control and
+    scipy.signal (a second of start-up each time a backend starts) stay out of it; a design, made
+    in it all the same, loads them where it runs."""
+    import subprocess
+    import sys
+
+    code = ("import sys, backend.runtime.process; before = sorted(m for m in ('control', 'scipy.signal') "
+            "if m in sys.modules)\nfrom backend.control.designs import load_design\nload_design()\n"
+            "print(before, 'control' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[] True", out.stdout
