@@ -240,7 +240,13 @@ class RealtimeLoop:
     def _control_messages(self) -> None:
         ctl = self.control
         while ctl is not None and ctl.poll():
-            msg = ctl.recv()
+            try:
+                msg = ctl.recv()
+            except (EOFError, OSError):      # the configuration service has gone (its end closed): the
+                self.control = None          # backend is stopping, or died; the loop stops at 0 V
+                self.stop_requested = True
+                log.warning("the configuration service's pipe closed: the loop stops, 0 V")
+                return
             if msg[0] == "design":
                 _, design, request = msg
                 self.pipe.swap(design, self.r)

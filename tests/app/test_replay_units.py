@@ -135,7 +135,10 @@ def sleeper(argv):
     import subprocess
 
     sleeper.argvs.append(argv)
-    return subprocess.Popen([sys.executable, "-c", "import time\nwhile True: time.sleep(0.05)"])
+    # it takes SIGINT as helilab replay does, even when started from a shell that ignores it
+    return subprocess.Popen([sys.executable, "-c", "import signal, time\n"
+                             "signal.signal(signal.SIGINT, signal.default_int_handler)\n"
+                             "while True: time.sleep(0.05)"])
 
 
 @pytest.fixture

@@ -258,3 +258,26 @@ def test_a_short_overrun_is_counted_but_does_not_latch(loop_parts):
     h = loop.health(0.4)
     assert loop.pipe.armed and h["overruns"] == 1 and h["stalls"] == 0
     assert h["max_stall_ms"] == pytest.approx(18.1, abs=0.2)
+
+
+def test_the_loop_stops_at_zero_volts_when_its_configuration_service_is_gone(rig):
+    """The service's end of the control pipe closed (the backend stopping, or killed): the loop stops,
+    its last output 0 V, with a warning and no traceback, instead of raising EOFError."""
+    import multiprocessing as mp
+
+    d = design_lab(rig, LabConfig())
+    clk = FakeClock()
+    service, mine = mp.Pipe()
+    sent = []
+
+    class Plant(SimPlant):
+        def write(self, u):                      # every voltage the loop sends the plant
+            sent.append(tuple(np.asarray(u, dtype=float)))
+            return super().write(u)
+
+    loop = RealtimeLoop(Plant(rig, d.dt, SimConfig()), Pipeline(d), Bus(), d.dt, spin_s=0.0, clock=clk.clock,
+                        sleep=clk.sleep, control=mine)
+    service.close()
+    loop.run(duration=2.0)
+    assert loop.stop_requested and loop.control is None
+    assert loop.stats.ticks < 50 and sent and sent[-1] == (0.0, 0.0)

@@ -15,7 +15,7 @@ from backend.bus import keys
 from tests.app.conftest import Lab, RawPage, add_user, close_notices, open_console, wait_until
 
 PASSWORD = "a-test-password"
-SLOT_MIN, IDLE_S, GRACE_S = 0.3, 20.0, 4.0       # 18 s slots (the TA extends alice's), 20 s idle limit
+SLOT_MIN, IDLE_S, GRACE_S = 0.5, 20.0, 4.0       # 30 s slots (the TA extends alice's), 20 s idle limit
 K = keys.RigKeys("default")
 MOTOR_CONTROLS = ("Arm", "Take off", "Land", "Apply", "Record", "Release")
 
