@@ -54,7 +54,7 @@ def children(parent: int) -> dict[int, list[bytes]]:
     return out
 
 
-PARTS = ((b"app.lobby", "lobby"), (b"ui", "console"), (b"backend", "backend"), (b"record", "recorder"),
+PARTS = ((b"app.lobby", "lobby"), (b"app", "console"), (b"ui", "console"), (b"backend", "backend"), (b"record", "recorder"),
          (b"router", "router"), (b"access", "lease authority"), (b"index", "session index"), (b"guard", "link guard"))
 
 
