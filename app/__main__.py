@@ -5,19 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
-from app.watchers import viewer_arg
 from backend.bus.logs import LEVELS, configure_logging
-from backend.cli.common import die_with_parent, run_reporting
-
-
-def rig_arg(text: str) -> str:
-    """A lab rig's name (argparse type)."""
-    from backend.bus.keys import check_rig
-
-    try:
-        return check_rig(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
+from backend.cli.common import die_with_parent, idle_seconds, rig_arg, run_reporting, user_arg
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -38,15 +27,13 @@ def main(argv: list[str] | None = None) -> int:
                     help="browsers sign in through the lease authority (helilab access); controls follow roles")
     ap.add_argument("--sign-in-at", type=rig_arg, default=None, metavar="RIG",
                     help="the lab rig whose lease authority signs browsers in (a replay's; implies --sign-in)")
-    ap.add_argument("--viewer", type=viewer_arg, default=None, metavar="NAME",
+    ap.add_argument("--viewer", type=user_arg, default=None, metavar="NAME",
                     help="only this user, teaching assistants and admins get the console (with sign-in)")
-    ap.add_argument("--idle-exit", type=float, default=None, metavar="S",
+    ap.add_argument("--idle-exit", type=idle_seconds, default=None, metavar="S",
                     help="stop once no browser has had the console open for S seconds")
     args = ap.parse_args(argv)
     if args.viewer and not (args.sign_in or args.sign_in_at):
         ap.error("--viewer needs --sign-in or --sign-in-at")
-    if args.idle_exit is not None and not 1.0 <= args.idle_exit <= 86400.0:
-        ap.error(f"--idle-exit must be 1..86400 s, got {args.idle_exit:g}")
     configure_logging("ui", args.log_level)
     die_with_parent()
 

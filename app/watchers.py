@@ -47,16 +47,6 @@ def show_refusal(client: Any, account: Account, viewer: str, sign_out: Callable[
     return handles
 
 
-def viewer_arg(text: str) -> str:
-    """``--viewer`` (argparse type): an account's name, compared as it is, so only its size and
-    characters are checked here (``helilab replay`` checks it as the lab's names are)."""
-    import argparse
-
-    if not 1 <= len(text) <= MAX_VIEWER or not text.isprintable() or text != text.strip():
-        raise argparse.ArgumentTypeError(f"an account's name, got {text[:40]!r}")
-    return text
-
-
 class IdleClock:
     """Says when ``limit`` seconds have passed with nobody watching: since the clock started, or
     since the last time :meth:`expired` was told of a watcher."""

@@ -67,6 +67,37 @@ def serving(url: str, timeout: float = 0.3) -> bool:
         return False
 
 
+def rig_arg(text: str) -> str:
+    """A rig's name on the bus (argparse type), e.g. the lab rig a replay's console signs in at."""
+    from backend.bus.keys import check_rig
+
+    try:
+        return check_rig(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def user_arg(text: str) -> str:
+    """An account's name (argparse type), checked as the lab's names are (``--viewer``)."""
+    from backend.access.fields import FieldError, check_name
+
+    try:
+        return check_name(text, "viewer")
+    except FieldError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def idle_seconds(text: str) -> float:
+    """``--idle-exit`` (argparse type): 5 s to a day."""
+    try:
+        s = float(text)
+    except ValueError:
+        s = -1.0
+    if not 5.0 <= s <= 86400.0:
+        raise argparse.ArgumentTypeError(f"seconds 5..86400, got {text[:20]!r}")
+    return s
+
+
 def stop_child(proc: subprocess.Popen, timeout: float = 8.0) -> None:
     """SIGINT a child process (it puts 0 V and closes cleanly), and kill it if it has not stopped."""
     if proc.poll() is None:

@@ -12,7 +12,8 @@ from pathlib import Path
 
 from backend.bus.keys import REPLAY_PREFIX
 from backend.bus.session import open_session
-from backend.cli.common import child_env, credentials, net_args, rig_key_of, serving, stop_child, stop_event
+from backend.cli.common import (child_env, credentials, idle_seconds, net_args, rig_arg, rig_key_of, serving, stop_child,
+                                stop_event, user_arg)
 
 DEFAULT_DIR = Path("recordings")
 log = logging.getLogger("backend.cli")
@@ -131,35 +132,6 @@ def _start_console(rig: str, args: argparse.Namespace, stop: threading.Event) ->
     return proc
 
 
-def _seconds(text: str) -> float:
-    """``--idle-exit`` (argparse type): 5 s to a day."""
-    try:
-        s = float(text)
-    except ValueError:
-        s = -1.0
-    if not 5.0 <= s <= 86400.0:
-        raise argparse.ArgumentTypeError(f"seconds 5..86400, got {text[:20]!r}")
-    return s
-
-
-def _rig_arg(text: str) -> str:
-    from backend.bus.keys import check_rig
-
-    try:
-        return check_rig(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
-
-
-def _user_arg(text: str) -> str:
-    from backend.access.fields import FieldError, check_name
-
-    try:
-        return check_name(text, "viewer")
-    except FieldError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
-
-
 def cmd_export(args: argparse.Namespace) -> int:
     from backend.recording.export import export
 
@@ -198,11 +170,11 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--host", default="127.0.0.1", help="address the replay console binds to")
     p.add_argument("--no-ui", action="store_true", help="republish only; start no console")
     p.add_argument("--paused", action="store_true", help="start paused at the beginning (Play in the console)")
-    p.add_argument("--sign-in-at", type=_rig_arg, default=None, metavar="RIG",
+    p.add_argument("--sign-in-at", type=rig_arg, default=None, metavar="RIG",
                    help="the console signs its browsers in through the lease authority of this lab rig")
-    p.add_argument("--viewer", type=_user_arg, default=None, metavar="NAME",
+    p.add_argument("--viewer", type=user_arg, default=None, metavar="NAME",
                    help="only this user (and teaching assistants and admins) may watch (with --sign-in-at)")
-    p.add_argument("--idle-exit", type=_seconds, default=None, metavar="S",
+    p.add_argument("--idle-exit", type=idle_seconds, default=None, metavar="S",
                    help="stop (console and replay) once no browser has had the console open for S seconds")
     p.add_argument("--public-origin", action="append", default=[], metavar="URL",
                    help="an address a reverse proxy serves the console under (repeatable)")

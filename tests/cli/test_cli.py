@@ -193,6 +193,16 @@ def test_a_replays_console_options_are_checked(extra, ok, words):
             check_console_args(args)
 
 
+@pytest.mark.parametrize("extra", [["--idle-exit", "1"], ["--idle-exit", "nan"], ["--sign-in-at", "../rig1"],
+                                   ["--sign-in", "--viewer", "sam sue"], ["--sign-in", "--viewer", ""]])
+def test_the_consoles_own_replay_options_are_checked_as_helilab_replays_are(extra, capsys):
+    """``helilab ui`` (``python -m app``) takes the same checks for the options ``helilab replay`` passes it."""
+    from app.__main__ import main as ui_main
+
+    with pytest.raises(SystemExit) as exc:
+        ui_main(extra)
+    assert exc.value.code == 2 and "error" in capsys.readouterr().err
+
 
 @pytest.mark.parametrize("command", ["up", "access --rig default"])
 @pytest.mark.parametrize("flag, value, name", [("--slot", "-1", "slot_s"), ("--idle", "nan", "idle_s"),
