@@ -238,8 +238,8 @@ class LobbyPage:
             self.rec_message.content = "your replay is being started: wait for its link"
 
     def start_replay(self, label: str) -> None:
-        """Replay one of this user's listed recordings in a slot of its own (pool thread): fetch it,
-        start its replay, say when its console serves and link to it."""
+        """Replay one of this user's listed recordings in a slot of its own (a thread of the replays'):
+        fetch it, start its replay, say when its console serves and link to it."""
         r = self.recordings.get(label)
         rig = next((k for k in self.cards if r is not None and k == r.get("rig")), None)
         if r is None or rig is None or self.replays is None or record_files is None:
