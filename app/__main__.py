@@ -6,7 +6,7 @@ import argparse
 import sys
 
 from backend.bus.logs import LEVELS, configure_logging
-from backend.cli.common import die_with_parent, idle_seconds, rig_arg, run_reporting, user_arg
+from backend.cli.common import add_watcher_args, die_with_parent, run_reporting
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -25,12 +25,7 @@ def main(argv: list[str] | None = None) -> int:
                          "https://heli.example.org (repeatable); pages of other origins are refused")
     ap.add_argument("--sign-in", action="store_true",
                     help="browsers sign in through the lease authority (helilab access); controls follow roles")
-    ap.add_argument("--sign-in-at", type=rig_arg, default=None, metavar="RIG",
-                    help="the lab rig whose lease authority signs browsers in (a replay's; implies --sign-in)")
-    ap.add_argument("--viewer", type=user_arg, default=None, metavar="NAME",
-                    help="only this user, teaching assistants and admins get the console (with sign-in)")
-    ap.add_argument("--idle-exit", type=idle_seconds, default=None, metavar="S",
-                    help="stop once no browser has had the console open for S seconds")
+    add_watcher_args(ap)                               # --sign-in-at (implies --sign-in), --viewer, --idle-exit
     args = ap.parse_args(argv)
     if args.viewer and not (args.sign_in or args.sign_in_at):
         ap.error("--viewer needs --sign-in or --sign-in-at")

@@ -98,6 +98,18 @@ def idle_seconds(text: str) -> float:
     return s
 
 
+def add_watcher_args(p: argparse.ArgumentParser) -> None:
+    """A replay console's options, one definition for ``helilab ui`` and ``helilab replay`` (which
+    passes them on): who signs its browsers in, who may watch, when it stops."""
+    p.add_argument("--sign-in-at", type=rig_arg, default=None, metavar="RIG",
+                   help="the lab rig whose lease authority signs the console's browsers in (a replay's)")
+    p.add_argument("--viewer", type=user_arg, default=None, metavar="NAME",
+                   help="only this user, teaching assistants and admins get the console (with sign-in)")
+    p.add_argument("--idle-exit", type=idle_seconds, default=None, metavar="S",
+                   help="stop (a replay with its console) once no signed-in browser has had the console "
+                        "open for S seconds")
+
+
 def stop_child(proc: subprocess.Popen, timeout: float = 8.0) -> None:
     """SIGINT a child process (it puts 0 V and closes cleanly), and kill it if it has not stopped."""
     if proc.poll() is None:

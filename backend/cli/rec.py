@@ -12,8 +12,8 @@ from pathlib import Path
 
 from backend.bus.keys import REPLAY_PREFIX
 from backend.bus.session import open_session
-from backend.cli.common import (child_env, credentials, idle_seconds, net_args, rig_arg, rig_key_of, serving, stop_child,
-                                stop_event, user_arg)
+from backend.cli.common import (add_watcher_args, child_env, credentials, net_args, rig_key_of, serving, stop_child,
+                                stop_event)
 
 DEFAULT_DIR = Path("recordings")
 log = logging.getLogger("backend.cli")
@@ -170,12 +170,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--host", default="127.0.0.1", help="address the replay console binds to")
     p.add_argument("--no-ui", action="store_true", help="republish only; start no console")
     p.add_argument("--paused", action="store_true", help="start paused at the beginning (Play in the console)")
-    p.add_argument("--sign-in-at", type=rig_arg, default=None, metavar="RIG",
-                   help="the console signs its browsers in through the lease authority of this lab rig")
-    p.add_argument("--viewer", type=user_arg, default=None, metavar="NAME",
-                   help="only this user (and teaching assistants and admins) may watch (with --sign-in-at)")
-    p.add_argument("--idle-exit", type=idle_seconds, default=None, metavar="S",
-                   help="stop (console and replay) once no browser has had the console open for S seconds")
+    add_watcher_args(p)                               # passed on to the replay's console
     p.add_argument("--public-origin", action="append", default=[], metavar="URL",
                    help="an address a reverse proxy serves the console under (repeatable)")
     p.set_defaults(func=cmd_replay)
