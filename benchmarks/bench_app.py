@@ -31,8 +31,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from app.link import RigLink  # noqa: E402
-from app.polemap import pole_map_svg  # noqa: E402
+from app.console.link import RigLink  # noqa: E402
+from app.console.polemap import pole_map_svg  # noqa: E402
 from benchmarks.console_lab import (AK, FIRST_FRAME_JS, ROOT, STUDENT_PASSWORD, RawSpectators,  # noqa: E402
                                     SignedLab, Spectator, ask, cpu_seconds)
 from benchmarks.table import Table, print_table  # noqa: E402

@@ -194,7 +194,7 @@ def main() -> int:
             subs = [s.declare_subscriber(RigKeys(r).health, lambda x, r=r: health[r].append(json.loads(x.payload.to_bytes())))
                     for r in rigs]
             wait_for(lambda: all(health.values()), 400, "every rig's health")
-            from backend.cli.common import serving
+            from backend.launch.processes import serving
 
             wait_for(lambda: serving(url), 120, "the lobby")
             kids = children(proc.pid)

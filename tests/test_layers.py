@@ -1,9 +1,10 @@
 """The layers hold: every import points down, and no module imports itself round a cycle.
 
 Layers, lowest first: ``plant`` -> ``backend.control`` -> ``backend.sim``, ``backend.bus``
--> ``backend.runtime``, ``backend.recording`` -> ``backend.cli`` -> ``app``. A module may
-import its own package's modules and any lower layer's; the console (``app``) reaches the
-backend only through the bus and the fault bits. Imports are read from the source (AST), so
+-> ``backend.runtime``, ``backend.recording`` -> ``backend.launch`` (process plumbing) ->
+``backend.cli`` -> ``app``. A module may import its own package's modules and any lower layer's;
+the apps (``app``) reach the backend only through the bus and the fault bits, and start or stop
+processes only through ``backend.launch``, never the CLI. Imports are read from the source (AST), so
 an import inside a function counts as much as one at the top.
 """
 
@@ -18,10 +19,10 @@ ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = ("plant", "backend", "app")
 RANK = {"plant": 0, "backend.control": 1, "backend.sim": 2, "backend.bus": 2, "backend.runtime": 3,
         "backend.recording": 3, "backend.access": 3, "backend.foxglove": 3, "backend.camera": 3, "backend.lab": 3.5,
-        "backend.cli": 4, "app": 5}
+        "backend.launch": 3.7, "backend.cli": 4, "app": 5}
 # what the console may import of the backend (the app talks to the backend over the bus)
 APP_MAY_IMPORT = ("backend.bus", "backend.control.faults", "backend.control.signals", "backend.control.metrics",
-                  "backend.access.acl", "backend.cli.common")
+                  "backend.access.acl", "backend.launch")
 
 
 def module_name(path: Path, root: Path = ROOT) -> str:
@@ -121,8 +122,11 @@ def test_no_import_cycle():
     ("plant/model.py", "from backend.bus import keys\n", "plant -> backend.bus"),
     ("backend/control/controllers.py", "from backend.runtime.loop import RealtimeLoop\n", "control -> runtime"),
     ("backend/bus/keys.py", "from backend.recording.reader import scan\n", "bus -> recording"),
-    ("app/scene.py", "from backend.control.synthesis import lqr\n", "app -> control.synthesis"),
-    ("backend/cli/net.py", "from app.main import run_ui\n", "cli -> app"),
+    ("app/console/scene.py", "from backend.control.synthesis import lqr\n", "app -> control.synthesis"),
+    ("backend/cli/net.py", "from app.console.main import run_ui\n", "cli -> app"),
+    ("app/lobby/main.py", "from backend.cli.common import net_args\n", "app -> cli"),
+    ("app/web/roles.py", "import backend.cli.net\n", "app -> cli"),
+    ("backend/launch/processes.py", "from backend.cli.common import net_args\n", "launch -> cli"),
 ])
 def test_an_upward_import_is_caught(tmp_path, where, line, why):
     """Copy the tree, add one upward import, and the check names it."""
@@ -145,7 +149,7 @@ def test_a_cycle_is_caught(tmp_path):
     assert found and {"plant.a", "plant.b"} <= set(found[0])
 
 
-@pytest.mark.parametrize("module", ["app.main", "backend.cli.main", "backend.recording.service",
+@pytest.mark.parametrize("module", ["app.console.main", "app.lobby.main", "backend.cli.main", "backend.recording.service",
                                     "backend.recording.replay"])
 def test_console_and_recorder_start_without_the_design_stack(module):
     """The console and the recorder never load SciPy or python-control (seconds of start-up)."""
@@ -169,3 +173,45 @@ def test_the_loop_process_starts_without_python_control():
             "print(before, 'control' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[] True", out.stdout
+
+
+# the app's rooms: the rig console and the lobby are two programs; what both serve is in web
+ROOMS = {"app.console": ("app.web",), "app.lobby": ("app.web",), "app.web": ()}
+
+
+def room_edges(modules: dict[str, Path], root: Path = ROOT) -> list[str]:
+    """Imports between the app's rooms that the rooms table does not allow, and app modules
+    outside every room."""
+    bad = []
+    for mod, path in modules.items():
+        if not mod.startswith("app."):
+            continue
+        room = next((r for r in ROOMS if mod == r or mod.startswith(r + ".")), None)
+        if room is None:
+            if mod != "app.__main__":
+                bad.append(f"{mod} is in no room of the app ({', '.join(ROOMS)})")
+            continue
+        for line, target in imports_of(path, root):
+            other = next((r for r in ROOMS if target == r or target.startswith(r + ".")), None)
+            if other not in (None, room) and other not in ROOMS[room]:
+                bad.append(f"{path.relative_to(root)}:{line} imports {target} ({room} -> {other})")
+    return bad
+
+
+def test_the_app_keeps_to_its_rooms():
+    assert room_edges(all_modules()) == []
+
+
+@pytest.mark.parametrize("where,line", [
+    ("app/web/roles.py", "from app.console.link import RigLink\n"),
+    ("app/lobby/page.py", "from app.console.plots import PLOTS\n"),
+    ("app/console/client.py", "from app.lobby.state import LabWatch\n"),
+])
+def test_a_crossing_between_rooms_is_caught(tmp_path, where, line):
+    for pkg in PACKAGES:
+        for p in (ROOT / pkg).rglob("*.py"):
+            dst = tmp_path / p.relative_to(ROOT)
+            dst.parent.mkdir(parents=True, exist_ok=True)
+            dst.write_text(p.read_text())
+    (tmp_path / where).write_text(line + (tmp_path / where).read_text())
+    assert any(b.startswith(where + ":1") for b in room_edges(all_modules(tmp_path), tmp_path))

@@ -171,7 +171,8 @@ def cmd_access(args: argparse.Namespace) -> int:
     from backend.access.service import AccessService
     from backend.access.tokens import lab_secret
     from backend.bus.session import open_session
-    from backend.cli.common import credentials, rig_key_of, stop_event
+    from backend.cli.common import credentials, rig_key_of
+    from backend.launch.processes import stop_event
 
     policy = lease_policy(args)          # checked before the database is opened
     db = _db(args)

@@ -6,7 +6,9 @@ import argparse
 import logging
 import re
 
-from backend.cli.common import credentials, net_args, rig_key_of, stop_event
+from backend.cli.common import credentials, net_args, rig_key_of
+
+from backend.launch.processes import stop_event
 
 log = logging.getLogger("backend.cli")
 SIZE = re.compile(r"^(\d{2,4})x(\d{2,4})$")

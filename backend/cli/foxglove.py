@@ -26,7 +26,8 @@ def recorder_channels(rig: str) -> Callable[[], Any]:
 
 def cmd_foxglove(args: argparse.Namespace) -> int:
     from backend.bus.session import open_session
-    from backend.cli.common import credentials, stop_event
+    from backend.cli.common import credentials
+    from backend.launch.processes import stop_event
     from backend.foxglove.server import RigBridge
     from plant.params import load_rig
 

@@ -10,12 +10,11 @@ import logging
 import signal
 import socket
 import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
 
-from backend.cli.common import child_env, serving, stop_child
+from backend.launch.processes import child_argv, child_env, serving, stop_child
 
 log = logging.getLogger("backend.cli")
 
@@ -128,7 +127,7 @@ def run_host(lab, host: str, console_host: str, log_level: str) -> int:
     _access(lab, create=host == lab.lobby)
     if host == lab.lobby and lab.rigs:
         _ensure_admin(lab.data / "lab.db")
-    py = [sys.executable, "-m", "backend.cli", "--log-level", log_level]
+    py = child_argv("helilab", log_level=log_level)
     env = child_env()
     stop = stop_event()
     procs: list[tuple] = []

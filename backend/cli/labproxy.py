@@ -10,7 +10,7 @@ import argparse
 import logging
 import subprocess
 
-from backend.cli.common import dies_with_this_process, stop_child, stop_event
+from backend.launch.processes import dies_with_this_process, stop_child, stop_event
 
 log = logging.getLogger("backend.cli")
 

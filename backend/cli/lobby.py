@@ -13,15 +13,15 @@ import sys
 from pathlib import Path
 
 from backend.lab.plan import console_urls, lobby_argv
+from backend.launch.processes import child_argv
 
 
 def cmd_lobby(args: argparse.Namespace) -> int:
     from backend.lab.config import load_lab
 
     lab = load_lab(args.lab)
-    argv = [sys.executable, "-m", "app.lobby", "--log-level", args.log_level,
-            *lobby_argv(lab, console_urls(lab, args.host), args.host, args.port,
-                        Path(args.replay_dir) if args.replay_dir else None)]
+    argv = child_argv("lobby", *lobby_argv(lab, console_urls(lab, args.host), args.host, args.port,
+                        Path(args.replay_dir) if args.replay_dir else None), log_level=args.log_level)
     for url in args.public_origin:
         argv += ["--public-origin", url]
     sys.stdout.flush()

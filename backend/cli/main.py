@@ -12,7 +12,8 @@ import logging
 
 from backend.bus.logs import LEVELS, configure_logging
 from backend.cli import access, camera, foxglove, identify, lab, labnet, lobby, net, rec
-from backend.cli.common import die_with_parent, net_args, run_reporting
+from backend.cli.common import net_args
+from backend.launch.processes import die_with_parent, run_reporting
 
 log = logging.getLogger("backend.cli")
 

@@ -11,7 +11,8 @@ import time
 from pathlib import Path
 
 from backend.bus.session import DEFAULT_ENDPOINT, open_session
-from backend.cli.common import child_env, credentials, net_args, rig_key_of, serving, stop_child, stop_event
+from backend.cli.common import credentials, net_args, rig_key_of
+from backend.launch.processes import child_argv, child_env, serving, stop_child, stop_event
 
 log = logging.getLogger("backend.cli")
 ACCESS_FILE = "lab-access.json"
@@ -133,7 +134,7 @@ def cmd_up(args: argparse.Namespace) -> int:
     endpoint = args.listen[0] if args.listen else DEFAULT_ENDPOINT
     data = lab_data(args.data)
     access_file, admin_password = prepare_access(data, args.rig)
-    py = [sys.executable, "-m", "backend.cli", "--log-level", args.log_level]
+    py = child_argv("helilab", log_level=args.log_level)
     env = child_env()          # each part dies with this process, even when it is killed
     env["HELILAB_DATA"] = str(data)    # one data folder for every part (the camera's key, the database)
     lab = ["--lab-config", str(access_file)]
@@ -194,7 +195,7 @@ def _say_admin(password: str | None, data: Path) -> None:
 
 def cmd_ui(args: argparse.Namespace) -> int:
     """The console is the app's own process: run ``python -m app`` in this one (no import of the app)."""
-    argv = [sys.executable, "-m", "app", "--rig", args.rig, "--port", str(args.port), "--host", args.host,
+    argv = [*child_argv("console"), "--rig", args.rig, "--port", str(args.port), "--host", args.host,
             "--log-level", args.log_level]
     if args.name:
         argv += ["--name", args.name]

@@ -5,15 +5,15 @@ from __future__ import annotations
 import argparse
 import logging
 import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
 
 from backend.bus.keys import REPLAY_PREFIX
 from backend.bus.session import open_session
-from backend.cli.common import (add_watcher_args, child_env, credentials, net_args, rig_key_of, serving, stop_child,
-                                stop_event)
+from backend.cli.common import credentials, net_args, rig_key_of
+from backend.launch.processes import child_argv, child_env, serving, stop_child, stop_event
+from backend.launch.options import add_watcher_args
 
 DEFAULT_DIR = Path("recordings")
 log = logging.getLogger("backend.cli")
@@ -91,8 +91,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
 def console_argv(rig: str, args: argparse.Namespace) -> list[str]:
     """The replay console's command line (``python -m app --replay``): its address, the router, and
     who signs its browsers in (``--sign-in-at``), who may watch (``--viewer``), when it stops."""
-    argv = [sys.executable, "-m", "app", "--replay", "--name", rig, "--port", str(args.port), "--host", args.host,
-            "--log-level", args.log_level]
+    argv = child_argv("console", "--replay", "--name", rig, "--port", str(args.port), "--host", args.host,
+                      "--log-level", args.log_level)
     for ep in args.connect:
         argv += ["--connect", ep]
     if getattr(args, "lab_config", None):

@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from app.calibrate import LEVEL_S, level_seconds
+from app.console.calibrate import LEVEL_S, level_seconds
 from backend.runtime.calibration import DEFAULT_SECONDS, SECONDS
 
 

@@ -9,12 +9,12 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from app.link import MANOEUVRES
-from app.polemap import nice_step, pole_map_svg
-from app.scene import CAMERA_PRESETS
-from app.status import COLOURS, Badge, Limits, badges, bar_html
-from app.stick import camera_basis, deflection, pad_place, pad_pose, slew
-from app.tuning import error_text, matrix_table
+from app.console.link import MANOEUVRES
+from app.console.polemap import nice_step, pole_map_svg
+from app.console.scene import CAMERA_PRESETS
+from app.console.status import COLOURS, Badge, Limits, badges, bar_html
+from app.console.stick import camera_basis, deflection, pad_place, pad_pose, slew
+from app.console.tuning import error_text, matrix_table
 from backend.control.faults import F_DEADMAN, F_KILLED, F_SATURATED
 
 FOV = math.radians(75)

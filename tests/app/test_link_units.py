@@ -9,7 +9,7 @@ import time
 
 import pytest
 
-from app.link import RESTART_SILENCE_S, RigLink
+from app.console.link import RESTART_SILENCE_S, RigLink
 from backend.bus.telemetry import pack_telemetry
 from backend.control.signals import REFERENCE
 from plant.signals import INPUT, OUTPUT, STATE
@@ -126,7 +126,7 @@ def test_a_console_signed_out_mid_frame_costs_the_others_no_plots(link, gone):
     """A browser that signs out while a frame is sent (its panel removed on the pool) neither raises
     out of the frame, which would stop the console process and with it the lab, nor keeps the
     other browsers from their plots."""
-    from app.main import _send_plots
+    from app.console.main import _send_plots
 
     for seq in range(1, 400):
         feed(link, link.keys.telemetry, tick(seq))
@@ -166,7 +166,7 @@ def test_the_browsers_of_the_operator_and_the_queue_are_reported_again_and_odd_n
     """The lease authority forgets a presence that is not repeated, so every few seconds the console
     says again how many pages the operator and each queued user have open here; a lease message
     with names of another type neither raises out of the frame nor reports anything for them."""
-    from app.consoles import Consoles
+    from app.console.consoles import Consoles
 
     consoles = Consoles()
     pages = [_Signed("ann"), _Signed("ann"), _Signed("bob"), _Signed("dan")]

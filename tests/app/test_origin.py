@@ -15,7 +15,7 @@ import viser
 from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect
 
-from app.origin import allowed_origins, normalise
+from app.web.origin import allowed_origins, normalise
 from tests.labproc import free_port, helilab, stop, wait_for
 from tests.labproc import router as start_router
 

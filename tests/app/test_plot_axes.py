@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from app.link import COLS, C
-from app.plots import MINUS, PLOTS, fmt, last_step, plot_data, scope_range, step_text, ticks
+from app.console.link import COLS, C
+from app.console.plots import MINUS, PLOTS, fmt, last_step, plot_data, scope_range, step_text, ticks
 from backend.control.metrics import step_metrics
 
 PITCH = PLOTS[0]

@@ -11,7 +11,7 @@ import time
 import numpy as np
 import pytest
 
-from app.plots import MINUS, PLOTS
+from app.console.plots import MINUS, PLOTS
 from backend.bus import keys
 from backend.control.metrics import step_metrics
 from backend.control.signals import R_EDOTC

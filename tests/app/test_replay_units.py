@@ -13,12 +13,12 @@ import types
 
 import pytest
 
-from app.consoles import Consoles
-from app.link import RigLink
-from app.lobby import replay_slot
-from app.replays import ReplaySettings, ReplaySlots, replay_argv
-from app.roles import Account
-from app.watchers import IdleClock, may_watch, refusal_html
+from app.console.consoles import Consoles
+from app.console.link import RigLink
+from app.lobby.main import replay_slot
+from app.lobby.replays import ReplaySettings, ReplaySlots, replay_argv
+from app.web.roles import Account
+from app.web.watchers import IdleClock, may_watch, refusal_html
 from tests.labproc import free_port, wait_for
 
 OWNER = Account("sam", "student", "g1", "tok-s")
@@ -246,7 +246,7 @@ def test_the_argv_a_replay_slot_is_given_is_checked():
 
 
 def test_a_replays_command_line_carries_its_viewer_and_its_sign_in():
-    from app.replays import Slot
+    from app.lobby.replays import Slot
 
     argv = replay_argv(Slot(3, 9000, "u"), "/r/f.mcap", "ann", "rig2", ReplaySettings((), None, "0.0.0.0", 30.0))
     assert argv[1:3] == ["-m", "backend.cli"] and "--lab-config" not in argv and "--connect" not in argv

@@ -6,10 +6,10 @@ from __future__ import annotations
 
 import pytest
 
-from app.recordings import download_name, mine
-from app.roles import INPUT_EVERY_S, Account, ClientLink, Role, lease_text, role_of, warning
-from app.signin import invite_token, signin_body
-from app.ta import audit_table
+from app.web.recordings import download_name, mine
+from app.web.roles import INPUT_EVERY_S, Account, ClientLink, Role, lease_text, role_of, warning
+from app.web.signin import invite_token, signin_body
+from app.web.ta import audit_table
 
 ALICE = Account("alice", "student", "g1", "tok-a")
 TESS = Account("tess", "ta", "", "tok-t")

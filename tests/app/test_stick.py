@@ -10,8 +10,8 @@ import time
 import numpy as np
 import pytest
 
-from app.scene import CAMERA_PRESETS
-from app.stick import pad_place
+from app.console.scene import CAMERA_PRESETS
+from app.console.stick import pad_place
 from backend.control.signals import R_EDOTC
 from tests.app.conftest import PHONE, open_console, slider_thumb, wait_until
 

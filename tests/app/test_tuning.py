@@ -8,7 +8,7 @@ import time
 
 import pytest
 
-from app.tuning import read_weight
+from app.console.tuning import read_weight
 from backend.bus import keys
 from tests.app.conftest import number_box, open_console, slider_thumb, wait_until
 

@@ -243,7 +243,7 @@ class _Link:
 def watch():
     import zenoh
 
-    from app.video import CameraWatch
+    from app.console.video import CameraWatch
     from backend.bus.session import open_session
 
     with open_session("peer", [f"tcp/127.0.0.1:{free_port()}"]) as s:
@@ -288,7 +288,7 @@ def test_hostile_camera_messages_change_nothing(watch, bad):
 
 
 def test_what_reaches_the_page_is_escaped():
-    from app.video import no_video, player
+    from app.console.video import no_video, player
 
     assert "<script>" not in no_video("camera offline: <script>alert(1)</script>")
     html_ = player('http://h/player?rig=a&exp=1&sig="x"', 4 / 3)

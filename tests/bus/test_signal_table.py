@@ -56,7 +56,7 @@ def test_struct_size_follows_the_message_text():
 
 
 def test_export_columns_and_console_columns_are_the_message_columns():
-    from app.link import COLS
+    from app.console.link import COLS
     from backend.recording.export import LOOP_TIME, telemetry_columns
 
     tick = random_tick(3)

@@ -197,7 +197,7 @@ def test_a_replays_console_options_are_checked(extra, ok, words):
                                    ["--sign-in", "--viewer", "sam sue"], ["--sign-in", "--viewer", ""]])
 def test_the_consoles_own_replay_options_are_checked_as_helilab_replays_are(extra, capsys):
     """``helilab ui`` (``python -m app``) takes the same checks for the options ``helilab replay`` passes it."""
-    from app.__main__ import main as ui_main
+    from app.console.__main__ import main as ui_main
 
     with pytest.raises(SystemExit) as exc:
         ui_main(extra)

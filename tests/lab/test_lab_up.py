@@ -75,7 +75,7 @@ def test_a_demo_lab_flies_n_rigs_behind_one_access_controlled_router(lab):
 
 
 def test_each_rig_has_its_console_on_consecutive_ports(lab):
-    from backend.cli.common import serving
+    from backend.launch.processes import serving
 
     for i, _ in enumerate(RIGS):
         wait_for(lambda i=i: serving(f"http://127.0.0.1:{lab['port'] + i}"), 90, f"console {i}")

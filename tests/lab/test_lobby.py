@@ -139,7 +139,7 @@ def opened_without_a_form(pg, timeout: float = 120.0) -> None:
 
 
 def _serving(url: str) -> bool:
-    from backend.cli.common import serving
+    from backend.launch.processes import serving
 
     return serving(url)
 

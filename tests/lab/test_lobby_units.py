@@ -11,8 +11,8 @@ import time
 
 import pytest
 
-from app.lobby import LabLink, rig_url
-from app.lobby_state import LabWatch, RigView, card_html, matches, overview_html, pose_svg
+from app.lobby.main import LabLink, rig_url
+from app.lobby.state import LabWatch, RigView, card_html, matches, overview_html, pose_svg
 from backend.access.db import LabDB
 from backend.access.service import AccessService, access_keys
 from backend.bus.keys import RigKeys
@@ -163,8 +163,8 @@ class FakeLab:
 def page_of(role: str):
     from types import SimpleNamespace
 
-    from app.lobby_page import LobbyPage
-    from app.roles import Account
+    from app.lobby.page import LobbyPage
+    from app.web.roles import Account
 
     ns = SimpleNamespace(account=Account("sam", role, "", "tok"), lab=FakeLab(), cards={"rig1": None, "rig2": None},
                          ta_message=SimpleNamespace(content=""), message=SimpleNamespace(content=""))

@@ -165,7 +165,7 @@ def test_an_access_file_for_other_rigs_is_refused_with_the_command_that_remakes_
 
 
 def test_with_a_proxy_the_replay_slots_are_opened_at_the_labs_one_address(tmp_path):
-    from app.replays import ReplaySettings, Slot, replay_argv
+    from app.lobby.replays import ReplaySettings, Slot, replay_argv
 
     p = tmp_path / "lab.toml"
     p.write_text(GOOD.replace('data = "data"', 'data = "data"\nproxy_port = 8443'))

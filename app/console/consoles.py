@@ -7,8 +7,8 @@ import logging
 import threading
 from typing import Any
 
-from app.console import ClientConsole
-from app.signin import Gate
+from app.console.client import ClientConsole
+from app.web.signin import Gate
 
 log = logging.getLogger(__name__)
 

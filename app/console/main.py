@@ -11,18 +11,18 @@ from typing import Any, Callable
 
 import viser
 
-from app import origin
-from app.console import ClientConsole
-from app.consoles import Consoles
-from app.link import RigLink
-from app.live_view import LiveView
-from app.plots import WINDOW_POINTS, plot_data
-from app.roles import Account, ClientLink
-from app.signin import Gate
-from app.watchers import IdleClock, may_watch, show_refusal
+from app.web import origin
+from app.console.client import ClientConsole
+from app.console.consoles import Consoles
+from app.console.link import RigLink
+from app.console.live_view import LiveView
+from app.console.plots import WINDOW_POINTS, plot_data
+from app.web.roles import Account, ClientLink
+from app.web.signin import Gate
+from app.web.watchers import IdleClock, may_watch, show_refusal
 from backend.bus.keys import REPLAY_PREFIX, rig_key
 from backend.bus.session import open_session
-from backend.cli.common import set_from_handler
+from backend.launch.processes import set_from_handler
 from plant.params import load_rig
 
 log = logging.getLogger(__name__)

@@ -14,7 +14,7 @@ from typing import Any
 
 import viser
 
-from app.roles import ClientLink
+from app.web.roles import ClientLink
 
 log = logging.getLogger(__name__)
 

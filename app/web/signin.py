@@ -17,7 +17,7 @@ from urllib.parse import parse_qs, urlsplit
 
 import viser
 
-from app.roles import Account
+from app.web.roles import Account
 
 log = logging.getLogger(__name__)
 

@@ -15,7 +15,7 @@ import html
 import time
 from typing import Any, Callable
 
-from app.roles import Account
+from app.web.roles import Account
 
 MAX_VIEWER = 100
 

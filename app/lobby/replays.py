@@ -16,7 +16,6 @@ import logging
 import os
 import signal
 import subprocess
-import sys
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -25,7 +24,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from backend.bus.keys import REPLAY_PREFIX, check_rig
-from backend.cli.common import child_env, serving, stop_child
+from backend.launch.processes import child_argv, child_env, serving, stop_child
 
 log = logging.getLogger(__name__)
 
@@ -67,9 +66,9 @@ class ReplaySettings:
 def replay_argv(slot: Slot, file: Path, owner: str, sign_in_at: str, s: ReplaySettings) -> list[str]:
     """``helilab replay``'s command line for ``slot``: paused at the start, its console at the slot's
     port, signing browsers in at the lab rig ``sign_in_at``, for ``owner`` (and staff) only."""
-    argv = [sys.executable, "-m", "backend.cli", "--log-level", s.log_level, "replay", str(file),
-            "--name", slot.rig, "--port", str(slot.port), "--host", s.host, "--paused",
-            "--sign-in-at", check_rig(sign_in_at), "--viewer", owner, "--idle-exit", f"{s.idle_s:g}"]
+    argv = child_argv("helilab", "replay", str(file), "--name", slot.rig, "--port", str(slot.port), "--host", s.host,
+                      "--paused", "--sign-in-at", check_rig(sign_in_at), "--viewer", owner,
+                      "--idle-exit", f"{s.idle_s:g}", log_level=s.log_level)
     for ep in s.connect:
         argv += ["--connect", ep]
     if s.lab_config:

@@ -17,8 +17,8 @@ import numpy as np
 import viser
 import viser.uplot as up
 
-from app.link import RigLink
-from app.polemap import pole_map_svg
+from app.console.link import RigLink
+from app.console.polemap import pole_map_svg
 
 MODE_LABELS = {"feedforward": "Feed-forward (Part 1)", "pd": "PD + P (Part 2)", "lqr": "LQR (Part 3)",
                "lqr_i": "LQR + I (Part 3)"}

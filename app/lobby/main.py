@@ -25,17 +25,17 @@ from typing import Any
 import viser
 import zenoh
 
-from app import origin
-from app.lobby_page import LobbyPage
-from app.lobby_state import LabWatch
-from app.replays import MAX_SLOTS, ReplaySettings, ReplaySlots
-from app.roles import Account
-from app.signin import Gate
+from app.web import origin
+from app.lobby.page import LobbyPage
+from app.lobby.state import LabWatch
+from app.lobby.replays import MAX_SLOTS, ReplaySettings, ReplaySlots
+from app.web.roles import Account
+from app.web.signin import Gate
 from backend.bus import keys
 from backend.bus.logs import LEVELS, configure_logging
 from backend.bus.messages import encoding, to_json
 from backend.bus.session import open_session
-from backend.cli.common import die_with_parent, run_reporting, set_from_handler
+from backend.launch.processes import die_with_parent, run_reporting, set_from_handler
 
 log = logging.getLogger(__name__)
 

@@ -18,16 +18,16 @@ from typing import Any, Callable
 
 import viser
 
-from app.calibrate import CalibrationPanel
-from app.live_view import ClientScene
-from app.plots import PlotPanel
-from app.recordings import RecordingsPanel
-from app.roles import ClientLink, Role, lease_text, warning
-from app.scene import CAMERA_PRESETS
-from app.stick import PilotStick
-from app.ta import TAPanel
-from app.tuning import TuningPanel
-from app.video import VideoPanel
+from app.console.calibrate import CalibrationPanel
+from app.console.live_view import ClientScene
+from app.console.plots import PlotPanel
+from app.web.recordings import RecordingsPanel
+from app.web.roles import ClientLink, Role, lease_text, warning
+from app.console.scene import CAMERA_PRESETS
+from app.console.stick import PilotStick
+from app.web.ta import TAPanel
+from app.console.tuning import TuningPanel
+from app.console.video import VideoPanel
 
 log = logging.getLogger(__name__)
 

@@ -15,10 +15,10 @@ from typing import Any, Callable
 
 import viser
 
-from app.lobby_state import FILTERS, RigView, card_html, matches, overview_html
-from app.recordings import FORMATS, MAX_DOWNLOAD, download_name
-from app.roles import Account
-from app.ta import EXTEND_S, audit_table
+from app.lobby.state import FILTERS, RigView, card_html, matches, overview_html
+from app.web.recordings import FORMATS, MAX_DOWNLOAD, download_name
+from app.web.roles import Account
+from app.web.ta import EXTEND_S, audit_table
 
 log = logging.getLogger(__name__)
 

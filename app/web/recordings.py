@@ -13,7 +13,7 @@ from typing import Any
 
 import viser
 
-from app.roles import Account
+from app.web.roles import Account
 
 log = logging.getLogger(__name__)
 

@@ -13,9 +13,9 @@ from dataclasses import dataclass
 
 import viser
 
-from app.link import RigLink
-from app.scene import HelicopterModel, add_helicopter, add_table, spun
-from app.status import SOFT_MARGIN, Limits, badges, bar_html
+from app.console.link import RigLink
+from app.console.scene import HelicopterModel, add_helicopter, add_table, spun
+from app.console.status import SOFT_MARGIN, Limits, badges, bar_html
 from backend.control.signals import R_EC, R_PC
 from plant.params import HeliParams
 from plant.signals import E, LAM, P, VB, VF, Y_E, Y_LAM, Y_P

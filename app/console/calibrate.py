@@ -20,7 +20,7 @@ from typing import Any
 
 import viser
 
-from app.link import RigLink
+from app.console.link import RigLink
 
 log = logging.getLogger(__name__)
 FOLLOW_S = 0.5          # how often a running step is asked for its progress

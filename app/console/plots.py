@@ -21,8 +21,8 @@ import numpy as np
 import viser
 import viser.uplot as up
 
-from app.link import C
-from app.polemap import nice_step
+from app.console.link import C
+from app.console.polemap import nice_step
 from backend.control.metrics import step_metrics
 from backend.control.signals import MODE_REFERENCES
 

@@ -1,0 +1,2 @@
+"""What the console and the lobby both serve: sign-in, roles, origin checks, watchers,
+recordings and the TA's helpers."""
