@@ -19,3 +19,41 @@ def rig():
 @pytest.fixture(scope="session")
 def lab_config():
     return load_config()
+
+
+# -- the tiers (tests/tiers.py): unit, bus, browser, read from the fixtures a test uses --------
+
+from tests import tiers  # noqa: E402
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    for name, text in tiers.TIERS.items():
+        config.addinivalue_line("markers", f"{name}: {text}")
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    for item in items:
+        item.add_marker(getattr(pytest.mark, tiers.tier_of(getattr(item, "fixturenames", ()))))
+
+
+@pytest.fixture(scope="session")
+def bus_tier() -> None:
+    """Requested by every fixture (or test) that starts lab processes: marks its tests ``bus``."""
+
+
+@pytest.fixture(scope="session")
+def browser_tier(bus_tier: None) -> str:
+    """Requested by every browser fixture: marks its tests ``browser``; no Chromium fails them
+    (only them) with what to install. Returns Chromium's path."""
+    path = os.environ.get("HELILAB_CHROMIUM") or tiers.shutil.which("chromium") or "/usr/bin/chromium"
+    if not os.path.exists(path):
+        pytest.fail(f"no Chromium at {path}: install Debian's chromium package (.ci/run installs it)",
+                    pytrace=False)
+    return path
+
+
+@pytest.fixture(autouse=True)
+def _unit_tests_start_no_lab(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A unit-tier test that starts a helilab process fails, saying which fixture to request."""
+    if tiers.tier_of(request.fixturenames) == "unit":
+        monkeypatch.setattr(tiers.subprocess, "Popen", tiers._UnitPopen)
