@@ -1,8 +1,8 @@
 """The 3D helicopter, to Table 1's scale, posed from joint angles.
 
-Scene frame: z up, the table at z = 0, the travel axis through the origin. The arm points
-along +x at lam = 0; elevation turns it about -y (positive e lifts the head), pitch turns the
-head about the arm (+x), lifting the front rotor (+y side). Angles in rad, lengths in m.
+The joints, the parts and their sizes are :mod:`plant.geometry`'s (z up, the table at z = 0,
+the travel axis through the origin, the arm along +x at λ = 0): each joint is a frame node,
+each part a box or a cylinder in the frame it moves with. Angles in rad, lengths in m.
 """
 
 from __future__ import annotations
@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 import viser
 
+from plant.geometry import WORLD, Part, Vec3, rig_geometry
 from plant.params import HeliParams
 
 STEEL = (120, 125, 135)
@@ -29,6 +30,12 @@ def quat(axis: tuple[float, float, float], angle: float) -> tuple[float, float, 
     return (math.cos(angle / 2), a[0] * s, a[1] * s, a[2] * s)
 
 
+# the scene's node path of each frame of :mod:`plant.geometry`, under the model's name
+FRAME_PATHS = {WORLD: "", "travel": "/travel", "elevation": "/travel/elev", "pitch": "/travel/elev/head"}
+COLOURS = {"base": DARK, "column": STEEL, "arm": STEEL, "counterweight": DARK, "bar": DARK,
+           "front_motor": DARK, "back_motor": DARK, "front_rotor": ORANGE, "back_rotor": BLUE}
+
+
 @dataclass
 class HelicopterModel:
     """Handles of one drawn helicopter (the live one, or a translucent ghost)."""
@@ -37,12 +44,13 @@ class HelicopterModel:
     elevation: viser.FrameHandle
     head: viser.FrameHandle
     rotors: tuple[viser.FrameHandle, viser.FrameHandle]
+    axes: tuple[Vec3, ...]                   # the travel, elevation and pitch joints' axes
     base: viser.SceneNodeHandle | None = None
 
     def pose(self, p: float, e: float, lam: float) -> None:
-        self.travel.wxyz = quat((0, 0, 1), lam)
-        self.elevation.wxyz = quat((0, -1, 0), e)
-        self.head.wxyz = quat((1, 0, 0), p)
+        """Turn the travel, elevation and pitch frames to λ, e, p [rad] about their joints' axes."""
+        for frame, axis, angle in zip((self.travel, self.elevation, self.head), self.axes, (lam, e, p)):
+            frame.wxyz = quat(axis, angle)
 
     def turn_rotors(self, angles: tuple[float, float]) -> None:
         """Set the propellers' angles [rad] (visual only)."""
@@ -60,40 +68,39 @@ def spun(angles: tuple[float, float], vf: float, vb: float, dt: float) -> tuple[
     return ((angles[0] + 6.0 * vf * dt) % (2 * math.pi), (angles[1] + 6.0 * vb * dt) % (2 * math.pi))
 
 
-def pivot_height(prm: HeliParams) -> float:
-    """Elevation axis height: the head rests on the table at e = -e_off."""
-    return prm.l_h * math.sin(prm.e_off) + 0.06
+def _add_part(scene: viser.SceneApi, path: str, part: Part, color: tuple[int, int, int],
+              position: Vec3 | None = None, **kw) -> viser.SceneNodeHandle:
+    """One part of :mod:`plant.geometry` as a box or a cylinder at ``path``."""
+    where = {"position": part.centre if position is None else position, "wxyz": quat(*part.turn)}
+    if part.shape == "box":
+        return scene.add_box(path, color=color, dimensions=part.size, **where, **kw)
+    return scene.add_cylinder(path, radius=part.radius, height=part.size[2], color=color, **where, **kw)
 
 
 def add_helicopter(scene: viser.SceneApi, name: str, prm: HeliParams, opacity: float | None = None,
                    tint: tuple[int, int, int] | None = None) -> HelicopterModel:
     """Base, travel column, arm with counterweight, head with two rotors; returns the handles."""
-    h = pivot_height(prm)
-    col = (lambda c: tint or c)  # noqa: E731
+    geo = rig_geometry(prm)
+    col = (lambda part: tint or COLOURS[part])  # noqa: E731
     kw = {"opacity": opacity, "cast_shadow": opacity is None}
     base = None
     if opacity is None:
-        base = scene.add_cylinder(f"{name}/base", radius=0.16, height=0.04, color=DARK, position=(0, 0, 0.02))
-    travel = scene.add_frame(f"{name}/travel", show_axes=False)
-    scene.add_cylinder(f"{name}/travel/column", radius=0.025, height=h, color=col(STEEL),
-                       position=(0, 0, h / 2), **kw)
-    elev = scene.add_frame(f"{name}/travel/elev", show_axes=False, position=(0, 0, h))
-    length = prm.l_h + prm.l_c
-    scene.add_box(f"{name}/travel/elev/arm", color=col(STEEL), dimensions=(length, 0.025, 0.025),
-                  position=((prm.l_h - prm.l_c) / 2, 0, 0), **kw)
-    scene.add_cylinder(f"{name}/travel/elev/counterweight", radius=0.05, height=0.12, color=col(DARK),
-                       position=(-prm.l_c, 0, 0), wxyz=quat((0, 1, 0), math.pi / 2), **kw)
-    head = scene.add_frame(f"{name}/travel/elev/head", show_axes=False, position=(prm.l_h, 0, 0))
-    scene.add_box(f"{name}/travel/elev/head/bar", color=col(DARK), dimensions=(0.05, 2 * prm.l_p, 0.03), **kw)
+        base = _add_part(scene, f"{name}/base", geo.parts["base"], DARK)
+    frames: dict[str, viser.FrameHandle] = {}
     rotors = []
-    for label, y, color in (("front", prm.l_p, ORANGE), ("back", -prm.l_p, BLUE)):
-        scene.add_cylinder(f"{name}/travel/elev/head/{label}_motor", radius=0.025, height=0.07,
-                           color=col(DARK), position=(0, y, 0.035), **kw)
-        hub = scene.add_frame(f"{name}/travel/elev/head/{label}_rotor", show_axes=False, position=(0, y, 0.075))
-        scene.add_box(f"{name}/travel/elev/head/{label}_rotor/blade", color=col(color),
-                      dimensions=(0.203, 0.022, 0.004), **kw)
-        rotors.append(hub)
-    return HelicopterModel(travel, elev, head, (rotors[0], rotors[1]), base)
+    for joint in geo.joints:
+        path = f"{name}{FRAME_PATHS[joint.name]}"
+        frames[joint.name] = scene.add_frame(path, show_axes=False, position=joint.offset)
+        for label, part in geo.parts.items():
+            if part.frame != joint.name:
+                continue
+            if label.endswith("_rotor"):        # the rotor turns in a frame of its own at its hub
+                rotors.append(scene.add_frame(f"{path}/{label}", show_axes=False, position=part.centre))
+                _add_part(scene, f"{path}/{label}/blade", part, col(label), position=(0.0, 0.0, 0.0), **kw)
+            else:
+                _add_part(scene, f"{path}/{label}", part, col(label), **kw)
+    return HelicopterModel(frames["travel"], frames["elevation"], frames["pitch"], (rotors[0], rotors[1]),
+                           tuple(j.axis for j in geo.joints), base)
 
 
 def add_table(scene: viser.SceneApi) -> viser.SceneNodeHandle:

@@ -1,17 +1,10 @@
 """The test source's picture: the rig drawn from its telemetry, the tick burnt in.
 
 A three-quarter view (orthographic) of the rig to the rig file's scale, posed as the console's
-scene is (z up, the table at z = 0, the arm along +x at λ = 0, elevation about −y, pitch about
-the arm):
-
-.. math::
-
-    x_{head} = c + R_z(\\lambda)\\,R_y(-e)\\,(l_h, 0, 0)^T, \\qquad
-    x_{motor} = x_{head} \\pm R_z(\\lambda)\\,R_y(-e)\\,R_x(p)\\,(0, l_p, 0)^T
-
-with the elevation axis at c = (0, 0, l_h sin e_off + 0.06). The top of the frame carries the
-tick's barcode (:mod:`backend.camera.barcode`), and the tick and its loop time are written
-under it for people.
+scene is: the column, the arm from the counterweight to the head, the motor bar and the two
+rotors' discs at :func:`plant.geometry.rig_points` (the kinematics are there). The top of the
+frame carries the tick's barcode (:mod:`backend.camera.barcode`), and the tick and its loop
+time are written under it for people.
 """
 
 from __future__ import annotations
@@ -22,6 +15,7 @@ import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
 from backend.camera.barcode import STRIP_HEIGHT, burn
+from plant import geometry
 from plant.params import HeliParams
 
 AZIMUTH = math.radians(-60.0)      # where the view looks from, about z
@@ -32,29 +26,16 @@ FRONT = (235, 130, 40)
 BACK = (60, 120, 220)
 
 
-def _rz(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
-def _ry(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
-
-
-def _rx(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
-
-
 def rig_points(prm: HeliParams, p: float, e: float, lam: float) -> dict[str, np.ndarray]:
-    """Scene positions [m] of the rig's joints and ends for angles p, e, λ [rad] (shape (3,) each)."""
-    pivot = np.array([0.0, 0.0, prm.l_h * math.sin(prm.e_off) + 0.06])
-    arm = _rz(lam) @ _ry(-e)
-    head = pivot + arm @ np.array([prm.l_h, 0.0, 0.0])
-    bar = arm @ _rx(p) @ np.array([0.0, prm.l_p, 0.0])
-    return {"base": np.zeros(3), "pivot": pivot, "head": head, "counterweight": pivot - arm @ np.array([prm.l_c, 0, 0]),
-            "front": head + bar, "back": head - bar}
+    """Scene positions [m] of what the picture draws for angles p, e, λ [rad] (shape (3,) each):
+    ``base`` (the column's foot), ``pivot``, ``head``, ``counterweight``, ``front`` and ``back``
+    (the motors on the bar)."""
+    return _drawn(geometry.rig_geometry(prm), p, e, lam)
+
+
+def _drawn(geo: geometry.RigGeometry, p: float, e: float, lam: float) -> dict[str, np.ndarray]:
+    pts = geometry.rig_points(geo, p, e, lam)
+    return {"base": pts["foot"], **{k: pts[k] for k in ("pivot", "head", "counterweight", "front", "back")}}
 
 
 class RigPainter:
@@ -62,6 +43,7 @@ class RigPainter:
 
     def __init__(self, prm: HeliParams, size: tuple[int, int]) -> None:
         self.prm, self.size = prm, size
+        self.geo = geometry.rig_geometry(prm)
         w, h = size
         self.scale = min(w / 1.7, h / 1.15)             # pixels per metre
         self.centre = np.array([0.12, 0.0, 0.32])
@@ -82,7 +64,7 @@ class RigPainter:
         w, h = self.size
         img = Image.new("RGB", (w, h), BACKGROUND)
         d = ImageDraw.Draw(img)
-        pts = rig_points(self.prm, p, e, lam)
+        pts = _drawn(self.geo, p, e, lam)
         px = {k: self.project(v) for k, v in pts.items()}
         lw = max(2, w // 110)
         ring = [self.project(np.array([0.7 * math.cos(a), 0.7 * math.sin(a), 0.0]))
@@ -90,13 +72,13 @@ class RigPainter:
         d.line(ring, fill=(200, 203, 208), width=max(1, lw // 2))          # the table's reach
         d.line([px["base"], px["pivot"]], fill=ARM, width=lw * 2)
         d.line([px["counterweight"], px["head"]], fill=ARM, width=lw)
-        r = max(4, int(self.scale * 0.05))
+        r = max(4, int(self.scale * geometry.COUNTERWEIGHT_RADIUS))
         cx, cy = px["counterweight"]
         d.ellipse([cx - r, cy - r, cx + r, cy + r], fill=(40, 42, 48))
         d.line([px["front"], px["back"]], fill=(45, 48, 55), width=lw)
         for name, colour in (("front", FRONT), ("back", BACK)):
             mx, my = px[name]
-            rr = max(4, int(self.scale * 0.1))
+            rr = max(4, int(self.scale * geometry.SKETCH_ROTOR_RADIUS))
             d.ellipse([mx - rr, my - rr * 0.35, mx + rr, my + rr * 0.35], outline=colour, width=lw)
             d.ellipse([mx - lw * 1.5, my - lw * 1.5, mx + lw * 1.5, my + lw * 1.5], fill=colour)
         top = int(h * STRIP_HEIGHT) + 4

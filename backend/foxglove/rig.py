@@ -1,19 +1,10 @@
 """The rig in Foxglove's 3D panel: frame transforms from telemetry, and the rig's parts as a scene.
 
-Frames follow the console's scene (z up, the table at z = 0, the travel axis through the
-origin; the arm along +x at λ = 0):
-
-==================  ===============  ============================================  ===========
-frame               parent           translation [m]                               rotation
-==================  ===============  ============================================  ===========
-``travel``          ``world``        0                                             λ about +z
-``elevation``       ``travel``       (0, 0, h), h = l_h sin(e_off) + 0.06          e about −y
-``pitch``           ``elevation``    (l_h, 0, 0)                                   p about +x
-==================  ===============  ============================================  ===========
-
-from the measured angles y = (p, e, λ); the same tree under ``estimate/`` from the estimate
-x̂. The scene holds the rig's parts (base, column, arm, counterweight, head, two motors with
-their rotors) sized from the rig file's lengths, each in the frame it moves with, and a
+Frames are :mod:`plant.geometry`'s joints (``travel`` under ``world``, ``elevation`` under
+``travel``, ``pitch`` under ``elevation``, each at its joint's offset and turned by its angle
+about its axis) from the measured angles y = (p, e, λ); the same tree under ``estimate/`` from
+the estimate x̂. The scene holds :mod:`plant.geometry`'s parts (base, column, arm,
+counterweight, head, two motors with their rotors), each in the frame it moves with, and a
 translucent orange copy of the moving parts in the estimate's frames (the console's ghost).
 
 Messages are Foxglove's well-known ``foxglove.FrameTransforms`` and ``foxglove.SceneUpdate``,
@@ -33,12 +24,11 @@ from backend.bus.keys import RigKeys
 from backend.bus.messages import MessageError
 from backend.bus.schemas import ChannelSpec
 from backend.bus.telemetry import TELEMETRY_SIZE, telemetry_time, unpack_telemetry
+from plant.geometry import WORLD, Part, rig_geometry
 from plant.params import HeliParams
 from plant.signals import E, LAM, P, Y_E, Y_LAM, Y_P
 
-WORLD = "world"
 ESTIMATE = "estimate/"
-JOINTS = ("travel", "elevation", "pitch")     # child frames, each the parent of the next
 TF_RATE_HZ = 30.0                             # transforms per second of loop time
 SCENE_EVERY_S = 5.0                           # the scene again every 5 s (for readers that do not backfill)
 
@@ -53,11 +43,6 @@ _TF_SCHEMA = FrameTransforms.get_schema()
 _SCENE_SCHEMA = SceneUpdate.get_schema()
 TF_SPEC = ChannelSpec(_TF_SCHEMA.name, _TF_SCHEMA.encoding, bytes(_TF_SCHEMA.data), "protobuf")
 SCENE_SPEC = ChannelSpec(_SCENE_SCHEMA.name, _SCENE_SCHEMA.encoding, bytes(_SCENE_SCHEMA.data), "protobuf")
-
-
-def pivot_height(prm: HeliParams) -> float:
-    """Elevation axis height h [m]: the head rests on the table at e = −e_off."""
-    return prm.l_h * math.sin(prm.e_off) + 0.06
 
 
 _F32 = struct.Struct("<f")
@@ -97,11 +82,9 @@ def joint_poses(prm: HeliParams, p: float, e: float, lam: float,
 
     Angles p, e, λ [rad]; the child frame's origin and axes expressed in its parent's frame.
     """
-    h = pivot_height(prm)
-    parents = (WORLD, prefix + JOINTS[0], prefix + JOINTS[1])
-    offsets: tuple[Vec3, ...] = ((0.0, 0.0, 0.0), (0.0, 0.0, h), (prm.l_h, 0.0, 0.0))
-    turns = (quat((0.0, 0.0, 1.0), lam), quat((0.0, -1.0, 0.0), e), quat((1.0, 0.0, 0.0), p))
-    return [(parent, prefix + child, o, q) for parent, child, o, q in zip(parents, JOINTS, offsets, turns)]
+    angles = {"travel": lam, "elevation": e, "pitch": p}
+    return [(j.parent if j.parent == WORLD else prefix + j.parent, prefix + j.name, j.offset,
+             quat(j.axis, angles[j.name])) for j in rig_geometry(prm).joints]
 
 
 def joint_transforms(prm: HeliParams, p: float, e: float, lam: float, ns: int,
@@ -128,37 +111,40 @@ def _pose(x: float = 0.0, y: float = 0.0, z: float = 0.0,
     return Pose(position=Vector3(x=x, y=y, z=z), orientation=_q(quat(*turn)))
 
 
+# Foxglove's entities: id -> the parts of :mod:`plant.geometry` it draws (the head is the bar,
+# each motor entity carries its rotor's blade first)
+ENTITIES = {"column": ("column",), "arm": ("arm",), "counterweight": ("counterweight",), "head": ("bar",),
+            "front_motor": ("front_rotor", "front_motor"), "back_motor": ("back_rotor", "back_motor")}
+COLOURS = {"base": DARK, "column": STEEL, "arm": STEEL, "counterweight": DARK, "bar": DARK,
+           "front_motor": DARK, "back_motor": DARK, "front_rotor": ORANGE, "back_rotor": BLUE}
+
+
+def _primitive(part: Part, color: Color) -> CubePrimitive | CylinderPrimitive:
+    """One part as a Foxglove primitive in its frame (cylinders' axes along +z)."""
+    x, y, z = part.centre
+    size = Vector3(x=part.size[0], y=part.size[1], z=part.size[2])
+    kind = CubePrimitive if part.shape == "box" else CylinderPrimitive
+    return kind(pose=_pose(x, y, z, part.turn), size=size, color=color)
+
+
 def _parts(prm: HeliParams, prefix: str, tint: tuple[int, int, int] | None,
            alpha: float) -> dict[str, tuple[str, list[CubePrimitive], list[CylinderPrimitive]]]:
-    """Entity id -> (frame, cubes, cylinders) of the moving parts (cylinders' axes along +z)."""
-    col = (lambda c: _color(tint or c, alpha))  # noqa: E731
-    h, length = pivot_height(prm), prm.l_h + prm.l_c
-    along_x = ((0.0, 1.0, 0.0), math.pi / 2)
-    parts: dict[str, tuple[str, list[CubePrimitive], list[CylinderPrimitive]]] = {
-        "column": (prefix + "travel", [], [CylinderPrimitive(pose=_pose(z=h / 2), size=Vector3(x=0.05, y=0.05, z=h),
-                                                             color=col(STEEL))]),
-        "arm": (prefix + "elevation", [CubePrimitive(pose=_pose(x=(prm.l_h - prm.l_c) / 2),
-                                                     size=Vector3(x=length, y=0.025, z=0.025), color=col(STEEL))], []),
-        "counterweight": (prefix + "elevation", [], [CylinderPrimitive(
-            pose=_pose(x=-prm.l_c, turn=along_x), size=Vector3(x=0.1, y=0.1, z=0.12), color=col(DARK))]),
-        "head": (prefix + "pitch", [CubePrimitive(pose=_pose(), size=Vector3(x=0.05, y=2 * prm.l_p, z=0.03),
-                                                  color=col(DARK))], []),
-    }
-    for label, y, rotor in (("front", prm.l_p, ORANGE), ("back", -prm.l_p, BLUE)):
-        parts[f"{label}_motor"] = (prefix + "pitch",
-                                   [CubePrimitive(pose=_pose(y=y, z=0.075), size=Vector3(x=0.203, y=0.022, z=0.004),
-                                                  color=col(rotor))],
-                                   [CylinderPrimitive(pose=_pose(y=y, z=0.035), size=Vector3(x=0.05, y=0.05, z=0.07),
-                                                      color=col(DARK))])
-    return parts
+    """Entity id -> (frame, cubes, cylinders) of the moving parts."""
+    parts = rig_geometry(prm).parts
+    out: dict[str, tuple[str, list[CubePrimitive], list[CylinderPrimitive]]] = {}
+    for entity, names in ENTITIES.items():
+        prims = [_primitive(parts[n], _color(tint or COLOURS[n], alpha)) for n in names]
+        out[entity] = (prefix + parts[names[0]].frame, [c for c in prims if isinstance(c, CubePrimitive)],
+                       [c for c in prims if isinstance(c, CylinderPrimitive)])
+    return out
 
 
 def rig_scene(prm: HeliParams, ns: int) -> SceneUpdate:
     """The rig's parts (and the estimate's ghost) at ``ns`` [ns since the epoch]; they never expire."""
     stamp = _stamp(ns)
+    base = rig_geometry(prm).parts["base"]
     entities = [SceneEntity(timestamp=stamp, frame_id=WORLD, id="base", frame_locked=True,
-                            cylinders=[CylinderPrimitive(pose=_pose(z=0.02), size=Vector3(x=0.32, y=0.32, z=0.04),
-                                                         color=_color(DARK))])]
+                            cylinders=[_primitive(base, _color(COLOURS["base"]))])]
     for prefix, tint, alpha in (("", None, 1.0), (ESTIMATE, GHOST, GHOST_ALPHA)):
         for name, (frame, cubes, cylinders) in _parts(prm, prefix, tint, alpha).items():
             entities.append(SceneEntity(timestamp=stamp, frame_id=frame, id=prefix + name, frame_locked=True,

@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, strategies as st
 
 from backend.bus.telemetry import pack_telemetry
-from backend.foxglove.rig import (ESTIMATE, SCENE_SPEC, TF_SPEC, joint_poses, pivot_height, quat, rig_channels,
-                                  rig_scene)
+from backend.foxglove.rig import ESTIMATE, SCENE_SPEC, TF_SPEC, joint_poses, quat, rig_channels, rig_scene
+from plant.geometry import pivot_height
 from plant.params import HeliParams
 
 PRM = HeliParams()
