@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 import viser
 
-from plant.geometry import WORLD, Part, Vec3, rig_geometry
+from plant.geometry import FRAMES, WORLD, Part, Vec3, joint_angles, rig_geometry
 from plant.params import HeliParams
 
 STEEL = (120, 125, 135)
@@ -44,13 +44,14 @@ class HelicopterModel:
     elevation: viser.FrameHandle
     head: viser.FrameHandle
     rotors: tuple[viser.FrameHandle, viser.FrameHandle]
-    axes: tuple[Vec3, ...]                   # the travel, elevation and pitch joints' axes
+    axes: tuple[Vec3, Vec3, Vec3]            # the travel, elevation and pitch joints' axes
     base: viser.SceneNodeHandle | None = None
 
     def pose(self, p: float, e: float, lam: float) -> None:
         """Turn the travel, elevation and pitch frames to λ, e, p [rad] about their joints' axes."""
-        for frame, axis, angle in zip((self.travel, self.elevation, self.head), self.axes, (lam, e, p)):
-            frame.wxyz = quat(axis, angle)
+        angles = joint_angles(p, e, lam)
+        for frame, axis, joint in zip((self.travel, self.elevation, self.head), self.axes, FRAMES[1:]):
+            frame.wxyz = quat(axis, angles[joint])
 
     def turn_rotors(self, angles: tuple[float, float]) -> None:
         """Set the propellers' angles [rad] (visual only)."""
@@ -100,7 +101,7 @@ def add_helicopter(scene: viser.SceneApi, name: str, prm: HeliParams, opacity: f
             else:
                 _add_part(scene, f"{path}/{label}", part, col(label), **kw)
     return HelicopterModel(frames["travel"], frames["elevation"], frames["pitch"], (rotors[0], rotors[1]),
-                           tuple(j.axis for j in geo.joints), base)
+                           (geo.joints[0].axis, geo.joints[1].axis, geo.joints[2].axis), base)
 
 
 def add_table(scene: viser.SceneApi) -> viser.SceneNodeHandle:

@@ -24,7 +24,7 @@ from backend.bus.keys import RigKeys
 from backend.bus.messages import MessageError
 from backend.bus.schemas import ChannelSpec
 from backend.bus.telemetry import TELEMETRY_SIZE, telemetry_time, unpack_telemetry
-from plant.geometry import WORLD, Part, rig_geometry
+from plant.geometry import NO_TURN, WORLD, Part, joint_angles, rig_geometry
 from plant.params import HeliParams
 from plant.signals import E, LAM, P, Y_E, Y_LAM, Y_P
 
@@ -82,7 +82,7 @@ def joint_poses(prm: HeliParams, p: float, e: float, lam: float,
 
     Angles p, e, λ [rad]; the child frame's origin and axes expressed in its parent's frame.
     """
-    angles = {"travel": lam, "elevation": e, "pitch": p}
+    angles = joint_angles(p, e, lam)
     return [(j.parent if j.parent == WORLD else prefix + j.parent, prefix + j.name, j.offset,
              quat(j.axis, angles[j.name])) for j in rig_geometry(prm).joints]
 
@@ -107,7 +107,7 @@ def telemetry_transforms(prm: HeliParams, data: bytes, ns: int) -> FrameTransfor
 
 
 def _pose(x: float = 0.0, y: float = 0.0, z: float = 0.0,
-          turn: tuple[Vec3, float] = ((1.0, 0.0, 0.0), 0.0)) -> Pose:
+          turn: tuple[Vec3, float] = NO_TURN) -> Pose:
     return Pose(position=Vector3(x=x, y=y, z=z), orientation=_q(quat(*turn)))
 
 
