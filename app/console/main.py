@@ -31,6 +31,8 @@ FRAME_HZ = 30.0
 JOYSTICK_HZ = 100.0
 HEARTBEAT_S = 0.2
 BROWSERS_EVERY_S = 5
+STATUS_EVERY = 6          # frames between status bar refreshes (5 Hz)
+FAILURE_LOG_S = 5.0       # a failing frame is logged at most this often
 
 
 def run_ui(rig_file: str, rig: str | None, connect: list[str], listen: list[str], host: str, port: int,
@@ -61,106 +63,148 @@ def run_ui(rig_file: str, rig: str | None, connect: list[str], listen: list[str]
         origin.install(origin.allowed_origins(host, port, public_origins))
         server = viser.ViserServer(host=host, port=port, label=f"helilab · {rig}", verbose=False)
         server.gui.configure_theme(control_width="large", dark_mode=False)
-        view = LiveView(prm, rig)
-        pool = ThreadPoolExecutor(max_workers=4, thread_name_prefix="helilab-ui")
-        consoles = Consoles(leases=not replay and not rig.startswith(REPLAY_PREFIX))
-        idle = IdleClock(idle_exit_s) if idle_exit_s else None
-
-        def enter(client: viser.ClientHandle, account: Account | None, gate: Gate | None) -> None:
-            if account is not None and not may_watch(account, viewer):
-                log.info("%s may not watch %s's replay", account.name, viewer)
-                consoles.refuse(client.client_id, show_refusal(client, account, str(viewer),
-                                                               gate.sign_out if gate else None, pool))
-                return
-            clink = ClientLink(link, account, pool, on_expired=(lambda: pool.submit(gate.expired)) if gate else None)
-            console = ClientConsole(client, clink, pool, replay=replay or link.is_replay,
-                                    sign_out=gate.sign_out if gate else None)
-            if not consoles.add(client.client_id, console):
-                console.close()                      # the browser left meanwhile
-                return
-            threading.Thread(target=_prove_alive, args=(console, stop), daemon=True,
-                             name=f"helilab-alive-{client.client_id}").start()
-            consoles.report_browsers(console)
-
-        def leave(client: viser.ClientHandle) -> None:
-            consoles.unrefuse(client.client_id)
-            console = consoles.pop(client.client_id)
-            if console is not None:
-                if console.held:
-                    console.link.joystick(0.0, 0.0, False)
-                console.close()
-                consoles.report_browsers(console, wait=True)   # before a sign-out ends the token
-
-        def on_connect(client: viser.ClientHandle) -> None:
-            consoles.connected(client.client_id)
-            if not sign_in:
-                enter(client, None, None)
-                return
-            gate = Gate(client, link, pool, enter=lambda acc: enter(client, acc, gate), leave=lambda: leave(client))
-            consoles.gates[client.client_id] = gate
-            gate.start()
-
-        def on_disconnect(client: viser.ClientHandle) -> None:
-            gate = consoles.gates.pop(client.client_id, None)
-            if gate is not None:
-                gate.closed = True
-            console = consoles.pop(client.client_id, gone=True)
-            if console is not None:
-                console.closed = True
-                if console.held and not link.is_replay:
-                    console.link.joystick(0.0, 0.0, False)
-                consoles.report_browsers(console)
-
-        def on_config_changed(change: dict) -> None:   # a Zenoh thread: hand the work to the pool
-            for console in consoles.all():
-                pool.submit(console.follow, change)
-
-        link.on_config_changed.append(on_config_changed)
-        server.on_client_connect(on_connect)
-        server.on_client_disconnect(on_disconnect)
-        sender = threading.Thread(target=_joystick_sender, args=(link, consoles, stop), daemon=True)
-        sender.start()
-        log.info("console for rig %r at http://%s:%d%s", rig, host, server.get_port(),
-                 " (browsers sign in)" if sign_in else "")
-        try:
-            last = time.monotonic()
-            frame = 0
-            failed_at = 0.0
-            while not stop.is_set():
-                now = time.monotonic()
-                frame += 1
-                try:
-                    pose = view.update(link, now - last)
-                    current = [c for c in consoles.all() if not c.closed]
-                    for console in current:
-                        _each(console, "pose", _show_pose, console, pose)
-                    if view.plots_due():
-                        _send_plots(link, current)
-                    if frame % 6 == 0:
-                        status = view.status_html(link)
-                        for console in current:
-                            _each(console, "refresh", console.refresh, status)
-                    if frame % (int(FRAME_HZ) * BROWSERS_EVERY_S) == 0:
-                        if not link.is_replay:
-                            consoles.report_operator_browsers(link.lease)
-                        elif sign_in:
-                            consoles.recheck_sessions(link, pool)
-                    if idle is not None and idle.expired(consoles.watching(), now):
-                        log.info("no browser has had the console open for %g s: it stops", idle.limit)
-                        stop.set()
-                except Exception:               # noqa: BLE001: a frame's fault must not end the console
-                    if now - failed_at > 5.0:   # (and with it the whole lab): say so, at most every 5 s
-                        log.exception("a frame failed; the console goes on")
-                        failed_at = now
-                last = now
-                stop.wait(max(0.0, 1.0 / FRAME_HZ - (time.monotonic() - now)))
-        finally:
-            stop.set()
-            sender.join(1.0)
-            pool.shutdown(wait=False, cancel_futures=True)
-            server.stop()
-            link.close()
+        console = ConsoleServer(link, server, LiveView(prm, rig), stop, replay=replay, sign_in=sign_in,
+                                viewer=viewer, idle=IdleClock(idle_exit_s) if idle_exit_s else None)
+        console.serve(f"http://{host}:{server.get_port()}")
     return 0
+
+
+class ConsoleServer:
+    """The console process's browsers and frames: built on a rig ``link``, a viser ``server`` (what
+    it uses: ``on_client_connect``, ``on_client_disconnect``, ``stop``) and the shared ``view``;
+    :meth:`serve` runs :meth:`frame` at ``FRAME_HZ`` until ``stop`` is set.
+
+    ``replay``: no browser gets motor controls; ``sign_in``: browsers sign in at a :class:`Gate`
+    first; ``viewer``: only this user and staff are admitted; ``idle``: stop once nobody has watched
+    for its limit; ``pool``: the threads that do the browsers' slow work (default: four);
+    ``make_console``: builds one browser's console (:class:`ClientConsole`).
+    """
+
+    def __init__(self, link: RigLink, server: Any, view: LiveView, stop: threading.Event, *,
+                 replay: bool = False, sign_in: bool = False, viewer: str | None = None,
+                 idle: IdleClock | None = None, pool: Any = None,
+                 make_console: Callable[..., ClientConsole] = ClientConsole) -> None:
+        self.link, self.server, self.view, self.stop = link, server, view, stop
+        self.replay, self.sign_in, self.viewer, self.idle = replay, sign_in, viewer, idle
+        self.pool = pool if pool is not None else ThreadPoolExecutor(max_workers=4, thread_name_prefix="helilab-ui")
+        self.make_console = make_console
+        self.consoles = Consoles(leases=not replay and not link.rig.startswith(REPLAY_PREFIX))
+        self.frames = 0
+        self._last: float | None = None       # the previous frame's time
+        self._failed_at = 0.0                 # when a failing frame was last logged
+        link.on_config_changed.append(self.on_config_changed)
+        server.on_client_connect(self.on_connect)
+        server.on_client_disconnect(self.on_disconnect)
+
+    # --- browsers -------------------------------------------------------------------------
+    def on_connect(self, client: viser.ClientHandle) -> None:
+        """A page connected: its console at once on an open console, else its sign-in form."""
+        self.consoles.connected(client.client_id)
+        if not self.sign_in:
+            self._enter(client, None, None)
+            return
+        gate = Gate(client, self.link, self.pool, enter=lambda acc: self._enter(client, acc, gate),
+                    leave=lambda: self._leave(client))
+        self.consoles.gates[client.client_id] = gate
+        gate.start()
+
+    def on_disconnect(self, client: viser.ClientHandle) -> None:
+        """A page left: its gate and console go, a stick it held is released."""
+        gate = self.consoles.gates.pop(client.client_id, None)
+        if gate is not None:
+            gate.closed = True
+        console = self.consoles.pop(client.client_id, gone=True)
+        if console is not None:
+            console.closed = True
+            if console.held and not self.link.is_replay:
+                console.link.joystick(0.0, 0.0, False)
+            self.consoles.report_browsers(console)
+
+    def on_config_changed(self, change: dict) -> None:
+        """A configuration was applied (a Zenoh thread): every console shows it, on the pool."""
+        for console in self.consoles.all():
+            self.pool.submit(console.follow, change)
+
+    def _enter(self, client: viser.ClientHandle, account: Account | None, gate: Gate | None) -> None:
+        """``client`` signed in as ``account`` (None: an open console): its console, or a refusal."""
+        pool, sign_out = self.pool, gate.sign_out if gate else None
+        if account is not None and not may_watch(account, self.viewer):
+            log.info("%s may not watch %s's replay", account.name, self.viewer)
+            self.consoles.refuse(client.client_id, show_refusal(client, account, str(self.viewer), sign_out, pool))
+            return
+        clink = ClientLink(self.link, account, pool, on_expired=(lambda: pool.submit(gate.expired)) if gate else None)
+        console = self.make_console(client, clink, pool, replay=self.replay or self.link.is_replay,
+                                    sign_out=sign_out)
+        if not self.consoles.add(client.client_id, console):
+            console.close()                      # the browser left meanwhile
+            return
+        threading.Thread(target=_prove_alive, args=(console, self.stop), daemon=True,
+                         name=f"helilab-alive-{client.client_id}").start()
+        self.consoles.report_browsers(console)
+
+    def _leave(self, client: viser.ClientHandle) -> None:
+        """``client`` signed out: its refusal or its console goes (the page stays, at the form)."""
+        self.consoles.unrefuse(client.client_id)
+        console = self.consoles.pop(client.client_id)
+        if console is not None:
+            if console.held:
+                console.link.joystick(0.0, 0.0, False)
+            console.close()
+            self.consoles.report_browsers(console, wait=True)   # before a sign-out ends the token
+
+    # --- frames ---------------------------------------------------------------------------
+    def frame(self, now: float) -> None:
+        """One frame at ``now`` (monotonic seconds): what fails in it is logged (at most every
+        ``FAILURE_LOG_S``) and never ends the console, and with it the whole lab."""
+        self.frames += 1
+        try:
+            self._frame_work(now)
+        except Exception:               # noqa: BLE001: a frame's fault must not end the console
+            if now - self._failed_at > FAILURE_LOG_S:
+                log.exception("a frame failed; the console goes on")
+                self._failed_at = now
+        self._last = now
+
+    def _frame_work(self, now: float) -> None:
+        """The pose to every browser, plots when due, the status bar every ``STATUS_EVERY`` frames,
+        the browsers to the lease authority every ``BROWSERS_EVERY_S``; stop once idle too long."""
+        pose = self.view.update(self.link, now - (self._last if self._last is not None else now))
+        current = [c for c in self.consoles.all() if not c.closed]
+        for console in current:
+            _each(console, "pose", _show_pose, console, pose)
+        if self.view.plots_due():
+            _send_plots(self.link, current)
+        if self.frames % STATUS_EVERY == 0:
+            status = self.view.status_html(self.link)
+            for console in current:
+                _each(console, "refresh", console.refresh, status)
+        if self.frames % (int(FRAME_HZ) * BROWSERS_EVERY_S) == 0:
+            if not self.link.is_replay:
+                self.consoles.report_operator_browsers(self.link.lease)
+            elif self.sign_in:
+                self.consoles.recheck_sessions(self.link, self.pool)
+        if self.idle is not None and self.idle.expired(self.consoles.watching(), now):
+            log.info("no browser has had the console open for %g s: it stops", self.idle.limit)
+            self.stop.set()
+
+    def serve(self, url: str) -> None:
+        """Send the joystick and run the frames until ``stop``; then take everything down (the
+        server, the pool, the link). ``url``: where the console is served, for the log."""
+        sender = threading.Thread(target=_joystick_sender, args=(self.link, self.consoles, self.stop), daemon=True)
+        sender.start()
+        log.info("console for rig %r at %s%s", self.link.rig, url, " (browsers sign in)" if self.sign_in else "")
+        self._last = time.monotonic()
+        try:
+            while not self.stop.is_set():
+                now = time.monotonic()
+                self.frame(now)
+                self.stop.wait(max(0.0, 1.0 / FRAME_HZ - (time.monotonic() - now)))
+        finally:
+            self.stop.set()
+            sender.join(1.0)
+            self.pool.shutdown(wait=False, cancel_futures=True)
+            self.server.stop()
+            self.link.close()
 
 
 def _show_pose(console: ClientConsole, pose: Any) -> None:
