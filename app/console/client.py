@@ -58,35 +58,58 @@ class ClientConsole:
         self._shown: dict[Any, Any] = {}        # last value sent to each widget (send only changes)
         self.role: Role | None = None
         self._warned_epoch = -1
-        gui = client.gui
         self.phone = is_phone(client)
         params = getattr(link, "params", None)
         self.scene = ClientScene(client, params) if params is not None else None
-        # the bar: a floating window pinned top left on a desktop; on a phone, the top of the
-        # bottom sheet (the toolkit shows extra windows at the sheet's end)
+        self._add_bar(link, sign_out)
+        self._add_view_recording_replay(link)
+        self.tuning = TuningPanel(client, link, pool)
+        self.calibration = CalibrationPanel(client, link, pool, allowed=False)
+        self.files = RecordingsPanel(client, link, pool, self.account) if not replay else None
+        self.ta = TAPanel(client, link, pool) if self.account is not None and self.account.staff and not replay \
+            else None
+        self.stick: PilotStick | None = None
+        self.set_camera("Three-quarter")
+        if replay:
+            self.become_replay()
+        self.apply_role(link.role)
+
+    def _add_bar(self, link: ClientLink, sign_out: Callable[[], None] | None) -> None:
+        """The status bar: a floating window pinned top left on a desktop; on a phone, the top of the
+        bottom sheet (the toolkit shows extra windows at the sheet's end)."""
+        gui = self.client.gui
         self.bar = gui.add_folder("Status", order=-100) if self.phone else gui.add_panel(order=-100)
         with (self.bar if self.phone else self.bar.add_tab("Status")):
             self.status = gui.add_html("")
-            self.video = VideoPanel(client, getattr(link, "rig_link", link), phone=self.phone)   # one watch a rig
+            self.video = VideoPanel(self.client, getattr(link, "rig_link", link), phone=self.phone)  # one watch a rig
             self.lease = gui.add_html("", visible=self.account is not None)
             self.queue = gui.add_button("Join queue", visible=False, hint="wait for the rig: you fly when it is your turn")
             self.queue.on_click(lambda _: self.pool.submit(self._queue))
-            self.operator = gui.add_folder("Operator", expand_by_default=True)
-            with self.operator:
-                self.arm = gui.add_button("Arm", color="green", hint="enable the motors (the rig starts disarmed)")
-                self.arm.on_click(lambda _: link.arm(self.who))
-                self.kill = gui.add_button("KILL", color="gray", hint="motors off, latched until Arm (space)")
-                self.kill.on_click(lambda _: link.kill(self.who))
-                self.man = gui.add_button_group("Manoeuvre", options=("Take off", "Land"))
-                self.man.on_click(lambda ev: link.manoeuvre("takeoff" if ev.target.value == "Take off" else "land"))
-                self.release = gui.add_button("Release", visible=False, hint="land and hand the rig to the next")
-                self.release.on_click(lambda _: self.pool.submit(self._release))
+            self._add_operator(link)
             self.note = gui.add_markdown("")
             if sign_out is not None:
                 out = gui.add_button("Sign out", color="gray")
                 out.on_click(lambda _: self.pool.submit(sign_out))
         if not self.phone:
             self.bar.float(x=12, y=12, width=360)
+
+    def _add_operator(self, link: ClientLink) -> None:
+        """The operator's motor controls: Arm, KILL, Take off and Land, Release."""
+        gui = self.client.gui
+        self.operator = gui.add_folder("Operator", expand_by_default=True)
+        with self.operator:
+            self.arm = gui.add_button("Arm", color="green", hint="enable the motors (the rig starts disarmed)")
+            self.arm.on_click(lambda _: link.arm(self.who))
+            self.kill = gui.add_button("KILL", color="gray", hint="motors off, latched until Arm (space)")
+            self.kill.on_click(lambda _: link.kill(self.who))
+            self.man = gui.add_button_group("Manoeuvre", options=("Take off", "Land"))
+            self.man.on_click(lambda ev: link.manoeuvre("takeoff" if ev.target.value == "Take off" else "land"))
+            self.release = gui.add_button("Release", visible=False, hint="land and hand the rig to the next")
+            self.release.on_click(lambda _: self.pool.submit(self._release))
+
+    def _add_view_recording_replay(self, link: ClientLink) -> None:
+        """The camera presets, the plots, the recorder and the replay timeline (shown on a replay)."""
+        gui = self.client.gui
         with gui.add_folder("View", order=-5):
             cams = gui.add_button_group("Camera", options=tuple(CAMERA_PRESETS))
             cams.on_click(lambda ev: self.set_camera(ev.target.value))
@@ -106,16 +129,6 @@ class ClientConsole:
                                           initial_value="1")
             self.speed.on_update(lambda ev: None if ev.client is None else link.replay_cmd(speed=float(self.speed.value)))
             self.recorded = gui.add_markdown("")
-        self.tuning = TuningPanel(client, link, pool)
-        self.calibration = CalibrationPanel(client, link, pool, allowed=False)
-        self.files = RecordingsPanel(client, link, pool, self.account) if not replay else None
-        self.ta = TAPanel(client, link, pool) if self.account is not None and self.account.staff and not replay \
-            else None
-        self.stick: PilotStick | None = None
-        self.set_camera("Three-quarter")
-        if replay:
-            self.become_replay()
-        self.apply_role(link.role)
 
     # --- roles ----------------------------------------------------------------------------
     def apply_role(self, role: Role) -> None:

@@ -114,19 +114,7 @@ def _ensure_admin(db_path: Path) -> None:
 
 def run_host(lab, host: str, console_host: str, log_level: str) -> int:
     """Start what ``host`` runs for the lab, supervise it, and stop it all on Ctrl-C (backends first)."""
-    from backend.lab.plan import BACKEND, CONSOLE, ROUTER, SERVICE, host_parts
-
-    assert lab.path is not None
-    lab.data.mkdir(parents=True, exist_ok=True)
-    parts = host_parts(lab, host, lab.path, console_host)
-    proxied = any(p.name == "proxy" for p in parts)
-    if proxied:
-        from backend.lab.proxy import find_caddy
-
-        find_caddy()                    # no caddy: said before anything starts
-    _access(lab, create=host == lab.lobby)
-    if host == lab.lobby and lab.rigs:
-        _ensure_admin(lab.data / "lab.db")
+    parts = _prepare(lab, host, console_host)
     py = child_argv("helilab", log_level=log_level)
     env = child_env()
     stop = stop_event()
@@ -134,44 +122,85 @@ def run_host(lab, host: str, console_host: str, log_level: str) -> int:
     log.info("lab %r, host %s: %s", lab.name, host, ", ".join(p.name for p in parts))
     t0 = time.monotonic()
     try:
-        for stage in sorted({p.stage for p in parts}):
-            for part in (p for p in parts if p.stage == stage):
-                procs.append((part, subprocess.Popen([*py, *part.argv], env=env)))
-            if stage == ROUTER:
-                ep = lab.routers[host].listen[0]
-                deadline = time.monotonic() + 90          # a loaded machine starts Python slowly
-                while not _listening(lab.endpoint_of(host)) and not stop.is_set():
-                    if time.monotonic() > deadline or procs[0][1].poll() is not None:
-                        log.error("the router did not start on %s", ep)
-                        return 1
-                    time.sleep(0.1)
-        lobby = start_lobby(lab, parts)
-        waiting = {part.name: part for part, _ in procs if part.url}
-        gone: set[str] = set()
-        while not stop.wait(0.3):
-            for part, proc in procs:
-                if proc.poll() is not None and part.name not in gone:
-                    gone.add(part.name)
-                    log.error("%s stopped (exit code %s)", part.name, proc.returncode)
-            if procs[0][1].poll() is not None:
-                log.error("the router stopped; stopping the rest")
-                break
-            for name, part in list(waiting.items()):
-                if serving(part.url) and (not part.public or _proxy_up(lab)):
-                    del waiting[name]
-                    url = part.public or part.url
-                    print(f"helilab lab: rig {part.rig}: console at {url}" if part.rig else
-                          f"helilab lab: the lobby (every rig, sign in) at {url}", flush=True)
-                    if not waiting:
-                        log.info("the lab is ready after %.1f s: %d rigs%s (Ctrl-C stops everything, motors at "
-                                 "0 V first)", time.monotonic() - t0, len(lab.rigs_on(host)) or len(lab.rigs),
-                                 f"; the lobby at {lobby}" if lobby else "")
+        if not _start_stages(lab, host, parts, py, env, stop, procs):
+            return 1
+        _supervise(lab, host, start_lobby(lab, parts), procs, stop, t0)
     finally:
-        for stages in ((BACKEND,), (CONSOLE, SERVICE), (ROUTER,)):    # 0 V first, the routers last
-            group = [proc for part, proc in procs if part.stage in stages]
-            for proc in group:
-                if proc.poll() is None:
-                    proc.send_signal(signal.SIGINT)
-            for proc in group:
-                stop_child(proc)
+        _stop_all(procs)
     return 0
+
+
+def _prepare(lab, host: str, console_host: str) -> list:
+    """The parts ``host`` runs, once what they need is there: the data folder, caddy when the host
+    proxies, the access file (and on the lobby's host the first admin)."""
+    from backend.lab.plan import host_parts
+
+    assert lab.path is not None
+    lab.data.mkdir(parents=True, exist_ok=True)
+    parts = host_parts(lab, host, lab.path, console_host)
+    if any(p.name == "proxy" for p in parts):
+        from backend.lab.proxy import find_caddy
+
+        find_caddy()                    # no caddy: said before anything starts
+    _access(lab, create=host == lab.lobby)
+    if host == lab.lobby and lab.rigs:
+        _ensure_admin(lab.data / "lab.db")
+    return parts
+
+
+def _start_stages(lab, host: str, parts: list, py: list[str], env: dict, stop: _Stop, procs: list[tuple]) -> bool:
+    """Start ``parts`` stage by stage into ``procs`` (part, process), waiting after the router's
+    stage until it listens; False when it did not start."""
+    from backend.lab.plan import ROUTER
+
+    for stage in sorted({p.stage for p in parts}):
+        for part in (p for p in parts if p.stage == stage):
+            procs.append((part, subprocess.Popen([*py, *part.argv], env=env)))
+        if stage == ROUTER:
+            ep = lab.routers[host].listen[0]
+            deadline = time.monotonic() + 90          # a loaded machine starts Python slowly
+            while not _listening(lab.endpoint_of(host)) and not stop.is_set():
+                if time.monotonic() > deadline or procs[0][1].poll() is not None:
+                    log.error("the router did not start on %s", ep)
+                    return False
+                time.sleep(0.1)
+    return True
+
+
+def _supervise(lab, host: str, lobby: str, procs: list[tuple], stop: _Stop, t0: float) -> None:
+    """Until Ctrl-C or the router stops: log each part that stops, print each page once it serves,
+    and say when the lab is ready (started at ``t0``; ``lobby``: its address on this host, or "")."""
+    waiting = {part.name: part for part, _ in procs if part.url}
+    gone: set[str] = set()
+    while not stop.wait(0.3):
+        for part, proc in procs:
+            if proc.poll() is not None and part.name not in gone:
+                gone.add(part.name)
+                log.error("%s stopped (exit code %s)", part.name, proc.returncode)
+        if procs[0][1].poll() is not None:
+            log.error("the router stopped; stopping the rest")
+            break
+        for name, part in list(waiting.items()):
+            if serving(part.url) and (not part.public or _proxy_up(lab)):
+                del waiting[name]
+                url = part.public or part.url
+                print(f"helilab lab: rig {part.rig}: console at {url}" if part.rig else
+                      f"helilab lab: the lobby (every rig, sign in) at {url}", flush=True)
+                if not waiting:
+                    log.info("the lab is ready after %.1f s: %d rigs%s (Ctrl-C stops everything, motors at "
+                             "0 V first)", time.monotonic() - t0, len(lab.rigs_on(host)) or len(lab.rigs),
+                             f"; the lobby at {lobby}" if lobby else "")
+
+
+def _stop_all(procs: list[tuple]) -> None:
+    """SIGINT to every backend (0 V on the motors), then the consoles and services, the routers last;
+    each group is waited for before the next."""
+    from backend.lab.plan import BACKEND, CONSOLE, ROUTER, SERVICE
+
+    for stages in ((BACKEND,), (CONSOLE, SERVICE), (ROUTER,)):
+        group = [proc for part, proc in procs if part.stage in stages]
+        for proc in group:
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
+        for proc in group:
+            stop_child(proc)

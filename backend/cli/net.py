@@ -216,6 +216,12 @@ def cmd_ui(args: argparse.Namespace) -> int:
 
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
+    """``ui``, ``up``, ``backend``, ``plant`` and ``router``, each with its options."""
+    for add in (_add_ui, _add_up, _add_backend, _add_plant, _add_router):
+        add(sub)
+
+
+def _add_ui(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("ui", help="the web console for one rig")
     net_args(p)
     p.add_argument("--port", type=int, default=8080)
@@ -227,6 +233,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                    help="browsers sign in through the lease authority (helilab access) and get their role's controls")
     p.set_defaults(func=cmd_ui)
 
+
+def _add_up(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("up", help="start the whole lab on the simulated plant")
     p.add_argument("--port", type=int, default=8080, help="web console port")
     p.add_argument("--host", default="127.0.0.1", help="address the console binds to")
@@ -249,6 +257,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                    help="seconds a user granted the rig with no console open has to open one (at least --grace)")
     p.set_defaults(func=cmd_up)
 
+
+def _add_backend(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("backend", help="the real-time loop and its configuration service")
     net_args(p)
     p.add_argument("--config", default=None, help="lab configuration TOML")
@@ -271,6 +281,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                         "changes must carry the current lease's epoch; kill is always accepted")
     p.set_defaults(func=cmd_backend)
 
+
+def _add_plant(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("plant", help="a simulated rig speaking the I/O protocol (encoder counts out, volts in)")
     net_args(p)
     p.add_argument("--mode", choices=("client", "peer"), default="client")
@@ -278,6 +290,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=cmd_plant)
 
+
+def _add_router(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("router", help="a Zenoh router for a lab network")
     net_args(p, rig=False)
     p.set_defaults(func=cmd_router)

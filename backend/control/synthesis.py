@@ -226,22 +226,35 @@ def lqr(A: Array, B: Array, Q: ArrayLike, R: ArrayLike, field: str = "") -> tupl
     >>> round(float(K[0, 2]), 2), round(float(K[1, 0]), 2)
     (22.36, 4.47)
     """
-    n, m = B.shape
-    Qm, Rm = as_matrix(Q, n, f"{field}.q" if field else "Q"), as_matrix(R, m, f"{field}.r" if field else "R")
-    check_q(Qm, f"{field}.q" if field else "Q")
-    check_r(Rm, f"{field}.r" if field else "R")
+    Qm, Rm = _lqr_weights(B, Q, R, field)
     check_stabilisable(A, B, field)
+    K, S = _riccati_gain(A, B, Qm, Rm, field)
+    poles = np.linalg.eigvals(A - B @ K)
+    check_stable(poles, field)
+    return K, S, poles
+
+
+def _lqr_weights(B: Array, Q: ArrayLike, R: ArrayLike, field: str = "") -> tuple[Array, Array]:
+    """The weights of :func:`lqr` as checked matrices: Q (n, n) symmetric PSD, R (m, m) symmetric PD,
+    for B (n, m); a diagonal given as a vector becomes its matrix. Errors name ``field``.q and .r."""
+    n, m = B.shape
+    q, r = (f"{field}.q", f"{field}.r") if field else ("Q", "R")
+    Qm, Rm = as_matrix(Q, n, q), as_matrix(R, m, r)
+    check_q(Qm, q)
+    check_r(Rm, r)
+    return Qm, Rm
+
+
+def _riccati_gain(A: Array, B: Array, Q: Array, R: Array, field: str) -> tuple[Array, Array]:
+    """K and S of :func:`lqr` from python-control's solver, whose failures become one :class:`DesignError`."""
     import control
 
     try:
-        K, S, _ = control.lqr(A, B, Qm, Rm)
+        K, S, _ = control.lqr(A, B, Q, R)
     except Exception as exc:  # python-control raises several types for a bad Riccati problem
         raise DesignError("unstable", f"LQR has no stabilising solution ({exc}); "
                           "is every unstable mode weighted in Q?", field) from None
-    K = np.asarray(K, dtype=float)
-    poles = np.linalg.eigvals(A - B @ K)
-    check_stable(poles, field)
-    return K, np.asarray(S, dtype=float), poles
+    return np.asarray(K, dtype=float), np.asarray(S, dtype=float)
 
 
 def reference_gain(A: Array, B: Array, K: Array, C: Array, field: str = "") -> Array:
