@@ -21,8 +21,8 @@ RANK = {"plant": 0, "backend.control": 1, "backend.sim": 2, "backend.bus": 2, "b
         "backend.recording": 3, "backend.access": 3, "backend.foxglove": 3, "backend.camera": 3, "backend.lab": 3.5,
         "backend.launch": 3.7, "backend.cli": 4, "app": 5}
 # what the console may import of the backend (the app talks to the backend over the bus)
-APP_MAY_IMPORT = ("backend.bus", "backend.control.faults", "backend.control.signals", "backend.control.metrics",
-                  "backend.access.acl", "backend.launch")
+APP_MAY_IMPORT = ("backend.bus", "backend.control.faults", "backend.control.signals", "backend.control.modes",
+                  "backend.control.metrics", "backend.access.acl", "backend.launch")
 
 
 def module_name(path: Path, root: Path = ROOT) -> str:

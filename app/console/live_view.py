@@ -16,6 +16,7 @@ import viser
 from app.console.link import RigLink
 from app.console.scene import HelicopterModel, add_helicopter, add_table, spun
 from app.console.status import SOFT_MARGIN, Limits, badges, bar_html
+from backend.control.modes import MODE
 from backend.control.signals import R_EC, R_PC
 from plant.params import HeliParams
 from plant.signals import E, LAM, P, VB, VF, Y_E, Y_LAM, Y_P
@@ -93,7 +94,7 @@ class LiveView:
         if tm is not None:
             p, e, lam = (float(tm.y[i]) for i in (Y_P, Y_E, Y_LAM))
             self._rotors = spun(self._rotors, float(tm.u[VF]), float(tm.u[VB]), dt)
-            e_ref = float(tm.r[R_EC]) if tm.mode == "pd" else e
+            e_ref = float(tm.r[R_EC]) if MODE[tm.mode].follows_e_c else e
             self.pose = Pose((p, e, lam), (float(tm.xhat[P]), float(tm.xhat[E]), float(tm.xhat[LAM])),
                              (float(tm.r[R_PC]), e_ref, lam), self._rotors)
         self.frames_sent += 1

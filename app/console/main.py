@@ -22,6 +22,7 @@ from app.web.signin import Gate
 from app.web.watchers import IdleClock, may_watch, show_refusal
 from backend.bus.keys import REPLAY_PREFIX, rig_key
 from backend.bus.session import open_session
+from backend.control.modes import DEFAULT
 from backend.launch.processes import set_from_handler
 from plant.params import load_rig
 
@@ -184,7 +185,7 @@ def _each(console: ClientConsole, what: str, fn: Callable[..., None], *args: Any
 
 def _send_plots(link: RigLink, consoles: list[ClientConsole]) -> None:
     """One frame of plots to every browser; the window is computed once per window length."""
-    mode = link.latest.mode if link.latest is not None else "lqr_i"
+    mode = link.latest.mode if link.latest is not None else DEFAULT
     cache: dict[float, list] = {}
     for console in consoles:
         if console.closed:                # signed out or gone since the frame began

@@ -24,7 +24,7 @@ import viser.uplot as up
 from app.console.link import C
 from app.console.polemap import nice_step
 from backend.control.metrics import step_metrics
-from backend.control.signals import MODE_REFERENCES
+from backend.control.modes import MODE
 
 WINDOW_POINTS = 2000    # rows the step metrics read (20 s: every 10 ms)
 PLOT_POINTS = 160       # points drawn per trace
@@ -92,7 +92,7 @@ class PlotFrame:
 
 def traces_for(mode: str, traces: tuple[Trace, ...]) -> tuple[Trace, ...]:
     """The traces to draw under ``mode``: references the mode does not follow are left out."""
-    used = MODE_REFERENCES.get(mode, ())
+    used = MODE[mode].references if mode in MODE else ()
     return tuple(t for t in traces if t.role != "reference" or t.column[2:] in used)
 
 

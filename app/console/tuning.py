@@ -19,17 +19,20 @@ import viser.uplot as up
 
 from app.console.link import RigLink
 from app.console.polemap import pole_map_svg
+from backend.control import modes
 
-MODE_LABELS = {"feedforward": "Feed-forward (Part 1)", "pd": "PD + P (Part 2)", "lqr": "LQR (Part 3)",
-               "lqr_i": "LQR + I (Part 3)"}
+
+def mode_labels() -> dict[str, str]:
+    """The controller selector's choices, mode name -> label, in :mod:`backend.control.modes`' order."""
+    return {m.name: m.label for m in modes.MODES}
+
+
 EST_LABELS = {"derivative": "filtered derivative", "full": "observer y = (p, e, λ)",
               "elev_travel": "observer y = (e, λ)", "kalman": "Kalman", "custom": "observer, custom y"}
 
 
 # the beginning of a non-negative number still being typed ("", ".", "1e", "2.5e-")
 PARTIAL = re.compile(r"\+?(\d*\.?\d*([eE][+-]?\d*)?)?")
-LQR_STATES = ("p", "pdot", "edot")
-LQRI_STATES = ("p", "pdot", "edot", "gamma", "zeta")
 INPUTS = ("Vs", "Vd")
 INPUT_LABELS = ("Ṽs", "Ṽd")
 FULL_STATES = ("p", "ṗ", "e", "ė", "λ", "λ̇")
@@ -70,7 +73,7 @@ class TuningPanel:
         box = gui.add_text(label, initial_value="1", hint=f"{label}: any number "
                            + ("> 0 (R must be positive definite)" if positive else ">= 0 (Q must be PSD)"))
         sl = gui.add_slider(f"{label} log10", min=lo, max=hi, step=0.05, initial_value=0.0)
-        name = f"{label} of {'LQR + I' if path[0] == 'lqr_i' else 'LQR'}"
+        name = f"{label} of {modes.MODE[path[0]].label.split(' (')[0]}"
 
         def typed(ev: viser.GuiEvent) -> None:
             if ev.client is None or self._loading:
@@ -113,17 +116,18 @@ class TuningPanel:
         self._weights: list = []
         self._invalid: dict[tuple, str] = {}    # boxes holding an unfinished entry: Apply waits
         with gui.add_folder("Tuning", order=10):
-            self.mode = gui.add_dropdown("Controller", options=tuple(MODE_LABELS.values()))
-            self.mode.on_update(lambda _: self._edit(("mode",), _key(MODE_LABELS, self.mode.value)))
+            labels = mode_labels()
+            self.mode = gui.add_dropdown("Controller", options=tuple(labels.values()))
+            self.mode.on_update(lambda _: self._edit(("mode",), _key(labels, self.mode.value)))
             self.est = gui.add_dropdown("Estimator", options=tuple(EST_LABELS.values()))
             self.est.on_update(lambda _: self._edit(("estimator",), _key(EST_LABELS, self.est.value)))
             with gui.add_folder("LQR Q, R (Part 3 P2)", expand_by_default=False):
-                for i, n in enumerate(LQR_STATES):
+                for i, n in enumerate(modes.MODE["lqr"].states):
                     self._weight(f"Q {n}", ("lqr", "q", i), -2, 4, positive=False)
                 for i, n in enumerate(INPUTS):
                     self._weight(f"R {n}", ("lqr", "r", i), -3, 3, positive=True)
             with gui.add_folder("LQR + I Q, R (Part 3 P3)", expand_by_default=False):
-                for i, n in enumerate(LQRI_STATES):
+                for i, n in enumerate(modes.MODE["lqr_i"].states):
                     self._weight(f"Q {n}", ("lqr_i", "q", i), -2, 4, positive=False)
                 for i, n in enumerate(INPUTS):
                     self._weight(f"R {n}", ("lqr_i", "r", i), -3, 3, positive=True)
@@ -212,7 +216,7 @@ class TuningPanel:
     def _show_draft(self, cfg: dict[str, Any]) -> None:
         """Put a configuration into every widget (not an edit)."""
         self._loading = True
-        self.mode.value = MODE_LABELS[cfg["mode"]]
+        self.mode.value = modes.MODE[cfg["mode"]].label
         self.est.value = EST_LABELS[cfg["estimator"]]
         for h, path, _ in self._sliders:
             h.value = float(np.clip(_get(cfg, path), h.min, h.max))
@@ -285,11 +289,11 @@ class TuningPanel:
         """Gains as labelled tables, the pole map, and the step responses (draft over active)."""
         d = reply["design"]
         mode = d["mode"]
-        fb = d.get(mode) if mode in ("lqr", "lqr_i") else None
-        parts = [f"<b>{'preview' if previewing else 'active'}</b>: {html.escape(MODE_LABELS[mode])} + "
+        states = modes.MODE[mode].states          # a state-feedback mode's K acts on these
+        fb = d.get(mode) if states else None
+        parts = [f"<b>{'preview' if previewing else 'active'}</b>: {html.escape(modes.MODE[mode].label)} + "
                  f"{html.escape(EST_LABELS[d['estimator']])}"]
         if fb:
-            states = LQR_STATES if mode == "lqr" else LQRI_STATES
             parts.append(matrix_table("K", fb["K"], INPUT_LABELS, states))
             parts.append(matrix_table("P", fb["P"], INPUT_LABELS, ("p_c", "ė_c")))
         ob = d["observer"]
@@ -306,9 +310,7 @@ class TuningPanel:
         if step and step["inputs"]:
             y, t = np.array(step["y"]), np.array(step["t"])
             ins, outs = step["inputs"], step["outputs"]
-            # the diagonal responses: each tracked output to its own reference
-            pairs = [(0, 0), (1, 1)] if mode != "pd" else [(0, 1), (1, 2)]
-            pairs = [(i, o) for i, o in pairs if i < len(ins) and o < len(outs)]
+            pairs = diagonal(ins, outs)
             names = tuple(f"{_pretty(outs[o])} from {_pretty(ins[i])}" for i, o in pairs)
             curves = [y[i][o] for i, o in pairs]
             if not previewing:
@@ -374,6 +376,11 @@ def matrix_table(name: str, M: Any, rows: tuple[str, ...], cols: tuple[str, ...]
     return (f'<table data-matrix="{html.escape(name)}" style="font:12px monospace;border-collapse:collapse;'
             f'margin:4px 0"><caption style="text-align:left;font-weight:600">{html.escape(name)}</caption>'
             f"<tr><th></th>{head}</tr>{body}</table>")
+
+
+def diagonal(ins: list[str], outs: list[str]) -> list[tuple[int, int]]:
+    """The diagonal step responses (input, output index): each reference ``x_c`` to its output ``x``."""
+    return [(i, outs.index(r[:-2])) for i, r in enumerate(ins) if r.endswith("_c") and r[:-2] in outs]
 
 
 def _pretty(name: str) -> str:

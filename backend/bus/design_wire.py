@@ -10,14 +10,13 @@ from typing import Any
 
 import numpy as np
 
-from backend.control.designs import LabDesign
-from plant.model import PART3_STATES
+from backend.control.designs import LAWS, LabDesign
+from backend.control.modes import MODES
 from plant.signals import LINEAR_INPUT, OUTPUT, STATE
 
-# row and column names of the matrices, for labelled tables
-LQR_STATES = tuple(STATE[i].name for i in PART3_STATES)
+# row and column names of the matrices, for labelled tables (a state-feedback mode's: <mode>_states)
 NAMES = {"state": list(STATE.names), "outputs": list(OUTPUT.names), "inputs": list(LINEAR_INPUT.names),
-         "lqr_states": list(LQR_STATES), "lqr_i_states": [*LQR_STATES, "gamma", "zeta"],
+         **{f"{m.name}_states": list(m.states) for m in MODES if m.states},
          "references": ["p_c", "edot_c"]}
 
 
@@ -29,6 +28,10 @@ def matrix_wire(M: Any) -> list:
     return (np.asarray(M, dtype=float) + 0.0).tolist()   # + 0.0 turns -0.0 into 0.0
 
 
+# a design entry on the wire, by the kind its mode's ``gains`` give it
+WIRE = {"number": lambda v: v, "matrix": matrix_wire, "poles": poles_wire}
+
+
 def design_to_dict(d: LabDesign) -> dict[str, Any]:
     """Everything ``helilab design --json`` prints and the bus's configuration replies carry."""
     prm, cfg = d.params, d.config
@@ -36,17 +39,26 @@ def design_to_dict(d: LabDesign) -> dict[str, Any]:
     active = d.observers[obs_name]
     observers = {k: {"outputs": list(o.outputs), "L": matrix_wire(o.L), "poles": poles_wire(o.poles)}
                  for k, o in d.observers.items()}
+    sections = mode_sections(d)
     return {
         "rig": prm.name, "mode": cfg.mode, "estimator": cfg.estimator, "dt": d.dt,
         "K1": prm.k1, "K2": prm.k2, "K3": prm.k3,
         "params": prm.derived(),
         "rig_params": {k: v for k, v in dataclasses.asdict(prm).items()},
-        "pd": {"kpp": cfg.pd.kpp, "kpd": cfg.pd.kpd, "krp": cfg.pd.krp, "poles": poles_wire(d.pd_poles)},
-        "lqr": {"K": matrix_wire(d.lqr.K), "P": matrix_wire(d.lqr.P), "poles": poles_wire(d.lqr.poles)},
-        "lqr_i": {"K": matrix_wire(d.lqr_i.K), "P": matrix_wire(d.lqr_i.P), "poles": poles_wire(d.lqr_i.poles)},
+        **sections,
         "observer": {"name": obs_name, "L": matrix_wire(active.L), "poles": poles_wire(active.poles), **observers},
         "names": NAMES,
+        # each designed mode's by name (the wire's order since the first recordings)
         "closed_loop": {"poles": poles_wire(d.closed_loop_poles(cfg.mode)),
-                        "lqr": poles_wire(d.lqr.poles), "lqr_i": poles_wire(d.lqr_i.poles),
-                        "pd": poles_wire(d.pd_poles)},
+                        **{name: [list(z) for z in sections[name]["poles"]] for name in sorted(sections)}},
     }
+
+
+def mode_sections(d: LabDesign) -> dict[str, dict[str, Any]]:
+    """Each designed mode's section (``design.<mode>``): the entries its ``gains`` name, in table order."""
+    out = {}
+    for m in MODES:
+        if m.designed:
+            values = LAWS[m.name].gains(d)
+            out[m.name] = {entry: WIRE[kind](values[entry]) for entry, kind in m.gains}
+    return out

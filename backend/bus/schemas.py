@@ -21,6 +21,7 @@ from backend.bus.camera import image_schema
 from backend.bus.messages import to_json
 from backend.bus.telemetry import TELEMETRY_MSG, TELEMETRY_SCHEMA
 from backend.control.config import LabConfig, Weights
+from backend.control.modes import MODES
 from backend.control.signals import REFERENCE
 from plant.io.codec import unpack_encoders, unpack_volts
 from plant.params import HeliParams
@@ -68,17 +69,18 @@ def dataclass_schema(cls: type, required: bool = True) -> dict[str, Any]:
 
 
 _OBSERVER = _obj({"outputs": STRS, "L": MATRIX, "poles": POLES})
-_GAINS = _obj({"K": MATRIX, "P": MATRIX, "poles": POLES})
+GAIN_SCHEMAS = {"number": NUM, "matrix": MATRIX, "poles": POLES}   # by backend.control.modes' gain kinds
+_DESIGNED = tuple(m for m in MODES if m.designed)
 DESIGN = _obj({
     "rig": STR, "mode": STR, "estimator": STR, "dt": NUM, "K1": NUM, "K2": NUM, "K3": NUM,
     "params": _obj({k: NUM for k in HeliParams().derived()}),
     "rig_params": dataclass_schema(HeliParams),
-    "pd": _obj({"kpp": NUM, "kpd": NUM, "krp": NUM, "poles": POLES}),
-    "lqr": _GAINS, "lqr_i": _GAINS,
+    **{m.name: _obj({entry: GAIN_SCHEMAS[kind] for entry, kind in m.gains}) for m in _DESIGNED},
     "observer": _obj({"name": STR, "L": MATRIX, "poles": POLES, "full": _OBSERVER, "elev_travel": _OBSERVER,
                       "kalman": _OBSERVER, "custom": _OBSERVER}),
-    "names": _obj({k: STRS for k in ("state", "outputs", "inputs", "lqr_states", "lqr_i_states", "references")}),
-    "closed_loop": _obj({k: POLES for k in ("poles", "lqr", "lqr_i", "pd")}),
+    "names": _obj({k: STRS for k in ("state", "outputs", "inputs", *(f"{m.name}_states" for m in MODES if m.states),
+                                     "references")}),
+    "closed_loop": _obj({k: POLES for k in ("poles", *sorted(m.name for m in _DESIGNED))}),   # as design_wire
 })
 STEP = _obj({"t": NUMS, "inputs": STRS, "outputs": STRS,
              "y": {"type": "array", "items": {"type": "array", "items": NUMS}, "description": "y[input][output][k]"}})

@@ -15,7 +15,8 @@ from typing import Any, Sequence
 import zenoh
 
 from backend.bus.messages import MessageError, encoding
-from backend.control.config import ESTIMATORS, MODES
+from backend.control.config import ESTIMATORS
+from backend.control.modes import WIRE_NAMES
 from backend.control.faults import fault_bits_text
 from backend.control.signals import REFERENCE
 from plant.signals import INPUT, OUTPUT, STATE, SignalTable
@@ -64,7 +65,7 @@ FIELDS: tuple[Field, ...] = (
     Field("xhat", "float32", "estimate", STATE),
     Field("r", "float32", "reference", REFERENCE),
     Field("u", "float32", "motor volts as written", INPUT),
-    Field("mode", "uint8", "controller", choices=MODES),
+    Field("mode", "uint8", "controller", choices=WIRE_NAMES),
     Field("estimator", "uint8", "estimator", choices=ESTIMATORS),
     Field("armed", "uint8", "1 when the controller drives the motors"),
 )
@@ -120,7 +121,7 @@ def pack_telemetry(t: float, seq: int, flags: int, y: Sequence[float], xhat: Seq
                    r: Sequence[float], u: Sequence[float], mode: str, estimator: str, armed: bool) -> bytes:
     """CDR bytes of one tick (:data:`TELEMETRY_MSG`), :data:`TELEMETRY_SIZE` bytes."""
     return _STRUCT.pack(_CDR_LE, t, seq & 0xFFFFFFFF, flags, *y, *xhat, *r, *u,
-                        MODES.index(mode), ESTIMATORS.index(estimator), int(armed))
+                        WIRE_NAMES.index(mode), ESTIMATORS.index(estimator), int(armed))
 
 
 def telemetry_time(data: bytes) -> float | None:

@@ -4,7 +4,7 @@ Loaded from TOML (``backend/lab.toml`` holds the report's values) and patched li
 console with nested dicts such as ``{"lqr": {"q": [20, 10, 50]}, "mode": "lqr"}``. A patch is
 checked entry by entry; a wrong key or type raises :class:`ConfigError` naming the entry.
 
-Modes: ``feedforward`` (Part 1), ``pd`` (Part 2), ``lqr`` (Part 3 P2), ``lqr_i`` (Part 3 P3).
+Modes: the table of :mod:`backend.control.modes` (``feedforward``, ``pd``, ``lqr``, ``lqr_i``, ...).
 Estimators: ``derivative`` (the lab's 50 s/(s + 50)), ``full`` (observer, y = [p, e, lam]),
 ``elev_travel`` (observer, y = [e, lam]), ``kalman`` (steady-state Kalman, y = [p, e, lam]),
 ``custom`` (observer on ``observer.custom_outputs``, e.g. ["p", "e"] to see Part 4 P3's rank 4).
@@ -48,7 +48,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-MODES = ("feedforward", "pd", "lqr", "lqr_i")
+from backend.control import modes as _modes
+
+MODES = _modes.NAMES
 ESTIMATORS = ("derivative", "full", "elev_travel", "kalman", "custom")
 DEFAULT_CONFIG = Path(__file__).parent / "lab.toml"
 
@@ -192,7 +194,7 @@ class KalmanConfig:
 class LabConfig:
     """Everything the backend designs and flies from."""
 
-    mode: str = "lqr_i"
+    mode: str = _modes.DEFAULT
     estimator: str = "derivative"
     rate_hz: float = 500.0
     joystick: JoystickConfig = field(default_factory=JoystickConfig)
@@ -212,8 +214,9 @@ class LabConfig:
             raise ConfigError("rate_hz", f"loop rate must be within 50..2000 Hz, got {self.rate_hz}")
         if self.pd.elevation not in ("pid", "joystick"):
             raise ConfigError("pd.elevation", "must be 'pid' or 'joystick'")
-        if self.observer.based_on not in ("lqr", "lqr_i"):
-            raise ConfigError("observer.based_on", "must be 'lqr' or 'lqr_i'")
+        bases = [m.name for m in _modes.MODES if m.states]      # the state-feedback designs
+        if self.observer.based_on not in bases:
+            raise ConfigError("observer.based_on", "must be " + " or ".join(map(repr, bases)))
         self._check_numbers()
 
     def _check_numbers(self) -> None:
@@ -236,7 +239,7 @@ class LabConfig:
             raise ConfigError("kalman.measurement_std", "needs 0 or 3 entries (p, e, lam)")
         for pole_list in POLE_LISTS:
             _check_poles(f"observer.{pole_list}", getattr(self.observer, pole_list))
-        for section in ("lqr", "lqr_i"):
+        for section in (f.name for f in dataclasses.fields(self) if isinstance(getattr(self, f.name), LQRConfig)):
             for w in ("q", "r"):
                 _check_weight(f"{section}.{w}", getattr(getattr(self, section), w))
         if len(self.observer.custom_outputs) > 3:

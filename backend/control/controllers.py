@@ -22,7 +22,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from backend.control.config import FeedforwardConfig, JoystickConfig, PDConfig
-from backend.control.signals import R_EC, R_EDOTC, R_LAMDOTC, R_PC, R_VD, R_VS
+from backend.control import modes
+from backend.control.signals import R_EC, R_EDOTC, R_LAMDOTC, R_PC, R_VD, R_VS, REFERENCE
 from plant.model import PART3_STATES, mix, unmix
 from plant.signals import E, EDOT, LAMDOT, P, PDOT
 
@@ -219,15 +220,14 @@ def joystick_reference(mode: str, jx: float, jy: float, js: JoystickConfig,
                        ff: FeedforwardConfig) -> Array:
     """Map joystick axes (x right +, y down +, in [-1, 1]) to the reference vector, per mode.
 
+    Each mode's mapping is its ``joystick`` entry in :mod:`backend.control.modes`, e.g.
     feedforward: vd_ff = k_x x, vs_ff = k_y y (the lab's gains 1 and -3). pd: lamdot_c from x,
     e_c from -y (vs_ff = k_y y for joystick elevation). lqr, lqr_i: p_c from x, edot_c from -y.
     """
-    x, y = dead_zone(jx, js.dead_zone), dead_zone(jy, js.dead_zone)
+    axes = {"x": dead_zone(jx, js.dead_zone), "y": dead_zone(jy, js.dead_zone)}
+    sections = {"joystick": js, "feedforward": ff}
     r = np.zeros(6)
-    if mode == "feedforward":
-        r[R_VD], r[R_VS] = ff.k_x * x, ff.k_y * y
-    elif mode == "pd":
-        r[R_LAMDOTC], r[R_EC], r[R_VS] = js.travel_rate_max * x, -js.elevation_max * y, ff.k_y * y
-    else:
-        r[R_PC], r[R_EDOTC] = js.pitch_max * x, -js.edot_max * y
+    for s in modes.MODE[mode].joystick:
+        section, _, entry = s.gain.partition(".")
+        r[REFERENCE.index(s.reference)] = s.sign * getattr(sections[section], entry) * axes[s.axis]
     return r

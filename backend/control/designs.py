@@ -3,6 +3,9 @@
 :func:`design_lab` is what ``helilab design`` prints and what the backend swaps in on a live
 change. It is pure and either returns a complete :class:`LabDesign` or raises
 :class:`~backend.control.synthesis.DesignError` naming the configuration entry at fault.
+
+:data:`LAWS` registers each controller mode of :mod:`backend.control.modes` by name: the
+controller that flies it, its design's wire entries and its linear tracking loop.
 """
 
 from __future__ import annotations
@@ -10,12 +13,14 @@ from __future__ import annotations
 import threading
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, Callable
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy.linalg import expm
 
 from backend.control.config import LabConfig, complex_poles, load_config
+from backend.control.controllers import LQR, LQRI, Controller, Feedforward, PDTravel
 from backend.control.synthesis import (DesignError, appendix_c_poles, check_finite, check_observable,
                                         check_stable, lqr, place_observer, reference_gain)
 from plant.encoders import resolutions
@@ -66,13 +71,10 @@ class LabDesign:
     observers: dict[str, ObserverDesign]   # "full", "elev_travel", "kalman"
 
     def closed_loop_poles(self, mode: str) -> Array:
-        """Poles of the active controller's closed loop (feed-forward: the open loop's)."""
-        if mode == "lqr":
-            return self.lqr.poles
-        if mode == "lqr_i":
-            return self.lqr_i.poles
-        if mode == "pd":
-            return self.pd_poles
+        """Poles of the mode's closed loop (a mode without a design, feed-forward: the open loop's)."""
+        gains = LAWS[mode].gains
+        if gains is not None:
+            return gains(self)["poles"]
         return np.linalg.eigvals(part3_model(self.params)[0])
 
 
@@ -154,14 +156,14 @@ def design_state_feedback(params: HeliParams, cfg: LabConfig) -> tuple[StateFeed
     return StateFeedback(K, P, S, poles), StateFeedback(Ki, Pi, Si, poles_i)
 
 
-def observer_poles(cfg: LabConfig, fb: tuple[StateFeedback, StateFeedback], output_set: str) -> Array:
-    """Poles asked of an observer: given explicitly, or by the Appendix C rule."""
+def observer_poles(cfg: LabConfig, ref_poles: Array, output_set: str) -> Array:
+    """Poles asked of an observer: given explicitly, or by the Appendix C rule from ``ref_poles``
+    (the closed loop of the design ``observer.based_on`` names)."""
     ob = cfg.observer
     given = {"full": ob.poles_full, "elev_travel": ob.poles_elev_travel, "custom": ob.poles_custom}[output_set]
     if given:
         return np.asarray(complex_poles(given), dtype=complex)
-    ref = fb[0] if ob.based_on == "lqr" else fb[1]
-    r0 = ref.poles[np.argmax(np.abs(ref.poles))]
+    r0 = ref_poles[np.argmax(np.abs(ref_poles))]
     slow = ob.slow_elev_travel if output_set == "elev_travel" else ()
     return appendix_c_poles(r0, 6, ob.scale, ob.spacing, slow, "observer")
 
@@ -265,6 +267,8 @@ def design_lab(params: HeliParams, cfg: LabConfig, measurement_var: Array | None
     fb = design_state_feedback(params, cfg)
     A, B = part4_model(params)[:2]
     observers: dict[str, ObserverDesign] = {}
+    design = LabDesign(params, cfg, dt, pd, fb[0], fb[1], observers)
+    ref_poles = design.closed_loop_poles(cfg.observer.based_on)
     names = ["full", "elev_travel"] + (["custom"] if cfg.estimator == "custom" else [])
     for name in names:
         try:
@@ -273,14 +277,14 @@ def design_lab(params: HeliParams, cfg: LabConfig, measurement_var: Array | None
             raise DesignError("shape", str(exc), "observer.custom_outputs") from None
         where = "observer.custom_outputs" if name == "custom" else f"observer.{name}"
         check_observable(A, output_matrix(outputs), where, "y = (" + ", ".join(outputs) + ")")
-        poles = np.asarray(observer_poles(cfg, fb, name), dtype=complex)
+        poles = np.asarray(observer_poles(cfg, ref_poles, name), dtype=complex)
         field = f"observer.poles_{name}"
         observers[name] = remember(("observer", A.tobytes(), B.tobytes(), outputs, poles.tobytes(), dt, field),
                                     lambda: _observer(A, B, outputs, poles, dt, field))
     mvar = np.asarray(measurement_var, dtype=float)
     observers["kalman"] = remember(("kalman", A.tobytes(), B.tobytes(), cfg.kalman, mvar.tobytes(), dt),
                                     lambda: _kalman(params, cfg, mvar, A, B))
-    return LabDesign(params, cfg, dt, pd, fb[0], fb[1], observers)
+    return design
 
 
 def measurement_variance(prm: HeliParams, cfg: LabConfig, sim_config: SimConfig) -> Array:
@@ -296,3 +300,65 @@ def load_design(rig: str | Path = "default", config: str | Path | None = None,
     if patch:
         cfg = cfg.updated(patch)
     return design_lab(prm, cfg, measurement_variance(prm, cfg, sim_config))
+
+
+# --- the modes' laws ------------------------------------------------------------------------
+TrackingLoop = tuple[Array, Array, Array, list[str], list[str]]   # A, B, C, reference and output names
+
+
+@dataclass(frozen=True)
+class Law:
+    """What is particular to one controller mode: its controller, its design's wire entries (the
+    ``gains`` its :class:`~backend.control.modes.Mode` names; none without a design of its own)
+    and the linear closed loop from its references to the outputs it tracks."""
+
+    controller: Callable[[LabDesign], Controller]
+    gains: Callable[[LabDesign], dict[str, Any]] | None = None
+    loop: Callable[[LabDesign], TrackingLoop] | None = None
+
+
+def _feedback(fb: StateFeedback) -> dict[str, Any]:
+    return {"K": fb.K, "P": fb.P, "poles": fb.poles}
+
+
+def _lqr_loop(d: LabDesign) -> TrackingLoop:
+    A, B, C = part3_model(d.params)
+    return A - B @ d.lqr.K, B @ d.lqr.P, C, ["p_c", "edot_c"], ["p", "edot"]
+
+
+def _lqr_i_loop(d: LabDesign) -> TrackingLoop:
+    Ab, Bb, C = augmented_model(d.params)
+    Acl = Ab - Bb @ d.lqr_i.K
+    Bcl = Bb @ d.lqr_i.P - np.vstack([np.zeros((3, 2)), np.eye(2)])
+    return Acl, Bcl, np.hstack([C, np.zeros((2, 2))]), ["p_c", "edot_c"], ["p", "edot"]
+
+
+def _pd_loop(d: LabDesign) -> TrackingLoop:
+    pd, k1, k2, k3 = d.config.pd, d.params.k1, d.params.k2, d.params.k3
+    # x = [p, pdot, lamdot, e, edot, integral of (e_c - e)], r = [lamdot_c, e_c]
+    A = np.zeros((6, 6))
+    A[0, 1] = 1.0
+    A[1, :3] = [-k1 * pd.kpp, -k1 * pd.kpd, -k1 * pd.kpp * pd.krp]
+    A[2, 0] = k3
+    A[3, 4] = 1.0
+    A[4, 3:] = [-k2 * pd.kep, -k2 * pd.ked, k2 * pd.kei]
+    A[5, 3] = -1.0
+    B = np.zeros((6, 2))
+    B[1, 0] = k1 * pd.kpp * pd.krp
+    B[4, 1] = k2 * pd.kep
+    B[5, 1] = 1.0
+    C = np.zeros((3, 6))
+    C[0, 0] = C[1, 2] = C[2, 3] = 1.0
+    return A, B, C, ["lamdot_c", "e_c"], ["p", "lamdot", "e"]
+
+
+# keyed by the names of backend.control.modes.MODES; a test holds it complete
+LAWS: dict[str, Law] = {
+    "feedforward": Law(lambda d: Feedforward(d.params.v_s_star)),
+    "pd": Law(lambda d: PDTravel(d.config.pd, d.params.v_s_star, d.params.v_max, d.dt),
+              lambda d: {"kpp": d.config.pd.kpp, "kpd": d.config.pd.kpd, "krp": d.config.pd.krp,
+                         "poles": d.pd_poles}, _pd_loop),
+    "lqr": Law(lambda d: LQR(d.lqr.K, d.lqr.P, d.params.v_s_star), lambda d: _feedback(d.lqr), _lqr_loop),
+    "lqr_i": Law(lambda d: LQRI(d.lqr_i.K, d.lqr_i.P, d.params.v_s_star, d.params.v_max, d.dt),
+                 lambda d: _feedback(d.lqr_i), _lqr_i_loop),
+}

@@ -38,6 +38,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from backend.control import modes
 from backend.control.safety import MAX_EDOT_C
 from backend.control.signals import R_EC, R_EDOTC
 from plant.params import HeliParams
@@ -45,7 +46,11 @@ from plant.signals import E
 
 Array = NDArray[np.float64]
 NAMES = ("takeoff", "land", "cancel")
-CLOSED_LOOP = ("pd", "lqr", "lqr_i")
+
+
+def closed_loop() -> tuple[str, ...]:
+    """The modes manoeuvres may fly (:mod:`backend.control.modes`)."""
+    return tuple(m.name for m in modes.MODES if m.manoeuvres)
 
 
 class ManoeuvreError(ValueError):
@@ -136,9 +141,9 @@ class Manoeuvres:
             return {"event": "manoeuvre", "name": was, "state": "cancelled", "by": "command"}
         if not armed:
             raise ManoeuvreError(f"manoeuvre: {name} needs the rig armed (press Arm first)")
-        if mode not in CLOSED_LOOP:
+        if not modes.MODE[mode].manoeuvres:
             raise ManoeuvreError(f"manoeuvre: {name} needs an elevation loop; mode {mode!r} has "
-                                 f"none (use one of {list(CLOSED_LOOP)})")
+                                 f"none (use one of {list(closed_loop())})")
         e = float(xhat[E])
         self.name, self._t0, self._e0, self._still_since = name, now, e, None
         self._goal = 0.0 if name == "takeoff" else self.params.e_min - self.cfg.press
@@ -176,7 +181,7 @@ class Manoeuvres:
         """
         if not self.name:
             return ManoeuvreStep(r_op)
-        why = ("disarmed" if not armed else "mode" if mode not in CLOSED_LOOP
+        why = ("disarmed" if not armed else "mode" if not modes.MODE[mode].manoeuvres
                else "operator" if np.any(np.asarray(r_op) != 0.0) else "")
         if why:
             was, self.name = self.name, ""
@@ -190,7 +195,7 @@ class Manoeuvres:
             return ManoeuvreStep(r_op, disarm=was == "land", events=[done])
         e_ref, edot_ref = self._profile(now)
         r = np.zeros(6)
-        if mode == "pd":
+        if not modes.MODE[mode].rate:          # an elevation reference (PD's)
             r[R_EC] = e_ref
         else:
             edot_c = edot_ref + self.cfg.k_e * (e_ref - float(xhat[E]))

@@ -29,8 +29,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from backend.control.controllers import LQR, LQRI, Controller, Feedforward, PDTravel, Volts, deviation
-from backend.control.designs import LabDesign
+from backend.control import modes
+from backend.control.controllers import Controller, Volts, deviation
+from backend.control.designs import LAWS, LabDesign
 from backend.control.estimators import Estimator, build_estimator
 from backend.control.faults import F_NON_FINITE, F_SATURATED, LATCHING
 from backend.control.safety import SoftLimits, govern_travel
@@ -45,7 +46,6 @@ LIFT_BAND = math.radians(3.0)    # rad above e_min: the arm has lifted off
 TAKEOFF_S = 2.0                  # s: the pitch authority's ramp after lift-off
 REST_EDOT = 0.05                 # rad/s: a rate mode's hold on the table presses down this gently
 EC_RATE = 0.2                    # rad/s: fastest move of PD's elevation reference
-RATE_MODES = ("lqr", "lqr_i")    # modes commanded by edot_c
 
 
 class TableLogic:
@@ -109,9 +109,10 @@ class TableLogic:
         self.travel_limited = out[R_PC] != asked
         out[R_LAMDOTC] *= a
         out[R_VD] *= a
-        if mode in RATE_MODES and self.on_table and out[R_EDOTC] <= 0.0:
+        m = modes.MODE[mode]
+        if m.rate and self.on_table and out[R_EDOTC] <= 0.0:
             out[R_EDOTC] = min(out[R_EDOTC], -REST_EDOT)
-        elif mode == "pd":
+        elif m.follows_e_c:
             e_c = float(xhat[E]) if self.e_c is None else self.e_c
             step = EC_RATE * self.dt
             self.e_c = out[R_EC] = min(max(out[R_EC], e_c - step), e_c + step)
@@ -119,16 +120,10 @@ class TableLogic:
 
 
 def build_controller(mode: str, design: LabDesign) -> Controller:
-    prm, cfg = design.params, design.config
-    if mode == "feedforward":
-        return Feedforward(prm.v_s_star)
-    if mode == "pd":
-        return PDTravel(cfg.pd, prm.v_s_star, prm.v_max, design.dt)
-    if mode == "lqr":
-        return LQR(design.lqr.K, design.lqr.P, prm.v_s_star)
-    if mode == "lqr_i":
-        return LQRI(design.lqr_i.K, design.lqr_i.P, prm.v_s_star, prm.v_max, design.dt)
-    raise ValueError(f"unknown controller mode {mode!r}")
+    """The controller of ``mode`` (its law's in :data:`backend.control.designs.LAWS`)."""
+    if mode not in LAWS:
+        raise ValueError(f"unknown controller mode {mode!r}")
+    return LAWS[mode].controller(design)
 
 
 @dataclass
@@ -187,8 +182,8 @@ class Pipeline:
         controller = build_controller(cfg.mode, design)
         table = self.table
         table.dt, table.limits = design.dt, SoftLimits.of(design.params)
-        if cfg.mode == "pd" and (self.mode != "pd" or table.e_c is None):
-            table.e_c = float(self.xhat[E])     # PD's elevation reference starts where the arm is
+        if modes.MODE[cfg.mode].follows_e_c and (not modes.MODE[self.mode].follows_e_c or table.e_c is None):
+            table.e_c = float(self.xhat[E])     # the elevation reference starts where the arm is
             r = np.array(r, dtype=float)
             r[R_EC] = table.e_c
         controller.reset(self.xhat, r, self.volts)

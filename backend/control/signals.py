@@ -1,16 +1,17 @@
 """The reference vector, tabled once (name, unit, range, index), beside the plant's tables.
 
 =====  ==========  ======  ============  =============================================
-index  name        unit    range         used by
+index  name        unit    range         what
 =====  ==========  ======  ============  =============================================
-0      p_c         rad     [-0.6, 0.6]   pd (pitch loop, added to the travel loop), lqr, lqr_i
-1      edot_c      rad/s   [-1, 1]       lqr, lqr_i
-2      e_c         rad     [-1.2, 1.2]   pd with the elevation PID
-3      lamdot_c    rad/s   [-2, 2]       pd travel loop
-4      vs_ff       V       [-10, 10]     feedforward, pd with joystick elevation: V_s - V_s*
-5      vd_ff       V       [-10, 10]     feedforward: V_d
+0      p_c         rad     [-0.6, 0.6]   pitch (PD: added to the travel loop's)
+1      edot_c      rad/s   [-1, 1]       elevation rate
+2      e_c         rad     [-1.2, 1.2]   elevation (PD's elevation PID)
+3      lamdot_c    rad/s   [-2, 2]       travel rate (PD's travel loop)
+4      vs_ff       V       [-10, 10]     feed-forward V_s - V_s* (PD: joystick elevation)
+5      vd_ff       V       [-10, 10]     feed-forward V_d
 =====  ==========  ======  ============  =============================================
 
+Which mode follows which entries is tabled in :mod:`backend.control.modes`.
 The ranges bound what a command may carry at all; the rig's soft limits
 (:mod:`backend.control.safety`) then clip it to what that rig can fly.
 """
@@ -27,10 +28,3 @@ REFERENCE = SignalTable("reference", (
 ))
 REFERENCE_NAMES = REFERENCE.names
 R_PC, R_EDOTC, R_EC, R_LAMDOTC, R_VS, R_VD = (REFERENCE.index(n) for n in REFERENCE_NAMES)
-# which reference entries each mode follows (the console draws only these)
-MODE_REFERENCES: dict[str, tuple[str, ...]] = {
-    "feedforward": ("vs_ff", "vd_ff"),
-    "pd": ("p_c", "e_c", "lamdot_c", "vs_ff"),
-    "lqr": ("p_c", "edot_c"),
-    "lqr_i": ("p_c", "edot_c"),
-}

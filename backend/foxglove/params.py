@@ -19,14 +19,16 @@ from typing import Any
 
 from foxglove import Parameter, ParameterType
 
+from backend.control.modes import MODES
+
 CONFIG = "config."
 DESIGN = "design."
 MAX_NAMES = 64          # parameters in one request
 MAX_NAME_LEN = 128      # characters of one name
 MAX_ARRAY = 64          # entries of one array value
-DESIGN_ENTRIES = ("K1", "K2", "K3", "pd.kpp", "pd.kpd", "pd.krp", "pd.poles", "lqr.K", "lqr.P", "lqr.poles",
-                  "lqr_i.K", "lqr_i.P", "lqr_i.poles", "observer.name", "observer.L", "observer.poles",
-                  "closed_loop.poles")
+# each designed mode's entries (backend.control.modes), between the linear gains and the observer
+DESIGN_ENTRIES = ("K1", "K2", "K3", *(f"{m.name}.{entry}" for m in MODES for entry, _ in m.gains),
+                  "observer.name", "observer.L", "observer.poles", "closed_loop.poles")
 
 
 class ParameterError(ValueError):

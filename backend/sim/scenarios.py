@@ -16,6 +16,7 @@ from numpy.typing import NDArray
 
 from backend.control.config import LabConfig
 from backend.control.controllers import joystick_reference
+from backend.control.modes import MODES, Mode
 from backend.control.signals import R_EDOTC, R_LAMDOTC, R_PC
 from plant.signals import EDOT, LAMDOT, P
 
@@ -81,22 +82,32 @@ def _centred(t: float, cfg: LabConfig) -> Array:
     return np.zeros(6)
 
 
+def _modes(which: Callable[[Mode], bool]) -> tuple[str, ...]:
+    """The modes of :mod:`backend.control.modes` a scenario suits, in the table's order."""
+    return tuple(m.name for m in MODES if which(m))
+
+
+FOLLOW_PC = _modes(lambda m: "p_c" in m.references)
+RATE = _modes(lambda m: m.rate)
+STICK_PC = _modes(lambda m: any(s.reference == "p_c" and s.axis == "x" for s in m.joystick))
+
+
 SCENARIOS: dict[str, Scenario] = {s.name: s for s in (
     Scenario("pitch_step", "pitch reference step of 0.2 rad at t = 1 s from hover",
-             ("pd", "lqr", "lqr_i"), "hover", 6.0, _step(R_PC, 0.2),
+             FOLLOW_PC, "hover", 6.0, _step(R_PC, 0.2),
              (Tracked("p", P, R_PC, "rad"),), {"pd": {"travel_loop": False}}),
     Scenario("elev_rate_step", "elevation-rate reference step of 0.1 rad/s at t = 1 s from hover",
-             ("lqr", "lqr_i"), "hover", 4.0, _step(R_EDOTC, 0.1),
+             RATE, "hover", 4.0, _step(R_EDOTC, 0.1),
              (Tracked("edot", EDOT, R_EDOTC, "rad/s"),)),
     Scenario("travel_rate_step", "travel-rate reference step of 0.3 rad/s at t = 1 s from hover",
-             ("pd",), "hover", 12.0, _step(R_LAMDOTC, 0.3),
+             _modes(lambda m: "lamdot_c" in m.references), "hover", 12.0, _step(R_LAMDOTC, 0.3),
              (Tracked("lamdot", LAMDOT, R_LAMDOTC, "rad/s"),)),
     Scenario("joystick_script", "scripted joystick from the table: climb, travel both ways, settle",
-             ("feedforward", "pd", "lqr", "lqr_i"), "table", 16.0, _script(JOYSTICK_SCRIPT)),
+             _modes(lambda m: True), "table", 16.0, _script(JOYSTICK_SCRIPT)),
     Scenario("table_wait", "armed on the table with full right stick for 5 s, then a climb to hover",
-             ("lqr", "lqr_i"), "table", 14.0, _script(TABLE_WAIT_SCRIPT)),
+             RATE, "table", 14.0, _script(TABLE_WAIT_SCRIPT)),
     Scenario("full_right", "climb off the table, then full right stick: travel spins up to its limit",
-             ("lqr", "lqr_i"), "table", 22.5, _script(FULL_RIGHT_SCRIPT)),
+             STICK_PC, "table", 22.5, _script(FULL_RIGHT_SCRIPT)),
     Scenario("takeoff_land", "take-off manoeuvre from the table to hover, then the landing manoeuvre",
-             ("pd", "lqr", "lqr_i"), "table", 28.0, _centred, manoeuvres=((0.5, "takeoff"), (14.0, "land"))),
+             _modes(lambda m: m.manoeuvres), "table", 28.0, _centred, manoeuvres=((0.5, "takeoff"), (14.0, "land"))),
 )}
