@@ -19,12 +19,12 @@ import viser.uplot as up
 
 from app.console.link import RigLink
 from app.console.polemap import pole_map_svg
-from backend.control import modes
+from backend.control.modes import MODE, MODES
 
 
 def mode_labels() -> dict[str, str]:
     """The controller selector's choices, mode name -> label, in :mod:`backend.control.modes`' order."""
-    return {m.name: m.label for m in modes.MODES}
+    return {m.name: m.label for m in MODES}
 
 
 EST_LABELS = {"derivative": "filtered derivative", "full": "observer y = (p, e, λ)",
@@ -73,7 +73,7 @@ class TuningPanel:
         box = gui.add_text(label, initial_value="1", hint=f"{label}: any number "
                            + ("> 0 (R must be positive definite)" if positive else ">= 0 (Q must be PSD)"))
         sl = gui.add_slider(f"{label} log10", min=lo, max=hi, step=0.05, initial_value=0.0)
-        name = f"{label} of {modes.MODE[path[0]].label.split(' (')[0]}"
+        name = f"{label} of {MODE[path[0]].label.split(' (')[0]}"
 
         def typed(ev: viser.GuiEvent) -> None:
             if ev.client is None or self._loading:
@@ -122,12 +122,12 @@ class TuningPanel:
             self.est = gui.add_dropdown("Estimator", options=tuple(EST_LABELS.values()))
             self.est.on_update(lambda _: self._edit(("estimator",), _key(EST_LABELS, self.est.value)))
             with gui.add_folder("LQR Q, R (Part 3 P2)", expand_by_default=False):
-                for i, n in enumerate(modes.MODE["lqr"].states):
+                for i, n in enumerate(MODE["lqr"].states):
                     self._weight(f"Q {n}", ("lqr", "q", i), -2, 4, positive=False)
                 for i, n in enumerate(INPUTS):
                     self._weight(f"R {n}", ("lqr", "r", i), -3, 3, positive=True)
             with gui.add_folder("LQR + I Q, R (Part 3 P3)", expand_by_default=False):
-                for i, n in enumerate(modes.MODE["lqr_i"].states):
+                for i, n in enumerate(MODE["lqr_i"].states):
                     self._weight(f"Q {n}", ("lqr_i", "q", i), -2, 4, positive=False)
                 for i, n in enumerate(INPUTS):
                     self._weight(f"R {n}", ("lqr_i", "r", i), -3, 3, positive=True)
@@ -216,7 +216,7 @@ class TuningPanel:
     def _show_draft(self, cfg: dict[str, Any]) -> None:
         """Put a configuration into every widget (not an edit)."""
         self._loading = True
-        self.mode.value = modes.MODE[cfg["mode"]].label
+        self.mode.value = MODE[cfg["mode"]].label
         self.est.value = EST_LABELS[cfg["estimator"]]
         for h, path, _ in self._sliders:
             h.value = float(np.clip(_get(cfg, path), h.min, h.max))
@@ -289,9 +289,9 @@ class TuningPanel:
         """Gains as labelled tables, the pole map, and the step responses (draft over active)."""
         d = reply["design"]
         mode = d["mode"]
-        states = modes.MODE[mode].states          # a state-feedback mode's K acts on these
+        states = MODE[mode].states          # a state-feedback mode's K acts on these
         fb = d.get(mode) if states else None
-        parts = [f"<b>{'preview' if previewing else 'active'}</b>: {html.escape(modes.MODE[mode].label)} + "
+        parts = [f"<b>{'preview' if previewing else 'active'}</b>: {html.escape(MODE[mode].label)} + "
                  f"{html.escape(EST_LABELS[d['estimator']])}"]
         if fb:
             parts.append(matrix_table("K", fb["K"], INPUT_LABELS, states))
