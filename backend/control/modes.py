@@ -1,13 +1,8 @@
 """The controller modes, tabled once: every place that offers, flies, shows or sends a mode reads this.
 
-==============  ===========================  =====  ====  ========  ==========  ====================
-name            label (the console's)        part   wire  rate      manoeuvres  references
-==============  ===========================  =====  ====  ========  ==========  ====================
-``feedforward`` Feed-forward (Part 1)        1 P3   0     no        no          vs_ff, vd_ff
-``pd``          PD + P (Part 2)              2      1     no        yes         p_c, e_c, lamdot_c, vs_ff
-``lqr``         LQR (Part 3)                 3 P2   2     yes       yes         p_c, edot_c
-``lqr_i``       LQR + I (Part 3)             3 P3   3     yes       yes         p_c, edot_c
-==============  ===========================  =====  ====  ========  ==========  ====================
+Each :class:`Mode` of :data:`MODES` gives its name, the label the console shows, the lab part it
+is, its wire index, the references it follows, whether it is rate-commanded and whether
+manoeuvres may fly it, its joystick mapping and its design's wire entries.
 
 The order of :data:`MODES` is the order people see (the console's selector, the CLI's choices);
 ``wire`` is the mode's index in telemetry (and so in every recording), which never changes for a

@@ -50,7 +50,8 @@ def test_every_mode_has_its_law_and_no_law_lacks_a_mode(designs):
     for m in MODES:
         law, d = LAWS[m.name], designs[m.name]
         assert (law.gains is not None) == m.designed == (law.loop is not None), m.name
-        assert type(law.controller(d)).__name__, m.name
+        vf, vb = law.controller(d).step(np.zeros(6), np.zeros(6), 1.0)     # hover: V_s* shared
+        assert vf + vb == pytest.approx(d.params.v_s_star), m.name
         if m.designed:
             assert list(law.gains(d)) == [entry for entry, _ in m.gains], m.name
             ins = tracking_loop(d, m.name)[3]
