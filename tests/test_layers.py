@@ -1,11 +1,12 @@
 """The layers hold: every import points down, and no module imports itself round a cycle.
 
-Layers, lowest first: ``plant`` -> ``backend.control`` -> ``backend.sim``, ``backend.bus``
--> ``backend.runtime``, ``backend.recording`` -> ``backend.launch`` (process plumbing) ->
-``backend.cli`` -> ``app``. A module may import its own package's modules and any lower layer's;
-the apps (``app``) reach the backend only through the bus and the fault bits, and start or stop
-processes only through ``backend.launch``, never the CLI. Imports are read from the source (AST), so
-an import inside a function counts as much as one at the top.
+Layers, lowest first: ``plant`` -> ``backend.errors`` (the error codes, importing nothing) ->
+``backend.control`` -> ``backend.sim``, ``backend.bus`` -> ``backend.runtime``, ``backend.recording``
+-> ``backend.launch`` (process plumbing) -> ``backend.cli`` -> ``app``. A module may import its own
+package's modules and any lower layer's; the apps (``app``) reach the backend only through the bus
+and the fault bits, and start or stop processes only through ``backend.launch``, never the CLI.
+Imports are read from the source (AST), so an import inside a function counts as much as one at
+the top.
 """
 
 from __future__ import annotations
@@ -17,9 +18,9 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = ("plant", "backend", "app")
-RANK = {"plant": 0, "backend.control": 1, "backend.sim": 2, "backend.bus": 2, "backend.runtime": 3,
-        "backend.recording": 3, "backend.access": 3, "backend.foxglove": 3, "backend.camera": 3, "backend.lab": 3.5,
-        "backend.launch": 3.7, "backend.cli": 4, "app": 5}
+RANK = {"plant": 0, "backend.errors": 0.5, "backend.control": 1, "backend.sim": 2, "backend.bus": 2,
+        "backend.runtime": 3, "backend.recording": 3, "backend.access": 3, "backend.foxglove": 3, "backend.camera": 3,
+        "backend.lab": 3.5, "backend.launch": 3.7, "backend.cli": 4, "app": 5}
 # what the console may import of the backend (the app talks to the backend over the bus)
 APP_MAY_IMPORT = ("backend.bus", "backend.control.faults", "backend.control.signals", "backend.control.metrics",
                   "backend.access.acl", "backend.launch")

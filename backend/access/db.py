@@ -25,6 +25,7 @@ from typing import Any, Iterable
 
 from backend.access.fields import FieldError, check_email, check_group, check_name, check_role
 from backend.access.passwords import hash_password, needs_rehash, verify_password
+from backend.errors import LabError
 
 SESSION_TTL_S = 12 * 3600
 FAILED_LIMIT, FAILED_WINDOW_S = 5, 60.0
@@ -69,10 +70,10 @@ MAX_SIZE = 1 << 44          # bytes of one recording (16 TiB)
 MAX_DURATION_S = 30 * 86400.0
 
 
-class Throttled(RuntimeError):
-    """Too many failed sign-ins for a name or a client: refused for a while."""
+class Throttled(LabError, RuntimeError):
+    """Too many failed sign-ins for a name or a client: refused for a while (code ``throttled``)."""
 
-    user_facing = True
+    code = "throttled"
 
 
 def _sha(token: str) -> str:

@@ -8,20 +8,22 @@ from __future__ import annotations
 
 import re
 
+from backend.errors import LabError
+
 ROLES = ("student", "ta", "admin")
 MAX_NAME, MAX_EMAIL, MAX_GROUP = 64, 254, 64
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._\-]{0,63}$")
 _EMAIL = re.compile(r"^[^@\s<>\"'`]{1,64}@[A-Za-z0-9.\-]{1,189}\.[A-Za-z]{2,24}$")
 
 
-class FieldError(ValueError):
-    """An account field that is not acceptable; ``field`` names it."""
+class FieldError(LabError, ValueError):
+    """An account field that is not acceptable; ``field`` names it (code ``malformed``)."""
 
-    user_facing = True
+    code = "malformed"
 
     def __init__(self, field: str, message: str) -> None:
-        super().__init__(f"{field}: {message}")
-        self.field, self.reason = field, message
+        super().__init__(f"{field}: {message}", field)
+        self.reason = message
 
 
 def check_name(name: object, field: str = "name") -> str:

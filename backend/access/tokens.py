@@ -18,14 +18,15 @@ from pathlib import Path
 from typing import Any
 
 from backend.access.fields import FieldError, check_group, check_name
+from backend.errors import LabError
 
 MAX_TOKEN = 1024
 
 
-class TokenError(ValueError):
-    """A token that is malformed, tampered with, expired or used."""
+class TokenError(LabError, ValueError):
+    """A token that is malformed, tampered with, expired or used (code ``token``)."""
 
-    user_facing = True
+    code = "token"
 
 
 def lab_secret(path: str | Path) -> bytes:

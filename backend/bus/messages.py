@@ -16,16 +16,18 @@ from typing import Any
 
 import zenoh
 
+from backend.errors import LabError
+
 SCHEMA_VERSION = 1
 MAX_QUERY_BYTES = 65536
 MAX_QUERY_DEPTH = 8
 MAX_FLOAT_DIGITS = 309        # an integer with more digits is beyond the float range (1.8e308)
 
 
-class MessageError(ValueError):
-    """A payload that does not decode to the message its key carries."""
+class MessageError(LabError, ValueError):
+    """A payload that does not decode to the message its key carries (code ``malformed``)."""
 
-    user_facing = True   # the command prints it and exits 2
+    code = "malformed"
 
 
 def encoding(kind: str, name: str) -> zenoh.Encoding:

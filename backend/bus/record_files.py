@@ -41,6 +41,7 @@ import zenoh
 
 from backend.bus.keys import RigKeys, check_rig
 from backend.bus.messages import to_json
+from backend.errors import LabError
 
 FORMATS = ("mcap", "csv", "mat")
 CHUNK_BYTES = 1 << 20              # at most this much file in one reply
@@ -58,14 +59,13 @@ INFO_FIELDS: dict[str, tuple[type, ...]] = {
 }
 
 
-class RecordFilesError(ValueError):
+class RecordFilesError(LabError, ValueError):
     """A refused request or a reply that is not what the wire promises; ``code`` says which."""
 
-    user_facing = True
+    code = "malformed"
 
     def __init__(self, code: str, message: str) -> None:
-        super().__init__(message)
-        self.code = code
+        super().__init__(message, code=code)
 
 
 def files_key(rig: str) -> str:

@@ -48,6 +48,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from backend.errors import LabError
+
 MODES = ("feedforward", "pd", "lqr", "lqr_i")
 ESTIMATORS = ("derivative", "full", "elev_travel", "kalman", "custom")
 DEFAULT_CONFIG = Path(__file__).parent / "lab.toml"
@@ -55,17 +57,17 @@ DEFAULT_CONFIG = Path(__file__).parent / "lab.toml"
 Weights = tuple  # diagonal (floats) or full matrix (tuple of rows)
 
 
-class ConfigError(ValueError):
+class ConfigError(LabError, ValueError):
     """A configuration entry is unknown, of the wrong type or out of range; ``field`` names it.
 
-    ``code`` is ``config``, or ``non_finite`` for NaN or infinity.
+    ``code`` is ``config``, or ``non_finite`` for NaN or infinity; ``str()`` is ``field: message``.
     """
 
-    user_facing = True   # the command prints it and exits 2
+    code = "config"
 
     def __init__(self, field: str, message: str, code: str = "config") -> None:
-        super().__init__(f"{field}: {message}")
-        self.code, self.field, self.reason = code, field, message
+        super().__init__(message, field, code, shown=f"{field}: {message}")
+        self.reason = message
 
 
 # entry -> (unit, lo, hi, lo excluded, hi excluded); the table in the module docstring

@@ -28,6 +28,8 @@ from collections import Counter
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from backend.errors import LabError
+
 Array = NDArray[np.float64]
 CArray = NDArray[np.complex128]
 PLACE_RTOL = 1e-6   # relative accuracy a placed pole must reach
@@ -36,14 +38,15 @@ PLACE_RTOL = 1e-6   # relative accuracy a placed pole must reach
 PLACE_MAXITER = 1
 
 
-class DesignError(ValueError):
-    """A design was rejected; ``code`` names the case, ``field`` the configuration entry."""
+class DesignError(LabError, ValueError):
+    """A design was rejected; ``code`` names the case (one of :data:`backend.errors.CODES`), ``field``
+    the configuration entry."""
 
-    user_facing = True   # the command prints it and exits 2
+    code = "unstable"
 
     def __init__(self, code: str, message: str, field: str = "") -> None:
-        super().__init__(f"{field}: {message}" if field else message)
-        self.code, self.field, self.reason = code, field, message
+        super().__init__(message, field, code, shown=f"{field}: {message}" if field else message)
+        self.reason = message
 
 
 def as_matrix(value: ArrayLike, n: int, field: str) -> Array:

@@ -42,6 +42,7 @@ import numpy as np
 
 from backend.bus.messages import MessageError, from_json
 from backend.bus.telemetry import unpack_telemetry
+from backend.errors import LabError
 from backend.runtime.hover_fit import COL_E, COL_LAM, COL_P, COL_T, Measurement, review_of
 from plant.params import HeliParams, RigFileError
 from plant.rigfile import check_who, write_calibration
@@ -60,12 +61,13 @@ FF = "feedforward"
 STEP_ENTRY = {"hover": "v_s_star", "trim": "v_d_trim"}
 
 
-class CalibrationError(ValueError):
+class CalibrationError(LabError, ValueError):
     """A refused request: ``code`` and ``field`` as the configuration service's errors."""
 
+    code = "malformed"
+
     def __init__(self, code: str, message: str, field: str = "") -> None:
-        super().__init__(message)
-        self.code, self.field = code, field
+        super().__init__(message[:400], field, code)
 
 
 class Calibrator:

@@ -1,0 +1,85 @@
+"""The lab's error codes, and the error every refusal that reaches the bus is: :class:`LabError`.
+
+This module imports nothing, so every layer that raises (control, bus, runtime, access,
+recording) derives its errors from :class:`LabError`; the plant's own errors (a rig file, the
+I/O codec) never reach the wire as they are and are converted where they would
+(:class:`~backend.runtime.calibration.CalibrationError` ``rig_file``). An error reply on the bus
+is ``{"ok": false, "error": {"code", "field", "message"}}`` (:mod:`backend.bus.replies`), its
+code one of :data:`CODES`; the README's table of error codes is this one.
+
+Codes are words, not numbers: a reply's ``code`` says what was refused and why, ``field`` the
+entry at fault (empty when none is).
+"""
+
+from __future__ import annotations
+
+# code -> what it means; README.md's "Error codes" table says the same (tests/bus/test_replies.py)
+CODES: dict[str, str] = {
+    "malformed": "the request is not what the key takes: not JSON, too large, nested too deeply, an unknown "
+                 "entry or request, a value of the wrong type",
+    "internal": "a bug in the service answering: nothing was applied",
+    "timeout": "no answer in time: nobody serves the key, or the loop did not apply the change",
+    "reply": "a reply that breaks the wire's rules (not JSON, too large, not an object)",
+    "no_lease": "the request does not carry the epoch of the rig's current lease",
+    "replay": "a replay rig refuses: it takes no commands and has no lease",
+    "config": "a configuration entry that is unknown, of the wrong type, an unknown mode or out of range",
+    "non_finite": "an entry holds NaN or infinity",
+    "shape": "a weight or pole list of the wrong size or type",
+    "q_not_psd": "a state weight Q that is not positive semi-definite",
+    "r_not_pd": "an input weight R that is not positive definite",
+    "not_stabilisable": "the weighted system cannot be stabilised",
+    "unobservable": "the observer's outputs do not observe the state",
+    "unstable": "the design is not stable",
+    "pole_multiplicity": "a pole repeated more often than the inputs allow",
+    "pole_conjugate": "a complex pole without its conjugate",
+    "placement": "the poles could not be placed as asked",
+    "singular_reference": "the reference gain cannot be computed",
+    "armed": "the rig is armed: land and disarm first",
+    "moving": "the rig is moving: rest it on the table first",
+    "not_flying": "the step needs the rig flying steadily",
+    "mode": "the step needs another controller mode",
+    "not_measured": "a step it needs has not been measured",
+    "no_telemetry": "no telemetry from the loop: the state of the rig is unknown",
+    "rig_file": "the rig file could not be written or read back",
+    "signin": "a wrong name or password (one message for both)",
+    "throttled": "too many failed sign-ins: refused for a while",
+    "token": "a session token or invite that is expired, tampered with or used",
+    "role": "not allowed for this user's role",
+    "name": "not one of the recorder's recordings",
+    "format": "an unknown download format",
+    "busy": "the recorder is busy (the file is being recorded, or too many requests wait)",
+    "export": "the recording could not be exported",
+    "too_large": "the file is larger than the asker accepts",
+}
+
+
+class LabError(Exception):
+    """A refusal with its wire ``code`` (one of :data:`CODES`), ``field`` and ``message``.
+
+    Every exception that a bus service turns into an error reply derives from this class: each
+    subclass names its code (:attr:`code`), which a raise may override with another of the table.
+    ``str(exc)`` is ``shown`` when given (a subclass's wording), else the message.
+    """
+
+    code = "malformed"
+    user_facing = True    # the command prints it and exits 2
+
+    def __init_subclass__(cls, **kwargs: object) -> None:
+        super().__init_subclass__(**kwargs)
+        if cls.code not in CODES:
+            raise TypeError(f"{cls.__name__}.code {cls.code!r} is not one of backend.errors.CODES")
+
+    def __init__(self, message: str, field: str = "", code: str | None = None, shown: str | None = None) -> None:
+        super().__init__(message if shown is None else shown)
+        if code is not None:
+            if code not in CODES:
+                raise ValueError(f"error code {code!r} is not one of backend.errors.CODES")
+            self.code = code
+        self.message, self.field = str(message), str(field)
+
+    @classmethod
+    def decoded(cls, code: str, message: str, field: str = "") -> LabError:
+        """An error as another process sent it: its code is kept even when this table lacks it."""
+        err = cls(message, field)
+        err.code = code
+        return err
