@@ -80,6 +80,7 @@ class LabError(Exception):
     @classmethod
     def decoded(cls, code: str, message: str, field: str = "") -> LabError:
         """An error as another process sent it: its code is kept even when this table lacks it."""
-        err = cls(message, field)
-        err.code = code
+        err = cls.__new__(cls)
+        LabError.__init__(err, message, field)
+        err.code = str(code)
         return err

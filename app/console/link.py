@@ -18,6 +18,7 @@ import zenoh
 
 from backend.bus import keys
 from backend.bus.messages import MessageError, encoding, to_json
+from backend.bus.replies import LabError, ask, error_reply
 from backend.bus.telemetry import COLUMNS, unpack_telemetry
 from plant.io.drops import DropCounter
 
@@ -28,7 +29,6 @@ C = {name: i for i, name in enumerate(COLS)}
 MANOEUVRES = ("takeoff", "land", "cancel")
 MAX_LEASE_BYTES = 65536
 RESTART_SILENCE_S = 1.0        # a live rig silent this long may start its ticks again (a restart)
-MAX_REPLY_BYTES = 4 * 2**20
 
 
 def _with_epoch(body: dict[str, Any], epoch: int | None) -> dict[str, Any]:
@@ -218,17 +218,13 @@ class RigLink:
 
     def _query(self, key: str, body: dict | None, timeout: float = 5.0,
                who: str = "the backend") -> dict[str, Any]:
-        payload = to_json(body) if body is not None else None
+        """The answer to a query, or its refusal as the bus's one error reply (never raises)."""
         try:
-            for reply in self.session.get(key, payload=payload, timeout=timeout):
-                sample = reply.ok if reply.ok is not None else reply.err
-                obj = json.loads(sample.payload.to_bytes()[:MAX_REPLY_BYTES])
-                if isinstance(obj, dict):
-                    return obj
-                break
-        except (ValueError, zenoh.ZError) as exc:
-            log.warning("%s: %s", key, exc)
-        return {"ok": False, "error": {"code": "timeout", "field": "", "message": f"{who} did not answer"}}
+            return ask(self.session, key, body, timeout, who)
+        except LabError as exc:
+            if exc.code in ("timeout", "reply"):
+                log.warning("%s: %s", key, exc.message)
+            return error_reply(exc)
 
     # --- the lease authority (helilab access) -------------------------------------------
     def signin(self, body: dict[str, Any]) -> dict[str, Any]:
@@ -241,7 +237,7 @@ class RigLink:
         ``kill`` or ``audit``, with this user's session token. A replay rig has no leases: nothing is
         asked, the answer is a refusal."""
         if self.rig.startswith(keys.REPLAY_PREFIX):
-            return {"ok": False, "error": {"code": "replay", "field": "", "message": "a replay has no lease"}}
+            return error_reply(LabError("a replay has no lease", code="replay"))
         return self._query(self.keys.key("access/request"), {"token": token, "do": do, **extra},
                            who="the lease authority")
 

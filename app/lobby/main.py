@@ -12,7 +12,6 @@ lobby talks to the lab only over the bus, as the ``console`` identity.
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import signal
 import sys
@@ -34,13 +33,13 @@ from app.web.signin import Gate
 from backend.bus import keys
 from backend.bus.logs import LEVELS, configure_logging
 from backend.bus.messages import encoding, to_json
+from backend.bus.replies import LabError, ask, error_reply
 from backend.bus.session import open_session
 from backend.launch.processes import die_with_parent, run_reporting, set_from_handler
 
 log = logging.getLogger(__name__)
 
 FRAME_HZ = 4.0               # cards redrawn 4 times a second: an offline rig shows within 0.25 s of its token
-MAX_REPLY_BYTES = 4 * 2**20
 MAX_RIGS = 64
 SIGNIN_TIMEOUT_S = 30.0      # the lease authority may be busy (a hash each sign-in) on a loaded lab machine
 
@@ -52,16 +51,13 @@ class LabLink:
         self.session, self.watch, self.rigs = session, watch, rigs
 
     def _query(self, key: str, body: dict[str, Any], timeout: float = 5.0) -> dict[str, Any]:
+        """The lease authority's answer, or its refusal as the bus's one error reply (never raises)."""
         try:
-            for reply in self.session.get(key, payload=to_json(body), timeout=timeout):
-                sample = reply.ok if reply.ok is not None else reply.err
-                obj = json.loads(sample.payload.to_bytes()[:MAX_REPLY_BYTES])
-                if isinstance(obj, dict):
-                    return obj
-                break
-        except (ValueError, zenoh.ZError) as exc:
-            log.warning("%s: %s", key, exc)
-        return {"ok": False, "error": {"code": "timeout", "message": "the lease authority did not answer"}}
+            return ask(self.session, key, body, timeout, "the lease authority")
+        except LabError as exc:
+            if exc.code in ("timeout", "reply"):
+                log.warning("%s: %s", key, exc.message)
+            return error_reply(exc)
 
     def signin(self, body: dict[str, Any]) -> dict[str, Any]:
         """Sign in (or resume, or sign out) through the lease authority, at the lab's first rig."""
@@ -69,7 +65,7 @@ class LabLink:
 
     def request(self, rig: str, token: str, do: str, **extra: Any) -> dict[str, Any]:
         if rig not in self.rigs:
-            return {"ok": False, "error": {"code": "malformed", "message": "no such rig in this lab"}}
+            return error_reply(LabError("no such rig in this lab", code="malformed"))
         return self._query(keys.RigKeys(rig).key("access/request"), {"token": token, "do": do, **extra})
 
     def kill(self, rig: str) -> None:

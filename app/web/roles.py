@@ -29,6 +29,8 @@ import time
 from dataclasses import dataclass
 from typing import Any, Callable
 
+from backend.bus.replies import LabError, error_reply
+
 log = logging.getLogger(__name__)
 
 INPUT_EVERY_S = 1.0          # operator input reported to the lease authority at most this often
@@ -134,7 +136,7 @@ class ClientLink:
     def ask(self, do: str, **extra: Any) -> dict[str, Any]:
         """A request to the lease authority with this user's token; an unknown token signs the page out."""
         if self.account is None:
-            return {"ok": False, "error": {"code": "token", "message": "no sign-in on an open console"}}
+            return error_reply(LabError("no sign-in on an open console", code="token"))
         reply = self._link.request(self.account.token, do, **extra)
         if not reply.get("ok"):
             err = reply.get("error") or {}
@@ -242,8 +244,7 @@ class ClientLink:
     def set_config(self, patch: dict[str, Any]) -> dict[str, Any]:
         ok, _, epoch = self._may("configuration")
         if not ok:
-            return {"ok": False, "error": {"code": "role", "field": "",
-                                           "message": "only the operator holding the lease may apply a design"}}
+            return error_reply(LabError("only the operator holding the lease may apply a design", code="role"))
         self.input()
         return self._link.set_config(patch, epoch=epoch)
 
@@ -253,7 +254,6 @@ class ClientLink:
         ok, _, epoch = self._may("calibration")
         if body.get("do", "state") != "state":
             if not ok:
-                return {"ok": False, "error": {"code": "role", "field": "",
-                                               "message": "only the operator holding the lease may calibrate"}}
+                return error_reply(LabError("only the operator holding the lease may calibrate", code="role"))
             self.input()
         return self._link.calibration(body, epoch=epoch)

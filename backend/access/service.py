@@ -16,9 +16,10 @@ helilab/<rig>/access/event         put         every audit entry as it is writte
                                                "time", "action", "detail"}`` (recordings keep them)
 =================================  ==========  ====================================================
 
-Replies are ``{"ok": true, ...}`` or ``{"ok": false, "error": {"code", "message"}}`` with the codes
-``signin`` (a wrong name or password: one message for both), ``throttled``, ``token`` (expired,
-tampered, used), ``role`` (not allowed for this user), ``malformed``. Ending a lease sends the rig
+Replies are ``{"ok": true, ...}`` or the bus's one error reply (:mod:`backend.bus.replies`, a Zenoh
+error reply) ``{"ok": false, "error": {"code", "field", "message"}}`` with the codes ``signin`` (a
+wrong name or password: one message for both), ``throttled``, ``token`` (expired, tampered, used),
+``role`` (not allowed for this user), ``malformed``. Ending a lease sends the rig
 ``cmd/manoeuvre`` ``land`` with the landing epoch; the next user gets the rig once its status says
 it is disarmed.
 """
@@ -33,12 +34,12 @@ from typing import Any, Callable
 
 import zenoh
 
-from backend.access.db import MAX_DETAIL, LabDB, Throttled
-from backend.access.fields import FieldError
+from backend.access.db import MAX_DETAIL, LabDB
 from backend.access.leases import Booking, LeaseBook, LeasePolicy
-from backend.access.tokens import TokenError, read_invite
+from backend.access.tokens import read_invite
 from backend.bus import keys
-from backend.bus.messages import MAX_QUERY_BYTES, MessageError, encoding, parse_bounded, to_json
+from backend.bus.messages import MAX_QUERY_BYTES, encoding, to_json
+from backend.bus.replies import LabError, respond
 
 log = logging.getLogger(__name__)
 PUBLISH_EVERY_S = 0.5
@@ -51,10 +52,6 @@ def access_keys(rig: str) -> dict[str, str]:
     k = keys.RigKeys(rig)
     return {"signin": k.key("access/signin"), "request": k.key("access/request"), "lease": k.access_lease,
             "event": k.access_event}
-
-
-def _error(code: str, message: str) -> dict[str, Any]:
-    return {"ok": False, "error": {"code": code, "message": message}}
 
 
 class AccessService:
@@ -86,20 +83,7 @@ class AccessService:
 
     # --- the bus ------------------------------------------------------------------------
     def _answer(self, query: zenoh.Query, rig: str, handler: Callable[[str, dict], dict]) -> None:
-        try:
-            body = parse_bounded(query.payload.to_bytes() if query.payload is not None else b"",
-                                 "access", MAX_QUERY_BYTES, 4, finite=True)
-            reply = handler(rig, body)
-        except MessageError as exc:
-            reply = _error("malformed", str(exc))
-        except (FieldError, TokenError) as exc:
-            reply = _error("token" if isinstance(exc, TokenError) else "malformed", str(exc))
-        except Throttled as exc:
-            reply = _error("throttled", str(exc))
-        except Exception as exc:      # a reply always goes out
-            log.exception("access request failed")
-            reply = _error("internal", f"{type(exc).__name__}")
-        query.reply(query.key_expr, to_json(reply))
+        respond(query, lambda body: handler(rig, body), "access", max_depth=4, finite=True)
 
     def _on_status(self, rig: str, sample: zenoh.Sample) -> None:
         try:
@@ -190,7 +174,9 @@ class AccessService:
         client = str(body.get("client", ""))[:200]
         if "resume" in body:
             user = self.db.session_user(str(body["resume"]))
-            return {"ok": True, "user": self._public(user)} if user else _error("token", "signed out or expired")
+            if not user:
+                raise LabError("signed out or expired", code="token")
+            return {"ok": True, "user": self._public(user)}
         if "signout" in body:
             user = self.db.session_user(str(body["signout"]))
             if user and self.db.end_session(str(body["signout"])):
@@ -199,7 +185,7 @@ class AccessService:
         if "invite" in body:
             claims = read_invite(self.secret, str(body["invite"]), self.clock())
             if claims["rig"] != rig or not self.db.use_invite(claims["jti"]):
-                return _error("token", "the invite was used already or is for another rig")
+                raise LabError("the invite was used already or is for another rig", code="token")
             name = f"guest-{claims['jti'][:8].replace('_', 'x').replace('-', 'x').lower()}"
             uid = self.db.add_user(name, "student", claims["group"])
             token = self.db.create_session(uid, min(GUEST_TTL_S, claims["to"] - self.clock()))
@@ -207,7 +193,7 @@ class AccessService:
             return {"ok": True, "token": token, "user": self._public(self.db.user(name))}
         user = self.db.authenticate(str(body.get("name", ""))[:100], str(body.get("password", ""))[:300], client)
         if user is None:
-            return _error("signin", "wrong name or password")
+            raise LabError("wrong name or password", code="signin")
         token = self.db.create_session(user["id"])
         self._audit(user["name"], rig, "signed_in", {"client": client})
         return {"ok": True, "token": token, "user": self._public(user)}
@@ -220,11 +206,11 @@ class AccessService:
     def request(self, rig: str, body: dict) -> dict[str, Any]:
         user = self.db.session_user(str(body.get("token", "")))
         if user is None:
-            return _error("token", "sign in first")
+            raise LabError("sign in first", code="token")
         do, now, book = body.get("do"), self.clock(), self.books[rig]
         ta = user["role"] in ("ta", "admin")
         if do in TA_ACTIONS and not ta:
-            return _error("role", f"only a teaching assistant may {do}")
+            raise LabError(f"only a teaching assistant may {do}", code="role")
         with self._lock:
             acts: list[tuple] = []
             if do == "join":
@@ -236,24 +222,24 @@ class AccessService:
             elif do == "browsers":
                 n = body.get("count")
                 if not isinstance(n, int) or isinstance(n, bool) or not 0 <= n <= 100:
-                    return _error("malformed", "'count' must be an integer 0..100")
+                    raise LabError("'count' must be an integer 0..100", code="malformed")
                 book.browsers(user["name"], n, now)
             elif do == "end":
                 acts = book.end(f"ended by {user['name']}", now)
             elif do == "extend":
                 s = body.get("seconds")
                 if isinstance(s, bool) or not isinstance(s, (int, float)) or not 0 < s <= 4 * 3600:
-                    return _error("malformed", "'seconds' must be within 0..14400")
+                    raise LabError("'seconds' must be within 0..14400", code="malformed")
                 book.extend(float(s), now)
                 self._audit(user["name"], rig, "lease_extended", {"seconds": s})
             elif do == "hand_to":
                 target = self.db.user(str(body.get("user", "")))
                 if target is None:
-                    return _error("malformed", "no such user")
+                    raise LabError("no such user", code="malformed")
                 acts = book.hand_to(target["name"], target["grp"], now)
             elif do == "kill":
                 if not ta and user["name"] != book.operator:
-                    return _error("role", "only the operator or a teaching assistant may kill")
+                    raise LabError("only the operator or a teaching assistant may kill", code="role")
                 self.session.put(keys.RigKeys(rig).kill, to_json({}))
                 self._audit(user["name"], rig, "killed")
             elif do == "audit":
@@ -261,7 +247,7 @@ class AccessService:
             elif do == "recordings":          # the lab's index, by role: a student's own leases', a TA's all
                 return {"ok": True, "recordings": self.db.recordings(user, limit=RECORDINGS_LISTED)}
             else:
-                return _error("malformed", f"unknown request {str(do)[:40]!r}")
+                raise LabError(f"unknown request {str(do)[:40]!r}", code="malformed")
             self._act(rig, acts)
             view = book.view(now)
         return {"ok": True, "lease": view, "place": book.place(user["name"], now), "user": self._public(user)}

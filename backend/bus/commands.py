@@ -45,10 +45,11 @@ class Command:
 
 @dataclass(frozen=True)
 class Rejected:
-    """A command that did not parse, and why."""
+    """A command that did not parse, and why: ``code`` is one of :data:`backend.errors.CODES`."""
 
     kind: str
     error: str
+    code: str = "malformed"
 
 
 def _number(obj: dict, key: str, what: str, lo: float, hi: float) -> float:
@@ -134,6 +135,6 @@ def parse_command(kind: str, data: bytes, reference: dict[str, tuple[float, floa
             return Command("manoeuvre", sender, name=parse_manoeuvre(data, MANOEUVRES), epoch=epoch)
         return Command(kind, sender, epoch=epoch)
     except MessageError as exc:
-        return Rejected(kind, str(exc))
+        return Rejected(kind, str(exc), exc.code)
     except Exception as exc:          # a parser bug: still a rejection, never an escape
         return Rejected(kind, f"{kind}: unparseable ({type(exc).__name__})")

@@ -22,11 +22,11 @@ leases), ``faults`` (the fault names the rig reported during the recording) and 
 
 Formats: ``mcap`` is the recording itself; ``csv`` is **a zip archive** holding one CSV per
 channel (``telemetry.csv``, ``status.csv``, ...: the files ``helilab export --format csv``
-writes); ``mat`` one MATLAB file with a struct per channel. Errors come back as a Zenoh error
-reply ``{"error": {"code", "message"}}`` with the codes ``malformed``, ``name`` (not one of this
-recorder's recordings), ``format``, ``busy`` (still being recorded), ``export`` (the export
-failed). This module is the console's side (it may import only the bus); the recorder's is
-:mod:`backend.recording.files`.
+writes); ``mat`` one MATLAB file with a struct per channel. Errors come back as the bus's one
+error reply (:mod:`backend.bus.replies`) ``{"ok": false, "error": {"code", "field", "message"}}``
+with the codes ``malformed``, ``name`` (not one of this recorder's recordings), ``format``,
+``busy`` (still being recorded), ``export`` (the export failed). This module is the console's
+side (it may import only the bus); the recorder's is :mod:`backend.recording.files`.
 """
 
 from __future__ import annotations
@@ -40,8 +40,7 @@ from typing import Any
 import zenoh
 
 from backend.bus.keys import RigKeys, check_rig
-from backend.bus.messages import to_json
-from backend.errors import LabError
+from backend.bus.replies import LabError, NoAnswer, ask_sample
 
 FORMATS = ("mcap", "csv", "mat")
 CHUNK_BYTES = 1 << 20              # at most this much file in one reply
@@ -110,21 +109,15 @@ def check_info(obj: object) -> dict[str, Any]:
 
 def _ask(session: zenoh.Session, rig: str, body: dict[str, Any], timeout: float) -> tuple[bytes, bytes | None]:
     """(payload, attachment) of the first reply; an error reply raises :class:`RecordFilesError`."""
-    if not math.isfinite(timeout) or timeout <= 0:
-        raise ValueError(f"timeout must be a positive number of seconds, got {timeout!r}")
-    for reply in session.get(files_key(rig), payload=to_json(body), timeout=timeout):
-        if reply.ok is None:
-            raw = reply.err.payload.to_bytes()[:MAX_HEADER_BYTES]
-            try:
-                err = json.loads(raw)["error"]
-                code, message = str(err["code"])[:40], str(err["message"])[:400]
-            except (ValueError, KeyError, TypeError):
-                code, message = "reply", f"the recorder's error reply is not JSON: {raw[:80]!r}"
-            raise RecordFilesError(code, f"recorder of rig {rig!r}: {message}")
-        att = reply.ok.attachment
-        return reply.ok.payload.to_bytes(), (att.to_bytes() if att is not None else None)
-    raise TimeoutError(f"no recorder answered on {files_key(rig)} within {timeout:g} s "
-                       f"(is 'helilab record --service' running for rig {rig!r}?)")
+    try:
+        sample = ask_sample(session, files_key(rig), body, timeout, "the recorder")
+    except NoAnswer:
+        raise TimeoutError(f"no recorder answered on {files_key(rig)} within {timeout:g} s "
+                           f"(is 'helilab record --service' running for rig {rig!r}?)") from None
+    except LabError as exc:
+        raise RecordFilesError.decoded(exc.code, f"recorder of rig {rig!r}: {exc.message[:400]}", exc.field) from None
+    att = sample.attachment
+    return sample.payload.to_bytes(), (att.to_bytes() if att is not None else None)
 
 
 def list_files(session: zenoh.Session, rig: str, timeout: float = 5.0) -> list[dict[str, Any]]:

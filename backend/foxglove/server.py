@@ -33,6 +33,7 @@ from foxglove.websocket import (Capability, PlaybackCommand, PlaybackControlRequ
 
 from backend.bus import keys
 from backend.bus.messages import MessageError, to_json
+from backend.bus.replies import LabError, NoAnswer, ask
 from backend.bus.schemas import ChannelSpec, channel_spec
 from backend.foxglove.params import ParameterError, lab_parameters, patch_from
 from backend.foxglove.rig import SCENE_SPEC, TF_SPEC, rig_channels
@@ -184,19 +185,17 @@ class RigBridge(ServerListener):
     # ---- configuration and replay (control thread) ------------------------------------------
 
     def _query_config(self, patch: dict[str, Any] | None) -> dict[str, Any] | None:
-        """The configuration service's reply (``{"set": patch}`` when given); raises on a refusal."""
-        body = to_json({"set": patch}) if patch is not None else None
-        for reply in self.session.get(self.keys.config, payload=body, timeout=QUERY_TIMEOUT_S):
-            if reply.ok is not None:
-                body = json.loads(reply.ok.payload.to_bytes())
-                return body if isinstance(body, dict) else None
-            err = json.loads(reply.err.payload.to_bytes())
-            e = err.get("error", {}) if isinstance(err, dict) else {}
-            raise MessageError(f"{e.get('code', 'error')}: {e.get('message', err)}"
-                               + (f" ({e['field']})" if e.get("field") else ""))
-        if patch is not None:
-            raise MessageError("timeout: the configuration service did not answer")
-        return None
+        """The configuration service's reply (``{"set": patch}`` when given); raises
+        :class:`MessageError` ``code: message (field)`` on a refusal, and on no answer to a patch."""
+        try:
+            return ask(self.session, self.keys.config, {"set": patch} if patch is not None else None,
+                       QUERY_TIMEOUT_S, "the configuration service")
+        except NoAnswer:
+            if patch is None:
+                return None
+            raise MessageError("timeout: the configuration service did not answer") from None
+        except LabError as exc:
+            raise MessageError(f"{exc.code}: {exc.message}" + (f" ({exc.field})" if exc.field else "")) from None
 
     def _take_reply(self, reply: dict[str, Any]) -> None:
         config, design = reply.get("config"), reply.get("design")

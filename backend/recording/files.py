@@ -26,9 +26,10 @@ from typing import Any
 
 import zenoh
 
-from backend.bus.messages import MessageError, from_json, to_json
+from backend.bus.messages import to_json
 from backend.bus.record_files import (CHUNK_BYTES, RecordFilesError, check_format, check_recording_name,
                                       files_key)
+from backend.bus.replies import Raw, reply_error, respond
 from backend.recording.download import SUFFIX
 
 log = logging.getLogger(__name__)
@@ -125,10 +126,7 @@ class RecordFiles:
         try:
             self._q.put_nowait(query)
         except queue.Full:
-            self._error(query, "busy", "the recorder has too many requests waiting; ask again")
-
-    def _error(self, query: zenoh.Query, code: str, message: str) -> None:
-        query.reply_err(to_json({"error": {"code": code, "message": message}}))
+            reply_error(query, RecordFilesError("busy", "the recorder has too many requests waiting; ask again"))
 
     def _run(self) -> None:
         while not self._stop.is_set():
@@ -139,22 +137,14 @@ class RecordFiles:
             if query is None:
                 return
             try:
-                self.answer(query)
-            except RecordFilesError as exc:
-                self._error(query, exc.code, str(exc))
-            except MessageError as exc:
-                self._error(query, "malformed", str(exc))
-            except Exception as exc:            # a reply always goes out
-                log.exception("record/files request failed")
-                self._error(query, "internal", type(exc).__name__)
+                respond(query, self.answer, "record/files", key=self._key)
             finally:
                 query.drop()
 
-    def answer(self, query: zenoh.Query) -> None:
-        body = from_json(query.payload.to_bytes() if query.payload is not None else b"", "record/files")
+    def answer(self, body: dict[str, Any]) -> dict[str, Any] | Raw:
+        """The answer to one decoded request: the listing, or a chunk of a file (raises :class:`RecordFilesError`)."""
         if "list" in body:
-            query.reply(self._key, to_json({"files": self.listing()}))
-            return
+            return {"files": self.listing()}
         if "fetch" not in body:
             raise RecordFilesError("malformed", "ask {\"list\": {}} or {\"fetch\": name, \"format\": f, \"offset\": n}")
         name = check_recording_name(body["fetch"], self.rig)
@@ -165,16 +155,15 @@ class RecordFiles:
         path = self._own_file(name)
         target = path if fmt == "mcap" else self._export(path, fmt)
         if target is None:
-            query.reply(self._key, b"", attachment=to_json({"pending": True}))
-            return
+            return Raw(b"", to_json({"pending": True}))
         total = target.stat().st_size
         if offset > total:
             raise RecordFilesError("malformed", f"'offset' {offset} is beyond the file's {total} bytes")
         with open(target, "rb") as fh:
             fh.seek(offset)
             data = fh.read(CHUNK_BYTES)
-        query.reply(self._key, data, attachment=to_json({"name": name, "format": fmt, "offset": offset,
-                                                         "next": offset + len(data), "total": total}))
+        return Raw(data, to_json({"name": name, "format": fmt, "offset": offset, "next": offset + len(data),
+                                  "total": total}))
 
     # --- files --------------------------------------------------------------------------
     def _own_file(self, name: str) -> Path:

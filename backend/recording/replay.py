@@ -23,6 +23,7 @@ from mcap.reader import make_reader
 
 from backend.bus import keys
 from backend.bus.messages import MessageError, encoding, from_json, to_json
+from backend.bus.replies import LabError, serve
 from backend.bus.telemetry import TELEMETRY_ENCODING
 from backend.recording.reader import check_recording, has_summary, metadata_of, repair
 
@@ -108,20 +109,13 @@ class Replayer:
             pub = self._pubs[suffix] = self.session.declare_publisher(f"{keys.ROOT}/{self.rig}/{suffix}", encoding=enc)
         return pub
 
-    def _on_config(self, query: zenoh.Query) -> None:
-        body = query.payload.to_bytes() if query.payload is not None else b""
-        try:
-            asks = from_json(body, "config")
-        except MessageError:
-            asks = {"set": None}
-        if asks:
-            query.reply_err(to_json({"ok": False, "error": {"code": "replay", "field": "",
-                                                             "message": "a replay rig accepts no commands"}}))
-            return
+    def _on_config(self, body: dict[str, Any]) -> dict[str, Any]:
+        """The ``config`` queryable: the recorded configuration and design; anything asked is refused."""
+        if body:
+            raise LabError("a replay rig accepts no commands", code="replay")
         config = json.loads(self.metadata.get("config", "{}"))
         design = json.loads(self.metadata.get("design", "{}"))
-        query.reply(query.key_expr, to_json({"ok": True, "version": 0, "config": config, "design": design,
-                                             "replay": self.status()}))
+        return {"ok": True, "version": 0, "config": config, "design": design, "replay": self.status()}
 
     def run(self, stop: threading.Event) -> None:
         s = self.session
@@ -135,7 +129,7 @@ class Replayer:
                 event_pub.put(to_json({"event": "rejected", "command": "replay", "error": str(exc)}))
 
         subs = [s.declare_subscriber(keys.RigKeys(self.rig).replay_cmd, on_cmd),
-                s.declare_queryable(keys.RigKeys(self.rig).config, self._on_config)]
+                serve(s, keys.RigKeys(self.rig).config, self._on_config, "config")]
         token = s.liveliness().declare_token(keys.RigKeys(self.rig).alive)
         status_thread = threading.Thread(target=self._status_loop, args=(status_pub, stop), daemon=True)
         status_thread.start()

@@ -21,6 +21,7 @@ import zenoh
 from backend.bus import keys
 from backend.bus.camera import image_time
 from backend.bus.messages import MAX_QUERY_BYTES, MessageError, encoding, from_json, parse_bounded, to_json
+from backend.bus.replies import LabError, ask
 from backend.bus.telemetry import telemetry_time
 from backend.bus.version import SOFTWARE
 from backend.recording.files import RecordFiles
@@ -72,14 +73,12 @@ def rig_metadata(session: zenoh.Session, rig: str, lease: dict[str, Any] | None 
             "operator": str(lease.get("operator", "")), "group": str(lease.get("group", "")),
             "lease_epoch": str(lease.get("epoch", -1))}
     try:
-        for reply in session.get(keys.RigKeys(rig).config, timeout=3.0):
-            if reply.ok is not None:
-                body = json.loads(reply.ok.payload.to_bytes())
-                meta["config"] = json.dumps(body.get("config", {}))
-                meta["design"] = json.dumps(body.get("design", {}))
-                meta["params"] = json.dumps(body.get("design", {}).get("params", {}))
-    except zenoh.ZError:
-        pass
+        body = ask(session, keys.RigKeys(rig).config, timeout=3.0, who="the configuration service")
+    except LabError:
+        return meta
+    meta["config"] = json.dumps(body.get("config", {}))
+    meta["design"] = json.dumps(body.get("design", {}))
+    meta["params"] = json.dumps(body.get("design", {}).get("params", {}))
     return meta
 
 

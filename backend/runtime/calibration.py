@@ -25,8 +25,8 @@ reset      forget every step's result                                      —
 
 Bad payloads get ``malformed``; where leases are enforced every request but ``state`` must
 carry the lease's ``epoch`` (``no_lease``). Replies: ``{"ok": true, "state": {...}}`` (and
-``review`` for review and save), or through ``reply_err`` ``{"ok": false, "error": {"code",
-"field", "message"}}``.
+``review`` for review and save), or the bus's one error reply (:func:`backend.bus.replies.error_reply`,
+through ``reply_err``) ``{"ok": false, "error": {"code", "field", "message"}}``.
 """
 
 from __future__ import annotations
@@ -40,7 +40,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from backend.bus.messages import MessageError, from_json
+from backend.bus.messages import MessageError
 from backend.bus.telemetry import unpack_telemetry
 from backend.errors import LabError
 from backend.runtime.hover_fit import COL_E, COL_LAM, COL_P, COL_T, Measurement, review_of
@@ -150,12 +150,8 @@ class Calibrator:
         return {"reading_deg": mean, "spread_deg": spread, "steady": bool(steady and at_rest)}
 
     # --- requests --------------------------------------------------------------------------
-    def answer(self, payload: bytes) -> dict[str, Any]:
-        """The reply to one request (raises :class:`CalibrationError` for a refusal)."""
-        try:
-            body = from_json(payload, "calibration") if payload else {}
-        except MessageError as exc:
-            raise CalibrationError("malformed", str(exc)) from None
+    def answer(self, body: dict[str, Any]) -> dict[str, Any]:
+        """The reply to one decoded request (raises :class:`CalibrationError` for a refusal)."""
         do = body.get("do", "state")
         known = {"do", "step", "seconds", "who", "epoch"}
         if not isinstance(do, str) or set(body) - known:
@@ -275,11 +271,11 @@ class Calibrator:
             design = self.service.design_for(new_params)
         except RigFileError as exc:
             raise CalibrationError("rig_file", str(exc)) from None
-        reply = self.service.install(design, {})
-        if not reply.get("ok"):
-            err = reply.get("error", {})
-            raise CalibrationError(err.get("code", "timeout"), "the rig file was written but the loop did not "
-                                   f"take the new design: {err.get('message', '')}")
+        try:
+            reply = self.service.install(design, {})
+        except LabError as exc:
+            raise CalibrationError(exc.code, "the rig file was written but the loop did not "
+                                   f"take the new design: {exc.message}") from None
         changes = {k: [getattr(old.params, k), v] for k, v in proposed.items()}
         self.saved = {"by": who, "at": datetime.now(timezone.utc).isoformat(timespec="seconds"),
                       "file": self.rig_file.rsplit("/", 1)[-1], "backup": backup.name, "changes": changes}

@@ -183,7 +183,7 @@ class RealtimeLoop:
 
     def _apply(self, cmd: Command | Rejected, now: float) -> None:
         if isinstance(cmd, Rejected):
-            self._reject(cmd.kind, cmd.error)
+            self._reject(cmd.kind, cmd.error, cmd.code)
         elif self.lease_epoch is not None and cmd.kind != "kill" and cmd.epoch != self.lease_epoch:
             # stopping is always allowed; everything else only to the lease's holder
             self._reject(cmd.kind, f"{cmd.kind}: no_lease: the command carries epoch {cmd.epoch}, the rig's "

@@ -11,8 +11,9 @@ reaches the loop exactly as a configuration change does.
 
 Query payloads (JSON): none -> the active configuration and design; ``{"set": patch}`` ->
 apply; ``{"preview": patch}`` on ``design`` -> design and predicted step responses, nothing
-applied. Replies: ``{"ok": true, "config": .., "design": .., "applied_seq": ..}`` or, through
-``reply_err``, ``{"ok": false, "error": {"code", "field", "message"}}``.
+applied. Replies: ``{"ok": true, "config": .., "design": .., "applied_seq": ..}`` or the bus's one
+error reply (:mod:`backend.bus.replies`, through ``reply_err``) ``{"ok": false, "error": {"code",
+"field", "message"}}``.
 """
 
 from __future__ import annotations
@@ -31,13 +32,13 @@ import zenoh
 from backend.bus import keys
 from backend.bus.commands import LEASE_KEY_SUFFIX, lease_epoch
 from backend.bus.design_wire import design_to_dict
-from backend.bus.messages import MAX_QUERY_BYTES, MessageError, encoding, from_json, to_json
+from backend.bus.messages import MessageError, encoding, to_json
+from backend.bus.replies import LabError, answer, respond
 from backend.bus.session import open_session
 from backend.control.config import ConfigError, LabConfig
 from backend.control.designs import DesignCache, LabDesign, design_lab
 from backend.control.predict import step_responses
-from backend.control.synthesis import DesignError
-from backend.runtime.calibration import CalibrationError, Calibrator
+from backend.runtime.calibration import Calibrator
 from backend.runtime.process import loop_main
 from backend.runtime.spec import LoopSpec
 from plant.params import HeliParams
@@ -49,10 +50,6 @@ PREVIEWS_KEPT = 16
 REPLY_ENCODING = encoding("json", "ConfigReply")
 CALIBRATION_ENCODING = encoding("json", "CalibrationReply")
 REPORT_CONFIG = LabConfig().to_dict()     # "Reset to report": the report's values
-
-
-def _error(code: str, message: str, field: str = "") -> dict[str, Any]:
-    return {"ok": False, "error": {"code": code, "field": field, "message": message}}
 
 
 class ConfigService:
@@ -161,7 +158,7 @@ class ConfigService:
                     self.publish_change({"version": self.version, "applied_seq": seq,
                                          "patch": patch, **wire, "report": REPORT_CONFIG})
                     return out
-        return _error("timeout", "the loop did not apply the design in time")
+        raise LabError("the loop did not apply the design in time", code="timeout")
 
     def _follow(self, kind: str, got: Any, seq: int) -> bool:
         """Take the loop's acknowledgement of request ``got``: the service's design follows what
@@ -172,88 +169,37 @@ class ConfigService:
         self.version += 1
         return True
 
+    def request(self, body: dict[str, Any], preview_only: bool) -> dict[str, Any]:
+        """The reply to one decoded query; raises :class:`LabError` for a refusal (nothing applied)."""
+        if preview_only:
+            return self.preview(body.get("preview", body.get("set", {})))
+        if "set" in body:
+            if self.lease_epoch is not None and body.get("epoch") != self.lease_epoch:
+                raise LabError("only the holder of the rig's lease may change its configuration "
+                               f"(lease {self.lease_epoch})", "epoch", "no_lease")
+            return self.apply(body["set"])
+        if not body:
+            return self.current()
+        raise MessageError(f"config: expected {{}} or {{'set': patch}}, got keys {sorted(body)[:8]}")
+
     def answer(self, payload: bytes, preview_only: bool) -> tuple[bool, bytes]:
         """The reply to one query payload: (ok, JSON bytes). Never raises.
 
         Bad input gets its documented code (``malformed`` for a payload that is not a bounded
         JSON object); ``internal`` is left for bugs, and then nothing was applied.
         """
-        try:
-            body = from_json(payload, "config")
-            if preview_only:
-                patch = body.get("preview", body.get("set", {}))
-                reply = self.preview(patch)
-            elif "set" in body:
-                if self.lease_epoch is not None and body.get("epoch") != self.lease_epoch:
-                    return False, to_json(_error("no_lease", "only the holder of the rig's lease may change its "
-                                                 f"configuration (lease {self.lease_epoch})", "epoch"))
-                reply = self.apply(body["set"])
-            elif not body:
-                reply = self.current()
-            else:
-                raise MessageError(f"config: expected {{}} or {{'set': patch}}, got keys {sorted(body)[:8]}")
-            return bool(reply["ok"]), to_json(reply)
-        except (ConfigError, DesignError) as exc:
-            reply = _error(exc.code, exc.reason, exc.field)
-        except MessageError as exc:
-            reply = _error("malformed", str(exc))
-        except RecursionError:
-            reply = _error("malformed", "config: the patch nests too deeply")
-        except Exception as exc:  # a reply must always go out; the loop is untouched
-            log.exception("configuration request failed")
-            reply = _error("internal", f"{type(exc).__name__}: {str(exc)[:200]}")
-        try:
-            return False, to_json(reply)
-        except ValueError:        # a message that is not JSON-safe: say so without it
-            return False, to_json(_error(reply["error"]["code"], "the error message could not be encoded",
-                                         reply["error"]["field"][:80]))
+        ok, data, _ = answer(payload, lambda body: self.request(body, preview_only), "config")
+        return ok, data
 
     def handle(self, query: zenoh.Query, preview_only: bool) -> None:
         """Queryable callback: answer and reply (never raises)."""
-        try:
-            payload = query.payload
-            if payload is not None and len(payload) > MAX_QUERY_BYTES:
-                ok, data = False, to_json(_error("malformed", f"config: payload of {len(payload)} bytes "
-                                                 f"exceeds {MAX_QUERY_BYTES}"))
-            else:
-                ok, data = self.answer(payload.to_bytes() if payload is not None else b"", preview_only)
-            if ok:
-                query.reply(query.key_expr, data, encoding=REPLY_ENCODING)
-            else:
-                query.reply_err(data, encoding=REPLY_ENCODING)
-        except Exception:
-            log.exception("could not reply to a configuration query")
+        respond(query, lambda body: self.request(body, preview_only), "config", REPLY_ENCODING)
 
 
 def answer_calibration(calibrator: Calibrator, payload: bytes) -> tuple[bool, bytes]:
     """The reply to one calibration request: (ok, JSON bytes). Never raises."""
-    try:
-        return True, to_json(calibrator.answer(payload))
-    except CalibrationError as exc:
-        reply = _error(exc.code, str(exc)[:400], exc.field)
-    except RecursionError:
-        reply = _error("malformed", "calibration: the request nests too deeply")
-    except Exception as exc:  # a reply must always go out; the loop is untouched
-        log.exception("calibration request failed")
-        reply = _error("internal", f"{type(exc).__name__}: {str(exc)[:200]}")
-    return False, to_json(reply)
-
-
-def handle_calibration(calibrator: Calibrator, query: zenoh.Query) -> None:
-    """Queryable callback of ``calibration`` (never raises)."""
-    try:
-        payload = query.payload
-        if payload is not None and len(payload) > MAX_QUERY_BYTES:
-            ok, data = False, to_json(_error("malformed", f"calibration: payload of {len(payload)} bytes "
-                                             f"exceeds {MAX_QUERY_BYTES}"))
-        else:
-            ok, data = answer_calibration(calibrator, payload.to_bytes() if payload is not None else b"")
-        if ok:
-            query.reply(query.key_expr, data, encoding=CALIBRATION_ENCODING)
-        else:
-            query.reply_err(data, encoding=CALIBRATION_ENCODING)
-    except Exception:
-        log.exception("could not reply to a calibration query")
+    ok, data, _ = answer(payload, calibrator.answer, "calibration")
+    return ok, data
 
 
 def run_backend(spec: LoopSpec, measurement_var: Any, stop: threading.Event | None = None) -> int:
@@ -278,7 +224,8 @@ def run_backend(spec: LoopSpec, measurement_var: Any, stop: threading.Event | No
         events = session.declare_publisher(k.event, encoding=encoding("json", "Event"))
         calibrator = Calibrator(service, spec.rig_file, lambda obj: events.put(to_json(obj)))
         tel_sub = session.declare_subscriber(k.telemetry, lambda s: calibrator.on_telemetry(s.payload.to_bytes()))
-        q3 = session.declare_queryable(k.calibration, lambda q: handle_calibration(calibrator, q))
+        q3 = session.declare_queryable(k.calibration,
+                                       lambda q: respond(q, calibrator.answer, "calibration", CALIBRATION_ENCODING))
         lease_sub = None
         if spec.leases:
             service.lease_epoch = -1
