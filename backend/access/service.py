@@ -39,13 +39,14 @@ from backend.access.leases import Booking, LeaseBook, LeasePolicy
 from backend.access.tokens import read_invite
 from backend.bus import keys
 from backend.bus.messages import MAX_QUERY_BYTES, encoding, to_json
-from backend.bus.replies import LabError, respond
+from backend.bus.replies import LabError, serve
 
 log = logging.getLogger(__name__)
 PUBLISH_EVERY_S = 0.5
 GUEST_TTL_S = 4 * 3600
 TA_ACTIONS = ("end", "extend", "hand_to", "audit")
 RECORDINGS_LISTED = 200
+LIMITS = {"max_depth": 4, "finite": True}     # what a request may be: no NaN, at most 4 deep
 
 
 def access_keys(rig: str) -> dict[str, str]:
@@ -71,8 +72,8 @@ class AccessService:
             self._pubs[rig] = session.declare_publisher(ak["lease"], encoding=encoding("json", "Lease"))
             self._events[rig] = session.declare_publisher(ak["event"], encoding=encoding("json", "AccessEvent"))
             self._decl += [
-                session.declare_queryable(ak["signin"], lambda q, rig=rig: self._answer(q, rig, self.signin)),
-                session.declare_queryable(ak["request"], lambda q, rig=rig: self._answer(q, rig, self.request)),
+                serve(session, ak["signin"], lambda body, rig=rig: self.signin(rig, body), "access", **LIMITS),
+                serve(session, ak["request"], lambda body, rig=rig: self.request(rig, body), "access", **LIMITS),
                 session.declare_subscriber(keys.RigKeys(rig).status, lambda s, rig=rig: self._on_status(rig, s)),
                 session.declare_subscriber(keys.RigKeys(rig).record_status,
                                            lambda s, rig=rig: self._on_record_status(rig, s)),
@@ -82,9 +83,6 @@ class AccessService:
         self._thread.start()
 
     # --- the bus ------------------------------------------------------------------------
-    def _answer(self, query: zenoh.Query, rig: str, handler: Callable[[str, dict], dict]) -> None:
-        respond(query, lambda body: handler(rig, body), "access", max_depth=4, finite=True)
-
     def _on_status(self, rig: str, sample: zenoh.Sample) -> None:
         try:
             st = json.loads(sample.payload.to_bytes())

@@ -134,19 +134,20 @@ def answer(payload: bytes, handler: Handler, what: str, max_bytes: int = MAX_QUE
     infinity, :func:`~backend.bus.messages.parse_bounded`); a refusal is ``malformed``, a
     :class:`LabError` of the handler its own code, any other exception ``internal`` (logged).
     """
+    # each refusal is encoded inside its except clause: an exception kept past it would hold the
+    # query's frame (through its traceback) and so delay the query's end until a garbage collection
     try:
         result = handler(parse_bounded(payload, what, max_bytes, max_depth, finite))
         if isinstance(result, Raw):
             return True, result.payload, result.attachment
         return True, to_json(result), None
     except LabError as exc:
-        err = exc
+        return False, to_json(error_reply(exc)), None
     except RecursionError:
-        err = MessageError(f"{what}: the request nests too deeply")
+        return False, to_json(error_reply(MessageError(f"{what}: the request nests too deeply"))), None
     except Exception as exc:  # a reply must always go out
         log.exception("%s request failed", what)
-        err = LabError(f"{type(exc).__name__}: {str(exc)[:200]}", code="internal")
-    return False, to_json(error_reply(err)), None
+        return False, to_json(error_reply(LabError(f"{type(exc).__name__}: {str(exc)[:200]}", code="internal"))), None
 
 
 def respond(query: zenoh.Query, handler: Handler, what: str, encoding: zenoh.Encoding | None = None,
@@ -171,4 +172,10 @@ def respond(query: zenoh.Query, handler: Handler, what: str, encoding: zenoh.Enc
 def serve(session: zenoh.Session, key: str, handler: Handler, what: str,
           encoding: zenoh.Encoding | None = None, **limits: Any) -> Any:
     """Declare the queryable ``key`` answered by ``handler`` (:func:`respond`); its handle."""
-    return session.declare_queryable(key, lambda q: respond(q, handler, what, encoding, key, **limits))
+    def on_query(query: zenoh.Query) -> None:
+        try:
+            respond(query, handler, what, encoding, key, **limits)
+        finally:
+            query.drop()          # the reply is final: the asker need not wait for its timeout
+
+    return session.declare_queryable(key, on_query)

@@ -33,7 +33,7 @@ from backend.bus import keys
 from backend.bus.commands import LEASE_KEY_SUFFIX, lease_epoch
 from backend.bus.design_wire import design_to_dict
 from backend.bus.messages import MessageError, encoding, to_json
-from backend.bus.replies import LabError, answer, respond
+from backend.bus.replies import LabError, answer, serve
 from backend.bus.session import open_session
 from backend.control.config import ConfigError, LabConfig
 from backend.control.designs import DesignCache, LabDesign, design_lab
@@ -191,10 +191,6 @@ class ConfigService:
         ok, data, _ = answer(payload, lambda body: self.request(body, preview_only), "config")
         return ok, data
 
-    def handle(self, query: zenoh.Query, preview_only: bool) -> None:
-        """Queryable callback: answer and reply (never raises)."""
-        respond(query, lambda body: self.request(body, preview_only), "config", REPLY_ENCODING)
-
 
 def answer_calibration(calibrator: Calibrator, payload: bytes) -> tuple[bool, bytes]:
     """The reply to one calibration request: (ok, JSON bytes). Never raises."""
@@ -219,13 +215,12 @@ def run_backend(spec: LoopSpec, measurement_var: Any, stop: threading.Event | No
         k = keys.RigKeys(spec.rig)
         changed = session.declare_publisher(k.config_changed, encoding=encoding("json", "ConfigChanged"))
         service = ConfigService(spec.design, parent, measurement_var, lambda obj: changed.put(to_json(obj)))
-        q1 = session.declare_queryable(k.config, lambda q: service.handle(q, False))
-        q2 = session.declare_queryable(k.design, lambda q: service.handle(q, True))
+        q1 = serve(session, k.config, lambda body: service.request(body, False), "config", REPLY_ENCODING)
+        q2 = serve(session, k.design, lambda body: service.request(body, True), "config", REPLY_ENCODING)
         events = session.declare_publisher(k.event, encoding=encoding("json", "Event"))
         calibrator = Calibrator(service, spec.rig_file, lambda obj: events.put(to_json(obj)))
         tel_sub = session.declare_subscriber(k.telemetry, lambda s: calibrator.on_telemetry(s.payload.to_bytes()))
-        q3 = session.declare_queryable(k.calibration,
-                                       lambda q: respond(q, calibrator.answer, "calibration", CALIBRATION_ENCODING))
+        q3 = serve(session, k.calibration, calibrator.answer, "calibration", CALIBRATION_ENCODING)
         lease_sub = None
         if spec.leases:
             service.lease_epoch = -1
