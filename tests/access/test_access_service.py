@@ -56,7 +56,8 @@ def test_sign_in_says_the_same_for_a_wrong_name_and_a_wrong_password(lab):
     console, _, _ = lab
     wrong_pw = ask(console, AK["signin"], {"name": "ann", "password": "nope nope", "client": "t1"})
     wrong_name = ask(console, AK["signin"], {"name": "zoe", "password": "nope nope", "client": "t1"})
-    assert wrong_pw == wrong_name == {"ok": False, "error": {"code": "signin", "message": "wrong name or password"}}
+    assert wrong_pw == wrong_name == {"ok": False, "error": {"code": "signin", "field": "",
+                                                             "message": "wrong name or password"}}
     for bad in (b"not json", b"[" * 100_000, json.dumps({"name": "x" * 10_000}).encode()):
         got = None
         for reply in console.get(AK["signin"], payload=bad, timeout=5.0):
