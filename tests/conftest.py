@@ -9,6 +9,7 @@ from plant.params import load_rig
 # the whole run, in this process and the ones it starts, keeps its lab data (database, keys) in a
 # folder of its own: never the user's ~/.local/share/helilab nor a $HELILAB_DATA set outside
 os.environ["HELILAB_DATA"] = tempfile.mkdtemp(prefix="helilab-test-data-")
+os.environ["HELILAB_DESIGN_CACHE"] = tempfile.mkdtemp(prefix="helilab-test-designs-")   # backends' start designs
 
 
 @pytest.fixture(scope="session")
@@ -19,6 +20,33 @@ def rig():
 @pytest.fixture(scope="session")
 def lab_config():
     return load_config()
+
+
+@pytest.fixture(scope="session")
+def default_design(rig):
+    """``design_lab(rig, LabConfig())``, designed once for the run; its arrays are read-only, so a
+    test that changed them would fail rather than change the next test's design."""
+    from backend.control.config import LabConfig
+    from backend.control.designs import design_lab
+
+    return read_only(design_lab(rig, LabConfig()))
+
+
+def read_only(obj):
+    """``obj`` with every array it holds (through dataclasses, dicts) made read-only."""
+    import dataclasses
+
+    import numpy as np
+
+    if isinstance(obj, np.ndarray):
+        obj.flags.writeable = False
+    elif isinstance(obj, dict):
+        for v in obj.values():
+            read_only(v)
+    elif dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        for f in dataclasses.fields(obj):
+            read_only(getattr(obj, f.name))
+    return obj
 
 
 # -- the tiers (tests/tiers.py): unit, bus, browser, read from the fixtures a test uses --------

@@ -7,8 +7,10 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from backend.bus.keys import rig_key
-from backend.control.designs import LabDesign, load_design, measurement_variance
-from plant.params import rig_path
+from backend.control.config import load_config
+from backend.control.designs import LabDesign, measurement_variance
+from backend.runtime.design_cache import cached_design
+from plant.params import load_rig, rig_path
 from plant.rigfile import load_sim_truth
 from plant.sim.simulator import SimConfig
 
@@ -48,10 +50,14 @@ def backend_spec(rig: str, config: str | None, plant: str, mode: str, listen: li
     if sim_truth:
         truth, overrides = load_sim_truth(sim_truth)
         sim_config = replace(sim_config, truth=truth, **overrides)  # type: ignore[arg-type]
-    patch = {"rate_hz": rate} if rate else None
-    design = load_design(rig, config, patch, sim_config)
+    params = load_rig(rig)
+    cfg = load_config(config)
+    if rate:
+        cfg = cfg.updated({"rate_hz": rate})
+    mvar = measurement_variance(params, cfg, sim_config)
+    design = cached_design(params, cfg, mvar)     # as load_design, remembered if HELILAB_DESIGN_CACHE is set
     spec = LoopSpec(rig=rig_key(design.params.name), design=design, plant=plant, mode=mode,
                     listen=tuple(listen), connect=tuple(connect), spin=spin, sim_config=sim_config,
                     realtime=realtime, log_level=log_level, auth=auth, leases=leases,
                     rig_file=str(rig_path(rig).resolve()))
-    return spec, measurement_variance(design.params, design.config, sim_config)
+    return spec, mvar
