@@ -1,5 +1,12 @@
-"""The backend as its users meet it: separate processes, real Zenoh sessions on loopback."""
+"""The backend as its users meet it: separate processes, real Zenoh sessions on loopback.
 
+One lab (router and ``helilab backend`` on the simulated plant) serves the module; the plant
+process's tests have a lab of their own with ``helilab plant``. The configuration service's and
+the loop's rules for bad input (refused configurations, malformed commands, the kill latch) are
+judged in this process against the backend's own bus objects (:mod:`tests.runtime.inproc`).
+"""
+
+import math
 import signal
 import time
 
@@ -8,16 +15,33 @@ import pytest
 
 from backend.bus import keys
 from backend.control.faults import F_DEADMAN, F_KILLED, F_PLANT_TIMEOUT
+from plant.io.codec import pack_volts
 from tests.labproc import Lab
+from tests.runtime.inproc import InprocLoop, ticking, wait_for, zenoh_pair
 
 RIG = "default"
 
 
 @pytest.fixture(scope="module")
-def lab():
+def lab(bus_tier):
     lab = Lab("sim")
     yield lab
     lab.close()
+
+
+@pytest.fixture(scope="module")
+def pair():
+    with zenoh_pair() as p:
+        yield p
+
+
+@pytest.fixture
+def lp(pair, default_design):
+    """The loop and the configuration service in this process, on the backend's bus objects."""
+    loop = InprocLoop(default_design, *pair, service=True)
+    wait_for(lambda: loop.bus.telemetry_log, 20, "the first tick")
+    yield loop
+    loop.close()
 
 
 def until_latest(c, cond, timeout: float = 3.0) -> None:
@@ -78,19 +102,17 @@ def test_reference_and_joystick_move_the_closed_loop(lab):
     (b"{not json", "malformed", ""),
     ({"set": [1, 2]}, "config", "set"),
 ])
-def test_bad_configuration_is_rejected_while_the_loop_flies(lab, payload, code, field):
-    c = lab.client
-    ok0, before = c.query(keys.RigKeys(RIG).config)
-    seq0 = c.latest().seq
-    ok, reply = c.query(keys.RigKeys(RIG).config, payload)
+def test_bad_configuration_is_rejected_while_the_loop_flies(lp, payload, code, field):
+    ok0, before = lp.query(lp.keys.config)
+    seq0 = lp.latest().seq
+    ok, reply = lp.query(lp.keys.config, payload)
     assert not ok and reply["ok"] is False
     assert reply["error"]["code"] == code and reply["error"]["field"] == field
     assert reply["error"]["message"]
-    ok2, after = c.query(keys.RigKeys(RIG).config)
+    ok2, after = lp.query(lp.keys.config)
     assert ok0 and ok2 and after["design"]["lqr_i"]["K"] == before["design"]["lqr_i"]["K"]
     assert after["version"] == before["version"]
-    time.sleep(0.1)
-    assert c.latest().seq > seq0 + 20          # still ticking
+    wait_for(lambda: lp.latest().seq > seq0 + 20, 20, "still ticking")
 
 
 def test_good_configuration_is_applied_with_new_gains(lab):
@@ -111,64 +133,81 @@ def test_good_configuration_is_applied_with_new_gains(lab):
     assert now["config"]["lqr"]["r"] == [0.1, 1.0]     # a preview changes nothing
 
 
-def test_kill_is_latched_until_arm(lab):
-    c = lab.client
-    c.put(keys.RigKeys(RIG).kill, {})
-    until_latest(c, lambda tm: tm.flags & F_KILLED)
-    first = c.latest().seq          # a tick at or after the kill's (telemetry may lag on a busy machine)
-    c.hold(keys.RigKeys(RIG).joystick, {"x": 0.0, "y": -1.0, "held": True}, 1.0)
+def test_kill_is_latched_until_arm(lp):
+    lp.put(lp.keys.kill, {})
+    wait_for(lambda: lp.latest().flags & F_KILLED, 20, "killed")
+    first = lp.latest().seq
+    lp.hold(lp.keys.joystick, {"x": 0.0, "y": -1.0, "held": True}, 1.0)
     # every tick since the kill showed, through a second of full stick: no voltage, killed, disarmed
-    since = [tm for _, tm in list(c.telemetry) if tm.seq >= first]
+    since = [tm for _, tm in list(lp.bus.telemetry_log) if tm.seq >= first]
     assert len(since) > 250, len(since)
     bad = [(tm.seq, tm.u, tm.flags, tm.armed) for tm in since if tm.u != (0.0, 0.0) or not tm.flags & F_KILLED or tm.armed]
     assert not bad, bad[:5]
-    arm_and_wait(c)
-    c.hold(keys.RigKeys(RIG).joystick, {"x": 0.0, "y": -1.0, "held": True}, 0.3)
-    assert any(v != 0.0 for v in c.latest().u)
+    lp.put(lp.keys.arm, {})
+    wait_for(lambda: lp.latest().armed, 20, "armed")
+    lp.hold(lp.keys.joystick, {"x": 0.0, "y": -1.0, "held": True}, 0.3)
+    assert any(v != 0.0 for v in lp.latest().u)
 
 
-def test_malformed_commands_are_reported_not_fatal(lab):
+def test_malformed_commands_are_reported_not_fatal(lp):
+    lp.put(lp.keys.joystick, b'{"x": 7, "y": 0}')
+    lp.put(lp.keys.reference, {"warp": 9})
+    rejected = lambda what: any(what in e["error"] for e in lp.bus.events if e.get("event") == "rejected")  # noqa: E731
+    wait_for(lambda: rejected("joystick") and rejected("warp"), 20, "both rejections")
+    ticking(lp)
+
+
+def test_sigterm_stops_at_zero_volts(lab):
+    """The module's last test: the backend stops."""
     c = lab.client
-    c.put(keys.RigKeys(RIG).joystick, b'{"x": 7, "y": 0}')
-    c.put(keys.RigKeys(RIG).reference, {"warp": 9})
-    time.sleep(0.3)
-    errors = [e for e in c.events if e.get("event") == "rejected"]
-    assert any("joystick" in e["error"] for e in errors)
-    assert any("warp" in e["error"] for e in errors)
-    seq = c.latest().seq
-    time.sleep(0.1)
-    assert c.latest().seq > seq
+    arm_and_wait(c)
+    c.hold(keys.RigKeys(RIG).reference, {"edot_c": 0.3}, 0.5)
+    lab.backend.send_signal(signal.SIGTERM)
+    lab.backend.wait(10)
+    time.sleep(0.2)
+    assert c.status[-1].get("stopped") is True and c.status[-1]["armed"] is False
+    assert lab.backend.returncode == 0
 
 
-def test_plant_process_killed_puts_the_backend_at_zero_volts():
+@pytest.fixture(scope="module")
+def plant_lab(bus_tier):
+    """Router, ``helilab backend --plant zenoh`` and ``helilab plant``: the plant in a process of its own."""
     lab = Lab("zenoh")
-    try:
-        c = lab.client
-        arm_and_wait(c)
-        c.hold(keys.RigKeys(RIG).reference, {"edot_c": 0.3}, 1.0)
-        assert any(v != 0.0 for v in c.latest().u)
-        lab.plant_proc.send_signal(signal.SIGKILL)
-        t_kill = time.monotonic()
-        c.hold(keys.RigKeys(RIG).reference, {"edot_c": 0.3}, 0.5)
-        after = [(t, tm) for t, tm in list(c.telemetry) if t > t_kill]
-        faulted = [t for t, tm in after if tm.flags & F_PLANT_TIMEOUT and tm.u == (0.0, 0.0)]
-        assert faulted, "no plant timeout seen"
-        assert faulted[0] - t_kill < 0.05 + 0.1      # the 50 ms timeout plus bus slack
-        assert all(tm.u == (0.0, 0.0) for t, tm in after if t > faulted[0])
-    finally:
-        lab.close()
+    yield lab
+    lab.close()
 
 
-def test_sigterm_stops_at_zero_volts():
-    lab = Lab("sim")
+def test_the_plant_bridge_survives_non_finite_and_excessive_volts(plant_lab):
+    c = plant_lab.client
+    k = keys.RigKeys(RIG)
+    c.put(k.kill, {})
+    pub = c.session.declare_publisher(k.io_volts)
     try:
-        c = lab.client
-        arm_and_wait(c)
-        c.hold(keys.RigKeys(RIG).reference, {"edot_c": 0.3}, 0.5)
-        lab.backend.send_signal(signal.SIGTERM)
-        lab.backend.wait(10)
-        time.sleep(0.2)
-        assert c.status[-1].get("stopped") is True and c.status[-1]["armed"] is False
-        assert lab.backend.returncode == 0
+        for n in range(100):
+            pub.put(pack_volts(10_000 + n, *[(math.nan, 1.0), (math.inf, -math.inf), (24.0, -24.0)][n % 3]))
+            pub.put(b"\x00" * 5)                               # and a packet that does not decode
+            time.sleep(0.002)
     finally:
-        lab.close()
+        pub.undeclare()
+    counts = []
+    sub = c.session.declare_subscriber(k.io_encoders, lambda sample: counts.append(time.monotonic()))
+    time.sleep(0.5)
+    sub.undeclare()
+    assert plant_lab.plant_proc.poll() is None and len(counts) > 100       # the bridge still samples
+    assert c.latest().flags & F_KILLED
+
+
+def test_plant_process_killed_puts_the_backend_at_zero_volts(plant_lab):
+    """The plant module's last test: the plant process dies."""
+    c = plant_lab.client
+    arm_and_wait(c)
+    c.hold(keys.RigKeys(RIG).reference, {"edot_c": 0.3}, 1.0)
+    assert any(v != 0.0 for v in c.latest().u)
+    plant_lab.plant_proc.send_signal(signal.SIGKILL)
+    t_kill = time.monotonic()
+    c.hold(keys.RigKeys(RIG).reference, {"edot_c": 0.3}, 0.5)
+    after = [(t, tm) for t, tm in list(c.telemetry) if t > t_kill]
+    faulted = [t for t, tm in after if tm.flags & F_PLANT_TIMEOUT and tm.u == (0.0, 0.0)]
+    assert faulted, "no plant timeout seen"
+    assert faulted[0] - t_kill < 0.05 + 0.1      # the 50 ms timeout plus bus slack
+    assert all(tm.u == (0.0, 0.0) for t, tm in after if t > faulted[0])

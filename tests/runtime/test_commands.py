@@ -9,7 +9,6 @@ import pytest
 from backend.bus.commands import MAX_COMMAND_BYTES, Command, Rejected, parse_command
 from backend.bus.messages import MessageError, from_json
 from backend.control.config import LabConfig
-from backend.control.designs import design_lab
 from backend.control.pipeline import Pipeline
 from backend.control.safety import CommandState, SoftLimits
 from backend.control.signals import R_EDOTC, R_PC
@@ -74,8 +73,8 @@ def test_queries_keep_non_finite_numbers_for_the_configuration_to_name():
 
 
 @pytest.fixture
-def loop(rig):
-    d = design_lab(rig, LabConfig())
+def loop(rig, default_design):
+    d = default_design
     clk = FakeClock()
     return RealtimeLoop(SimPlant(rig, d.dt, SimConfig()), Pipeline(d), Bus(), d.dt, spin_s=0.0,
                         clock=clk.clock, sleep=clk.sleep)

@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 from backend.control.config import ConfigError, LabConfig, load_config
-from backend.control.designs import design_lab
 from backend.runtime.service import ConfigService
 
 HUGE_INT = "1" + "0" * 400
@@ -30,8 +29,8 @@ class ImmediateLoop:
 
 
 @pytest.fixture
-def service(rig):
-    return ConfigService(design_lab(rig, LabConfig()), ImmediateLoop(), None, lambda obj: None)
+def service(default_design):
+    return ConfigService(default_design, ImmediateLoop(), None, lambda obj: None)
 
 
 def ask(service, payload: bytes | dict, preview: bool = False) -> tuple[bool, dict]:

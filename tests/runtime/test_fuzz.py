@@ -14,7 +14,6 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from backend.control.config import LabConfig
-from backend.control.designs import design_lab
 from backend.control.pipeline import Pipeline
 from backend.runtime.loop import RealtimeLoop
 from backend.runtime.service import ConfigService
@@ -54,8 +53,8 @@ command_payloads = st.one_of(
 
 
 @pytest.fixture(scope="module")
-def loop(rig):
-    d = design_lab(rig, LabConfig())
+def loop(rig, default_design):
+    d = default_design
     clk = FakeClock()
     lp = RealtimeLoop(SimPlant(rig, d.dt, SimConfig()), Pipeline(d), Bus(), d.dt, spin_s=0.0,
                       clock=clk.clock, sleep=clk.sleep)
@@ -103,8 +102,8 @@ entry_patches = st.sampled_from(sorted(DEFAULTS)).flatmap(
 
 
 @pytest.fixture(scope="module")
-def service(rig):
-    return ConfigService(design_lab(rig, LabConfig()), ImmediateLoop(), None, lambda obj: None)
+def service(default_design):
+    return ConfigService(default_design, ImmediateLoop(), None, lambda obj: None)
 
 
 @settings(max_examples=60, deadline=None, suppress_health_check=QUIET)

@@ -12,6 +12,7 @@ import os
 import signal
 import sys
 import time
+from pathlib import Path
 
 import pytest
 
@@ -20,10 +21,20 @@ from backend.control.faults import F_NON_FINITE, F_PLANT_FAULT, F_STALLED
 from plant.io.hil_emulator import FAULT_ENV
 from plant.signals import VB, VF, Y_E, Y_P
 from tests.labproc import Lab, wait_for
-from tests.runtime.test_faults import loop_process
 
 K = keys.RigKeys("default")
 HOVER_TOL = math.radians(6.0)      # the take-off ends within 2 deg of e = 0; the hover then holds edot = 0
+
+
+def loop_process(backend_pid: int) -> int:
+    """The loop process among ``helilab backend``'s children (Linux /proc): the one spawned to
+    run the loop, not multiprocessing's resource tracker."""
+    pids = []
+    for task in Path(f"/proc/{backend_pid}/task").iterdir():
+        pids += [int(t) for t in (task / "children").read_text().split()]
+    loops = [p for p in pids if b"spawn_main" in Path(f"/proc/{p}/cmdline").read_bytes()]
+    assert len(loops) == 1, pids
+    return loops[0]
 
 
 def lab_with(env: dict[str, str]) -> Lab:
@@ -70,7 +81,7 @@ def status_has(lab: Lab, *faults: str) -> bool:
 
 
 @pytest.fixture(scope="module")
-def lab():
+def lab(bus_tier):
     lab = lab_with({})
     yield lab
     lab.close()
@@ -125,7 +136,7 @@ def test_the_board_reported_its_watchdog(lab):
     assert "Traceback" not in out
 
 
-def test_a_hil_error_on_read_is_zero_volts_a_latched_fault_and_a_clear_message():
+def test_a_hil_error_on_read_is_zero_volts_a_latched_fault_and_a_clear_message(bus_tier):
     lab = lab_with({FAULT_ENV: "read_error@8"})
     try:
         c = lab.client

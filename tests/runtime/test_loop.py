@@ -8,7 +8,6 @@ import pytest
 from backend.control.config import LabConfig
 from backend.control.controllers import dead_zone, joystick_reference
 from backend.control.signals import R_EC, R_EDOTC, R_LAMDOTC, R_PC, R_VD, R_VS
-from backend.control.designs import design_lab
 from backend.runtime.loop import RealtimeLoop
 from backend.control.pipeline import Pipeline
 from backend.control.safety import CommandState, SoftLimits, limit_reference
@@ -47,8 +46,8 @@ class Bus:
 
 
 @pytest.fixture
-def loop_parts(rig):
-    d = design_lab(rig, LabConfig())
+def loop_parts(rig, default_design):
+    d = default_design
     clk = FakeClock()
     plant = SimPlant(rig, d.dt, SimConfig())
     loop = RealtimeLoop(plant, Pipeline(d), Bus(), d.dt, spin_s=0.0, clock=clk.clock, sleep=clk.sleep)
@@ -174,12 +173,12 @@ class SlowLoop:
         return self.ready.pop(0)
 
 
-def test_service_follows_a_late_acknowledgement(rig, monkeypatch):
+def test_service_follows_a_late_acknowledgement(default_design, monkeypatch):
     import backend.runtime.service as service
 
     monkeypatch.setattr(service, "APPLY_TIMEOUT_S", 0.05)
     pipe = SlowLoop()
-    svc = service.ConfigService(design_lab(rig, LabConfig()), pipe, None, lambda obj: None)
+    svc = service.ConfigService(default_design, pipe, None, lambda obj: None)
     first = svc.apply({"mode": "lqr"})
     assert first["ok"] is False and first["error"]["code"] == "timeout"
     pipe.release()                        # the loop applied "lqr" after all
@@ -260,12 +259,12 @@ def test_a_short_overrun_is_counted_but_does_not_latch(loop_parts):
     assert h["max_stall_ms"] == pytest.approx(18.1, abs=0.2)
 
 
-def test_the_loop_stops_at_zero_volts_when_its_configuration_service_is_gone(rig):
+def test_the_loop_stops_at_zero_volts_when_its_configuration_service_is_gone(rig, default_design):
     """The service's end of the control pipe closed (the backend stopping, or killed): the loop stops,
     its last output 0 V, with a warning and no traceback, instead of raising EOFError."""
     import multiprocessing as mp
 
-    d = design_lab(rig, LabConfig())
+    d = default_design
     clk = FakeClock()
     service, mine = mp.Pipe()
     sent = []

@@ -1,26 +1,22 @@
 """Take-off and landing through the loop: the command, its checks, status and events.
 
 The first tests drive :class:`RealtimeLoop` tick by tick on the simulated plant (no clock, no
-bus); the last one flies real processes over Zenoh on loopback.
+bus); the last one sends its commands over Zenoh to the backend's bus objects, in this process.
 """
 
 import json
-import time
 
 import numpy as np
 import pytest
 
-from backend.bus import keys
 from backend.bus.messages import MessageError, parse_manoeuvre
-from backend.control.config import LabConfig
-from backend.control.designs import design_lab
 from backend.control.manoeuvres import NAMES
 from backend.control.pipeline import Pipeline
 from backend.runtime.loop import RealtimeLoop
 from plant.io.sim_plant import SimPlant
 from plant.signals import Y_E
 from plant.sim.simulator import SimConfig
-from tests.labproc import Lab
+from tests.runtime.inproc import InprocLoop, wait_for, zenoh_pair
 
 RIG = "default"
 
@@ -43,8 +39,8 @@ class Bus:
 
 
 @pytest.fixture
-def loop(rig):
-    d = design_lab(rig, LabConfig())
+def loop(rig, default_design):
+    d = default_design
     lp = RealtimeLoop(SimPlant(rig, d.dt, SimConfig()), Pipeline(d), Bus(), d.dt, spin_s=0.0)
     lp.k = 0
     return lp
@@ -121,39 +117,41 @@ def test_joystick_input_cancels_a_takeoff(loop):
     assert loop.bus.events[-1]["by"] == "operator"
 
 
-def wait_for(cond, timeout, what):
-    deadline = time.monotonic() + timeout
-    while not cond():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        time.sleep(0.05)
+@pytest.fixture(scope="module")
+def pair():
+    with zenoh_pair() as p:
+        yield p
 
 
-def test_takeoff_and_land_over_the_bus(rig):
-    """Arm, take off (no joystick: the deadman holds), reach hover, land, disarmed at 0 V."""
-    lab = Lab("sim")
+def test_takeoff_and_land_over_the_bus(rig, pair, default_design):
+    """Arm, take off (no joystick: the deadman holds), reach hover, land, disarmed at 0 V: the
+    commands, status and events over Zenoh through the backend's bus objects, the loop on its
+    own clock in this process."""
+    lab = InprocLoop(default_design, *pair)
     try:
-        c, k = lab.client, keys.RigKeys(RIG)
-        c.put(k.arm, {})
-        wait_for(lambda: c.latest().armed, 5, "armed")
-        c.put(k.manoeuvre, {"name": "takeoff"})
-        wait_for(lambda: c.status and c.status[-1].get("manoeuvre") == "takeoff", 5, "takeoff in status")
-        wait_for(lambda: any(e.get("state") == "done" and e.get("name") == "takeoff" for e in c.events),
-                 20, "hover")
-        tm = c.latest()
+        k = lab.keys
+        wait_for(lambda: lab.bus.telemetry_log, 20, "the first tick")
+        lab.put(k.arm, {})
+        wait_for(lambda: lab.latest().armed, 20, "armed")
+        lab.put(k.manoeuvre, {"name": "takeoff"})
+        wait_for(lambda: lab.bus.status_log[-1].get("manoeuvre") == "takeoff", 20, "takeoff in status")
+        wait_for(lambda: any(e.get("state") == "done" and e.get("name") == "takeoff" for e in lab.bus.events),
+                 300, "hover")
+        tm = lab.latest()
         assert abs(tm.y[Y_E]) < np.radians(2.5) and tm.armed
-        assert max(abs(t.y[0]) for _, t in c.telemetry) < 0.8 * rig.pitch_limit
-        c.put(k.manoeuvre, {"name": "land"})
-        wait_for(lambda: any(e.get("state") == "done" and e.get("name") == "land" for e in c.events),
-                 20, "landed")
-        wait_for(lambda: not c.latest().armed, 2, "disarmed")
-        seq_off = c.latest().seq
-        wait_for(lambda: c.latest().seq > seq_off + 50, 5, "telemetry after the disarm")
-        last = [t for _, t in list(c.telemetry) if t.seq >= seq_off]
+        assert max(abs(t.y[0]) for _, t in lab.bus.telemetry_log) < 0.8 * rig.pitch_limit
+        lab.put(k.manoeuvre, {"name": "land"})
+        wait_for(lambda: any(e.get("state") == "done" and e.get("name") == "land" for e in lab.bus.events),
+                 300, "landed")
+        wait_for(lambda: not lab.latest().armed, 20, "disarmed")
+        seq_off = lab.latest().seq
+        wait_for(lambda: lab.latest().seq > seq_off + 50, 20, "telemetry after the disarm")
+        last = [t for _, t in list(lab.bus.telemetry_log) if t.seq >= seq_off]
         assert len(last) > 50
         assert all(not t.armed and t.u[0] == 0.0 and t.u[1] == 0.0 for t in last)
         assert all(t.y[Y_E] == pytest.approx(rig.e_min, abs=np.radians(0.2)) for t in last)
-        wait_for(lambda: c.status[-1].get("manoeuvre") == "" and not c.status[-1]["armed"], 2, "status")
-        assert not c.status[-1]["faults"] or c.status[-1]["faults"] == ["deadman"]
+        wait_for(lambda: lab.bus.status_log[-1].get("manoeuvre") == "" and not lab.bus.status_log[-1]["armed"],
+                 20, "status")
+        assert not lab.bus.status_log[-1]["faults"] or lab.bus.status_log[-1]["faults"] == ["deadman"]
     finally:
         lab.close()

@@ -1,6 +1,7 @@
 """Closed loops on the nonlinear simulator: each controller tracks, observers converge, safety holds."""
 
 import dataclasses
+import functools
 import math
 
 import numpy as np
@@ -14,6 +15,9 @@ from backend.control.pipeline import Pipeline
 from backend.sim.scenarios import SCENARIOS, STEP_TIME
 from plant.io.sim_plant import SimPlant
 from plant.sim.simulator import SimConfig
+
+# one design per rig and configuration for the module (tests fly the same ones in several scenarios)
+designed = functools.lru_cache(maxsize=None)(design_lab)
 
 IDEAL = SimConfig.ideal()
 
@@ -29,7 +33,7 @@ def free_travel(rig):
 def fly(rig, patch, scenario, sim=IDEAL, plant_params=None, duration=None):
     sc = SCENARIOS[scenario]
     cfg = LabConfig().updated(patch).updated({k: v for k, v in sc.overrides.items() if k == patch["mode"]})
-    log = run(design_lab(rig, cfg), sc, sim, duration, plant_params)
+    log = run(designed(rig, cfg), sc, sim, duration, plant_params)
     return log, scenario_metrics(log, sc)
 
 

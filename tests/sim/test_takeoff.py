@@ -1,6 +1,7 @@
 """Take-off, landing and the travel-rate limit on the nonlinear simulator, every effect on."""
 
 import dataclasses
+import functools
 
 import numpy as np
 import pytest
@@ -13,6 +14,9 @@ from backend.sim.scenarios import SCENARIOS, TABLE_WAIT_SCRIPT
 from plant.signals import E, EDOT, LAM, LAMDOT, P
 from plant.sim.simulator import SimConfig
 
+# one design per rig and configuration for the module (tests fly the same ones in several scenarios)
+designed = functools.lru_cache(maxsize=None)(design_lab)
+
 MAX_SATURATED_S = 0.5
 PEAK_PITCH = 0.8          # of the pitch stop
 
@@ -20,7 +24,7 @@ PEAK_PITCH = 0.8          # of the pitch stop
 def fly(rig, mode, scenario):
     """Fly a scenario with the default simulator (saturation, quantisation, stops, imbalance,
     motor lag, friction)."""
-    d = design_lab(rig, LabConfig().updated({"mode": mode}))
+    d = designed(rig, LabConfig().updated({"mode": mode}))
     return run(d, SCENARIOS[scenario], SimConfig()), d.dt
 
 
