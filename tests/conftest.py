@@ -26,27 +26,25 @@ def lab_config():
 def default_design(rig):
     """``design_lab(rig, LabConfig())``, designed once for the run; its arrays are read-only, so a
     test that changed them would fail rather than change the next test's design."""
-    from backend.control.config import LabConfig
-    from backend.control.designs import design_lab
-
-    return read_only(design_lab(rig, LabConfig()))
-
-
-def read_only(obj):
-    """``obj`` with every array it holds (through dataclasses, dicts) made read-only."""
     import dataclasses
 
     import numpy as np
 
-    if isinstance(obj, np.ndarray):
-        obj.flags.writeable = False
-    elif isinstance(obj, dict):
-        for v in obj.values():
-            read_only(v)
-    elif dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        for f in dataclasses.fields(obj):
-            read_only(getattr(obj, f.name))
-    return obj
+    from backend.control.config import LabConfig
+    from backend.control.designs import design_lab
+
+    def read_only(obj):
+        if isinstance(obj, np.ndarray):
+            obj.flags.writeable = False
+        elif isinstance(obj, dict):
+            for v in obj.values():
+                read_only(v)
+        elif dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+            for f in dataclasses.fields(obj):
+                read_only(getattr(obj, f.name))
+        return obj
+
+    return read_only(design_lab(rig, LabConfig()))
 
 
 # -- the tiers (tests/tiers.py): unit, bus, browser, read from the fixtures a test uses --------

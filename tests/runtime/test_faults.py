@@ -255,7 +255,7 @@ class LockstepBridge:
         counts = angles_to_counts(self.sim.measure(), self.params)
         self.heard, self.sent = False, pack_encoders(self.k, int(self.sim.t * 1e9), tuple(int(c) for c in counts))
         self.pub.put(self.sent)
-        deadline = time.monotonic() + 20
+        deadline = time.monotonic() + 1.0           # a lost sample: the loop reads the one before, a tick old
         while not self.heard and time.monotonic() < deadline:
             time.sleep(0.0002)
         self.sim.step(list(self.gate.output(t)))
@@ -284,6 +284,8 @@ def test_implausible_encoder_counts_latch_a_plant_fault(pair, default_design, mo
 
     plant._on_encoders = heard
     box.append(SimpleNamespace(t=100.0))
+    plant.activate()                                # subscribed, and the bridge's samples reach it, before the loop
+    wait_for(lambda: bridge.tick(100.0) or bridge.heard, 60, "the bridge's counts at the plant")
     lab = InprocLoop(default_design, peer, client, plant=plant)
     box[0] = lab
     lab.each_tick.insert(0, bridge.tick)
