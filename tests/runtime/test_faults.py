@@ -11,6 +11,7 @@ board) is in test_backend_bus.py and test_hil_backend.py.
 
 from __future__ import annotations
 
+import json
 import threading
 import time
 from types import SimpleNamespace
@@ -127,8 +128,10 @@ def test_a_flood_of_invalid_commands_is_aggregated_and_the_loop_keeps_its_rate(l
     ticks = lp.latest().seq - seq0
     rejected = [e for e in lp.bus.events if e.get("event") == "rejected" and e["seq"] > seq0]
     assert sum(sent) > 2000
+    # on its own clock every tick ran, each taking at most the drain's budget from the queue: what
+    # keeps the rate in real time (how close to every tick is the benchmark's figure, bench_faults.py)
     assert ticks > 0.5 * 500 * elapsed and lp.loop.stats.overruns == 0
-    assert max(taken) <= COMMANDS_PER_TICK                  # the drain's budget keeps each tick's work bounded
+    assert max(taken) <= COMMANDS_PER_TICK
     assert len(rejected) <= elapsed / 0.1 + 3               # one event per 100 ms, not one per message
     assert sum(e["count"] for e in rejected) > 0.5 * sum(sent)
     counted_n = sum(e["count"] for e in rejected)
@@ -174,8 +177,6 @@ def test_complex_observer_poles_fly(lp):
 
 def schedule(lp: InprocLoop, kind: str, obj: dict, start: float, end: float, every: float = 0.02) -> None:
     """Submit ``obj`` every ``every`` s of loop time in [start, end), from the loop's thread."""
-    import json
-
     data, due = json.dumps(obj).encode(), [start]
 
     def each(t: float) -> None:
