@@ -180,7 +180,13 @@ def plant_lab(bus_tier):
 def test_the_plant_bridge_survives_non_finite_and_excessive_volts(plant_lab):
     c = plant_lab.client
     k = keys.RigKeys(RIG)
-    c.put(k.kill, {})
+    for _ in range(40):            # a session just opened may not yet know the backend's subscribers
+        c.put(k.kill, {})
+        deadline = time.monotonic() + 0.5
+        while time.monotonic() < deadline and not c.latest().flags & F_KILLED:
+            time.sleep(0.02)
+        if c.latest().flags & F_KILLED:
+            break
     pub = c.session.declare_publisher(k.io_volts)
     try:
         for n in range(100):
