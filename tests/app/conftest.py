@@ -1,6 +1,11 @@
-"""What the console's browser tests share: Debian's Chromium through Playwright, one ``helilab up``
-for the session on free loopback ports (with its sign-in, leases and access control, and a user
-who flies), pages at desktop and phone sizes that sign in, and a bus spy."""
+"""What the console's tests share: Debian's Chromium through Playwright, one ``helilab up`` for the
+package on free loopback ports (with its sign-in, leases and access control, and a user who
+flies), reset after each test that used it, a console with public origins on it, pages at desktop
+and phone sizes that sign in, and a bus spy.
+
+Tiers (``tests/tiers.py``): the lab requests ``bus_tier``, the browser ``browser_tier``, so
+without Chromium only the browser tests fail (saying what to install) and the rest of the
+package runs under ``-m unit``."""
 
 from __future__ import annotations
 
@@ -21,7 +26,7 @@ import sys
 import pytest
 
 from backend.bus import keys
-from tests.labproc import ROOT, Client, free_port, helilab, wait_for
+from tests.labproc import ROOT, Client, free_port, helilab, stop, wait_for
 
 CHROMIUM = os.environ.get("HELILAB_CHROMIUM") or shutil.which("chromium") or "/usr/bin/chromium"
 ARTIFACTS = ROOT / "test-artifacts"
@@ -31,9 +36,17 @@ DESKTOP = {"width": 1280, "height": 800}
 PHONE = {"viewport": {"width": 390, "height": 844}, "has_touch": True, "is_mobile": True}
 PILOT, PILOT_PASSWORD = "pilot", "pilot-test-password"      # the lab's admin in the shared lab
 
-playwright = pytest.importorskip("playwright.sync_api", reason="the test extra installs playwright")
-if not Path(CHROMIUM).exists():  # .ci/run installs Debian's chromium; say so rather than pass
-    pytest.fail(f"no Chromium at {CHROMIUM}: install Debian's chromium package", pytrace=False)
+SHARED_RIG = keys.RigKeys("default")
+CALIB_RIG = "calibtest"                 # a second rig on the shared lab's router: the wizard's (test_calibrate.py)
+
+
+def _playwright():
+    """Playwright's sync API, imported by the browser tests only (the test extra installs it)."""
+    try:
+        import playwright.sync_api as api
+    except ImportError:
+        pytest.fail("this test needs playwright: install the test extra (pip install -e '.[test]')", pytrace=False)
+    return api
 
 
 class BusSpy:
@@ -86,11 +99,15 @@ class Lab:
     a client on its router signed in as the console, and the console's URL. ``extra``: more
     ``helilab up`` arguments (shorter slots and grace periods)."""
 
-    def __init__(self, recordings: Path, *extra: str, data: Path | None = None) -> None:
+    def __init__(self, recordings: Path, *extra: str, data: Path | None = None, rigs: tuple[str, ...] = ()) -> None:
         self.endpoint, self.port = f"tcp/127.0.0.1:{free_port()}", free_port()
         self.recordings = recordings
         self.data = data or recordings.parent / f"{recordings.name}-data"
         add_user(self.data, PILOT, "admin", PILOT_PASSWORD)
+        if rigs:      # more rigs on its router (their own backends, started by a test): in the lab file first
+            from backend.access.acl import LabAccess
+
+            LabAccess.create(self.data / "lab-access.json", ("default", *rigs))
         self.proc = helilab("up", "--port", str(self.port), "--listen", self.endpoint, "--recordings", str(recordings),
                             "--data", str(self.data), "--foxglove-port", str(free_port()), *extra)
         # every part of the lab logs into this one pipe: read it all along, or a full pipe would
@@ -107,6 +124,27 @@ class Lab:
             raise AssertionError(f"{exc}; helilab up said:\n{self._stop()[-4000:]}") from None
         self.url = f"http://127.0.0.1:{self.port}"
         self.spy = BusSpy(self.client, "cmd/joystick", "cmd/manoeuvre", "cmd/kill", "cmd/arm")
+        self.initial = self.config()["config"]
+
+    def config(self) -> dict:
+        """The rig's configuration service's reply: version, configuration, design."""
+        return self.client.query(SHARED_RIG.config, {}, timeout=30)[1]
+
+    def reset(self) -> None:
+        """The rig as the lab started: disarmed (a kill, as the lab's own tests send it), the
+        wizard's results forgotten, and the configuration (mode, weights, estimator) of the start
+        applied again if a test changed it. The lease stays with ``pilot``, who flies every test."""
+        if self.client.status and self.client.status[-1].get("armed"):
+            self.client.put(SHARED_RIG.kill, {})
+            wait_for(lambda: not self.client.status[-1].get("armed"), 10, "the shared rig disarmed")
+        epoch = {"epoch": self.client.lease["epoch"]} if self.client.lease.get("epoch") is not None else {}
+        steps = self.client.query(SHARED_RIG.calibration, {}, timeout=30)[1]["state"]["steps"]
+        if any(steps.values()):
+            ok, reply = self.client.query(SHARED_RIG.calibration, {"do": "reset", **epoch}, timeout=30)
+            assert ok, f"the shared rig's calibration was not reset: {reply}"
+        if self.config()["config"] != self.initial:
+            ok, reply = self.client.query(SHARED_RIG.config, {"set": self.initial}, timeout=60)
+            assert ok, f"the shared rig's configuration was not restored: {reply}"
 
     def _stop(self) -> str:
         """Ctrl-C to ``helilab up`` (it stops its parts, motors at 0 V first); all it said."""
@@ -128,21 +166,83 @@ class Lab:
 # package scope: Playwright's sync API keeps an asyncio loop running while it is open, which
 # later packages' asyncio clients (the Foxglove tests) must not find
 @pytest.fixture(scope="package")
-def lab(tmp_path_factory):
+def lab(tmp_path_factory, bus_tier):
     # leases that outlast the test run (no slot end, idle limit or grace period after the user's
     # last page closed): the shared lab's tests fly as one user, page after page
-    lb = Lab(tmp_path_factory.mktemp("recordings"), "--slot", "1400", "--idle", "86000", "--grace", "86000")
+    lb = Lab(tmp_path_factory.mktemp("recordings"), "--slot", "1400", "--idle", "86000", "--grace", "86000",
+             rigs=(CALIB_RIG,))
     yield lb
     log = lb.close()
     # a part that stopped (helilab up then stops the rest) or a traceback fails the run with its log
     assert "a part stopped" not in log and "Traceback" not in log, log[-6000:]
 
 
+@pytest.fixture(autouse=True)
+def _shared_lab_reset(request: pytest.FixtureRequest):
+    """After each test on the shared lab, the rig as the lab started (:meth:`Lab.reset`): the
+    package's tests pass in any order."""
+    if "lab" not in request.fixturenames:
+        yield
+        return
+    lb = request.getfixturevalue("lab")
+    yield
+    lb.reset()
+
+
+class PublicConsole:
+    """One more ``helilab ui`` on the shared lab (sign-in, the lab's rig) that also answers to
+    public origins, as behind a proxy: ``https://heli.example.org`` (test_origin.py) and
+    ``https://localhost:<https_port>``, where test_proxy.py puts Caddy in front of it."""
+
+    PUBLIC = "https://heli.example.org"
+
+    def __init__(self, lab: Lab) -> None:
+        self.port, self.https_port = free_port(), free_port()
+        self.proc = helilab("ui", "--rig", "default", "--connect", lab.endpoint, "--lab-config", str(lab.lab_config),
+                            "--sign-in", "--port", str(self.port), "--public-origin", self.PUBLIC,
+                            "--public-origin", f"https://localhost:{self.https_port}")
+        self.lines: list[str] = []
+        read_lines(self.proc, self.lines)
+        try:
+            wait_for(lambda: serving(self.port) or self.proc.poll() is not None, 60, "the public console")
+        except TimeoutError:
+            raise AssertionError(f"the public console did not serve: {self.close()[-2000:]}") from None
+        assert self.proc.poll() is None, "".join(self.lines)[-2000:]
+
+    def close(self) -> str:
+        stop(self.proc, timeout=15)
+        return "".join(self.lines)
+
+
+@pytest.fixture(scope="package")
+def public_console(lab):
+    con = PublicConsole(lab)
+    yield con
+    log = con.close()
+    assert "Traceback" not in log, log[-3000:]
+
+
+def serving(port: int) -> bool:
+    """Whether a console answers an HTTP request on ``port`` (a bare TCP probe would log a failed
+    handshake)."""
+    import urllib.request
+
+    try:
+        with urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=2) as r:
+            return r.status == 200
+    except OSError:
+        return False
+
+
 @contextlib.contextmanager
-def chromium():
-    """Debian's Chromium under Playwright, launched as every browser test launches it."""
-    with playwright.sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+def chromium(path: str | None = None):
+    """Debian's Chromium under Playwright, launched as every browser test launches it; no
+    Chromium at ``path`` (the ``browser_tier`` fixture's) fails the test saying what to install."""
+    path = path or CHROMIUM
+    if not Path(path).exists():
+        pytest.fail(f"no Chromium at {path}: install Debian's chromium package (.ci/run installs it)", pytrace=False)
+    with _playwright().sync_playwright() as p:
+        b = p.chromium.launch(executable_path=path, args=ARGS)
         try:
             yield b
         finally:
@@ -150,8 +250,8 @@ def chromium():
 
 
 @pytest.fixture(scope="package")
-def browser():
-    with chromium() as b:
+def browser(browser_tier):
+    with chromium(browser_tier) as b:
         yield b
 
 
@@ -234,15 +334,28 @@ def close_notices(pg, wait_ms: int = 2000) -> None:
             for i in reversed(range(buttons.count())):
                 try:
                     buttons.nth(i).click(timeout=1000)
-                except playwright.Error:
+                except _playwright().Error:
                     pass         # it went by itself, or the page is too busy: it only covers a corner
             try:
                 pg.locator(".mantine-Notification-root").first.wait_for(state="detached", timeout=2000)
-            except playwright.Error:
+            except _playwright().Error:
                 pass
             if not pg.locator("#webgl-software-rendering").count():
                 return
         pg.wait_for_timeout(100)
+
+
+def click(pg, loc, tries: int = 4, timeout_ms: int = 15000) -> None:
+    """Click ``loc`` as a person would when a notice covers it: close the notice, click again. On
+    a loaded machine the toolkit's WebGL notice can come long after the page was drawn."""
+    for i in range(tries):
+        try:
+            loc.click(timeout=timeout_ms)
+            return
+        except _playwright().Error:
+            if i == tries - 1:
+                raise
+            close_notices(pg, 3000)
 
 
 def _label(pg, label: str, nth: int):

@@ -9,7 +9,6 @@ would), because the page's stick cannot be steered by feedback that long from th
 from __future__ import annotations
 
 import re
-import socket
 import time
 import tomllib
 
@@ -17,44 +16,41 @@ import pytest
 
 from backend.bus import keys
 from plant.params import params_from_dict
-from tests.app.conftest import PHONE, close_notices, number_box, open_console, wait_until
-from tests.labproc import Client, helilab, router, stop, wait_for
+from tests.app.conftest import CALIB_RIG, PHONE, click, close_notices, number_box, open_console, serving, wait_until
+from tests.labproc import Client, free_port, helilab, stop, wait_for
 from tests.runtime.calib_pilot import LevelPilot
 from tests.runtime.test_calibration import NOISE, TRUE_VS, rig_files, true_trim
-from tests.labproc import free_port
 
-K = keys.RigKeys("calibtest")
+K = keys.RigKeys(CALIB_RIG)
 LEVEL_S = 6                           # seconds of level flight per measurement
 
 
 @pytest.fixture(scope="module")
-def calib_lab(tmp_path_factory):
+def calib_lab(tmp_path_factory, lab):
+    """A second rig on the shared lab's router (which lists it): a backend whose rig file the wizard
+    rewrites and whose simulated truth differs from that file, and an open console for it. Its
+    own processes: the shared rig flies the repository's rig file, which no test may rewrite."""
     tmp = tmp_path_factory.mktemp("calibui")
-    rig, truth = rig_files(tmp)
-    rt, endpoint = router()
+    rig, truth = rig_files(tmp, CALIB_RIG)
+    net = ("--connect", lab.endpoint, "--lab-config", str(lab.lab_config))
     port = free_port()
-    backend = helilab("backend", "--connect", endpoint, "--rig", str(rig), "--sim-truth", str(truth))
-    client = Client(endpoint, "calibtest")
+    backend = helilab("backend", *net, "--rig", str(rig), "--sim-truth", str(truth))
+    client = Client(lab.endpoint, CALIB_RIG, lab_config=lab.lab_config)
     ui = None
     try:
         try:
             client.wait_alive(120)
         except TimeoutError:
             raise AssertionError(f"the backend did not come alive: {stop(backend)[-2000:]}") from None
-        ui = helilab("ui", "--rig", str(rig), "--connect", endpoint, "--port", str(port))
-
-        def serving() -> bool:
-            with socket.socket() as s:
-                return s.connect_ex(("127.0.0.1", port)) == 0
-
-        wait_for(serving, 30, "the console")
+        ui = helilab("ui", "--rig", str(rig), *net, "--port", str(port))
+        wait_for(lambda: serving(port) or ui.poll() is not None, 60, "the console")
+        assert ui.poll() is None, stop(ui)[-2000:]
         yield client, rig, truth, f"http://127.0.0.1:{port}"
     finally:
         client.close()
         if ui is not None:
             stop(ui)
         stop(backend)
-        stop(rt)
 
 
 def wizard_text(pg, pattern: str, timeout: float = 90.0, c: Client | None = None) -> str:
@@ -121,9 +117,9 @@ def test_a_person_walks_the_wizard_and_saves_the_rig(browser, calib_lab):
         pg.get_by_role("button", name="Feed-forward").click()
         wait_until(lambda: c.status and c.status[-1]["mode"] == "feedforward", 10, "feed-forward")
         close_notices(pg)                           # the toolkit's WebGL notice can come late, over Arm
-        pg.get_by_role("button", name="Arm", exact=True).click()
+        click(pg, pg.get_by_role("button", name="Arm", exact=True))
         wait_until(lambda: c.status[-1]["armed"], 10, "armed")
-        pilot = LevelPilot(c, "calibtest", joystick=True)
+        pilot = LevelPilot(c, CALIB_RIG, joystick=True)
         pilot.start()
         try:
             # six seconds of level flight per measurement rather than the default fifteen (within
@@ -146,7 +142,7 @@ def test_a_person_walks_the_wizard_and_saves_the_rig(browser, calib_lab):
         assert got["trim"]["value"] == pytest.approx(true_trim(truth), rel=0.10), got["trim"]
         assert f"{got['hover']['value']:.3f} V" in hover and f"{got['trim']['value']:.3f} V" in trim
         close_notices(pg)
-        pg.get_by_role("button", name="KILL").first.click()
+        click(pg, pg.get_by_role("button", name="KILL").first)
         wait_until(lambda: not c.status[-1]["armed"], 10, "killed")
         before = c.query(K.config, {})[1]["design"]
         pg.get_by_role("button", name="Review").click()

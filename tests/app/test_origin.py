@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import http.server
 import threading
-import urllib.request
 
 import pytest
 import viser
@@ -16,28 +15,14 @@ from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect
 
 from app.web.origin import allowed_origins, normalise
-from tests.labproc import free_port, helilab, stop, wait_for
-from tests.labproc import router as start_router
 
 SUBPROTOCOL = f"viser-v{viser.__version__}"
 
 
 @pytest.fixture(scope="module")
-def console():
-    port = free_port()
-    router, ep = start_router()
-    ui = helilab("ui", "--connect", ep, "--port", str(port), "--public-origin", "https://heli.example.org")
-
-    def serving() -> bool:
-        try:
-            return urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=0.5).status == 200
-        except OSError:
-            return False
-
-    wait_for(serving, 30, "the console")
-    yield port
-    stop(ui)
-    stop(router)
+def console(public_console):
+    """The port of a console (on the shared lab) whose public origin is https://heli.example.org."""
+    return public_console.port
 
 
 @pytest.mark.parametrize("origin,ok", [

@@ -6,7 +6,6 @@ websocket. Chromium opens ``https://localhost:<port>`` and the console works thr
 
 from __future__ import annotations
 
-import shutil
 import socket
 import ssl
 import subprocess
@@ -14,8 +13,8 @@ import urllib.request
 
 import pytest
 
-from tests.labproc import Client, free_port, helilab, stop, wait_for
-from tests.labproc import router as start_router
+from tests.labproc import wait_for
+from tests.tiers import need_tool
 
 CADDYFILE = """{{
 	admin off
@@ -31,23 +30,17 @@ https://localhost:{https_port} {{
 
 
 @pytest.fixture(scope="module")
-def proxied(tmp_path_factory):
-    caddy = shutil.which("caddy")
-    if caddy is None:
-        pytest.fail("no caddy: .ci/run installs Debian's caddy package (apt-get install caddy)", pytrace=False)
+def proxied(tmp_path_factory, lab, public_console):
+    """Caddy in front of the shared lab's public console (its own process: only this module needs
+    a proxy): (https port, Caddy's root certificate, the lab's client)."""
+    caddy = need_tool("caddy", "caddy")
     d = tmp_path_factory.mktemp("caddy")
-    console_port, https_port = free_port(), free_port()
-    router, ep = start_router()
-    backend = helilab("backend", "--connect", ep)
-    ui = helilab("ui", "--connect", ep, "--port", str(console_port),
-                 "--public-origin", f"https://localhost:{https_port}")
-    (d / "Caddyfile").write_text(CADDYFILE.format(data=d / "data", https_port=https_port, console_port=console_port))
+    https_port = public_console.https_port
+    (d / "Caddyfile").write_text(CADDYFILE.format(data=d / "data", https_port=https_port,
+                                                  console_port=public_console.port))
     proxy = subprocess.Popen([caddy, "run", "--config", str(d / "Caddyfile"), "--adapter", "caddyfile"],
                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    client = Client(ep)
     try:
-        client.wait_alive()
-
         def up() -> bool:
             with socket.socket() as s:
                 return s.connect_ex(("127.0.0.1", https_port)) == 0
@@ -55,13 +48,10 @@ def proxied(tmp_path_factory):
         wait_for(up, 30, "caddy")
         root = d / "data" / "pki" / "authorities" / "local" / "root.crt"
         wait_for(root.exists, 30, "caddy's internal CA")
-        yield https_port, root, client
+        yield https_port, root, lab.client
     finally:
-        client.close()
         proxy.terminate()
         proxy.wait(10)
-        for p in (ui, backend, router):
-            stop(p)
 
 
 def test_the_certificate_chains_to_caddy_s_internal_ca(proxied):
@@ -85,7 +75,8 @@ def test_chromium_flies_the_console_through_https(proxied, browser):
     page = open_console(browser, f"https://localhost:{port}/", ignore_https_errors=True)
     try:
         assert page.url.startswith("https://")
-        page.locator('[data-badge="disarmed"]').first.wait_for(timeout=30000)   # telemetry reached the page
+        # telemetry reached the page (the shared rig is disarmed, or killed by the test before)
+        page.locator('[data-badge="disarmed"], [data-badge="killed"]').first.wait_for(timeout=30000)
         page.get_by_role("button", name="Arm", exact=True).click()            # and commands reach the rig
         wait_for(lambda: client.latest().armed, 10, "armed through the proxy")
         page.get_by_role("button", name="KILL").click()
