@@ -17,6 +17,7 @@ import shutil
 import signal
 import threading
 import time
+import urllib.parse
 from collections import deque
 from pathlib import Path
 
@@ -25,6 +26,7 @@ import sys
 
 import pytest
 
+from app.web.signin import TOKEN_KEY
 from backend.bus import keys
 from tests.labproc import ROOT, Client, free_port, helilab, stop, wait_for
 
@@ -120,15 +122,22 @@ class Lab:
             wait_for(lambda: _listening(self.endpoint), 60, "the lab's router")
             self.client = Client(self.endpoint, lab_config=self.lab_config)
             self.client.wait_alive(150)      # the backend designs everything first: slow on a busy machine
+            self.initial = self.config(timeout=120)["config"]    # its queryable comes just after the loop
         except Exception as exc:
             raise AssertionError(f"{exc}; helilab up said:\n{self._stop()[-4000:]}") from None
         self.url = f"http://127.0.0.1:{self.port}"
         self.spy = BusSpy(self.client, "cmd/joystick", "cmd/manoeuvre", "cmd/kill", "cmd/arm")
-        self.initial = self.config()["config"]
 
-    def config(self) -> dict:
+    def config(self, timeout: float = 30.0) -> dict:
         """The rig's configuration service's reply: version, configuration, design."""
-        return self.client.query(SHARED_RIG.config, {}, timeout=30)[1]
+        deadline = time.monotonic() + timeout
+        while True:
+            try:
+                return self.client.query(SHARED_RIG.config, None, timeout=10)[1]
+            except TimeoutError:
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.2)
 
     def reset(self) -> None:
         """The rig as the lab started: disarmed (a kill, as the lab's own tests send it), the
@@ -261,12 +270,25 @@ def browser(browser_tier):
 _SIGNED_IN: dict[tuple[str, str], dict] = {}
 
 
+def _session_at(url: str, user: str, session_of: str | None) -> dict | None:
+    """The browser storage that resumes ``user``'s session at ``url``: of this user's last page
+    there, else (``session_of``: another console of the same lab) of their last page at that one."""
+    state = _SIGNED_IN.get((url, user))
+    if state is not None or session_of is None or (session_of, user) not in _SIGNED_IN:
+        return state
+    stored = [item for o in _SIGNED_IN[(session_of, user)].get("origins", []) for item in o.get("localStorage", [])
+              if item["name"] == TOKEN_KEY]
+    origin = "{0.scheme}://{0.netloc}".format(urllib.parse.urlsplit(url))
+    return {"cookies": [], "origins": [{"origin": origin, "localStorage": stored}]} if stored else None
+
+
 def open_console(browser, url: str, user: str = PILOT, password: str = PILOT_PASSWORD, take: bool = True,
-                 fresh: bool = False, **kw):
+                 fresh: bool = False, session_of: str | None = None, **kw):
     """A new page on the console, loaded: signed in as ``user`` (where the console asks; with the
-    session of this user's last page here unless ``fresh``), holding the rig's lease (``take``: it
-    joins the queue and waits for its turn), canvas, panel and the first status drawn."""
-    state = None if fresh else _SIGNED_IN.get((url, user))
+    session of this user's last page here, or at the console ``session_of`` of the same lab, unless
+    ``fresh``), holding the rig's lease (``take``: it joins the queue and waits for its turn),
+    canvas, panel and the first status drawn."""
+    state = None if fresh else _session_at(url, user, session_of)
     ctx = browser.new_context(**({"viewport": DESKTOP} | kw | ({"storage_state": state} if state else {})))
     pg = ctx.new_page()
     pg.goto(url)
@@ -278,7 +300,7 @@ def open_console(browser, url: str, user: str = PILOT, password: str = PILOT_PAS
         sign_in(pg, user, password)
         signed = True
     pg.wait_for_selector("canvas", state="attached", timeout=60000)
-    status.wait_for(timeout=30000)
+    status.wait_for(timeout=90000)            # a loaded machine builds the panel slowly after a sign-in
     if signed and not fresh:
         _SIGNED_IN[(url, user)] = ctx.storage_state()
     close_notices(pg)

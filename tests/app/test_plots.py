@@ -16,7 +16,7 @@ from backend.bus import keys
 from backend.control.metrics import step_metrics
 from backend.control.signals import R_EDOTC
 from plant.signals import EDOT
-from tests.app.conftest import PHONE, open_console, wait_until
+from tests.app.conftest import PHONE, open_console, serving, wait_until
 from tests.labproc import free_port, helilab, stop
 
 K = keys.RigKeys("default")
@@ -218,15 +218,15 @@ def test_plots_come_back_after_the_console_restarts(lab, browser):
     ui = helilab(*args)
     pg = None
     try:
-        wait_until(lambda: _serving(port), timeout=30, what="the console serving")
-        pg = open_console(browser, f"http://127.0.0.1:{port}")
+        wait_until(lambda: serving(port), timeout=60, what="the console serving")
+        pg = open_console(browser, f"http://127.0.0.1:{port}", session_of=lab.url)
         wait_until(lambda: pixels(pg, "Pitch [rad]", BLUE) > 30, what="the pitch plot drawn")
         stop(ui, timeout=15)
         pg.wait_for_timeout(1500)
         # mark what the page drew before: the rig may sit still, so the values alone need not change
         pg.evaluate("() => document.querySelectorAll('.helilab-latest').forEach(e => e.dataset.old = '1')")
         ui = helilab(*args)
-        wait_until(lambda: _serving(port), timeout=60, what="the restarted console serving")
+        wait_until(lambda: serving(port), timeout=60, what="the restarted console serving")
         fresh = pg.locator(".helilab-latest:not([data-old])", has_text="latest")
         wait_until(lambda: fresh.count() == len(PLOTS), timeout=40, what="the plots built again after the reconnect")
         wait_until(lambda: pixels(pg, "Pitch [rad]", BLUE) > 30, timeout=20, what="the plot drawn after the reconnect")
@@ -235,17 +235,6 @@ def test_plots_come_back_after_the_console_restarts(lab, browser):
             pg.context.close()
         text = stop(ui, timeout=15)
     assert "Traceback" not in text, text[-2000:]
-
-
-def _serving(port: int) -> bool:
-    """Whether the console answers an HTTP request (a bare TCP probe would log a failed handshake)."""
-    import urllib.request
-
-    try:
-        with urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=2) as r:
-            return r.status == 200
-    except OSError:
-        return False
 
 
 def test_plots_on_a_phone(lab, browser):

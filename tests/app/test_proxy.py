@@ -67,12 +67,13 @@ def _fetch(ctx: ssl.SSLContext, port: int) -> int:
         return 0
 
 
-def test_chromium_flies_the_console_through_https(proxied, browser):
+def test_chromium_flies_the_console_through_https(lab, proxied, browser):
     from tests.app.conftest import open_console
 
     port, _, client = proxied
-    # Caddy's internal CA is not in Chromium's store; the chain itself is checked above
-    page = open_console(browser, f"https://localhost:{port}/", ignore_https_errors=True)
+    # Caddy's internal CA is not in Chromium's store; the chain itself is checked above. The page
+    # resumes the pilot's session of the lab's own console (when there is one) as a reload would
+    page = open_console(browser, f"https://localhost:{port}/", ignore_https_errors=True, session_of=lab.url)
     try:
         assert page.url.startswith("https://")
         # telemetry reached the page (the shared rig is disarmed, or killed by the test before)

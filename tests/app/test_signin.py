@@ -22,6 +22,10 @@ from tests.labproc import ROOT
 RIG_NODES = re.compile(r"^/(rig|ghost_estimate|ghost_reference|table|pilot)(/|$)")
 
 
+SIGNED_STATE = {"CylinderMessage", "GuiUplotMessage", "SetOrientationMessage"}   # a signed-in page's scene, plots
+FRAMES = 50                     # messages a signed-in page gets in about a second of flight
+
+
 def rig_state(raw: RawPage) -> set[str]:
     """The types of the messages ``raw`` got that carry rig state: scene nodes of the rig, plots."""
     with raw._lock:
@@ -45,12 +49,14 @@ def test_a_page_that_never_signs_in_gets_the_form_and_no_rig_state(lab, browser)
         pg.get_by_role("button", name="Sign in").wait_for(timeout=30000)
         signed.sign_in(PILOT, PILOT_PASSWORD)
         wait_until(lambda: raw.find("GuiButtonMessage", "Sign in") is not None, 30, "the raw page's form")
-        time.sleep(4.0)                                      # the rig flies on meanwhile: telemetry, status
+        # the rig flies on meanwhile: the signed-in page gets its scene and plots, then a second of
+        # telemetry frames more (every message to the pages goes out to both at once)
+        wait_until(lambda: SIGNED_STATE <= rig_state(signed), 30, "the signed-in page's scene and plots")
+        n = len(signed.messages)
+        wait_until(lambda: len(signed.messages) >= n + FRAMES, 30, f"{FRAMES} more messages to the signed-in page")
         got = raw.types()
         assert "GuiButtonMessage" in got and "GuiTextMessage" in got, got          # the form
         assert rig_state(raw) == set(), f"rig state sent before sign-in: {sorted(got)}"
-        assert {"CylinderMessage", "GuiUplotMessage", "SetOrientationMessage"} <= rig_state(signed), \
-            f"the signed-in page got no scene or plots: {sorted(signed.types())}"
         assert raw.find("GuiButtonMessage", "Arm") is None, "motor controls sent before sign-in"
         for absent in ("Arm", "KILL", "Record", "Apply"):
             assert pg.get_by_role("button", name=absent, exact=True).count() == 0, absent

@@ -22,6 +22,7 @@ from tests.labproc import free_port, helilab, stop
 LIVE = 'iframe[data-camera="live"]'
 NONE = '[data-camera="none"]'
 DT = 0.002                     # the loop's period [s] (500 Hz)
+RECORDED_FRAMES = 50           # the replay test's recording: 5 s of the camera's recorded frames (10 a second)
 
 
 class Camera:
@@ -29,13 +30,18 @@ class Camera:
     lab's data folder, where the key of the console's signed links is), on a free port."""
 
     def __init__(self, lab) -> None:
-        self.port = free_port()
+        self.lab = lab
+        self.start()
+
+    def start(self) -> None:
+        """Start the service (again, after a kill: on a new port), and wait until it serves its player."""
+        lab, self.port = self.lab, free_port()
         self.proc = helilab("camera", "--connect", lab.endpoint, "--lab-config", str(lab.lab_config),
                             "--data", str(lab.data), "--source", "test", "--port", str(self.port))
         self.out: list[str] = []
         read_lines(self.proc, self.out)
         wait_until(lambda: any("player at" in ln for ln in self.out) or self.proc.poll() is not None,
-                   timeout=30, what="the camera service")
+                   timeout=60, what="the camera service")
         assert self.proc.poll() is None, "".join(self.out)
 
     def close(self) -> None:
@@ -163,25 +169,32 @@ def test_killing_the_camera_shows_no_video_within_2_s_and_the_loop_flies_on(lab,
         span = time.monotonic() - t0
         assert ticks > 0.8 * span / DT, f"the loop slowed while the camera died: {ticks} ticks in {span:.1f} s"
         assert not [e for e in lab.client.events if e.get("event") == "stalled"]
-        # a camera started again brings the video back
-        again = Camera(lab)
-        try:
-            pg.locator(LIVE).wait_for(timeout=15000)
-            assert pg.locator('[data-badge="camera offline"]').count() == 0
-        finally:
-            again.close()
+        # a camera started again brings the video back (the module's camera from then on)
+        camera.start()
+        pg.locator(LIVE).wait_for(timeout=15000)
+        wait_until(lambda: pg.locator('[data-badge="camera offline"]').count() == 0, 10, "the camera back online")
     finally:
         pg.context.close()
 
 
-def test_the_replay_console_plays_the_recorded_video(lab, browser, tmp_path):
-    cam = Camera(lab)
+def test_the_replay_console_plays_the_recorded_video(lab, browser, camera, tmp_path):
+    if camera.proc.poll() is not None:             # killed by a test before: this one needs it
+        camera.start()
     rec = helilab("record", "--connect", lab.endpoint, "--lab-config", str(lab.lab_config), "--out", str(tmp_path))
+    said: list[str] = []
+    read_lines(rec, said)
+    frames: list[float] = []
+    sub = lab.client.session.declare_subscriber(keys.RigKeys("default").camera_image,
+                                                lambda s: frames.append(time.monotonic()))
     try:
-        time.sleep(5.0)
+        wait_until(lambda: any("writing" in ln for ln in said) or rec.poll() is not None, 60, "the recorder writing")
+        t0 = time.monotonic()
+        # 5 s of the camera's recorded frames (10 a second) once the recorder writes: 50 s at 0.1x
+        wait_until(lambda: len([t for t in frames if t >= t0]) >= RECORDED_FRAMES, 30, "5 s of recorded frames")
     finally:
-        stop(rec)
-        cam.close()
+        sub.undeclare()
+        rec.send_signal(signal.SIGINT)
+        rec.wait(20)
     files = sorted(tmp_path.glob("*.mcap"))
     assert files, "no recording"
     port = free_port()
