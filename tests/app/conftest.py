@@ -118,8 +118,9 @@ class Lab:
         self._reader = read_lines(self.proc, self.lines)
         self.lab_config = self.data / "lab-access.json"
         try:
-            wait_for(self.lab_config.exists, 30, "the lab access file")
-            wait_for(lambda: _listening(self.endpoint), 60, "the lab's router")
+            # deadlines for a loaded machine, where a part's imports alone can take a minute
+            wait_for(self.lab_config.exists, 60, "the lab access file")
+            wait_for(lambda: _listening(self.endpoint), 150, "the lab's router")
             self.client = Client(self.endpoint, lab_config=self.lab_config)
             self.client.wait_alive(150)      # the backend designs everything first: slow on a busy machine
             self.initial = self.config(timeout=120)["config"]    # its queryable comes just after the loop

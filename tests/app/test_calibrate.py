@@ -39,7 +39,7 @@ def calib_lab(tmp_path_factory, lab):
     ui = None
     try:
         try:
-            client.wait_alive(120)
+            client.wait_alive(240)        # its loop and designs: minutes on a machine this loaded
         except TimeoutError:
             raise AssertionError(f"the backend did not come alive: {stop(backend)[-2000:]}") from None
         ui = helilab("ui", "--rig", str(rig), *net, "--port", str(port))
