@@ -397,7 +397,7 @@ def number_box(pg, label: str, nth: int = 0):
 
 
 @pytest.fixture(scope="module")
-def page(lab, browser):
+def page(browser, lab):                  # the browser first: without Chromium no lab is started
     pg = open_console(browser, lab.url)
     yield pg
     pg.context.close()

@@ -12,9 +12,11 @@ import re
 import time
 import tomllib
 
+import numpy as np
 import pytest
 
 from backend.bus import keys
+from backend.runtime.calibration import REST_RATE
 from plant.params import params_from_dict
 from tests.app.conftest import CALIB_RIG, PHONE, click, close_notices, number_box, open_console, serving, wait_until
 from tests.labproc import Client, free_port, helilab, stop, wait_for
@@ -23,6 +25,7 @@ from tests.runtime.test_calibration import NOISE, TRUE_VS, rig_files, true_trim
 
 K = keys.RigKeys(CALIB_RIG)
 LEVEL_S = 6                           # seconds of level flight per measurement
+
 
 
 @pytest.fixture(scope="module")
@@ -97,6 +100,18 @@ def last_refusal(pg) -> str:
     return loc.first.inner_text() if loc.count() else ""
 
 
+def at_rest(c: Client, seconds: float = 1.2) -> bool:
+    """The last ``seconds`` of telemetry (at least that long) show the arm still, as the wizard's
+    zero asks: no reading's slope reaches ``REST_RATE``."""
+    now = time.monotonic()
+    got = [(t, tm.y) for t, tm in list(c.telemetry) if t >= now - seconds]
+    if not got or got[0][0] > now - seconds + 0.1:
+        return False
+    t = np.array([g[0] for g in got])
+    ys = np.array([g[1] for g in got])
+    return bool(np.all(np.abs(np.polyfit(t - t[0], ys, 1)[0]) < REST_RATE)) if len(t) > 10 else False
+
+
 def state(c: Client) -> dict:
     return c.query(K.calibration, {})[1]["state"]
 
@@ -109,7 +124,7 @@ def test_a_person_walks_the_wizard_and_saves_the_rig(browser, calib_lab):
         pg.get_by_text("Calibration", exact=True).click()
         pg.get_by_role("button", name="Zero encoders").wait_for(timeout=10000)
         assert "V_s* 6.880 V" in wizard_text(pg, "^rig file")
-        pg.wait_for_timeout(1200)                                    # the arm at rest for a second
+        wait_until(lambda: at_rest(c), 30, "the arm at rest for a second")
         rest = press_until(pg, "Zero encoders", "^zeroed at", c)
         assert "zeroed at" in rest and "not steady" not in rest, rest
         at_rest = state(c)["steps"]["rest"]                      # the arm on its table stop, -29.5 degrees
