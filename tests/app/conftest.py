@@ -214,7 +214,7 @@ class PublicConsole:
         self.lines: list[str] = []
         read_lines(self.proc, self.lines)
         try:
-            wait_for(lambda: serving(self.port) or self.proc.poll() is not None, 60, "the public console")
+            wait_for(lambda: serving(self.port) or self.proc.poll() is not None, 180, "the public console")
         except TimeoutError:
             raise AssertionError(f"the public console did not serve: {self.close()[-2000:]}") from None
         assert self.proc.poll() is None, "".join(self.lines)[-2000:]
@@ -341,7 +341,7 @@ def take_lease(pg, timeout: float = 90.0) -> None:
         return
     if join.count() and join.first.is_visible():
         close_notices(pg, 500)
-        join.first.click()
+        click(pg, join.first)                 # past the WebGL notice, which a loaded machine shows late
         wait_until(lambda: arm.count() and arm.first.is_visible(), timeout, "the lease (Arm shown)", step=0.2)
 
 

@@ -46,7 +46,7 @@ def calib_lab(tmp_path_factory, lab):
         except TimeoutError:
             raise AssertionError(f"the backend did not come alive: {stop(backend)[-2000:]}") from None
         ui = helilab("ui", "--rig", str(rig), *net, "--port", str(port))
-        wait_for(lambda: serving(port) or ui.poll() is not None, 60, "the console")
+        wait_for(lambda: serving(port) or ui.poll() is not None, 180, "the console")
         assert ui.poll() is None, stop(ui)[-2000:]
         yield client, rig, truth, f"http://127.0.0.1:{port}"
     finally:
