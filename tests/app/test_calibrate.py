@@ -9,52 +9,51 @@ would), because the page's stick cannot be steered by feedback that long from th
 from __future__ import annotations
 
 import re
-import socket
 import time
 import tomllib
 
+import numpy as np
 import pytest
 
 from backend.bus import keys
+from backend.runtime.calibration import REST_RATE
 from plant.params import params_from_dict
-from tests.app.conftest import PHONE, close_notices, number_box, open_console, wait_until
-from tests.labproc import Client, helilab, router, stop, wait_for
+from tests.app.conftest import CALIB_RIG, PHONE, click, close_notices, number_box, open_console, serving, wait_until
+from tests.labproc import Client, free_port, helilab, stop, wait_for
 from tests.runtime.calib_pilot import LevelPilot
 from tests.runtime.test_calibration import NOISE, TRUE_VS, rig_files, true_trim
-from tests.labproc import free_port
 
-K = keys.RigKeys("calibtest")
+K = keys.RigKeys(CALIB_RIG)
 LEVEL_S = 6                           # seconds of level flight per measurement
 
 
+
 @pytest.fixture(scope="module")
-def calib_lab(tmp_path_factory):
+def calib_lab(tmp_path_factory, lab):
+    """A second rig on the shared lab's router (which lists it): a backend whose rig file the wizard
+    rewrites and whose simulated truth differs from that file, and an open console for it. Its
+    own processes: the shared rig flies the repository's rig file, which no test may rewrite."""
     tmp = tmp_path_factory.mktemp("calibui")
-    rig, truth = rig_files(tmp)
-    rt, endpoint = router()
+    rig, truth = rig_files(tmp, CALIB_RIG)
+    net = ("--connect", lab.endpoint, "--lab-config", str(lab.lab_config))
     port = free_port()
-    backend = helilab("backend", "--connect", endpoint, "--rig", str(rig), "--sim-truth", str(truth))
-    client = Client(endpoint, "calibtest")
+    backend = helilab("backend", *net, "--rig", str(rig), "--sim-truth", str(truth))
+    client = Client(lab.endpoint, CALIB_RIG, lab_config=lab.lab_config)
     ui = None
     try:
         try:
-            client.wait_alive(120)
+            client.wait_alive(240)        # its loop and designs: minutes on a machine this loaded
         except TimeoutError:
             raise AssertionError(f"the backend did not come alive: {stop(backend)[-2000:]}") from None
-        ui = helilab("ui", "--rig", str(rig), "--connect", endpoint, "--port", str(port))
-
-        def serving() -> bool:
-            with socket.socket() as s:
-                return s.connect_ex(("127.0.0.1", port)) == 0
-
-        wait_for(serving, 30, "the console")
+        ui = helilab("ui", "--rig", str(rig), *net, "--port", str(port))
+        wait_for(lambda: serving(port) or ui.poll() is not None, 180, "the console")
+        assert ui.poll() is None, stop(ui)[-2000:]
         yield client, rig, truth, f"http://127.0.0.1:{port}"
     finally:
         client.close()
         if ui is not None:
             stop(ui)
         stop(backend)
-        stop(rt)
 
 
 def wizard_text(pg, pattern: str, timeout: float = 90.0, c: Client | None = None) -> str:
@@ -101,6 +100,18 @@ def last_refusal(pg) -> str:
     return loc.first.inner_text() if loc.count() else ""
 
 
+def at_rest(c: Client, seconds: float = 1.2) -> bool:
+    """The last ``seconds`` of telemetry (at least that long) show the arm still, as the wizard's
+    zero asks: no reading's slope reaches ``REST_RATE``."""
+    now = time.monotonic()
+    got = [(t, tm.y) for t, tm in list(c.telemetry) if t >= now - seconds]
+    if not got or got[0][0] > now - seconds + 0.1:
+        return False
+    t = np.array([g[0] for g in got])
+    ys = np.array([g[1] for g in got])
+    return bool(np.all(np.abs(np.polyfit(t - t[0], ys, 1)[0]) < REST_RATE)) if len(t) > 10 else False
+
+
 def state(c: Client) -> dict:
     return c.query(K.calibration, {})[1]["state"]
 
@@ -113,7 +124,7 @@ def test_a_person_walks_the_wizard_and_saves_the_rig(browser, calib_lab):
         pg.get_by_text("Calibration", exact=True).click()
         pg.get_by_role("button", name="Zero encoders").wait_for(timeout=10000)
         assert "V_s* 6.880 V" in wizard_text(pg, "^rig file")
-        pg.wait_for_timeout(1200)                                    # the arm at rest for a second
+        wait_until(lambda: at_rest(c), 30, "the arm at rest for a second")
         rest = press_until(pg, "Zero encoders", "^zeroed at", c)
         assert "zeroed at" in rest and "not steady" not in rest, rest
         at_rest = state(c)["steps"]["rest"]                      # the arm on its table stop, -29.5 degrees
@@ -121,9 +132,9 @@ def test_a_person_walks_the_wizard_and_saves_the_rig(browser, calib_lab):
         pg.get_by_role("button", name="Feed-forward").click()
         wait_until(lambda: c.status and c.status[-1]["mode"] == "feedforward", 10, "feed-forward")
         close_notices(pg)                           # the toolkit's WebGL notice can come late, over Arm
-        pg.get_by_role("button", name="Arm", exact=True).click()
+        click(pg, pg.get_by_role("button", name="Arm", exact=True))
         wait_until(lambda: c.status[-1]["armed"], 10, "armed")
-        pilot = LevelPilot(c, "calibtest", joystick=True)
+        pilot = LevelPilot(c, CALIB_RIG, joystick=True)
         pilot.start()
         try:
             # six seconds of level flight per measurement rather than the default fifteen (within
@@ -146,7 +157,7 @@ def test_a_person_walks_the_wizard_and_saves_the_rig(browser, calib_lab):
         assert got["trim"]["value"] == pytest.approx(true_trim(truth), rel=0.10), got["trim"]
         assert f"{got['hover']['value']:.3f} V" in hover and f"{got['trim']['value']:.3f} V" in trim
         close_notices(pg)
-        pg.get_by_role("button", name="KILL").first.click()
+        click(pg, pg.get_by_role("button", name="KILL").first)
         wait_until(lambda: not c.status[-1]["armed"], 10, "killed")
         before = c.query(K.config, {})[1]["design"]
         pg.get_by_role("button", name="Review").click()
