@@ -56,6 +56,8 @@ class LeasePolicy:
 
 @dataclass(frozen=True)
 class Booking:
+    """A group's slot, ``t_from`` to ``t_to`` on the book's clock (the one its methods' ``now`` is on)."""
+
     group: str
     t_from: float
     t_to: float

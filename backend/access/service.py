@@ -21,6 +21,10 @@ Replies are ``{"ok": true, ...}`` or ``{"ok": false, "error": {"code", "message"
 tampered, used), ``role`` (not allowed for this user), ``malformed``. Ending a lease sends the rig
 ``cmd/manoeuvre`` ``land`` with the landing epoch; the next user gets the rig once its status says
 it is disarmed.
+
+Leases count on ``clock`` (:func:`time.monotonic`: a wall clock set back or forward ends no lease);
+invites, guest sessions, bookings and the audit trail are in wall time (``wall``). A test passes
+clocks of its own and steps :meth:`AccessService.tick` instead of waiting.
 """
 
 from __future__ import annotations
@@ -58,11 +62,16 @@ def _error(code: str, message: str) -> dict[str, Any]:
 
 
 class AccessService:
-    """Sign-in and leases for ``rigs``; every method that changes a lease acts on the rig through the bus."""
+    """Sign-in and leases for ``rigs``; every method that changes a lease acts on the rig through the bus.
+
+    ``clock`` [s] times the leases (slot, idle, grace, claim, landing); ``wall`` [epoch s] reads
+    invites, bookings and the audit's times.
+    """
 
     def __init__(self, session: zenoh.Session, db: LabDB, rigs: list[str], secret: bytes,
-                 policy: LeasePolicy = LeasePolicy(), clock: Callable[[], float] = time.time) -> None:
-        self.session, self.db, self.secret, self.clock = session, db, secret, clock
+                 policy: LeasePolicy = LeasePolicy(), clock: Callable[[], float] = time.monotonic,
+                 wall: Callable[[], float] = time.time) -> None:
+        self.session, self.db, self.secret, self.clock, self.wall = session, db, secret, clock, wall
         self.books = {r: LeaseBook(r, policy) for r in rigs}
         self.armed: dict[str, bool] = {r: False for r in rigs}       # from each rig's status
         self.manoeuvre: dict[str, str] = {r: "" for r in rigs}
@@ -113,7 +122,7 @@ class AccessService:
         """Write an audit entry, and publish it on the rig's ``access/event``."""
         self.db.audit(user, rig, action, detail)
         if rig in self._events:
-            event = {"user": str(user)[:80], "rig": rig, "time": self.clock(), "action": str(action)[:40],
+            event = {"user": str(user)[:80], "rig": rig, "time": self.wall(), "action": str(action)[:40],
                      "detail": detail or {}}
             try:
                 data = to_json(event)
@@ -139,7 +148,14 @@ class AccessService:
                 self._audit(who, rig, "recording_stopped", {"file": was})
 
     def _publish(self, rig: str) -> None:
-        self._pubs[rig].put(to_json(self.books[rig].view(self.clock())))
+        self._pubs[rig].put(to_json(self._view(self.books[rig], self.clock())))
+
+    def _view(self, book: LeaseBook, now: float) -> dict[str, Any]:
+        """The book's view at lease-clock ``now``, its next booking in wall time as consoles show it."""
+        view = book.view(now)
+        if "next_booking" in view:
+            view["next_booking"] += self.wall() - now
+        return view
 
     def _act(self, rig: str, actions: list[tuple]) -> None:
         """Carry out a lease book's actions on the rig, and write them down."""
@@ -165,17 +181,24 @@ class AccessService:
 
     def _run(self) -> None:
         while not self._stop.wait(PUBLISH_EVERY_S):
+            self.tick()
+
+    def tick(self) -> None:
+        """Expiry, idle, grace, claim, booked slots and landings of every rig at the clock's now
+        (the service's thread does this every :data:`PUBLISH_EVERY_S`)."""
+        with self._lock:                     # now read under the lock: no tick acts at a time already past
             now = self.clock()
-            with self._lock:
-                for rig, book in self.books.items():
-                    book.bookings = [Booking(b["grp"], b["t_from"], b["t_to"]) for b in self.db.bookings(rig, now)]
-                    acts = book.tick(now)
-                    if book.state == "landing" and not self.armed[rig]:
-                        acts += book.landed(now)
-                    elif book.state == "landing" and self.manoeuvre[rig] != "land":
-                        self._land(rig)      # not landing yet (the epoch was not heard in time): again
-                    self._act(rig, acts)
-                    self._publish(rig)
+            shift = self.wall() - now        # the lab's bookings are in wall time, the books on the lease clock
+            for rig, book in self.books.items():
+                book.bookings = [Booking(b["grp"], b["t_from"] - shift, b["t_to"] - shift)
+                                 for b in self.db.bookings(rig, now + shift)]
+                acts = book.tick(now)
+                if book.state == "landing" and not self.armed[rig]:
+                    acts += book.landed(now)
+                elif book.state == "landing" and self.manoeuvre[rig] != "land":
+                    self._land(rig)      # not landing yet (the epoch was not heard in time): again
+                self._act(rig, acts)
+                self._publish(rig)
 
     def close(self) -> None:
         self._stop.set()
@@ -197,12 +220,12 @@ class AccessService:
                 self._audit(user["name"], rig, "signed_out")
             return {"ok": True}
         if "invite" in body:
-            claims = read_invite(self.secret, str(body["invite"]), self.clock())
+            claims = read_invite(self.secret, str(body["invite"]), self.wall())
             if claims["rig"] != rig or not self.db.use_invite(claims["jti"]):
                 return _error("token", "the invite was used already or is for another rig")
             name = f"guest-{claims['jti'][:8].replace('_', 'x').replace('-', 'x').lower()}"
             uid = self.db.add_user(name, "student", claims["group"])
-            token = self.db.create_session(uid, min(GUEST_TTL_S, claims["to"] - self.clock()))
+            token = self.db.create_session(uid, min(GUEST_TTL_S, claims["to"] - self.wall()))
             self._audit(name, rig, "signed_in", {"by": "invite", "group": claims["group"], "client": client})
             return {"ok": True, "token": token, "user": self._public(self.db.user(name))}
         user = self.db.authenticate(str(body.get("name", ""))[:100], str(body.get("password", ""))[:300], client)
@@ -263,5 +286,5 @@ class AccessService:
             else:
                 return _error("malformed", f"unknown request {str(do)[:40]!r}")
             self._act(rig, acts)
-            view = book.view(now)
+            view = self._view(book, now)
         return {"ok": True, "lease": view, "place": book.place(user["name"], now), "user": self._public(user)}

@@ -1,8 +1,8 @@
 """Hostile input in every field the lab's access takes: sign-in, join, hand_to, audit filters, tokens, invites,
 CSV imports. Each gets a clear refusal, the database keeps every table and row, and the lab works on.
 
-The lease authority runs in this process on a real Zenoh session (with a clock the tests move), and
-every request goes through its queryables, as a console's would.
+The lease authority runs in this process on the peer of an in-process pair of Zenoh sessions (with a
+clock the tests move), and every request goes from the client through its queryables, as a console's would.
 """
 
 from __future__ import annotations
@@ -14,9 +14,8 @@ import pytest
 from backend.access.db import LabDB
 from backend.access.service import AccessService, access_keys
 from backend.access.tokens import make_invite
-from backend.bus.session import open_session
 from backend.cli import main
-from tests.labproc import free_port
+from tests.access.conftest import FakeClock
 
 AK = access_keys("default")
 SECRET = b"a lab secret of thirty-two bytes"
@@ -25,24 +24,16 @@ SQL = ["'; DROP TABLE users; --", "\" OR 1=1 --", "ann' --", "x'); DELETE FROM s
 HOSTILE = SQL + ["x" * 10_000, "ä" * 5_000, "", None, 3, 1.5, True, [], {}, ["ann"], {"name": "ann"}]
 
 
-class Clock:
-    def __init__(self) -> None:
-        self.t = 1_800_000_000.0
-
-    def __call__(self) -> float:
-        return self.t
-
-
 @pytest.fixture(scope="module")
-def lab(tmp_path_factory):
-    clock = Clock()
+def lab(tmp_path_factory, bus_pair):
+    clock = FakeClock(1_800_000_000.0)            # the wall clock of the database, invites and leases alike
     db = LabDB(tmp_path_factory.mktemp("hostile") / "lab.db", clock=clock)
     db.add_user("ann", "student", "g1", "", "ann's password")
     db.add_user("tess", "ta", "", "", "tess's password")
-    with open_session("peer", listen=[f"tcp/127.0.0.1:{free_port()}"]) as s:
-        svc = AccessService(s, db, ["default"], SECRET, clock=clock)
-        yield s, db, clock
-        svc.close()
+    peer, client = bus_pair
+    svc = AccessService(peer, db, ["default"], SECRET, clock=clock, wall=clock)
+    yield client, db, clock
+    svc.close()
     db.close()
 
 

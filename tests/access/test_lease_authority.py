@@ -1,0 +1,259 @@
+"""The lease authority on an in-process bus with clocks the tests move: sign-in, the queue, the
+hand-over after a landing, and every way a lease ends (slot, idle, grace, claim, a booked slot).
+
+The service runs in this process on the peer of an in-process pair of Zenoh sessions; every
+request goes from the client through its queryables, as a console's would. Leases count on a fake
+monotonic clock, invites, bookings and the audit on a fake wall clock: the tests step
+:meth:`AccessService.tick` instead of waiting. ``test_access_service.py`` runs each rule once in
+real time against the real ``helilab access`` process.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+
+import pytest
+import zenoh
+
+from backend.access.db import LabDB
+from backend.access.leases import LeasePolicy
+from backend.access.service import AccessService, access_keys
+from backend.bus.keys import RigKeys
+from backend.bus.messages import to_json
+from tests.access.conftest import FakeClock
+from tests.labproc import ask, wait_for
+
+SECRET = b"a lab secret of thirty-two bytes"
+POLICY = LeasePolicy()               # the lab's own: 20 min slots, 3 min idle, 10 s grace, 60 s claim
+RIGS = itertools.count(1)
+
+
+@dataclass
+class Authority:
+    """A lease authority of its own rig (no test hears another's), and what the client hears of it."""
+
+    svc: AccessService
+    db: LabDB
+    client: zenoh.Session
+    clock: FakeClock
+    wall: FakeClock
+    rig: str
+    heard: dict[str, list[dict]] = field(default_factory=lambda: {"lease": [], "manoeuvre": [], "event": []})
+
+    @property
+    def keys(self) -> RigKeys:
+        return RigKeys(self.rig)
+
+    @property
+    def ak(self) -> dict[str, str]:
+        return access_keys(self.rig)
+
+    def later(self, seconds: float) -> None:
+        """Both clocks move on ``seconds``, and the service ticks."""
+        self.clock.advance(seconds)
+        self.wall.advance(seconds)
+        self.svc.tick()
+
+    def signin(self, name: str, client: str = "t") -> dict:
+        return ask(self.client, self.ak["signin"], {"name": name, "password": f"{name}'s password", "client": client})
+
+    def request(self, token: str, do: str, **extra) -> dict:
+        return ask(self.client, self.ak["request"], {"token": token, "do": do, **extra})
+
+    def view(self) -> dict:
+        """The lease as the authority holds it now."""
+        return self.svc.books[self.rig].view(self.clock())
+
+    def lease(self) -> dict:
+        """The lease as last published: the one a console shows."""
+        return self.heard["lease"][-1]
+
+    def published(self, cond, what: str) -> None:
+        """Wait until the lease published on the bus is as ``cond`` says."""
+        wait_for(lambda: self.heard["lease"] and cond(self.lease()), 5, what)
+
+    def ended(self, why: str, what: str) -> None:
+        """Wait until the published lease has ended, ``why`` said."""
+        self.published(lambda v: v["state"] != "leased" and v["ended_why"] == why, what)
+        assert self.lease()["ended_why"] == why
+
+
+@pytest.fixture
+def authority(bus_pair, tmp_path) -> Iterator[Authority]:
+    peer, client = bus_pair
+    rig = f"authority{next(RIGS)}"
+    clock, wall = FakeClock(5000.0), FakeClock(1_800_000_000.0)
+    db = LabDB(tmp_path / "lab.db", clock=wall)
+    db.add_user("ann", "student", "g1", "", "ann's password")
+    db.add_user("bob", "student", "g2", "", "bob's password")
+    db.add_user("tess", "ta", "", "", "tess's password")
+    a = Authority(None, db, client, clock, wall, rig)          # type: ignore[arg-type]  (the service next)
+    subs = [client.declare_subscriber(key, lambda s, into=into: a.heard[into].append(json.loads(s.payload.to_bytes())))
+            for into, key in (("lease", a.ak["lease"]), ("manoeuvre", a.keys.manoeuvre), ("event", a.ak["event"]))]
+    a.svc = AccessService(peer, db, [rig], SECRET, POLICY, clock=clock, wall=wall)
+    a.svc.tick()
+    try:
+        a.published(lambda v: v["state"] == "free", "the lease authority's first lease")
+        yield a
+    finally:
+        a.svc.close()
+        for sub in subs:
+            sub.undeclare()
+        db.close()
+
+
+def test_sign_in_says_the_same_for_a_wrong_name_and_a_wrong_password(authority):
+    console = authority.client
+    wrong_pw = ask(console, authority.ak["signin"], {"name": "ann", "password": "nope nope", "client": "t1"})
+    wrong_name = ask(console, authority.ak["signin"], {"name": "zoe", "password": "nope nope", "client": "t1"})
+    assert wrong_pw == wrong_name == {"ok": False, "error": {"code": "signin", "message": "wrong name or password"}}
+    for bad in (b"not json", b"[" * 100_000, to_json({"name": "x" * 10_000})):
+        got = None
+        for reply in console.get(authority.ak["signin"], payload=bad, timeout=5.0):
+            got = json.loads((reply.ok or reply.err).payload.to_bytes())
+        assert got and got["ok"] is False and got["error"]["code"] in ("malformed", "signin")
+
+
+def test_a_lease_is_granted_queued_and_handed_over_after_a_landing(authority):
+    a = authority
+    ann, bob = a.signin("ann", "t2"), a.signin("bob", "t3")
+    assert ann["ok"] and bob["ok"] and ann["user"]["role"] == "student"
+    assert ask(a.client, a.ak["signin"], {"resume": ann["token"]})["user"]["name"] == "ann"    # a reload
+    got = a.request(ann["token"], "join")
+    assert got["lease"]["operator"] == "ann" and got["lease"]["state"] == "leased"
+    epoch = got["lease"]["epoch"]
+    got = a.request(bob["token"], "join")
+    assert got["place"] == 1 and got["lease"]["queue"] == ["bob"]
+    assert a.request(bob["token"], "end")["error"]["code"] == "role"
+    # the rig says it flies: the lease ends, a landing is asked for, and bob waits until it is down
+    a.client.put(a.keys.status, to_json({"armed": True, "manoeuvre": ""}))
+    wait_for(lambda: a.svc.armed[a.rig], 5, "the rig's status heard")
+    n = len(a.heard["manoeuvre"])
+    a.request(ann["token"], "leave")
+    wait_for(lambda: len(a.heard["manoeuvre"]) > n, 5, "the landing")
+    assert a.heard["manoeuvre"][-1]["name"] == "land"
+    a.later(5.0)
+    assert a.view()["state"] == "landing"     # nobody gets the rig in the air
+    a.client.put(a.keys.status, to_json({"armed": False, "manoeuvre": ""}))
+    wait_for(lambda: not a.svc.armed[a.rig], 5, "the rig down and disarmed")
+    a.later(0.5)
+    a.published(lambda v: v["operator"] == "bob", "bob's lease")
+    assert a.lease()["epoch"] > epoch + 1
+    ask(a.client, a.ak["signin"], {"signout": bob["token"]})
+    assert a.request(bob["token"], "leave")["error"]["code"] == "token"
+    actions = [e["action"] for e in a.db.audit_entries(rig=a.rig)]
+    for action in ("signed_in", "lease_granted", "lease_ended", "signed_out"):
+        assert action in actions
+
+
+def test_the_operator_going_away_ends_the_lease_after_the_grace_period(authority):
+    a = authority
+    tess = a.signin("tess", "t4")["token"]
+    a.request(tess, "browsers", count=1)                    # her page, as a console says
+    assert a.request(tess, "join")["lease"]["operator"] == "tess"
+    a.later(POLICY.idle_s / 2)
+    a.request(tess, "browsers", count=0)
+    a.later(POLICY.grace_s - 0.5)
+    assert a.view()["state"] == "leased" and a.view()["operator"] == "tess"       # within the grace period
+    a.later(0.5)
+    a.ended("operator left", "the grace period to end the lease")
+    assert a.request(tess, "browsers", count="x")["ok"] is False
+
+
+def test_a_browser_back_within_the_grace_period_keeps_the_lease(authority):
+    a = authority
+    ann = a.signin("ann")["token"]
+    a.request(ann, "browsers", count=1)
+    a.request(ann, "join")
+    a.request(ann, "browsers", count=0)
+    a.later(POLICY.grace_s - 1)
+    a.request(ann, "browsers", count=2)                    # a reload: her page is back
+    a.later(POLICY.grace_s * 3)
+    assert a.view()["state"] == "leased" and a.view()["operator"] == "ann"
+
+
+def test_a_lease_ends_when_its_slot_does_after_a_warning(authority):
+    a = authority
+    ann = a.signin("ann")["token"]
+    a.request(ann, "browsers", count=1)
+    a.request(ann, "join")
+    for _ in range(int(POLICY.slot_s // 60) - 1):           # she flies on: only the slot ends it
+        a.later(60.0)
+        a.request(ann, "input")
+    a.later(60.0 - 1)
+    assert a.view()["state"] == "leased" and a.view()["time_left_s"] == pytest.approx(1.0)
+    assert [e["detail"]["s_left"] for e in a.db.audit_entries(rig=a.rig) if e["action"] == "lease_warned"] \
+        == [round(POLICY.warn_s)]
+    a.later(1.0)
+    a.ended("expired", "the slot's end")
+
+
+def test_a_lease_without_input_ends_after_the_idle_limit(authority):
+    a = authority
+    ann = a.signin("ann")["token"]
+    a.request(ann, "browsers", count=1)
+    a.request(ann, "join")
+    a.later(POLICY.idle_s - 1)
+    assert a.view()["state"] == "leased"
+    a.request(ann, "browsers", count=1)                    # an open page is no input
+    a.later(1.0)
+    a.ended("idle", "the idle lease to end")
+
+
+def test_a_user_granted_the_rig_with_no_console_open_has_the_claim_period(authority):
+    a = authority
+    bob = a.signin("bob")["token"]
+    assert a.request(bob, "join")["lease"]["operator"] == "bob"       # queued from the lobby: no console
+    a.later(POLICY.claim_after_s - 1)
+    assert a.view()["state"] == "leased"
+    a.later(1.0)
+    a.ended("not claimed", "the unclaimed lease to end")
+
+
+def test_a_booking_in_wall_time_takes_the_rig_at_its_start_and_a_wall_clock_jump_ends_no_lease(authority):
+    a = authority
+    start = a.wall() + 600
+    a.db.add_booking("g2", a.rig, start, start + 3600, "tess")
+    a.svc.tick()                                            # the authority reads the bookings as it ticks
+    ann = a.signin("ann")["token"]
+    a.request(ann, "browsers", count=1)
+    view = a.request(ann, "join")["lease"]
+    assert view["operator"] == "ann" and view["next_booking"] == pytest.approx(start)      # wall time, shown
+    a.wall.t += 7 * 3600                                    # the wall clock set on past the booking's end ...
+    a.svc.tick()
+    assert a.view()["state"] == "leased"                   # ... ends no lease: leases count on their own clock
+    a.wall.t -= 7 * 3600
+    assert a.view()["state"] == "leased"
+    for _ in range(9):
+        a.later(60.0)
+        a.request(ann, "input")
+    a.later(59.0)
+    assert a.view()["state"] == "leased" and a.view()["booked_group"] == ""
+    a.later(1.0)
+    a.ended("booked by group g2", "the booked slot's start")
+
+
+def test_every_audit_entry_is_published_and_recordings_are_audited(authority):
+    a = authority
+    a.later(1.0)
+    got = a.signin("ann", "t9")
+    wait_for(lambda: any(e["action"] == "signed_in" and e["detail"].get("client") == "t9" for e in a.heard["event"]), 5,
+             "the sign-in published")
+    a.request(got["token"], "join")
+    for recording, name in ((True, "default-20261214-230000-000.mcap"), (False, "")):
+        for _ in range(3):
+            a.client.put(a.keys.record_status, to_json({"recording": recording, "file": name, "messages": 1}))
+        wait_for(lambda: a.svc.recording[a.rig] == name, 5, "the recorder's status heard")
+    wait_for(lambda: any(e["action"] == "recording_stopped" for e in a.heard["event"]), 5, "the recording's end audited")
+    events = list(a.heard["event"])
+    mine = [e for e in events if e["action"].startswith("recording_")]
+    assert [e["action"] for e in mine] == ["recording_started", "recording_stopped"]    # once each, not per status
+    assert all(e["detail"]["file"] == "default-20261214-230000-000.mcap" and e["rig"] == a.rig for e in mine)
+    db_actions = [(e["user"], e["action"]) for e in a.db.audit_entries(rig=a.rig)]
+    for e in events:                                   # what was published is what was written
+        assert (e["user"], e["action"]) in db_actions
+    assert all(set(e) == {"user", "rig", "time", "action", "detail"} for e in events)
+    assert {e["time"] for e in events} == {a.wall()}   # audit times are wall time
