@@ -22,7 +22,7 @@ K = RigKeys("default")
 
 
 @pytest.fixture(scope="module")
-def lab(tmp_path_factory):
+def lab(tmp_path_factory, bus_tier):
     path = tmp_path_factory.mktemp("lab") / "access.json"
     access = LabAccess.create(path, ["default"])
     router, endpoint = start_router("--lab-config", str(path))

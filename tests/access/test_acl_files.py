@@ -22,7 +22,7 @@ K = RigKeys("default")
 
 
 @pytest.fixture(scope="module")
-def lab(tmp_path_factory):
+def lab(tmp_path_factory, bus_tier):
     d = tmp_path_factory.mktemp("lab")
     access = LabAccess.create(d / "access.json", ["default"])
     router, endpoint = start_router("--lab-config", str(d / "access.json"))

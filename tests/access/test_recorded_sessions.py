@@ -34,7 +34,7 @@ def ask(session, key: str, body: dict) -> dict:
 
 
 @pytest.fixture(scope="module")
-def lab(tmp_path_factory):
+def lab(tmp_path_factory, bus_tier):
     d = tmp_path_factory.mktemp("lab")
     access = LabAccess.create(d / "access.json", ["default"])
     db = LabDB(d / "lab.db")

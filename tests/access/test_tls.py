@@ -54,7 +54,7 @@ def self_signed(folder: Path) -> tuple[Path, Path]:
 
 
 @pytest.fixture(scope="module")
-def tls_lab(tmp_path_factory):
+def tls_lab(tmp_path_factory, bus_tier):
     d = tmp_path_factory.mktemp("tls")
     cert, key = self_signed(d)
     access = LabAccess.create(d / "access.json", ["default"])

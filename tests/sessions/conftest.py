@@ -10,6 +10,6 @@ from tests.app.conftest import chromium
 
 
 @pytest.fixture(scope="module")
-def browser():
+def browser(browser_tier):
     with chromium() as b:
         yield b

@@ -21,7 +21,7 @@ MOTOR_CONTROLS = ("Arm", "Take off", "Land", "Apply", "Record", "Release")
 
 
 @pytest.fixture(scope="module")
-def short_lab(tmp_path_factory):
+def short_lab(tmp_path_factory, bus_tier):
     rec = tmp_path_factory.mktemp("roles-recordings")
     data = rec.parent / "roles-data"
     for name, role in (("alice", "student"), ("bob", "student"), ("tess", "ta")):
