@@ -1,7 +1,11 @@
-"""Leases enforced by the rig itself: a command without the current lease's epoch changes nothing.
+"""Leases enforced by the rig itself, and a whole lab recording its sessions under them.
 
 A real lab under access control: the router, ``helilab backend --leases``, the lease authority
-(``helilab access``) and clients signed in as the console and an observer.
+(``helilab access``), ``helilab record --service --leases``, and clients signed in as the console
+and an observer. A command without the current lease's epoch changes nothing; a recording starts
+and stops only with the lease's epoch, its metadata names the operator and the lease, its
+``access/event`` channel holds the lease authority's audit entries, and the console lists and
+downloads it. One lab for the module: each test starts with the rig free.
 """
 
 from __future__ import annotations
@@ -15,8 +19,10 @@ from backend.access.acl import LabAccess
 from backend.access.db import LabDB
 from backend.access.service import access_keys
 from backend.bus.keys import RigKeys
+from backend.bus.record_files import fetch_file, list_files
 from backend.bus.session import open_session
 from backend.bus.telemetry import unpack_telemetry
+from backend.recording.reader import ScanReport, scan
 from tests.labproc import helilab, stop, wait_for
 from tests.labproc import router as start_router
 
@@ -30,31 +36,53 @@ def ask(session, key: str, body: dict) -> dict:
     raise TimeoutError(key)
 
 
+def _on(seen: dict[str, list], name: str, decode=lambda b: json.loads(b)):
+    return lambda s: seen[name].append(decode(s.payload.to_bytes()))
+
+
 @pytest.fixture(scope="module")
-def lab(tmp_path_factory, bus_tier):
+def the_lab(tmp_path_factory, bus_tier):
     d = tmp_path_factory.mktemp("lab")
     access = LabAccess.create(d / "access.json", ["default"])
     db = LabDB(d / "lab.db")
     for name in ("ann", "bob"):
         db.add_user(name, "student", "g1", "", f"{name}'s password")
+    db.add_user("tess", "ta", "", "", "tess's password")
     db.close()
-    router, ep = start_router("--lab-config", str(d / "access.json"))
-    backend = helilab("backend", "--connect", ep, "--lab-config", str(d / "access.json"), "--leases")
-    svc = helilab("access", "--rig", "default", "--connect", ep, "--lab-config", str(d / "access.json"),
-                  "--lab-db", str(d / "lab.db"))
+    cfg = ("--lab-config", str(d / "access.json"))
+    router, ep = start_router(*cfg)
+    procs = [helilab("backend", "--connect", ep, "--leases", *cfg),
+             helilab("access", "--rig", "default", "--connect", ep, "--lab-db", str(d / "lab.db"), *cfg),
+             helilab("record", "--service", "--leases", "--connect", ep, "--out", str(d / "rec"), *cfg)]
     with open_session("client", connect=[ep], auth=access.credentials("console")) as console, \
             open_session("client", connect=[ep], auth=access.credentials("observer")) as observer:
-        seen: dict[str, list] = {"tel": [], "event": [], "lease": []}
-        subs = [observer.declare_subscriber(K.telemetry, lambda s: seen["tel"].append(unpack_telemetry(s.payload.to_bytes()))),
-                observer.declare_subscriber(K.event, lambda s: seen["event"].append(json.loads(s.payload.to_bytes()))),
-                observer.declare_subscriber(AK["lease"], lambda s: seen["lease"].append(json.loads(s.payload.to_bytes())))]
-        wait_for(lambda: seen["tel"] and seen["lease"], 60, "telemetry and the lease authority")
-        yield console, seen
+        seen: dict[str, list] = {"tel": [], "event": [], "lease": [], "record": []}
+        subs = [observer.declare_subscriber(K.telemetry, _on(seen, "tel", unpack_telemetry)),
+                observer.declare_subscriber(K.event, _on(seen, "event")),
+                observer.declare_subscriber(AK["lease"], _on(seen, "lease")),
+                console.declare_subscriber(K.record_status, _on(seen, "record"))]
+        try:                             # the backend designs everything first: slow on a busy machine
+            wait_for(lambda: seen["tel"] and seen["lease"] and seen["record"], 150,
+                     "telemetry, the lease authority and the recorder")
+        except TimeoutError as exc:
+            silent = [k for k in ("tel", "lease", "record") if not seen[k]]
+            raise TimeoutError(f"{exc}: nothing on {silent}") from None
+        yield console, seen, d
         for s in subs:
             s.undeclare()
-    for p in (svc, backend, router):
+    for p in procs + [router]:
         out = stop(p)
         assert "Traceback" not in out, out
+
+
+@pytest.fixture
+def lab(the_lab):
+    """The module's lab with its rig free: a TA ends the lease a test before left, the rig lands."""
+    console, seen, _ = the_lab
+    tess = ask(console, AK["signin"], {"name": "tess", "password": "tess's password", "client": "reset"})
+    ask(console, AK["request"], {"token": tess["token"], "do": "end"})
+    wait_for(lambda: seen["lease"][-1]["state"] == "free" and not seen["tel"][-1].armed, 40, "a free rig, landed")
+    return the_lab
 
 
 def rejected_no_lease(seen, since: int) -> bool:
@@ -62,7 +90,7 @@ def rejected_no_lease(seen, since: int) -> bool:
 
 
 def test_without_a_lease_nothing_but_kill_reaches_the_rig(lab):
-    console, seen = lab
+    console, seen, _ = lab
     n = len(seen["event"])
     for _ in range(5):
         console.put(K.arm, b"{}")
@@ -77,7 +105,7 @@ def test_without_a_lease_nothing_but_kill_reaches_the_rig(lab):
 
 
 def test_the_lease_holder_flies_and_a_stale_epoch_does_not(lab):
-    console, seen = lab
+    console, seen, _ = lab
     ann = ask(console, AK["signin"], {"name": "ann", "password": "ann's password"})
     bob = ask(console, AK["signin"], {"name": "bob", "password": "bob's password"})
     epoch = ask(console, AK["request"], {"token": ann["token"], "do": "join"})["lease"]["epoch"]
@@ -105,3 +133,37 @@ def test_the_lease_holder_flies_and_a_stale_epoch_does_not(lab):
     wait_for(lambda: seen["tel"][-1].armed, 5, "armed by bob")
     console.put(K.kill, b"{}")                                          # a kill needs no lease
     wait_for(lambda: not seen["tel"][-1].armed, 5, "killed without a lease")
+
+
+def test_a_session_is_recorded_under_its_lease(lab):
+    console, seen, d = lab
+    ann = ask(console, AK["signin"], {"name": "ann", "password": "ann's password", "client": "ann's tab"})
+    epoch = ask(console, AK["request"], {"token": ann["token"], "do": "join"})["lease"]["epoch"]
+    wait_for(lambda: seen["lease"][-1]["operator"] == "ann", 10, "ann's lease")
+    time.sleep(1.0)                                  # the recorder hears the lease (2 Hz)
+    n = len(seen["record"])
+    for bad in ({"start": True}, {"start": True, "epoch": epoch + 1}):
+        console.put(K.record_cmd, json.dumps(bad).encode())
+        wait_for(lambda: any(st.get("error", {}).get("code") == "no_lease" for st in seen["record"][n:]), 10,
+                 f"{bad} refused")
+    assert not any(st["recording"] for st in seen["record"][n:])
+    console.put(K.record_cmd, json.dumps({"start": True, "epoch": epoch}).encode())
+    wait_for(lambda: seen["record"][-1]["recording"], 15, "recording under ann's lease")
+    tess = ask(console, AK["signin"], {"name": "tess", "password": "tess's password", "client": "ta desk"})
+    ask(console, AK["request"], {"token": tess["token"], "do": "extend", "seconds": 60})
+    time.sleep(1.0)
+    console.put(K.record_cmd, json.dumps({"stop": True, "epoch": epoch}).encode())
+    wait_for(lambda: not seen["record"][-1]["recording"], 15, "stopped")
+    info = list_files(console, "default")[-1]
+    assert (info["operator"], info["group"], info["epoch"], info["recording"]) == ("ann", "g1", epoch, False)
+    data = fetch_file(console, "default", info["name"], "mcap")
+    path = d / "recording.mcap"
+    path.write_bytes(data)
+    report = ScanReport()
+    events = [json.loads(r.data) for r in scan(path, report) if r.topic == K.access_event]
+    assert report.metadata["helilab"]["operator"] == "ann" and report.metadata["helilab"]["lease_epoch"] == str(epoch)
+    actions = [(e["user"], e["action"]) for e in events]
+    assert ("tess", "signed_in") in actions and ("tess", "lease_extended") in actions
+    assert ("ann", "recording_started") in actions                       # written while it recorded
+    audit = [(e["user"], e["action"]) for e in LabDB(d / "lab.db").audit_entries(rig="default")]
+    assert ("ann", "recording_started") in audit and ("ann", "recording_stopped") in audit
