@@ -19,7 +19,8 @@ from tests.labproc import ask, helilab, stop, wait_for
 from tests.labproc import router as start_router
 
 AK = access_keys("default")
-SLOT_S, IDLE_S, GRACE_S, CLAIM_S = 6.0, 3.0, 1.0, 1.5       # each rule well apart from the others
+# idle well before the slot's end; the claim and grace tests give input, so idle never ends theirs
+SLOT_S, IDLE_S, GRACE_S, CLAIM_S = 4.5, 2.0, 1.0, 1.0
 
 
 @pytest.fixture(scope="module")
@@ -60,13 +61,20 @@ class Lab:
         token = ask(self.console, AK["signin"], {"name": name, "password": f"{name}'s password"})["token"]
         if console_open:
             self.request(token, "browsers", count=1)
-        t0 = time.monotonic()
+        n, t0 = len(self.seen), time.monotonic()
         assert self.request(token, "join")["lease"]["operator"] == name
+        wait_for(lambda: any(v["operator"] == name for v in self.seen[n:]), 5, f"{name}'s lease published")
         return token, t0
 
-    def ended(self, why: str, within: float) -> None:
-        wait_for(lambda: self.seen[-1]["state"] != "leased" and self.seen[-1]["ended_why"] == why, within,
-                 f"the lease to end ({why})")
+    def ended(self, why: str, within: float, flying: str = "") -> None:
+        """Wait until the lease has ended, ``why`` said; meanwhile the user of token ``flying`` gives input."""
+        deadline = time.monotonic() + within
+        while not (self.seen[-1]["state"] != "leased" and self.seen[-1]["ended_why"] == why):
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"timed out waiting for the lease to end ({why}): {self.seen[-1]}")
+            if flying:
+                self.request(flying, "input")
+            time.sleep(0.1)
 
 
 @pytest.fixture
@@ -79,10 +87,7 @@ def free(lab) -> Lab:
 
 def test_a_lease_ends_when_its_slot_does(free):
     token, t0 = free.grant("ann")
-    while free.seen[-1]["state"] == "leased" and time.monotonic() - t0 < SLOT_S + 10:
-        free.request(token, "input")                 # she flies on: only the slot can end it
-        time.sleep(0.3)
-    free.ended("expired", 1)
+    free.ended("expired", SLOT_S + 10, flying=token)        # she flies on: only the slot can end it
     assert time.monotonic() - t0 >= SLOT_S - 0.5
 
 
@@ -93,8 +98,8 @@ def test_a_lease_without_input_ends_after_the_idle_limit(free):
 
 
 def test_a_grant_to_a_user_with_no_console_open_ends_unclaimed(free):
-    _, t0 = free.grant("cid", console_open=False)
-    free.ended("not claimed", CLAIM_S + 10)
+    token, t0 = free.grant("cid", console_open=False)
+    free.ended("not claimed", CLAIM_S + 10, flying=token)
     assert time.monotonic() - t0 >= CLAIM_S - 0.5
 
 
@@ -102,5 +107,5 @@ def test_the_operator_going_away_ends_the_lease_after_the_grace_period(free):
     token, _ = free.grant("dan")
     free.request(token, "browsers", count=0)
     t0 = time.monotonic()
-    free.ended("operator left", GRACE_S + 10)
+    free.ended("operator left", GRACE_S + 10, flying=token)
     assert time.monotonic() - t0 >= GRACE_S - 0.5

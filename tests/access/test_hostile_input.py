@@ -2,7 +2,8 @@
 CSV imports. Each gets a clear refusal, the database keeps every table and row, and the lab works on.
 
 The lease authority runs in this process on the peer of an in-process pair of Zenoh sessions (with a
-clock the tests move), and every request goes from the client through its queryables, as a console's would.
+clock the tests move), and every request goes through its queryables, as a console's would: asked on the
+peer itself, a hop shorter than from the client, for the hundreds of cases here.
 """
 
 from __future__ import annotations
@@ -30,9 +31,9 @@ def lab(tmp_path_factory, bus_pair):
     db = LabDB(tmp_path_factory.mktemp("hostile") / "lab.db", clock=clock)
     db.add_user("ann", "student", "g1", "", "ann's password")
     db.add_user("tess", "ta", "", "", "tess's password")
-    peer, client = bus_pair
+    peer, _ = bus_pair
     svc = AccessService(peer, db, ["default"], SECRET, clock=clock, wall=clock)
-    yield client, db, clock
+    yield peer, db, clock
     svc.close()
     db.close()
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import time
+from concurrent.futures import ThreadPoolExecutor
 
 import pytest
 
@@ -70,8 +71,9 @@ def the_lab(tmp_path_factory, bus_tier):
         yield console, seen, d
         for s in subs:
             s.undeclare()
-    for p in procs + [router]:
-        out = stop(p)
+    with ThreadPoolExecutor(len(procs)) as pool:         # the parts stop at once, the router last
+        outs = list(pool.map(stop, procs)) + [stop(router)]
+    for out in outs:
         assert "Traceback" not in out, out
 
 
