@@ -2,7 +2,7 @@
 
 Layers, lowest first: ``plant`` -> ``backend.control`` -> ``backend.sim``, ``backend.bus``
 -> ``backend.runtime``, ``backend.recording`` -> ``backend.launch`` (process plumbing) ->
-``backend.cli`` -> ``app``. A module may import its own package's modules and any lower layer's;
+``backend.replays`` (the replay service, which starts processes) -> ``backend.cli`` -> ``app``. A module may import its own package's modules and any lower layer's;
 the apps (``app``) reach the backend only through the bus and the fault bits, and start or stop
 processes only through ``backend.launch``, never the CLI. Imports are read from the source (AST), so
 an import inside a function counts as much as one at the top.
@@ -19,7 +19,7 @@ ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = ("plant", "backend", "app")
 RANK = {"plant": 0, "backend.control": 1, "backend.sim": 2, "backend.bus": 2, "backend.runtime": 3,
         "backend.recording": 3, "backend.access": 3, "backend.foxglove": 3, "backend.camera": 3, "backend.lab": 3.5,
-        "backend.launch": 3.7, "backend.cli": 4, "app": 5}
+        "backend.launch": 3.7, "backend.replays": 3.8, "backend.cli": 4, "app": 5}
 # what the console may import of the backend (the app talks to the backend over the bus)
 APP_MAY_IMPORT = ("backend.bus", "backend.control.faults", "backend.control.signals", "backend.control.metrics",
                   "backend.access.acl", "backend.launch")
@@ -127,6 +127,7 @@ def test_no_import_cycle():
     ("app/lobby/main.py", "from backend.cli.common import net_args\n", "app -> cli"),
     ("app/web/roles.py", "import backend.cli.net\n", "app -> cli"),
     ("backend/launch/processes.py", "from backend.cli.common import net_args\n", "launch -> cli"),
+    ("backend/replays/pool.py", "from backend.cli.common import net_args\n", "replays -> cli"),
 ])
 def test_an_upward_import_is_caught(tmp_path, where, line, why):
     """Copy the tree, add one upward import, and the check names it."""
@@ -149,8 +150,33 @@ def test_a_cycle_is_caught(tmp_path):
     assert found and {"plant.a", "plant.b"} <= set(found[0])
 
 
+def subprocess_imports(root: Path = ROOT) -> list[str]:
+    """Where a module under ``app/`` imports ``subprocess``: the apps start no process (the lab's
+    parts do, the replay service its replays)."""
+    bad = []
+    for path in sorted((root / "app").rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else \
+                [node.module or ""] if isinstance(node, ast.ImportFrom) and not node.level else []
+            if any(n == "subprocess" or n.startswith("subprocess.") for n in names):
+                bad.append(f"{path.relative_to(root)}:{node.lineno}")
+    return bad
+
+
+def test_no_app_module_imports_subprocess():
+    assert subprocess_imports() == []
+
+
+@pytest.mark.parametrize("line", ["import subprocess\n", "from subprocess import Popen\n",
+                                  "def f():\n    import os, subprocess.run\n"])
+def test_an_app_importing_subprocess_is_caught(tmp_path, line):
+    (tmp_path / "app" / "lobby").mkdir(parents=True)
+    (tmp_path / "app" / "lobby" / "x.py").write_text(line)
+    assert subprocess_imports(tmp_path) and subprocess_imports(tmp_path)[0].startswith("app/lobby/x.py:")
+
+
 @pytest.mark.parametrize("module", ["app.console.main", "app.lobby.main", "backend.cli.main", "backend.recording.service",
-                                    "backend.recording.replay"])
+                                    "backend.recording.replay", "backend.replays.service"])
 def test_console_and_recorder_start_without_the_design_stack(module):
     """The console and the recorder never load SciPy or python-control (seconds of start-up)."""
     import subprocess

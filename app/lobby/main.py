@@ -2,11 +2,11 @@
 
 A browser first gets the sign-in form and nothing else (:class:`~app.signin.Gate`, through the
 lease authority, which serves every rig of the lab); once signed in, a card per rig with its
-live state (:mod:`app.lobby_state`), the filters, the queue buttons and the link to the rig's
+live state (:mod:`app.lobby.state`), the filters, the queue buttons and the link to the rig's
 own console, for teaching assistants the overview of every rig with Kill, Kill all and the
-lease actions, and the lab's recordings (:mod:`app.lobby_page`), each of which may be replayed
-in a console of its own (:mod:`app.replays`, its replays the lobby's child processes). The
-lobby talks to the lab only over the bus, as the ``console`` identity.
+lease actions, and the lab's recordings (:mod:`app.lobby.page`), each of which may be replayed
+in a console of its own by the lab's replay service, which the lobby asks (:mod:`app.lobby.replays`).
+The lobby talks to the lab only over the bus, as the ``lobby`` identity, and starts no process.
 """
 
 from __future__ import annotations
@@ -19,7 +19,6 @@ import sys
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
-from pathlib import Path
 from typing import Any
 
 import viser
@@ -28,7 +27,7 @@ import zenoh
 from app.web import origin
 from app.lobby.page import LobbyPage
 from app.lobby.state import LabWatch
-from app.lobby.replays import MAX_SLOTS, ReplaySettings, ReplaySlots
+from app.lobby.replays import ReplayDesk
 from app.web.roles import Account
 from app.web.signin import Gate
 from backend.bus import keys
@@ -81,89 +80,111 @@ class LabLink:
         return self.watch.view(rig).queue
 
 
+class Lobby:
+    """The lobby's pages of one process: a sign-in gate per browser, a :class:`LobbyPage` once signed
+    in, every page drawn by :meth:`frame`. Built on a bus ``session`` for the rigs ``consoles``
+    (rig -> console URL); the viser server calls :meth:`on_connect` and :meth:`on_disconnect`, the
+    lobby's loop :meth:`frame` (a test drives both without a browser)."""
+
+    def __init__(self, session: zenoh.Session, consoles: dict[str, str]) -> None:
+        if not 1 <= len(consoles) <= MAX_RIGS:
+            raise ValueError(f"a lobby shows 1..{MAX_RIGS} rigs, got {len(consoles)}")
+        self.rigs = list(consoles)
+        self.watch = LabWatch(session, consoles)
+        self.lab = LabLink(session, self.watch, self.rigs)
+        self.replays = ReplayDesk(session)
+        self.pool = ThreadPoolExecutor(max_workers=4, thread_name_prefix="helilab-lobby")
+        self.pages: dict[int, LobbyPage] = {}
+        self.gates: dict[int, Gate] = {}
+        self._lock = threading.Lock()
+
+    def on_connect(self, client: viser.ClientHandle) -> None:
+        """A browser came: the sign-in form first (the lease authority answers on the pool)."""
+        gate = Gate(client, self.lab, self.pool, enter=lambda acc: self.enter(client, acc),
+                    leave=lambda: self.leave(client))
+        with self._lock:
+            self.gates[client.client_id] = gate
+        self.pool.submit(gate.start)
+
+    def enter(self, client: viser.ClientHandle, account: Account) -> None:
+        """The browser signed in: its lobby page (none if it left meanwhile)."""
+        gate = self.gates.get(client.client_id)
+        if gate is None:
+            return
+        page = LobbyPage(client, account, self.lab, self.pool, self.rigs, sign_out=gate.sign_out,
+                         replays=self.replays)
+        with self._lock:
+            if client.client_id in self.gates:
+                self.pages[client.client_id] = page
+                return
+        page.close()
+
+    def leave(self, client: viser.ClientHandle) -> None:
+        """The browser signed out: its page goes, the sign-in form comes back."""
+        with self._lock:
+            page = self.pages.pop(client.client_id, None)
+        if page is not None:
+            page.close()
+
+    def on_disconnect(self, client: viser.ClientHandle) -> None:
+        with self._lock:
+            gate = self.gates.pop(client.client_id, None)
+            page = self.pages.pop(client.client_id, None)
+        if gate is not None:
+            gate.closed = True
+        if page is not None:
+            page.closed = True
+
+    def frame(self, now: float | None = None) -> int:
+        """Draw every signed-in page once (the lobby's loop); how many were drawn. Asks the replay
+        service for its slots once a second, never waiting for the answer."""
+        self.replays.poll(now)
+        with self._lock:
+            current = list(self.pages.values())
+        if not current:
+            return 0
+        views = self.watch.snapshot()
+        audit = (self.watch.audit_seq, self.watch.audit_entries())
+        drawn = 0
+        for page in current:
+            try:
+                page.refresh(views, audit)
+                drawn += 1
+            except Exception:            # one page's trouble never stops the others
+                log.exception("a lobby page could not be drawn")
+        return drawn
+
+    def close(self) -> None:
+        self.pool.shutdown(wait=False, cancel_futures=True)
+        self.replays.close()
+        self.watch.close()
+
+
 def run_lobby(consoles: dict[str, str], connect: list[str], host: str, port: int, auth: tuple[str, str] | None,
-              title: str = "lab", public_origins: tuple[str, ...] = (),
-              stop: threading.Event | None = None, replays: ReplaySlots | None = None) -> int:
-    """Serve the lobby of the rigs ``consoles`` (rig -> console URL) until SIGINT/SIGTERM or ``stop``;
-    ``replays``: its replay slots (None: no Replay button), every replay stopped when the lobby stops."""
-    if not 1 <= len(consoles) <= MAX_RIGS:
-        raise ValueError(f"a lobby shows 1..{MAX_RIGS} rigs, got {len(consoles)}")
+              title: str = "lab", public_origins: tuple[str, ...] = (), stop: threading.Event | None = None) -> int:
+    """Serve the lobby of the rigs ``consoles`` (rig -> console URL) until SIGINT/SIGTERM or ``stop``."""
     stop = stop or threading.Event()
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: set_from_handler(stop))
-    rigs = list(consoles)
     with open_session("client", [], connect, auth) as session:
-        watch = LabWatch(session, consoles)
-        lab = LabLink(session, watch, rigs)
+        lobby = Lobby(session, consoles)
         origin.install(origin.allowed_origins(host, port, public_origins))
         server = viser.ViserServer(host=host, port=port, label=f"helilab lobby · {title}", verbose=False)
         server.gui.configure_theme(control_width="large", dark_mode=False, control_layout="fixed")
-        pool = ThreadPoolExecutor(max_workers=4, thread_name_prefix="helilab-lobby")
-        pages: dict[int, LobbyPage] = {}
-        gates: dict[int, Gate] = {}
-        lock = threading.Lock()
-
-        def enter(client: viser.ClientHandle, account: Account) -> None:
-            gate = gates.get(client.client_id)
-            if gate is None:
-                return                                  # the browser left meanwhile
-            page = LobbyPage(client, account, lab, pool, rigs, sign_out=gate.sign_out, replays=replays)
-            with lock:
-                if client.client_id in gates:
-                    pages[client.client_id] = page
-                    return
-            page.close()
-
-        def leave(client: viser.ClientHandle) -> None:
-            with lock:
-                page = pages.pop(client.client_id, None)
-            if page is not None:
-                page.close()
-
-        def on_connect(client: viser.ClientHandle) -> None:
-            gate = Gate(client, lab, pool, enter=lambda acc: enter(client, acc), leave=lambda: leave(client))
-            with lock:
-                gates[client.client_id] = gate
-            pool.submit(gate.start)
-
-        def on_disconnect(client: viser.ClientHandle) -> None:
-            with lock:
-                gate = gates.pop(client.client_id, None)
-                page = pages.pop(client.client_id, None)
-            if gate is not None:
-                gate.closed = True
-            if page is not None:
-                page.closed = True
-
-        server.on_client_connect(on_connect)
-        server.on_client_disconnect(on_disconnect)
-        log.info("lobby of %d rigs (%s) at http://%s:%d", len(rigs), ", ".join(rigs), host, server.get_port())
-        reaped = 0.0
+        server.on_client_connect(lobby.on_connect)
+        server.on_client_disconnect(lobby.on_disconnect)
+        log.info("lobby of %d rigs (%s) at http://%s:%d", len(lobby.rigs), ", ".join(lobby.rigs), host,
+                 server.get_port())
         try:
             while not stop.is_set():
                 t0 = time.monotonic()
-                if replays is not None and t0 - reaped >= 1.0:
-                    reaped = t0
-                    replays.reap()
-                with lock:
-                    current = list(pages.values())
-                if current:
-                    views = watch.snapshot()
-                    audit = (watch.audit_seq, watch.audit_entries())
-                    for page in current:
-                        try:
-                            page.refresh(views, audit)
-                        except Exception:            # one page's trouble never stops the others
-                            log.exception("a lobby page could not be drawn")
+                lobby.frame(t0)
                 stop.wait(max(0.0, 1.0 / FRAME_HZ - (time.monotonic() - t0)))
         finally:
             stop.set()
-            pool.shutdown(wait=False, cancel_futures=True)
-            if replays is not None:
-                replays.close()
+            lobby.close()
             server.stop()
-            watch.close()
     return 0
 
 
@@ -180,15 +201,6 @@ def rig_url(text: str) -> tuple[str, str]:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
-def replay_slot(text: str) -> tuple[int, str]:
-    """``PORT=URL`` of one replay slot: the port its console binds to, the address users open (argparse type)."""
-    port, sep, url = text.partition("=")
-    if not sep or not port.isdigit() or not 1 <= int(port) <= 65535 or len(text) > 500 \
-            or not url.startswith(("http://", "https://")) or any(c in url for c in "\"'<> "):
-        raise argparse.ArgumentTypeError(f"a replay slot as PORT=http://HOST:PORT, got {text[:60]!r}")
-    return int(port), url
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="helilab lobby", description="one page for the whole lab")
     ap.add_argument("--rig", action="append", type=rig_url, required=True, metavar="NAME=URL",
@@ -197,19 +209,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--host", default="127.0.0.1")
     ap.add_argument("--port", type=int, default=8080)
     ap.add_argument("--title", default="lab")
-    ap.add_argument("--lab-config", default=None, help="the lab's access file: sign in as the console")
+    ap.add_argument("--lab-config", default=None, help="the lab's access file: sign in as the lobby")
     ap.add_argument("--public-origin", action="append", default=[], metavar="URL")
-    ap.add_argument("--replay-slot", action="append", type=replay_slot, default=[], metavar="PORT=URL",
-                    help=f"a replay slot: its console's port and address (repeatable, at most {MAX_SLOTS})")
-    ap.add_argument("--replay-dir", default=None, metavar="DIR", help="the lobby's folder for the recordings it replays")
-    ap.add_argument("--replay-idle", type=float, default=120.0, metavar="S",
-                    help="a replay stops once nobody has had its console open for S seconds")
     ap.add_argument("--log-level", choices=LEVELS, default="info")
     args = ap.parse_args(argv)
-    if len(args.replay_slot) > MAX_SLOTS or (args.replay_slot and not args.replay_dir):
-        ap.error(f"at most {MAX_SLOTS} --replay-slot, and they need --replay-dir")
-    if not 5.0 <= args.replay_idle <= 86400.0:
-        ap.error(f"--replay-idle must be 5..86400 s, got {args.replay_idle:g}")
     configure_logging("lobby", args.log_level)
     die_with_parent()
 
@@ -218,14 +221,9 @@ def main(argv: list[str] | None = None) -> int:
         if args.lab_config:
             from backend.access.acl import LabAccess
 
-            auth = LabAccess.load(args.lab_config).credentials("console")
-        replays = None
-        if args.replay_slot:
-            replays = ReplaySlots(args.replay_slot, Path(args.replay_dir), ReplaySettings(
-                tuple(args.connect), args.lab_config, args.host, args.replay_idle, args.log_level,
-                tuple(args.public_origin)))
+            auth = LabAccess.load(args.lab_config).credentials("lobby")
         return run_lobby(dict(args.rig), args.connect, args.host, args.port, auth, args.title[:60],
-                         tuple(args.public_origin), replays=replays)
+                         tuple(args.public_origin))
 
     return run_reporting("lobby", serve)
 

@@ -1,8 +1,9 @@
 """One signed-in browser's lobby: the rig cards and their filter, the TA overview, the recordings.
 
 Built only after the browser signed in (a page that never signs in has none of it, and so
-receives no rig state). A recording of the list may also be replayed in a console of its own
-(:mod:`app.replays`), which only this user and staff may watch. GUI callbacks only hand work to the pool; every action is checked here
+receives no rig state). A recording of the list may also be replayed in a console of its own,
+started by the lab's replay service (:mod:`app.lobby.replays` asks it), which only this user and
+staff may watch. GUI callbacks only hand work to the pool; every action is checked here
 against the account (a student's forged click on a TA button does nothing) and again by the
 lease authority from the session token.
 """
@@ -11,6 +12,7 @@ from __future__ import annotations
 
 import html
 import logging
+import time
 from typing import Any, Callable
 
 import viser
@@ -29,6 +31,7 @@ except ImportError:            # pragma: no cover - the recorder's file service 
 
 LEASE_ACTIONS = ("Kill", "End", "Extend 5 min", "Hand to next")
 NONE = "(none)"
+SAID_AS_IS = ("busy", "starting", "console")      # the replay service's refusals a user reads as they are
 
 
 def recording_label(r: dict[str, Any]) -> str:
@@ -61,8 +64,10 @@ class LobbyPage:
     def __init__(self, client: viser.ClientHandle, account: Account, lab: Any, pool: Any, rigs: list[str],
                  sign_out: Callable[[], None], replays: Any = None) -> None:
         self.client, self.account, self.lab, self.pool = client, account, lab, pool
-        self.replays = replays if replays is not None and replays.slots else None    # ReplaySlots
-        self.replay: tuple[Any, int] | None = None          # this page's replay: (slot, generation)
+        self.replays = replays                              # the lab's replay service (ReplayDesk), or None
+        self.replay: tuple[int, int, float] | None = None   # this page's replay: (slot, claim, when it was ready)
+        self.starting = False                               # this page's replay start runs
+        self.play: Any = None
         self.filter = "all"
         self.closed = False
         self.recordings: dict[str, dict[str, Any]] = {}
@@ -110,10 +115,7 @@ class LobbyPage:
         """Draw this frame's state (the lobby's loop thread)."""
         if self.closed:
             return
-        if self.replay is not None and not self.replays.running(*self.replay):
-            self.replay = None
-            self.replay_link.content = ""
-            self.rec_message.content = "the replay has ended (nobody had its console open)"
+        self._refresh_replay()
         me = self.account.name
         with self.client.atomic():
             for v in views:
@@ -128,6 +130,15 @@ class LobbyPage:
                 if seq != self._audit_seq:
                     self._audit_seq = seq
                     self.audit.content = audit_table(entries, limit=20)
+
+    def _refresh_replay(self) -> None:
+        """The Replay button once the service says there are slots; this page's replay ended."""
+        if self.play is not None and self.play.visible != (self.replays.slots > 0):
+            self.play.visible = self.replays.slots > 0
+        if self.replay is not None and self.replays.ended(*self.replay):
+            self.replay = None
+            self.replay_link.content = ""
+            self.rec_message.content = "the replay has ended (nobody had its console open)"
 
     # --- the TA overview ----------------------------------------------------------------
     def _build_overview(self, gui: Any, rigs: list[str]) -> None:
@@ -191,9 +202,10 @@ class LobbyPage:
             self.pick = gui.add_dropdown("Recording", options=(NONE,), initial_value=NONE)
             fmt = gui.add_button_group("Download as", options=tuple(f.upper() for f in FORMATS))
             fmt.on_click(lambda ev: self.pool.submit(self.download, self.pick.value, ev.target.value.lower()))
-            if self.replays is not None:
-                play = gui.add_button("Replay", hint="play it in a console of its own, for you (and the TAs) only")
-                play.on_click(lambda _: self.pool.submit(self.ask_replay, self.pick.value))
+            if self.replays is not None:                 # shown once the replay service says it has slots
+                self.play = gui.add_button("Replay", hint="play it in a console of its own, for you (and the TAs) only",
+                                           visible=self.replays.slots > 0)
+                self.play.on_click(lambda _: self.pool.submit(self.ask_replay, self.pick.value))
             self.rec_message = gui.add_markdown("")
             self.replay_link = gui.add_html("")
         self.handles.append(folder)
@@ -232,61 +244,62 @@ class LobbyPage:
         self.rec_message.content = f"sent {name} ({len(content) / 1e6:.1f} MB)"
 
     def ask_replay(self, label: str) -> None:
-        """Replay was pressed (pool thread): its start runs on the replays' own threads, one at a time
-        for a user."""
-        if self.replays is not None and not self.replays.submit(self.account.name, self.start_replay, label):
+        """Replay was pressed (pool thread): its start runs on the replay desk's own threads, one at a
+        time for a page (and for a user: the service refuses a second while the first starts)."""
+        if self.replays is None:
+            return
+        if self.starting:
             self.rec_message.content = "your replay is being started: wait for its link"
+            return
+        self.starting = True
+        self.replays.submit(self.start_replay, label)
 
     def start_replay(self, label: str) -> None:
-        """Replay one of this user's listed recordings in a slot of its own (a thread of the replays'):
-        fetch it, start its replay, say when its console serves and link to it."""
-        r = self.recordings.get(label)
-        rig = next((k for k in self.cards if r is not None and k == r.get("rig")), None)
-        if r is None or rig is None or self.replays is None or record_files is None:
-            self.rec_message.content = "pick one of your recordings first"
-            return
-        claim = self.replays.claim(self.account.name)
-        if claim is None:
-            n = len(self.replays.slots)
-            self.rec_message.content = (f"all {n} replay slot{'s' * (n != 1)} are busy: try again later (a replay "
-                                        "ends when nobody has had its console open for a while)")
-            return
-        slot, gen, replaced = claim
-        self.replay = (slot, gen)
-        self.replay_link.content = ""
-        self.rec_message.content = f"fetching {label} for its replay ..." + (
-            " (your previous replay was stopped)" if replaced else "")
+        """Ask the replay service to replay one of this user's listed recordings (a thread of the
+        desk's), say how it goes and link to its console once it serves."""
         try:
-            content = record_files.fetch_file(self.lab.session, rig, r["file"], "mcap", max_bytes=MAX_DOWNLOAD)
-            started = self.replays.start(slot, gen, rig, content)
-            del content
-            if not started:
-                return                                   # the claim moved on meanwhile
-            self.rec_message.content = f"starting the replay of {label} ..."
-            ready = self.replays.wait_ready(slot, gen, closed=lambda: self.closed)
-        except (ValueError, TimeoutError, OSError) as exc:
-            self._give_up(slot, gen, f"replay failed: {str(exc)[:200]}")
-            return
-        except Exception:                                # noqa: BLE001: never a slot held by nothing
-            log.exception("the replay of %s for %s failed", label, self.account.name)
-            self._give_up(slot, gen, "replay failed: see the lobby's log")
-            return
-        if not ready:
-            self._give_up(slot, gen, "the replay's console did not start: try again")
-            return
-        url = html.escape(slot.url, quote=True)
-        self.replay_link.content = (f'<a class="helilab-replay-link" href="{url}" target="_blank" rel="noopener" '
-                                    f'style="font:13px sans-serif">Open the replay of {html.escape(label)}</a>')
-        self.rec_message.content = (f"the replay is ready (slot {slot.number}): only you and the TAs may watch it "
-                                    "(it asks for your sign-in unless the lab has one address), and it ends once "
-                                    "nobody has had it open for "
-                                    f"{self.replays.settings.idle_s:g} s")
+            r = self.recordings.get(label)
+            rig = next((k for k in self.cards if r is not None and k == r.get("rig")), None)
+            if r is None or rig is None or self.replays is None:
+                self.rec_message.content = "pick one of your recordings first"
+                return
+            final = self.replays.start(self.account.name, self.account.token, rig, r["file"],
+                                       lambda reply: self._replay_progress(label, reply), closed=lambda: self.closed)
+            if not self.closed:
+                self._replay_said(label, final)
+        finally:
+            self.starting = False
 
-    def _give_up(self, slot: Any, gen: int, why: str) -> None:
-        if self.replay == (slot, gen):
-            self.replay = None
-        self.replays.release(slot, gen)
-        self.rec_message.content = why
+    def _replay_progress(self, label: str, reply: dict[str, Any]) -> None:
+        if reply.get("state") == "fetching":
+            self.replay = None                           # a previous replay of this page's is replaced
+            self.replay_link.content = ""
+            self.rec_message.content = f"fetching {label} for its replay ..." + (
+                " (your previous replay was stopped)" if reply.get("replaced") else "")
+        elif reply.get("state") == "starting":
+            self.rec_message.content = f"starting the replay of {label} ..."
+
+    def _replay_said(self, label: str, final: dict[str, Any]) -> None:
+        """The service's last reply: the link to the console, or why there is none."""
+        err = final.get("error") if isinstance(final.get("error"), dict) else {}
+        code, why = str(err.get("code", "")), str(err.get("message", ""))[:300]
+        if not final.get("ok"):
+            if code != "moved":                          # the claim moved on meanwhile: nothing to say
+                self.rec_message.content = why if code in SAID_AS_IS else f"replay failed: {why[:200]}"
+            return
+        slot, claim, url = final.get("slot"), final.get("claim"), str(final.get("url", ""))
+        if not isinstance(slot, int) or not isinstance(claim, int) or not url.startswith(("http://", "https://")):
+            self.rec_message.content = "replay failed: the replay service's answer is not one"
+            return
+        self.replay = (slot, claim, time.monotonic())
+        href = html.escape(url, quote=True)
+        self.replay_link.content = (f'<a class="helilab-replay-link" href="{href}" target="_blank" rel="noopener" '
+                                    f'style="font:13px sans-serif">Open the replay of {html.escape(label)}</a>')
+        idle = final.get("idle_s")
+        idle = f"{idle:g}" if isinstance(idle, (int, float)) and not isinstance(idle, bool) else "?"
+        self.rec_message.content = (f"the replay is ready (slot {slot}): only you and the TAs may watch it "
+                                    "(it asks for your sign-in unless the lab has one address), and it ends once "
+                                    f"nobody has had it open for {idle} s")
 
     def close(self) -> None:
         self.closed = True

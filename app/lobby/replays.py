@@ -1,230 +1,168 @@
-"""The lobby's replays: a small fixed pool of slots, each a port (and its address) where one
-``helilab replay`` of a recording runs with its own console.
+"""The lobby's side of the lab's replay service (``helilab replays``): it asks, the service starts.
 
-A user's Replay claims a slot (their previous replay, if any, gives its slot up: one replay a
-user); the lobby fetches the recording into its own folder under a name it makes
-(``<rig>-slot<N>.mcap``), then starts ``helilab replay`` as its child, whose console signs its
-browsers in and shows the recording to its owner and staff only (:mod:`app.watchers`). The
-replay stops by itself once nobody has had its console open for the idle limit (``--idle-exit``);
-:meth:`ReplaySlots.reap`, called by the lobby's loop, then frees its slot and deletes its file,
-and :meth:`ReplaySlots.close` stops every replay when the lobby stops.
+A page's Replay asks ``helilab/lab/replay/start`` for the signed-in user (their name and session
+token, which the service has the lease authority vouch for) and follows its replies: the slot
+claimed and the recording being fetched, the replay starting, its console's address once it
+serves. The lobby's loop asks ``replay/list`` once a second (without waiting for the answer), so
+that a page learns its replay has ended and whether the lab has replay slots at all (no slot, no
+Replay button). The wire is :mod:`backend.replays.service`'s; the lobby starts no process.
 """
 
 from __future__ import annotations
 
+import json
 import logging
-import os
-import signal
-import subprocess
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any, Callable
 
-from backend.bus.keys import REPLAY_PREFIX, check_rig
-from backend.launch.processes import child_argv, child_env, serving, stop_child
+import zenoh
+
+from backend.bus.keys import lab_key
+from backend.bus.messages import to_json
 
 log = logging.getLogger(__name__)
 
+MAX_REPLY_BYTES = 65536
 MAX_SLOTS = 16
-READY_TIMEOUT_S = 90.0          # a loaded lab machine starts Python (and a console) slowly
-
-
-@dataclass
-class Slot:
-    """One replay slot: its number (1..), port and address, and what runs there now."""
-
-    number: int
-    port: int
-    url: str
-    owner: str = ""                         # who holds it ("" free)
-    generation: int = 0                     # counts the claims: a stale claim's work is dropped
-    proc: subprocess.Popen | None = None
-    file: Path | None = None
-
-    @property
-    def rig(self) -> str:
-        """The replay's rig name on the bus (the lab's ACL lets a replay use ``replay-…`` names only)."""
-        return f"{REPLAY_PREFIX}slot{self.number}"
+START_TIMEOUT_S = 240.0      # the authority, the fetch (at most 120 s) and the console's start (at most 90 s)
+ASK_TIMEOUT_S = 10.0
+LIST_EVERY_S = 1.0
+STARTS = 8                   # starts followed at once (each waits on the service for a minute or more)
 
 
 @dataclass(frozen=True)
-class ReplaySettings:
-    """What each replay is started with: the lab router, the access file, the consoles' address,
-    the idle limit, the log level and the addresses a proxy serves the consoles under."""
+class Row:
+    """One slot of the service's list: its number, address, holder ("" free) and claim."""
 
-    connect: tuple[str, ...]
-    lab_config: str | None
-    host: str = "127.0.0.1"
-    idle_s: float = 120.0
-    log_level: str = "info"
-    public_origins: tuple[str, ...] = ()    # the lab's one address, when a proxy serves the slots
+    slot: int
+    url: str
+    owner: str
+    claim: int
 
 
-def replay_argv(slot: Slot, file: Path, owner: str, sign_in_at: str, s: ReplaySettings) -> list[str]:
-    """``helilab replay``'s command line for ``slot``: paused at the start, its console at the slot's
-    port, signing browsers in at the lab rig ``sign_in_at``, for ``owner`` (and staff) only."""
-    argv = child_argv("helilab", "replay", str(file), "--name", slot.rig, "--port", str(slot.port), "--host", s.host,
-                      "--paused", "--sign-in-at", check_rig(sign_in_at), "--viewer", owner,
-                      "--idle-exit", f"{s.idle_s:g}", log_level=s.log_level)
-    for ep in s.connect:
-        argv += ["--connect", ep]
-    if s.lab_config:
-        argv += ["--lab-config", s.lab_config]
-    for url in s.public_origins:
-        argv += ["--public-origin", url]
-    return argv
+def _reply_json(reply: Any) -> dict[str, Any]:
+    sample = reply.ok if reply.ok is not None else reply.err
+    obj = json.loads(sample.payload.to_bytes()[:MAX_REPLY_BYTES])
+    if not isinstance(obj, dict):
+        raise ValueError("not a JSON object")
+    return obj
 
 
-class ReplaySlots:
-    """The pool (see the module text). ``slots``: (port, address) of each; ``folder``: the lobby's
-    own folder for the fetched recordings; ``launch``: starts a replay from its argv (a test's own)."""
+def rows_of(reply: dict[str, Any]) -> list[Row] | None:
+    """The slots of a list reply, every field of its type; None for a reply that is not one."""
+    slots = reply.get("slots")
+    if not reply.get("ok") or not isinstance(slots, list) or len(slots) > MAX_SLOTS:
+        return None
+    out = []
+    for r in slots:
+        if not isinstance(r, dict):
+            return None
+        slot, url, owner, claim = r.get("slot"), r.get("url"), r.get("owner"), r.get("claim")
+        if not (isinstance(slot, int) and isinstance(claim, int) and isinstance(url, str) and isinstance(owner, str)) \
+                or isinstance(slot, bool) or isinstance(claim, bool):
+            return None
+        out.append(Row(slot, url[:500], owner[:100], claim))
+    return out
 
-    def __init__(self, slots: list[tuple[int, str]], folder: Path, settings: ReplaySettings,
-                 launch: Callable[[list[str]], subprocess.Popen] | None = None) -> None:
-        if len(slots) > MAX_SLOTS:
-            raise ValueError(f"at most {MAX_SLOTS} replay slots, got {len(slots)}")
-        self.slots = [Slot(i + 1, int(port), url) for i, (port, url) in enumerate(slots)]
-        self.folder, self.settings = Path(folder), settings
-        self.launch = launch or (lambda argv: subprocess.Popen(argv, env=child_env()))   # dies with the lobby
+
+class ReplayDesk:
+    """The lobby's requests to the replay service (see the module text), on ``session``."""
+
+    def __init__(self, session: zenoh.Session) -> None:
+        self.session = session
         self._lock = threading.Lock()
-        self._starting: set[str] = set()         # users whose replay is being started now
-        # a start fetches a recording and waits for a console (a minute or more on a loaded machine):
-        # on threads of its own, never the lobby's pool, which serves Kill all and the lease actions
-        self._starter = ThreadPoolExecutor(max_workers=2, thread_name_prefix="helilab-replay")
-        if self.slots:
-            self.folder.mkdir(parents=True, exist_ok=True, mode=0o700)
-            for old in self.folder.glob("*-slot*.mcap"):       # left by a lobby that was killed
-                if old.is_file() and not old.is_symlink():
-                    old.unlink()
+        self._rows: dict[int, Row] = {}
+        self._asked = self._heard = 0.0          # when the newest list was asked; when the one heard was
+        self.idle_s = 0.0
+        self._threads = ThreadPoolExecutor(max_workers=STARTS, thread_name_prefix="helilab-lobby-replay")
 
-    def submit(self, owner: str, start: Callable[..., None], *args: Any) -> bool:
-        """Run ``start(*args)``, one user's replay start, on the replays' own threads; False (nothing
-        run) while that user's previous start still runs. What it raises is logged, never lost."""
+    # --- the list -----------------------------------------------------------------------
+    def poll(self, now: float | None = None) -> None:
+        """Ask for the list once every :data:`LIST_EVERY_S` (the lobby's loop); the answer comes on a Zenoh thread."""
+        now = time.monotonic() if now is None else now
+        if now - self._asked < LIST_EVERY_S:
+            return
+        self._asked = asked = now
+        try:
+            self.session.get(lab_key("replay_list"), lambda r: self._on_list(r, asked), payload=to_json({}),
+                             timeout=ASK_TIMEOUT_S)
+        except zenoh.ZError as exc:
+            log.warning("replay list: %s", exc)
+
+    def _on_list(self, reply: Any, asked: float) -> None:
+        try:
+            obj = _reply_json(reply)
+        except ValueError:
+            return
+        rows, idle = rows_of(obj), obj.get("idle_s")
+        if rows is None:
+            return
         with self._lock:
-            if owner in self._starting:
-                return False
-            self._starting.add(owner)
+            if asked >= self._heard:
+                self._rows, self._heard = {r.slot: r for r in rows}, asked
+                if isinstance(idle, (int, float)) and not isinstance(idle, bool):
+                    self.idle_s = float(idle)
 
+    @property
+    def slots(self) -> int:
+        """How many slots the service said it has (0: none, or it has not answered yet)."""
+        with self._lock:
+            return len(self._rows)
+
+    def ended(self, slot: int, claim: int, since: float) -> bool:
+        """Whether the replay of that claim has ended, by a list asked after ``since`` (monotonic s)."""
+        with self._lock:
+            if self._heard <= since:
+                return False
+            row = self._rows.get(slot)
+        return row is None or row.claim != claim or not row.owner
+
+    # --- start and stop -----------------------------------------------------------------
+    def submit(self, fn: Callable[..., None], *args: Any) -> None:
+        """Run ``fn(*args)``, a page's replay start, on the desk's own threads (never the lobby's pool,
+        which serves Kill all and the lease actions); what it raises is logged."""
         def run() -> None:
             try:
-                start(*args)
-            except Exception:                    # noqa: BLE001: the start's own fault, said in the log
-                log.exception("the replay start of %s failed", owner)
-            finally:
-                with self._lock:
-                    self._starting.discard(owner)
+                fn(*args)
+            except Exception:                    # noqa: BLE001: said in the log
+                log.exception("a replay start failed")
 
-        self._starter.submit(run)
-        return True
+        self._threads.submit(run)
 
-    def claim(self, owner: str) -> tuple[Slot, int, bool] | None:
-        """A slot for ``owner``: the one they hold (its replay stopped: one a user), else a free one,
-        else None (all busy). Returns (slot, generation of this claim, whether it replaced theirs)."""
-        with self._lock:
-            slot = next((s for s in self.slots if s.owner == owner), None)
-            replaced = slot is not None
-            if slot is None:
-                slot = next((s for s in self.slots if not s.owner), None)
-            if slot is None:
-                return None
-            proc, file = slot.proc, slot.file
-            slot.owner, slot.proc, slot.file = owner, None, None
-            slot.generation += 1
-            gen = slot.generation
-        self._end(proc, file)
-        return slot, gen, replaced
+    def start(self, user: str, token: str, rig: str, file: str, progress: Callable[[dict[str, Any]], None],
+              closed: Callable[[], bool]) -> dict[str, Any]:
+        """Ask the service to replay ``file`` of ``rig`` for ``user``; ``progress`` gets each reply before
+        the last, which is returned. A page that closed (``closed()``) before its replay was ready
+        stops it."""
+        last = {"ok": False, "error": {"code": "timeout", "message": "the replay service did not answer"}}
+        body = {"user": user, "token": token, "rig": rig, "file": file}
+        try:
+            for reply in self.session.get(lab_key("replay_start"), payload=to_json(body), timeout=START_TIMEOUT_S,
+                                          consolidation=zenoh.ConsolidationMode.NONE):    # every reply, in turn
+                last = _reply_json(reply)
+                if not last.get("ok") or last.get("state") == "ready":
+                    break
+                progress(last)
+                if closed():
+                    break
+        except (ValueError, zenoh.ZError) as exc:
+            log.warning("replay start: %s", exc)
+        if closed() and last.get("ok"):
+            self.stop(user, token, last.get("slot"), last.get("claim"))
+        return last
 
-    def start(self, slot: Slot, gen: int, rig: str, content: bytes) -> bool:
-        """Write the recording ``content`` (of the lab rig ``rig``) to the slot's file and start its
-        replay; False when the claim was given up meanwhile (nothing started)."""
-        path = self.folder / f"{check_rig(rig)}-slot{slot.number}.mcap"
-        with self._lock:
-            if slot.generation != gen:
-                return False
-            owner = slot.owner
-        if path.is_symlink() or path.exists():
-            path.unlink()                        # this slot's previous file (its replay has stopped)
-        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(content)
-        proc = self.launch(replay_argv(slot, path, owner, rig, self.settings))
-        with self._lock:
-            if slot.generation == gen:
-                slot.proc, slot.file = proc, path
-                log.info("replay %d of %s for %s at %s", slot.number, path.name, owner, slot.url)
-                return True
-        self._end(proc, path)                    # given up while it started
-        return False
-
-    def running(self, slot: Slot, gen: int) -> bool:
-        """Whether this claim's replay still runs (or is being started)."""
-        with self._lock:
-            return slot.generation == gen and bool(slot.owner) and (slot.proc is None or slot.proc.poll() is None)
-
-    def wait_ready(self, slot: Slot, gen: int, timeout: float = READY_TIMEOUT_S,
-                   closed: Callable[[], bool] = lambda: False) -> bool:
-        """Wait until the slot's replay console serves (polled on its own port); False when its
-        replay stopped, the claim moved on, ``closed()`` or ``timeout``."""
-        host = self.settings.host if self.settings.host not in ("0.0.0.0", "::", "") else "127.0.0.1"
-        probe = f"http://{'[' + host + ']' if ':' in host else host}:{slot.port}"
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline and not closed():
-            if not self.running(slot, gen):
-                return False
-            if serving(probe):
-                return True
-            time.sleep(0.2)
-        return False
-
-    def release(self, slot: Slot, gen: int) -> None:
-        """Give this claim's slot up: its replay stopped, its file deleted."""
-        with self._lock:
-            if slot.generation != gen or not slot.owner:
-                return
-            proc, file = slot.proc, slot.file
-            slot.owner, slot.proc, slot.file = "", None, None
-        self._end(proc, file)
-
-    def reap(self) -> list[Slot]:
-        """Free the slots whose replay has stopped (its console was left alone, or failed); the freed."""
-        freed: list[tuple[Slot, Any, Path | None]] = []
-        with self._lock:
-            for s in self.slots:
-                if s.owner and s.proc is not None and s.proc.poll() is not None:
-                    freed.append((s, s.proc, s.file))
-                    log.info("replay %d of %s ended (exit code %s)", s.number, s.owner, s.proc.returncode)
-                    s.owner, s.proc, s.file = "", None, None
-        for _, proc, file in freed:
-            self._end(proc, file)
-        return [s for s, _, _ in freed]
-
-    def busy(self) -> int:
-        with self._lock:
-            return sum(1 for s in self.slots if s.owner)
+    def stop(self, user: str, token: str, slot: Any, claim: Any) -> None:
+        """Stop that claim's replay (a page that left while it started)."""
+        body = {"user": user, "token": token, "slot": slot, "claim": claim}
+        try:
+            for reply in self.session.get(lab_key("replay_stop"), payload=to_json(body), timeout=ASK_TIMEOUT_S):
+                log.info("replay stop of %s: %s", user, _reply_json(reply))
+                break
+        except (ValueError, zenoh.ZError) as exc:
+            log.warning("replay stop: %s", exc)
 
     def close(self) -> None:
-        """Stop every replay (all signalled at once, then each awaited) and delete their files."""
-        self._starter.shutdown(wait=False, cancel_futures=True)
-        with self._lock:
-            ending = [(s.proc, s.file) for s in self.slots if s.owner]
-            for s in self.slots:
-                s.owner, s.proc, s.file = "", None, None
-                s.generation += 1
-        for proc, _ in ending:
-            if proc is not None and proc.poll() is None:
-                proc.send_signal(signal.SIGINT)  # the replay stops its console and ends
-        for proc, file in ending:
-            self._end(proc, file)
-
-    @staticmethod
-    def _end(proc: subprocess.Popen | None, file: Path | None) -> None:
-        if proc is not None:
-            stop_child(proc)
-        if file is not None:
-            try:
-                file.unlink()
-            except FileNotFoundError:
-                pass
+        self._threads.shutdown(wait=False, cancel_futures=True)

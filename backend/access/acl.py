@@ -14,6 +14,11 @@ backend     put telemetry, status, health, event, config/changed, io/volts; rece
 plant       put io/encoders; receive io/volts (a hardware bridge or ``helilab plant``)
 console     put cmd/*, record/cmd, replay/cmd; receive everything; ask config, design, calibration,
             the lease authority (access/signin, access/request) and the recorder's files (record/files)
+lobby       the lobby page: put cmd/kill; receive telemetry, health, access/lease, access/event; ask the
+            lease authority and record/files; see the ``alive`` tokens; and alone ask the lab's replay
+            service (``helilab/lab/replay/start``, ``stop``, ``list``)
+replays     the replay service: ask access/request (who a user is, which recordings they may see) and
+            record/files (the recording it replays); answer ``helilab/lab/replay/*``
 recorder    put record/status; receive everything (access/lease and access/event included); ask
             config (for the recording's metadata); answer record/files
 replay      on replay rigs (``replay-…``) only: what a backend puts, answer config, hold ``alive``
@@ -26,7 +31,8 @@ access      the lease authority: put access/lease, access/event (its audit entri
             access/request
 ==========  ====================================================================================
 
-Everything else is denied (``default_permission: deny``). The lab file (JSON) holds the
+The lab's own keys (``helilab/lab/...``, :data:`~backend.bus.keys.LAB_SUFFIXES`) are granted by
+``lab_ask`` and ``lab_answer``. Everything else is denied (``default_permission: deny``). The lab file (JSON) holds the
 passwords and is written readable by its owner only; the router's user dictionary beside it.
 """
 
@@ -39,9 +45,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from backend.bus.keys import REPLAY_PREFIX, ROOT, check_rig
+from backend.bus.keys import LAB, LAB_SUFFIXES, REPLAY_PREFIX, ROOT, check_rig
 
-IDENTITIES = ("backend", "plant", "console", "recorder", "replay", "observer", "access", "camera")
+IDENTITIES = ("backend", "plant", "console", "recorder", "replay", "observer", "access", "camera", "lobby",
+              "replays")
 
 
 @dataclass(frozen=True)
@@ -54,6 +61,8 @@ class Grants:
     answer: tuple[str, ...] = ()
     token: tuple[str, ...] = ()
     watch: bool = False            # see liveliness tokens (which rigs are alive)
+    lab_ask: tuple[str, ...] = ()      # the lab's own keys, as suffixes after ``helilab/lab/``
+    lab_answer: tuple[str, ...] = ()
 
 
 BACKEND_PUTS = ("telemetry", "status", "health", "event", "config/changed")
@@ -72,6 +81,10 @@ GRANTS: dict[str, Grants] = {
                      answer=("config", "design"), token=("alive",)),
     "observer": Grants(receive=("**",), ask=("config", "design"), watch=True),
     "camera": Grants(put=("camera/image", "camera/status"), receive=("telemetry",), token=("camera/alive",)),
+    "lobby": Grants(put=("cmd/kill",), receive=("telemetry", "health", "access/lease", "access/event"),
+                    ask=("access/signin", "access/request", "record/files"), watch=True,
+                    lab_ask=tuple(LAB_SUFFIXES.values())),
+    "replays": Grants(ask=("access/request", "record/files"), lab_answer=tuple(LAB_SUFFIXES.values())),
 }
 # the liveliness tokens a watching identity sees: the rigs' and their cameras'
 WATCHED_TOKENS = ("alive", "camera/alive")
@@ -147,8 +160,9 @@ def _write_private(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
-def _keys(chunks: list[str], suffixes: tuple[str, ...]) -> list[str]:
-    return [f"{ROOT}/{c}/{s}" for c in chunks for s in suffixes]
+def _keys(chunks: list[str], suffixes: tuple[str, ...], lab: tuple[str, ...] = ()) -> list[str]:
+    """The keys ``suffixes`` of each rig chunk, and the lab's own keys ``lab``."""
+    return [f"{ROOT}/{c}/{s}" for c in chunks for s in suffixes] + [f"{ROOT}/{LAB}/{s}" for s in lab]
 
 
 def access_control(rigs: tuple[str, ...]) -> dict[str, Any]:
@@ -179,11 +193,11 @@ def access_control(rigs: tuple[str, ...]) -> dict[str, Any]:
         rule("interest", ["declare_subscriber"], ["egress"], _keys(chunks, g.put + (("**",) if g.put else ())))
         rule("receive", ["declare_subscriber"], ["ingress"], _keys(chunks, g.receive))
         rule("deliver", ["put"], ["egress"], _keys(chunks, g.receive))
-        rule("ask", ["query"], ["ingress"], _keys(chunks, g.ask))
-        rule("asked_reply", ["reply"], ["egress"], _keys(chunks, g.ask))
-        rule("answer", ["declare_queryable"], ["ingress"], _keys(chunks, g.answer))
-        rule("answered", ["query"], ["egress"], _keys(chunks, g.answer))
-        rule("reply", ["reply"], ["ingress"], _keys(chunks, g.answer))
+        rule("ask", ["query"], ["ingress"], _keys(chunks, g.ask, g.lab_ask))
+        rule("asked_reply", ["reply"], ["egress"], _keys(chunks, g.ask, g.lab_ask))
+        rule("answer", ["declare_queryable"], ["ingress"], _keys(chunks, g.answer, g.lab_answer))
+        rule("answered", ["query"], ["egress"], _keys(chunks, g.answer, g.lab_answer))
+        rule("reply", ["reply"], ["ingress"], _keys(chunks, g.answer, g.lab_answer))
         rule("token", ["liveliness_token"], ["ingress"], _keys(chunks, g.token))
         if g.watch:
             alive = [f"{ROOT}/*/{t}" for t in WATCHED_TOKENS]
@@ -224,7 +238,7 @@ def link_settings(lab: LabAccess, host: str, dials: tuple[str, ...] | list[str] 
     settings["id"] = router_zid(lab, host)
     settings["transport/auth/usrpwd"] = {**settings["transport/auth/usrpwd"], "dictionary_file": str(users)}
     acl = settings["access_control"]
-    chunks = list(lab.rigs) + [f"{REPLAY_PREFIX}$*"]
+    chunks = list(lab.rigs) + [f"{REPLAY_PREFIX}$*", LAB]
     acl["rules"].append({"id": "router_link", "messages": list(LINK_MESSAGES), "flows": ["ingress", "egress"],
                          "permission": "allow", "key_exprs": [f"{ROOT}/{c}/**" for c in chunks]})
     subjects = [{"id": "as_router", "usernames": ["router"]}]

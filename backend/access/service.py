@@ -259,7 +259,8 @@ class AccessService:
             elif do == "audit":
                 return {"ok": True, "entries": self.db.audit_entries(rig=rig, limit=50)}
             elif do == "recordings":          # the lab's index, by role: a student's own leases', a TA's all
-                return {"ok": True, "recordings": self.db.recordings(user, limit=RECORDINGS_LISTED)}
+                return {"ok": True, "recordings": self.db.recordings(user, limit=RECORDINGS_LISTED),
+                        "user": self._public(user)}
             else:
                 return _error("malformed", f"unknown request {str(do)[:40]!r}")
             self._act(rig, acts)

@@ -28,7 +28,13 @@ helilab/<rig>/replay/status   replay ->   application/json           t, duration
 helilab/<rig>/access/lease    access ->   application/json           the lease: state, operator, epoch
 helilab/<rig>/access/event    access ->   application/json           each audit entry: user, action, ...
 helilab/<rig>/camera/*        camera ->   protobuf, json, liveliness image, status, alive (bus/camera)
+helilab/lab/replay/start      queryable   application/json           the replay service: start a user's replay
+helilab/lab/replay/stop       queryable   application/json           stop a user's replay
+helilab/lab/replay/list       queryable   application/json           the replay slots and who holds each
 ============================  ==========  =========================  ==================================
+
+The keys under ``helilab/lab/`` are the lab's own, no rig's: ``lab`` is no rig name
+(:func:`check_rig` refuses it). :data:`LAB_SUFFIXES` tables them.
 """
 
 from __future__ import annotations
@@ -55,13 +61,24 @@ SUFFIXES: dict[str, str] = {
 
 
 REPLAY_PREFIX = "replay-"       # a replayed recording's rig name starts so: the ACL lets replays use only these
+LAB = "lab"                     # the chunk of the lab's own keys (helilab/lab/...): never a rig's name
+# attribute -> key suffix after helilab/lab/: the replay service's queryables (backend.replays)
+LAB_SUFFIXES: dict[str, str] = {"replay_start": "replay/start", "replay_stop": "replay/stop",
+                                "replay_list": "replay/list"}
 
 
 def check_rig(rig: str) -> str:
     """A rig name usable as one key chunk: lowercase letters, digits, ``_`` and ``-`` (at most 63)."""
     if not isinstance(rig, str) or not _RIG_NAME.match(rig):
         raise ValueError(f"rig name {rig!r} must be 1-63 lowercase letters, digits, '_' or '-'")
+    if rig == LAB:
+        raise ValueError(f"rig name {LAB!r} is taken by the lab's own keys ({ROOT}/{LAB}/...)")
     return rig
+
+
+def lab_key(name: str) -> str:
+    """The lab's own key of :data:`LAB_SUFFIXES` ``name``: ``lab_key("replay_start") == "helilab/lab/replay/start"``."""
+    return f"{ROOT}/{LAB}/{LAB_SUFFIXES[name]}"
 
 
 @dataclass(frozen=True)

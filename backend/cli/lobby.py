@@ -1,8 +1,9 @@
 """``helilab lobby --lab FILE``: the lab's one page (the app's own process, ``python -m app.lobby``).
 
 The lab file says which rigs the lobby shows, where each rig's console is, the lab router it
-connects to, the access file it signs in with, its port and its replay slots; this command turns that into the
-lobby's arguments and runs it in this process (no import of the app).
+connects to, the access file it signs in with and its port; this command turns that into the
+lobby's arguments and runs it in this process (no import of the app). Its Replay asks the lab's
+replay service (``helilab replays --lab``, :mod:`backend.cli.replays`).
 """
 
 from __future__ import annotations
@@ -10,7 +11,6 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-from pathlib import Path
 
 from backend.lab.plan import console_urls, lobby_argv
 from backend.launch.processes import child_argv
@@ -20,8 +20,8 @@ def cmd_lobby(args: argparse.Namespace) -> int:
     from backend.lab.config import load_lab
 
     lab = load_lab(args.lab)
-    argv = child_argv("lobby", *lobby_argv(lab, console_urls(lab, args.host), args.host, args.port,
-                        Path(args.replay_dir) if args.replay_dir else None), log_level=args.log_level)
+    argv = child_argv("lobby", *lobby_argv(lab, console_urls(lab, args.host), args.host, args.port),
+                      log_level=args.log_level)
     for url in args.public_origin:
         argv += ["--public-origin", url]
     sys.stdout.flush()
@@ -37,6 +37,4 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--port", type=int, default=None, help="the lobby's port (default: the lab file's lobby_port)")
     p.add_argument("--public-origin", action="append", default=[], metavar="URL",
                    help="the address a reverse proxy serves the lobby under (repeatable)")
-    p.add_argument("--replay-dir", default=None, metavar="DIR",
-                   help="where the lobby keeps the recordings it replays (default: replays in the lab's data folder)")
     p.set_defaults(func=cmd_lobby)

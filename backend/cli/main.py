@@ -11,7 +11,7 @@ import argparse
 import logging
 
 from backend.bus.logs import LEVELS, configure_logging
-from backend.cli import access, camera, foxglove, identify, lab, labnet, lobby, net, rec
+from backend.cli import access, camera, foxglove, identify, lab, labnet, lobby, net, rec, replays
 from backend.cli.common import net_args
 from backend.launch.processes import die_with_parent, run_reporting
 
@@ -33,6 +33,7 @@ def build_parser() -> argparse.ArgumentParser:
     camera.add_commands(sub)
     labnet.add_commands(sub)
     lobby.add_commands(sub)
+    replays.add_commands(sub)
     return ap
 
 

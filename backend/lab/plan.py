@@ -1,5 +1,6 @@
 """What each host of a lab runs: its router, its rigs' backends and recorders and their link guard, and on the lobby's host
-the lease authority, the session index, the rigs' consoles, the lobby and (with ``proxy_port``) the proxy.
+the lease authority, the session index, the replay service (with ``replays``), the rigs' consoles, the lobby and
+(with ``proxy_port``) the proxy.
 
 The plan is data (:class:`Part`: a name, a ``helilab`` command line, a stage); the command
 line runs it (``helilab lab up``, ``helilab lab node``). Stages start in order and stop in
@@ -77,6 +78,9 @@ def host_parts(lab: Lab, host: str, lab_file: Path, console_host: str = "127.0.0
             parts.append(Part("lease authority", ("access", *rigs, *net, "--lab-db", str(lab.data / "lab.db"),
                                                   *lease_argv(lab)), SERVICE))
             parts.append(Part("session index", ("lab", "index", "--lab", str(lab_file)), SERVICE))
+        if lab.rigs and lab.replays:
+            parts.append(Part("replay service", ("replays", "--lab", str(lab_file), "--host", console_host,
+                                                 "--replay-dir", str(replay_dir(lab))), SERVICE))
         public = public_console_urls(lab) if lab.proxy_port else {}
         origin = ("--public-origin", lab.public_url) if lab.proxy_port else ()
         if lab.rigs and lab.proxy_port:
@@ -89,8 +93,7 @@ def host_parts(lab: Lab, host: str, lab_file: Path, console_host: str = "127.0.0
                                                        *origin),
                               CONSOLE, rig.name, f"http://{console_host}:{port}", public.get(rig.name, "")))
         if lab.rigs:
-            parts.append(Part("lobby", ("lobby", "--lab", str(lab_file), "--host", console_host,
-                                        "--replay-dir", str(replay_dir(lab))), CONSOLE,
+            parts.append(Part("lobby", ("lobby", "--lab", str(lab_file), "--host", console_host), CONSOLE,
                               url=f"http://{console_host}:{lab.lobby_port}",
                               public=lab.public_url + "/" if lab.proxy_port else ""))
     return parts
@@ -118,26 +121,26 @@ def replay_urls(lab: Lab, console_host: str = "127.0.0.1") -> list[str]:
     return [f"http://{console_host}:{port}" for port in replay_ports(lab)]
 
 
+def replay_slots(lab: Lab, console_host: str = "127.0.0.1") -> list[tuple[int, str]]:
+    """Each replay slot's (port its console binds to, address its viewer opens), in slot order."""
+    return list(zip(replay_ports(lab), replay_urls(lab, console_host)))
+
+
 def replay_dir(lab: Lab) -> Path:
-    """Where the lobby keeps the recordings it replays (fetched from the rigs' recorders)."""
+    """Where the replay service keeps the recordings it replays (fetched from the rigs' recorders)."""
     return lab.data / "replays"
 
 
-def lobby_argv(lab: Lab, consoles: dict[str, str], host: str, port: int | None = None,
-               replays: Path | None = None) -> list[str]:
+def lobby_argv(lab: Lab, consoles: dict[str, str], host: str, port: int | None = None) -> list[str]:
     """``python -m app.lobby``'s arguments for ``lab``: its rigs and their consoles, the lab router, the
-    access file (the lobby signs in as the console), its address, and its replay slots (port and
-    address each), their folder (``replays``, default :func:`replay_dir`) and idle limit."""
+    access file (the lobby signs in as the ``lobby``) and its address. Its replays are the replay
+    service's (``helilab replays``), which it asks over the bus."""
     out = ["--connect", lab.endpoint_of(lab.lobby), "--lab-config", str(lab.access), "--host", host,
            "--port", str(lab.lobby_port if port is None else port), "--title", lab.name]
     for rig, url in consoles.items():
         out += ["--rig", f"{rig}={url}"]
     if lab.proxy_port:
         out += ["--public-origin", lab.public_url]          # its page comes through the proxy
-    if lab.replays:
-        out += ["--replay-dir", str(replays or replay_dir(lab)), "--replay-idle", f"{lab.replay_idle_s:g}"]
-        for p, url in zip(replay_ports(lab), replay_urls(lab, host)):
-            out += ["--replay-slot", f"{p}={url}"]
     return out
 
 

@@ -6,7 +6,8 @@ import pytest
 
 from backend.cli.main import build_parser, main
 from backend.lab.config import load_lab
-from backend.lab.plan import BACKEND, CONSOLE, ROUTER, SERVICE, console_urls, host_parts, lobby_argv, replay_urls
+from backend.lab.plan import (BACKEND, CONSOLE, ROUTER, SERVICE, console_urls, host_parts, lobby_argv, replay_slots,
+                              replay_urls)
 from plant.params import load_rig
 from tests.lab.test_lab_file import GOOD
 
@@ -37,8 +38,8 @@ def test_a_rig_pc_runs_its_router_its_rigs_and_their_guard(lab):
 
 def test_the_lab_router_host_runs_the_authority_for_every_rig_the_index_and_one_console_a_rig(lab):
     parts = host_parts(lab, "lobby", lab.path)
-    assert names(parts) == ["router lobby", "lease authority", "session index", "console heli1", "console heli2",
-                            "lobby"]
+    assert names(parts) == ["router lobby", "lease authority", "session index", "replay service", "console heli1",
+                            "console heli2", "lobby"]
     access = parts[1].argv
     rigs = [load_rig(access[i + 1]).name for i, a in enumerate(access) if a == "--rig"]
     assert rigs == ["heli1", "heli2"]
@@ -47,7 +48,10 @@ def test_the_lab_router_host_runs_the_authority_for_every_rig_the_index_and_one_
     assert all("--sign-in" in p.argv for p in consoles)          # the lab's consoles sign their browsers in
     (lobby,) = [p for p in parts if p.name == "lobby"]
     assert lobby.url == f"http://127.0.0.1:{lab.lobby_port}" and lobby.argv[:3] == ("lobby", "--lab", str(lab.path))
-    assert lobby.argv[lobby.argv.index("--replay-dir") + 1] == str(lab.data / "replays")   # the lab's data folder
+    assert "--replay-dir" not in lobby.argv and "--replay-slot" not in lobby.argv     # the lobby starts no replay
+    (replays,) = [p for p in parts if p.name == "replay service"]
+    assert replays.stage == SERVICE and replays.argv[:3] == ("replays", "--lab", str(lab.path))
+    assert replays.argv[replays.argv.index("--replay-dir") + 1] == str(lab.data / "replays")   # the lab's data folder
     assert all(not p.argv[0] == "backend" for p in parts)
 
 
@@ -119,20 +123,24 @@ def test_a_proxied_lab_without_caddy_says_so_before_anything_starts(tmp_path, mo
     assert not (data / "lab-access.json").exists() and not (data / "lab.db").exists()
 
 
-def test_the_lobby_gets_its_replay_slots_from_one_table_of_their_addresses(lab):
+def test_the_replay_service_gets_its_slots_from_one_table_of_their_addresses_and_the_lobby_none(lab):
     assert replay_urls(lab, "10.0.0.1") == ["http://10.0.0.1:8083", "http://10.0.0.1:8084"]
+    assert replay_slots(lab) == [(8083, "http://127.0.0.1:8083"), (8084, "http://127.0.0.1:8084")]
     argv = lobby_argv(lab, console_urls(lab), "127.0.0.1")
-    slots = [argv[i + 1] for i, a in enumerate(argv) if a == "--replay-slot"]
-    assert slots == ["8083=http://127.0.0.1:8083", "8084=http://127.0.0.1:8084"]
-    assert argv[argv.index("--replay-dir") + 1] == str(lab.data / "replays")
-    assert argv[argv.index("--replay-idle") + 1] == "120"
+    assert not any(a.startswith("--replay") for a in argv)
+    (replays,) = [p for p in host_parts(lab, "lobby", lab.path, "10.0.0.1") if p.name == "replay service"]
+    args = build_parser().parse_args(list(replays.argv))         # as helilab replays reads its command line
+    assert (args.lab, args.host, args.replay_dir) == (str(lab.path), "10.0.0.1", str(lab.data / "replays"))
+    assert all(p.name != "replay service" for p in host_parts(lab, "pc1", lab.path))   # the lobby's host only
 
 
-def test_a_lab_without_replays_gives_the_lobby_no_slots(tmp_path):
+def test_a_lab_without_replays_runs_no_replay_service(tmp_path):
     p = tmp_path / "lab.toml"
     p.write_text(GOOD.replace('lobby_port = 8080', 'lobby_port = 8080\nreplays = 0'))
     lab = load_lab(p)
-    assert replay_urls(lab) == [] and "--replay-slot" not in lobby_argv(lab, console_urls(lab), "127.0.0.1")
+    assert replay_urls(lab) == [] and replay_slots(lab) == []
+    assert all(q.name != "replay service" for q in host_parts(lab, "lobby", lab.path))
+    assert main(["replays", "--lab", str(p)]) == 2           # nothing to serve: said, nothing started
 
 
 def test_an_unknown_host_is_refused(lab):
@@ -165,17 +173,16 @@ def test_an_access_file_for_other_rigs_is_refused_with_the_command_that_remakes_
 
 
 def test_with_a_proxy_the_replay_slots_are_opened_at_the_labs_one_address(tmp_path):
-    from app.lobby.replays import ReplaySettings, Slot, replay_argv
+    from backend.replays.pool import ReplaySettings, Slot, replay_argv
 
     p = tmp_path / "lab.toml"
     p.write_text(GOOD.replace('data = "data"', 'data = "data"\nproxy_port = 8443'))
     lab = load_lab(p)
     assert replay_urls(lab) == ["http://10.0.0.1:8443/replay/1/", "http://10.0.0.1:8443/replay/2/"]
-    argv = lobby_argv(lab, console_urls(lab), "127.0.0.1")
-    slots = [argv[i + 1] for i, a in enumerate(argv) if a == "--replay-slot"]
-    assert slots == ["8083=http://10.0.0.1:8443/replay/1/", "8084=http://10.0.0.1:8443/replay/2/"]  # bound, shown
-    # the lobby passes its public origin on: the replay's console accepts pages that came through Caddy
-    replay = replay_argv(Slot(1, 8083, slots[0]), tmp_path / "f.mcap", "ann", "heli1",
+    slots = replay_slots(lab)
+    assert slots == [(8083, "http://10.0.0.1:8443/replay/1/"), (8084, "http://10.0.0.1:8443/replay/2/")]  # bound, shown
+    # the service passes the public origin on: the replay's console accepts pages that came through Caddy
+    replay = replay_argv(Slot(1, *slots[0]), tmp_path / "f.mcap", "ann", "heli1",
                          ReplaySettings((), None, public_origins=("http://10.0.0.1:8443",)))
     assert replay[replay.index("--public-origin") + 1] == "http://10.0.0.1:8443"
     args = build_parser().parse_args(replay[replay.index("replay"):])
