@@ -300,3 +300,40 @@ def test_a_replay_and_its_own_console_work_under_access_control(lab, tmp_path):
     assert "did not start" not in text and "Traceback" not in text, text[-3000:]
     assert proc.returncode == 0 and "no browser has had the console open for 5 s" in text, text[-3000:]
     assert "the replay ends" in text
+
+
+def test_only_the_lobby_asks_the_replay_service_and_only_the_service_answers(lab):
+    """The lab's own keys (``helilab/lab/replay/...``): the replay service's identity alone may answer
+    them, the lobby's alone may ask; the lobby asks the lease authority and the recorder's files as
+    the service does, and puts a kill, but no other command."""
+    from backend.bus.keys import LAB_SUFFIXES, lab_key
+
+    asked: dict[str, list[bool]] = {}
+    with signed_in(lab, "replays") as svc:
+        qs = [svc.declare_queryable(lab_key(n), lambda query: query.reply(query.key_expr, b'{"ok": true}'))
+              for n in LAB_SUFFIXES]
+        time.sleep(0.4)
+        for who in ("lobby", "console", "observer", "recorder", "access"):
+            with signed_in(lab, who) as s:
+                asked[who] = [r.ok is not None for n in LAB_SUFFIXES for r in s.get(lab_key(n), timeout=1.0)]
+        for q in qs:
+            q.undeclare()
+    assert asked == {"lobby": [True] * len(LAB_SUFFIXES), "console": [], "observer": [], "recorder": [], "access": []}
+    answered = {}
+    with signed_in(lab, "lobby") as lobby:
+        for impostor in ("console", "lobby", "access"):
+            with signed_in(lab, impostor) as im:
+                q = im.declare_queryable(lab_key("replay_start"), lambda query: query.reply(query.key_expr, b"{}"))
+                time.sleep(0.4)
+                answered[impostor] = [r.ok is not None for r in lobby.get(lab_key("replay_start"), timeout=1.0)]
+                q.undeclare()
+    assert answered == {"console": [], "lobby": [], "access": []}
+    with signed_in(lab, "access") as au:
+        q = au.declare_queryable(K.key("access/request"), lambda query: query.reply(query.key_expr, b"{}"))
+        time.sleep(0.4)
+        for who in ("lobby", "replays"):
+            with signed_in(lab, who) as s:
+                assert [r.ok is not None for r in s.get(K.key("access/request"), timeout=1.0)] == [True], who
+        q.undeclare()
+    assert _delivered(lab, "lobby", K.kill, b"{}") and not _delivered(lab, "lobby", K.arm, b"{}")
+    assert not _delivered(lab, "replays", K.kill, b"{}")

@@ -195,3 +195,68 @@ def test_kill_all_kills_every_rig_before_it_writes_the_audit():
     LobbyPage.kill_all(ns)
     assert ns.lab.calls == [("kill", "rig1"), ("kill", "rig2"), ("kill", "rig1"), ("kill", "rig2")]
     assert "killed 2 rigs" in ns.ta_message.content
+
+
+def test_the_lobby_draws_every_signed_in_page_each_frame_and_one_pages_trouble_stops_none(session):
+    from types import SimpleNamespace
+
+    from app.lobby.main import Lobby
+
+    drawn: list[list[str]] = []
+
+    class Page:
+        closed = False
+
+        def __init__(self, fails: bool) -> None:
+            self.fails = fails
+
+        def refresh(self, views, audit) -> None:
+            if self.fails:
+                raise RuntimeError("this page's trouble")
+            drawn.append([v.rig for v in views])
+
+    lobby = Lobby(session, {"rig9": "http://127.0.0.1:1", "rig8": "http://127.0.0.1:2"})
+    try:
+        assert lobby.frame() == 0 and drawn == []            # nobody signed in: nothing drawn
+        ok = Page(False)
+        lobby.pages.update({1: Page(True), 2: ok})
+        assert lobby.frame() == 1 and drawn == [["rig9", "rig8"]]
+        lobby.on_disconnect(SimpleNamespace(client_id=2))
+        assert ok.closed and 2 not in lobby.pages and lobby.frame() == 0 and len(drawn) == 1
+        assert lobby.replays.slots == 0                       # no replay service: no Replay button
+    finally:
+        lobby.close()
+    with pytest.raises(ValueError):
+        Lobby(session, {})
+
+
+@pytest.mark.parametrize("final, said", [
+    ({"ok": False, "error": {"code": "busy", "message": "all 2 replay slots are busy: try again later"}},
+     "all 2 replay slots are busy: try again later"),
+    ({"ok": False, "error": {"code": "console", "message": "the replay's console did not start: try again"}},
+     "the replay's console did not start: try again"),
+    ({"ok": False, "error": {"code": "recording", "message": "x is not one of sam's recordings"}},
+     "replay failed: x is not one of sam's recordings"),
+    ({"ok": False, "error": {"code": "timeout", "message": "the replay service did not answer"}},
+     "replay failed: the replay service did not answer"),
+    ({"ok": False, "error": {"code": "moved", "message": "stopped meanwhile"}}, "before"),
+    ({"ok": True, "state": "ready", "slot": 1, "claim": 4, "url": "javascript:alert(1)"},
+     "replay failed: the replay service's answer is not one"),
+    ({"ok": True, "state": "ready", "slot": 2, "claim": 4, "url": "http://h/replay/2/", "idle_s": 120.0},
+     "the replay is ready (slot 2): only you and the TAs may watch it (it asks for your sign-in unless the lab "
+     "has one address), and it ends once nobody has had it open for 120 s"),
+])
+def test_a_replays_last_word_is_said_on_the_page_as_before(final, said):
+    from types import SimpleNamespace
+
+    from app.lobby.page import LobbyPage
+
+    ns = SimpleNamespace(rec_message=SimpleNamespace(content="before"), replay_link=SimpleNamespace(content=""),
+                         replay=None)
+    LobbyPage._replay_said(ns, "rig1/<b>f</b>", final)
+    assert ns.rec_message.content == said
+    if said.startswith("the replay is ready"):
+        assert ns.replay[:2] == (2, 4) and 'href="http://h/replay/2/"' in ns.replay_link.content
+        assert "&lt;b&gt;f&lt;/b&gt;" in ns.replay_link.content
+    else:
+        assert ns.replay is None and ns.replay_link.content == ""
