@@ -55,7 +55,8 @@ def children(parent: int) -> dict[int, list[bytes]]:
 
 
 PARTS = ((b"app.lobby", "lobby"), (b"app", "console"), (b"ui", "console"), (b"backend", "backend"), (b"record", "recorder"),
-         (b"router", "router"), (b"access", "lease authority"), (b"index", "session index"), (b"guard", "link guard"))
+         (b"router", "router"), (b"access", "lease authority"), (b"index", "session index"), (b"guard", "link guard"),
+         (b"replays", "replay service"))
 
 
 def part_of(argv: list[bytes]) -> str:

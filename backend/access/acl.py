@@ -118,7 +118,9 @@ class LabAccess:
             raise AccessConfigError(f"{path}: not a helilab lab access file ({exc})") from None
         missing = [i for i in IDENTITIES if i not in lab.passwords]
         if missing:
-            raise AccessConfigError(f"{path}: no credentials for {missing}")
+            raise AccessConfigError(f"{path}: no credentials for {missing} (made by an older helilab): make it anew, "
+                                    f"helilab lab-config {path} --force " + " ".join(f"--rig {r}" for r in lab.rigs)
+                                    + ", and copy it to every host")
         return lab
 
     def save(self) -> None:

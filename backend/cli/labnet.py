@@ -30,7 +30,9 @@ def cmd_check(args: argparse.Namespace) -> int:
         return 2
     print(f"helilab lab check: {args.file}: lab {lab.name!r}, {len(lab.rigs)} rigs on {len(lab.hosts)} hosts, "
           f"{len(lab.routers)} routers, {len(lab.links)} links, lab router on {lab.lobby!r}"
-          + (f", one address {lab.public_url} (Caddy on port {lab.proxy_port})" if lab.proxy_port else ""))
+          + (f", one address {lab.public_url} (Caddy on port {lab.proxy_port})" if lab.proxy_port else "")
+          + (f", {lab.replays} replay slot{'s' * (lab.replays != 1)} (the replay service on {lab.lobby!r}, "
+             f"ports {lab.replay_port}..{lab.replay_port + lab.replays - 1})" if lab.replays else ", no replays"))
     return 0
 
 

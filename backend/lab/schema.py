@@ -50,7 +50,7 @@ TABLES: dict[str, tuple[bool, tuple[Entry, ...]]] = {
         Entry("console_port", "int", 8081, 1, 65535, doc="the first rig console's port (one port a rig)"),
         Entry("replay_port", "int", 0, 0, 65535,
               doc="the first replay console's port, one a slot (0: right after the consoles, console_port + rigs)"),
-        Entry("replays", "int", 2, 0, 16, doc="replays the lobby runs at once (0: no Replay button)"),
+        Entry("replays", "int", 2, 0, 16, doc="replays the replay service runs at once (0: none, no Replay button)"),
         Entry("replay_idle_s", "float", 120.0, 5.0, 3600.0,
               doc="s a replay runs without a browser on its console (after it starts or its last page closed)"),
         Entry("data", "text", "data", doc="data folder: lab.db, recordings/, the access file (relative to the lab file)"),

@@ -297,7 +297,10 @@ def test_hostile_files_get_clear_messages(tmp_path, body, words):
 def test_lab_check_prints_one_line_per_problem_and_exits_2(tmp_path, capsys):
     good = write(tmp_path, GOOD)
     assert main(["lab", "check", str(good)]) == 0
-    assert "2 rigs on 3 hosts" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "2 rigs on 3 hosts" in out and "2 replay slots (the replay service on 'lobby', ports 8083..8084)" in out
+    assert main(["lab", "check", str(write(tmp_path, GOOD.replace("lobby_port = 8080", "lobby_port = 8080\nreplays = 0")))]) == 0
+    assert "no replays" in capsys.readouterr().out
     bad = tmp_path / "bad.toml"
     bad.write_text(_with('plant = "hil"', 'plant = "magic"').replace('name = "heli2"', 'name = "heli1"'))
     assert main(["lab", "check", str(bad)]) == 2

@@ -66,7 +66,7 @@ def lab(tmp_path_factory):
     finally:
         if proc.poll() is None:
             stop(proc, timeout=40)
-    # the lobby stopping ended its replays: their consoles gone, their files deleted; Caddy stopped with it
+    # the lab stopping ended its replays (the replay service stops them): their consoles gone, their files deleted; Caddy too
     assert not _serving(f"http://127.0.0.1:{consoles + len(RIGS)}")
     assert not list((data / "replays").glob("*.mcap"))
     wait_for(lambda: socket.socket().connect_ex(("127.0.0.1", proxy)) != 0, 10, "Caddy to stop with the lab")
