@@ -1,6 +1,6 @@
 """``python -m app.lobby`` (what ``helilab lobby`` runs): one page for the whole lab.
 
-A browser first gets the sign-in form and nothing else (:class:`~app.signin.Gate`, through the
+A browser first gets the sign-in form and nothing else (:class:`~app.web.signin.Gate`, through the
 lease authority, which serves every rig of the lab); once signed in, a card per rig with its
 live state (:mod:`app.lobby.state`), the filters, the queue buttons and the link to the rig's
 own console, for teaching assistants the overview of every rig with Kill, Kill all and the
