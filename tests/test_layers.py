@@ -2,10 +2,12 @@
 
 Layers, lowest first: ``plant`` -> ``backend.control`` -> ``backend.sim``, ``backend.bus``
 -> ``backend.runtime``, ``backend.recording`` -> ``backend.launch`` (process plumbing) ->
-``backend.replays`` (the replay service, which starts processes) -> ``backend.cli`` -> ``app``. A module may import its own package's modules and any lower layer's;
-the apps (``app``) reach the backend only through the bus and the fault bits, and start or stop
-processes only through ``backend.launch``, never the CLI. Imports are read from the source (AST), so
-an import inside a function counts as much as one at the top.
+``backend.replays`` (the replay service, which starts processes) -> ``backend.cli`` -> ``app``. A
+module may import its own package's modules and any lower layer's; the apps (``app``) reach the
+backend only through the bus and the fault bits, take their process plumbing only from
+``backend.launch``, never the CLI, and start no process (no module of theirs imports
+``subprocess``). Imports are read from the source (AST), so an import inside a function counts
+as much as one at the top.
 """
 
 from __future__ import annotations

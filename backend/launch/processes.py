@@ -1,8 +1,9 @@
 """A lab part's life as a process: started as a child that dies with its parent, stopped with
 SIGINT (0 V first), its stop event set from a signal, its errors reported as a user reads them.
 
-Both the ``helilab`` command and the app's own processes (console, lobby) use these; neither
-reaches into the other for them.
+Both the ``helilab`` command (and the replay service, which starts the replays) and the app's own
+processes (console, lobby: dying with their parent, reporting a run) use these; neither reaches
+into the other for them.
 """
 
 from __future__ import annotations
