@@ -9,10 +9,8 @@ from pathlib import Path
 from tests.test_layers import PACKAGES, ROOT
 
 MAX_LINES = 60
-# path:qualified name of each function allowed to be longer, for now
-ALLOWED = {
-    "app/lobby/main.py:run_lobby",     # being split into named pieces on its own branch
-}
+# path:qualified name of each function allowed to be longer (none)
+ALLOWED: set[str] = set()
 
 
 def long_functions(root: Path = ROOT, limit: int = MAX_LINES) -> dict[str, int]:
