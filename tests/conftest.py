@@ -1,5 +1,7 @@
 import os
 import tempfile
+from collections.abc import Iterator
+from typing import NamedTuple
 
 import pytest
 
@@ -24,11 +26,6 @@ def lab_config():
 # -- the tiers (tests/tiers.py): unit, bus, browser, read from the fixtures a test uses --------
 
 from tests import tiers  # noqa: E402
-
-
-def pytest_configure(config: pytest.Config) -> None:
-    for name, text in tiers.TIERS.items():
-        config.addinivalue_line("markers", f"{name}: {text}")
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
@@ -57,3 +54,22 @@ def _unit_tests_start_no_lab(request: pytest.FixtureRequest, monkeypatch: pytest
     """A unit-tier test that starts a helilab process fails, saying which fixture to request."""
     if tiers.tier_of(request.fixturenames) == "unit":
         monkeypatch.setattr(tiers.subprocess, "Popen", tiers._UnitPopen)
+
+
+class ZenohPair(NamedTuple):
+    """Two Zenoh sessions of this process: a peer listening on a loopback port it keeps, and a
+    client connected to it (``endpoint`` is the peer's, for a third in-process session)."""
+
+    peer: object
+    client: object
+    endpoint: str
+
+
+@pytest.fixture
+def zenoh_pair() -> Iterator[ZenohPair]:
+    """A bus between two of the test's own objects, with no router process (unit tier)."""
+    from backend.bus.session import open_session
+    from tests.labproc import peer
+
+    with peer() as (listener, endpoint), open_session("client", connect=[endpoint]) as client:
+        yield ZenohPair(listener, client, endpoint)

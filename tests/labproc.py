@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import json
 import os
+import random
 import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from collections import deque
@@ -28,10 +32,114 @@ def ask(session, key: str, body: dict, timeout: float = 10.0) -> dict:
     raise TimeoutError(key)
 
 
+# -- ports that cannot be lost to a parallel run -------------------------------------------------
+#
+# A port probed with bind(0) and closed again can be taken by anyone before the process it is for
+# binds it. So: a Zenoh listener the test owns listens on port 0 and reports what it got
+# (:func:`peer`); a router process listens on port 0 and the test reads its port from the
+# listening socket that process holds (:func:`router`); a port handed to any other process
+# (a web server's --port) is reserved (:func:`reserve_port`): outside the kernel's range for
+# bind(0) and outgoing connections, and locked in a file, so no other reserving run takes it.
+
+_PORTS_DIR = Path(tempfile.gettempdir()) / "helilab-test-ports"
+_RESERVED: dict[int, int] = {}                   # port -> the lock file's descriptor, held for the run
+_RESERVE_LOCK = threading.Lock()
+
+
+def _ephemeral_range() -> tuple[int, int]:
+    try:
+        low, high = Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()
+        return int(low), int(high)
+    except (OSError, ValueError):
+        return 32768, 60999
+
+
+def _reservable() -> range:
+    """Ports the kernel never picks by itself: below its ephemeral range (or above it)."""
+    low, high = _ephemeral_range()
+    return range(20000, low) if low - 20000 >= 2000 else range(high + 1, 65536)
+
+
+def reserve_port() -> int:
+    """A loopback port for a process the test starts (a web server's ``--port``), held for this run.
+
+    The port is outside the kernel's ephemeral range (no bind(0), no outgoing connection gets it),
+    bindable now, and locked in a file under the temporary folder for as long as this process
+    lives: another test process reserving ports never receives it.
+    """
+    _PORTS_DIR.mkdir(exist_ok=True)
+    ports = _reservable()
+    with _RESERVE_LOCK:
+        for _ in range(2000):
+            port = random.choice(ports)
+            if port in _RESERVED:
+                continue
+            fd = os.open(_PORTS_DIR / f"{port}.lock", os.O_RDWR | os.O_CREAT, 0o600)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                os.close(fd)
+                continue
+            with socket.socket() as s:
+                try:
+                    s.bind(("127.0.0.1", port))
+                except OSError:                 # in use by something that does not reserve
+                    os.close(fd)
+                    continue
+            _RESERVED[port] = fd
+            return port
+    raise RuntimeError("no loopback port left to reserve")
+
+
 def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    """A port for a process the test starts: :func:`reserve_port` (the name older tests use)."""
+    return reserve_port()
+
+
+def listening_ports(pid: int) -> set[int]:
+    """The TCP ports process ``pid`` listens on (Linux: its socket descriptors in ``/proc``)."""
+    inodes = set()
+    try:
+        for fd in os.listdir(f"/proc/{pid}/fd"):
+            try:
+                link = os.readlink(f"/proc/{pid}/fd/{fd}")
+            except OSError:
+                continue
+            if link.startswith("socket:["):
+                inodes.add(link[8:-1])
+    except OSError:
+        return set()
+    ports = set()
+    for table in ("tcp", "tcp6"):
+        try:
+            lines = Path(f"/proc/{pid}/net/{table}").read_text().splitlines()[1:]
+        except OSError:
+            continue
+        for line in lines:
+            cols = line.split()
+            if len(cols) > 9 and cols[3] == "0A" and cols[9] in inodes:      # 0A: LISTEN
+                ports.add(int(cols[1].rsplit(":", 1)[1], 16))
+    return ports
+
+
+def peer_locator(session) -> str:
+    """The endpoint an in-process session listening on ``tcp/127.0.0.1:0`` was given (its admin
+    space; open it with ``settings={"adminspace/enabled": True}``, as :func:`peer` does)."""
+    zid = str(session.zid())
+    for mode in ("peer", "router"):
+        for reply in session.get(f"@/{zid}/{mode}", timeout=5.0):
+            if reply.ok is not None:
+                for loc in json.loads(reply.ok.payload.to_bytes()).get("locators", ()):
+                    if loc.startswith("tcp/127.0.0.1:"):
+                        return loc
+    raise RuntimeError("the session reports no loopback listener")
+
+
+@contextlib.contextmanager
+def peer(mode: str = "peer"):
+    """An in-process Zenoh session listening on a loopback port it keeps: ``(session, endpoint)``."""
+    with open_session(mode, listen=["tcp/127.0.0.1:0"], settings={"adminspace/enabled": True}) as s:
+        yield s, peer_locator(s)
 
 
 _DATA: list[str] = []
@@ -62,19 +170,28 @@ def wait_for(cond, timeout: float = 20.0, what: str = "condition") -> None:
 
 
 def router(*args: str, endpoint: str | None = None, timeout: float = 30.0) -> tuple[subprocess.Popen, str]:
-    """Start ``helilab router`` on a fresh loopback port and wait until it accepts connections."""
-    endpoint = endpoint or f"tcp/127.0.0.1:{free_port()}"
-    proc = helilab("router", "--listen", endpoint, *args)
-    host, port = endpoint.split("/", 1)[1].rsplit(":", 1)
+    """Start ``helilab router`` on loopback and wait until it listens: ``(process, endpoint)``.
+
+    Without ``endpoint`` the router listens on port 0 and the endpoint is the port its own
+    listening socket holds, so no other process can take the port between choosing and binding.
+    """
+    proc = helilab("router", "--listen", endpoint or "tcp/127.0.0.1:0", *args)
+    want = int(endpoint.rsplit(":", 1)[1]) if endpoint else None
+    got: list[int] = []
 
     def listening() -> bool:
         if proc.poll() is not None:
             raise RuntimeError(f"the router exited: {proc.stdout.read() if proc.stdout else ''}")
-        with socket.socket() as s:
-            return s.connect_ex((host, int(port))) == 0
+        ports = listening_ports(proc.pid)
+        got[:] = sorted(p for p in ports if want is None or p == want)
+        return bool(got)
 
-    wait_for(listening, timeout, f"the router on {endpoint}")
-    return proc, endpoint
+    try:
+        wait_for(listening, timeout, f"the router on {endpoint or 'a port of its own'}")
+    except BaseException:
+        stop(proc)
+        raise
+    return proc, endpoint or f"tcp/127.0.0.1:{got[0]}"
 
 
 def stop(proc: subprocess.Popen, sig: int = signal.SIGINT, timeout: float = 10.0) -> str:
