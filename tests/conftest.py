@@ -50,10 +50,17 @@ def browser_tier(bus_tier: None) -> str:
 
 
 @pytest.fixture(autouse=True)
-def _unit_tests_start_no_lab(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> None:
+def _unit_tests_start_no_lab(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> Iterator[None]:
     """A unit-tier test that starts a helilab process fails, saying which fixture to request."""
-    if tiers.tier_of(request.fixturenames) == "unit":
-        monkeypatch.setattr(tiers.subprocess, "Popen", tiers._UnitPopen)
+    if tiers.tier_of(request.fixturenames) != "unit":
+        yield
+        return
+    tiers.REFUSED.clear()
+    monkeypatch.setattr(tiers.subprocess, "Popen", tiers._UnitPopen)
+    yield
+    refused, tiers.REFUSED[:] = list(tiers.REFUSED), []
+    if refused:
+        pytest.fail(f"{tiers.MISTIERED} (refused: {refused[0][:200]})", pytrace=False)
 
 
 class ZenohPair(NamedTuple):
@@ -68,8 +75,7 @@ class ZenohPair(NamedTuple):
 @pytest.fixture
 def zenoh_pair() -> Iterator[ZenohPair]:
     """A bus between two of the test's own objects, with no router process (unit tier)."""
-    from backend.bus.session import open_session
-    from tests.labproc import peer
+    from tests.labproc import pair
 
-    with peer() as (listener, endpoint), open_session("client", connect=[endpoint]) as client:
+    with pair() as (listener, client, endpoint):
         yield ZenohPair(listener, client, endpoint)

@@ -60,35 +60,55 @@ def _reservable() -> range:
     return range(20000, low) if low - 20000 >= 2000 else range(high + 1, 65536)
 
 
-def reserve_port() -> int:
-    """A loopback port for a process the test starts (a web server's ``--port``), held for this run.
+def _reserve(port: int) -> bool:
+    """Lock ``port``'s file and check it is bindable now; keep the lock for the run (caller holds
+    ``_RESERVE_LOCK``)."""
+    if port in _RESERVED:
+        return False
+    fd = os.open(_PORTS_DIR / f"{port}.lock", os.O_RDWR | os.O_CREAT, 0o600)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", port))            # in use by something that does not reserve?
+    except OSError:
+        os.close(fd)
+        return False
+    _RESERVED[port] = fd
+    return True
 
-    The port is outside the kernel's ephemeral range (no bind(0), no outgoing connection gets it),
-    bindable now, and locked in a file under the temporary folder for as long as this process
-    lives: another test process reserving ports never receives it.
+
+def _release(port: int) -> None:
+    os.close(_RESERVED.pop(port))
+
+
+def reserve_ports(n: int = 1) -> list[int]:
+    """``n`` consecutive loopback ports for processes the test starts (a web server's ``--port``,
+    a lab's consoles from a first port on), held for this run.
+
+    They are outside the kernel's ephemeral range (no bind(0), no outgoing connection gets one),
+    bindable now, and each locked in a file under the temporary folder for as long as this process
+    lives: another test process reserving ports never receives them.
     """
     _PORTS_DIR.mkdir(exist_ok=True)
     ports = _reservable()
     with _RESERVE_LOCK:
         for _ in range(2000):
-            port = random.choice(ports)
-            if port in _RESERVED:
-                continue
-            fd = os.open(_PORTS_DIR / f"{port}.lock", os.O_RDWR | os.O_CREAT, 0o600)
-            try:
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except OSError:
-                os.close(fd)
-                continue
-            with socket.socket() as s:
-                try:
-                    s.bind(("127.0.0.1", port))
-                except OSError:                 # in use by something that does not reserve
-                    os.close(fd)
-                    continue
-            _RESERVED[port] = fd
-            return port
-    raise RuntimeError("no loopback port left to reserve")
+            first = random.randrange(ports.start, ports.stop - n + 1)
+            got: list[int] = []
+            for port in range(first, first + n):
+                if not _reserve(port):
+                    break
+                got.append(port)
+            if len(got) == n:
+                return got
+            for port in got:
+                _release(port)
+    raise RuntimeError(f"no {n} consecutive loopback ports left to reserve")
+
+
+def reserve_port() -> int:
+    """One port of :func:`reserve_ports`."""
+    return reserve_ports(1)[0]
 
 
 def free_port() -> int:
@@ -140,6 +160,14 @@ def peer(mode: str = "peer"):
     """An in-process Zenoh session listening on a loopback port it keeps: ``(session, endpoint)``."""
     with open_session(mode, listen=["tcp/127.0.0.1:0"], settings={"adminspace/enabled": True}) as s:
         yield s, peer_locator(s)
+
+
+@contextlib.contextmanager
+def pair():
+    """Two in-process sessions: a :func:`peer` and a client connected to it, ``(peer, client,
+    endpoint)``; a bus with no router process (the ``zenoh_pair`` fixture, or a module's own)."""
+    with peer() as (listener, endpoint), open_session("client", connect=[endpoint]) as client:
+        yield listener, client, endpoint
 
 
 _DATA: list[str] = []

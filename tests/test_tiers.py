@@ -37,6 +37,8 @@ def test_this_test_is_marked_unit(request):
 def test_a_unit_test_cannot_start_a_lab_process_but_may_run_a_plain_one():
     with pytest.raises(RuntimeError, match="request the bus_tier fixture"):
         subprocess.Popen([sys.executable, "-m", "backend.cli", "router"])
+    assert tiers.REFUSED and "backend.cli router" in tiers.REFUSED[-1]
+    tiers.REFUSED.clear()                   # refused here on purpose: not this test's failure
     assert subprocess.run([sys.executable, "-c", "print(1)"], capture_output=True, text=True).stdout == "1\n"
 
 

@@ -57,12 +57,19 @@ def need_tool(name: str, package: str) -> str:
     return path
 
 
+MISTIERED = ("a unit-tier test started a lab process: request the bus_tier fixture (or a fixture "
+             "that does, such as a lab's) so the test is in the bus tier")
+
+# the lab processes refused in the running unit test: one refused on a thread of the code under test
+# (a service exporting in a child) may be swallowed there, so the test fails on this list afterwards
+REFUSED: list[str] = []
+
+
 class _UnitPopen(subprocess.Popen):
     """``subprocess.Popen`` in a unit test: a helilab process is refused, anything else runs."""
 
     def __init__(self, args, *a, **kw):          # noqa: ANN001 (Popen's own signature)
         if starts_lab_program(args):
-            raise RuntimeError(
-                "a unit-tier test started a lab process: request the bus_tier fixture (or a fixture "
-                "that does, such as a lab's) so the test is in the bus tier")
+            REFUSED.append(" ".join(str(p) for p in ([args] if isinstance(args, (str, bytes, Path)) else args)))
+            raise RuntimeError(MISTIERED)
         super().__init__(args, *a, **kw)

@@ -9,8 +9,7 @@ import pytest
 from backend.bus.messages import to_json
 from backend.bus.record_files import (CHUNK_BYTES, RecordFilesError, check_recording_name, fetch_file, files_key,
                                       list_files)
-from backend.bus.session import open_session
-from tests.labproc import router, stop
+from tests.labproc import pair
 
 GOOD = ["default-20261214-223000-123.mcap", "default-20261214-223000-123-2.mcap"]
 BAD = ["../default-20261214-223000-123.mcap", "/etc/passwd", "default-20261214-223000-123.mcap/..",
@@ -33,10 +32,9 @@ def test_anything_else_is_refused_before_it_is_sent(name):
 
 @pytest.fixture(scope="module")
 def bus():
-    proc, ep = router()
-    with open_session("client", connect=[ep]) as s:
+    """The test's client session, on an in-process peer (no router process: none is under test)."""
+    with pair() as (_, s, _):
         yield s
-    stop(proc)
 
 
 class Fake:

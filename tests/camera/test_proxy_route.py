@@ -6,7 +6,6 @@ unsigned request is refused through it too."""
 from __future__ import annotations
 
 import json
-import shutil
 import socket
 import ssl
 import subprocess
@@ -17,7 +16,8 @@ import pytest
 
 from backend.bus import camera as bc
 from backend.bus.keys import RigKeys
-from tests.labproc import Client, free_port, helilab, stop, wait_for
+from tests import tiers
+from tests.labproc import Client, reserve_port, helilab, stop, wait_for
 from tests.labproc import router as start_router
 
 CADDYFILE = """{{
@@ -37,18 +37,16 @@ https://localhost:{https_port} {{
 
 
 @pytest.fixture(scope="module")
-def proxied(tmp_path_factory):
-    caddy = shutil.which("caddy")
-    if caddy is None:
-        pytest.fail("no caddy: .ci/run installs Debian's caddy package (apt-get install caddy)", pytrace=False)
+def proxied(tmp_path_factory, bus_tier):
+    caddy = tiers.need_tool("caddy", "caddy")
     d = tmp_path_factory.mktemp("caddy")
-    camera_port, https_port = free_port(), free_port()
+    camera_port, https_port = reserve_port(), reserve_port()
     public = f"https://localhost:{https_port}/camera"
     router, ep = start_router()
     cam = helilab("camera", "--connect", ep, "--source", "test", "--port", str(camera_port), "--public-url", public,
                   "--data", str(d))
     (d / "Caddyfile").write_text(CADDYFILE.format(data=d / "data", https_port=https_port, camera_port=camera_port,
-                                                  console_port=free_port()))
+                                                  console_port=reserve_port()))
     proxy = subprocess.Popen([caddy, "run", "--config", str(d / "Caddyfile"), "--adapter", "caddyfile"],
                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     client = Client(ep, telemetry=False)

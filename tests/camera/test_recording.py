@@ -15,7 +15,7 @@ from PIL import Image
 
 from backend.bus.telemetry import unpack_telemetry
 from backend.camera.barcode import read
-from tests.labproc import Lab, free_port, helilab, stop, wait_for
+from tests.labproc import Lab, reserve_port, helilab, stop, wait_for
 
 pb = pytest.importorskip("google.protobuf", reason="the test extra installs protobuf")
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory  # noqa: E402
@@ -32,10 +32,10 @@ def message_class(schema):
 
 
 @pytest.fixture(scope="module")
-def recording(tmp_path_factory):
+def recording(tmp_path_factory, bus_tier):
     out = tmp_path_factory.mktemp("rec")
     lab = Lab()
-    cam = helilab("camera", "--connect", lab.endpoint, "--source", "test", "--port", str(free_port()))
+    cam = helilab("camera", "--connect", lab.endpoint, "--source", "test", "--port", str(reserve_port()))
     rec = None
     try:
         wait_for(lambda: cam.poll() is None and lab.client.telemetry, 30, "the camera")

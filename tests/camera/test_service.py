@@ -14,19 +14,18 @@ import av
 import pytest
 
 from backend.bus import camera as bc
-from backend.bus.session import open_session
 from backend.camera import source as camsrc
 from backend.camera.service import CameraService
 from backend.camera.source import CameraError, LoopClock, V4L2Source
 from backend.cli.camera import CameraArgError, parse_size
-from tests.labproc import free_port
+from tests.labproc import peer
 
 SECRET = b"s" * 32
 
 
 @pytest.fixture(scope="module")
 def session():
-    with open_session("peer", [f"tcp/127.0.0.1:{free_port()}"]) as s:
+    with peer() as (s, _):
         yield s
 
 

@@ -41,7 +41,7 @@ def test_bad_config_file_is_a_clear_error(tmp_path, capsys):
 @pytest.mark.parametrize("controller,observer,scenario", [
     ("pd", "none", "pitch_step"), ("lqr", "full", "elev_rate_step"),
     ("lqr_i", "elev_travel", "pitch_step"), ("feedforward", "none", "joystick_script")])
-def test_sim_writes_csv_at_the_loop_rate_and_prints_metrics(tmp_path, controller, observer, scenario):
+def test_sim_writes_csv_at_the_loop_rate_and_prints_metrics(tmp_path, controller, observer, scenario, bus_tier):
     out = tmp_path / "run.csv"
     res = subprocess.run([sys.executable, "-m", "backend.cli", "sim", "--controller", controller,
                           "--observer", observer, "--scenario", scenario, "--duration", "2",
@@ -55,7 +55,7 @@ def test_sim_writes_csv_at_the_loop_rate_and_prints_metrics(tmp_path, controller
         assert "overshoot" in res.stdout
 
 
-def test_sim_rejects_a_scenario_the_controller_cannot_fly():
+def test_sim_rejects_a_scenario_the_controller_cannot_fly(bus_tier):
     res = subprocess.run([sys.executable, "-m", "backend.cli", "sim", "--controller", "lqr",
                           "--scenario", "travel_rate_step"], capture_output=True, text=True)
     assert res.returncode != 0 and "travel_rate_step" in res.stderr
@@ -76,16 +76,16 @@ def test_bad_files_are_clear_errors(capsys, argv, text):
     ["backend", "--listen", "tcp/127.0.0.1:17999"],
     ["record", "--listen", "tcp/127.0.0.1:17999"],
 ])
-def test_listen_on_a_client_is_a_clear_error(argv):
+def test_listen_on_a_client_is_a_clear_error(argv, bus_tier):
     res = subprocess.run([sys.executable, "-m", "backend.cli", *argv], capture_output=True, text=True, timeout=60)
     assert res.returncode == 2
     assert "cannot listen" in res.stderr and ("--mode peer" in res.stderr or "helilab router" in res.stderr)
 
 
-def test_no_router_is_a_clear_error_naming_the_endpoint():
-    from tests.labproc import free_port
+def test_no_router_is_a_clear_error_naming_the_endpoint(bus_tier):
+    from tests.labproc import reserve_port
 
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    endpoint = f"tcp/127.0.0.1:{reserve_port()}"
     res = subprocess.run([sys.executable, "-m", "backend.cli", "record", "--connect", endpoint],
                          capture_output=True, text=True, timeout=60)
     assert res.returncode == 2
@@ -93,15 +93,15 @@ def test_no_router_is_a_clear_error_naming_the_endpoint():
     assert "Traceback" not in res.stderr
 
 
-def test_up_says_when_the_lab_is_ready_and_stops_everything_on_ctrl_c():
+def test_up_says_when_the_lab_is_ready_and_stops_everything_on_ctrl_c(bus_tier):
     import signal
     import time
 
-    from tests.labproc import free_port, helilab
+    from tests.labproc import reserve_port, helilab
 
-    port = free_port()
-    up = helilab("up", "--port", str(port), "--listen", f"tcp/127.0.0.1:{free_port()}",
-                 "--foxglove-port", str(free_port()))
+    port = reserve_port()
+    up = helilab("up", "--port", str(port), "--listen", f"tcp/127.0.0.1:{reserve_port()}",
+                 "--foxglove-port", str(reserve_port()))
     lines: list[str] = []
     deadline = time.monotonic() + 90
     try:
@@ -118,17 +118,17 @@ def test_up_says_when_the_lab_is_ready_and_stops_everything_on_ctrl_c():
     assert up.returncode == 0 and "Traceback" not in "".join(lines) + rest
 
 
-def test_the_parts_of_up_stop_when_up_itself_is_killed():
+def test_the_parts_of_up_stop_when_up_itself_is_killed(bus_tier):
     """SIGKILL gives helilab up no chance to stop its parts: they notice and stop themselves."""
     import signal
     import socket
     import time
 
-    from tests.labproc import free_port, helilab, wait_for
+    from tests.labproc import reserve_port, helilab, wait_for
 
-    port, router_port = free_port(), free_port()
+    port, router_port = reserve_port(), reserve_port()
     up = helilab("up", "--port", str(port), "--listen", f"tcp/127.0.0.1:{router_port}",
-                 "--foxglove-port", str(free_port()))
+                 "--foxglove-port", str(reserve_port()))
     try:
         while "the lab is ready" not in up.stdout.readline():
             assert up.poll() is None

@@ -14,13 +14,13 @@ from backend.bus import keys
 from backend.bus.schemas import channel_spec
 from backend.bus.telemetry import unpack_telemetry
 from tests.foxglove.wsclient import FoxgloveClient
-from tests.labproc import Client, Lab, free_port, helilab, stop, wait_for
+from tests.labproc import Client, Lab, reserve_port, helilab, stop, wait_for
 
 RIG = keys.RigKeys("default")
 
 
 def serve(endpoint: str, *extra: str) -> tuple[object, int]:
-    port = free_port()
+    port = reserve_port()
     proc = helilab("foxglove", "--connect", endpoint, "--port", str(port), *extra)
     return proc, port
 
@@ -39,7 +39,7 @@ async def connected(port: int) -> FoxgloveClient:
 
 
 @pytest.fixture(scope="module")
-def lab():
+def lab(bus_tier):
     lab = Lab("sim")
     proc, port = serve(lab.endpoint, "--allow-tuning")
     try:

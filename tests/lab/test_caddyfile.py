@@ -5,7 +5,6 @@ with its own CA in the lab's data folder too."""
 from __future__ import annotations
 
 import http.client
-import shutil
 import subprocess
 import threading
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
@@ -16,11 +15,8 @@ from backend.lab.config import load_lab
 from backend.lab.plan import demo_lab_file
 from backend.lab.proxy import (caddyfile, listen_address, public_console_urls, public_replay_urls, site_address,
                                write_caddyfile)
-from tests.labproc import free_port, wait_for
-
-CADDY = shutil.which("caddy")
-if CADDY is None:      # .ci/run installs Debian's caddy package; say so rather than pass
-    pytest.fail("no caddy: install Debian's caddy package (apt-get install caddy)", pytrace=False)
+from tests import tiers
+from tests.labproc import reserve_port, reserve_ports, wait_for
 
 RIGS = 11              # rig1 ... rig11: rig1's route must take neither rig10's nor rig11's paths
 REPLAYS = 2            # the lab file's default replay slots, on the ports after the consoles'
@@ -91,11 +87,17 @@ def test_a_consoles_address_that_is_no_address_is_refused(tmp_path, host):
         caddyfile(demo(tmp_path, 1), host)
 
 
+@pytest.fixture(scope="session")
+def caddy_bin(bus_tier):
+    """Debian's Caddy (.ci/run installs it): its tests are in the bus tier and fail without it."""
+    return tiers.need_tool("caddy", "caddy")
+
+
 @pytest.mark.parametrize("tls", [False, True])
-def test_caddy_reads_the_file_without_a_warning(tmp_path, tls):
+def test_caddy_reads_the_file_without_a_warning(tmp_path, tls, caddy_bin):
     lab = demo(tmp_path, 3, proxy_tls=tls)
     path = write_caddyfile(lab)
-    res = subprocess.run([CADDY, "adapt", "--config", str(path), "--adapter", "caddyfile"], capture_output=True,
+    res = subprocess.run([caddy_bin, "adapt", "--config", str(path), "--adapter", "caddyfile"], capture_output=True,
                          text=True, timeout=30)
     assert res.returncode == 0 and '"apps"' in res.stdout, res.stderr
     assert "WARN" not in res.stderr and "not formatted" not in res.stderr, res.stderr
@@ -114,14 +116,11 @@ class _Named(BaseHTTPRequestHandler):
 
 
 @pytest.fixture(scope="module")
-def caddy(tmp_path_factory):
+def caddy(tmp_path_factory, caddy_bin):
     """Caddy on the demo lab's file, with a small web server answering its own name on each console's
     port and the lobby's."""
     tmp = tmp_path_factory.mktemp("caddy-lab")
-    lobby, consoles = free_port(), free_port()
-    while any(_taken(consoles + i) for i in range(RIGS + REPLAYS)) or lobby in range(consoles, consoles + RIGS + REPLAYS):
-        consoles = free_port()
-    port = free_port()
+    lobby, port, consoles = reserve_port(), reserve_port(), reserve_ports(RIGS + REPLAYS)[0]
     lab = demo(tmp, lobby=lobby, consoles=consoles, proxy_port=port)
     servers = []
     pages = [("lobby", lobby)] + [(f"rig{i + 1}", consoles + i) for i in range(RIGS)]
@@ -130,7 +129,7 @@ def caddy(tmp_path_factory):
         srv.name = name                                           # type: ignore[attr-defined]
         threading.Thread(target=srv.serve_forever, args=(0.05,), daemon=True).start()
         servers.append(srv)
-    proc = subprocess.Popen([CADDY, "run", "--config", str(write_caddyfile(lab)), "--adapter", "caddyfile"],
+    proc = subprocess.Popen([caddy_bin, "run", "--config", str(write_caddyfile(lab)), "--adapter", "caddyfile"],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             env={"PATH": "/usr/bin:/bin", "HOME": str(tmp), "XDG_CONFIG_HOME": str(tmp / "cfg")})
     try:
@@ -201,16 +200,16 @@ def test_a_path_of_no_rig_or_slot_of_the_lab_is_not_found(caddy, path):
     assert status == 404 and "no such page" in body, (status, body)
 
 
-def test_with_tls_the_page_comes_over_https_signed_by_caddys_ca_in_the_data_folder(tmp_path):
+def test_with_tls_the_page_comes_over_https_signed_by_caddys_ca_in_the_data_folder(tmp_path, caddy_bin):
     import ssl
     import urllib.request
 
-    console, port = free_port(), free_port()
-    lab = demo(tmp_path, 1, lobby=free_port(), consoles=console, proxy_port=port, proxy_tls=True)
+    console, port = reserve_port(), reserve_port()
+    lab = demo(tmp_path, 1, lobby=reserve_port(), consoles=console, proxy_port=port, proxy_tls=True)
     srv = ThreadingHTTPServer(("127.0.0.1", console), _Named)
     srv.name = "rig1"                                             # type: ignore[attr-defined]
     threading.Thread(target=srv.serve_forever, args=(0.05,), daemon=True).start()
-    proc = subprocess.Popen([CADDY, "run", "--config", str(write_caddyfile(lab)), "--adapter", "caddyfile"],
+    proc = subprocess.Popen([caddy_bin, "run", "--config", str(write_caddyfile(lab)), "--adapter", "caddyfile"],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             env={"PATH": "/usr/bin:/bin", "HOME": str(tmp_path), "XDG_CONFIG_HOME": str(tmp_path)})
     root = lab.data / "caddy" / "pki" / "authorities" / "local" / "root.crt"
@@ -229,15 +228,15 @@ def test_with_tls_the_page_comes_over_https_signed_by_caddys_ca_in_the_data_fold
         srv.server_close()
 
 
-def test_caddy_dies_with_a_killed_lab_proxy(tmp_path):
+def test_caddy_dies_with_a_killed_lab_proxy(tmp_path, caddy_bin):
     """``helilab lab proxy`` killed outright (SIGKILL: no clean stop) takes its Caddy with it, so the
     lab's port is free for the next start."""
     import signal as sig
 
     from tests.labproc import helilab
 
-    port = free_port()
-    lab = demo(tmp_path, 1, lobby=free_port(), consoles=free_port(), proxy_port=port)
+    port = reserve_port()
+    lab = demo(tmp_path, 1, lobby=reserve_port(), consoles=reserve_port(), proxy_port=port)
     proc = helilab("lab", "proxy", "--lab", str(lab.path))
     try:
         wait_for(lambda: _taken(port) or proc.poll() is not None, 30, "caddy on the lab's port")

@@ -16,23 +16,23 @@ from backend.access.db import LabDB
 from backend.bus.keys import ALIVE_ANY, RigKeys
 from backend.bus.session import open_session
 from backend.bus.telemetry import unpack_telemetry
-from tests.labproc import ask, free_port, helilab, stop, wait_for
+from tests.labproc import ask, reserve_port, reserve_ports, helilab, stop, wait_for
 
 RIGS = ["rig1", "rig2"]          # two: this shared machine starts more backends only slowly
 
 
 @pytest.fixture(scope="module")
-def lab(tmp_path_factory):
+def lab(tmp_path_factory, bus_tier):
     data = tmp_path_factory.mktemp("demo-lab")
     db = LabDB(data / "lab.db")          # a student who flies rig2 (a cheap hash: the test signs in quickly)
     db.add_user("ann", "student", "g1")
     db._db.execute("UPDATE users SET pw_hash = ? WHERE name = 'ann'",
                    (PasswordHasher(time_cost=1, memory_cost=1024, parallelism=1).hash("ann's password"),))
     db.close()
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    port = free_port()
+    ep = f"tcp/127.0.0.1:{reserve_port()}"
+    port = reserve_ports(len(RIGS) + 2)[0]          # the rigs' consoles, then the replay slots
     proc = helilab("lab", "up", "--rigs", str(len(RIGS)), "--data", str(data), "--listen", ep,
-                   "--console-port", str(port), "--lobby-port", str(free_port()))
+                   "--console-port", str(port), "--lobby-port", str(reserve_port()))
     try:
         wait_for(lambda: (data / "lab-access.json").exists() or proc.poll() is not None, 60, "the access file")
         assert proc.poll() is None, stop(proc)

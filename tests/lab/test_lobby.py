@@ -22,7 +22,8 @@ from backend.access.acl import LabAccess
 from backend.bus.keys import RigKeys
 from backend.bus.session import open_session
 from tests.app.conftest import DESKTOP, PHONE, RawPage, add_user, chromium, read_lines, sign_in, wait_until
-from tests.labproc import ask, free_port, helilab, stop, wait_for
+from tests import tiers
+from tests.labproc import ask, reserve_port, reserve_ports, helilab, stop, wait_for
 
 RIGS = ["rig1", "rig2"]
 STUDENT, TA, PASSWORD = "sam", "tess", "lobby-test-password"
@@ -30,12 +31,14 @@ OTHER = "sue"                   # another student of the same group
 
 
 @pytest.fixture(scope="module")
-def lab(tmp_path_factory):
+def lab(tmp_path_factory, bus_tier):
+    tiers.need_tool("caddy", "caddy")              # the lab's one address
     data = tmp_path_factory.mktemp("lobby-lab")
     add_user(data, STUDENT, "student", PASSWORD, group="g1")
     add_user(data, TA, "ta", PASSWORD)
     add_user(data, OTHER, "student", PASSWORD, group="g1")
-    ep, lobby, consoles, proxy = f"tcp/127.0.0.1:{free_port()}", free_port(), free_port(), free_port()
+    ep, lobby, proxy = f"tcp/127.0.0.1:{reserve_port()}", reserve_port(), reserve_port()
+    consoles = reserve_ports(len(RIGS) + 2)[0]      # the rigs' consoles, then the replay slots
     proc = helilab("lab", "up", "--rigs", str(len(RIGS)), "--data", str(data), "--listen", ep,
                    "--lobby-port", str(lobby), "--console-port", str(consoles), "--proxy-port", str(proxy))
     said: list[str] = []
@@ -73,7 +76,7 @@ def lab(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def browser():
+def browser(browser_tier):
     with chromium() as b:
         yield b
 

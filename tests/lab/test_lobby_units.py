@@ -16,8 +16,7 @@ from app.lobby.state import LabWatch, RigView, card_html, matches, overview_html
 from backend.access.db import LabDB
 from backend.access.service import AccessService, access_keys
 from backend.bus.keys import RigKeys
-from backend.bus.session import open_session
-from tests.labproc import free_port, wait_for
+from tests.labproc import peer, wait_for
 
 LEASED = {"state": "leased", "operator": "ann", "queue": ["bob"], "time_left_s": 75.0, "epoch": 3}
 
@@ -85,7 +84,7 @@ def test_the_lobby_takes_rigs_only_as_name_and_web_address(text, ok):
 
 @pytest.fixture(scope="module")
 def session():
-    with open_session("peer", listen=[f"tcp/127.0.0.1:{free_port()}"]) as s:
+    with peer() as (s, _):
         yield s
 
 

@@ -25,7 +25,7 @@ from backend.bus.session import SessionError, open_session
 from backend.bus.telemetry import unpack_telemetry
 from backend.control.faults import F_DEADMAN
 from tests.lab.proxy import LinkProxy
-from tests.labproc import ask, free_port, helilab, stop, wait_for
+from tests.labproc import ask, reserve_port, helilab, stop, wait_for
 
 V_MAX = 5.0
 GRACE_S = 3.0          # the lab file's link_grace_s: a silent lease authority lands the rig
@@ -72,12 +72,12 @@ class Watch:
 
 
 @pytest.fixture(scope="module")
-def net(tmp_path_factory):
+def net(tmp_path_factory, bus_tier):
     d = tmp_path_factory.mktemp("netlab")
-    ports = {h: free_port() for h in ADDR}
-    proxy_port = free_port()
+    ports = {h: reserve_port() for h in ADDR}
+    proxy_port = reserve_port()
     path = d / "lab.toml"
-    path.write_text(lab_text(ports, proxy_port, free_port()))
+    path.write_text(lab_text(ports, proxy_port, reserve_port()))
     (d / "data").mkdir()
     db = LabDB(d / "data" / "lab.db")
     cheap = PasswordHasher(time_cost=1, memory_cost=1024, parallelism=1)
@@ -116,9 +116,8 @@ def test_the_network_refuses_a_router_or_client_without_the_lab_credentials(net,
                 pass
     # a router that signs in wrongly links to nothing: nothing it publishes reaches the lobby
     got = []
-    port = free_port()
     with open_session("client", connect=[net["eps"]["lobby"]], auth=net["access"].credentials("console")) as co, \
-            open_session("router", [f"tcp/127.0.0.1:{port}"], [net["eps"]["lobby"]],
+            open_session("router", ["tcp/127.0.0.1:0"], [net["eps"]["lobby"]],
                          settings={"transport/auth/usrpwd": {"user": "router", "password": "guess"}}) as rogue:
         sub = co.declare_subscriber(RigKeys("rig1").telemetry, lambda s: got.append(s))
         time.sleep(1.0)

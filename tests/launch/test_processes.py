@@ -10,7 +10,7 @@ import pytest
 from backend.launch.processes import PROGRAMS, child_argv
 
 
-def test_every_program_of_the_table_starts_and_says_its_usage():
+def test_every_program_of_the_table_starts_and_says_its_usage(bus_tier):
     """Each program the lab starts as a child answers ``--help`` from the command line built here."""
     for name in PROGRAMS:
         out = subprocess.run(child_argv(name, "--help"), capture_output=True, text=True, timeout=60)

@@ -8,7 +8,9 @@ from pathlib import Path
 import pytest
 
 from backend.bus import keys
+from tests import tiers
 from tests.labproc import Lab, helilab, stop, wait_for
+from tests.recording.studio import HERE
 
 
 class Recorded(tuple):
@@ -17,8 +19,18 @@ class Recorded(tuple):
     messages: int
 
 
+@pytest.fixture(scope="session")
+def node(bus_tier) -> str:
+    """Debian's node with the Studio readers' packages (``tests/recording/node_modules``)."""
+    path = tiers.need_tool("node", "nodejs")
+    if not (HERE / "node_modules" / "@mcap" / "core").is_dir():
+        pytest.fail("the Studio reader's npm packages are missing: run 'npm ci --prefix tests/recording' "
+                    "(.ci/run does)", pytrace=False)
+    return path
+
+
 @pytest.fixture(scope="package")
-def recorded(tmp_path_factory):
+def recorded(tmp_path_factory, bus_tier):
     """A few seconds of a live simulated session (armed, flown) recorded by ``helilab record``."""
     out = tmp_path_factory.mktemp("rec")
     lab = Lab("sim")

@@ -1,6 +1,6 @@
 """The recorder's sessions and files: the lease in the metadata, ``no_lease``, ``access/event``, downloads.
 
-A real :class:`RecorderService` on a real router; the test's own session plays the lease
+A real :class:`RecorderService` on an in-process bus; the test's own session plays the lease
 authority, the rig's status and the console.
 """
 
@@ -17,10 +17,9 @@ import pytest
 from backend.bus.keys import RigKeys
 from backend.bus.messages import to_json
 from backend.bus.record_files import CHUNK_BYTES, RecordFilesError, fetch_file, files_key, list_files
-from backend.bus.session import open_session
 from backend.recording.reader import ScanReport, scan
 from backend.recording.service import RecorderService
-from tests.labproc import router, stop, wait_for
+from tests.labproc import pair, wait_for
 
 jsonschema = pytest.importorskip("jsonschema", reason="the test extra installs jsonschema")
 K = RigKeys("default")
@@ -28,10 +27,9 @@ K = RigKeys("default")
 
 @pytest.fixture(scope="module")
 def bus():
-    proc, ep = router()
-    with open_session("client", connect=[ep]) as s:
+    """The test's client session, on an in-process peer (no router process: none is under test)."""
+    with pair() as (_, s, _):
         yield s
-    stop(proc)
 
 
 class Rig:
@@ -122,7 +120,7 @@ def test_a_new_operator_ends_the_last_ones_recording(rig, tmp_path):
     assert [f["operator"] for f in list_files(rig.s, "default")] == ["ann"]
 
 
-def test_downloads_as_mcap_zip_of_csv_and_mat(bus, tmp_path):
+def test_downloads_as_mcap_zip_of_csv_and_mat(bus, tmp_path, bus_tier):      # exports run as children
     rig = Rig(bus, tmp_path, leases=False)
     try:
         rig.cmd({"start": True})
@@ -191,7 +189,7 @@ def test_the_recorder_refuses_names_not_its_own(bus, tmp_path, body, code):
         rig.close()
 
 
-def test_an_export_that_fails_says_why(bus, tmp_path):
+def test_an_export_that_fails_says_why(bus, tmp_path, bus_tier):
     name = "default-20261214-223000-123.mcap"
     (tmp_path / name).write_bytes(b"a file that only has a recording's name")
     rig = Rig(bus, tmp_path, leases=False)

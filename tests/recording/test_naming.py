@@ -6,11 +6,10 @@ import time
 import pytest
 
 from backend.bus import keys
-from backend.bus.session import open_session
 from backend.recording.reader import ScanReport, scan
 from backend.recording.service import RecorderService
 from backend.recording.writer import McapRecorder, create_session_file, session_file
-from tests.labproc import free_port, wait_for
+from tests.labproc import peer, wait_for
 
 KEY = keys.RigKeys("default").status
 WHEN = dt.datetime(2026, 5, 4, 12, 0, 0, 123456, tzinfo=dt.timezone.utc)
@@ -46,8 +45,7 @@ def test_the_recorder_refuses_an_existing_file(tmp_path):
 
 
 def test_record_stop_record_stop_within_a_second_keeps_both(tmp_path):
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    with open_session("peer", listen=[endpoint]) as session:
+    with peer() as (session, _):
         svc = RecorderService(session, "default", tmp_path)
         try:
             pub = session.declare_publisher(KEY)

@@ -16,7 +16,7 @@ from backend.bus.telemetry import TELEMETRY_MSG, unpack_telemetry
 from backend.recording.export import collect, export
 from backend.recording.reader import RecordingError, ScanReport, repair, scan
 from backend.recording.replay import replay_rig_name
-from tests.labproc import Client, Lab, helilab, stop, wait_for
+from tests.labproc import Client, helilab, stop, wait_for
 from tests.recording.studio import studio_read
 
 jsonschema = pytest.importorskip("jsonschema", reason="the test extra installs jsonschema")
@@ -116,34 +116,44 @@ def test_replay_republishes_every_telemetry_value_exactly(recorded):
         stop(rep)
 
 
-def test_sigkilled_recorder_loses_at_most_the_last_second(tmp_path):
-    lab = Lab("sim")
+def recorder_messages(lab, at_least: int, timeout: float = 60.0) -> None:
+    """Wait until a recorder on ``lab``'s bus says it has written ``at_least`` messages."""
+    seen: list[dict] = []
+    sub = lab.client.session.declare_subscriber(keys.RigKeys("default").record_status,
+                                               lambda s: seen.append(json.loads(s.payload.to_bytes())))
     try:
-        rec = helilab("record", "--connect", lab.endpoint, "--out", str(tmp_path))
-        time.sleep(4.0)
-        seq_at_kill = lab.client.latest().seq
-        rec.send_signal(signal.SIGKILL)
-        rec.wait()
-        path = next(tmp_path.glob("*.mcap"))
-        report = ScanReport()
-        tel = [r for r in scan(path, report) if r.topic.endswith("/telemetry")]
-        assert not report.finalised
-        last = unpack_telemetry(tel[-1].data).seq
-        assert seq_at_kill - last <= 500 + 50             # one second at 500 Hz, plus bus slack
-        assert len(tel) > 500
-        fixed, rep2 = repair(path)
-        again = ScanReport()
-        assert len([r for r in scan(fixed, again) if r.topic.endswith("/telemetry")]) == len(tel)
-        assert again.finalised
-        # Foxglove Studio's readers: the stream reader plays the unfinalised file, the indexed one the repair
-        ours = Counter(r.topic for r in scan(path))
-        got = studio_read(path)
-        assert got["reader"] == "stream" and got["errors"] == [] and got["schema_errors"] == {}
-        assert got["by_topic"] == dict(ours) and got["decoded"] == got["by_topic"]
-        got = studio_read(fixed)
-        assert got["reader"] == "indexed" and got["errors"] == [] and got["by_topic"] == dict(ours)
+        wait_for(lambda: seen and seen[-1].get("recording") and seen[-1].get("messages", 0) >= at_least,
+                 timeout, f"the recorder at {at_least} messages")
     finally:
-        lab.close()
+        sub.undeclare()
+
+
+def test_sigkilled_recorder_loses_at_most_the_last_second(recorded, tmp_path, node):
+    """The package's lab (flying since ``recorded``) and a recorder of the test's own, SIGKILLed."""
+    lab = recorded[1]
+    rec = helilab("record", "--connect", lab.endpoint, "--out", str(tmp_path))
+    recorder_messages(lab, 2000)           # a few seconds of the loop's 500 Hz and the rest
+    seq_at_kill = lab.client.latest().seq
+    rec.send_signal(signal.SIGKILL)
+    rec.wait()
+    path = next(tmp_path.glob("*.mcap"))
+    report = ScanReport()
+    tel = [r for r in scan(path, report) if r.topic.endswith("/telemetry")]
+    assert not report.finalised
+    last = unpack_telemetry(tel[-1].data).seq
+    assert seq_at_kill - last <= 500 + 50             # one second at 500 Hz, plus bus slack
+    assert len(tel) > 500
+    fixed, rep2 = repair(path)
+    again = ScanReport()
+    assert len([r for r in scan(fixed, again) if r.topic.endswith("/telemetry")]) == len(tel)
+    assert again.finalised
+    # Foxglove Studio's readers: the stream reader plays the unfinalised file, the indexed one the repair
+    ours = Counter(r.topic for r in scan(path))
+    got = studio_read(path, node)
+    assert got["reader"] == "stream" and got["errors"] == [] and got["schema_errors"] == {}
+    assert got["by_topic"] == dict(ours) and got["decoded"] == got["by_topic"]
+    got = studio_read(fixed, node)
+    assert got["reader"] == "indexed" and got["errors"] == [] and got["by_topic"] == dict(ours)
 
 
 def _inside_a_chunk(path) -> int:
@@ -207,9 +217,10 @@ def test_export_round_trips(recorded, tmp_path, fmt):
         assert 1.0 <= t["t"].min() and t["t"].max() <= 3.0
 
 
-def test_console_start_stop_records_a_session(tmp_path):
-    """What the console's Record/Stop buttons send, to the recorder service helilab up starts."""
-    lab = Lab("sim")
+def test_console_start_stop_records_a_session(recorded, tmp_path):
+    """What the console's Record/Stop buttons send, to the recorder service helilab up starts (on the
+    package's lab)."""
+    lab = recorded[1]
     svc = helilab("record", "--service", "--connect", lab.endpoint, "--out", str(tmp_path))
     try:
         seen = []
@@ -218,11 +229,9 @@ def test_console_start_stop_records_a_session(tmp_path):
         wait_for(lambda: seen, 20, "the recorder's status")
         assert seen[-1]["recording"] is False
         lab.client.put(keys.RigKeys("default").record_cmd, {"start": True})
-        time.sleep(2.0)
-        assert seen[-1]["recording"] is True and seen[-1]["messages"] > 500
+        wait_for(lambda: seen[-1]["recording"] is True and seen[-1]["messages"] > 500, 30, "a second recorded")
         lab.client.put(keys.RigKeys("default").record_cmd, {"stop": True})
-        time.sleep(1.2)
-        assert seen[-1]["recording"] is False
+        wait_for(lambda: seen[-1]["recording"] is False, 30, "the recording stopped")
         files = list(tmp_path.glob("default-*.mcap"))
         assert len(files) == 1 and files[0].name in seen[-1]["sessions"]
         report = ScanReport()
@@ -230,7 +239,6 @@ def test_console_start_stop_records_a_session(tmp_path):
         assert report.finalised
     finally:
         stop(svc)
-        lab.close()
 
 
 def test_replay_pause_seek_speed_and_bad_commands(recorded):

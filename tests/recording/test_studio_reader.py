@@ -23,9 +23,9 @@ from tests.recording.studio import studio_read
 RIG = keys.RigKeys("default")
 
 
-def test_studio_indexed_reader_reads_and_decodes_every_message(recorded):
+def test_studio_indexed_reader_reads_and_decodes_every_message(recorded, node):
     path, _ = recorded
-    got = studio_read(path)
+    got = studio_read(path, node)
     assert got["reader"] == "indexed"
     assert got["errors"] == [] and got["schema_errors"] == {}
     report = ScanReport()
@@ -40,9 +40,9 @@ def test_studio_indexed_reader_reads_and_decodes_every_message(recorded):
     assert skipped_ticks_explained(path, seq)
 
 
-def test_studio_sees_the_rig_tree_and_its_parts(recorded):
+def test_studio_sees_the_rig_tree_and_its_parts(recorded, node):
     path, _ = recorded
-    got = studio_read(path)
+    got = studio_read(path, node)
     assert got["schemas"][RIG.key("tf")] == "protobuf:foxglove.FrameTransforms"
     assert got["schemas"][RIG.key("scene")] == "protobuf:foxglove.SceneUpdate"
     frames = {tuple(f) for f in got["frames"]}
