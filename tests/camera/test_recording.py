@@ -13,6 +13,8 @@ import pytest
 from mcap.reader import make_reader
 from PIL import Image
 
+from backend.bus import camera as bc
+from backend.bus import keys
 from backend.bus.telemetry import unpack_telemetry
 from backend.camera.barcode import read
 from tests.labproc import Lab, reserve_port, helilab, stop, wait_for
@@ -37,9 +39,13 @@ def recording(tmp_path_factory, bus_tier):
     lab = Lab()
     cam = helilab("camera", "--connect", lab.endpoint, "--source", "test", "--port", str(reserve_port()))
     rec = None
+    status: list = []
+    sub = lab.client.session.declare_subscriber(
+        keys.RigKeys("default").camera_status, lambda s: status.append(bc.parse_status(s.payload.to_bytes())))
     try:
-        wait_for(lambda: cam.poll() is None and lab.client.telemetry, 30, "the camera")
-        time.sleep(2.0)
+        # frames flowing (the camera's own status), rather than a fixed warm-up
+        wait_for(lambda: cam.poll() is None and lab.client.telemetry and status and status[-1].fps > 0,
+                 60, "the camera's frames")
         rec = helilab("record", "--connect", lab.endpoint, "--out", str(out))
         wait_for(lambda: any(out.glob("*.mcap")), 30, "a recording file")
         time.sleep(5.0)
@@ -51,6 +57,7 @@ def recording(tmp_path_factory, bus_tier):
         flown = (lab.client.latest().seq - seq0) * 0.002 / (time.monotonic() - t0)
         stalls = [e for e in lab.client.events if e.get("event") == "stalled"]
     finally:
+        sub.undeclare()
         if rec is not None:
             stop(rec)
         if cam.poll() is None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import json
 import re
 import time
 from pathlib import Path
@@ -147,7 +148,13 @@ def test_a_replay_rigs_playback_control_and_a_read_only_server(lab, tmp_path):
     """Pause, seek and speed reach the replay; without --allow-tuning a set is refused."""
     the_lab, _ = lab
     rec = helilab("record", "--connect", the_lab.endpoint, "--out", str(tmp_path))
-    time.sleep(3.0)
+    written: list[int] = []
+    sub = the_lab.client.session.declare_subscriber(
+        RIG.record_status, lambda s: written.append(json.loads(s.payload.to_bytes()).get("messages", 0)))
+    try:                      # about 3 s of the loop's 500 Hz telemetry and the rest, however slow the start
+        wait_for(lambda: written and written[-1] >= 1600, 60, "three seconds recorded")
+    finally:
+        sub.undeclare()
     path = Path(re.search(r"writing (\S+\.mcap)", stop(rec)).group(1))
     name = "replay-" + path.stem.lower()
     replay = helilab("replay", str(path), "--connect", the_lab.endpoint, "--name", name)
