@@ -33,6 +33,14 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
         item.add_marker(getattr(pytest.mark, tiers.tier_of(getattr(item, "fixturenames", ()))))
 
 
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo):
+    report = yield
+    if report.when == "call":
+        item._failed_in_call = report.failed          # type: ignore[attr-defined]
+    return report
+
+
 @pytest.fixture(scope="session")
 def bus_tier() -> None:
     """Requested by every fixture (or test) that starts lab processes: marks its tests ``bus``."""
@@ -59,7 +67,7 @@ def _unit_tests_start_no_lab(request: pytest.FixtureRequest, monkeypatch: pytest
     monkeypatch.setattr(tiers.subprocess, "Popen", tiers._UnitPopen)
     yield
     refused, tiers.REFUSED[:] = list(tiers.REFUSED), []
-    if refused:
+    if refused and not getattr(request.node, "_failed_in_call", False):     # else said by the failure
         pytest.fail(f"{tiers.MISTIERED} (refused: {refused[0][:200]})", pytrace=False)
 
 
