@@ -334,13 +334,13 @@ class Client:
 class Lab:
     """Router + backend (+ optional I/O plant) on a fresh loopback port, and a client."""
 
-    def __init__(self, plant: str = "sim", extra: tuple[str, ...] = ()) -> None:
+    def __init__(self, plant: str = "sim", extra: tuple[str, ...] = (), alive_timeout: float = 120.0) -> None:
         self.router, self.endpoint = router()
         self.plant_proc = helilab("plant", "--connect", self.endpoint) if plant == "zenoh" else None
         self.backend = helilab("backend", "--connect", self.endpoint, "--plant", plant, *extra)
         self.client = Client(self.endpoint)
         try:
-            self.client.wait_alive()
+            self.client.wait_alive(alive_timeout)     # a backend's start: seconds, minutes on a loaded machine
         except TimeoutError:
             self.close()
             raise
