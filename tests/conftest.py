@@ -1,5 +1,7 @@
 import os
 import tempfile
+from collections.abc import Iterator
+from typing import NamedTuple
 
 import pytest
 
@@ -52,14 +54,17 @@ def default_design(rig):
 from tests import tiers  # noqa: E402
 
 
-def pytest_configure(config: pytest.Config) -> None:
-    for name, text in tiers.TIERS.items():
-        config.addinivalue_line("markers", f"{name}: {text}")
-
-
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     for item in items:
         item.add_marker(getattr(pytest.mark, tiers.tier_of(getattr(item, "fixturenames", ()))))
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo):
+    report = yield
+    if report.when == "call":
+        item._failed_in_call = report.failed          # type: ignore[attr-defined]
+    return report
 
 
 @pytest.fixture(scope="session")
@@ -79,7 +84,32 @@ def browser_tier(bus_tier: None) -> str:
 
 
 @pytest.fixture(autouse=True)
-def _unit_tests_start_no_lab(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> None:
+def _unit_tests_start_no_lab(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> Iterator[None]:
     """A unit-tier test that starts a helilab process fails, saying which fixture to request."""
-    if tiers.tier_of(request.fixturenames) == "unit":
-        monkeypatch.setattr(tiers.subprocess, "Popen", tiers._UnitPopen)
+    if tiers.tier_of(request.fixturenames) != "unit":
+        yield
+        return
+    tiers.REFUSED.clear()
+    monkeypatch.setattr(tiers.subprocess, "Popen", tiers._UnitPopen)
+    yield
+    refused, tiers.REFUSED[:] = list(tiers.REFUSED), []
+    if refused and not getattr(request.node, "_failed_in_call", False):     # else said by the failure
+        pytest.fail(f"{tiers.MISTIERED} (refused: {refused[0][:200]})", pytrace=False)
+
+
+class ZenohPair(NamedTuple):
+    """Two Zenoh sessions of this process: a peer listening on a loopback port it keeps, and a
+    client connected to it (``endpoint`` is the peer's, for a third in-process session)."""
+
+    peer: object
+    client: object
+    endpoint: str
+
+
+@pytest.fixture
+def zenoh_pair() -> Iterator[ZenohPair]:
+    """A bus between two of the test's own objects, with no router process (unit tier)."""
+    from tests.labproc import pair
+
+    with pair() as (listener, client, endpoint):
+        yield ZenohPair(listener, client, endpoint)
