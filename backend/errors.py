@@ -47,9 +47,17 @@ CODES: dict[str, str] = {
     "role": "not allowed for this user's role",
     "name": "not one of the recorder's recordings",
     "format": "an unknown download format",
-    "busy": "the recorder is busy (the file is being recorded, or too many requests wait)",
+    "busy": "the recorder is busy (the file is being recorded, or too many requests wait), or every replay "
+            "slot is held",
     "export": "the recording could not be exported",
     "too_large": "the file is larger than the asker accepts",
+    "user": "the session token is not the named user's, or it is signed out",
+    "recording": "not one of the recordings this user may replay",
+    "authority": "the lease authority did not answer the replay service",
+    "starting": "this user's previous replay start still runs",
+    "moved": "the replay was stopped or replaced while it started",
+    "console": "the replay's console did not start",
+    "failed": "the replay's recording could not be fetched or written",
 }
 
 

@@ -10,7 +10,6 @@ Replay button). The wire is :mod:`backend.replays.service`'s; the lobby starts n
 
 from __future__ import annotations
 
-import json
 import logging
 import threading
 import time
@@ -22,6 +21,7 @@ import zenoh
 
 from backend.bus.keys import lab_key
 from backend.bus.messages import to_json
+from backend.bus.replies import LabError, NoAnswer, ask, decode_reply, error_reply
 
 log = logging.getLogger(__name__)
 
@@ -29,6 +29,7 @@ MAX_REPLY_BYTES = 65536
 MAX_SLOTS = 16
 START_TIMEOUT_S = 240.0      # the authority, the fetch (at most 120 s) and the console's start (at most 90 s)
 ASK_TIMEOUT_S = 10.0
+WHO = "the replay service"
 LIST_EVERY_S = 1.0
 STARTS = 8                   # starts followed at once (each waits on the service for a minute or more)
 
@@ -41,14 +42,6 @@ class Row:
     url: str
     owner: str
     claim: int
-
-
-def _reply_json(reply: Any) -> dict[str, Any]:
-    sample = reply.ok if reply.ok is not None else reply.err
-    obj = json.loads(sample.payload.to_bytes()[:MAX_REPLY_BYTES])
-    if not isinstance(obj, dict):
-        raise ValueError("not a JSON object")
-    return obj
 
 
 def rows_of(reply: dict[str, Any]) -> list[Row] | None:
@@ -94,8 +87,8 @@ class ReplayDesk:
 
     def _on_list(self, reply: Any, asked: float) -> None:
         try:
-            obj = _reply_json(reply)
-        except ValueError:
+            obj = decode_reply(reply, WHO, MAX_REPLY_BYTES)
+        except LabError:
             return
         rows, idle = rows_of(obj), obj.get("idle_s")
         if rows is None:
@@ -135,20 +128,22 @@ class ReplayDesk:
     def start(self, user: str, token: str, rig: str, file: str, progress: Callable[[dict[str, Any]], None],
               closed: Callable[[], bool]) -> dict[str, Any]:
         """Ask the service to replay ``file`` of ``rig`` for ``user``; ``progress`` gets each reply before
-        the last, which is returned. A page that closed (``closed()``) before its replay was ready
-        stops it."""
-        last = {"ok": False, "error": {"code": "timeout", "message": "the replay service did not answer"}}
+        the last, which is returned (a refusal as the bus's one error reply, :func:`error_reply`). A page
+        that closed (``closed()``) before its replay was ready stops it."""
+        last = error_reply(NoAnswer(f"{WHO} did not answer"))
         body = {"user": user, "token": token, "rig": rig, "file": file}
         try:
             for reply in self.session.get(lab_key("replay_start"), payload=to_json(body), timeout=START_TIMEOUT_S,
                                           consolidation=zenoh.ConsolidationMode.NONE):    # every reply, in turn
-                last = _reply_json(reply)
+                last = decode_reply(reply, WHO, MAX_REPLY_BYTES)
                 if not last.get("ok") or last.get("state") == "ready":
                     break
                 progress(last)
                 if closed():
                     break
-        except (ValueError, zenoh.ZError) as exc:
+        except LabError as exc:                  # the service's refusal, or a reply that breaks the wire
+            last = error_reply(exc)
+        except zenoh.ZError as exc:
             log.warning("replay start: %s", exc)
         if closed() and last.get("ok"):
             self.stop(user, token, last.get("slot"), last.get("claim"))
@@ -158,11 +153,10 @@ class ReplayDesk:
         """Stop that claim's replay (a page that left while it started)."""
         body = {"user": user, "token": token, "slot": slot, "claim": claim}
         try:
-            for reply in self.session.get(lab_key("replay_stop"), payload=to_json(body), timeout=ASK_TIMEOUT_S):
-                log.info("replay stop of %s: %s", user, _reply_json(reply))
-                break
-        except (ValueError, zenoh.ZError) as exc:
-            log.warning("replay stop: %s", exc)
+            log.info("replay stop of %s: %s", user, ask(self.session, lab_key("replay_stop"), body, ASK_TIMEOUT_S, WHO,
+                                                        MAX_REPLY_BYTES))
+        except LabError as exc:
+            log.warning("replay stop of %s: %s (%s)", user, exc.message, exc.code)
 
     def close(self) -> None:
         self._threads.shutdown(wait=False, cancel_futures=True)

@@ -14,7 +14,9 @@ a refusal                  a Zenoh error reply ``{"ok": false, "error": {"code",
 :func:`~backend.bus.messages.parse_bounded` before its handler sees it; a :class:`LabError` the
 handler raises becomes its error reply, anything else is logged and answered ``internal``.
 :func:`ask` sends a query and returns the answer's JSON object or raises :class:`LabError`
-with the refusal's code, field and message (:class:`NoAnswer`, ``timeout``, when nobody answers).
+with the refusal's code, field and message (:class:`NoAnswer`, ``timeout``, when nobody answers);
+an asker that reads every reply of a query (a stream of them, or on a callback) decodes each with
+:func:`decode_reply`, as :func:`ask` decodes its one.
 """
 
 from __future__ import annotations
@@ -31,7 +33,8 @@ import zenoh
 from backend.bus.messages import MAX_QUERY_BYTES, MAX_QUERY_DEPTH, MessageError, parse_bounded, to_json
 from backend.errors import CODES, LabError
 
-__all__ = ["CODES", "LabError", "NoAnswer", "Raw", "answer", "ask", "ask_sample", "error_reply", "reply_error",
+__all__ = ["CODES", "LabError", "NoAnswer", "Raw", "answer", "ask", "ask_sample", "decode_answer", "decode_error",
+           "decode_reply", "error_reply", "reply_error",
            "respond", "serve"]
 
 log = logging.getLogger(__name__)
@@ -105,14 +108,9 @@ def ask_sample(session: zenoh.Session, key: str, body: dict[str, Any] | None = N
     raise NoAnswer(f"{who} did not answer")
 
 
-def ask(session: zenoh.Session, key: str, body: dict[str, Any] | None = None, timeout: float = ASK_TIMEOUT_S,
-        who: str = "the service", max_bytes: int = MAX_REPLY_BYTES) -> dict[str, Any]:
-    """The JSON object answering a query on ``key``, or :class:`LabError` (see :func:`ask_sample`).
-
-    An answer that is no JSON object, or larger than ``max_bytes``, raises code ``reply``; one
-    that says ``"ok": false`` raises its error as an error reply would.
-    """
-    data = ask_sample(session, key, body, timeout, who).payload.to_bytes()
+def decode_answer(data: bytes, who: str = "the service", max_bytes: int = MAX_REPLY_BYTES) -> dict[str, Any]:
+    """The JSON object of an answer's payload, or :class:`LabError`: an answer that is no JSON object,
+    or larger than ``max_bytes``, is code ``reply``; one that says ``"ok": false`` its own error."""
     if len(data) > max_bytes:
         raise LabError(f"{who} answered {len(data)} bytes, more than {max_bytes}", code="reply")
     try:
@@ -124,6 +122,21 @@ def ask(session: zenoh.Session, key: str, body: dict[str, Any] | None = None, ti
     if obj.get("ok") is False:
         raise decode_error(data, who)
     return obj
+
+
+def decode_reply(reply: zenoh.Reply, who: str = "the service", max_bytes: int = MAX_REPLY_BYTES) -> dict[str, Any]:
+    """One reply of a query as :func:`ask` reads it (for an asker that reads several, or on a callback):
+    an answer's JSON object (:func:`decode_answer`), or the :class:`LabError` an error reply carries."""
+    if reply.ok is None:
+        raise decode_error(reply.err.payload.to_bytes(), who)
+    return decode_answer(reply.ok.payload.to_bytes(), who, max_bytes)
+
+
+def ask(session: zenoh.Session, key: str, body: dict[str, Any] | None = None, timeout: float = ASK_TIMEOUT_S,
+        who: str = "the service", max_bytes: int = MAX_REPLY_BYTES) -> dict[str, Any]:
+    """The JSON object answering a query on ``key``, or :class:`LabError` (see :func:`ask_sample`
+    and :func:`decode_answer`)."""
+    return decode_answer(ask_sample(session, key, body, timeout, who).payload.to_bytes(), who, max_bytes)
 
 
 def answer(payload: bytes, handler: Handler, what: str, max_bytes: int = MAX_QUERY_BYTES,

@@ -17,17 +17,18 @@ helilab/lab/replay/list     queryable  ``{}``: ``{"ok": true, "slots": [{"slot",
                                        "idle_s"}``
 ==========================  =========  ========================================================
 
-Errors are ``{"ok": false, "error": {"code", "message"}}`` with the codes ``malformed`` (a field
-missing, unknown or not as it must be), ``user`` (the token is not that user's, or signed out),
-``recording`` (not one of the user's recordings), ``authority`` (the lease authority did not
-answer), ``busy`` (every slot is held), ``starting`` (that user's previous start still runs),
-``moved`` (the claim was stopped or replaced while it started), ``console`` (the replay's console
-did not start), ``failed`` (the fetch or the file), ``internal``.
+A refusal is the bus's one error reply (:func:`~backend.bus.replies.reply_error`, a Zenoh error
+reply ``{"ok": false, "error": {"code", "field", "message"}}``, the codes those of
+:data:`~backend.errors.CODES`): ``malformed`` (a field missing, unknown or not as it must be, which
+``field`` names), ``user`` (the token is not that user's, or signed out), ``recording`` (not one of
+the user's recordings), ``authority`` (the lease authority did not answer), ``busy`` (every slot is
+held), ``starting`` (that user's previous start still runs), ``moved`` (the claim was stopped or
+replaced while it started), ``console`` (the replay's console did not start), ``failed`` (the fetch
+or the file), ``internal``. A start's refusal is its last reply, after any of its steps.
 """
 
 from __future__ import annotations
 
-import json
 import logging
 import threading
 from concurrent.futures import ThreadPoolExecutor
@@ -38,7 +39,8 @@ import zenoh
 from backend.access.fields import FieldError, check_name
 from backend.bus import record_files
 from backend.bus.keys import RigKeys, lab_key
-from backend.bus.messages import MessageError, parse_bounded, to_json
+from backend.bus.messages import parse_bounded, to_json
+from backend.bus.replies import LabError, ask, reply_error, respond, serve
 from backend.replays.pool import MAX_SLOTS, ReplaySlots
 
 log = logging.getLogger(__name__)
@@ -49,25 +51,22 @@ MAX_REPLY_BYTES = 4 * 2**20      # the lease authority's list of at most 200 rec
 ASK_TIMEOUT_S = 10.0
 STAFF = ("ta", "admin")
 # each request's fields, every one required and no other allowed
+LIMITS: dict[str, Any] = {"max_bytes": MAX_REQUEST_BYTES, "max_depth": 2, "finite": True}   # of a request's JSON
 FIELDS = {"start": ("user", "token", "rig", "file"), "stop": ("user", "token", "slot", "claim"), "list": ()}
 
 
-class RequestError(ValueError):
-    """A request refused, said to the lobby as ``{"code", "message"}``."""
+class RequestError(LabError):
+    """A request refused: its ``code`` (one of :data:`~backend.errors.CODES`), the ``field`` at fault
+    (empty when none is) and the ``message`` the lobby shows."""
 
-    def __init__(self, code: str, message: str) -> None:
-        super().__init__(message)
-        self.code = code
-
-
-def _error(code: str, message: str) -> dict[str, Any]:
-    return {"ok": False, "error": {"code": code, "message": message}}
+    def __init__(self, code: str, message: str, field: str = "") -> None:
+        super().__init__(message, field, code)
 
 
 def _int(body: dict[str, Any], name: str, low: int, high: int) -> int:
     v = body[name]
     if not isinstance(v, int) or isinstance(v, bool) or not low <= v <= high:
-        raise RequestError("malformed", f"{name!r} must be an integer {low}..{high}")
+        raise RequestError("malformed", f"{name!r} must be an integer {low}..{high}", name)
     return v
 
 
@@ -78,24 +77,25 @@ def check_request(kind: str, body: dict[str, Any], rigs: list[str]) -> dict[str,
     if unknown or missing:
         raise RequestError("malformed", f"a {kind} request has the fields {', '.join(want) or 'none'}"
                                         + (f"; unknown: {', '.join(map(repr, unknown))[:200]}" if unknown else "")
-                                        + (f"; missing: {', '.join(missing)}" if missing else ""))
+                                        + (f"; missing: {', '.join(missing)}" if missing else ""),
+                           (unknown or missing)[0])
     out = dict(body)
     if "user" in want:
         try:
             check_name(body["user"], "user")
         except FieldError as exc:
-            raise RequestError("malformed", str(exc)) from None
+            raise RequestError("malformed", exc.message, exc.field) from None
         token = body["token"]
         if not isinstance(token, str) or not 0 < len(token) <= MAX_TOKEN or not token.isascii() \
                 or not token.isprintable():
-            raise RequestError("malformed", f"'token' must be 1-{MAX_TOKEN} printable ASCII characters")
+            raise RequestError("malformed", f"'token' must be 1-{MAX_TOKEN} printable ASCII characters", "token")
     if "rig" in want:
         if body["rig"] not in rigs:
-            raise RequestError("malformed", f"'rig' must be a rig of this lab: {', '.join(rigs)}")
+            raise RequestError("malformed", f"'rig' must be a rig of this lab: {', '.join(rigs)}", "rig")
         try:
             record_files.check_recording_name(body["file"], body["rig"])
         except record_files.RecordFilesError as exc:
-            raise RequestError("malformed", f"'file': {exc}") from None
+            raise RequestError("malformed", f"'file': {exc}", "file") from None
     if "slot" in want:
         out["slot"], out["claim"] = _int(body, "slot", 1, MAX_SLOTS), _int(body, "claim", 0, 2**31)
     return out
@@ -111,7 +111,8 @@ def may_replay(user: dict[str, Any], rows: list[Any], rig: str, file: str) -> bo
 
 class ReplayService:
     """The three queryables of the module text for ``pool``, the lab's ``rigs``. ``ask`` queries the
-    lease authority (key, body) -> reply; ``fetch`` fetches a recording (rig, file) -> bytes: the bus's
+    lease authority (key, body) -> its answer, a refusal raised as :class:`LabError` (as
+    :func:`~backend.bus.replies.ask`); ``fetch`` fetches a recording (rig, file) -> bytes: the bus's
     own by default, a test's stand-ins otherwise."""
 
     def __init__(self, session: zenoh.Session, pool: ReplaySlots, rigs: list[str],
@@ -123,67 +124,64 @@ class ReplayService:
             session, rig, file, "mcap", max_bytes=record_files.MAX_FILE_BYTES))
         self.closed = threading.Event()
         self._quick = ThreadPoolExecutor(max_workers=2, thread_name_prefix="helilab-replays")    # stops
-        self._decl = [session.declare_queryable(lab_key(f"replay_{kind}"), lambda q, kind=kind: self._on_query(q, kind))
-                      for kind in FIELDS]
+        self._decl = [serve(session, lab_key("replay_list"), self.listing, "replay list", **LIMITS),
+                      session.declare_queryable(lab_key("replay_stop"), self._on_stop),
+                      session.declare_queryable(lab_key("replay_start"), self._on_start)]
 
     # --- the bus ------------------------------------------------------------------------
-    def _on_query(self, query: zenoh.Query, kind: str) -> None:
-        """A Zenoh thread: check the request, answer a list at once, hand a start or stop to threads."""
+    def _on_start(self, query: zenoh.Query) -> None:
+        """A Zenoh thread: check the start, refuse it at once or hand it to the pool's threads."""
         try:
-            raw = query.payload.to_bytes() if query.payload is not None else b"{}"
-            req = check_request(kind, parse_bounded(raw, f"replay {kind}", MAX_REQUEST_BYTES, 2, finite=True),
-                                self.rigs)
-        except (MessageError, RequestError) as exc:
-            self._reply(query, _error(getattr(exc, "code", "malformed"), str(exc)[:300]))
-            query.drop()
-            return
-        if kind == "list":
-            self._reply(query, {"ok": True, "slots": self.pool.table(), "idle_s": self.pool.settings.idle_s})
-            query.drop()
-        elif kind == "stop":
-            self._quick.submit(self._serve, query, self.stop, req)
-        elif not self.pool.submit(req["user"], self._serve, query, self.start, req):
-            self._reply(query, _error("starting", "your replay is being started: wait for its link"))
-            query.drop()
+            raw = query.payload.to_bytes() if query.payload is not None else b""
+            req = check_request("start", parse_bounded(raw, "replay start", **LIMITS), self.rigs)
+            if self.pool.submit(req["user"], self._stream, query, req):
+                return
+            raise RequestError("starting", "your replay is being started: wait for its link")
+        except LabError as exc:
+            reply_error(query, exc)
+        query.drop()
 
-    @staticmethod
-    def _reply(query: zenoh.Query, obj: dict[str, Any]) -> None:
-        query.reply(query.key_expr, to_json(obj))
-
-    def _serve(self, query: zenoh.Query, handler: Callable[..., None], req: dict[str, Any]) -> None:
-        """Run ``handler(reply, req)``; what it refuses or what goes wrong is the last reply."""
+    def _stream(self, query: zenoh.Query, req: dict[str, Any]) -> None:
+        """Run the start, each of its steps a reply; what it refuses or what goes wrong is the last, an
+        error reply (a thread of the pool's)."""
         try:
-            handler(lambda obj: self._reply(query, obj), req)
-        except RequestError as exc:
-            self._reply(query, _error(exc.code, str(exc)[:300]))
+            self.start(lambda obj: query.reply(query.key_expr, to_json(obj)), req)
+        except LabError as exc:
+            reply_error(query, exc)
         except Exception:                          # noqa: BLE001: a reply always goes out
-            log.exception("a replay %s request failed", handler.__name__)
-            self._reply(query, _error("internal", "see the replay service's log"))
+            log.exception("a replay start failed")
+            reply_error(query, LabError("see the replay service's log", code="internal"))
+        finally:
+            query.drop()
+
+    def _on_stop(self, query: zenoh.Query) -> None:
+        """A Zenoh thread: a stop is answered on a thread of the service's (it asks the lease authority)."""
+        self._quick.submit(self._answer_stop, query)
+
+    def _answer_stop(self, query: zenoh.Query) -> None:
+        try:
+            respond(query, lambda body: self.stop(check_request("stop", body, self.rigs)), "replay stop", **LIMITS)
         finally:
             query.drop()
 
     def _ask(self, key: str, body: dict[str, Any]) -> dict[str, Any]:
-        try:
-            for reply in self.session.get(key, payload=to_json(body), timeout=ASK_TIMEOUT_S):
-                sample = reply.ok if reply.ok is not None else reply.err
-                obj = json.loads(sample.payload.to_bytes()[:MAX_REPLY_BYTES])
-                if isinstance(obj, dict):
-                    return obj
-                break
-        except (ValueError, zenoh.ZError) as exc:
-            log.warning("%s: %s", key, exc)
-        raise RequestError("authority", "the lease authority did not answer")
+        return ask(self.session, key, body, ASK_TIMEOUT_S, "the lease authority", MAX_REPLY_BYTES)
 
     def vouch(self, user: str, token: str, rig: str) -> tuple[dict[str, Any], list[Any]]:
         """The lease authority's account of ``token`` and the recordings it may see, if ``token`` is
         ``user``'s; else :class:`RequestError`."""
-        reply = self.ask(RigKeys(rig).key("access/request"), {"token": token, "do": "recordings"})
-        if not reply.get("ok"):
-            why = (reply.get("error") or {}).get("message") if isinstance(reply.get("error"), dict) else None
-            raise RequestError("user", f"the lease authority refused {user}'s session: {str(why)[:200]}")
+        key = RigKeys(rig).key("access/request")
+        try:
+            reply = self.ask(key, {"token": token, "do": "recordings"})
+        except LabError as exc:
+            if exc.code in ("timeout", "reply"):           # nobody answered, or not as the wire promises
+                log.warning("%s: %s", key, exc.message)
+                raise RequestError("authority", "the lease authority did not answer") from None
+            raise RequestError("user", f"the lease authority refused {user}'s session: {exc.message[:200]}",
+                               "token") from None
         who, rows = reply.get("user"), reply.get("recordings")
         if not isinstance(who, dict) or who.get("name") != user or not isinstance(rows, list):
-            raise RequestError("user", f"the session is not {user}'s")
+            raise RequestError("user", f"the session is not {user}'s", "user")
         return who, rows
 
     # --- the requests -------------------------------------------------------------------
@@ -193,7 +191,7 @@ class ReplayService:
         user, rig, file = req["user"], req["rig"], req["file"]
         who, rows = self.vouch(user, req["token"], rig)
         if not may_replay(who, rows, rig, file):
-            raise RequestError("recording", f"{file} is not one of {user}'s recordings")
+            raise RequestError("recording", f"{file} is not one of {user}'s recordings", "file")
         claim = self.pool.claim(user)
         if claim is None:
             n = len(self.pool.slots)
@@ -225,11 +223,15 @@ class ReplayService:
         log.info("replay %d of %s/%s for %s ready at %s", slot.number, rig, file, user, slot.url)
         reply({**head, "state": "ready"})
 
-    def stop(self, reply: Callable[[dict[str, Any]], None], req: dict[str, Any]) -> None:
+    def listing(self, body: dict[str, Any]) -> dict[str, Any]:
+        """The slots, who holds each, and how long a replay nobody watches lives."""
+        check_request("list", body, self.rigs)
+        return {"ok": True, "slots": self.pool.table(), "idle_s": self.pool.settings.idle_s}
+
+    def stop(self, req: dict[str, Any]) -> dict[str, Any]:
         """Stop the user's replay of that claim (a user's own only; a stale claim stops nothing)."""
-        rig = self.rigs[0]
-        self.vouch(req["user"], req["token"], rig)
-        reply({"ok": True, "stopped": self.pool.stop(req["slot"], req["claim"], req["user"])})
+        self.vouch(req["user"], req["token"], self.rigs[0])
+        return {"ok": True, "stopped": self.pool.stop(req["slot"], req["claim"], req["user"])}
 
     def close(self) -> None:
         """Stop answering, then every replay."""

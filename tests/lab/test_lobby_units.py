@@ -16,6 +16,7 @@ from app.lobby.state import LabWatch, RigView, card_html, matches, overview_html
 from backend.access.db import LabDB
 from backend.access.service import AccessService, access_keys
 from backend.bus.keys import RigKeys
+from backend.bus.replies import LabError, error_reply
 from backend.bus.session import open_session
 from tests.labproc import free_port, wait_for
 
@@ -231,15 +232,15 @@ def test_the_lobby_draws_every_signed_in_page_each_frame_and_one_pages_trouble_s
 
 
 @pytest.mark.parametrize("final, said", [
-    ({"ok": False, "error": {"code": "busy", "message": "all 2 replay slots are busy: try again later"}},
+    (error_reply(LabError("all 2 replay slots are busy: try again later", code="busy")),
      "all 2 replay slots are busy: try again later"),
-    ({"ok": False, "error": {"code": "console", "message": "the replay's console did not start: try again"}},
+    (error_reply(LabError("the replay's console did not start: try again", code="console")),
      "the replay's console did not start: try again"),
-    ({"ok": False, "error": {"code": "recording", "message": "x is not one of sam's recordings"}},
+    (error_reply(LabError("x is not one of sam's recordings", "file", "recording")),
      "replay failed: x is not one of sam's recordings"),
-    ({"ok": False, "error": {"code": "timeout", "message": "the replay service did not answer"}},
+    (error_reply(LabError("the replay service did not answer", code="timeout")),
      "replay failed: the replay service did not answer"),
-    ({"ok": False, "error": {"code": "moved", "message": "stopped meanwhile"}}, "before"),
+    (error_reply(LabError("stopped meanwhile", code="moved")), "before"),
     ({"ok": True, "state": "ready", "slot": 1, "claim": 4, "url": "javascript:alert(1)"},
      "replay failed: the replay service's answer is not one"),
     ({"ok": True, "state": "ready", "slot": 2, "claim": 4, "url": "http://h/replay/2/", "idle_s": 120.0},

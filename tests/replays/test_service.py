@@ -10,6 +10,7 @@ import subprocess
 import sys
 
 import pytest
+import zenoh
 
 from app.lobby.replays import ReplayDesk
 from backend.access.db import LabDB
@@ -42,16 +43,24 @@ def lab(tmp_path_factory):
         tokens[name] = db.create_session(db.add_user(name, role, "g1" if role == "student" else ""))
     for i, (file, op) in enumerate(((ANNS, "ann"), (BOBS, "bob"))):
         db.index_recording("rig5", file, 1.7e9 + i, operator=op, duration_s=5.0)
-    fetched = []
+    fetched, failing = [], []
+
+    def fetch(rig: str, file: str) -> bytes:
+        fetched.append((rig, file))
+        if failing:
+            raise OSError(failing[0])
+        return b"MCAP"
+
     with open_session("peer", listen=[f"tcp/127.0.0.1:{free_port()}"]) as session:
         authority = AccessService(session, db, RIGS, secret=b"s" * 32)
         ports = [free_port(), free_port()]
         pool = ReplaySlots([(p, f"http://127.0.0.1:{p}") for p in ports], d / "files",
                            ReplaySettings((), None, idle_s=60.0), launch=serving_stand_in)
-        svc = ReplayService(session, pool, RIGS, fetch=lambda rig, file: fetched.append((rig, file)) or b"MCAP")
+        svc = ReplayService(session, pool, RIGS, fetch=fetch)
         desk = ReplayDesk(session)
         try:
-            yield {"session": session, "tokens": tokens, "pool": pool, "desk": desk, "fetched": fetched}
+            yield {"session": session, "tokens": tokens, "pool": pool, "desk": desk, "fetched": fetched,
+                   "failing": failing}
         finally:
             desk.close()
             svc.close()
@@ -60,10 +69,16 @@ def lab(tmp_path_factory):
 
 
 def ask(lab, kind: str, payload: bytes | dict) -> dict:
+    """The one reply's JSON, read without the functions under test: an answer a Zenoh reply, a
+    refusal a Zenoh error reply of the one shape."""
     raw = payload if isinstance(payload, bytes) else to_json(payload)
     replies = list(lab["session"].get(lab_key(f"replay_{kind}"), payload=raw, timeout=10.0))
     assert len(replies) == 1
-    return json.loads((replies[0].ok or replies[0].err).payload.to_bytes())
+    body = json.loads((replies[0].ok or replies[0].err).payload.to_bytes())
+    assert (replies[0].ok is not None) is body["ok"], body
+    if not body["ok"]:
+        assert set(body) == {"ok", "error"} and set(body["error"]) == {"code", "field", "message"}, body
+    return body
 
 
 def start(lab, user: str, file: str, token_of: str | None = None) -> tuple[list[str], dict]:
@@ -77,51 +92,54 @@ def good(**kw) -> dict:
     return {"user": "ann", "token": "t" * 20, "rig": "rig5", "file": ANNS} | kw
 
 
-@pytest.mark.parametrize("kind, body, words", [
-    ("start", {}, "missing: user, token, rig, file"),
-    ("start", good(extra=1), "unknown: 'extra'"),
-    ("start", good(user="../ann"), "user: must be 1-64"),
-    ("start", good(user=["ann"]), "user: must be 1-64"),
-    ("start", good(user="a" * 65), "user: must be 1-64"),
-    ("start", good(token=""), "'token' must be"),
-    ("start", good(token="t" * 513), "'token' must be"),
-    ("start", good(token="tök"), "'token' must be"),
-    ("start", good(token=7), "'token' must be"),
-    ("start", good(rig="rig9"), "'rig' must be a rig of this lab"),
-    ("start", good(rig="../rig5"), "'rig' must be a rig of this lab"),
-    ("start", good(rig={"x": 1}), "'rig' must be a rig of this lab"),
-    ("start", good(file="../lab-access.json"), "is not a recording of rig 'rig5'"),
-    ("start", good(file="rig6-20261210-100000-000.mcap"), "is not a recording of rig 'rig5'"),
-    ("start", good(file=ANNS + "\n"), "is not a recording of rig 'rig5'"),
-    ("stop", {"user": "ann", "token": "t", "slot": 0, "claim": 1}, "'slot' must be an integer 1..16"),
-    ("stop", {"user": "ann", "token": "t", "slot": True, "claim": 1}, "'slot' must be an integer"),
-    ("stop", {"user": "ann", "token": "t", "slot": "1", "claim": 1}, "'slot' must be an integer"),
-    ("stop", {"user": "ann", "token": "t", "slot": 1, "claim": -1}, "'claim' must be an integer"),
-    ("list", {"all": True}, "unknown: 'all'"),
-    ("start", b"not json", "JSON"),
-    ("start", b"[1, 2]", "object"),
-    ("start", to_json(good(file="x" * 5000)), "4096"),
+@pytest.mark.parametrize("kind, body, words, field", [
+    ("start", {}, "missing: user, token, rig, file", "user"),
+    ("start", good(extra=1), "unknown: 'extra'", "extra"),
+    ("start", good(user="../ann"), "user: must be 1-64", "user"),
+    ("start", good(user=["ann"]), "user: must be 1-64", "user"),
+    ("start", good(user="a" * 65), "user: must be 1-64", "user"),
+    ("start", good(token=""), "'token' must be", "token"),
+    ("start", good(token="t" * 513), "'token' must be", "token"),
+    ("start", good(token="tök"), "'token' must be", "token"),
+    ("start", good(token=7), "'token' must be", "token"),
+    ("start", good(rig="rig9"), "'rig' must be a rig of this lab", "rig"),
+    ("start", good(rig="../rig5"), "'rig' must be a rig of this lab", "rig"),
+    ("start", good(rig={"x": 1}), "'rig' must be a rig of this lab", "rig"),
+    ("start", good(file="../lab-access.json"), "is not a recording of rig 'rig5'", "file"),
+    ("start", good(file="rig6-20261210-100000-000.mcap"), "is not a recording of rig 'rig5'", "file"),
+    ("start", good(file=ANNS + "\n"), "is not a recording of rig 'rig5'", "file"),
+    ("stop", {"user": "ann", "token": "t", "slot": 0, "claim": 1}, "'slot' must be an integer 1..16", "slot"),
+    ("stop", {"user": "ann", "token": "t", "slot": True, "claim": 1}, "'slot' must be an integer", "slot"),
+    ("stop", {"user": "ann", "token": "t", "slot": "1", "claim": 1}, "'slot' must be an integer", "slot"),
+    ("stop", {"user": "ann", "token": "t", "slot": 1, "claim": -1}, "'claim' must be an integer", "claim"),
+    ("list", {"all": True}, "unknown: 'all'", "all"),
+    ("start", b"not json", "JSON", ""),
+    ("start", b"[1, 2]", "object", ""),
+    ("start", to_json(good(file="x" * 5000)), "4096", ""),
 ])
-def test_a_hostile_request_is_refused_with_what_is_wrong(lab, kind, body, words):
+def test_a_hostile_request_is_refused_with_what_is_wrong(lab, kind, body, words, field):
     reply = ask(lab, kind, body)
     assert reply["ok"] is False and reply["error"]["code"] == "malformed", reply
+    assert reply["error"]["field"] == field, reply
     assert words in reply["error"]["message"], reply
     assert lab["pool"].busy() == 0 and not lab["fetched"]            # nothing claimed, nothing fetched
 
 
-@pytest.mark.parametrize("user, file, token_of, code", [
-    ("ann", BOBS, "ann", "recording"),         # someone else's recording
-    ("ann", ANNS, "bob", "user"),              # a session that is not the named user's
+@pytest.mark.parametrize("user, file, token_of, code, field", [
+    ("ann", BOBS, "ann", "recording", "file"),         # someone else's recording
+    ("ann", ANNS, "bob", "user", "user"),              # a session that is not the named user's
 ])
-def test_a_user_may_replay_only_their_own_recordings_in_their_own_name(lab, user, file, token_of, code):
+def test_a_user_may_replay_only_their_own_recordings_in_their_own_name(lab, user, file, token_of, code, field):
     states, final = start(lab, user, file, token_of)
     assert states == [] and final["ok"] is False and final["error"]["code"] == code, final
+    assert final["error"]["field"] == field, final
     assert lab["pool"].busy() == 0 and not lab["fetched"]
 
 
 def test_a_forged_session_is_refused(lab):
     final = lab["desk"].start("ann", "forged-token", "rig5", ANNS, lambda _: None, closed=lambda: False)
     assert final["error"]["code"] == "user" and "sign in first" in final["error"]["message"]
+    assert final["error"]["field"] == "token"
 
 
 def test_a_start_is_followed_to_its_console_replaced_by_the_users_next_and_stopped_by_its_owner_only(lab):
@@ -144,11 +162,26 @@ def test_a_start_is_followed_to_its_console_replaced_by_the_users_next_and_stopp
     _, tess = start(lab, "tess", BOBS)                                   # staff may replay anyone's
     assert tess["ok"] and tess["slot"] != slot
     _, full = start(lab, "bob", BOBS)
-    assert full["error"] == {"code": "busy", "message": "all 2 replay slots are busy: try again later (a replay "
-                                                        "ends when nobody has had its console open for a while)"}
+    assert full["error"] == {"code": "busy", "field": "", "message": "all 2 replay slots are busy: try again later (a replay "
+                                                                   "ends when nobody has had its console open for a while)"}
     stop = {"slot": slot, "claim": again["claim"]}
     assert ask(lab, "stop", {"user": "bob", "token": lab["tokens"]["bob"], **stop}) == {"ok": True, "stopped": False}
     assert ask(lab, "stop", {"user": "ann", "token": lab["tokens"]["bob"], **stop})["error"]["code"] == "user"
     assert ask(lab, "stop", {"user": "ann", "token": lab["tokens"]["ann"], **stop}) == {"ok": True, "stopped": True}
     lab["pool"].release(*lab["pool"].claim("tess")[:2])
     assert lab["pool"].busy() == 0
+
+
+def test_a_start_that_fails_after_its_first_step_ends_with_an_error_reply(lab):
+    lab["failing"].append("the disk is full")
+    try:
+        body = {"user": "ann", "token": lab["tokens"]["ann"], "rig": "rig5", "file": ANNS}
+        replies = list(lab["session"].get(lab_key("replay_start"), payload=to_json(body), timeout=10.0,
+                                          consolidation=zenoh.ConsolidationMode.NONE))
+    finally:
+        lab["failing"].clear()
+    assert [r.ok is not None for r in replies] == [True, False]           # fetching, then the refusal
+    assert json.loads(replies[0].ok.payload.to_bytes())["state"] == "fetching"
+    assert json.loads(replies[1].err.payload.to_bytes()) == {
+        "ok": False, "error": {"code": "failed", "field": "", "message": "the disk is full"}}
+    assert lab["pool"].busy() == 0                                        # the slot is released
