@@ -198,6 +198,12 @@ def answer_calibration(calibrator: Calibrator, payload: bytes) -> tuple[bool, by
     return ok, data
 
 
+def serve_config(session: zenoh.Session, k: keys.RigKeys, service: ConfigService) -> tuple[Any, Any]:
+    """The rig's ``config`` (apply) and ``design`` (preview) queryables, answered by ``service``."""
+    return (serve(session, k.config, lambda body: service.request(body, False), "config", REPLY_ENCODING),
+            serve(session, k.design, lambda body: service.request(body, True), "config", REPLY_ENCODING))
+
+
 def run_backend(spec: LoopSpec, measurement_var: Any, stop: threading.Event | None = None) -> int:
     """Start the loop process and serve configuration until SIGINT/SIGTERM or ``stop``."""
     stop = stop or threading.Event()
@@ -215,8 +221,7 @@ def run_backend(spec: LoopSpec, measurement_var: Any, stop: threading.Event | No
         k = keys.RigKeys(spec.rig)
         changed = session.declare_publisher(k.config_changed, encoding=encoding("json", "ConfigChanged"))
         service = ConfigService(spec.design, parent, measurement_var, lambda obj: changed.put(to_json(obj)))
-        q1 = serve(session, k.config, lambda body: service.request(body, False), "config", REPLY_ENCODING)
-        q2 = serve(session, k.design, lambda body: service.request(body, True), "config", REPLY_ENCODING)
+        q1, q2 = serve_config(session, k, service)
         events = session.declare_publisher(k.event, encoding=encoding("json", "Event"))
         calibrator = Calibrator(service, spec.rig_file, lambda obj: events.put(to_json(obj)))
         tel_sub = session.declare_subscriber(k.telemetry, lambda s: calibrator.on_telemetry(s.payload.to_bytes()))

@@ -28,7 +28,7 @@ from backend.control.pipeline import Pipeline
 from backend.control.safety import CommandState
 from backend.runtime.loop import RealtimeLoop
 from backend.runtime.process import ZenohLoopBus
-from backend.runtime.service import ConfigService
+from backend.runtime.service import ConfigService, serve_config
 from plant.io.sim_plant import SimPlant
 from plant.sim.simulator import SimConfig
 from tests.labproc import free_port
@@ -109,8 +109,7 @@ class InprocLoop:
         if service:
             mine, control = mp.Pipe()
             self.service = ConfigService(design, mine, None, lambda obj: None)
-            self._queryables = [peer.declare_queryable(self.keys.config, lambda q: self.service.handle(q, False)),
-                                peer.declare_queryable(self.keys.design, lambda q: self.service.handle(q, True))]
+            self._queryables = list(serve_config(peer, self.keys, self.service))
         self.loop = RealtimeLoop(plant, Pipeline(design), self.bus, design.dt, CommandState(0.5), spin_s=0.0,
                                  clock=self.clock, sleep=self._sleep, control=control, stall_s=stall_s)
         self.bus.attach(self.loop)

@@ -5,6 +5,8 @@ import math
 import numpy as np
 import pytest
 
+from backend.errors import LabError
+
 from backend.control.config import LabConfig
 from backend.control.controllers import dead_zone, joystick_reference
 from backend.control.signals import R_EC, R_EDOTC, R_LAMDOTC, R_PC, R_VD, R_VS
@@ -179,8 +181,9 @@ def test_service_follows_a_late_acknowledgement(default_design, monkeypatch):
     monkeypatch.setattr(service, "APPLY_TIMEOUT_S", 0.05)
     pipe = SlowLoop()
     svc = service.ConfigService(default_design, pipe, None, lambda obj: None)
-    first = svc.apply({"mode": "lqr"})
-    assert first["ok"] is False and first["error"]["code"] == "timeout"
+    with pytest.raises(LabError) as refused:
+        svc.apply({"mode": "lqr"})
+    assert refused.value.code == "timeout"
     pipe.release()                        # the loop applied "lqr" after all
     original_send = pipe.send
 
