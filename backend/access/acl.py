@@ -118,7 +118,7 @@ class LabAccess:
             raise AccessConfigError(f"{path}: not a helilab lab access file ({exc})") from None
         missing = [i for i in IDENTITIES if i not in lab.passwords]
         if missing:
-            raise AccessConfigError(f"{path}: no credentials for {missing} (made by an older helilab): make it anew, "
+            raise StaleAccessFile(lab.rigs, f"{path}: no credentials for {missing} (made by an older helilab): make it anew, "
                                     f"helilab lab-config {path} --force " + " ".join(f"--rig {r}" for r in lab.rigs)
                                     + ", and copy it to every host")
         return lab
@@ -152,6 +152,14 @@ class AccessConfigError(ValueError):
     """A lab access file that cannot be used."""
 
     user_facing = True
+
+
+class StaleAccessFile(AccessConfigError):
+    """An access file of an older helilab, without the credentials of identities added since; ``rigs``: its rigs."""
+
+    def __init__(self, rigs: tuple[str, ...], message: str) -> None:
+        super().__init__(message)
+        self.rigs = rigs
 
 
 def _write_private(path: Path, text: str) -> None:

@@ -98,18 +98,23 @@ def prepare_access(data: Path, rig: str) -> tuple[Path, str | None]:
     """
     import secrets
 
-    from backend.access.acl import AccessConfigError, LabAccess
+    from backend.access.acl import AccessConfigError, LabAccess, StaleAccessFile
     from backend.access.db import LabDB
     from backend.cli.common import rig_key_of
 
     data.mkdir(parents=True, exist_ok=True)
     path, key = data / ACCESS_FILE, rig_key_of(rig)
+    rigs: tuple[str, ...] = ()
     try:
         lab = LabAccess.load(path) if path.exists() else None
+        rigs = lab.rigs if lab else ()
+    except StaleAccessFile as exc:          # an older helilab's: this host's parts all read the new one
+        log.info("the lab access file lacks identities added since it was made: made anew")
+        lab, rigs = None, exc.rigs
     except AccessConfigError as exc:
         raise AccessConfigError(f"{exc}: move it away and helilab up makes a new one") from None
     if lab is None or key not in lab.rigs:
-        LabAccess.create(path, (lab.rigs if lab else ()) + (key,))
+        LabAccess.create(path, tuple(r for r in rigs if r != key) + (key,))
     db = LabDB(data / "lab.db")
     try:
         if any(u["role"] == "admin" for u in db.users()):

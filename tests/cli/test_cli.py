@@ -216,3 +216,26 @@ def test_a_lease_setting_out_of_range_is_a_clear_error_before_anything_starts(ca
     err = capsys.readouterr().err
     assert f"lease policy {name} must be within" in err and "Traceback" not in err
     assert not any(tmp_path.iterdir())              # refused before a data folder or database was made
+
+
+def test_helilab_up_remakes_an_older_access_file_without_the_new_identities(tmp_path):
+    """An access file of an older helilab (without identities added since, such as the lobby's)
+    is made anew by ``helilab up``, whose parts all read it from the same folder: the lab starts
+    instead of refusing; the file's rigs are kept."""
+    import json
+
+    from backend.access.acl import IDENTITIES, LabAccess, StaleAccessFile
+    from backend.cli.net import prepare_access
+
+    path, _ = prepare_access(tmp_path, "default")
+    old = json.loads(path.read_text())
+    old["rigs"].append("second")
+    del old["passwords"]["lobby"]
+    path.write_text(json.dumps(old))
+    with pytest.raises(StaleAccessFile):
+        LabAccess.load(path)
+    again, password = prepare_access(tmp_path, "default")
+    lab = LabAccess.load(again)
+    assert password is None                                    # the admin made on the first start stays
+    assert set(IDENTITIES) <= set(lab.passwords) and set(lab.rigs) == {"default", "second"}
+    assert lab.passwords["console"] != old["passwords"]["console"]     # fresh credentials for every part
