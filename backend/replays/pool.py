@@ -103,20 +103,25 @@ class ReplaySlots:
 
     def submit(self, owner: str, start: Callable[..., None], *args: Any) -> bool:
         """Run ``start(*args)``, one user's replay start, on the replays' own threads; False (nothing
-        run) while that user's previous start still runs. What it raises is logged, never lost."""
+        run) while that user's previous start still runs. What it raises is logged, never lost. What
+        it returns, if callable, runs once the user may start again (the start's last word: whoever
+        hears it may ask at once)."""
         with self._lock:
             if owner in self._starting:
                 return False
             self._starting.add(owner)
 
         def run() -> None:
+            last = None
             try:
-                start(*args)
+                last = start(*args)
             except Exception:                    # noqa: BLE001: the start's own fault, said in the log
                 log.exception("the replay start of %s failed", owner)
             finally:
                 with self._lock:
                     self._starting.discard(owner)
+            if callable(last):
+                last()
 
         self._starter.submit(run)
         return True

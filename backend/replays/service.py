@@ -141,18 +141,34 @@ class ReplayService:
             reply_error(query, exc)
         query.drop()
 
-    def _stream(self, query: zenoh.Query, req: dict[str, Any]) -> None:
+    def _stream(self, query: zenoh.Query, req: dict[str, Any]) -> Callable[[], None]:
         """Run the start, each of its steps a reply; what it refuses or what goes wrong is the last, an
-        error reply (a thread of the pool's)."""
+        error reply (a thread of the pool's). The last reply is returned to be sent once the pool has
+        released the user's start, so an asker who hears it may start again at once."""
+        def send(obj: dict[str, Any]) -> None:
+            query.reply(query.key_expr, to_json(obj))
+
+        ready: dict[str, Any] | None = None
+        refusal: LabError | None = None
         try:
-            self.start(lambda obj: query.reply(query.key_expr, to_json(obj)), req)
+            ready = self.start(send, req)
         except LabError as exc:
-            reply_error(query, exc)
+            refusal = exc
         except Exception:                          # noqa: BLE001: a reply always goes out
             log.exception("a replay start failed")
-            reply_error(query, LabError("see the replay service's log", code="internal"))
-        finally:
-            query.drop()
+            refusal = LabError("see the replay service's log", code="internal")
+
+        def finish() -> None:
+            try:
+                if refusal is not None:
+                    reply_error(query, refusal)
+                else:
+                    send(ready)
+            except Exception:                      # noqa: BLE001: the asker then hears a timeout
+                log.exception("the last reply of a replay start failed")
+            finally:
+                query.drop()
+        return finish
 
     def _on_stop(self, query: zenoh.Query) -> None:
         """A Zenoh thread: a stop is answered on a thread of the service's (it asks the lease authority)."""
@@ -185,9 +201,9 @@ class ReplayService:
         return who, rows
 
     # --- the requests -------------------------------------------------------------------
-    def start(self, reply: Callable[[dict[str, Any]], None], req: dict[str, Any]) -> None:
+    def start(self, reply: Callable[[dict[str, Any]], None], req: dict[str, Any]) -> dict[str, Any]:
         """Check the user's right, claim a slot, fetch the recording, start its replay, and say so at
-        each step; the last reply is the console's address once it serves (a thread of the pool's)."""
+        each step; returns the last word, the console's address once it serves (a thread of the pool's)."""
         user, rig, file = req["user"], req["rig"], req["file"]
         who, rows = self.vouch(user, req["token"], rig)
         if not may_replay(who, rows, rig, file):
@@ -221,7 +237,7 @@ class ReplayService:
             self.pool.release(slot, gen)
             raise RequestError("console", "the replay's console did not start: try again")
         log.info("replay %d of %s/%s for %s ready at %s", slot.number, rig, file, user, slot.url)
-        reply({**head, "state": "ready"})
+        return {**head, "state": "ready"}
 
     def listing(self, body: dict[str, Any]) -> dict[str, Any]:
         """The slots, who holds each, and how long a replay nobody watches lives."""

@@ -127,8 +127,8 @@ def test_a_person_walks_the_wizard_and_saves_the_rig(browser, calib_lab):
         wait_until(lambda: at_rest(c), 30, "the arm at rest for a second")
         rest = press_until(pg, "Zero encoders", "^zeroed at", c)
         assert "zeroed at" in rest and "not steady" not in rest, rest
-        at_rest = state(c)["steps"]["rest"]                      # the arm on its table stop, -29.5 degrees
-        assert at_rest["steady"] and at_rest["reading_deg"]["e"] == pytest.approx(-29.5, abs=0.3), at_rest
+        rest = state(c)["steps"]["rest"]                         # the arm on its table stop, -29.5 degrees
+        assert rest["steady"] and rest["reading_deg"]["e"] == pytest.approx(-29.5, abs=0.3), rest
         pg.get_by_role("button", name="Feed-forward").click()
         wait_until(lambda: c.status and c.status[-1]["mode"] == "feedforward", 10, "feed-forward")
         close_notices(pg)                           # the toolkit's WebGL notice can come late, over Arm

@@ -115,7 +115,7 @@ def test_link_settings_let_only_the_lab_routers_pass_the_labs_keys(tmp_path):
     acl = s["access_control"]
     assert acl["default_permission"] == "deny"
     rule = next(r for r in acl["rules"] if r["id"] == "router_link")
-    assert rule["key_exprs"] == ["helilab/rig1/**", "helilab/rig2/**", "helilab/replay-$*/**"]
+    assert rule["key_exprs"] == ["helilab/rig1/**", "helilab/rig2/**", "helilab/replay-$*/**", "helilab/lab/**"]
     subj = {x["id"]: x for x in acl["subjects"]}
     assert subj["as_router"] == {"id": "as_router", "usernames": ["router"]}
     assert subj["as_dialled_router"]["zids"] == [router_zid(lab, "lobby")]

@@ -229,7 +229,7 @@ def test_console_start_stop_records_a_session(recorded, tmp_path):
         wait_for(lambda: seen, 20, "the recorder's status")
         assert seen[-1]["recording"] is False
         lab.client.put(keys.RigKeys("default").record_cmd, {"start": True})
-        wait_for(lambda: seen[-1]["recording"] is True and seen[-1]["messages"] > 500, 30, "a second recorded")
+        wait_for(lambda: seen[-1]["recording"] is True and seen[-1]["messages"] > 1500, 30, "a second recorded")
         lab.client.put(keys.RigKeys("default").record_cmd, {"stop": True})
         wait_for(lambda: seen[-1]["recording"] is False, 30, "the recording stopped")
         files = list(tmp_path.glob("default-*.mcap"))
