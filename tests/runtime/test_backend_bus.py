@@ -17,7 +17,7 @@ from backend.bus import keys
 from backend.control.faults import F_DEADMAN, F_KILLED, F_PLANT_TIMEOUT
 from plant.io.codec import pack_volts
 from tests.labproc import Lab
-from tests.runtime.inproc import InprocLoop, ticking, wait_for, zenoh_pair
+from tests.runtime.inproc import ticking, wait_for
 
 RIG = "default"
 
@@ -29,19 +29,6 @@ def lab(bus_tier):
     lab.close()
 
 
-@pytest.fixture(scope="module")
-def pair():
-    with zenoh_pair() as p:
-        yield p
-
-
-@pytest.fixture
-def lp(pair, default_design):
-    """The loop and the configuration service in this process, on the backend's bus objects."""
-    loop = InprocLoop(default_design, *pair, service=True)
-    wait_for(lambda: loop.bus.telemetry_log, 20, "the first tick")
-    yield loop
-    loop.close()
 
 
 def until_latest(c, cond, timeout: float = 3.0) -> None:

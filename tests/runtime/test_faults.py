@@ -26,24 +26,12 @@ from plant.io import zenoh_plant
 from plant.io.codec import BridgeGate, pack_encoders, unpack_volts
 from plant.io.zenoh_plant import ZenohPlant
 from plant.sim.simulator import SimConfig, Simulator
-from tests.runtime.inproc import InprocLoop, finite_within, ticking, wait_for, zenoh_pair
+from tests.runtime.inproc import InprocLoop, finite_within, ticking, wait_for
 
 HUGE_INT = b"1" + b"0" * 400
 V_MAX = 5.0
 
 
-@pytest.fixture(scope="module")
-def pair():
-    with zenoh_pair() as p:
-        yield p
-
-
-@pytest.fixture
-def lp(pair, default_design):
-    lab = InprocLoop(default_design, *pair, service=True)
-    wait_for(lambda: lab.bus.telemetry_log, 20, "the first tick")
-    yield lab
-    lab.close()
 
 
 def alive_and_safe(lab: InprocLoop, since: float = 0.0) -> None:

@@ -16,7 +16,7 @@ from backend.runtime.loop import RealtimeLoop
 from plant.io.sim_plant import SimPlant
 from plant.signals import Y_E
 from plant.sim.simulator import SimConfig
-from tests.runtime.inproc import InprocLoop, wait_for, zenoh_pair
+from tests.runtime.inproc import InprocLoop, wait_for
 
 RIG = "default"
 
@@ -116,11 +116,6 @@ def test_joystick_input_cancels_a_takeoff(loop):
     assert loop.status()["manoeuvre"] == ""
     assert loop.bus.events[-1]["by"] == "operator"
 
-
-@pytest.fixture(scope="module")
-def pair():
-    with zenoh_pair() as p:
-        yield p
 
 
 def test_takeoff_and_land_over_the_bus(rig, pair, default_design):
