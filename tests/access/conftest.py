@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import json
 from collections.abc import Iterator
 
 import pytest
 import zenoh
 from argon2 import PasswordHasher
 
-from backend.bus.session import open_session
+from tests.labproc import pair
 
 
 @pytest.fixture(autouse=True)
@@ -34,20 +33,10 @@ class FakeClock:
         return self.t
 
 
-def listening_endpoint(session: zenoh.Session) -> str:
-    """The TCP endpoint ``session`` (a peer with its admin space on) listens on, from its admin space."""
-    zid = str(session.info.zid())
-    for reply in session.get(f"@/{zid}/peer", timeout=5.0):
-        if reply.ok is not None:
-            return next(loc for loc in json.loads(reply.ok.payload.to_bytes())["locators"] if loc.startswith("tcp/"))
-    raise RuntimeError("the peer did not say where it listens")
-
-
 @pytest.fixture(scope="module")
 def bus_pair() -> Iterator[tuple[zenoh.Session, zenoh.Session]]:
     """(peer, client): two Zenoh sessions in this process, no router. The peer listens on a loopback
     port the system picks (``:0``), bound from the start and for the module, so no other process can
     take it in between; the client connects to it, as a console connects to the lab."""
-    with open_session("peer", listen=["tcp/127.0.0.1:0"], settings={"adminspace/enabled": True}) as peer:
-        with open_session("client", connect=[listening_endpoint(peer)]) as client:
-            yield peer, client
+    with pair() as (peer, client, _):
+        yield peer, client

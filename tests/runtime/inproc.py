@@ -22,7 +22,6 @@ import numpy as np
 
 from backend.bus import keys
 from backend.bus.messages import to_json
-from backend.bus.session import open_session
 from backend.bus.telemetry import unpack_telemetry
 from backend.control.pipeline import Pipeline
 from backend.control.safety import CommandState
@@ -31,16 +30,16 @@ from backend.runtime.process import ZenohLoopBus
 from backend.runtime.service import ConfigService, serve_config
 from plant.io.sim_plant import SimPlant
 from plant.sim.simulator import SimConfig
-from tests.labproc import free_port
+from tests.labproc import pair
 
 _RIGS = itertools.count()
 
 
 @contextmanager
 def zenoh_pair() -> Iterator[tuple[Any, Any]]:
-    """A peer listening on loopback (the backend's side) and a client connected to it."""
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    with open_session("peer", [endpoint]) as peer, open_session("client", connect=[endpoint]) as client:
+    """A peer listening on loopback (the backend's side) and a client connected to it
+    (:func:`tests.labproc.pair`: a port the peer holds from the start)."""
+    with pair() as (peer, client, _):
         yield peer, client
 
 
