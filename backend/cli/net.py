@@ -12,7 +12,7 @@ from pathlib import Path
 
 from backend.bus.session import DEFAULT_ENDPOINT, open_session
 from backend.cli.common import credentials, net_args, rig_key_of
-from backend.launch.processes import child_argv, child_env, serving, stop_child, stop_event
+from backend.launch.processes import child_argv, child_env, options, serving, stop_child, stop_event
 
 log = logging.getLogger("backend.cli")
 ACCESS_FILE = "lab-access.json"
@@ -201,19 +201,9 @@ def _say_admin(password: str | None, data: Path) -> None:
 def cmd_ui(args: argparse.Namespace) -> int:
     """The console is the app's own process: run ``python -m app`` in this one (no import of the app)."""
     argv = [*child_argv("console"), "--rig", args.rig, "--port", str(args.port), "--host", args.host,
-            "--log-level", args.log_level]
-    if args.name:
-        argv += ["--name", args.name]
-    for ep in args.connect:
-        argv += ["--connect", ep]
-    for ep in args.listen:
-        argv += ["--listen", ep]
-    if args.lab_config:
-        argv += ["--lab-config", args.lab_config]
-    for url in args.public_origin:
-        argv += ["--public-origin", url]
-    if args.sign_in:
-        argv += ["--sign-in"]
+            "--log-level", args.log_level,
+            *options(name=args.name, connect=args.connect, listen=args.listen, lab_config=args.lab_config,
+                     public_origin=args.public_origin, sign_in=args.sign_in)]
     sys.stdout.flush()
     sys.stderr.flush()
     os.execv(sys.executable, argv)

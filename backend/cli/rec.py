@@ -12,7 +12,7 @@ from pathlib import Path
 from backend.bus.keys import REPLAY_PREFIX
 from backend.bus.session import open_session
 from backend.cli.common import credentials, net_args, rig_key_of
-from backend.launch.processes import child_argv, child_env, serving, stop_child, stop_event
+from backend.launch.processes import child_argv, child_env, options, serving, stop_child, stop_event
 from backend.launch.options import add_watcher_args
 
 DEFAULT_DIR = Path("recordings")
@@ -91,21 +91,15 @@ def cmd_replay(args: argparse.Namespace) -> int:
 def console_argv(rig: str, args: argparse.Namespace) -> list[str]:
     """The replay console's command line (``python -m app --replay``): its address, the router, and
     who signs its browsers in (``--sign-in-at``), who may watch (``--viewer``), when it stops."""
-    argv = child_argv("console", "--replay", "--name", rig, "--port", str(args.port), "--host", args.host,
-                      "--log-level", args.log_level)
-    for ep in args.connect:
-        argv += ["--connect", ep]
-    if getattr(args, "lab_config", None):
-        argv += ["--lab-config", str(args.lab_config)]       # signs in to the router as the console
-    if getattr(args, "sign_in_at", None):
-        argv += ["--sign-in-at", args.sign_in_at]
-    if getattr(args, "viewer", None):
-        argv += ["--viewer", args.viewer]
-    if getattr(args, "idle_exit", None):
-        argv += ["--idle-exit", f"{args.idle_exit:g}"]
-    for url in getattr(args, "public_origin", None) or ():
-        argv += ["--public-origin", url]                  # the address a reverse proxy serves it under
-    return argv
+    lab_config, idle = getattr(args, "lab_config", None), getattr(args, "idle_exit", None)
+    return child_argv("console", "--replay", "--name", rig, "--port", str(args.port), "--host", args.host,
+                      "--log-level", args.log_level,
+                      *options(connect=args.connect,
+                               lab_config=str(lab_config) if lab_config else None,   # signs in as the console
+                               sign_in_at=getattr(args, "sign_in_at", None), viewer=getattr(args, "viewer", None),
+                               idle_exit=f"{idle:g}" if idle else None,
+                               # the address a reverse proxy serves it under
+                               public_origin=tuple(getattr(args, "public_origin", None) or ())))
 
 
 def _start_console(rig: str, args: argparse.Namespace, stop: threading.Event) -> subprocess.Popen:

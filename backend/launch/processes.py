@@ -35,6 +35,29 @@ def child_argv(program: str, *args: str, log_level: str | None = None) -> list[s
     return argv + [str(a) for a in args]
 
 
+def options(**flags: object) -> list[str]:
+    """Command-line options from keyword values, in their order (``lab_config`` is ``--lab-config``):
+    a list or tuple repeats the option once a value, ``True`` is a bare option, ``None``, ``False``
+    and ``""`` leave it out, anything else is one value.
+
+    >>> options(connect=["a", "b"], lab_config=None, sign_in=True, port=8080)
+    ['--connect', 'a', '--connect', 'b', '--sign-in', '--port', '8080']
+    """
+    out: list[str] = []
+    for name, value in flags.items():
+        flag = "--" + name.replace("_", "-")
+        if value is None or value is False or value == "":
+            continue
+        if value is True:
+            out.append(flag)
+        elif isinstance(value, (list, tuple)):
+            for v in value:
+                out += [flag, str(v)]
+        else:
+            out += [flag, str(value)]
+    return out
+
+
 def stop_event() -> threading.Event:
     """An event set by SIGINT or SIGTERM (installed in the main thread only)."""
     stop = threading.Event()

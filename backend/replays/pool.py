@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from backend.bus.keys import REPLAY_PREFIX, check_rig
-from backend.launch.processes import child_argv, child_env, serving, stop_child
+from backend.launch.processes import child_argv, child_env, options, serving, stop_child
 
 log = logging.getLogger(__name__)
 
@@ -70,13 +70,7 @@ def replay_argv(slot: Slot, file: Path, owner: str, sign_in_at: str, s: ReplaySe
     argv = child_argv("helilab", "replay", str(file), "--name", slot.rig, "--port", str(slot.port), "--host", s.host,
                       "--paused", "--sign-in-at", check_rig(sign_in_at), "--viewer", owner,
                       "--idle-exit", f"{s.idle_s:g}", log_level=s.log_level)
-    for ep in s.connect:
-        argv += ["--connect", ep]
-    if s.lab_config:
-        argv += ["--lab-config", s.lab_config]
-    for url in s.public_origins:
-        argv += ["--public-origin", url]
-    return argv
+    return argv + options(connect=s.connect, lab_config=s.lab_config, public_origin=s.public_origins)
 
 
 class ReplaySlots:

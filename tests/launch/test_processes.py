@@ -27,3 +27,12 @@ def test_the_log_level_comes_before_the_arguments():
 def test_an_unknown_program_is_refused():
     with pytest.raises(ValueError, match="unknown program"):
         child_argv("bash")
+
+
+def test_options_repeat_lists_leave_out_what_is_unset_and_keep_their_order():
+    from backend.launch.processes import options
+
+    assert options(name="", connect=["tcp/a:1", "tcp/b:2"], lab_config=None, sign_in=False, viewer="ann",
+                   replay=True, idle_exit="30") == [
+        "--connect", "tcp/a:1", "--connect", "tcp/b:2", "--viewer", "ann", "--replay", "--idle-exit", "30"]
+    assert options(public_origin=()) == []
