@@ -271,6 +271,23 @@ def browser(browser_tier):
 _SIGNED_IN: dict[tuple[str, str], dict] = {}
 
 
+def new_page(browser, **context):
+    """A page in a new browser context that closes the toolkit's software-WebGL notice whenever it
+    stands over something about to be clicked, as a person would (Playwright's locator handler:
+    checked before every action and its retries, so a notice shown late on a loaded machine never
+    swallows a click)."""
+    pg = browser.new_context(**context).new_page()
+    pg.add_locator_handler(pg.locator("#webgl-software-rendering"), _close_notice)
+    return pg
+
+
+def _close_notice(notice) -> None:
+    try:
+        notice.locator(".mantine-Notification-closeButton").click(timeout=30000)
+    except _playwright().Error:
+        pass             # it went by itself, or is leaving: Playwright waits until it is hidden
+
+
 def _session_at(url: str, user: str, session_of: str | None) -> dict | None:
     """The browser storage that resumes ``user``'s session at ``url``: of this user's last page
     there, else (``session_of``: another console of the same lab) of their last page at that one."""
@@ -290,8 +307,7 @@ def open_console(browser, url: str, user: str = PILOT, password: str = PILOT_PAS
     ``fresh``), holding the rig's lease (``take``: it joins the queue and waits for its turn),
     canvas, panel and the first status drawn."""
     state = None if fresh else _session_at(url, user, session_of)
-    ctx = browser.new_context(**({"viewport": DESKTOP} | kw | ({"storage_state": state} if state else {})))
-    pg = ctx.new_page()
+    pg = new_page(browser, **({"viewport": DESKTOP} | kw | ({"storage_state": state} if state else {})))
     pg.goto(url)
     form = pg.get_by_role("button", name="Sign in")
     status = pg.locator(".helilab-status").first

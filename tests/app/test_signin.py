@@ -14,7 +14,7 @@ import pytest
 
 from backend.access.db import LabDB
 from backend.cli.net import _say_admin, prepare_access
-from tests.app.conftest import (DESKTOP, PHONE, PILOT, PILOT_PASSWORD, RawPage, close_notices, open_console,
+from tests.app.conftest import (DESKTOP, PHONE, PILOT, PILOT_PASSWORD, RawPage, close_notices, new_page, open_console,
                                 sign_in, text_box, wait_until)
 from tests.labproc import ROOT
 
@@ -35,9 +35,7 @@ def rig_state(raw: RawPage) -> set[str]:
 
 
 def fresh_page(browser, **kw):
-    ctx = browser.new_context(**({"viewport": DESKTOP} | kw))
-    pg = ctx.new_page()
-    return pg
+    return new_page(browser, **({"viewport": DESKTOP} | kw))
 
 
 def test_a_page_that_never_signs_in_gets_the_form_and_no_rig_state(lab, browser):

@@ -21,7 +21,7 @@ import pytest
 from backend.access.acl import LabAccess
 from backend.bus.keys import RigKeys
 from backend.bus.session import open_session
-from tests.app.conftest import DESKTOP, PHONE, RawPage, add_user, chromium, read_lines, sign_in, wait_until
+from tests.app.conftest import DESKTOP, PHONE, RawPage, add_user, chromium, new_page, read_lines, sign_in, wait_until
 from tests import tiers
 from tests.labproc import ask, reserve_port, reserve_ports, helilab, stop, wait_for
 
@@ -82,8 +82,7 @@ def browser(browser_tier):
 
 
 def lobby_page(browser, url: str, user: str, **context):
-    ctx = browser.new_context(**({"viewport": DESKTOP} | context))
-    pg = ctx.new_page()
+    pg = new_page(browser, **({"viewport": DESKTOP} | context))
     pg.goto(url)
     wait_until(lambda: pg.get_by_role("button", name="Sign in").count() > 0, 120, "the sign-in form")
     sign_in(pg, user, PASSWORD)
@@ -388,7 +387,7 @@ def test_the_student_replays_their_session_from_the_lobby_and_nobody_else_may_wa
     student.reload()
     student.get_by_text("your session ended: sign in again").wait_for(timeout=60000)
     assert student.locator(".helilab-card").count() == 0
-    other = browser.new_context(viewport=DESKTOP).new_page()
+    other = new_page(browser, viewport=DESKTOP)
     try:
         other.goto(lab["replay"])
         wait_until(lambda: other.get_by_role("button", name="Sign in").count() > 0, 60, "the sign-in form")
