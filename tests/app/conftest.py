@@ -319,7 +319,7 @@ def open_console(browser, url: str, user: str = PILOT, password: str = PILOT_PAS
     pg.wait_for_selector("canvas", state="attached", timeout=60000)
     status.wait_for(timeout=90000)            # a loaded machine builds the panel slowly after a sign-in
     if signed and not fresh:
-        _SIGNED_IN[(url, user)] = ctx.storage_state()
+        _SIGNED_IN[(url, user)] = pg.context.storage_state()
     close_notices(pg)
     if take:
         take_lease(pg)
