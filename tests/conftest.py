@@ -1,4 +1,7 @@
+import contextlib
 import os
+import subprocess
+import sys
 import tempfile
 from collections.abc import Iterator
 from typing import NamedTuple
@@ -113,3 +116,28 @@ def zenoh_pair() -> Iterator[ZenohPair]:
 
     with pair() as (listener, client, endpoint):
         yield ZenohPair(listener, client, endpoint)
+
+
+HOGS = 2      # CPU-busy processes beside the lab in a load test: as many as this machine has cores
+
+
+@contextlib.contextmanager
+def cpu_busy(n: int = HOGS) -> Iterator[list[subprocess.Popen]]:
+    """``n`` processes spinning at normal priority for as long as the block runs: a shared lab PC
+    or a CI machine under other work, beside the lab a test drives."""
+    hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(n)]
+    try:
+        yield hogs
+    finally:
+        for h in hogs:
+            h.kill()
+        for h in hogs:
+            h.wait(10)
+
+
+@pytest.fixture
+def cpu_hogs() -> Iterator[list[subprocess.Popen]]:
+    """Two CPU-busy processes (:func:`cpu_busy`) for the whole test: flows a class depends on
+    (sign-in, join, arm, fly, hand-over, recording, video) request it and must pass so."""
+    with cpu_busy() as hogs:
+        yield hogs
