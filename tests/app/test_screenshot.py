@@ -1,6 +1,10 @@
-"""The README's console screenshot, regenerated from a real page with the rig flying."""
+"""The README's console screenshot, taken from a real page with the rig flying: into
+``test-artifacts/console.png`` on every run, and over ``docs/console.png`` only when asked
+(``HELILAB_UPDATE_DOCS=1``), so a test run never changes the checkout."""
 
 from __future__ import annotations
+
+import os
 
 import imageio.v3 as iio
 
@@ -22,7 +26,7 @@ def test_screenshot_of_the_console_flying(lab, page):
     img = iio.imread(png)
     assert img.shape[:2] == (800, 1280)
     assert len({tuple(px) for px in img[::40, ::40, :3].reshape(-1, 3)}) > 20, "a blank page"
-    SHOT.parent.mkdir(exist_ok=True)
-    SHOT.write_bytes(png)
+    if os.environ.get("HELILAB_UPDATE_DOCS") == "1":
+        SHOT.write_bytes(png)
     ARTIFACTS.mkdir(exist_ok=True)
     (ARTIFACTS / "console.png").write_bytes(png)
