@@ -116,6 +116,11 @@ def good(**kw) -> dict:
     ("start", b"not json", "JSON", ""),
     ("start", b"[1, 2]", "object", ""),
     ("start", to_json(good(file="x" * 5000)), "4096", ""),
+    ("start", b"[" * 100_000 + b"]" * 100_000, "4096", ""),                 # deep, and over the size
+    ("start", b'{"user": ' + b"[" * 40 + b"]" * 40 + b"}", "deep", ""),
+    ("stop", b'{"user": "ann", "token": "t", "slot": 1' + b"0" * 400 + b', "claim": 1}', "401 digits", ""),
+    ("stop", b'{"user": "ann", "token": "t", "slot": NaN, "claim": 1}', "finite", ""),
+    ("list", b'{"x": Infinity}', "finite", ""),
 ])
 def test_a_hostile_request_is_refused_with_what_is_wrong(lab, kind, body, words, field):
     reply = ask(lab, kind, body)
