@@ -5,7 +5,12 @@ state           meaning
 ==============  =============================================================================
 free            nobody holds the rig; the next in the queue gets it at once
 leased          ``operator`` flies under lease ``epoch`` until ``expires``
-landing         the lease ended (``ended_why``): the rig is being landed; nobody may command it
+landing         the lease ended (``ended_why``), or a grant found the free rig armed: the rig is
+                being landed; nobody may command it
+checking        the rig is down and disarmed: it must pass the check (at rest on the table, the
+                loop healthy, no blocking fault latched) before anyone gets it
+quarantined     the check did not pass within :attr:`LeasePolicy.check_s` (``reason``): nobody
+                gets the rig until a TA clears it (:meth:`LeaseBook.clear`)
 ==============  =============================================================================
 
 A lease ends at expiry, on release, when a TA ends it, after :attr:`LeasePolicy.idle_s` without
@@ -13,8 +18,13 @@ operator input, :attr:`LeasePolicy.grace_s` after the operator's last browser we
 :attr:`LeasePolicy.claim_s` after a grant to a user with no console open (not claimed), or when
 a booked group's slot starts. Ending a lease never hands the rig over in the air: the book asks
 for a landing (``("land", epoch)``) and waits until the rig reports itself down and disarmed
-(:meth:`LeaseBook.landed`), and only then grants the next user. Each grant gets a new ``epoch``;
-the rig accepts commands carrying the current epoch only, so a stale console cannot fly.
+(:meth:`LeaseBook.landed`), checks it, and only then grants the next user. Each grant gets a new
+``epoch``; the rig accepts commands carrying the current epoch only, so a stale console cannot fly.
+
+The hand-over fails closed: the book keeps the rig's condition as last observed
+(:meth:`LeaseBook.observe`: armed, and what stops a grant, "" when nothing does), and no grant is
+made while the rig is armed (a free rig found armed is landed first) or while that condition names
+a problem (the rig is checked until it passes, or is quarantined).
 """
 
 from __future__ import annotations
@@ -41,9 +51,10 @@ class LeasePolicy:
     # a user granted the rig with no console open has this long (never less than grace_s) to open one
     claim_s: float = 60.0
     landing_timeout_s: float = 60.0  # a landing not confirmed by then: the rig is killed
+    check_s: float = 30.0            # a landed rig that does not pass its check by then is quarantined
 
     def __post_init__(self) -> None:
-        for name in ("slot_s", "warn_s", "idle_s", "grace_s", "claim_s", "landing_timeout_s"):
+        for name in ("slot_s", "warn_s", "idle_s", "grace_s", "claim_s", "landing_timeout_s", "check_s"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and 0 < v <= 86400):
                 raise PolicyError(f"lease policy {name} must be within 0..86400 s, got {v!r}")
@@ -67,7 +78,9 @@ class Booking:
 class LeaseBook:
     """The lease of one rig. Every method takes ``now`` [s]; methods return actions for the rig.
 
-    Actions: ``("grant", user, epoch)``, ``("land", epoch)``, ``("kill", why)``, ``("warn", user, s_left)``.
+    Actions: ``("grant", user, epoch)``, ``("land", epoch, why)``, ``("kill", why)``,
+    ``("warn", user, s_left)``, ``("check", problem)`` (the check started, or found something new),
+    ``("checked", )`` (passed), ``("quarantine", reason)``, ``("cleared", reason)``.
     """
 
     rig: str
@@ -85,13 +98,18 @@ class LeaseBook:
     warned: bool = False
     ended_why: str = ""
     landing_since: float = 0.0
+    check_since: float = 0.0
+    reason: str = ""                 # what the check found (checking), or why the rig is quarantined
+    armed: bool = False              # the rig's condition, as last observed (observe) ...
+    problem: str = ""                # ... and what stops a grant ("" when nothing does)
     queue: list[tuple[str, str]] = field(default_factory=list)     # (user, group) in order
     present: dict[str, float] = field(default_factory=dict)        # user -> last report of an open browser
     bookings: list[Booking] = field(default_factory=list)
 
     # --- users ------------------------------------------------------------------------------
     def join(self, user: str, group: str, now: float) -> list[tuple]:
-        """Queue ``user``; a free rig is granted at once."""
+        """Queue ``user``; a free rig is granted at once if it is fit (disarmed, no problem observed),
+        else it is landed or checked first."""
         if user != self.operator and all(u != user for u, _ in self.queue):
             self.queue.append((user, group))
         return self._grant_next(now)
@@ -141,17 +159,43 @@ class LeaseBook:
             self.warned = self.expires - now <= self.policy.warn_s and self.warned
 
     def hand_to(self, user: str, group: str, now: float) -> list[tuple]:
-        """Put ``user`` first in the queue and end the current lease (a TA's 'hand to')."""
+        """Put ``user`` first in the queue (queuing them if they were not) and end the current lease
+        (a TA's 'hand to'); on a free rig, the grant follows the same check as any other (an armed
+        rig lands first). The operator already holding the rig is no hand-over: nothing changes."""
+        if user == self.operator and self.state == "leased":
+            return []
         self.queue = [(user, group)] + [(u, g) for u, g in self.queue if u != user]
         return self._end("handed over", now) if self.state == "leased" else self._grant_next(now)
 
+    def clear(self, now: float) -> list[tuple]:
+        """A TA clears a quarantined rig (the service refuses one still armed): it is offered again,
+        its reason said once more in the ``cleared`` action; the next grant is made at once."""
+        if self.state != "quarantined":
+            return []
+        why, self.state, self.reason = self.reason, "free", ""
+        return [("cleared", why)] + self._grant_next(now, checked=True)
+
     # --- the rig ----------------------------------------------------------------------------
+    def observe(self, armed: bool, problem: str, now: float) -> list[tuple]:
+        """The rig's condition now: ``armed``, and ``problem``, what stops a grant ("" when it is
+        at rest on the table with a healthy loop). A checking rig that passes goes free (and to
+        the next user); a landing rig that is disarmed is checked."""
+        self.armed, self.problem = bool(armed), str(problem)[:200]
+        if self.state == "landing" and not self.armed:
+            return self.landed(now)
+        if self.state == "checking":
+            return self._check(now)
+        return []
+
     def landed(self, now: float) -> list[tuple]:
-        """The rig reports itself on the table, disarmed, 0 V: the next user may have it."""
+        """The rig reports itself on the table, disarmed, 0 V: it is checked, then the next user
+        may have it (at once when the condition last observed names no problem)."""
         if self.state != "landing":
             return []
-        self.state, self.operator, self.group = "free", "", ""
-        return self._grant_next(now)
+        self.armed = False
+        self.state, self.operator, self.group = "checking", "", ""
+        self.check_since, self.reason = now, ""
+        return self._check(now)
 
     def tick(self, now: float) -> list[tuple]:
         """Expiry, idle, grace, booking slots and landing timeouts."""
@@ -161,6 +205,12 @@ class LeaseBook:
             return [("kill", "the landing was not confirmed in time")]
         if self.state == "free":
             return self._grant_next(now)
+        if self.state == "checking":
+            acts = self._check(now)
+            if self.state == "checking" and now - self.check_since >= p.check_s:
+                self.state, self.reason = "quarantined", self.reason or "the check did not pass"
+                return acts + [("quarantine", self.reason)]
+            return acts
         if self.state != "leased":
             return []
         booked = self._booking(now)
@@ -183,7 +233,8 @@ class LeaseBook:
         out = {"rig": self.rig, "state": self.state, "operator": self.operator, "group": self.group,
                "epoch": self.epoch, "time_left_s": max(0.0, self.expires - now) if self.state == "leased" else 0.0,
                "queue": [u for u, _ in self._ordered(now)], "ended_why": self.ended_why,
-               "booked_group": booked.group if booked else ""}
+               "booked_group": booked.group if booked else "",
+               "reason": self.reason if self.state in ("checking", "quarantined") else ""}
         upcoming = [b.t_from for b in self.bookings if b.t_from > now]
         if upcoming:
             out["next_booking"] = min(upcoming)      # epoch s of the next booked slot
@@ -199,13 +250,31 @@ class LeaseBook:
             return list(self.queue)
         return [q for q in self.queue if q[1] == booked.group] + [q for q in self.queue if q[1] != booked.group]
 
-    def _grant_next(self, now: float) -> list[tuple]:
+    def _check(self, now: float) -> list[tuple]:
+        """The checking rig's condition: passed (free, the next user), or what it found, said once."""
+        if not self.armed and not self.problem:
+            self.state, self.reason = "free", ""
+            return [("checked",)] + self._grant_next(now)
+        found = self.problem or "the rig is armed"
+        if found == self.reason:
+            return []
+        self.reason = found
+        return [("check", found)]
+
+    def _grant_next(self, now: float, checked: bool = False) -> list[tuple]:
+        """The next user's grant, on a free rig found fit: an armed one is landed first, one with a
+        problem is checked (``checked``: a TA cleared it, its problem waived)."""
         if self.state != "free" or not self.queue:
             return []
         booked = self._booking(now)
         order = self._ordered(now)
         if booked is not None and order[0][1] != booked.group:
             return []                    # the slot is the group's: others wait
+        if self.armed:                   # armed while free: it lands (and is checked) before any grant
+            return self._end("armed while free", now)
+        if self.problem and not checked:
+            self.state, self.check_since, self.reason = "checking", now, ""
+            return self._check(now)
         user, group = order[0]
         self.queue.remove((user, group))
         self.epoch += 1

@@ -52,7 +52,7 @@ def test_every_end_lands_first_and_only_then_hands_over(how, when, why):
     view = b.view(when)
     assert view["state"] == "landing" and view["operator"] == "ann" and view["epoch"] == 2
     assert b.tick(when + 5) == []           # nobody gets the rig in the air
-    assert b.landed(when + 20) == [("grant", "bob", 3)]
+    assert b.landed(when + 20) == [("checked",), ("grant", "bob", 3)]
     assert b.view(when + 20)["operator"] == "bob"
 
 
@@ -94,9 +94,9 @@ def test_a_booked_group_has_priority_in_its_slot():
     assert b.view(150)["queue"] == ["bob", "zed"]
     b.input("ann", 99)
     assert b.tick(100) == [("land", 1, "booked by group g2")]
-    assert b.landed(110) == [("grant", "bob", 3)]
+    assert b.landed(110) == [("checked",), ("grant", "bob", 3)]
     b.leave("bob", 120)
-    assert b.landed(130) == []                  # zed is not in the booked group: waits for the slot's end
+    assert b.landed(130) == [("checked",)]                # zed is not in the booked group: waits for the slot's end
     assert b.tick(400) == [("grant", "zed", 5)]
 
 
@@ -105,7 +105,7 @@ def test_hand_to_puts_a_user_first_and_ends_the_lease():
     b.join("ann", "g1", 0)
     b.join("bob", "g1", 0)
     assert b.hand_to("cid", "g1", 5) == [("land", 1, "handed over")]
-    assert b.landed(10) == [("grant", "cid", 3)] and b.view(10)["queue"] == ["bob"]
+    assert b.landed(10) == [("checked",), ("grant", "cid", 3)] and b.view(10)["queue"] == ["bob"]
 
 
 def test_epochs_only_grow():
@@ -125,7 +125,7 @@ def test_a_user_granted_the_rig_with_no_console_open_has_the_claim_period_to_ope
     b.join("ann", "g1", 0)
     b.join("bob", "g2", 1)                    # queued from the lobby: no console open
     b.leave("ann", 10)
-    assert b.landed(20) == [("grant", "bob", 3)]
+    assert b.landed(20) == [("checked",), ("grant", "bob", 3)]
     assert b.tick(20 + P.claim_s - 1) == []
     assert b.tick(20 + P.claim_s) == [("land", 3, "not claimed")]
     # one who opens the console meanwhile keeps it, and the grace period holds again once they leave
@@ -157,3 +157,74 @@ def test_a_presence_report_goes_stale_so_a_crashed_console_does_not_claim_for_ev
     b.browsers("ann", 1, 0.0)                 # ann's console said so once, then went silent
     b.join("ann", "g1", PRESENT_S + 1)
     assert b.tick(PRESENT_S + 1 + P.claim_s) == [("land", 1, "not claimed")]
+
+
+# --- the hand-over fails closed: checked after every landing, quarantined when the check does not pass
+def test_a_free_armed_rig_is_landed_before_anyone_gets_it():
+    b = book()
+    b.observe(True, "", 0.0)                  # armed while free (an open console, a take-off)
+    assert b.join("ann", "g1", 1.0) == [("land", 0, "armed while free")]
+    assert b.view(1.0)["state"] == "landing" and b.operator == ""
+    assert b.tick(5.0) == [] and b.hand_to("bob", "g2", 6.0) == []       # no grant in the air, by anyone
+    assert b.observe(False, "", 20.0) == [("checked",), ("grant", "bob", 2)]
+    assert b.view(20.0)["queue"] == ["ann"]
+
+
+def test_a_landed_rig_is_checked_and_granted_only_once_it_passes():
+    b = book()
+    b.join("ann", "g1", 0)
+    b.join("bob", "g2", 0)
+    b.observe(True, "", 1.0)
+    b.leave("ann", 2.0)
+    assert b.observe(False, "the rig is off the table", 10.0) == [("check", "the rig is off the table")]
+    view = b.view(10.0)
+    assert view["state"] == "checking" and view["reason"] == "the rig is off the table" and view["operator"] == ""
+    assert b.observe(False, "the rig is off the table", 11.0) == []          # said once
+    assert b.tick(10.0 + P.check_s - 1) == []
+    assert b.observe(False, "", 12.0 + 10) == [("checked",), ("grant", "bob", 3)]
+
+
+def test_a_rig_that_fails_its_check_in_time_is_quarantined_until_a_ta_clears_it():
+    b = book()
+    b.join("ann", "g1", 0)
+    b.join("bob", "g2", 0)
+    b.leave("ann", 1.0)
+    b.observe(False, "fault latched: stalled", 2.0)
+    assert b.tick(2.0 + P.check_s) == [("quarantine", "fault latched: stalled")]
+    view = b.view(40.0)
+    assert view["state"] == "quarantined" and view["reason"] == "fault latched: stalled"
+    assert b.observe(False, "", 50.0) == [] and b.tick(60.0) == [] and b.join("cid", "g1", 61.0) == []
+    assert b.hand_to("cid", "g1", 62.0) == [] and b.state == "quarantined"   # not even a TA's hand-over
+    assert b.clear(70.0) == [("cleared", "fault latched: stalled"), ("grant", "cid", 3)]
+    assert b.clear(71.0) == []                                               # nothing to clear
+
+
+def test_a_cleared_rig_waives_the_named_problem_but_never_an_armed_rig():
+    b = book()
+    b.join("ann", "g1", 0)
+    b.join("bob", "g2", 0)
+    b.leave("ann", 1.0)
+    b.observe(False, "fault latched: plant_fault", 2.0)
+    b.tick(40.0)
+    assert b.state == "quarantined"
+    b.observe(True, "fault latched: plant_fault", 41.0)                       # armed meanwhile
+    assert b.clear(42.0) == [("cleared", "fault latched: plant_fault"), ("land", 2, "armed while free")]
+
+
+def test_a_free_rig_with_a_problem_is_checked_before_a_grant_and_quarantined_if_it_stays():
+    b = book()
+    b.observe(False, "the rig's status was never heard", 0.0)
+    assert b.join("ann", "g1", 1.0) == [("check", "the rig's status was never heard")]
+    assert b.view(1.0)["state"] == "checking" and b.place("ann", 1.0) == 1
+    assert b.tick(1.0 + P.check_s) == [("quarantine", "the rig's status was never heard")]
+
+
+def test_a_hand_to_the_operator_holding_the_rig_changes_nothing():
+    b = book()
+    b.join("ann", "g1", 0)
+    assert b.hand_to("ann", "g1", 5.0) == [] and b.view(5.0)["state"] == "leased" and b.epoch == 1
+
+
+def test_a_policy_refuses_a_check_bound_out_of_range():
+    with pytest.raises(ValueError, match="check_s"):
+        LeasePolicy(check_s=0)
