@@ -43,7 +43,7 @@ from backend.control.signals import REFERENCE
 from plant.encoders import PlantFault
 from plant.io.drops import DropCounter
 from plant.io.interface import Plant, PlantTimeout
-from plant.signals import E, LAM, P, Y_E, Y_LAM, Y_P
+from plant.signals import E, EDOT, LAM, LAMDOT, P, PDOT, Y_E, Y_LAM, Y_P
 
 log = logging.getLogger(__name__)
 STATUS_EVERY_S = 0.1
@@ -52,6 +52,8 @@ REJECTED_EVERY_S = 0.1       # at most one rejected event per command this often
 MAX_INBOX = 4096             # commands waiting for the next tick; beyond it they are dropped
 COMMANDS_PER_TICK = 32       # commands taken from the bus's queue each tick, at most
 REFERENCE_RANGES = {sig.name: (sig.lo, sig.hi) for sig in REFERENCE}
+REST_BAND = np.radians(3.0)      # "at rest on the table": elevation within this of the table stop ...
+REST_RATE = np.radians(3.0)      # ... and every rate (pitch, elevation, travel) below this [rad/s]
 
 
 class LoopBus(Protocol):
@@ -323,7 +325,14 @@ class RealtimeLoop:
                 "mode": self.pipe.mode, "estimator": self.pipe.estimator_name,
                 "deadman": self.deadman, "rate_hz": 1.0 / self.dt, "last_error": self.last_error,
                 "manoeuvre": self.manoeuvres.name,
-                "limits": self.pipe.table.active() if self.pipe.armed else []}
+                "limits": self.pipe.table.active() if self.pipe.armed else [], "at_rest": self._at_rest()}
+
+    def _at_rest(self) -> bool:
+        """The arm lies on its table stop (the measured elevation near ``e_min``) and nothing moves
+        (the estimate's rates small): what the lease authority checks before a hand-over."""
+        e, rates = float(self.y[Y_E]), np.asarray(self.pipe.xhat)[[PDOT, EDOT, LAMDOT]]
+        return bool(np.isfinite(e) and abs(e - self.limits_params.e_min) <= REST_BAND
+                    and np.all(np.isfinite(rates)) and np.all(np.abs(rates) <= REST_RATE))
 
     def health(self, elapsed: float) -> dict[str, Any]:
         """The health message: timing over the window, stalls, drops by key, rejected commands."""

@@ -150,3 +150,13 @@ def test_takeoff_and_land_over_the_bus(rig, pair, default_design):
         assert not lab.bus.status_log[-1]["faults"] or lab.bus.status_log[-1]["faults"] == ["deadman"]
     finally:
         lab.close()
+
+
+def test_status_says_at_rest_on_the_table_and_not_once_the_arm_lifts(loop):
+    ticks(loop, 0.2)
+    assert loop.status()["at_rest"] is True                  # the arm starts on its table stop
+    loop.pipe.arm()
+    send(loop, "manoeuvre", b'{"name": "takeoff"}')
+    ticks(loop, 4.0)
+    assert loop.y[Y_E] > loop.plant.params.e_min + np.radians(3.0)
+    assert loop.status()["at_rest"] is False
