@@ -192,7 +192,7 @@ class LabDB:
         """
         now = self.clock()
         keys = [f"name:{str(name)[:80]}"] + ([f"client:{client[:200]}"] if client else [])
-        with self._lock:
+        with self._lock:                 # the lock is never held while hashing: other requests go on
             self._db.execute("DELETE FROM failed WHERE t < ?", (now - FAILED_WINDOW_S,))
             if any(self._failures(k, now) >= FAILED_LIMIT for k in keys):
                 raise Throttled("too many failed sign-ins: try again in a minute")
@@ -202,13 +202,17 @@ class LabDB:
                                        (check_name(name),)).fetchone()
             except FieldError:
                 pass
-            # an unknown name costs the same hash as a known one: the time taken tells nobody which names exist
-            stored = row["pw_hash"] if row is not None and row["pw_hash"] else _unknown_user_hash()
-            if not verify_password(stored, password) or row is None:
+        # an unknown name costs the same hash as a known one: the time taken tells nobody which names exist
+        stored = row["pw_hash"] if row is not None and row["pw_hash"] else _unknown_user_hash()
+        if not verify_password(stored, password) or row is None:
+            with self._lock:
                 self._db.executemany("INSERT INTO failed (key, t) VALUES (?, ?)", [(k, now) for k in keys])
-                return None
-            if needs_rehash(row["pw_hash"]):
-                self._db.execute("UPDATE users SET pw_hash = ? WHERE id = ?", (hash_password(password), row["id"]))
+            return None
+        if needs_rehash(row["pw_hash"]):
+            fresh = hash_password(password)
+            with self._lock:
+                self._db.execute("UPDATE users SET pw_hash = ? WHERE id = ? AND pw_hash = ?",
+                                 (fresh, row["id"], row["pw_hash"]))
         return {k: row[k] for k in ("id", "name", "email", "grp", "role")}
 
     def create_session(self, user_id: int, ttl_s: float = SESSION_TTL_S) -> str:

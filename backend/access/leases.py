@@ -294,3 +294,28 @@ class LeaseBook:
         ended = self.epoch
         self.epoch += 1                  # nobody's epoch while the rig lands
         return [("land", ended, why)]
+
+
+BLOCKING_FAULTS = ("stalled", "plant_fault", "plant_timeout", "non_finite")   # the loop is not healthy
+STATUS_STALE_S = 3.0      # a rig's status older than this [s] says nothing of it (the loop sends 10 Hz)
+
+
+def rig_problem(status: dict[str, Any] | None, age_s: float) -> tuple[str, list[str]]:
+    """What stops a grant on a rig whose last ``status`` (the loop's, 10 Hz) is ``age_s`` old:
+    ("" when nothing does, else in words), and the latched faults that do not stop it, to be
+    named (``killed``, ``deadman``). Fails closed: a status never heard, silent, without
+    ``at_rest`` or with a fault list that is no list of names is a problem."""
+    if status is None:
+        return "the rig's status was never heard", []
+    if not age_s <= STATUS_STALE_S:
+        return f"the rig's status is silent ({min(age_s, 1e6):.0f} s)", []
+    faults = status.get("faults", [])
+    if not isinstance(faults, list) or not all(isinstance(f, str) for f in faults):
+        return "the rig's status has no readable fault list", []
+    faults = [f[:32] for f in faults[:16]]
+    blocking = [f for f in faults if f in BLOCKING_FAULTS]
+    if blocking:
+        return "fault latched: " + ", ".join(blocking), []
+    if status.get("at_rest") is not True:
+        return "the rig is not at rest on the table", []
+    return "", [f for f in faults if f not in BLOCKING_FAULTS]

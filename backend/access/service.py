@@ -9,7 +9,7 @@ key                                kind        payload
 helilab/<rig>/access/signin        queryable   ``{"name", "password", "client"}``, ``{"invite", "client"}``,
                                                ``{"resume": token}`` or ``{"signout": token}``
 helilab/<rig>/access/request       queryable   ``{"token", "do": join|leave|input|browsers|end|extend|
-                                               hand_to|kill|audit|
+                                               hand_to|clear|kill|audit|
                                                recordings, ...}``
 helilab/<rig>/access/lease         put, 2 Hz   the lease: state, operator, epoch, time left, queue
 helilab/<rig>/access/event         put         every audit entry as it is written: ``{"user", "rig",
@@ -19,9 +19,17 @@ helilab/<rig>/access/event         put         every audit entry as it is writte
 Replies are ``{"ok": true, ...}`` or the bus's one error reply (:mod:`backend.bus.replies`, a Zenoh
 error reply) ``{"ok": false, "error": {"code", "field", "message"}}`` with the codes ``signin`` (a
 wrong name or password: one message for both), ``throttled``, ``token`` (expired, tampered, used),
-``role`` (not allowed for this user), ``malformed``. Ending a lease sends the rig
+``role`` (not allowed for this user), ``armed`` (a TA's clear of a rig still armed), ``no_lease``
+(a TA's request made under an older lease, sent again), ``malformed``. Ending a lease sends the rig
 ``cmd/manoeuvre`` ``land`` with the landing epoch; the next user gets the rig once its status says
-it is disarmed.
+it is disarmed, at rest on the table and its loop healthy (:func:`~backend.access.leases.rig_problem`);
+a rig that does not pass within the policy's ``check_s`` is quarantined until a TA clears it. Every
+refusal of a request is audited (``refused``, at most :data:`REFUSALS_AUDITED` a second a rig).
+
+Password sign-ins are hashed by one worker (:mod:`backend.access.signins`): no request waits
+behind a hash. ``browsers`` reports may carry ``source`` (the console) and ``seq`` (its count of
+reports): an older one arriving late, or one sent again, changes nothing; a ``join`` with
+``"present": true`` (sent from a page of the user) counts as an open browser.
 
 Leases count on ``clock`` (:func:`time.monotonic`: a wall clock set back or forward ends no lease);
 invites, guest sessions, bookings and the audit trail are in wall time (``wall``). A test passes
@@ -39,7 +47,8 @@ from typing import Any, Callable
 import zenoh
 
 from backend.access.db import MAX_DETAIL, LabDB
-from backend.access.leases import Booking, LeaseBook, LeasePolicy
+from backend.access.leases import Booking, LeaseBook, LeasePolicy, rig_problem
+from backend.access.signins import SigninQueue
 from backend.access.tokens import read_invite
 from backend.bus import keys
 from backend.bus.messages import MAX_QUERY_BYTES, encoding, to_json
@@ -48,7 +57,10 @@ from backend.bus.replies import LabError, serve
 log = logging.getLogger(__name__)
 PUBLISH_EVERY_S = 0.5
 GUEST_TTL_S = 4 * 3600
-TA_ACTIONS = ("end", "extend", "hand_to", "audit")
+TA_ACTIONS = ("end", "extend", "hand_to", "clear", "audit")
+EPOCH_CHECKED = ("end", "extend", "hand_to", "clear")     # a TA's request may name the lease it was made under
+REFUSALS_AUDITED = 5          # refusals written to the audit trail a second, a rig (a flood is counted)
+MAX_SOURCES = 4096            # (user, console) presence sequences kept
 RECORDINGS_LISTED = 200
 LIMITS = {"max_depth": 4, "finite": True}     # what a request may be: no NaN, at most 4 deep
 
@@ -74,14 +86,19 @@ class AccessService:
         self.armed: dict[str, bool] = {r: False for r in rigs}       # from each rig's status
         self.manoeuvre: dict[str, str] = {r: "" for r in rigs}
         self.recording: dict[str, str] = {r: "" for r in rigs}      # the file each rig's recorder writes
+        self.status: dict[str, tuple[float, dict[str, Any]]] = {}   # rig -> (lease clock heard, status)
+        self._seqs: dict[tuple[str, str, str], int] = {}            # (rig, user, console) -> last browsers seq
+        self._refusals: dict[str, tuple[float, int]] = {}           # rig -> (second, refusals in it)
         self._lock = threading.RLock()
+        self._signins = SigninQueue(LIMITS)
         self._pubs, self._events, self._decl = {}, {}, []
         for rig in rigs:
             ak = access_keys(rig)
-            self._pubs[rig] = session.declare_publisher(ak["lease"], encoding=encoding("json", "Lease"))
+            self._pubs[rig] = session.declare_publisher(ak["lease"], encoding=encoding("json", "Lease"), express=True)
             self._events[rig] = session.declare_publisher(ak["event"], encoding=encoding("json", "AccessEvent"))
             self._decl += [
-                serve(session, ak["signin"], lambda body, rig=rig: self.signin(rig, body), "access", **LIMITS),
+                session.declare_queryable(ak["signin"], lambda q, rig=rig, key=ak["signin"]: self._signins.on_query(
+                    q, lambda body: self.signin(rig, body), key)),
                 serve(session, ak["request"], lambda body, rig=rig: self.request(rig, body), "access", **LIMITS),
                 session.declare_subscriber(keys.RigKeys(rig).status, lambda s, rig=rig: self._on_status(rig, s)),
                 session.declare_subscriber(keys.RigKeys(rig).record_status,
@@ -94,11 +111,27 @@ class AccessService:
     # --- the bus ------------------------------------------------------------------------
     def _on_status(self, rig: str, sample: zenoh.Sample) -> None:
         try:
-            st = json.loads(sample.payload.to_bytes())
-            self.manoeuvre[rig] = str(st.get("manoeuvre") or "")
-            self.armed[rig] = bool(st.get("armed")) or bool(self.manoeuvre[rig])
-        except (ValueError, AttributeError):
-            pass
+            st = json.loads(sample.payload.to_bytes()[:MAX_QUERY_BYTES])
+        except ValueError:
+            return
+        self.rig_status(rig, st)
+
+    def rig_status(self, rig: str, st: Any) -> None:
+        """The rig's status (the loop's, 10 Hz): armed, its manoeuvre, and what the hand-over checks."""
+        if not isinstance(st, dict) or rig not in self.books:
+            return
+        self.manoeuvre[rig] = str(st.get("manoeuvre") or "")[:40]
+        self.armed[rig] = bool(st.get("armed")) or bool(self.manoeuvre[rig])
+        self.status[rig] = (self.clock(), st)
+
+    def _condition(self, rig: str, now: float) -> tuple[str, list[str]]:
+        """What stops a grant on ``rig`` now, and the latched faults to name (see :func:`rig_problem`)."""
+        heard = self.status.get(rig)
+        return rig_problem(heard[1] if heard else None, now - heard[0] if heard else float("inf"))
+
+    def _observe(self, rig: str, now: float) -> list[tuple]:
+        """The rig's condition, told to its book (before any decision of it)."""
+        return self.books[rig].observe(self.armed[rig], self._condition(rig, now)[0], now)
 
     def _audit(self, user: str, rig: str, action: str, detail: dict[str, Any] | None = None) -> None:
         """Write an audit entry, and publish it on the rig's ``access/event``."""
@@ -139,15 +172,18 @@ class AccessService:
             view["next_booking"] += self.wall() - now
         return view
 
-    def _act(self, rig: str, actions: list[tuple]) -> None:
-        """Carry out a lease book's actions on the rig, and write them down."""
+    def _act(self, rig: str, actions: list[tuple], who: str = "access") -> None:
+        """Carry out a lease book's actions on the rig, and write them down (``who``: the user
+        whose request led to them, or the authority's own rules)."""
         k = keys.RigKeys(rig)
         book = self.books[rig]
+        if any(a[0] == "grant" for a in actions):
+            self._publish(rig)               # the rig and the consoles hear the new epoch before anything else
         for a in actions:
             if a[0] == "grant":
                 self._audit(a[1], rig, "lease_granted", {"epoch": a[2], "group": book.group})
             elif a[0] == "land":
-                self._audit(book.operator, rig, "lease_ended", {"epoch": a[1], "why": a[2]})
+                self._audit(book.operator or who, rig, "lease_ended", {"epoch": a[1], "why": a[2]})
                 self._publish(rig)           # the rig learns the landing epoch first
                 self._land(rig)
             elif a[0] == "kill":
@@ -155,8 +191,21 @@ class AccessService:
                 self.session.put(k.kill, to_json({}))
             elif a[0] == "warn":
                 self._audit(a[1], rig, "lease_warned", {"s_left": round(a[2])})
+            else:
+                self._audit_check(rig, a, who)
         if actions:
             self._publish(rig)
+
+    def _audit_check(self, rig: str, action: tuple, who: str) -> None:
+        """The hand-over's check: started or found something, passed, quarantined, cleared by a TA."""
+        if action[0] == "check":
+            self._audit("access", rig, "rig_checking", {"found": action[1]})
+        elif action[0] == "checked":
+            self._audit("access", rig, "rig_checked", {"faults": self._condition(rig, self.clock())[1]})
+        elif action[0] == "quarantine":
+            self._audit("access", rig, "rig_quarantined", {"reason": action[1]})
+        elif action[0] == "cleared":
+            self._audit(who, rig, "rig_cleared", {"reason": action[1]})
 
     def _land(self, rig: str) -> None:
         self.session.put(keys.RigKeys(rig).manoeuvre, to_json({"name": "land", "epoch": self.books[rig].epoch}))
@@ -174,10 +223,9 @@ class AccessService:
             for rig, book in self.books.items():
                 book.bookings = [Booking(b["grp"], b["t_from"] - shift, b["t_to"] - shift)
                                  for b in self.db.bookings(rig, now + shift)]
-                acts = book.tick(now)
-                if book.state == "landing" and not self.armed[rig]:
-                    acts += book.landed(now)
-                elif book.state == "landing" and self.manoeuvre[rig] != "land":
+                acts = self._observe(rig, now)   # a landed rig checked, a checked one granted
+                acts += book.tick(now)
+                if book.state == "landing" and self.manoeuvre[rig] != "land" and not any(a[0] == "land" for a in acts):
                     self._land(rig)      # not landing yet (the epoch was not heard in time): again
                 self._act(rig, acts)
                 self._publish(rig)
@@ -185,6 +233,7 @@ class AccessService:
     def close(self) -> None:
         self._stop.set()
         self._thread.join(2.0)
+        self._signins.close()
         for d in self._decl:
             d.undeclare()
         for p in (*self._pubs.values(), *self._events.values()):
@@ -225,51 +274,121 @@ class AccessService:
 
     # --- lease requests -----------------------------------------------------------------
     def request(self, rig: str, body: dict) -> dict[str, Any]:
+        """One lease request; a refusal is audited (``refused``) and changes nothing."""
+        do = str(body.get("do"))[:40]
         user = self.db.session_user(str(body.get("token", "")))
-        if user is None:
-            raise LabError("sign in first", code="token")
+        try:
+            if user is None:
+                raise LabError("sign in first", code="token")
+            return self._request(rig, user, body)
+        except LabError as exc:
+            self._refused(rig, user["name"] if user else "?", do, exc)
+            raise
+
+    def _refused(self, rig: str, who: str, do: str, exc: LabError) -> None:
+        """Audit a refusal, at most :data:`REFUSALS_AUDITED` a second a rig (a flood is counted, not written)."""
+        second = int(self.clock())
+        with self._lock:
+            at, n = self._refusals.get(rig, (second, 0))
+            n = n + 1 if at == second else 1
+            self._refusals[rig] = (second, n)
+            if n <= REFUSALS_AUDITED:
+                self._audit(who, rig, "refused", {"do": do, "code": exc.code, "why": str(exc.message)[:200]})
+
+    def _request(self, rig: str, user: dict[str, Any], body: dict) -> dict[str, Any]:
         do, now, book = body.get("do"), self.clock(), self.books[rig]
         ta = user["role"] in ("ta", "admin")
         if do in TA_ACTIONS and not ta:
             raise LabError(f"only a teaching assistant may {do}", code="role")
+        named = body.get("user")
+        if do != "hand_to" and named is not None and named != user["name"]:
+            raise LabError(f"the token is {user['name']}'s: a request for another user needs their own sign-in",
+                           code="token")
+        if do == "audit":
+            return {"ok": True, "entries": self.db.audit_entries(rig=rig, limit=50)}
+        if do == "recordings":          # the lab's index, by role: a student's own leases', a TA's all
+            return {"ok": True, "recordings": self.db.recordings(user, limit=RECORDINGS_LISTED),
+                    "user": self._public(user)}
         with self._lock:
-            acts: list[tuple] = []
-            if do == "join":
-                acts = book.join(user["name"], user["grp"], now)
-            elif do == "leave":
-                acts = book.leave(user["name"], now)
-            elif do == "input":
-                book.input(user["name"], now)
-            elif do == "browsers":
-                n = body.get("count")
-                if not isinstance(n, int) or isinstance(n, bool) or not 0 <= n <= 100:
-                    raise LabError("'count' must be an integer 0..100", code="malformed")
-                book.browsers(user["name"], n, now)
-            elif do == "end":
-                acts = book.end(f"ended by {user['name']}", now)
-            elif do == "extend":
-                s = body.get("seconds")
-                if isinstance(s, bool) or not isinstance(s, (int, float)) or not 0 < s <= 4 * 3600:
-                    raise LabError("'seconds' must be within 0..14400", code="malformed")
-                book.extend(float(s), now)
-                self._audit(user["name"], rig, "lease_extended", {"seconds": s})
-            elif do == "hand_to":
-                target = self.db.user(str(body.get("user", "")))
-                if target is None:
-                    raise LabError("no such user", code="malformed")
-                acts = book.hand_to(target["name"], target["grp"], now)
-            elif do == "kill":
-                if not ta and user["name"] != book.operator:
-                    raise LabError("only the operator or a teaching assistant may kill", code="role")
-                self.session.put(keys.RigKeys(rig).kill, to_json({}))
-                self._audit(user["name"], rig, "killed")
-            elif do == "audit":
-                return {"ok": True, "entries": self.db.audit_entries(rig=rig, limit=50)}
-            elif do == "recordings":          # the lab's index, by role: a student's own leases', a TA's all
-                return {"ok": True, "recordings": self.db.recordings(user, limit=RECORDINGS_LISTED),
-                        "user": self._public(user)}
-            else:
-                raise LabError(f"unknown request {str(do)[:40]!r}", code="malformed")
-            self._act(rig, acts)
+            if do in EPOCH_CHECKED and "epoch" in body and body["epoch"] != book.epoch:
+                raise LabError(f"the request was made under lease {str(body['epoch'])[:20]}; the rig's is now "
+                               f"{book.epoch} (sent again, or stale): nothing done", code="no_lease")
+            acts = self._observe(rig, now) + self._do(rig, user, do, body, now)
+            self._act(rig, acts, user["name"])
             view = self._view(book, now)
         return {"ok": True, "lease": view, "place": book.place(user["name"], now), "user": self._public(user)}
+
+    def _do(self, rig: str, user: dict[str, Any], do: Any, body: dict, now: float) -> list[tuple]:
+        """One request's change of the book (the lock held); its actions."""
+        book, name = self.books[rig], user["name"]
+        if do == "join":
+            if body.get("present") is True:        # sent from a page of the user: that page is open
+                book.browsers(name, 1, now)
+            return book.join(name, user["grp"], now)
+        if do == "leave":
+            return book.leave(name, now)
+        if do == "input":
+            book.input(name, now)
+        elif do == "browsers":
+            self._browsers(rig, name, body, now)
+        elif do == "end":
+            return book.end(f"ended by {name}", now)
+        elif do == "extend":
+            s = body.get("seconds")
+            if isinstance(s, bool) or not isinstance(s, (int, float)) or not 0 < s <= 4 * 3600:
+                raise LabError("'seconds' must be within 0..14400", code="malformed")
+            book.extend(float(s), now)
+            self._audit(name, rig, "lease_extended", {"seconds": s})
+        elif do == "hand_to":
+            return self._hand_to(rig, user, body, now)
+        elif do == "clear":
+            return self._clear(rig, name, now)
+        elif do == "kill":
+            if user["role"] not in ("ta", "admin") and name != book.operator:
+                raise LabError("only the operator or a teaching assistant may kill", code="role")
+            self.session.put(keys.RigKeys(rig).kill, to_json({}))
+            self._audit(name, rig, "killed")
+        else:
+            raise LabError(f"unknown request {str(do)[:40]!r}", code="malformed")
+        return []
+
+    def _browsers(self, rig: str, name: str, body: dict, now: float) -> None:
+        """How many pages ``name`` has open in one console; with ``source`` and ``seq``, a report
+        older than one already taken (late, or sent again) changes nothing."""
+        n, seq, source = body.get("count"), body.get("seq"), body.get("source")
+        if not isinstance(n, int) or isinstance(n, bool) or not 0 <= n <= 100:
+            raise LabError("'count' must be an integer 0..100", code="malformed")
+        if seq is not None or source is not None:
+            if not isinstance(seq, int) or isinstance(seq, bool) or not 0 <= seq < 2 ** 53 \
+                    or not isinstance(source, str) or not 0 < len(source) <= 64:
+                raise LabError("'seq' must be an integer and 'source' a short name, both or neither", code="malformed")
+            key = (rig, name, source)
+            if self._seqs.get(key, -1) >= seq:
+                return
+            if len(self._seqs) >= MAX_SOURCES:
+                self._seqs.clear()
+            self._seqs[key] = seq
+        self.books[rig].browsers(name, n, now)
+
+    def _hand_to(self, rig: str, user: dict[str, Any], body: dict, now: float) -> list[tuple]:
+        """A TA hands the rig to a user: one who exists (queued first if they were not); the
+        operator holding it already is refused (a hand-over sent twice lands nobody's rig)."""
+        book = self.books[rig]
+        target = self.db.user(str(body.get("user", ""))[:100])
+        if target is None:
+            raise LabError("no such user", code="malformed", field="user")
+        if book.state == "leased" and target["name"] == book.operator:
+            raise LabError(f"{target['name']} holds the rig already: nothing handed over", code="malformed",
+                           field="user")
+        queued = any(u == target["name"] for u, _ in book.queue)
+        self._audit(user["name"], rig, "hand_to", {"to": target["name"], "was_queued": queued, "state": book.state})
+        return book.hand_to(target["name"], target["grp"], now)
+
+    def _clear(self, rig: str, name: str, now: float) -> list[tuple]:
+        """A TA clears a quarantined rig: refused while it is armed (land or kill it first)."""
+        book = self.books[rig]
+        if book.state != "quarantined":
+            raise LabError(f"the rig is {book.state}, not quarantined: nothing to clear", code="malformed")
+        if self.armed[rig]:
+            raise LabError("the rig is still armed: land or kill it before clearing it", code="armed")
+        return book.clear(now)

@@ -29,6 +29,8 @@ from tests.labproc import ask, wait_for
 SECRET = b"a lab secret of thirty-two bytes"
 POLICY = LeasePolicy()               # the lab's own: 20 min slots, 3 min idle, 10 s grace, 60 s claim
 RIGS = itertools.count(1)
+AT_REST = {"armed": False, "manoeuvre": "", "faults": ["deadman"], "at_rest": True}     # a rig fit to hand over
+FLYING = {"armed": True, "manoeuvre": "", "faults": [], "at_rest": False}
 
 
 @dataclass
@@ -42,6 +44,13 @@ class Authority:
     wall: FakeClock
     rig: str
     heard: dict[str, list[dict]] = field(default_factory=lambda: {"lease": [], "manoeuvre": [], "event": []})
+    rig_says: dict = field(default_factory=lambda: dict(AT_REST))      # the rig's status, repeated as it would
+
+    def says(self, status: dict) -> None:
+        """The rig's status from now on, put on the bus (as the loop puts it) and heard."""
+        self.rig_says = dict(status)
+        self.client.put(self.keys.status, to_json(status))
+        wait_for(lambda: self.svc.status.get(self.rig, (0, {}))[1] == status, 5, "the rig's status heard")
 
     @property
     def keys(self) -> RigKeys:
@@ -55,6 +64,7 @@ class Authority:
         """Both clocks move on ``seconds``, and the service ticks."""
         self.clock.advance(seconds)
         self.wall.advance(seconds)
+        self.svc.rig_status(self.rig, dict(self.rig_says))     # the loop's 10 Hz status, on the fake clock
         self.svc.tick()
 
     def signin(self, name: str, client: str = "t") -> dict:
@@ -94,6 +104,7 @@ def authority(bus_pair, tmp_path) -> Iterator[Authority]:
     subs = [client.declare_subscriber(key, lambda s, into=into: a.heard[into].append(json.loads(s.payload.to_bytes())))
             for into, key in (("lease", a.ak["lease"]), ("manoeuvre", a.keys.manoeuvre), ("event", a.ak["event"]))]
     a.svc = AccessService(peer, db, [rig], SECRET, POLICY, clock=clock, wall=wall)
+    a.svc.rig_status(rig, dict(AT_REST))
     a.svc.tick()
     try:
         a.published(lambda v: v["state"] == "free", "the lease authority's first lease")
@@ -130,16 +141,14 @@ def test_a_lease_is_granted_queued_and_handed_over_after_a_landing(authority):
     assert got["place"] == 1 and got["lease"]["queue"] == ["bob"]
     assert a.request(bob["token"], "end")["error"]["code"] == "role"
     # the rig says it flies: the lease ends, a landing is asked for, and bob waits until it is down
-    a.client.put(a.keys.status, to_json({"armed": True, "manoeuvre": ""}))
-    wait_for(lambda: a.svc.armed[a.rig], 5, "the rig's status heard")
+    a.says(FLYING)
     n = len(a.heard["manoeuvre"])
     a.request(ann["token"], "leave")
     wait_for(lambda: len(a.heard["manoeuvre"]) > n, 5, "the landing")
     assert a.heard["manoeuvre"][-1]["name"] == "land"
     a.later(5.0)
     assert a.view()["state"] == "landing"     # nobody gets the rig in the air
-    a.client.put(a.keys.status, to_json({"armed": False, "manoeuvre": ""}))
-    wait_for(lambda: not a.svc.armed[a.rig], 5, "the rig down and disarmed")
+    a.says(AT_REST)
     a.later(0.5)
     a.published(lambda v: v["operator"] == "bob", "bob's lease")
     assert a.lease()["epoch"] > epoch + 1
