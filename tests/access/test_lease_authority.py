@@ -20,7 +20,7 @@ import zenoh
 
 from backend.access.db import LabDB
 from backend.access.leases import LeasePolicy
-from backend.access.service import AccessService, access_keys
+from backend.access.service import REFUSALS_AUDITED, AccessService, access_keys
 from backend.bus.keys import RigKeys
 from backend.bus.messages import to_json
 from tests.access.conftest import FakeClock
@@ -267,3 +267,131 @@ def test_every_audit_entry_is_published_and_recordings_are_audited(authority):
         assert (e["user"], e["action"]) in db_actions
     assert all(set(e) == {"user", "rig", "time", "action", "detail"} for e in events)
     assert {e["time"] for e in events} == {a.wall()}   # audit times are wall time
+
+
+# --- the hand-over fails closed -------------------------------------------------------------------
+def actions(a: Authority) -> list[str]:
+    return [e["action"] for e in a.db.audit_entries(rig=a.rig)]
+
+
+def test_a_hand_to_on_a_free_armed_rig_lands_it_checks_it_and_only_then_grants(authority):
+    a = authority
+    tess, ann = a.signin("tess")["token"], a.signin("ann")["token"]
+    a.says(FLYING)                                           # armed while free, after a take-off
+    got = a.request(tess, "hand_to", user="ann")             # ann was not queued: she is queued first
+    assert got["ok"] and got["lease"]["state"] == "landing" and got["lease"]["operator"] == ""
+    assert a.heard["manoeuvre"] and a.heard["manoeuvre"][-1]["name"] == "land"
+    a.later(3.0)
+    assert a.view()["state"] == "landing"                    # still armed 3 s later: nobody has it
+    a.says({**AT_REST, "at_rest": False})                    # down and disarmed, but the arm still swings
+    a.later(1.0)
+    assert a.view()["state"] == "checking" and a.view()["reason"] == "the rig is not at rest on the table"
+    a.says(AT_REST)
+    a.later(0.5)
+    a.published(lambda v: v["operator"] == "ann", "ann's lease after the check")
+    assert a.request(ann, "browsers", count=1)["ok"]
+    seen = actions(a)
+    for step in ("hand_to", "lease_ended", "rig_checking", "rig_checked", "lease_granted"):
+        assert step in seen
+    assert [e for e in a.db.audit_entries(rig=a.rig) if e["action"] == "rig_checked"][-1]["detail"] \
+        == {"faults": ["deadman"]}                           # a latched fault that does not stop it, named
+
+
+def test_a_rig_that_fails_its_check_is_quarantined_and_only_a_ta_clears_it(authority):
+    a = authority
+    tess, ann, bob = (a.signin(n)["token"] for n in ("tess", "ann", "bob"))
+    a.request(ann, "browsers", count=1)
+    a.request(ann, "join")
+    a.request(bob, "join")
+    a.says({**AT_REST, "faults": ["stalled"]})                # the loop stalled: no hand-over
+    a.request(ann, "leave")
+    a.later(0.5)
+    assert a.view()["state"] == "checking" and a.view()["reason"] == "fault latched: stalled"
+    a.later(POLICY.check_s)
+    a.published(lambda v: v["state"] == "quarantined", "the rig quarantined")
+    assert a.lease()["reason"] == "fault latched: stalled" and a.lease()["operator"] == ""
+    assert a.request(bob, "clear")["error"]["code"] == "role"
+    a.says({**FLYING, "faults": ["stalled"]})
+    refused = a.request(tess, "clear")
+    assert refused["error"]["code"] == "armed" and "still armed" in refused["error"]["message"]
+    assert a.view()["state"] == "quarantined"
+    a.says({**AT_REST, "faults": ["stalled"]})
+    stale = a.request(tess, "clear", epoch=a.view()["epoch"] - 1)     # a clear sent under an older lease
+    assert stale["error"]["code"] == "no_lease" and a.view()["state"] == "quarantined"
+    got = a.request(tess, "clear", epoch=a.view()["epoch"])
+    assert got["ok"] and got["lease"]["operator"] == "bob"
+    assert a.request(tess, "clear")["error"]["code"] == "malformed"    # nothing left to clear
+    seen = actions(a)
+    assert "rig_quarantined" in seen and "rig_cleared" in seen and seen.count("refused") >= 4
+
+
+def test_bad_hand_overs_are_refused_audited_and_grant_nothing(authority):
+    a = authority
+    tess, ann = a.signin("tess")["token"], a.signin("ann")["token"]
+    a.request(ann, "browsers", count=1)
+    epoch = a.request(ann, "join")["lease"]["epoch"]
+    for body, code in (({"user": "nobody"}, "malformed"), ({"user": "ann"}, "malformed"),
+                       ({"user": "x" * 5000}, "malformed"), ({"user": "bob", "epoch": epoch + 7}, "no_lease")):
+        got = a.request(tess, "hand_to", **body)
+        assert got["ok"] is False and got["error"]["code"] == code, (body, got)
+        a.later(1.0)                                         # the audit takes a few refusals a second
+    assert a.request(ann, "hand_to", user="bob")["error"]["code"] == "role"
+    assert a.request(ann, "leave", user="bob")["error"]["code"] == "token"     # ann's token, for bob
+    a.later(1.0)
+    assert a.request("forged-" + "x" * 40, "join")["error"]["code"] == "token"
+    for _ in range(3 * REFUSALS_AUDITED):                    # a flood of forged requests: a few audited
+        a.request("forged-" + "y" * 40, "join")
+    assert a.view()["operator"] == "ann" and a.view()["epoch"] == epoch and a.view()["queue"] == []
+    refusals = [e for e in a.db.audit_entries(rig=a.rig) if e["action"] == "refused"]
+    assert {e["detail"]["code"] for e in refusals} == {"malformed", "no_lease", "role", "token"}
+    assert {"?", "ann", "tess"} == {e["user"] for e in refusals}
+    assert len(refusals) == 4 + 2 + REFUSALS_AUDITED
+
+
+def test_a_browsers_report_sent_again_or_late_changes_nothing_and_a_join_from_a_page_is_presence(authority):
+    a = authority
+    ann = a.signin("ann")["token"]
+    assert a.request(ann, "join", present=True)["lease"]["operator"] == "ann"   # no browsers report came first
+    a.later(POLICY.claim_after_s + 1)
+    assert a.view()["state"] == "leased"                     # her page is open: never "not claimed"
+    a.request(ann, "browsers", count=2, source="console-1", seq=5)
+    a.request(ann, "browsers", count=0, source="console-1", seq=4)   # an older report, arriving late
+    a.later(POLICY.grace_s + 1)
+    assert a.view()["state"] == "leased"
+    assert a.request(ann, "browsers", count=1, seq=6)["error"]["code"] == "malformed"   # seq without source
+
+
+def test_a_hash_in_progress_does_not_delay_a_browsers_report(authority, monkeypatch):
+    import threading
+
+    from argon2 import PasswordHasher
+
+    import backend.access.passwords as passwords
+    from backend.access.signins import QUEUE
+
+    a = authority
+    ann = a.signin("ann")["token"]
+    release, hashing = threading.Event(), threading.Event()
+
+    class SlowHasher(PasswordHasher):
+        def verify(self, stored, password):            # a hash that lasts until the test releases it
+            hashing.set()
+            release.wait(30)
+            return super().verify(stored, password)
+
+    monkeypatch.setattr(passwords, "_HASHER", SlowHasher(time_cost=1, memory_cost=1024, parallelism=1))
+    waiting = [threading.Thread(target=a.signin, args=("bob",), daemon=True) for _ in range(QUEUE + 1)]
+    try:
+        waiting[0].start()
+        assert hashing.wait(10)
+        got = a.request(ann, "browsers", count=1)         # answered while the hash is still running
+        assert got["ok"] is True and not release.is_set()
+        for t in waiting[1:]:
+            t.start()
+        wait_for(lambda: a.svc._signins._q.full(), 10, "the sign-in queue full")
+        full = a.signin("bob")                               # a full queue answers at once
+        assert full["ok"] is False and full["error"]["code"] == "throttled" and not release.is_set()
+    finally:
+        release.set()
+        for t in waiting:
+            t.join(30) if t.is_alive() else None
