@@ -30,6 +30,7 @@ from app.console.tuning import TuningPanel
 from app.console.video import VideoPanel
 
 log = logging.getLogger(__name__)
+ARM_REFUSAL_S = 3.0      # the rig's refusal of an Arm this soon after this page's click is said on it
 
 
 def is_phone(client: viser.ClientHandle, wait_s: float = 3.0) -> bool:
@@ -58,6 +59,7 @@ class ClientConsole:
         self._shown: dict[Any, Any] = {}        # last value sent to each widget (send only changes)
         self.role: Role | None = None
         self._warned_epoch = -1
+        self._armed_at, self._said_seq = -float("inf"), None     # this page's last Arm, the refusal said
         self.phone = is_phone(client)
         params = getattr(link, "params", None)
         self.scene = ClientScene(client, params) if params is not None else None
@@ -99,7 +101,7 @@ class ClientConsole:
         self.operator = gui.add_folder("Operator", expand_by_default=True)
         with self.operator:
             self.arm = gui.add_button("Arm", color="green", hint="enable the motors (the rig starts disarmed)")
-            self.arm.on_click(lambda _: link.arm(self.who))
+            self.arm.on_click(lambda _: self._arm(link))
             self.kill = gui.add_button("KILL", color="gray", hint="motors off, latched until Arm (space)")
             self.kill.on_click(lambda _: link.kill(self.who))
             self.man = gui.add_button_group("Manoeuvre", options=("Take off", "Land"))
@@ -159,9 +161,24 @@ class ClientConsole:
         if self.account is None or self.link.role.flies:
             return
         queued = self.account.name in self.link.lease.get("queue", [])
-        reply = self.link.ask("leave" if queued else "join")
+        reply = self.link.ask("leave") if queued else self.link.ask("join", present=True)   # this page is open
         err = reply.get("error") or {}
         self.note.content = "" if reply.get("ok") else f"refused: {str(err.get('message', ''))[:200]}"
+
+    def _arm(self, link: ClientLink) -> None:
+        self._armed_at = time.monotonic()
+        link.arm(self.who)
+
+    def _say_refused_arm(self) -> None:
+        """The rig refused this page's Arm (``no_lease``: it had not heard the lease yet): say so."""
+        ev = self.link.event
+        if time.monotonic() - self._armed_at > ARM_REFUSAL_S or not isinstance(ev, dict) \
+                or ev.get("event") != "rejected" or ev.get("command") != "arm" or ev.get("seq") == self._said_seq:
+            return
+        self._said_seq = ev.get("seq")
+        why = str(ev.get("error", ""))[:160] if ev.get("code") != "no_lease" else \
+            "the rig had not heard your lease yet: press Arm again"
+        self.note.content = f"Arm refused by the rig: {why}"
 
     def _release(self) -> None:
         if self.account is not None and self.link.role.name == "operator":
@@ -222,6 +239,7 @@ class ClientConsole:
                           f"{cfg.get('estimator', '?')}, {dur:.1f} s")
             return
         self.apply_role(self.link.role)
+        self._say_refused_arm()
         if self.account is not None:
             lease = self.link.lease
             text = lease_text(lease, self.account)
@@ -230,7 +248,7 @@ class ClientConsole:
             queued = self.account.name in lease.get("queue", [])
             self._set("queue", self.queue, "label", "Leave queue" if queued else "Join queue")
             if self.ta is not None:
-                self._set("talease", self.ta.lease, "content", text)
+                self._set("talease", self.ta.lease, "content", self.ta.show_lease(lease, text))
             if warning(lease, self.account) and self._warned_epoch != lease.get("epoch"):
                 self._warned_epoch = lease.get("epoch", -1)
                 self.client.add_notification("2 minutes left", "your lease ends soon: land the rig",

@@ -3,7 +3,9 @@ in, the pages refused a replay, and what the lease authority is told of them."""
 
 from __future__ import annotations
 
+import itertools
 import logging
+import os
 import threading
 from typing import Any
 
@@ -27,6 +29,10 @@ class Consoles:
         self._refused: dict[int, list[Any]] = {}
         self.gates: dict[int, Gate] = {}
         self.leases = leases
+        # every browsers report carries this console's name and a rising number: one that arrives
+        # late (the pool's threads race, a retry) changes nothing at the lease authority
+        self.source = f"console-{os.getpid()}-{id(self) & 0xffff:x}"
+        self._seq = itertools.count(1)
 
     def refuse(self, client_id: int, handles: list[Any]) -> None:
         """``client_id``'s page was refused the console; ``handles``: what it shows instead (kept only
@@ -93,11 +99,17 @@ class Consoles:
         """Tell the lease authority how many browsers this console's user has open here (``do: browsers``),
         with the token of the browser that came or went; ``wait``: on this thread, answered."""
         if console.account is not None and self.leases:
-            count = len(self.of(console.account.name))
+            report = self.presence(console.account.name)
             if wait:
-                console.link.ask("browsers", count=count)
+                console.link.ask("browsers", **report)
             else:
-                console.link.report("browsers", {"count": count})
+                console.link.report("browsers", report)
+
+    def presence(self, name: str) -> dict[str, Any]:
+        """The ``browsers`` report of ``name`` now: their pages here, this console, the next number."""
+        with self._lock:                 # the count and its number together: a later number, a newer count
+            count = sum(1 for c in self._by_id.values() if c.account is not None and c.account.name == name)
+            return {"count": count, "source": self.source, "seq": next(self._seq)}
 
     def report_operator_browsers(self, lease: dict) -> None:
         """Every few seconds, the browsers of the operator and of everyone queued (a lost message must
@@ -108,9 +120,9 @@ class Consoles:
         queue = lease.get("queue") if isinstance(lease.get("queue"), list) else []
         names = [n for n in [op, *queue] if isinstance(n, str) and n][:MAX_REPORTED]
         for name in dict.fromkeys(names):
-            mine = self.of(name)
+            mine = [c for c in self.of(name) if not c.closed]
             if mine:
-                mine[0].link.report("browsers", {"count": len(mine)})
+                mine[0].link.report("browsers", self.presence(name))
 
 
 def _still_signed_in(link: Any, console: ClientConsole) -> None:

@@ -29,6 +29,8 @@ C = {name: i for i, name in enumerate(COLS)}
 MANOEUVRES = ("takeoff", "land", "cancel")
 MAX_LEASE_BYTES = 65536
 RESTART_SILENCE_S = 1.0        # a live rig silent this long may start its ticks again (a restart)
+IDEMPOTENT = ("browsers", "input")   # lease requests asked again when not answered
+RETRIES, RETRY_TIMEOUT_S = 3, 2.5
 
 
 def _with_epoch(body: dict[str, Any], epoch: int | None) -> dict[str, Any]:
@@ -238,8 +240,16 @@ class RigLink:
         asked, the answer is a refusal."""
         if self.rig.startswith(keys.REPLAY_PREFIX):
             return error_reply(LabError("a replay has no lease", code="replay"))
-        return self._query(self.keys.key("access/request"), {"token": token, "do": do, **extra},
-                           who="the lease authority")
+        body = {"token": token, "do": do, **extra}
+        if do not in IDEMPOTENT:
+            return self._query(self.keys.key("access/request"), body, who="the lease authority")
+        # presence and input change nothing when sent twice: asked again, briefly, when not answered
+        for attempt in range(RETRIES):
+            reply = self._query(self.keys.key("access/request"), body, timeout=RETRY_TIMEOUT_S,
+                                who="the lease authority")
+            if reply.get("ok") or (reply.get("error") or {}).get("code") != "timeout":
+                return reply
+        return reply
 
     def get_config(self) -> dict[str, Any]:
         return self._query(self.keys.config, None)

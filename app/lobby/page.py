@@ -29,7 +29,7 @@ try:
 except ImportError:            # pragma: no cover - the recorder's file service is part of the bus layer
     record_files = None
 
-LEASE_ACTIONS = ("Kill", "End", "Extend 5 min", "Hand to next")
+LEASE_ACTIONS = ("Kill", "End", "Extend 5 min", "Hand to next", "Clear")   # Clear: a quarantined rig
 NONE = "(none)"
 SAID_AS_IS = ("busy", "starting", "console")      # the replay service's refusals a user reads as they are
 
@@ -172,7 +172,7 @@ class LobbyPage:
         self.ta_message.content = f"killed {len(rigs)} rigs: {', '.join(rigs)}"
 
     def lease_action(self, rig: str, which: str) -> None:
-        """Kill, end, extend or hand ``rig`` to the next in its queue (pool thread)."""
+        """Kill, end, extend, hand ``rig`` to the next in its queue, or clear its quarantine (pool thread)."""
         if not self._staff() or rig not in self.cards or which not in LEASE_ACTIONS:
             return
         token = self.account.token
@@ -183,13 +183,15 @@ class LobbyPage:
             reply, done = self.lab.request(rig, token, "end"), f"{rig}: lease ended, the rig lands"
         elif which == "Extend 5 min":
             reply, done = self.lab.request(rig, token, "extend", seconds=EXTEND_S), f"{rig}: lease extended by 5 min"
+        elif which == "Clear":
+            reply, done = self.lab.request(rig, token, "clear"), f"{rig} cleared: it is offered again"
         else:
             queue = self.lab.queue_of(rig)
             if not queue:
                 self.ta_message.content = f"{rig}: nobody is queued"
                 return
             reply = self.lab.request(rig, token, "hand_to", user=queue[0])
-            done = f"{rig} goes to {queue[0]} once it has landed"
+            done = f"{rig} goes to {queue[0]} once it has landed and passed its check"
         err = reply.get("error") or {}
         self.ta_message.content = done if reply.get("ok") else f"{rig}: refused: {str(err.get('message', ''))[:200]}"
 

@@ -58,7 +58,8 @@ class RigView:
 
     @property
     def state(self) -> str:
-        """offline, silent (token but no telemetry), or the lease's state (free, leased, landing)."""
+        """offline, silent (token but no telemetry), or the lease's state (free, leased, landing,
+        checking, quarantined)."""
         if not self.alive:
             return "offline"
         if not self.fresh:
@@ -68,6 +69,13 @@ class RigView:
     @property
     def operator(self) -> str:
         return str(self.lease.get("operator") or "") if self.lease.get("state") == "leased" else ""
+
+    @property
+    def reason(self) -> str:
+        """Why the rig is checked or quarantined (the lease authority's words), else ""."""
+        if self.lease.get("state") not in ("checking", "quarantined"):
+            return ""
+        return str(self.lease.get("reason") or "")[:200]
 
     @property
     def queue(self) -> list[str]:
@@ -122,7 +130,9 @@ def _when(t: Any) -> str:
         return "?"
 
 
-COLOURS = {"offline": "#868e96", "silent": "#f08c00", "free": "#2f9e44", "leased": "#1c7ed6", "landing": "#f08c00"}
+COLOURS = {"offline": "#868e96", "silent": "#f08c00", "free": "#2f9e44", "leased": "#1c7ed6", "landing": "#f08c00",
+           "checking": "#f08c00", "quarantined": "#c92a2a"}
+LEASE_STATES = ("free", "leased", "landing", "checking", "quarantined")
 
 
 def card_html(view: RigView, me: str) -> str:
@@ -141,6 +151,8 @@ def card_html(view: RigView, me: str) -> str:
     q = view.queue
     place = f" (you: {q.index(me) + 1})" if me in q else ""
     lines.append(f'queue: <span class="helilab-queue-len">{len(q)}</span>{place}')
+    if view.reason:
+        lines.append(f'<span class="helilab-lease-reason">{esc(view.state)}: {esc(view.reason)}</span>')
     if view.lease.get("booked_group"):
         lines.append(f"booked now by group {esc(str(view.lease['booked_group'])[:40])}")
     if view.lease.get("next_booking"):
@@ -164,7 +176,8 @@ def overview_html(views: list[RigView]) -> str:
         late = f"{v.lateness_ms:.3f} ms" if v.lateness_ms is not None else "–"
         left = _clock(v.lease.get("time_left_s")) if v.operator else "–"
         rows.append(f'<tr data-rig="{esc(v.rig, quote=True)}">' + "".join(
-            f"<td>{c}</td>" for c in (esc(v.rig), v.state + (" · armed" if v.armed and v.online else ""),
+            f"<td>{c}</td>" for c in (esc(v.rig), v.state + (" · armed" if v.armed and v.online else "")
+                                      + (f" ({esc(v.reason)})" if v.reason else ""),
                                       esc(v.operator) or "–", left, late, esc(", ".join(v.faults)) or "–",
                                       len(v.queue))) + "</tr>")
     return ('<table class="helilab-overview" style="font:11px sans-serif;border-collapse:collapse;width:100%">'
@@ -236,7 +249,7 @@ class LabWatch:
     def _on_lease(self, rig: str, obj: dict[str, Any]) -> None:
         if not isinstance(obj.get("queue", []), list) or not isinstance(obj.get("operator", ""), str):
             raise ValueError("queue or operator of the wrong type")
-        if obj.get("state") not in ("free", "leased", "landing"):
+        if obj.get("state") not in LEASE_STATES:
             raise ValueError(f"unknown lease state {str(obj.get('state'))[:20]!r}")
         self._lease[rig] = obj
 

@@ -1,4 +1,5 @@
-"""The teaching assistant's panel: the lease and its queue, end, extend, hand over, the audit trail.
+"""The teaching assistant's panel: the lease and its queue, end, extend, hand over, clear a
+quarantined rig, the audit trail.
 
 Shown only to TA and admin accounts (whose KILL in the status bar works whoever flies); every
 button is a request to the lease authority, which checks the role again from the session token
@@ -40,6 +41,17 @@ def audit_table(entries: list[dict[str, Any]], limit: int = AUDIT_SHOWN) -> str:
             "<tr><th>time</th><th>user</th><th>action</th><th>detail</th></tr>" + "".join(rows) + "</table>")
 
 
+def lease_check_html(lease: dict[str, Any]) -> str:
+    """A rig being checked or quarantined, with the reason, as a TA reads it ("" otherwise)."""
+    state = lease.get("state")
+    if state not in ("checking", "quarantined"):
+        return ""
+    reason = html.escape(str(lease.get("reason") or "")[:200])
+    then = "press Clear once it is safe" if state == "quarantined" else "the rig is offered once it passes"
+    return (f'<br><span class="helilab-lease-check" data-state="{state}" style="color:#c92a2a">'
+            f"{state}: {reason} ({then})</span>")
+
+
 class TAPanel:
     """One TA's folder of lease controls on this browser."""
 
@@ -49,7 +61,8 @@ class TAPanel:
         self.folder = gui.add_folder("Teaching assistant", order=-50)
         with self.folder:
             self.lease = gui.add_html("")
-            row = gui.add_button_group("Lease", options=("End", "Extend 5 min", "Hand to next", "Take the rig"))
+            row = gui.add_button_group("Lease", options=("End", "Extend 5 min", "Hand to next", "Take the rig",
+                                                         "Clear"))
             row.on_click(lambda ev: self.pool.submit(self.lease_action, ev.target.value))
             self.target = gui.add_text("Hand to user", initial_value="", hint="a user's name")
             hand = gui.add_button("Hand to this user")
@@ -58,6 +71,11 @@ class TAPanel:
             refresh = gui.add_button("Refresh audit trail")
             refresh.on_click(lambda _: self.pool.submit(self.load_audit))
             self.audit = gui.add_html("")
+
+    def show_lease(self, lease: dict[str, Any], text: str) -> str:
+        """The panel's lease (HTML): the console's words, and a checked or quarantined rig's state
+        and reason, which only the TA can clear."""
+        return text + lease_check_html(lease)
 
     def _say(self, reply: dict[str, Any], done: str) -> None:
         err = reply.get("error") or {}
@@ -79,6 +97,8 @@ class TAPanel:
             self.hand_to(str(queue[0]))
         elif which == "Take the rig":
             self.hand_to(self.link.account.name)
+        elif which == "Clear":
+            self._say(self.link.ask("clear"), "the rig is cleared: it is offered again")
 
     def hand_to(self, name: str) -> None:
         if not self._staff():
@@ -87,7 +107,7 @@ class TAPanel:
         if not name:
             self.message.content = "name a user to hand the rig to"
             return
-        self._say(self.link.ask("hand_to", user=name), f"the rig goes to {name} once it has landed")
+        self._say(self.link.ask("hand_to", user=name), f"the rig goes to {name} once it has landed and passed its check")
         self.load_audit()
 
     def load_audit(self) -> None:

@@ -143,7 +143,7 @@ def test_the_operators_browsers_are_reported_every_few_seconds(stop):
         cs.frame(float(i))
     assert reported == []
     cs.frame(float(every))
-    assert reported == [("browsers", {"count": 1})]
+    assert reported == [("browsers", {"count": 1, "source": cs.consoles.source, "seq": 1})]
 
 
 def test_an_idle_console_stops_and_a_watched_one_does_not(stop):

@@ -154,6 +154,7 @@ class _Signed:
         import types
 
         self.account, self.link = types.SimpleNamespace(name=name), _Link()
+        self.closed = False
 
 
 @pytest.mark.parametrize("lease, expected", [

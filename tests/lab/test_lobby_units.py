@@ -260,3 +260,18 @@ def test_a_replays_last_word_is_said_on_the_page_as_before(final, said):
         assert "&lt;b&gt;f&lt;/b&gt;" in ns.replay_link.content
     else:
         assert ns.replay is None and ns.replay_link.content == ""
+
+
+@pytest.mark.parametrize("state", ["checking", "quarantined"])
+def test_a_checked_or_quarantined_rig_shows_its_reason_on_its_card_and_in_the_ta_table(state):
+    from app.web.ta import lease_check_html
+
+    lease = {"state": state, "operator": "", "queue": ["bob"], "epoch": 4, "reason": "fault latched: <stalled>"}
+    v = view(lease=lease)
+    assert v.state == state and v.reason == "fault latched: <stalled>"
+    card, table = card_html(v, "ann"), overview_html([v])
+    assert f'data-state="{state}"' in card and "fault latched: &lt;stalled&gt;" in card
+    assert f"{state} (fault latched: &lt;stalled&gt;)" in table
+    console = lease_check_html(lease)
+    assert f'data-state="{state}"' in console and "fault latched: &lt;stalled&gt;" in console
+    assert lease_check_html({"state": "leased", "reason": "x"}) == "" and view(lease=LEASED).reason == ""
