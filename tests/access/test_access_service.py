@@ -6,7 +6,9 @@ the audit trail is proved on a fake clock in ``test_lease_authority.py``.
 
 from __future__ import annotations
 
+import contextlib
 import json
+import threading
 import time
 
 import pytest
@@ -14,6 +16,7 @@ import pytest
 from backend.access.acl import LabAccess
 from backend.access.db import LabDB
 from backend.access.service import access_keys
+from backend.bus.keys import RigKeys
 from backend.bus.session import open_session
 from tests.labproc import ask, helilab, stop, wait_for
 from tests.labproc import router as start_router
@@ -37,7 +40,9 @@ def lab(tmp_path_factory, bus_tier):
                   "--lab-db", str(d / "lab.db"), "--slot", str(SLOT_S / 60), "--idle", str(IDLE_S),
                   "--grace", str(GRACE_S), "--claim", str(CLAIM_S))
     with open_session("client", connect=[ep], auth=access.credentials("console")) as console, \
-            open_session("client", connect=[ep], auth=access.credentials("observer")) as observer:
+            open_session("client", connect=[ep], auth=access.credentials("observer")) as observer, \
+            open_session("client", connect=[ep], auth=access.credentials("backend")) as rig, \
+            at_rest(rig):                    # no backend here: the rig's status, at rest, as its loop would say
         seen: list[dict] = []
         sub = observer.declare_subscriber(AK["lease"], lambda s: seen.append(json.loads(s.payload.to_bytes())))
         wait_for(lambda: seen, 30, "the lease authority")
@@ -47,6 +52,25 @@ def lab(tmp_path_factory, bus_tier):
     out = stop(svc)
     stop(router)
     assert "Traceback" not in out, out
+
+
+@contextlib.contextmanager
+def at_rest(session):
+    """A rig's status at rest on the table, 10 Hz, while the block runs: the authority grants only then."""
+    stop = threading.Event()
+    body = json.dumps({"armed": False, "manoeuvre": "", "faults": [], "at_rest": True}).encode()
+
+    def run() -> None:
+        while not stop.wait(0.1):
+            session.put(RigKeys("default").status, body)
+
+    t = threading.Thread(target=run, daemon=True)
+    t.start()
+    try:
+        yield
+    finally:
+        stop.set()
+        t.join(2)
 
 
 class Lab:

@@ -169,3 +169,39 @@ def test_a_session_is_recorded_under_its_lease(lab):
     assert ("ann", "recording_started") in actions                       # written while it recorded
     audit = [(e["user"], e["action"]) for e in LabDB(d / "lab.db").audit_entries(rig="default")]
     assert ("ann", "recording_started") in audit and ("ann", "recording_stopped") in audit
+
+
+def test_sign_in_join_arm_fly_leave_and_the_next_operator_under_load(lab, cpu_hogs):
+    """The whole hand-over beside two CPU-busy processes: ann signs in, joins, arms and takes off;
+    bob is queued; ann leaves in the air: the rig lands, is checked at rest, and only then is bob
+    granted, whose first Arm arms it."""
+    console, seen, _ = lab
+    ann = ask(console, AK["signin"], {"name": "ann", "password": "ann's password", "client": "ann's tab"})
+    bob = ask(console, AK["signin"], {"name": "bob", "password": "bob's password", "client": "bob's tab"})
+    assert ann["ok"] and bob["ok"]
+    for token in (ann["token"], bob["token"]):
+        ask(console, AK["request"], {"token": token, "do": "browsers", "count": 1, "source": "t", "seq": 1})
+    epoch = ask(console, AK["request"], {"token": ann["token"], "do": "join", "present": True})["lease"]["epoch"]
+    ask(console, AK["request"], {"token": bob["token"], "do": "join", "present": True})
+    wait_for(lambda: seen["lease"][-1]["operator"] == "ann", 10, "ann's lease published")
+    console.put(K.arm, json.dumps({"epoch": epoch}).encode())
+    wait_for(lambda: seen["tel"][-1].armed, 10, "armed by ann")
+    console.put(K.manoeuvre, json.dumps({"name": "takeoff", "epoch": epoch}).encode())
+    wait_for(lambda: seen["tel"][-1].y[1] > -0.35, 60, "ann's rig in the air (10 deg above its table)")
+    n = len(seen["lease"])
+    ask(console, AK["request"], {"token": ann["token"], "do": "leave"})
+    wait_for(lambda: seen["lease"][-1]["operator"] == "bob" and seen["lease"][-1]["state"] == "leased", 90,
+             "bob's lease after the landing and the check")
+    states = [v["state"] for v in seen["lease"][n:]]
+    assert "landing" in states                                          # never handed over in the air
+    assert all(v["operator"] != "bob" for v in seen["lease"][n:] if v["state"] != "leased")
+    granted = next(i for i, v in enumerate(seen["lease"][n:]) if v["operator"] == "bob" and v["state"] == "leased")
+    assert all(v["state"] in ("landing", "checking", "leased") for v in seen["lease"][n:n + granted])
+    assert not seen["tel"][-1].armed
+    new = seen["lease"][-1]["epoch"]
+    console.put(K.arm, json.dumps({"epoch": new}).encode())            # bob's first Arm
+    wait_for(lambda: seen["tel"][-1].armed, 10, "armed by bob")
+    console.put(K.kill, b"{}")
+    audit = [e["action"] for e in LabDB(lab[2] / "lab.db").audit_entries(rig="default")]
+    for step in ("lease_ended", "rig_checked", "lease_granted"):
+        assert step in audit
