@@ -120,3 +120,19 @@ def test_a_replay_console_signs_in_at_the_lab_rig_and_asks_nobody_for_leases():
     live.signin({"resume": "t"})
     live.request("tok", "join")
     assert live.session.asked == ["helilab/rig1/access/signin", "helilab/rig1/access/request"]
+
+
+def test_presence_and_input_are_asked_again_when_unanswered_and_nothing_else_is():
+    """``browsers`` and ``input`` change nothing when sent twice: a lease authority that did not
+    answer (a busy machine) is asked again; a join, which is no such request, is asked once."""
+    from app.console.link import RETRIES
+
+    bus = Asked()                                   # nobody answers: every ask times out
+    link = RigLink(bus, "rig1")
+    for do in ("browsers", "input"):
+        bus.asked.clear()
+        reply = link.request("tok", do, count=1) if do == "browsers" else link.request("tok", do)
+        assert reply["error"]["code"] == "timeout" and bus.asked == ["helilab/rig1/access/request"] * RETRIES
+    bus.asked.clear()
+    link.request("tok", "join")
+    assert bus.asked == ["helilab/rig1/access/request"]
