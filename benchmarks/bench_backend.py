@@ -123,14 +123,14 @@ def latencies(n: int) -> tuple[list[float], list[float], list[float]]:
         for i in range(n // 2):
             # a new weight each time, as a slider gives: designed on set
             t0 = time.monotonic()
-            ok, _ = c.query(k.config, {"set": {"lqr_i": {"q": [10 + 0.37 * i, 10, 100, 10, 100]}}})
+            ok, _ = c.query(k.config_set, {"set": {"lqr_i": {"q": [10 + 0.37 * i, 10, 100, 10, 100]}}})
             if ok:
                 cfg.append((time.monotonic() - t0) * 1e3)
             # the console's Apply: the draft was previewed while the slider moved, then set
             patch = {"lqr_i": {"q": [60 - 0.37 * i, 10, 100, 10, 100]}}
             c.query(k.design, {"preview": patch})
             t0 = time.monotonic()
-            ok, _ = c.query(k.config, {"set": patch})
+            ok, _ = c.query(k.config_set, {"set": patch})
             if ok:
                 applied.append((time.monotonic() - t0) * 1e3)
         return joy, hop, cfg, applied
@@ -159,7 +159,7 @@ def retune_lateness(seconds: float) -> tuple[dict, dict]:
             while not stop_flag.is_set():
                 patch = {"lqr_i": {"q": [10 + 0.5 * (i % 40), 10, 100, 10, 100]}, "observer": {"scale": 15 + i % 10}}
                 c.query(k.design, {"preview": patch})
-                c.query(k.config, {"set": patch})
+                c.query(k.config_set, {"set": patch})
                 i += 1
                 stop_flag.wait(0.5)
 

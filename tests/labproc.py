@@ -256,19 +256,21 @@ class Client:
     """A test's own Zenoh session: collects a rig's telemetry, status and events.
 
     With the lab's access file (``lab_config``) it signs in to the router as ``identity`` (the
-    console's by default, so it may put commands) and follows the rig's lease: commands and
-    configuration changes it sends carry the lease's epoch, as the operator's console does,
-    unless they carry one already.
+    console's by default, so it may put commands) and follows the rig's lease: commands,
+    configuration changes and calibration steps it sends carry the lease's epoch and its key
+    (made from the lab file's lease secret, which the test holds), as the operator's console's
+    do (the key of the epoch a test gives, if it gives one).
     """
 
     def __init__(self, endpoint: str, rig: str = "default", telemetry: bool = True,
                  lab_config: str | Path | None = None, identity: str = "console") -> None:
         self.rig = rig
-        auth = None
+        auth, self.lease_secret = None, ""
         if lab_config is not None:
             from backend.access.acl import LabAccess
 
-            auth = LabAccess.load(lab_config).credentials(identity)
+            access = LabAccess.load(lab_config)
+            auth, self.lease_secret = access.credentials(identity), access.lease_secret
         self._cm = open_session("client", connect=[endpoint], auth=auth)
         self.session = self._cm.__enter__()
         self.lease: dict = {}
@@ -290,10 +292,16 @@ class Client:
                 (time.monotonic(), unpack_telemetry(x.payload.to_bytes())))))
 
     def _with_epoch(self, key: str, obj: dict) -> dict:
-        commands = "/cmd/" in key or key.endswith("/record/cmd") or (key.endswith("/config") and "set" in obj)
-        if commands and self.lease and "epoch" not in obj:
-            return {**obj, "epoch": self.lease["epoch"]}
-        return obj
+        from backend.bus.commands import lease_key
+
+        commands = "/cmd/" in key or key.endswith(("/record/cmd", "/config/set")) or \
+            (key.endswith("/calibration") and obj.get("do", "state") != "state")
+        if not commands or not self.lease or "lease" in obj:
+            return obj
+        epoch = obj.get("epoch", self.lease["epoch"])          # a test's own epoch gets that epoch's key
+        if isinstance(epoch, bool) or not isinstance(epoch, int):
+            return obj
+        return {**obj, "epoch": epoch, "lease": lease_key(self.lease_secret, self.rig, epoch)}
 
     def put(self, key: str, obj: dict | bytes) -> None:
         self.session.put(key, obj if isinstance(obj, bytes) else to_json(self._with_epoch(key, obj)))

@@ -166,7 +166,7 @@ class CalibrationPanel:
         return {"do": "measure", "step": step, "seconds": level_seconds(self.level_s.value)}
 
     def _query(self, body: dict[str, Any]) -> dict[str, Any]:
-        """One request through the browser's link (which checks the role and adds the lease's epoch)."""
+        """One request through the browser's link (which checks the role and adds the lease's epoch and key)."""
         return self.link.calibration(body)
 
     def ask(self, body: dict[str, Any]) -> dict[str, Any]:

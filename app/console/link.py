@@ -31,8 +31,11 @@ MAX_LEASE_BYTES = 65536
 RESTART_SILENCE_S = 1.0        # a live rig silent this long may start its ticks again (a restart)
 
 
-def _with_epoch(body: dict[str, Any], epoch: int | None) -> dict[str, Any]:
-    return body if epoch is None else {**body, "epoch": int(epoch)}
+def _with_epoch(body: dict[str, Any], epoch: int | None, lease: str | None = None) -> dict[str, Any]:
+    """``body`` with the lease's ``epoch`` and, when given, its ``lease`` key (the operator's writes)."""
+    if epoch is None:
+        return body
+    return {**body, "epoch": int(epoch)} if lease is None else {**body, "epoch": int(epoch), "lease": str(lease)}
 
 
 class TelemetryBuffer:
@@ -182,27 +185,28 @@ class RigLink:
         return time.monotonic() - self.last_heard < 0.5
 
     # --- commands ----------------------------------------------------------------------
-    # Each command carries ``epoch`` (the lease it is sent under) when one is given: where the rig
-    # obeys leases, it takes commands of the current lease only.
-    def joystick(self, x: float, y: float, held: bool, epoch: int | None = None) -> None:
+    # Each command carries ``epoch`` (the lease it is sent under) and ``lease`` (that lease's key,
+    # which the lease authority gives its operator) when given: where the rig obeys leases, it
+    # takes commands of the current lease's holder only.
+    def joystick(self, x: float, y: float, held: bool, epoch: int | None = None, lease: str | None = None) -> None:
         """Put one stick message; axes outside [-1, 1] are clipped, non-finite ones sent as 0."""
         ax = [min(max(float(v), -1.0), 1.0) if np.isfinite(v) else 0.0 for v in (x, y)]
         self._pub_joy.put(to_json(_with_epoch({"x": ax[0], "y": ax[1], "client": self.client_id,
-                                               "held": bool(held) and all(map(np.isfinite, (x, y)))}, epoch)))
+                                               "held": bool(held) and all(map(np.isfinite, (x, y)))}, epoch, lease)))
 
-    def arm(self, who: str = "this console", epoch: int | None = None) -> None:
+    def arm(self, who: str = "this console", epoch: int | None = None, lease: str | None = None) -> None:
         self._sent["arm"] = (who, time.monotonic())
-        self.session.put(self.keys.arm, to_json(_with_epoch({}, epoch)), encoding=encoding("json", "Arm"))
+        self.session.put(self.keys.arm, to_json(_with_epoch({}, epoch, lease)), encoding=encoding("json", "Arm"))
 
     def kill(self, who: str = "this console", epoch: int | None = None) -> None:
         self._sent["kill"] = (who, time.monotonic())
         self.session.put(self.keys.kill, to_json(_with_epoch({}, epoch)), encoding=encoding("json", "Kill"))
 
-    def manoeuvre(self, name: str, epoch: int | None = None) -> None:
+    def manoeuvre(self, name: str, epoch: int | None = None, lease: str | None = None) -> None:
         """Ask the backend to fly a scripted manoeuvre: ``takeoff``, ``land`` or ``cancel``."""
         if name not in MANOEUVRES:
             raise ValueError(f"manoeuvre must be one of {', '.join(MANOEUVRES)}, got {name!r}")
-        self.session.put(self.keys.manoeuvre, to_json(_with_epoch({"name": name}, epoch)),
+        self.session.put(self.keys.manoeuvre, to_json(_with_epoch({"name": name}, epoch, lease)),
                          encoding=encoding("json", "Manoeuvre"))
 
     @property
@@ -212,9 +216,9 @@ class RigLink:
     def replay_cmd(self, **cmd: Any) -> None:
         self.session.put(self.keys.replay_cmd, to_json(cmd), encoding=encoding("json", "ReplayCmd"))
 
-    def record(self, start: bool, epoch: int | None = None) -> None:
+    def record(self, start: bool, epoch: int | None = None, lease: str | None = None) -> None:
         self.session.put(self.keys.record_cmd, to_json(_with_epoch({"start": True} if start else {"stop": True},
-                                                                   epoch)), encoding=encoding("json", "RecordCmd"))
+                                                                   epoch, lease)), encoding=encoding("json", "RecordCmd"))
 
     def _query(self, key: str, body: dict | None, timeout: float = 5.0,
                who: str = "the backend") -> dict[str, Any]:
@@ -244,13 +248,14 @@ class RigLink:
     def get_config(self) -> dict[str, Any]:
         return self._query(self.keys.config, None)
 
-    def calibration(self, body: dict[str, Any], epoch: int | None = None) -> dict[str, Any]:
+    def calibration(self, body: dict[str, Any], epoch: int | None = None, lease: str | None = None) -> dict[str, Any]:
         """One request to the calibration wizard's backend (``helilab/<rig>/calibration``)."""
-        return self._query(self.keys.calibration, _with_epoch(body, epoch),
+        return self._query(self.keys.calibration, _with_epoch(body, epoch, lease),
                            who="no backend answers calibration requests: the backend")
 
-    def set_config(self, patch: dict[str, Any], epoch: int | None = None) -> dict[str, Any]:
-        return self._query(self.keys.config, _with_epoch({"set": patch}, epoch))
+    def set_config(self, patch: dict[str, Any], epoch: int | None = None, lease: str | None = None) -> dict[str, Any]:
+        """Apply ``patch`` (``config/set``: the lease holder's, where leases are enforced)."""
+        return self._query(self.keys.config_set, _with_epoch({"set": patch}, epoch, lease))
 
     def preview(self, patch: dict[str, Any]) -> dict[str, Any]:
         return self._query(self.keys.design, {"preview": patch})

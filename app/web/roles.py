@@ -8,7 +8,7 @@ open           a lab without sign-in (``helilab ui`` alone, replays): everything
 spectator      a signed-in user not holding the lease: the rig, plots, status, the lease,
                Join / Leave queue; no command reaches the bus
 operator       holds the lease: Arm, KILL, stick, Take off / Land, tuning Apply, Record,
-               Release; every command carries the lease's epoch
+               Release; every command carries the lease's epoch and its key
 ta             a teaching assistant or admin: KILL at any time and the TA panel; an operator
                too while holding the lease
 =============  ==========================================================================
@@ -17,6 +17,11 @@ On a replay rig every motor control is absent, and Play, Pause, seek and speed a
 browser's that got the console (an open one's, or a signed-in watcher's: :mod:`app.watchers`).
 The checks are made here, server side, when a command is sent, so a forged GUI message from a
 spectator's page changes nothing on the bus, whatever the page shows.
+
+The lease's key (the credential the rig checks beside the public epoch) is asked of the lease
+authority (``do: lease_key``) with the operator's own session token, once per epoch, when the
+public lease names this browser's user as operator; it stays in this process, is attached to
+that user's writes only, and never reaches a page.
 """
 
 from __future__ import annotations
@@ -34,6 +39,8 @@ from backend.bus.replies import LabError, error_reply
 log = logging.getLogger(__name__)
 
 INPUT_EVERY_S = 1.0          # operator input reported to the lease authority at most this often
+KEY_RETRY_S = 1.0            # a lease key the authority did not give is asked again at most this often
+MAX_KEY_CHARS = 64
 WARN_S = 120.0               # the operator is warned this long before the lease ends
 STAFF = ("ta", "admin")
 
@@ -132,6 +139,8 @@ class ClientLink:
         self._last_input = -float("inf")
         self._lock = threading.Lock()
         self.refused = 0                       # commands this browser's role did not allow
+        self._key: tuple[int, str | None, float] | None = None   # (epoch, its key or None, when asked)
+        self._fetching = False
 
     def ask(self, do: str, **extra: Any) -> dict[str, Any]:
         """A request to the lease authority with this user's token; an unknown token signs the page out."""
@@ -170,16 +179,62 @@ class ClientLink:
 
     @property
     def role(self) -> Role:
-        return role_of(self.account, self._link.lease)
+        lease = self._link.lease
+        role = role_of(self.account, lease)
+        if role.name == "operator" and self._pool is not None and self._cached_key(lease.get("epoch")) is None:
+            self._prefetch(lease.get("epoch"))          # ready before the operator's first command
+        return role
 
-    def _may(self, what: str, kills: bool = False) -> tuple[bool, Role, int | None]:
-        """One read of the lease: may this browser send ``what`` under it, as which role, and with
-        that same lease's epoch (a lease that moves between two reads could lend an old operator
-        the epoch of the landing)."""
+    def _may(self, what: str, kills: bool = False) -> tuple[bool, Role, int | None, str | None]:
+        """One read of the lease: may this browser send ``what`` under it, as which role, with that
+        same lease's epoch (a lease that moves between two reads could lend an old operator the
+        epoch of the landing) and, for its operator, that epoch's key."""
         lease = self._link.lease
         role = role_of(self.account, lease)
         epoch = None if self.account is None or not lease else lease.get("epoch")
-        return self._allowed(what, role.kills if kills else role.flies, role), role, epoch
+        ok = self._allowed(what, role.kills if kills else role.flies, role)
+        key = self.lease_key(epoch) if ok and role.name == "operator" else None
+        return ok, role, epoch, key
+
+    # --- the lease's key ------------------------------------------------------------------
+    def _cached_key(self, epoch: Any) -> str | None:
+        cached = self._key
+        return cached[1] if cached is not None and cached[0] == epoch else None
+
+    def _prefetch(self, epoch: Any) -> None:
+        with self._lock:
+            if self._fetching:
+                return
+            self._fetching = True
+        try:
+            self._pool.submit(self._fetch_key, epoch)
+        except RuntimeError:         # the console is shutting down
+            with self._lock:
+                self._fetching = False
+
+    def _fetch_key(self, epoch: Any) -> None:
+        try:
+            self.lease_key(epoch)
+        finally:
+            with self._lock:
+                self._fetching = False
+
+    def lease_key(self, epoch: Any) -> str | None:
+        """The key of lease ``epoch``, asked of the lease authority with this user's token once per
+        epoch (a refusal again at most every :data:`KEY_RETRY_S`); None when it gives none (this user
+        is not the operator, the lease moved on). Only the operator's writes ever call it."""
+        if self.account is None or isinstance(epoch, bool) or not isinstance(epoch, int):
+            return None
+        now = self._clock()
+        cached = self._key
+        if cached is not None and cached[0] == epoch and (cached[1] is not None or now - cached[2] < KEY_RETRY_S):
+            return cached[1]
+        reply = self.ask("lease_key")
+        key = reply.get("lease_key") if reply.get("ok") and reply.get("epoch") == epoch else None
+        if not isinstance(key, str) or not key.isascii() or not 0 < len(key) <= MAX_KEY_CHARS:
+            key = None
+        self._key = (epoch, key, now)          # one assignment: the last epoch's key is forgotten
+        return key
 
     def _allowed(self, what: str, ok: bool, role: Role | None = None) -> bool:
         if not ok:
@@ -200,14 +255,18 @@ class ClientLink:
         self.report("input", {})
 
     def arm(self, who: str = "this console") -> None:
-        ok, _, epoch = self._may("arm")
+        ok, _, epoch, key = self._may("arm")
         if ok:
-            self._link.arm(who, epoch=epoch)
+            self._link.arm(who, epoch=epoch, lease=key)
             self.input()
 
     def kill(self, who: str = "this console") -> None:
-        """KILL: the operator's, or a TA's at any time (a TA's kill also goes through the lease authority)."""
-        ok, role, epoch = self._may("kill", kills=True)
+        """KILL: the operator's, or a TA's at any time (a TA's kill also goes through the lease
+        authority); a kill needs no lease, so it carries no key."""
+        lease = self._link.lease
+        role = role_of(self.account, lease)
+        ok = self._allowed("kill", role.kills, role)
+        epoch = None if self.account is None or not lease else lease.get("epoch")
         if not ok:
             return
         self._link.kill(who, epoch=epoch)
@@ -217,21 +276,24 @@ class ClientLink:
             self.input()
 
     def manoeuvre(self, name: str) -> None:
-        ok, _, epoch = self._may("manoeuvre")
+        ok, _, epoch, key = self._may("manoeuvre")
         if ok:
-            self._link.manoeuvre(name, epoch=epoch)
+            self._link.manoeuvre(name, epoch=epoch, lease=key)
             self.input()
 
     def record(self, start: bool) -> None:
-        ok, _, epoch = self._may("record")
+        ok, _, epoch, key = self._may("record")
         if ok:
-            self._link.record(start, epoch=epoch)
+            self._link.record(start, epoch=epoch, lease=key)
             self.input()
 
     def joystick(self, x: float, y: float, held: bool) -> None:
         lease = self._link.lease
-        if role_of(self.account, lease).flies:
-            self._link.joystick(x, y, held, epoch=None if self.account is None or not lease else lease.get("epoch"))
+        role = role_of(self.account, lease)
+        if role.flies:
+            epoch = None if self.account is None or not lease else lease.get("epoch")
+            key = self.lease_key(epoch) if role.name == "operator" else None
+            self._link.joystick(x, y, held, epoch=epoch, lease=key)
             if held:
                 self.input()
 
@@ -242,18 +304,20 @@ class ClientLink:
             self._link.replay_cmd(**cmd)
 
     def set_config(self, patch: dict[str, Any]) -> dict[str, Any]:
-        ok, _, epoch = self._may("configuration")
+        ok, _, epoch, key = self._may("configuration")
         if not ok:
             return error_reply(LabError("only the operator holding the lease may apply a design", code="role"))
         self.input()
-        return self._link.set_config(patch, epoch=epoch)
+        return self._link.set_config(patch, epoch=epoch, lease=key)
 
     def calibration(self, body: dict[str, Any]) -> dict[str, Any]:
-        """A calibration request: reading the wizard's state is anyone's; every step that acts
-        (zero, measure, save, ...) is the operator's, under the lease's epoch."""
-        ok, _, epoch = self._may("calibration")
-        if body.get("do", "state") != "state":
-            if not ok:
-                return error_reply(LabError("only the operator holding the lease may calibrate", code="role"))
-            self.input()
-        return self._link.calibration(body, epoch=epoch)
+        """A calibration request: reading the wizard's state is anyone's (it carries no key); every
+        step that acts (zero, measure, save, ...) is the operator's, under the lease's epoch and key."""
+        if body.get("do", "state") == "state":
+            lease = self._link.lease
+            return self._link.calibration(body, epoch=None if self.account is None or not lease else lease.get("epoch"))
+        ok, _, epoch, key = self._may("calibration")
+        if not ok:
+            return error_reply(LabError("only the operator holding the lease may calibrate", code="role"))
+        self.input()
+        return self._link.calibration(body, epoch=epoch, lease=key)

@@ -3,37 +3,19 @@
 The router is the one place that enforces who may do what (every other process is a Zenoh
 client: peers could bypass a router's rules). Each process signs in to the router with its
 identity's user and password (``transport/auth/usrpwd``); the router's ``access_control``
-then allows, per identity, only what that part of the lab does, on its rigs' keys:
+then allows, per identity, only what that part of the lab does, on its rigs' keys.
 
-==========  ====================================================================================
-identity    may
-==========  ====================================================================================
-backend     put telemetry, status, health, event, config/changed, io/volts; receive cmd/*,
-            io/encoders, access/lease and its own telemetry (the calibration wizard measures it);
-            answer config, design and calibration; hold the rig's ``alive`` token
-plant       put io/encoders; receive io/volts (a hardware bridge or ``helilab plant``)
-console     put cmd/*, record/cmd, replay/cmd; receive everything; ask config, design, calibration,
-            the lease authority (access/signin, access/request) and the recorder's files (record/files)
-lobby       the lobby page: put cmd/kill; receive telemetry, health, access/lease, access/event; ask the
-            lease authority and record/files; see the ``alive`` tokens; and alone ask the lab's replay
-            service (``helilab/lab/replay/start``, ``stop``, ``list``)
-replays     the replay service: ask access/request (who a user is, which recordings they may see) and
-            record/files (the recording it replays); answer ``helilab/lab/replay/*``
-recorder    put record/status; receive everything (access/lease and access/event included); ask
-            config (for the recording's metadata); answer record/files
-replay      on replay rigs (``replay-…``) only: what a backend puts, answer config, hold ``alive``
-observer    receive everything and ask config and design (Foxglove's bridge, monitors, tests)
-camera      put camera/image and camera/status; receive telemetry (the test source draws it); hold
-            the ``camera/alive`` token
-access      the lease authority: put access/lease, access/event (its audit entries), cmd/manoeuvre
-            and cmd/kill (to land and stop a rig between users); receive status and record/status
-            (recordings started and stopped go to the audit trail); answer access/signin and
-            access/request
-==========  ====================================================================================
+Who may write and who may read each key is one table, :data:`backend.access.rights.RIGHTS`;
+:data:`GRANTS` (per identity) is derived from it, and so is this module's docstring's table
+below (``python -m backend.access.rights`` prints both as README.md shows them). The ``replay``
+identity acts on replay rigs (``replay-…``) only; an identity that sees the rigs' tokens has its
+rights on replay rigs too.
 
 The lab's own keys (``helilab/lab/...``, :data:`~backend.bus.keys.LAB_SUFFIXES`) are granted by
 ``lab_ask`` and ``lab_answer``. Everything else is denied (``default_permission: deny``). The lab file (JSON) holds the
-passwords and is written readable by its owner only; the router's user dictionary beside it.
+passwords and the lease secret (which makes each lease's key,
+:func:`backend.access.rights.lease_key`), and is written readable by its owner only; the
+router's user dictionary beside it.
 """
 
 from __future__ import annotations
@@ -45,49 +27,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from backend.bus.keys import LAB, LAB_SUFFIXES, REPLAY_PREFIX, ROOT, check_rig
+from backend.access.rights import IDENTITIES, Grants, derive_grants, markdown, watched_tokens
+from backend.bus.keys import LAB, REPLAY_PREFIX, ROOT, check_rig
 
-IDENTITIES = ("backend", "plant", "console", "recorder", "replay", "observer", "access", "camera", "lobby",
-              "replays")
-
-
-@dataclass(frozen=True)
-class Grants:
-    """What an identity may do, as key suffixes after ``helilab/<rig>/``."""
-
-    put: tuple[str, ...] = ()
-    receive: tuple[str, ...] = ()
-    ask: tuple[str, ...] = ()
-    answer: tuple[str, ...] = ()
-    token: tuple[str, ...] = ()
-    watch: bool = False            # see liveliness tokens (which rigs are alive)
-    lab_ask: tuple[str, ...] = ()      # the lab's own keys, as suffixes after ``helilab/lab/``
-    lab_answer: tuple[str, ...] = ()
+__all__ = ["GRANTS", "IDENTITIES", "WATCHED_TOKENS", "AccessConfigError", "Grants", "LabAccess", "StaleAccessFile",
+           "access_control", "link_settings", "router_zid"]
 
 
-BACKEND_PUTS = ("telemetry", "status", "health", "event", "config/changed")
-GRANTS: dict[str, Grants] = {
-    "backend": Grants(put=BACKEND_PUTS + ("io/volts",), receive=("cmd/*", "io/encoders", "access/lease", "telemetry"),
-                      answer=("config", "design", "calibration"), token=("alive",)),
-    "plant": Grants(put=("io/encoders",), receive=("io/volts",)),
-    "console": Grants(put=("cmd/*", "record/cmd", "replay/cmd"), receive=("**",),
-                      ask=("config", "design", "calibration", "access/signin", "access/request", "record/files"),
-                      watch=True),
-    "recorder": Grants(put=("record/status",), receive=("**",), ask=("config",), answer=("record/files",),
-                       watch=True),
-    "access": Grants(put=("access/lease", "access/event", "cmd/manoeuvre", "cmd/kill"), receive=("status", "record/status"),
-                     answer=("access/signin", "access/request")),
-    "replay": Grants(put=BACKEND_PUTS + ("replay/status", "camera/image"), receive=("replay/cmd",),
-                     answer=("config", "design"), token=("alive",)),
-    "observer": Grants(receive=("**",), ask=("config", "design"), watch=True),
-    "camera": Grants(put=("camera/image", "camera/status"), receive=("telemetry",), token=("camera/alive",)),
-    "lobby": Grants(put=("cmd/kill",), receive=("telemetry", "health", "access/lease", "access/event"),
-                    ask=("access/signin", "access/request", "record/files"), watch=True,
-                    lab_ask=tuple(LAB_SUFFIXES.values())),
-    "replays": Grants(ask=("access/request", "record/files"), lab_answer=tuple(LAB_SUFFIXES.values())),
-}
+GRANTS: dict[str, Grants] = derive_grants()
 # the liveliness tokens a watching identity sees: the rigs' and their cameras'
-WATCHED_TOKENS = ("alive", "camera/alive")
+WATCHED_TOKENS = watched_tokens()
+__doc__ = (__doc__ or "") + "\n" + markdown()
 
 
 @dataclass
@@ -98,12 +48,13 @@ class LabAccess:
     passwords: dict[str, str] = field(default_factory=dict)
     router_password: str = ""
     path: Path | None = None
+    lease_secret: str = field(default="", repr=False)   # makes each lease's key (rights.lease_key)
 
     @classmethod
     def create(cls, path: str | Path, rigs: list[str] | tuple[str, ...]) -> "LabAccess":
         """Fresh random credentials for every identity, written to ``path`` (mode 0600)."""
         lab = cls(tuple(check_rig(r) for r in rigs), {i: secrets.token_urlsafe(24) for i in IDENTITIES},
-                  secrets.token_urlsafe(24), Path(path))
+                  secrets.token_urlsafe(24), Path(path), secrets.token_urlsafe(32))
         lab.save()
         return lab
 
@@ -113,10 +64,10 @@ class LabAccess:
         try:
             data = json.loads(path.read_text())
             lab = cls(tuple(check_rig(r) for r in data["rigs"]), {str(k): str(v) for k, v in data["passwords"].items()},
-                      str(data["router_password"]), path)
+                      str(data["router_password"]), path, str(data.get("lease_secret", "")))
         except (OSError, ValueError, KeyError, TypeError) as exc:
             raise AccessConfigError(f"{path}: not a helilab lab access file ({exc})") from None
-        missing = [i for i in IDENTITIES if i not in lab.passwords]
+        missing = [i for i in IDENTITIES if i not in lab.passwords] + ([] if lab.lease_secret else ["the lease secret"])
         if missing:
             raise StaleAccessFile(lab.rigs, f"{path}: no credentials for {missing} (made by an older helilab): make it anew, "
                                     f"helilab lab-config {path} --force " + " ".join(f"--rig {r}" for r in lab.rigs)
@@ -127,7 +78,7 @@ class LabAccess:
         assert self.path is not None
         self.path.parent.mkdir(parents=True, exist_ok=True)
         body = json.dumps({"rigs": list(self.rigs), "passwords": self.passwords,
-                           "router_password": self.router_password}, indent=2)
+                           "router_password": self.router_password, "lease_secret": self.lease_secret}, indent=2)
         _write_private(self.path, body)
         _write_private(self.dictionary_path, "".join(f"{i}:{p}\n" for i, p in self.passwords.items()))
 

@@ -10,7 +10,7 @@ helilab/<rig>/access/signin        queryable   ``{"name", "password", "client"}`
                                                ``{"resume": token}`` or ``{"signout": token}``
 helilab/<rig>/access/request       queryable   ``{"token", "do": join|leave|input|browsers|end|extend|
                                                hand_to|kill|audit|
-                                               recordings, ...}``
+                                               recordings|lease_key, ...}``
 helilab/<rig>/access/lease         put, 2 Hz   the lease: state, operator, epoch, time left, queue
 helilab/<rig>/access/event         put         every audit entry as it is written: ``{"user", "rig",
                                                "time", "action", "detail"}`` (recordings keep them)
@@ -19,9 +19,12 @@ helilab/<rig>/access/event         put         every audit entry as it is writte
 Replies are ``{"ok": true, ...}`` or the bus's one error reply (:mod:`backend.bus.replies`, a Zenoh
 error reply) ``{"ok": false, "error": {"code", "field", "message"}}`` with the codes ``signin`` (a
 wrong name or password: one message for both), ``throttled``, ``token`` (expired, tampered, used),
-``role`` (not allowed for this user), ``malformed``. Ending a lease sends the rig
-``cmd/manoeuvre`` ``land`` with the landing epoch; the next user gets the rig once its status says
-it is disarmed.
+``role`` (not allowed for this user), ``no_lease``, ``malformed``. ``lease_key`` answers the
+operator alone with ``epoch`` and ``lease_key``, the key of the current lease
+(:func:`backend.access.rights.lease_key`, from the lab file's ``lease_secret``), which every
+lease-needing write to the rig carries. Ending a lease sends the rig ``cmd/manoeuvre`` ``land``
+with the landing epoch and its key; the next user gets the rig once its status says it is
+disarmed.
 
 Leases count on ``clock`` (:func:`time.monotonic`: a wall clock set back or forward ends no lease);
 invites, guest sessions, bookings and the audit trail are in wall time (``wall``). A test passes
@@ -40,6 +43,7 @@ import zenoh
 
 from backend.access.db import MAX_DETAIL, LabDB
 from backend.access.leases import Booking, LeaseBook, LeasePolicy
+from backend.access.rights import lease_key
 from backend.access.tokens import read_invite
 from backend.bus import keys
 from backend.bus.messages import MAX_QUERY_BYTES, encoding, to_json
@@ -68,8 +72,9 @@ class AccessService:
 
     def __init__(self, session: zenoh.Session, db: LabDB, rigs: list[str], secret: bytes,
                  policy: LeasePolicy = LeasePolicy(), clock: Callable[[], float] = time.monotonic,
-                 wall: Callable[[], float] = time.time) -> None:
+                 wall: Callable[[], float] = time.time, lease_secret: str = "") -> None:
         self.session, self.db, self.secret, self.clock, self.wall = session, db, secret, clock, wall
+        self.lease_secret = lease_secret          # the lab file's: makes each lease's key
         self.books = {r: LeaseBook(r, policy) for r in rigs}
         self.armed: dict[str, bool] = {r: False for r in rigs}       # from each rig's status
         self.manoeuvre: dict[str, str] = {r: "" for r in rigs}
@@ -159,7 +164,18 @@ class AccessService:
             self._publish(rig)
 
     def _land(self, rig: str) -> None:
-        self.session.put(keys.RigKeys(rig).manoeuvre, to_json({"name": "land", "epoch": self.books[rig].epoch}))
+        epoch = self.books[rig].epoch
+        self.session.put(keys.RigKeys(rig).manoeuvre, to_json({"name": "land", "epoch": epoch,
+                                                               "lease": lease_key(self.lease_secret, rig, epoch)}))
+
+    def _lease_key(self, rig: str, name: str) -> dict[str, Any]:
+        """The key of ``rig``'s current lease, for its operator ``name`` alone (under the lock)."""
+        book = self.books[rig]
+        if book.state != "leased":
+            raise LabError(f"the rig is {book.state}: no lease holds it", code="no_lease")
+        if book.operator != name:
+            raise LabError("only the lease's operator gets its key", code="role")
+        return {"ok": True, "epoch": book.epoch, "lease_key": lease_key(self.lease_secret, rig, book.epoch)}
 
     def _run(self) -> None:
         while not self._stop.wait(PUBLISH_EVERY_S):
@@ -265,6 +281,8 @@ class AccessService:
                 self._audit(user["name"], rig, "killed")
             elif do == "audit":
                 return {"ok": True, "entries": self.db.audit_entries(rig=rig, limit=50)}
+            elif do == "lease_key":
+                return self._lease_key(rig, user["name"])
             elif do == "recordings":          # the lab's index, by role: a student's own leases', a TA's all
                 return {"ok": True, "recordings": self.db.recordings(user, limit=RECORDINGS_LISTED),
                         "user": self._public(user)}

@@ -14,7 +14,8 @@ helilab/<rig>/cmd/joystick    -> backend  application/json           x, y in [-1
 helilab/<rig>/cmd/reference   -> backend  application/json           reference entries by name
 helilab/<rig>/cmd/arm         -> backend  application/json           {} : clear latched faults, drive
 helilab/<rig>/cmd/kill        -> backend  application/json           {} : 0 V, latched until arm
-helilab/<rig>/config          queryable   application/json           get; payload {"set": patch}
+helilab/<rig>/config          queryable   application/json           get: the active configuration
+helilab/<rig>/config/set      queryable   application/json           {"set": patch}: apply (the lease's)
 helilab/<rig>/design          queryable   application/json           preview a patch, nothing applied
 helilab/<rig>/calibration     queryable   application/json           the calibration wizard's requests
 helilab/<rig>/alive           liveliness  -                          present while the loop runs
@@ -50,7 +51,8 @@ _RIG_NAME = re.compile(r"^[a-z0-9][a-z0-9_\-]{0,62}$")
 SUFFIXES: dict[str, str] = {
     "telemetry": "telemetry", "status": "status", "health": "health", "event": "event",
     "config_changed": "config/changed", "joystick": "cmd/joystick", "reference": "cmd/reference",
-    "arm": "cmd/arm", "kill": "cmd/kill", "manoeuvre": "cmd/manoeuvre", "commands": "cmd/*", "config": "config", "design": "design",
+    "arm": "cmd/arm", "kill": "cmd/kill", "manoeuvre": "cmd/manoeuvre", "commands": "cmd/*", "config": "config",
+    "config_set": "config/set", "design": "design",
     "calibration": "calibration",
     "alive": "alive", "io_encoders": "io/encoders", "io_volts": "io/volts", "record_cmd": "record/cmd",
     "record_status": "record/status", "record_files": "record/files", "replay_cmd": "replay/cmd", "replay_status": "replay/status",
@@ -98,6 +100,7 @@ class RigKeys:
     manoeuvre: str = field(init=False)     # scripted take-off and landing
     commands: str = field(init=False)      # cmd/*: the loop's one command subscriber
     config: str = field(init=False)
+    config_set: str = field(init=False)    # configuration writes: the lease holder's alone
     design: str = field(init=False)
     calibration: str = field(init=False)
     alive: str = field(init=False)

@@ -135,9 +135,9 @@ def parse_manoeuvre(data: bytes, names: tuple[str, ...]) -> str:
     if len(data) > MAX_MANOEUVRE_BYTES:
         raise MessageError(f"manoeuvre: payload of {len(data)} bytes; at most {MAX_MANOEUVRE_BYTES}")
     obj = from_json(data, "manoeuvre")
-    if "name" not in obj or set(obj) - {"name", "epoch", "client"}:
+    if "name" not in obj or set(obj) - {"name", "epoch", "lease", "client"}:
         raise MessageError(f"manoeuvre: payload must be exactly {{\"name\": ...}} (with an optional lease "
-                           f"'epoch'), got entries {sorted(obj)[:6]}")
+                           f"'epoch' and 'lease' key), got entries {sorted(obj)[:6]}")
     name = obj["name"]
     if not isinstance(name, str) or name not in names:
         raise MessageError(f"manoeuvre: 'name' must be one of {list(names)}, got {name!r}")

@@ -171,7 +171,7 @@ def cmd_access(args: argparse.Namespace) -> int:
     from backend.access.service import AccessService
     from backend.access.tokens import lab_secret
     from backend.bus.session import open_session
-    from backend.cli.common import credentials, rig_key_of
+    from backend.cli.common import credentials, lease_secret, rig_key_of
     from backend.launch.processes import stop_event
 
     policy = lease_policy(args)          # checked before the database is opened
@@ -180,7 +180,7 @@ def cmd_access(args: argparse.Namespace) -> int:
     rigs = [rig_key_of(r) for r in args.rig]
     stop = stop_event()
     with open_session("client", args.listen, args.connect, credentials(args, "access")) as session:
-        svc = AccessService(session, db, rigs, secret, policy)
+        svc = AccessService(session, db, rigs, secret, policy, lease_secret=lease_secret(args))
         logging.getLogger("backend.cli").info("lease authority for %s: %g min slots, idle %g s, grace %g s, "
                                               "claim %g s", ", ".join(rigs), args.slot, args.idle, args.grace,
                                               policy.claim_after_s)

@@ -33,6 +33,15 @@ def credentials(args: argparse.Namespace, identity: str) -> tuple[str, str] | No
     return LabAccess.load(args.lab_config).credentials(identity)
 
 
+def lease_secret(args: argparse.Namespace) -> str:
+    """The lease secret of ``--lab-config`` (it makes each lease's key), or ``""`` on an open bus."""
+    if not getattr(args, "lab_config", None):
+        return ""
+    from backend.access.acl import LabAccess
+
+    return LabAccess.load(args.lab_config).lease_secret
+
+
 def rig_key_of(rig: str) -> str:
     """The bus name of a rig given by bundled name or file."""
     from backend.bus.keys import rig_key

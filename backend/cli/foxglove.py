@@ -28,14 +28,16 @@ def cmd_foxglove(args: argparse.Namespace) -> int:
     from backend.bus.session import open_session
     from backend.cli.common import credentials
     from backend.launch.processes import stop_event
+    from backend.foxglove.params import check_tuning
     from backend.foxglove.server import RigBridge
     from plant.params import load_rig
 
+    check_tuning(args.allow_tuning, bool(args.lab_config))      # before anything connects
     prm = load_rig(args.rig)
     rig = args.name or rig_key_of(args.rig)
     stop = stop_event()
     with open_session("client", args.listen, args.connect, credentials(args, "observer")) as session:
-        bridge = RigBridge(session, rig, prm, args.host, args.port, args.allow_tuning)
+        bridge = RigBridge(session, rig, prm, args.host, args.port, args.allow_tuning, signed_in=bool(args.lab_config))
         log.info("Foxglove WebSocket server for rig %r at ws://%s:%d (%s%s); in Foxglove: Open connection, "
                  "Foxglove WebSocket", rig, args.host, bridge.port,
                  "parameters settable" if args.allow_tuning else "read only",

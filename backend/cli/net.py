@@ -11,7 +11,7 @@ import time
 from pathlib import Path
 
 from backend.bus.session import DEFAULT_ENDPOINT, open_session
-from backend.cli.common import credentials, net_args, rig_key_of
+from backend.cli.common import credentials, lease_secret, net_args, rig_key_of
 from backend.launch.processes import child_argv, child_env, options, serving, stop_child, stop_event
 
 log = logging.getLogger("backend.cli")
@@ -55,7 +55,7 @@ def cmd_backend(args: argparse.Namespace) -> int:
     from backend.runtime.spec import backend_spec
     spec, mvar = backend_spec(args.rig, args.config, plant, args.mode, args.listen, args.connect,
                               args.rate, args.spin, args.seed, args.rt, args.log_level,
-                              credentials(args, "backend"), args.leases, args.sim_truth)
+                              credentials(args, "backend"), args.leases, args.sim_truth, lease_secret(args))
     return run_backend(spec, mvar)
 
 

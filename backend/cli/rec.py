@@ -11,7 +11,7 @@ from pathlib import Path
 
 from backend.bus.keys import REPLAY_PREFIX
 from backend.bus.session import open_session
-from backend.cli.common import credentials, net_args, rig_key_of
+from backend.cli.common import credentials, lease_secret, net_args, rig_key_of
 from backend.launch.processes import child_argv, child_env, options, serving, stop_child, stop_event
 from backend.launch.options import add_watcher_args
 
@@ -30,7 +30,7 @@ def cmd_record(args: argparse.Namespace) -> int:
     stop = stop_event()
     with open_session("client", args.listen, args.connect, credentials(args, "recorder")) as session:
         svc = RecorderService(session, rig_key_of(args.rig), Path(args.out), derive=recorder_channels(args.rig),
-                              leases=args.leases)
+                              leases=args.leases, lease_secret=lease_secret(args) if args.leases else None)
         if not args.service:
             log.info("writing %s", svc.start())
         else:

@@ -35,6 +35,22 @@ class ParameterError(ValueError):
     """A parameter set refused before it reaches the configuration service."""
 
 
+class TuningRefused(ValueError):
+    """``--allow-tuning`` on a lab whose rigs obey leases: refused at start."""
+
+    user_facing = True   # the command prints it and exits 2
+
+
+def check_tuning(allow_tuning: bool, signed_in: bool) -> None:
+    """Refuse ``--allow-tuning`` on a lab with sign-in: there a configuration change is the lease
+    holder's alone (``config/set`` with the lease's key), which the operator's console sends, and
+    Foxglove's bridge signs in as the read-only ``observer``. An open lab (no sign-in) may tune."""
+    if allow_tuning and signed_in:
+        raise TuningRefused("--allow-tuning: this lab signs its processes in and its rigs obey leases, so a "
+                            "configuration change is the lease holder's: tune in the console (Apply) while you "
+                            "hold the rig's lease; Foxglove serves this lab read only (drop --allow-tuning)")
+
+
 def _leaves(tree: dict[str, Any], prefix: str) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for key, value in tree.items():

@@ -6,8 +6,10 @@
   while a client subscribes to something.
 - The lab's configuration and design are Foxglove parameters (:mod:`backend.foxglove.params`),
   refreshed from ``config/changed``. Setting one needs ``allow_tuning``: the set goes to the
-  configuration service as a patch (the console's path and validation), and a refusal comes back
-  as a Foxglove status message with the service's error.
+  configuration service as a patch on ``config/set`` (the console's path and validation), and a
+  refusal comes back as a Foxglove status message with the service's error. On a lab with
+  sign-in (and so leases) tuning is refused at start: a change is the lease holder's, through
+  the console (:func:`backend.foxglove.params.check_tuning`).
 - A replay rig's pause, seek and speed are Foxglove playback control (``replay/cmd``).
 - Nothing arms, kills or flies: the server advertises no client publishing.
 
@@ -35,7 +37,7 @@ from backend.bus import keys
 from backend.bus.messages import MessageError, to_json
 from backend.bus.replies import LabError, NoAnswer, ask
 from backend.bus.schemas import ChannelSpec, channel_spec
-from backend.foxglove.params import ParameterError, lab_parameters, patch_from
+from backend.foxglove.params import ParameterError, check_tuning, lab_parameters, patch_from
 from backend.foxglove.rig import SCENE_SPEC, TF_SPEC, rig_channels
 from plant.params import HeliParams
 
@@ -60,10 +62,12 @@ class ServeError(RuntimeError):
 
 
 class RigBridge(ServerListener):
-    """A rig's bus served to Foxglove clients on ``host:port`` (0: any free port)."""
+    """A rig's bus served to Foxglove clients on ``host:port`` (0: any free port); ``signed_in``: the
+    lab signs its processes in (and its rigs obey leases), where ``allow_tuning`` is refused."""
 
     def __init__(self, session: zenoh.Session, rig: str, prm: HeliParams, host: str = "127.0.0.1", port: int = 8765,
-                 allow_tuning: bool = False) -> None:
+                 allow_tuning: bool = False, signed_in: bool = False) -> None:
+        check_tuning(allow_tuning, signed_in)
         self.session, self.keys, self.allow_tuning = session, keys.RigKeys(rig), allow_tuning
         self.ctx = Context()
         self._derive = rig_channels(prm, rig)
@@ -185,11 +189,13 @@ class RigBridge(ServerListener):
     # ---- configuration and replay (control thread) ------------------------------------------
 
     def _query_config(self, patch: dict[str, Any] | None) -> dict[str, Any] | None:
-        """The configuration service's reply (``{"set": patch}`` when given); raises
+        """The configuration service's reply (``{"set": patch}`` on ``config/set`` when given); raises
         :class:`MessageError` ``code: message (field)`` on a refusal, and on no answer to a patch."""
         try:
-            return ask(self.session, self.keys.config, {"set": patch} if patch is not None else None,
-                       QUERY_TIMEOUT_S, "the configuration service")
+            if patch is None:
+                return ask(self.session, self.keys.config, None, QUERY_TIMEOUT_S, "the configuration service")
+            return ask(self.session, self.keys.config_set, {"set": patch}, QUERY_TIMEOUT_S,
+                       "the configuration service")
         except NoAnswer:
             if patch is None:
                 return None

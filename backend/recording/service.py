@@ -8,6 +8,7 @@ one fresh derivation per session, run on the writer's thread.
 from __future__ import annotations
 
 import datetime as _dt
+import hmac
 import json
 import logging
 import threading
@@ -20,6 +21,7 @@ import zenoh
 
 from backend.bus import keys
 from backend.bus.camera import image_time
+from backend.bus.commands import lease_key
 from backend.bus.messages import MAX_QUERY_BYTES, MessageError, encoding, from_json, parse_bounded, to_json
 from backend.bus.replies import LabError, ask
 from backend.bus.telemetry import telemetry_time
@@ -103,13 +105,17 @@ class RecorderService:
 
     It follows ``access/lease``: each recording's metadata holds the operator, group and epoch of
     the lease in force at its start, and a recording ends when the rig is granted to someone else.
-    With ``leases``, a command must carry the current lease's ``epoch`` (an operator's console);
-    any other is refused with ``record/status`` ``error`` ``{"code": "no_lease", ...}``.
+    With ``leases``, a command must carry the current lease's ``epoch`` (an operator's console),
+    and with ``lease_secret`` (the lab file's) that lease's ``lease`` key too
+    (:func:`backend.bus.commands.lease_key`); any other is refused with ``record/status``
+    ``error`` ``{"code": "no_lease", ...}``.
     """
 
     def __init__(self, session: zenoh.Session, rig: str, out_dir: Path,
-                 derive: Callable[[], Derive] | None = None, leases: bool = False) -> None:
+                 derive: Callable[[], Derive] | None = None, leases: bool = False,
+                 lease_secret: str | None = None) -> None:
         self.session, self.rig, self.out_dir, self.leases = session, rig, Path(out_dir), leases
+        self.lease_secret = lease_secret
         self._derive = derive or (lambda: None)      # a new derivation for each session
         self.recorder: McapRecorder | None = None
         self.last_messages = 0
@@ -145,6 +151,12 @@ class RecorderService:
                 held = f"lease {lease['epoch']} ({lease['state']})" if lease else "no lease yet"
                 self._refuse("no_lease", f"record: only the holder of the rig's lease may start or stop a "
                                          f"recording; the command carries epoch {str(epoch)[:20]}, the rig has {held}")
+                return
+            key = obj.get("lease")
+            if self.lease_secret is not None and not (isinstance(key, str) and key.isascii() and hmac.compare_digest(
+                    key, lease_key(self.lease_secret, self.rig, epoch))):
+                self._refuse("no_lease", f"record: only the holder of the rig's lease may start or stop a recording; "
+                                         f"the command carries no key of lease {epoch}")
                 return
         threading.Thread(target=self.start if obj.get("start") is True else self.stop, daemon=True).start()
 

@@ -24,7 +24,7 @@ reset      forget every step's result                                      —
 =========  ==============================================================  ===================
 
 Bad payloads get ``malformed``; where leases are enforced every request but ``state`` must
-carry the lease's ``epoch`` (``no_lease``). Replies: ``{"ok": true, "state": {...}}`` (and
+carry the lease's ``epoch`` and ``lease`` key (``no_lease``). Replies: ``{"ok": true, "state": {...}}`` (and
 ``review`` for review and save), or the bus's one error reply (:func:`backend.bus.replies.error_reply`,
 through ``reply_err``) ``{"ok": false, "error": {"code", "field", "message"}}``.
 """
@@ -76,7 +76,7 @@ class Calibrator:
     Parameters
     ----------
     service : the configuration service (``design``, ``design_for(params)``, ``install(design, patch)``,
-        ``loop_request(kind)``, ``lease_epoch``)
+        ``loop_request(kind)``, ``lease``: a :class:`~backend.bus.commands.LeaseCheck`, or None)
     rig_file : the rig file a save writes
     event : publishes an event message (dict) on the rig's ``event`` key
     """
@@ -153,17 +153,17 @@ class Calibrator:
     def answer(self, body: dict[str, Any]) -> dict[str, Any]:
         """The reply to one decoded request (raises :class:`CalibrationError` for a refusal)."""
         do = body.get("do", "state")
-        known = {"do", "step", "seconds", "who", "epoch"}
+        known = {"do", "step", "seconds", "who", "epoch", "lease"}
         if not isinstance(do, str) or set(body) - known:
             raise CalibrationError("malformed", f"calibration: expected keys among {sorted(known)}, "
                                    f"got {sorted(body)[:8]}")
         handler = getattr(self, f"_do_{do}", None) if do.isidentifier() else None
         if handler is None:
             raise CalibrationError("malformed", f"calibration: unknown request {do[:40]!r}", "do")
-        epoch = self.service.lease_epoch
-        if do != "state" and epoch is not None and body.get("epoch") != epoch:
-            raise CalibrationError("no_lease", f"only the holder of the rig's lease may calibrate (lease {epoch})",
-                                   "epoch")
+        lease = self.service.lease
+        why = lease.refusal(body.get("epoch"), body.get("lease")) if do != "state" and lease is not None else ""
+        if why:
+            raise CalibrationError("no_lease", f"only the holder of the rig's lease may calibrate: {why}", "lease")
         with self._req_lock:
             self.update()
             extra = handler(body) or {}

@@ -31,7 +31,7 @@ from typing import Any, Callable, Protocol
 
 import numpy as np
 
-from backend.bus.commands import MAX_COMMAND_BYTES, Command, Rejected, parse_command
+from backend.bus.commands import MAX_COMMAND_BYTES, Command, LeaseCheck, Rejected, parse_command
 from backend.bus.telemetry import pack_telemetry
 from backend.control.faults import (F_DEADMAN, F_KILLED, F_PLANT_FAULT, F_PLANT_TIMEOUT, F_STALLED,
                                     fault_names)
@@ -128,9 +128,10 @@ class RealtimeLoop:
         self.drops = DropCounter(log)            # command payloads that did not decode, by key
         self.rejected: dict[str, int] = {}       # rejected commands by kind, since start
         self._pending: dict[str, tuple[int, str, str]] = {}   # kind -> (count, last error, code) unpublished
-        # the lease the rig obeys (helilab access): None where leases are not enforced, -1 before
-        # the first; every command but kill must then carry the current lease's epoch
-        self.lease_epoch: int | None = None
+        # the lease the rig obeys (helilab access): None where leases are not enforced; every
+        # command but kill must then carry the current lease's epoch and key (its subscriber
+        # makes the key once per epoch: the tick only compares)
+        self.lease: LeaseCheck | None = None
         self._last_rejected_event: dict[str, float] = {}
         self.seq = 0
         self.stop_requested = False
@@ -184,10 +185,10 @@ class RealtimeLoop:
     def _apply(self, cmd: Command | Rejected, now: float) -> None:
         if isinstance(cmd, Rejected):
             self._reject(cmd.kind, cmd.error, cmd.code)
-        elif self.lease_epoch is not None and cmd.kind != "kill" and cmd.epoch != self.lease_epoch:
+        elif self.lease is not None and cmd.kind != "kill" and (why := self.lease.refusal(cmd.epoch, cmd.lease)):
             # stopping is always allowed; everything else only to the lease's holder
-            self._reject(cmd.kind, f"{cmd.kind}: no_lease: the command carries epoch {cmd.epoch}, the rig's "
-                                   f"lease is {self.lease_epoch}", "no_lease")
+            self._reject(cmd.kind, f"{cmd.kind}: no_lease: only the holder of the rig's lease may send it: {why}",
+                         "no_lease")
         elif cmd.kind == "joystick":
             self.commands.on_joystick(cmd.x, cmd.y, cmd.held, now, cmd.sender)
         elif cmd.kind == "reference":

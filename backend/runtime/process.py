@@ -15,7 +15,7 @@ from typing import Any, Callable
 import zenoh
 
 from backend.bus import keys
-from backend.bus.commands import LEASE_KEY_SUFFIX, MAX_COMMAND_BYTES, lease_epoch
+from backend.bus.commands import LEASE_KEY_SUFFIX, MAX_COMMAND_BYTES, LeaseCheck
 from backend.bus.messages import encoding, to_json
 from backend.bus.telemetry import TELEMETRY_ENCODING
 from backend.bus.logs import configure_logging
@@ -46,21 +46,17 @@ class ZenohLoopBus:
         self._sub: Any = None
         self._kill_sub: Any = None
 
-    def attach(self, loop: RealtimeLoop, leases: bool = False) -> None:
+    def attach(self, loop: RealtimeLoop, leases: bool = False, lease_secret: str = "") -> None:
         """Commands queue in Zenoh (a ring: under a flood the oldest go, and no Python runs
         on the bus's threads for them); the loop takes at most a budget of them each tick.
         A kill also sets the loop's flag from its own subscriber, so no flood can delay it.
-        With ``leases``, the loop follows the lease authority's epoch too."""
+        With ``leases``, the loop follows the lease authority's epoch too, and the key of each
+        epoch is made here, on the lease subscriber's thread, from ``lease_secret``."""
         self._sub = self.session.declare_subscriber(self.keys.commands, zenoh.handlers.RingChannel(COMMAND_QUEUE))
         if leases:
-            loop.lease_epoch = -1            # no lease yet: only kill is accepted
-
-            def on_lease(sample: zenoh.Sample) -> None:
-                epoch = lease_epoch(sample.payload.to_bytes()[:65536])
-                if epoch is not None:
-                    loop.lease_epoch = epoch  # one assignment: safe from this thread
-
-            self._lease_sub = self.session.declare_subscriber(self.keys.key(LEASE_KEY_SUFFIX), on_lease)
+            check = loop.lease = LeaseCheck(lease_secret, self.keys.rig)   # no lease yet: only kill passes
+            self._lease_sub = self.session.declare_subscriber(
+                self.keys.key(LEASE_KEY_SUFFIX), lambda s: check.heard(s.payload.to_bytes()[:65536]))
 
         def on_kill(sample: zenoh.Sample) -> None:      # a Zenoh thread: set a property, nothing else
             loop.kill_requested = True
@@ -128,7 +124,7 @@ def loop_main(spec: LoopSpec, control: Any) -> None:
                             CommandState(spec.deadman_s), spin_s=0.0008 if spec.spin else 0.0,
                             control=control, stall_s=spec.plant_timeout_s if plant.realtime else None)
         loop_ref.append(loop)
-        bus.attach(loop, spec.leases)
+        bus.attach(loop, spec.leases, spec.lease_secret)
         token = session.liveliness().declare_token(rig_keys.alive)
         control.send(("started", priority, 0))
         # everything built so far lives as long as the loop: keep the collector off it, so

@@ -9,9 +9,11 @@ It also serves the calibration wizard (``calibration``, :mod:`backend.runtime.ca
 its measurements are made here from the loop's telemetry, and a saved calibration's design
 reaches the loop exactly as a configuration change does.
 
-Query payloads (JSON): none -> the active configuration and design; ``{"set": patch}`` ->
-apply; ``{"preview": patch}`` on ``design`` -> design and predicted step responses, nothing
-applied. Replies: ``{"ok": true, "config": .., "design": .., "applied_seq": ..}`` or the bus's one
+Query payloads (JSON): none on ``config`` -> the active configuration and design (a ``set``
+there is refused: reads and writes are different keys, so the router can keep writes to the
+console); ``{"set": patch}`` on ``config/set`` -> apply, where leases are enforced only with the
+lease's ``epoch`` and ``lease`` key; ``{"preview": patch}`` on ``design`` -> design and predicted
+step responses, nothing applied. Replies: ``{"ok": true, "config": .., "design": .., "applied_seq": ..}`` or the bus's one
 error reply (:mod:`backend.bus.replies`, through ``reply_err``) ``{"ok": false, "error": {"code",
 "field", "message"}}``.
 """
@@ -30,7 +32,7 @@ from typing import Any
 import zenoh
 
 from backend.bus import keys
-from backend.bus.commands import LEASE_KEY_SUFFIX, lease_epoch
+from backend.bus.commands import LEASE_KEY_SUFFIX, LeaseCheck
 from backend.bus.design_wire import design_to_dict
 from backend.bus.messages import MessageError, encoding, to_json
 from backend.bus.replies import LabError, answer, serve
@@ -67,7 +69,7 @@ class ConfigService:
             collections.OrderedDict()
         self._previews_lock = threading.Lock()
         self.version = 0
-        self.lease_epoch: int | None = None     # set (from access/lease) where leases are enforced
+        self.lease: LeaseCheck | None = None    # set (fed by access/lease) where leases are enforced
 
     def current(self) -> dict[str, Any]:
         d = self.design
@@ -169,26 +171,38 @@ class ConfigService:
         self.version += 1
         return True
 
-    def request(self, body: dict[str, Any], preview_only: bool) -> dict[str, Any]:
-        """The reply to one decoded query; raises :class:`LabError` for a refusal (nothing applied)."""
-        if preview_only:
+    def request(self, body: dict[str, Any], kind: str) -> dict[str, Any]:
+        """The reply to one decoded query on ``kind`` (``config``, ``config/set`` or ``design``);
+        raises :class:`LabError` for a refusal (nothing applied)."""
+        if kind == "design":
             return self.preview(body.get("preview", body.get("set", {})))
+        if kind == "config/set":
+            return self.set(body)
         if "set" in body:
-            if self.lease_epoch is not None and body.get("epoch") != self.lease_epoch:
-                raise LabError("only the holder of the rig's lease may change its configuration "
-                               f"(lease {self.lease_epoch})", "epoch", "no_lease")
-            return self.apply(body["set"])
+            raise MessageError("config: a read, never a change: send {'set': patch} to config/set "
+                               "(the lease holder's console does)", "set")
         if not body:
             return self.current()
-        raise MessageError(f"config: expected {{}} or {{'set': patch}}, got keys {sorted(body)[:8]}")
+        raise MessageError(f"config: expected {{}}, got keys {sorted(body)[:8]}")
 
-    def answer(self, payload: bytes, preview_only: bool) -> tuple[bool, bytes]:
-        """The reply to one query payload: (ok, JSON bytes). Never raises.
+    def set(self, body: dict[str, Any]) -> dict[str, Any]:
+        """``config/set``: ``{"set": patch}``, with the lease's ``epoch`` and ``lease`` key where enforced."""
+        extra = set(body) - {"set", "epoch", "lease"}
+        if "set" not in body or extra:
+            raise MessageError(f"config/set: expected {{'set': patch, 'epoch', 'lease'}}, got keys {sorted(body)[:8]}")
+        why = self.lease.refusal(body.get("epoch"), body.get("lease")) if self.lease is not None else ""
+        if why:
+            raise LabError(f"only the holder of the rig's lease may change its configuration: {why}", "lease",
+                           "no_lease")
+        return self.apply(body["set"])
+
+    def answer(self, payload: bytes, kind: str = "config") -> tuple[bool, bytes]:
+        """The reply to one query payload on ``kind`` (see :meth:`request`): (ok, JSON bytes). Never raises.
 
         Bad input gets its documented code (``malformed`` for a payload that is not a bounded
         JSON object); ``internal`` is left for bugs, and then nothing was applied.
         """
-        ok, data, _ = answer(payload, lambda body: self.request(body, preview_only), "config")
+        ok, data, _ = answer(payload, lambda body: self.request(body, kind), "config")
         return ok, data
 
 
@@ -198,10 +212,11 @@ def answer_calibration(calibrator: Calibrator, payload: bytes) -> tuple[bool, by
     return ok, data
 
 
-def serve_config(session: zenoh.Session, k: keys.RigKeys, service: ConfigService) -> tuple[Any, Any]:
-    """The rig's ``config`` (apply) and ``design`` (preview) queryables, answered by ``service``."""
-    return (serve(session, k.config, lambda body: service.request(body, False), "config", REPLY_ENCODING),
-            serve(session, k.design, lambda body: service.request(body, True), "config", REPLY_ENCODING))
+def serve_config(session: zenoh.Session, k: keys.RigKeys, service: ConfigService) -> tuple[Any, ...]:
+    """The rig's ``config`` (read), ``config/set`` (apply) and ``design`` (preview) queryables,
+    answered by ``service``."""
+    return tuple(serve(session, key, lambda body, kind=kind: service.request(body, kind), "config", REPLY_ENCODING)
+                 for key, kind in ((k.config, "config"), (k.config_set, "config/set"), (k.design, "design")))
 
 
 def run_backend(spec: LoopSpec, measurement_var: Any, stop: threading.Event | None = None) -> int:
@@ -221,21 +236,16 @@ def run_backend(spec: LoopSpec, measurement_var: Any, stop: threading.Event | No
         k = keys.RigKeys(spec.rig)
         changed = session.declare_publisher(k.config_changed, encoding=encoding("json", "ConfigChanged"))
         service = ConfigService(spec.design, parent, measurement_var, lambda obj: changed.put(to_json(obj)))
-        q1, q2 = serve_config(session, k, service)
+        queryables = serve_config(session, k, service)
         events = session.declare_publisher(k.event, encoding=encoding("json", "Event"))
         calibrator = Calibrator(service, spec.rig_file, lambda obj: events.put(to_json(obj)))
         tel_sub = session.declare_subscriber(k.telemetry, lambda s: calibrator.on_telemetry(s.payload.to_bytes()))
-        q3 = serve(session, k.calibration, calibrator.answer, "calibration", CALIBRATION_ENCODING)
+        queryables += (serve(session, k.calibration, calibrator.answer, "calibration", CALIBRATION_ENCODING),)
         lease_sub = None
-        if spec.leases:
-            service.lease_epoch = -1
-
-            def on_lease(sample: zenoh.Sample) -> None:
-                epoch = lease_epoch(sample.payload.to_bytes()[:65536])
-                if epoch is not None:
-                    service.lease_epoch = epoch
-
-            lease_sub = session.declare_subscriber(k.key(LEASE_KEY_SUFFIX), on_lease)
+        if spec.leases:                      # the key of each epoch made once, as it is heard
+            check = service.lease = LeaseCheck(spec.lease_secret, spec.rig)
+            lease_sub = session.declare_subscriber(k.key(LEASE_KEY_SUFFIX),
+                                                   lambda s: check.heard(s.payload.to_bytes()[:65536]))
         log.info("rig %r flying at %g Hz on the %s plant, scheduling %s", spec.rig,
                  spec.design.config.rate_hz, spec.plant, priority)
         try:
@@ -243,9 +253,8 @@ def run_backend(spec: LoopSpec, measurement_var: Any, stop: threading.Event | No
                 stop.wait(0.2)
                 calibrator.tick()
         finally:
-            q1.undeclare()
-            q2.undeclare()
-            q3.undeclare()
+            for q in queryables:
+                q.undeclare()
             tel_sub.undeclare()
             if lease_sub is not None:
                 lease_sub.undeclare()

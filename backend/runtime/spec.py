@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -32,7 +32,8 @@ class LoopSpec:
     deadman_s: float = 0.5
     log_level: str = "info"
     auth: tuple[str, str] | None = None   # (user, password) the sessions sign in to the router with
-    leases: bool = False          # obey the lease authority: commands must carry the lease's epoch
+    leases: bool = False          # obey the lease authority: writes must carry the lease's epoch and key
+    lease_secret: str = field(default="", repr=False)   # the lab file's: it makes each lease's key
     rig_file: str = ""            # the rig file the design was read from (a calibration writes it)
 
 
@@ -40,11 +41,12 @@ def backend_spec(rig: str, config: str | None, plant: str, mode: str, listen: li
                  rate: float | None = None, spin: bool = False, seed: int = 0,
                  realtime: bool = False, log_level: str = "info",
                  auth: tuple[str, str] | None = None, leases: bool = False,
-                 sim_truth: str | None = None) -> tuple[LoopSpec, np.ndarray]:
+                 sim_truth: str | None = None, lease_secret: str = "") -> tuple[LoopSpec, np.ndarray]:
     """Design at start-up (a bad file fails here, before anything moves) and the loop's spec.
 
     ``sim_truth``: a rig file the simulated plant flies instead of ``rig`` (with its ``[sim]``
     imbalance and noise, :func:`plant.rigfile.load_sim_truth`): a rig whose file is off.
+    ``lease_secret``: the lab file's (an open bus has none: its keys are the empty secret's).
     """
     sim_config = SimConfig(seed=seed)
     if sim_truth:
@@ -58,6 +60,6 @@ def backend_spec(rig: str, config: str | None, plant: str, mode: str, listen: li
     design = cached_design(params, cfg, mvar)     # as load_design, remembered if HELILAB_DESIGN_CACHE is set
     spec = LoopSpec(rig=rig_key(design.params.name), design=design, plant=plant, mode=mode,
                     listen=tuple(listen), connect=tuple(connect), spin=spin, sim_config=sim_config,
-                    realtime=realtime, log_level=log_level, auth=auth, leases=leases,
+                    realtime=realtime, log_level=log_level, auth=auth, leases=leases, lease_secret=lease_secret,
                     rig_file=str(rig_path(rig).resolve()))
     return spec, mvar

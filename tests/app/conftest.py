@@ -153,7 +153,7 @@ class Lab:
             ok, reply = self.client.query(SHARED_RIG.calibration, {"do": "reset", **epoch}, timeout=30)
             assert ok, f"the shared rig's calibration was not reset: {reply}"
         if self.config()["config"] != self.initial:
-            ok, reply = self.client.query(SHARED_RIG.config, {"set": self.initial}, timeout=60)
+            ok, reply = self.client.query(SHARED_RIG.config_set, {"set": self.initial}, timeout=60)
             assert ok, f"the shared rig's configuration was not restored: {reply}"
 
     def _stop(self) -> str:

@@ -46,8 +46,8 @@ def recorded(tmp_path_factory, bus_tier):
         c.put(keys.RigKeys("default").arm, {})
         c.hold(keys.RigKeys("default").reference, {"edot_c": 0.3}, 1.5)
         c.hold(keys.RigKeys("default").joystick, {"x": 0.4, "y": -0.2, "held": True}, 1.0)
-        c.query(keys.RigKeys("default").config, {"set": {"mode": "lqr"}})
-        c.query(keys.RigKeys("default").config, {"set": {"lqr": {"r": [0, 1]}}})       # rejected
+        c.query(keys.RigKeys("default").config_set, {"set": {"mode": "lqr"}})
+        c.query(keys.RigKeys("default").config_set, {"set": {"lqr": {"r": [0, 1]}}})       # rejected
         time.sleep(0.5)
         log = stop(rec)                                   # SIGINT: a clean stop
         path = Path(re.search(r"writing (\S+\.mcap)", log).group(1))

@@ -107,7 +107,7 @@ def test_replay_republishes_every_telemetry_value_exactly(recorded):
         except TimeoutError:
             pass                               # the comparison below says what is missing
         assert got == expected
-        ok, reply = c.query(keys.RigKeys(rig).config, {"set": {"mode": "pd"}})
+        ok, reply = c.query(keys.RigKeys(rig).config_set, {"set": {"mode": "pd"}})
         assert not ok and "accepts no commands" in reply["error"]["message"]
         ok, reply = c.query(keys.RigKeys(rig).config)
         assert ok and reply["config"]["mode"] == "lqr_i"

@@ -92,7 +92,7 @@ def test_reference_and_joystick_move_the_closed_loop(lab):
 def test_bad_configuration_is_rejected_while_the_loop_flies(lp, payload, code, field):
     ok0, before = lp.query(lp.keys.config)
     seq0 = lp.latest().seq
-    ok, reply = lp.query(lp.keys.config, payload)
+    ok, reply = lp.query(lp.keys.config_set, payload)
     assert not ok and reply["ok"] is False
     assert reply["error"]["code"] == code and reply["error"]["field"] == field
     assert reply["error"]["message"]
@@ -104,12 +104,12 @@ def test_bad_configuration_is_rejected_while_the_loop_flies(lp, payload, code, f
 
 def test_good_configuration_is_applied_with_new_gains(lab):
     c = lab.client
-    ok, reply = c.query(keys.RigKeys(RIG).config, {"set": {"lqr_i": {"q": [20, 10, 100, 10, 100]}}})
+    ok, reply = c.query(keys.RigKeys(RIG).config_set, {"set": {"lqr_i": {"q": [20, 10, 100, 10, 100]}}})
     assert ok, reply
     K = np.array(reply["design"]["lqr_i"]["K"])
     assert K[1, 0] > 4.4              # heavier pitch weight, larger pitch gain
     assert reply["applied_seq"] > 0
-    ok, reply = c.query(keys.RigKeys(RIG).config, {"set": {"mode": "lqr", "estimator": "full"}})
+    ok, reply = c.query(keys.RigKeys(RIG).config_set, {"set": {"mode": "lqr", "estimator": "full"}})
     assert ok and reply["config"]["mode"] == "lqr"
     time.sleep(0.2)
     tm = c.latest()

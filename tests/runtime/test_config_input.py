@@ -33,9 +33,9 @@ def service(default_design):
     return ConfigService(default_design, ImmediateLoop(), None, lambda obj: None)
 
 
-def ask(service, payload: bytes | dict, preview: bool = False) -> tuple[bool, dict]:
+def ask(service, payload: bytes | dict, kind: str = "config/set") -> tuple[bool, dict]:
     data = payload if isinstance(payload, bytes) else json.dumps(payload).encode()
-    ok, reply = service.answer(data, preview)
+    ok, reply = service.answer(data, kind)
     return ok, json.loads(reply)
 
 
@@ -65,9 +65,9 @@ def test_bad_input_gets_its_code_and_nothing_is_applied(service, payload, code, 
     ok, reply = ask(service, payload)
     assert not ok and reply["error"]["code"] == code and reply["error"]["field"] == field, reply
     assert service.design is before and service.control.sent == []
-    ok, now = ask(service, b"")                 # and the queryable keeps answering
+    ok, now = ask(service, b"", "config")       # and the queryable keeps answering
     assert ok and now["version"] == 0
-    ok, _ = ask(service, payload, preview=True)
+    ok, _ = ask(service, payload, "design")
     assert not ok
 
 

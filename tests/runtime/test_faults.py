@@ -143,7 +143,7 @@ def test_a_flood_of_invalid_commands_is_aggregated_and_the_loop_keeps_its_rate(l
         "poles-no-conjugate", "patch-100000-deep"])
 def test_bad_configuration_is_refused_and_nothing_changes(lp, patch, code, field):
     before = config_now(lp)
-    ok, reply = lp.query(lp.keys.config, patch)
+    ok, reply = lp.query(lp.keys.config_set, patch)
     assert not ok and reply["error"]["code"] == code and reply["error"]["field"] == field, reply
     after = config_now(lp)
     assert after["config"] == before["config"] and after["version"] == before["version"]
@@ -155,10 +155,10 @@ def test_bad_configuration_is_refused_and_nothing_changes(lp, patch, code, field
 
 def test_complex_observer_poles_fly(lp):
     poles = [[-20, 5], [-20, -5], -30, -35, -40, -45]
-    ok, reply = lp.query(lp.keys.config, {"set": {"estimator": "full", "observer": {"poles_full": poles}}})
+    ok, reply = lp.query(lp.keys.config_set, {"set": {"estimator": "full", "observer": {"poles_full": poles}}})
     assert ok, reply
     wait_for(lambda: lp.latest().estimator == "full", 20, "the full observer flying")
-    ok, reply = lp.query(lp.keys.config, {"set": {"estimator": "derivative", "observer": {"poles_full": []}}})
+    ok, reply = lp.query(lp.keys.config_set, {"set": {"estimator": "derivative", "observer": {"poles_full": []}}})
     assert ok
     alive_and_safe(lp)
 

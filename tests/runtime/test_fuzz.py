@@ -109,10 +109,10 @@ def service(default_design):
 @settings(max_examples=60, deadline=None, suppress_health_check=QUIET)
 @given(body=st.one_of(entry_patches.map(lambda p: {"set": p}), st.dictionaries(st.text(max_size=8), json_values,
                                                                                max_size=3)),
-       preview=st.booleans())
-def test_every_configuration_reply_is_ok_or_a_documented_code(service, body, preview):
+       kind=st.sampled_from(("config", "config/set", "design")))
+def test_every_configuration_reply_is_ok_or_a_documented_code(service, body, kind):
     before = service.design
-    ok, data = service.answer(dumps(body), preview)
+    ok, data = service.answer(dumps(body), kind)
     reply = json.loads(data)
     if ok:
         assert reply["ok"] is True
