@@ -16,27 +16,42 @@ TESS = Account("tess", "ta", "", "tok-t")
 LEASED = {"state": "leased", "operator": "alice", "epoch": 7, "time_left_s": 600.0, "queue": ["bob", "carl"]}
 
 
+def key_of(epoch: int) -> str:
+    return f"key-of-{epoch}"
+
+
 class FakeRig:
-    """What ClientLink forwards to: records each command with its epoch."""
+    """What ClientLink forwards to: records each command with its epoch and lease key; the lease
+    authority gives the key of the current lease to its operator alone (``keys_asked``)."""
 
     def __init__(self, lease: dict) -> None:
-        self.lease, self.sent, self.asked = lease, [], []
+        self.lease, self.sent, self.asked, self.keys_asked = lease, [], [], []
 
     @property
     def lease_epoch(self):
         return self.lease.get("epoch") if self.lease else None
 
-    def arm(self, who, epoch=None): self.sent.append(("arm", epoch))
-    def kill(self, who, epoch=None): self.sent.append(("kill", epoch))
-    def manoeuvre(self, name, epoch=None): self.sent.append(("manoeuvre", epoch))
-    def record(self, start, epoch=None): self.sent.append(("record", epoch))
-    def joystick(self, x, y, held, epoch=None): self.sent.append(("joystick", epoch))
+    def arm(self, who, epoch=None, lease=None): self.sent.append(("arm", epoch, lease))
+    def kill(self, who, epoch=None): self.sent.append(("kill", epoch, None))
+    def manoeuvre(self, name, epoch=None, lease=None): self.sent.append(("manoeuvre", epoch, lease))
+    def record(self, start, epoch=None, lease=None): self.sent.append(("record", epoch, lease))
+    def joystick(self, x, y, held, epoch=None, lease=None): self.sent.append(("joystick", epoch, lease))
 
-    def set_config(self, patch, epoch=None):
-        self.sent.append(("config", epoch))
+    def set_config(self, patch, epoch=None, lease=None):
+        self.sent.append(("config", epoch, lease))
+        return {"ok": True}
+
+    def calibration(self, body, epoch=None, lease=None):
+        self.sent.append(("calibration", epoch, lease))
         return {"ok": True}
 
     def request(self, token, do, **kw):
+        if do == "lease_key":
+            self.keys_asked.append(token)
+            lease = self.lease
+            if lease.get("state") != "leased" or token != f"tok-{lease.get('operator', '')[:1]}":
+                return {"ok": False, "error": {"code": "role", "message": "not the operator"}}
+            return {"ok": True, "epoch": lease["epoch"], "lease_key": key_of(lease["epoch"])}
         self.asked.append((token, do, kw))
         return {"ok": True}
 
@@ -84,14 +99,17 @@ def test_a_command_passes_only_for_a_role_that_may_send_it_and_carries_the_epoch
                                                                                    passes, epoch):
     rig = FakeRig(lease)
     send(ClientLink(rig, account, Inline()))
-    assert rig.sent == ([(kind, epoch)] if passes else [])
+    key = key_of(epoch) if epoch is not None and kind != "kill" else None   # a kill needs no lease
+    assert rig.sent == ([(kind, epoch, key)] if passes else [])
+    assert rig.keys_asked == (["tok-a"] if passes and key else [])            # a spectator never asks
 
 
 @pytest.mark.parametrize("kind,send", COMMANDS)
 def test_a_ta_who_does_not_fly_may_kill_and_nothing_else(kind, send):
     rig = FakeRig(LEASED)
     send(ClientLink(rig, TESS, Inline()))
-    assert rig.sent == ([("kill", 7)] if kind == "kill" else [])
+    assert rig.sent == ([("kill", 7, None)] if kind == "kill" else [])
+    assert rig.keys_asked == []                             # a TA not flying never asks for the key
     assert [a[1] for a in rig.asked] == (["kill"] if kind == "kill" else [])     # audited by the authority
 
 
@@ -194,7 +212,7 @@ class MovingLease(FakeRig):
 def test_a_command_takes_its_role_and_epoch_from_one_read_of_the_lease(send):
     rig = MovingLease()
     send(ClientLink(rig, ALICE, Inline(), clock=Now()))
-    assert [epoch for _, epoch in rig.sent] == [LEASED["epoch"]], rig.sent    # never the landing's 8
+    assert [epoch for _, epoch, _ in rig.sent] == [LEASED["epoch"]], rig.sent    # never the landing's 8
 
 
 @pytest.mark.parametrize("account,replay,passes", [(None, False, True), (ALICE, False, False), (TESS, False, False),
@@ -214,3 +232,19 @@ def test_replay_commands_pass_on_an_open_console_or_to_a_replays_signed_in_watch
     assert sent == ([{"pause": True}] if passes else [])
     with pytest.raises(AttributeError):
         link.signin                                           # not passed on to a browser's link
+
+
+def test_the_operators_key_is_asked_once_per_epoch_and_never_kept_for_another():
+    rig, now = FakeRig(LEASED), Now()
+    link = ClientLink(rig, ALICE, Inline(), clock=now)
+    for _ in range(3):
+        link.arm()
+        link.joystick(0.1, 0.0, True)
+    assert rig.keys_asked == ["tok-a"] and {s[2] for s in rig.sent} == {key_of(7)}
+    rig.lease = {**LEASED, "epoch": 9}                       # a new lease of hers: its own key
+    link.arm()
+    assert rig.keys_asked == ["tok-a"] * 2 and rig.sent[-1] == ("arm", 9, key_of(9))
+    rig.request = lambda token, do, **kw: {"ok": True, "epoch": 10, "lease_key": key_of(10)}
+    rig.lease = {**LEASED, "epoch": 11}                      # the authority answers for another epoch
+    link.arm()
+    assert rig.sent[-1] == ("arm", 11, None)                 # sent without a key: the rig refuses it

@@ -156,7 +156,7 @@ def test_the_simulators_truth_refuses_bad_sim_entries(tmp_path, sim):
 # --- requests, against a service that is not there --------------------------------------------
 class FakeService:
     def __init__(self, design) -> None:
-        self.design, self.lease_epoch, self.asked = design, None, []
+        self.design, self.lease, self.asked = design, None, []
 
     def loop_request(self, kind: str):
         self.asked.append(kind)
@@ -226,13 +226,23 @@ def test_what_is_refused_while_armed_disarmed_moving_or_in_another_mode(design):
 
 
 def test_leases_are_obeyed(design):
+    from backend.bus.commands import LeaseCheck, lease_key
+
     svc = FakeService(design)
-    svc.lease_epoch = 4
+    svc.lease = LeaseCheck("the lab's secret", "default")
+    svc.lease.heard(b'{"state": "leased", "epoch": 4}')
     cal = Calibrator(svc, "/nowhere/rig.toml", lambda ev: None)
     feed(cal, 1.2, armed=False, e=-0.5149)
     assert ask(cal, {})[0]                                  # anyone may look
-    assert ask(cal, {"do": "zero", "epoch": 3})[1]["error"]["code"] == "no_lease"
-    assert ask(cal, {"do": "zero", "epoch": 4})[0]
+    for bad in ({"epoch": 3, "lease": lease_key("the lab's secret", "default", 3)},   # an old lease's
+                {"epoch": 4},                                                        # the public epoch alone
+                {"epoch": 4, "lease": lease_key("a guess", "default", 4)},
+                {"epoch": 4, "lease": lease_key("the lab's secret", "other", 4)}):   # another rig's
+        reply = ask(cal, {"do": "zero", **bad})[1]
+        assert reply["error"]["code"] == "no_lease", bad
+    assert svc.asked == []                                  # nothing done
+    assert ask(cal, {"do": "zero", "epoch": 4, "lease": lease_key("the lab's secret", "default", 4)})[0]
+    assert svc.asked == ["zero"]
 
 
 def test_a_measurement_in_feed_forward_gives_the_mean_volts_and_save_needs_a_landing(design, tmp_path):
