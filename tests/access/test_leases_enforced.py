@@ -2,8 +2,8 @@
 
 A real lab under access control: the router, ``helilab backend --leases``, the lease authority
 (``helilab access``), ``helilab record --service --leases``, and clients signed in as the console
-and an observer. A command without the current lease's epoch changes nothing; a recording starts
-and stops only with the lease's epoch, its metadata names the operator and the lease, its
+and an observer. A command without the current lease's epoch and key changes nothing (the public
+epoch alone neither); a recording starts and stops only with the lease's epoch and key, its metadata names the operator and the lease, its
 ``access/event`` channel holds the lease authority's audit entries, and the console lists and
 downloads it. One lab for the module: each test starts with the rig free.
 """
@@ -102,8 +102,17 @@ def test_without_a_lease_nothing_but_kill_reaches_the_rig(lab):
     time.sleep(0.3)
     assert not any(tm.armed for tm in seen["tel"][-200:])
     assert all(tm.u == (0.0, 0.0) for tm in seen["tel"][-200:])
-    got = ask(console, K.config, {"set": {"lqr": {"q": [21, 10, 50]}}})
+    got = ask(console, K.config_set, {"set": {"lqr": {"q": [21, 10, 50]}}})
     assert got["ok"] is False and got["error"]["code"] == "no_lease"
+    got = ask(console, K.config, {"set": {"lqr": {"q": [21, 10, 50]}}})       # config is a read only
+    assert got["ok"] is False and got["error"]["code"] == "malformed"
+
+
+def lease(console, token: str) -> dict:
+    """The operator's key of the current lease, asked of the lease authority as the console does."""
+    got = ask(console, AK["request"], {"token": token, "do": "lease_key"})
+    assert got["ok"] is True, got
+    return {"epoch": got["epoch"], "lease": got["lease_key"]}
 
 
 def test_the_lease_holder_flies_and_a_stale_epoch_does_not(lab):
@@ -112,10 +121,17 @@ def test_the_lease_holder_flies_and_a_stale_epoch_does_not(lab):
     bob = ask(console, AK["signin"], {"name": "bob", "password": "bob's password"})
     epoch = ask(console, AK["request"], {"token": ann["token"], "do": "join"})["lease"]["epoch"]
     ask(console, AK["request"], {"token": bob["token"], "do": "join"})
+    assert ask(console, AK["request"], {"token": bob["token"], "do": "lease_key"})["error"]["code"] == "role"
+    anns = lease(console, ann["token"])
+    assert anns["epoch"] == epoch
     time.sleep(1.0)          # the loop hears the lease (published at 2 Hz and on change)
-    console.put(K.arm, json.dumps({"epoch": epoch}).encode())
+    n = len(seen["event"])
+    console.put(K.arm, json.dumps({"epoch": epoch}).encode())          # the public epoch is no credential
+    wait_for(lambda: rejected_no_lease(seen, n), 5, "an arm with the epoch alone refused")
+    assert not seen["tel"][-1].armed
+    console.put(K.arm, json.dumps(anns).encode())
     wait_for(lambda: seen["tel"][-1].armed, 5, "armed by the lease holder")
-    ok = ask(console, K.config, {"set": {"lqr": {"q": [21, 10, 50]}}, "epoch": epoch})
+    ok = ask(console, K.config_set, {"set": {"lqr": {"q": [21, 10, 50]}}, **anns})
     assert ok["ok"] is True
     n = len(seen["event"])
     console.put(K.arm, json.dumps({"epoch": epoch - 1}).encode())
@@ -126,12 +142,12 @@ def test_the_lease_holder_flies_and_a_stale_epoch_does_not(lab):
     assert not seen["tel"][-1].armed and seen["tel"][-1].u == (0.0, 0.0)
     assert any(e.get("event") == "manoeuvre" and e.get("name") == "land" for e in seen["event"])
     n = len(seen["event"])
-    console.put(K.arm, json.dumps({"epoch": epoch}).encode())          # ann's old console
-    wait_for(lambda: rejected_no_lease(seen, n), 5, "ann's old epoch refused")
+    console.put(K.arm, json.dumps(anns).encode())                       # ann's old console
+    console.put(K.arm, json.dumps({**anns, "epoch": seen["lease"][-1]["epoch"]}).encode())  # her key, bob's epoch
+    wait_for(lambda: rejected_no_lease(seen, n), 5, "ann's old lease refused")
     time.sleep(0.3)
     assert not seen["tel"][-1].armed
-    new = seen["lease"][-1]["epoch"]
-    console.put(K.arm, json.dumps({"epoch": new}).encode())
+    console.put(K.arm, json.dumps(lease(console, bob["token"])).encode())
     wait_for(lambda: seen["tel"][-1].armed, 5, "armed by bob")
     console.put(K.kill, b"{}")                                          # a kill needs no lease
     wait_for(lambda: not seen["tel"][-1].armed, 5, "killed without a lease")
@@ -143,18 +159,20 @@ def test_a_session_is_recorded_under_its_lease(lab):
     epoch = ask(console, AK["request"], {"token": ann["token"], "do": "join"})["lease"]["epoch"]
     wait_for(lambda: seen["lease"][-1]["operator"] == "ann", 10, "ann's lease")
     time.sleep(1.0)                                  # the recorder hears the lease (2 Hz)
-    n = len(seen["record"])
-    for bad in ({"start": True}, {"start": True, "epoch": epoch + 1}):
+    first = len(seen["record"])
+    for bad in ({"start": True}, {"start": True, "epoch": epoch + 1}, {"start": True, "epoch": epoch}):
+        n = len(seen["record"])
         console.put(K.record_cmd, json.dumps(bad).encode())
         wait_for(lambda: any(st.get("error", {}).get("code") == "no_lease" for st in seen["record"][n:]), 10,
                  f"{bad} refused")
-    assert not any(st["recording"] for st in seen["record"][n:])
-    console.put(K.record_cmd, json.dumps({"start": True, "epoch": epoch}).encode())
+    assert not any(st["recording"] for st in seen["record"][first:])
+    anns = lease(console, ann["token"])
+    console.put(K.record_cmd, json.dumps({"start": True, **anns}).encode())
     wait_for(lambda: seen["record"][-1]["recording"], 15, "recording under ann's lease")
     tess = ask(console, AK["signin"], {"name": "tess", "password": "tess's password", "client": "ta desk"})
     ask(console, AK["request"], {"token": tess["token"], "do": "extend", "seconds": 60})
     time.sleep(1.0)
-    console.put(K.record_cmd, json.dumps({"stop": True, "epoch": epoch}).encode())
+    console.put(K.record_cmd, json.dumps({"stop": True, **anns}).encode())
     wait_for(lambda: not seen["record"][-1]["recording"], 15, "stopped")
     info = list_files(console, "default")[-1]
     assert (info["operator"], info["group"], info["epoch"], info["recording"]) == ("ann", "g1", epoch, False)
