@@ -67,3 +67,24 @@ def test_what_the_service_should_never_see_is_refused_here(sets, error):
 ])
 def test_a_replay_status_from_the_bus_is_checked_before_use(status, ok):
     assert _replay_status_ok(status) is ok
+
+
+def test_tuning_is_refused_on_a_lab_with_sign_in_and_kept_on_an_open_one():
+    from backend.foxglove.params import TuningRefused, check_tuning
+
+    check_tuning(True, signed_in=False)              # an open lab: Foxglove may tune
+    check_tuning(False, signed_in=True)              # a signed-in lab: read only is fine
+    with pytest.raises(TuningRefused, match="lease") as err:
+        check_tuning(True, signed_in=True)
+    assert err.value.user_facing and "console" in str(err.value)
+
+
+def test_helilab_foxglove_allow_tuning_with_a_lab_file_stops_before_it_connects(tmp_path, capsys):
+    """Nothing is opened: the refusal is the command's first act (exit 2, its message)."""
+    from backend.access.acl import LabAccess
+    from backend.cli import main
+
+    LabAccess.create(tmp_path / "access.json", ["default"])
+    code = main(["foxglove", "--allow-tuning", "--lab-config", str(tmp_path / "access.json"),
+                 "--connect", "tcp/127.0.0.1:1"])
+    assert code == 2 and "--allow-tuning" in capsys.readouterr().err
