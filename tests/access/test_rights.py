@@ -14,7 +14,7 @@ from backend.access.acl import GRANTS, IDENTITIES, WATCHED_TOKENS, Grants, LabAc
 from backend.access.rights import RIGHTS, Right, derive_grants, markdown, unknown_keys
 
 README = Path(__file__).resolve().parents[2] / "README.md"
-BLOCK = re.compile(r"<!-- rights:[^\n]*-->\n(.*?)<!-- end of rights -->\n", re.S)
+BLOCK = re.compile(r"<!-- rights:[^\n]*-->\n(.*?)<!-- end of rights -->\n", re.DOTALL)
 # what each identity may do, written out once by hand: the table must derive exactly this
 # (the lab's rights before configuration writes had a key of their own, and config/set)
 EXPECTED = {
