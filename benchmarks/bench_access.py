@@ -26,6 +26,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from backend.access.acl import LabAccess  # noqa: E402
+from backend.access.rights import lease_key  # noqa: E402
 from backend.access.db import LabDB  # noqa: E402
 from backend.access.service import access_keys  # noqa: E402
 from backend.bus import keys  # noqa: E402
@@ -155,6 +156,10 @@ class LeasedLab:
                      self.s.declare_subscriber(AK["lease"], lambda x: self.lease.__setitem__(0, json.loads(x.payload.to_bytes())))]
         wait_for(lambda: self.tel[0] is not None and self.lease[0], 60, "telemetry and the lease authority")
 
+    def signed(self, epoch: int) -> dict:
+        """The epoch and its key, as the operator's console has them from the lease authority."""
+        return {"epoch": epoch, "lease": lease_key(self.access.lease_secret, "default", epoch)}
+
     def close(self) -> None:
         for sub in self.subs:
             sub.undeclare()
@@ -178,10 +183,10 @@ def handover(runs: int, from_hover: bool, folder: Path):
         for _ in range(runs):
             wait_for(lambda: lab.lease[0].get("operator") == holder and lab.lease[0]["state"] == "leased", 30, "a lease")
             epoch = lab.lease[0]["epoch"]
-            lab.s.put(K.arm, to_json({"epoch": epoch}))
+            lab.s.put(K.arm, to_json(lab.signed(epoch)))
             wait_for(lambda: lab.tel[0].armed, 10, "armed")
             if from_hover:
-                lab.s.put(K.manoeuvre, to_json({"name": "takeoff", "epoch": epoch}))
+                lab.s.put(K.manoeuvre, to_json({"name": "takeoff", **lab.signed(epoch)}))
                 wait_for(lambda: abs(lab.tel[0].xhat[2]) < 0.05, 60, "hover")
                 time.sleep(1.5)
             here(other)
@@ -193,7 +198,7 @@ def handover(runs: int, from_hover: bool, folder: Path):
             t1 = time.monotonic()
             new = lab.lease[0]["epoch"]
             while not lab.tel[0].armed and time.monotonic() - t1 < 10:
-                lab.s.put(K.arm, to_json({"epoch": new}))          # as the next console would, on its lease
+                lab.s.put(K.arm, to_json(lab.signed(new)))          # as the next console would, on its lease
                 time.sleep(0.005)
             t2 = time.monotonic()
             landed.append(t1 - t0)
