@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import time
 
+from backend.access.rights import lease_key
 from backend.bus import keys
 from tests.app.conftest import open_console, slider_thumb, wait_until
 from tests.app.test_tuning import weight_box
@@ -57,7 +58,8 @@ def test_take_off_and_land_put_their_payloads_on_the_bus(lab, page):
         t0 = time.monotonic()
         page.get_by_role("button", name=label).click()
         _, msg = lab.spy.wait("cmd/manoeuvre", lambda m: True, t0, 5.0)
-        assert msg == {"name": name, "epoch": lab.client.lease["epoch"]}      # under the page's lease
+        epoch = lab.client.lease["epoch"]                 # under the page's lease, with its key
+        assert msg == {"name": name, "epoch": epoch, "lease": lease_key(lab.client.lease_secret, "default", epoch)}
 
 
 def test_a_second_browser_follows_an_apply(lab, page, browser):
