@@ -10,7 +10,7 @@ helilab/<rig>/access/signin        queryable   ``{"name", "password", "client"}`
                                                ``{"resume": token}`` or ``{"signout": token}``
 helilab/<rig>/access/request       queryable   ``{"token", "do": join|leave|input|browsers|end|extend|
                                                hand_to|clear|kill|audit|
-                                               recordings, ...}``
+                                               recordings|lease_key, ...}``
 helilab/<rig>/access/lease         put, 2 Hz   the lease: state, operator, epoch, time left, queue
 helilab/<rig>/access/event         put         every audit entry as it is written: ``{"user", "rig",
                                                "time", "action", "detail"}`` (recordings keep them)
@@ -20,9 +20,12 @@ Replies are ``{"ok": true, ...}`` or the bus's one error reply (:mod:`backend.bu
 error reply) ``{"ok": false, "error": {"code", "field", "message"}}`` with the codes ``signin`` (a
 wrong name or password: one message for both), ``throttled``, ``token`` (expired, tampered, used),
 ``role`` (not allowed for this user), ``armed`` (a TA's clear of a rig still armed), ``no_lease``
-(a TA's request made under an older lease, sent again), ``malformed``. Ending a lease sends the rig
-``cmd/manoeuvre`` ``land`` with the landing epoch; the next user gets the rig once its status says
-it is disarmed, at rest on the table and its loop healthy (:func:`~backend.access.leases.rig_problem`);
+(a TA's request made under an older lease, sent again), ``malformed``. ``lease_key`` answers the
+operator alone with ``epoch`` and ``lease_key``, the key of the current lease
+(:func:`backend.access.rights.lease_key`, from the lab file's ``lease_secret``), which every
+lease-needing write to the rig carries. Ending a lease sends the rig ``cmd/manoeuvre`` ``land``
+with the landing epoch and its key; the next user gets the rig once its status says it is
+disarmed, at rest on the table and its loop healthy (:func:`~backend.access.leases.rig_problem`);
 a rig that does not pass within the policy's ``check_s`` is quarantined until a TA clears it. Every
 refusal of a request is audited (``refused``, at most :data:`REFUSALS_AUDITED` a second a rig).
 
@@ -48,6 +51,7 @@ import zenoh
 
 from backend.access.db import MAX_DETAIL, LabDB
 from backend.access.leases import Booking, LeaseBook, LeasePolicy, rig_problem
+from backend.access.rights import lease_key
 from backend.access.signins import SigninQueue
 from backend.access.tokens import read_invite
 from backend.bus import keys
@@ -80,8 +84,9 @@ class AccessService:
 
     def __init__(self, session: zenoh.Session, db: LabDB, rigs: list[str], secret: bytes,
                  policy: LeasePolicy = LeasePolicy(), clock: Callable[[], float] = time.monotonic,
-                 wall: Callable[[], float] = time.time) -> None:
+                 wall: Callable[[], float] = time.time, lease_secret: str = "") -> None:
         self.session, self.db, self.secret, self.clock, self.wall = session, db, secret, clock, wall
+        self.lease_secret = lease_secret          # the lab file's: makes each lease's key
         self.books = {r: LeaseBook(r, policy) for r in rigs}
         self.armed: dict[str, bool] = {r: False for r in rigs}       # from each rig's status
         self.manoeuvre: dict[str, str] = {r: "" for r in rigs}
@@ -208,7 +213,18 @@ class AccessService:
             self._audit(who, rig, "rig_cleared", {"reason": action[1]})
 
     def _land(self, rig: str) -> None:
-        self.session.put(keys.RigKeys(rig).manoeuvre, to_json({"name": "land", "epoch": self.books[rig].epoch}))
+        epoch = self.books[rig].epoch
+        self.session.put(keys.RigKeys(rig).manoeuvre, to_json({"name": "land", "epoch": epoch,
+                                                               "lease": lease_key(self.lease_secret, rig, epoch)}))
+
+    def _lease_key(self, rig: str, name: str) -> dict[str, Any]:
+        """The key of ``rig``'s current lease, for its operator ``name`` alone (under the lock)."""
+        book = self.books[rig]
+        if book.state != "leased":
+            raise LabError(f"the rig is {book.state}: no lease holds it", code="no_lease")
+        if book.operator != name:
+            raise LabError("only the lease's operator gets its key", code="role")
+        return {"ok": True, "epoch": book.epoch, "lease_key": lease_key(self.lease_secret, rig, book.epoch)}
 
     def _run(self) -> None:
         while not self._stop.wait(PUBLISH_EVERY_S):
@@ -306,6 +322,9 @@ class AccessService:
                            code="token")
         if do == "audit":
             return {"ok": True, "entries": self.db.audit_entries(rig=rig, limit=50)}
+        if do == "lease_key":
+            with self._lock:
+                return self._lease_key(rig, user["name"])
         if do == "recordings":          # the lab's index, by role: a student's own leases', a TA's all
             return {"ok": True, "recordings": self.db.recordings(user, limit=RECORDINGS_LISTED),
                     "user": self._public(user)}
