@@ -11,9 +11,8 @@ import pytest
 from backend.access.db import LabDB
 from backend.access.rights import lease_key
 from backend.access.service import AccessService
-from backend.bus.messages import to_json
 from tests.access.conftest import FakeClock
-from tests.access.test_lease_authority import POLICY, RIGS, SECRET, Authority
+from tests.access.test_lease_authority import AT_REST, FLYING, POLICY, RIGS, SECRET, Authority
 from tests.labproc import wait_for
 
 LEASE_SECRET = "the lab file's lease secret"
@@ -31,6 +30,7 @@ def authority(bus_pair, tmp_path) -> Iterator[Authority]:
     subs = [client.declare_subscriber(key, lambda s, into=into: a.heard[into].append(json.loads(s.payload.to_bytes())))
             for into, key in (("lease", a.ak["lease"]), ("manoeuvre", a.keys.manoeuvre))]
     a.svc = AccessService(peer, db, [rig], SECRET, POLICY, clock=clock, wall=wall, lease_secret=LEASE_SECRET)
+    a.svc.rig_status(rig, dict(AT_REST))
     a.svc.tick()
     try:
         a.published(lambda v: v["state"] == "free", "the lease authority's first lease")
@@ -61,8 +61,7 @@ def test_the_landing_carries_the_key_of_its_own_epoch_and_the_old_key_is_void(au
     ann, bob = a.signin("ann")["token"], a.signin("bob")["token"]
     epoch = a.request(ann, "join")["lease"]["epoch"]
     a.request(bob, "join")
-    a.client.put(a.keys.status, to_json({"armed": True, "manoeuvre": ""}))
-    wait_for(lambda: a.svc.armed[a.rig], 5, "the rig's status heard")
+    a.says(FLYING)
     a.request(ann, "leave")
     wait_for(lambda: a.heard["manoeuvre"], 5, "the landing")
     land = a.heard["manoeuvre"][-1]
