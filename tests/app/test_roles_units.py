@@ -139,6 +139,10 @@ def test_an_unknown_token_signs_the_page_out():
     (LEASED, Account("carl", "student", "", "t"), ["flown by <b>alice</b>", "you are number 2"]),
     ({**LEASED, "state": "landing", "ended_why": "idle"}, ALICE, ["landing", "idle"]),
     ({"state": "free", "epoch": 3, "queue": []}, ALICE, ["free", "queue: empty"]),
+    ({"state": "checking", "reason": "the rig is not at rest on the table", "queue": ["alice"]}, ALICE,
+     ["being checked", "not at rest", "you are number 1"]),
+    ({"state": "quarantined", "reason": "fault latched: <stalled>", "queue": []}, ALICE,
+     ["out of service", "&lt;stalled&gt;", "teaching assistant must clear"]),
     ({}, ALICE, ["no lease authority"]),
 ])
 def test_the_lease_in_words(lease, account, says):
