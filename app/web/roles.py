@@ -110,7 +110,7 @@ def lease_text(lease: dict[str, Any], account: Account | None) -> str:
     elif state == "landing":
         head = f"landing (lease ended: {esc(str(lease.get('ended_why', ''))[:80])}); the next user gets the rig once it is down"
     elif state == "checking":
-        head = f"being checked before the next user ({esc(str(lease.get('reason', ''))[:120]})"
+        head = f"being checked before the next user ({esc(str(lease.get('reason', ''))[:120])})"
     elif state == "quarantined":
         head = (f"out of service: {esc(str(lease.get('reason', ''))[:120])}; "
                 "a teaching assistant must clear it before anyone flies")
