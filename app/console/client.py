@@ -21,7 +21,7 @@ import viser
 from app.console.calibrate import CalibrationPanel
 from app.console.live_view import ClientScene
 from app.console.plots import PlotPanel
-from app.web.recordings import RecordingsPanel
+from app.web.recordings import OwnNames, RecordingsPanel
 from app.web.roles import ClientLink, Role, lease_text, warning
 from app.console.scene import CAMERA_PRESETS
 from app.console.stick import PilotStick
@@ -66,6 +66,7 @@ class ClientConsole:
         self.tuning = TuningPanel(client, link, pool)
         self.calibration = CalibrationPanel(client, link, pool, allowed=False)
         self.files = RecordingsPanel(client, link, pool, self.account) if not replay else None
+        self.own = OwnNames(link, pool, self.account)
         self.ta = TAPanel(client, link, pool) if self.account is not None and self.account.staff and not replay \
             else None
         self.stick: PilotStick | None = None
@@ -238,14 +239,21 @@ class ClientConsole:
         armed = bool(self.link.status.get("armed")) and self.link.connected
         self._set("kill", self.kill, "color", "red" if armed else "gray")
         self._set("killlabel", self.kill, "label", "KILL (motors on)" if armed else "KILL")
-        if rs:
-            state = f"recording `{rs.get('file')}` ({rs.get('messages')} messages)" if rs.get("recording") \
-                else "not recording"
-            listing = "<br>".join(str(s) for s in list(rs.get("sessions", []))[-8:]) or "no sessions yet"
-            self._set("recmd", self.rec_md, "content", f"{state}<br>**sessions**<br>{listing}")
-        else:
-            self._set("recmd", self.rec_md, "content",
-                      "no recorder on the bus (start one with `helilab record --service`)")
+        self._set("recmd", self.rec_md, "content", self._recorder_text(rs) if self.link.role.flies else "")
+
+    def _recorder_text(self, rs: dict[str, Any]) -> str:
+        """The Recording folder's text: the recorder's state and the sessions this user may see
+        (only a page that may record gets it: a hidden folder's text still reaches its page)."""
+        if not rs:
+            return "no recorder on the bus (start one with `helilab record --service`)"
+        listed = rs.get("sessions")
+        sessions = [n for n in listed if isinstance(n, str)][-20:] if isinstance(listed, list) else []
+        file = str(rs.get("file") or "") if rs.get("recording") else ""
+        names = self.own.visible(sessions + ([file] if file and file not in sessions else []))
+        state = (f"recording {f'`{file}` ' if file in names else ''}({rs.get('messages')} messages)" if file
+                 else "not recording")
+        listing = "<br>".join([n for n in names if n in sessions][-8:]) or "no sessions yet"
+        return f"{state}<br>**sessions**<br>{listing}"
 
     def set_camera(self, name: str) -> None:
         pos, look = CAMERA_PRESETS[name]

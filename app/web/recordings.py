@@ -8,7 +8,9 @@ filters the list by the signed-in user and serves only files of that list, whate
 from __future__ import annotations
 
 import logging
+import threading
 import time
+from collections.abc import Iterable
 from typing import Any
 
 import viser
@@ -49,6 +51,41 @@ def describe(f: dict[str, Any]) -> str:
                 f"{float(f.get('size', 0)) / 1e6:.1f} MB, by {str(f.get('operator') or '?')[:40]}")
     except (TypeError, ValueError, OverflowError, OSError):
         return str(f.get("name"))[:120]
+
+
+class OwnNames:
+    """Which of the recorder's file names one browser's user may see (the recorder's status names
+    every file; a student sees only those of their own leases, staff and an open console all).
+
+    :meth:`visible` filters at once by what is known and, when the names changed, asks the
+    recorder's listing again on the pool (one request at a time); the next refresh shows it.
+    """
+
+    def __init__(self, link: Any, pool: Any, account: Account | None) -> None:
+        self.link, self.pool, self.account = link, pool, account
+        self._own: frozenset[str] = frozenset()
+        self._asked: tuple[str, ...] | None = None
+        self._busy = threading.Lock()
+
+    def visible(self, names: Iterable[str]) -> list[str]:
+        """``names`` (in order) that this user may see."""
+        names = [n for n in names if isinstance(n, str)]
+        if self.account is None or self.account.staff:
+            return names
+        if tuple(names) != self._asked and record_files is not None and self._busy.acquire(blocking=False):
+            self._asked = tuple(names)
+            self.pool.submit(self._load)
+        return [n for n in names if n in self._own]
+
+    def _load(self) -> None:
+        try:
+            files = record_files.list_files(self.link.session, self.link.rig, timeout=5.0)
+            self._own = frozenset(f["name"] for f in mine(files, self.account))
+        except (ValueError, TimeoutError) as exc:
+            log.info("no recordings listed for %s: %s", self.account.name if self.account else "?", exc)
+            self._asked = None               # asked again at the next refresh
+        finally:
+            self._busy.release()
 
 
 class RecordingsPanel:
