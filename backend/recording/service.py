@@ -10,6 +10,7 @@ from __future__ import annotations
 import datetime as _dt
 import json
 import logging
+import queue
 import threading
 import time
 from pathlib import Path
@@ -29,6 +30,8 @@ from backend.recording.writer import Derive, McapRecorder, create_session_file
 
 log = logging.getLogger(__name__)
 LEASE_STATES = ("free", "leased", "landing")
+COMMAND_DEPTH = 64        # record commands waiting for the one thread that carries them out, in order
+MAX_FAULTS = 64           # distinct fault names kept for a session's end record
 
 
 def record_session(session: zenoh.Session, rig: str, path: Path, metadata: dict[str, str],
@@ -105,6 +108,11 @@ class RecorderService:
     the lease in force at its start, and a recording ends when the rig is granted to someone else.
     With ``leases``, a command must carry the current lease's ``epoch`` (an operator's console);
     any other is refused with ``record/status`` ``error`` ``{"code": "no_lease", ...}``.
+
+    Commands are carried out by one thread in the order they came (a bus callback only queues
+    them): Record, Stop, Record, Stop, however close together, make two files, and a Record that
+    comes while a Stop still finalises its file starts the next one after it. More than
+    :data:`COMMAND_DEPTH` waiting are refused with ``busy``.
     """
 
     def __init__(self, session: zenoh.Session, rig: str, out_dir: Path,
@@ -126,6 +134,9 @@ class RecorderService:
                       session.declare_subscriber(k.status, self._on_rig_status)]
         self.files = RecordFiles(session, rig, self.out_dir, self.current)
         self._stop = threading.Event()
+        self._commands: queue.Queue = queue.Queue(maxsize=COMMAND_DEPTH)
+        self._worker = threading.Thread(target=self._run_commands, name="helilab-record-cmd", daemon=True)
+        self._worker.start()
         self._thread = threading.Thread(target=self._status_loop, daemon=True)
         self._thread.start()
 
@@ -146,7 +157,32 @@ class RecorderService:
                 self._refuse("no_lease", f"record: only the holder of the rig's lease may start or stop a "
                                          f"recording; the command carries epoch {str(epoch)[:20]}, the rig has {held}")
                 return
-        threading.Thread(target=self.start if obj.get("start") is True else self.stop, daemon=True).start()
+        self._queue("start" if obj.get("start") is True else "stop")
+
+    def _queue(self, what: str, lease: dict[str, Any] | None = None) -> None:
+        """Hand a command to the command thread (never blocks a bus callback)."""
+        try:
+            self._commands.put_nowait((what, lease))
+        except queue.Full:
+            self._refuse("busy", f"record: {COMMAND_DEPTH} commands wait already; {what} refused")
+
+    def _run_commands(self) -> None:
+        """Start, stop and the lease's stop, one at a time in the order they came."""
+        while True:
+            what, lease = self._commands.get()
+            if what == "close":
+                return
+            try:
+                if what == "start":
+                    self.start()
+                elif what == "stop":
+                    self.stop()
+                elif self._session_lease.get("epoch") != lease["epoch"]:   # the rig went to someone else
+                    self.stop()
+            except Exception:         # a failed start (a full disk) must not end the commands
+                log.exception("record %s failed", what)
+                self.error = {"code": "internal", "message": f"record: {what} failed (see the recorder's log)",
+                              "t": time.time()}
 
     def _refuse(self, code: str, message: str) -> None:
         log.warning("record command refused: %s", message)
@@ -162,7 +198,7 @@ class RecorderService:
         if (self.recorder is not None and lease["state"] == "leased" and began.get("state") == "leased"
                 and lease["epoch"] != began.get("epoch")):
             log.info("the rig went to %s: recording of %s's lease ends", lease["operator"], began.get("operator"))
-            threading.Thread(target=self.stop, daemon=True).start()
+            self._queue("lease", lease)
 
     def _on_rig_status(self, sample: zenoh.Sample) -> None:
         if self.recorder is None:
@@ -172,7 +208,9 @@ class RecorderService:
         except (ValueError, AttributeError):
             return
         if isinstance(faults, list):                 # anything else is no list of fault names
-            self._faults.update(str(f)[:40] for f in faults[:32])
+            for name in (str(f)[:40] for f in faults[:32]):
+                if len(self._faults) < MAX_FAULTS:   # a session's names, bounded whatever the status says
+                    self._faults.add(name)
 
     # --- recording ----------------------------------------------------------------------
     def start(self) -> Path:
@@ -226,6 +264,8 @@ class RecorderService:
     def close(self) -> None:
         self._stop.set()
         self._thread.join(1.0)
+        self._commands.put(("close", None))      # after what waits: a queued Stop still finalises
+        self._worker.join(10.0)
         for sub in self._subs:
             sub.undeclare()
         self.files.close()
