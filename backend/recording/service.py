@@ -135,6 +135,7 @@ class RecorderService:
         self.files = RecordFiles(session, rig, self.out_dir, self.current)
         self._stop = threading.Event()
         self._commands: queue.Queue = queue.Queue(maxsize=COMMAND_DEPTH)
+        self.commands_done = 0                       # commands carried out (or failed) so far
         self._worker = threading.Thread(target=self._run_commands, name="helilab-record-cmd", daemon=True)
         self._worker.start()
         self._thread = threading.Thread(target=self._status_loop, daemon=True)
@@ -183,6 +184,7 @@ class RecorderService:
                 log.exception("record %s failed", what)
                 self.error = {"code": "internal", "message": f"record: {what} failed (see the recorder's log)",
                               "t": time.time()}
+            self.commands_done += 1
 
     def _refuse(self, code: str, message: str) -> None:
         log.warning("record command refused: %s", message)
