@@ -232,7 +232,8 @@ class RecorderService:
             if rec is None:
                 return None
             end = {"duration_s": repr(round(time.time() - self._started, 3)),
-                   "faults": json.dumps(sorted(self._faults)), "messages": str(rec.messages)}
+                   "faults": json.dumps(sorted(self._faults)), "messages": str(rec.messages),
+                   "dropped": str(rec.dropped)}
             rec.close(end)                   # listed as being recorded until it is finalised
             self.last_messages = rec.messages
             self.recorder = None

@@ -1,7 +1,10 @@
 """Recording a rig's bus to MCAP: every message, one channel per key, a schema for each.
 
 The recorder is its own process (``helilab record``, or the recorder service ``helilab up``
-starts); Zenoh callbacks only queue, a writer thread writes. Chunks are zstd-compressed and
+starts); Zenoh callbacks only queue, a writer thread writes. What waits for the writer is bounded:
+at most :data:`KEY_BACKLOG` messages of one key and :data:`BACKLOG_BYTES` in all, so a key
+flooded faster than the writer writes (a command flood) is dropped and counted, its memory stays
+flat, and the other keys (telemetry) keep their room. Chunks are zstd-compressed and
 closed at least every :data:`FLUSH_EVERY_S` (0.9 s) of wall clock or of log time, so a recorder killed
 with SIGKILL loses at most that much. Each chunk is followed by its message indexes and the summary
 holds the chunk indexes, the layout Foxglove's indexed reader (``@mcap/core``) requires. Log time is
@@ -34,6 +37,9 @@ from plant.io.drops import DropCounter
 log = logging.getLogger(__name__)
 
 FLUSH_EVERY_S = 0.9   # < 1 s: what a SIGKILL can lose
+KEY_BACKLOG = 4096    # messages of one key waiting for the writer: a flooded key is dropped beyond it
+BACKLOG_BYTES = 32 * 2**20    # payload bytes waiting for the writer, all keys together
+MAX_KEYS = 64         # keys with messages waiting; a key beyond them is dropped (the rig has about 20)
 CHUNK_BYTES = 256 * 1024
 INDEXES = IndexType.ALL   # chunk, message, attachment and metadata indexes
 
@@ -92,6 +98,9 @@ class McapRecorder:
         self._channels: dict[str, tuple[int, Any]] = {}
         self._schemas: dict[str, int] = {}
         self._q: queue.SimpleQueue = queue.SimpleQueue()
+        self._waiting: dict[str, int] = {}      # messages queued per key (bounded: see put)
+        self._waiting_bytes = 0
+        self._backlog = threading.Lock()
         self._seq: dict[int, int] = {}
         self.messages = 0
         self.dropped = 0
@@ -102,8 +111,34 @@ class McapRecorder:
         self._thread.start()
 
     def put(self, key: str, payload: bytes, log_ns: int | None = None, publish_ns: int | None = None) -> None:
-        """Queue one message (called from Zenoh callbacks: never blocks)."""
+        """Queue one message (called from Zenoh callbacks: never blocks); beyond the backlog's
+        bounds it is dropped and counted in :attr:`dropped`."""
+        with self._backlog:
+            n = self._waiting.get(key)
+            room = (n is None and len(self._waiting) < MAX_KEYS) or (n is not None and n < KEY_BACKLOG)
+            if room and self._waiting_bytes + len(payload) <= BACKLOG_BYTES:
+                self._waiting[key] = (n or 0) + 1
+                self._waiting_bytes += len(payload)
+            else:
+                room = False
+                self.dropped += 1
+        if not room:
+            self.drops.drop(key, "the writer is behind: the backlog of this key is full")
+            return
         self._q.put((key, payload, log_ns if log_ns is not None else time.time_ns(), publish_ns))
+
+    @property
+    def backlog(self) -> tuple[int, int]:
+        """(messages, payload bytes) waiting for the writer."""
+        with self._backlog:
+            return sum(self._waiting.values()), self._waiting_bytes
+
+    def _taken(self, key: str, payload: bytes) -> None:
+        with self._backlog:
+            n = self._waiting.pop(key, 1) - 1
+            if n > 0:
+                self._waiting[key] = n
+            self._waiting_bytes -= len(payload)
 
     def _channel(self, key: str, spec: ChannelSpec | None = None) -> tuple[int, Any] | None:
         ch = self._channels.get(key)
@@ -156,6 +191,7 @@ class McapRecorder:
             except queue.Empty:
                 item = None
             if item is not None:
+                self._taken(item[0], item[1])
                 self._write(*item)
             # close the chunk after FLUSH_EVERY_S of wall clock (a crash loses at most this much)
             # or of log time (a backlog written faster than real time gets the same chunks)
@@ -170,7 +206,9 @@ class McapRecorder:
 
     def close(self, end_metadata: dict[str, str] | None = None) -> None:
         """Stop listening, write what is queued (then ``end_metadata`` as the ``helilab.end``
-        metadata record), the summary and the footer."""
+        metadata record), the summary and the footer. Closing a closed recorder does nothing."""
+        if self._fh.closed:
+            return
         if self.subscriber is not None:
             self.subscriber.undeclare()
             self.subscriber = None
