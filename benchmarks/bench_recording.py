@@ -6,13 +6,21 @@ channels (transforms at 32 Hz, the scene every second), chunks closed every 0.9 
 a live session closes them, message indexes included. Seek is measured with helilab's reader
 and, when node and the test's npm packages are there, with Foxglove Studio's (``@mcap/core``).
 
-Run: ``python benchmarks/bench_recording.py [--quick]``; prints a table.
+The flood row runs ``helilab record`` on a router while two clients put ``cmd/joystick`` at
+10 kHz each and samples the recorder's resident memory once a second; it prints the load (the
+floods' rates, the machine's load average) beside it.
+
+Run: ``python benchmarks/bench_recording.py [--quick] [--flood-s S] [--flood-only]``; prints a table.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing as mp
+import os
+import re
+import threading
 import shutil
 import subprocess
 import sys
@@ -39,6 +47,8 @@ from benchmarks.table import Table  # noqa: E402
 from tests.labproc import Client, free_port, helilab, stop  # noqa: E402
 
 KEY = "helilab/default/telemetry"
+JOYSTICK = "helilab/default/cmd/joystick"
+SPAWN = mp.get_context("spawn")      # a forked child would inherit this process's Zenoh runtime
 STUDIO = Path(__file__).resolve().parent.parent / "tests" / "recording"
 STATUS = to_json({"seq": 0, "armed": True, "faults": [], "mode": "lqr_i", "estimator": "full", "deadman": False,
                   "rate_hz": 500.0, "last_error": ""})
@@ -131,11 +141,83 @@ def lateness_with_recording(record: bool, seconds: float, tmp: Path) -> dict:
         stop(router)
 
 
+def _flood(endpoint: str, seconds: float, rate_hz: float, sent) -> None:
+    """One client putting joystick commands at ``rate_hz`` for ``seconds``; ``sent``: how many."""
+    from backend.bus.session import open_session
+
+    with open_session("client", connect=[endpoint]) as s:
+        pub = s.declare_publisher(JOYSTICK)
+        period, t0, k = 1.0 / rate_hz, time.monotonic(), 0
+        while time.monotonic() - t0 < seconds:
+            pub.put(b'{"x": 0.2, "y": -0.1, "held": true}')
+            k += 1
+            if k % 50 == 0:
+                ahead = t0 + k * period - time.monotonic()
+                if ahead > 0:
+                    time.sleep(ahead)
+        sent.value = k
+
+
+def rss_mb(pid: int) -> float:
+    with open(f"/proc/{pid}/status") as fh:
+        return int(re.search(r"VmRSS:\s+(\d+)", fh.read()).group(1)) / 1024
+
+
+def flood_rss(seconds: float, tmp: Path) -> dict:
+    """The recorder's RSS [MB] through ``seconds`` of two 10 kHz joystick floods while it records."""
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    router = helilab("router", "--listen", ep)
+    time.sleep(0.6)
+    rec = helilab("record", "--connect", ep, "--out", str(tmp / "flood"))
+    lines: list[str] = []
+    threading.Thread(target=lambda: lines.extend(rec.stdout), daemon=True).start()
+    sent = [SPAWN.Value("q", 0) for _ in range(2)]
+    try:
+        deadline = time.monotonic() + 60
+        while not any("writing" in ln for ln in lines) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        time.sleep(1.0)
+        floods = [SPAWN.Process(target=_flood, args=(ep, seconds, 10_000.0, n)) for n in sent]
+        for f in floods:
+            f.start()
+        samples, t0 = [], time.monotonic()
+        while any(f.is_alive() for f in floods):
+            samples.append(rss_mb(rec.pid))
+            time.sleep(1.0)
+        wall = time.monotonic() - t0
+        for f in floods:
+            f.join()
+        load = os.getloadavg()[0]
+    finally:
+        log = stop(rec, timeout=60)
+        stop(router)
+    time.sleep(0.5)                  # the reader thread has the last lines
+    written = re.search(r"(\d+) messages in", "".join(lines) + log)
+    half = samples[len(samples) // 2:]
+    return {"start": samples[0], "end": samples[-1], "max": max(samples), "second_half": max(half) - min(half),
+            "rate": sum(n.value for n in sent) / wall, "load": load, "written": int(written.group(1)) if written else -1,
+            "sent": sum(n.value for n in sent)}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--flood-s", type=float, default=120.0, help="length of the flood row (a shorter try: 20)")
+    ap.add_argument("--flood-only", action="store_true", help="only the flood row")
     args = ap.parse_args()
     tmp = Path(tempfile.mkdtemp())
+
+    def flooded():
+        r = flood_rss(args.flood_s, tmp)
+        yield (f"recorder RSS, {args.flood_s:.0f} s of 2 x 10 kHz cmd/joystick floods while recording",
+               f"{r['start']:.0f} -> {r['end']:.0f} MB (max {r['max']:.0f}; second half moved {r['second_half']:.1f} MB)",
+               "flat")
+        yield ("  the load: floods' rate, messages sent / written, load average",
+               f"{r['rate']:,.0f} msg/s; {r['sent']:,} / {r['written']:,}; {r['load']:.1f} on 2 cores", "")
+
+    if args.flood_only:
+        Table("Recordings").measure("recorder RSS under floods", flooded)
+        return
     payloads = flight_payloads(20.0 if args.quick else 60.0)
     table = Table("Recordings")
 
@@ -169,7 +251,8 @@ def main() -> None:
         yield ("loop lateness p99, recording", f"{recd['lateness_p99_ms']:.3f} ms",
                f"{recd['lateness_p99_ms'] / max(base['lateness_p99_ms'], 1e-9):.2f}x (<= 1.2x)")
 
-    for name, fn in (("recorder throughput", writer), ("seek", seeking), ("loop lateness", loop_cost)):
+    for name, fn in (("recorder throughput", writer), ("seek", seeking), ("loop lateness", loop_cost),
+                     ("recorder RSS under floods", flooded)):
         table.measure(name, fn)
 
 
