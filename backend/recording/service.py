@@ -41,7 +41,7 @@ def record_session(session: zenoh.Session, rig: str, path: Path, metadata: dict[
     ``fh`` is the file :func:`create_session_file` made for ``path``; ``derive``, when given,
     adds derived channels (see :class:`McapRecorder`).
     """
-    rec = McapRecorder(path, rig, metadata, fh, derive)
+    rec = McapRecorder(path, rig, metadata, fh, derive, live=True)     # bus callbacks never wait
 
     anchor = [0, -1]     # epoch ns of loop time 0, last tick ns
 

@@ -1,7 +1,8 @@
 """Recording a rig's bus to MCAP: every message, one channel per key, a schema for each.
 
 The recorder is its own process (``helilab record``, or the recorder service ``helilab up``
-starts); Zenoh callbacks only queue, a writer thread writes. What waits for the writer is bounded:
+starts); Zenoh callbacks only queue, a writer thread writes. What waits for the writer is bounded
+(a live recorder drops beyond the bounds, an offline one waits for room):
 at most :data:`KEY_BACKLOG` messages of one key and :data:`BACKLOG_BYTES` in all, so a key
 flooded faster than the writer writes (a command flood) is dropped and counted, its memory stays
 flat, and the other keys (telemetry) keep their room. Chunks are zstd-compressed and
@@ -81,8 +82,8 @@ class McapRecorder:
     """
 
     def __init__(self, path: Path, rig: str, metadata: dict[str, str], fh: BinaryIO | None = None,
-                 derive: Derive | None = None) -> None:
-        self.path, self.rig = Path(path), rig
+                 derive: Derive | None = None, live: bool = False) -> None:
+        self.path, self.rig, self.live = Path(path), rig, live
         if fh is None:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             fh = open(self.path, "xb")
@@ -100,7 +101,7 @@ class McapRecorder:
         self._q: queue.SimpleQueue = queue.SimpleQueue()
         self._waiting: dict[str, int] = {}      # messages queued per key (bounded: see put)
         self._waiting_bytes = 0
-        self._backlog = threading.Lock()
+        self._backlog = threading.Condition()
         self._seq: dict[int, int] = {}
         self.messages = 0
         self.dropped = 0
@@ -111,21 +112,26 @@ class McapRecorder:
         self._thread.start()
 
     def put(self, key: str, payload: bytes, log_ns: int | None = None, publish_ns: int | None = None) -> None:
-        """Queue one message (called from Zenoh callbacks: never blocks); beyond the backlog's
-        bounds it is dropped and counted in :attr:`dropped`."""
+        """Queue one message. ``live`` (fed from Zenoh callbacks): never blocks, and beyond the
+        backlog's bounds the message is dropped and counted in :attr:`dropped`; otherwise (a
+        flight written offline) it waits for room."""
         with self._backlog:
-            n = self._waiting.get(key)
-            room = (n is None and len(self._waiting) < MAX_KEYS) or (n is not None and n < KEY_BACKLOG)
-            if room and self._waiting_bytes + len(payload) <= BACKLOG_BYTES:
-                self._waiting[key] = (n or 0) + 1
-                self._waiting_bytes += len(payload)
+            while not self._room(key, len(payload)):
+                if self.live:
+                    self.dropped += 1
+                    break
+                self._backlog.wait(1.0)
             else:
-                room = False
-                self.dropped += 1
-        if not room:
-            self.drops.drop(key, "the writer is behind: the backlog of this key is full")
-            return
-        self._q.put((key, payload, log_ns if log_ns is not None else time.time_ns(), publish_ns))
+                self._waiting[key] = self._waiting.get(key, 0) + 1
+                self._waiting_bytes += len(payload)
+                self._q.put((key, payload, log_ns if log_ns is not None else time.time_ns(), publish_ns))
+                return
+        self.drops.drop(key, "the writer is behind: the backlog of this key is full")
+
+    def _room(self, key: str, size: int) -> bool:
+        n = self._waiting.get(key)
+        fits = len(self._waiting) < MAX_KEYS if n is None else n < KEY_BACKLOG
+        return fits and (self._waiting_bytes + size <= BACKLOG_BYTES or not self._waiting)
 
     @property
     def backlog(self) -> tuple[int, int]:
@@ -139,6 +145,7 @@ class McapRecorder:
             if n > 0:
                 self._waiting[key] = n
             self._waiting_bytes -= len(payload)
+            self._backlog.notify_all()
 
     def _channel(self, key: str, spec: ChannelSpec | None = None) -> tuple[int, Any] | None:
         ch = self._channels.get(key)

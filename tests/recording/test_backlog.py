@@ -32,7 +32,7 @@ class Held:
 @pytest.fixture
 def held(tmp_path):
     hold = Held()
-    rec = McapRecorder(tmp_path / "flood.mcap", "default", {"rig": "default"}, derive=hold)
+    rec = McapRecorder(tmp_path / "flood.mcap", "default", {"rig": "default"}, derive=hold, live=True)
     rec.put(K.status, b'{"faults": []}')            # the writer takes it and stays in the derivation
     assert hold.entered.wait(10)
     yield rec, hold
@@ -71,3 +71,23 @@ def test_keys_beyond_the_ceiling_of_keys_waiting_are_dropped(held):
     for i in range(writer.MAX_KEYS + 5):
         rec.put(K.key(f"x{i}"), b"{}")
     assert rec.backlog[0] == writer.MAX_KEYS and rec.dropped == 5
+
+
+def test_an_offline_recorder_waits_for_room_and_drops_nothing(tmp_path):
+    hold = Held()
+    rec = McapRecorder(tmp_path / "offline.mcap", "default", {"rig": "default"}, derive=hold)
+    rec.put(K.status, b'{"faults": []}')
+    assert hold.entered.wait(10)
+    n = KEY_BACKLOG + 100
+    done = threading.Event()
+    putter = threading.Thread(target=lambda: ([rec.put(K.telemetry, b"t") for _ in range(n)], done.set()))
+    putter.start()
+    try:
+        assert not done.wait(1.0)                         # it waits: the key's backlog is full
+        assert rec.backlog[0] == KEY_BACKLOG and rec.dropped == 0
+    finally:
+        hold.release.set()
+        putter.join(30)
+    rec.close()
+    topics = [r.topic for r in scan(tmp_path / "offline.mcap", ScanReport())]
+    assert topics.count(K.telemetry) == n and rec.dropped == 0
