@@ -80,7 +80,7 @@ RIGHTS: tuple[Right, ...] = (
     _put("camera/image", ("camera", "replay"), what="the camera's frames (a replay's recorded ones)"),
     _put("camera/status", ("camera",), what="the camera's state"),
     Right("config", "query", ("console", "recorder", "observer"), BACKEND, what="read the active configuration"),
-    Right("config/set", "query", ("console",), ("backend",), True, "apply a configuration"),
+    Right("config/set", "query", ("console",), BACKEND, True, "apply a configuration (a replay refuses every one)"),
     Right("design", "query", ("console", "observer"), BACKEND, what="preview a configuration, nothing applied"),
     Right("calibration", "query", ("console",), ("backend",), True,
           "the calibration wizard (reading its state needs no lease)"),

@@ -117,6 +117,11 @@ class Replayer:
         design = json.loads(self.metadata.get("design", "{}"))
         return {"ok": True, "version": 0, "config": config, "design": design, "replay": self.status()}
 
+    @staticmethod
+    def _on_config_set(body: dict[str, Any]) -> dict[str, Any]:
+        """The ``config/set`` queryable: a replay applies nothing, and says so."""
+        raise LabError("a replay rig accepts no commands", code="replay")
+
     def run(self, stop: threading.Event) -> None:
         s = self.session
         status_pub = s.declare_publisher(keys.RigKeys(self.rig).replay_status, encoding=encoding("json", "ReplayStatus"))
@@ -129,7 +134,8 @@ class Replayer:
                 event_pub.put(to_json({"event": "rejected", "command": "replay", "error": str(exc)}))
 
         subs = [s.declare_subscriber(keys.RigKeys(self.rig).replay_cmd, on_cmd),
-                serve(s, keys.RigKeys(self.rig).config, self._on_config, "config")]
+                serve(s, keys.RigKeys(self.rig).config, self._on_config, "config"),
+                serve(s, keys.RigKeys(self.rig).config_set, self._on_config_set, "config")]
         token = s.liveliness().declare_token(keys.RigKeys(self.rig).alive)
         status_thread = threading.Thread(target=self._status_loop, args=(status_pub, stop), daemon=True)
         status_thread.start()

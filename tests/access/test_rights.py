@@ -29,7 +29,7 @@ EXPECTED = {
     "access": Grants(put=("access/lease", "access/event", "cmd/manoeuvre", "cmd/kill"),
                      receive=("status", "record/status"), answer=("access/signin", "access/request")),
     "replay": Grants(put=("telemetry", "status", "health", "event", "config/changed", "replay/status", "camera/image"),
-                     receive=("replay/cmd",), answer=("config", "design"), token=("alive",)),
+                     receive=("replay/cmd",), answer=("config", "config/set", "design"), token=("alive",)),
     "observer": Grants(receive=("**",), ask=("config", "design"), watch=True),
     "camera": Grants(put=("camera/image", "camera/status"), receive=("telemetry",), token=("camera/alive",)),
     "lobby": Grants(put=("cmd/kill",), receive=("telemetry", "health", "access/lease", "access/event"),
@@ -99,7 +99,7 @@ def test_the_readmes_table_is_the_one_the_table_prints(capsys):
     found = BLOCK.search(README.read_text())
     assert found, "README.md lost its rights block"
     assert found.group(1) == markdown(), "README.md's rights differ: paste python -m backend.access.rights"
-    assert "| `config/set` | query | ask: console | answer: backend | yes |" in found.group(1)
+    assert "| `config/set` | query | ask: console | answer: backend, replay | yes |" in found.group(1)
 
 
 def test_the_lab_file_holds_a_lease_secret_and_an_older_one_is_stale(tmp_path):
