@@ -202,9 +202,11 @@ def test_sign_in_join_arm_fly_leave_and_the_next_operator_under_load(lab, cpu_ho
     epoch = ask(console, AK["request"], {"token": ann["token"], "do": "join", "present": True})["lease"]["epoch"]
     ask(console, AK["request"], {"token": bob["token"], "do": "join", "present": True})
     wait_for(lambda: seen["lease"][-1]["operator"] == "ann", 10, "ann's lease published")
-    console.put(K.arm, json.dumps({"epoch": epoch}).encode())
+    anns = lease(console, ann["token"])
+    assert anns["epoch"] == epoch
+    console.put(K.arm, json.dumps(anns).encode())
     wait_for(lambda: seen["tel"][-1].armed, 10, "armed by ann")
-    console.put(K.manoeuvre, json.dumps({"name": "takeoff", "epoch": epoch}).encode())
+    console.put(K.manoeuvre, json.dumps({"name": "takeoff", **anns}).encode())
     wait_for(lambda: seen["tel"][-1].y[1] > -0.35, 60, "ann's rig in the air (10 deg above its table)")
     n = len(seen["lease"])
     ask(console, AK["request"], {"token": ann["token"], "do": "leave"})
@@ -216,8 +218,9 @@ def test_sign_in_join_arm_fly_leave_and_the_next_operator_under_load(lab, cpu_ho
     granted = next(i for i, v in enumerate(seen["lease"][n:]) if v["operator"] == "bob" and v["state"] == "leased")
     assert all(v["state"] in ("landing", "checking", "leased") for v in seen["lease"][n:n + granted])
     assert not seen["tel"][-1].armed
-    new = seen["lease"][-1]["epoch"]
-    console.put(K.arm, json.dumps({"epoch": new}).encode())            # bob's first Arm
+    bobs = lease(console, bob["token"])
+    assert bobs["epoch"] == seen["lease"][-1]["epoch"] and bobs["lease"] != anns["lease"]
+    console.put(K.arm, json.dumps(bobs).encode())                      # bob's first Arm
     wait_for(lambda: seen["tel"][-1].armed, 10, "armed by bob")
     console.put(K.kill, b"{}")
     audit = [e["action"] for e in LabDB(lab[2] / "lab.db").audit_entries(rig="default")]
