@@ -32,10 +32,10 @@ def _leased(lab: LeasedLab, user: str) -> bool:
 
 
 def _fly(lab: LeasedLab, epoch: int, from_hover: bool) -> None:
-    lab.s.put(K.arm, to_json({"epoch": epoch}))
+    lab.s.put(K.arm, to_json(lab.signed(epoch)))
     wait_for(lambda: lab.tel[0].armed, 10, "armed")
     if from_hover:
-        lab.s.put(K.manoeuvre, to_json({"name": "takeoff", "epoch": epoch}))
+        lab.s.put(K.manoeuvre, to_json({"name": "takeoff", **lab.signed(epoch)}))
         wait_for(lambda: abs(lab.tel[0].xhat[2]) < 0.05, 90, "hover")
         time.sleep(1.5)
 
@@ -54,7 +54,7 @@ def runs(lab: LeasedLab, n: int, from_hover: bool) -> tuple[list[float], list[fl
         ask(lab.s, AK["request"], {"token": tok[holder], "do": "leave"})
         wait_for(lambda: _leased(lab, other), 120, "the next operator's lease")
         t1 = time.monotonic()
-        lab.s.put(K.arm, to_json({"epoch": lab.lease[0]["epoch"]}))      # the next console's first Arm, once
+        lab.s.put(K.arm, to_json(lab.signed(lab.lease[0]["epoch"])))    # the next console's first Arm, once
         with contextlib.suppress(TimeoutError):
             wait_for(lambda: lab.tel[0].armed, 5, "the first Arm")
         granted.append(t1 - t0)
