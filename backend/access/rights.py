@@ -31,7 +31,7 @@ IDENTITIES = ("backend", "plant", "console", "recorder", "replay", "observer", "
               "replays")
 KINDS = ("put", "query", "token")
 EVERYONE_HEARS = ("console", "recorder", "observer")   # who receives every put of a rig
-WATCHERS = ("console", "recorder", "observer", "lobby")  # who sees the rigs' liveliness tokens
+WATCHERS = ("console", "recorder", "observer", "lobby", "access")  # who sees the rigs' liveliness tokens
 BACKEND = ("backend", "replay")                        # what a backend puts, a replay puts for its rig
 GROUPS = {"cmd/*": "cmd/"}                             # one grant for every row under a prefix (the loop's subscriber)
 

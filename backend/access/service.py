@@ -84,7 +84,8 @@ class AccessService:
 
     def __init__(self, session: zenoh.Session, db: LabDB, rigs: list[str], secret: bytes,
                  policy: LeasePolicy = LeasePolicy(), clock: Callable[[], float] = time.monotonic,
-                 wall: Callable[[], float] = time.time, lease_secret: str = "") -> None:
+                 wall: Callable[[], float] = time.time, lease_secret: str = "",
+                 cameras: tuple[str, ...] | list[str] = ()) -> None:
         self.session, self.db, self.secret, self.clock, self.wall = session, db, secret, clock, wall
         self.lease_secret = lease_secret          # the lab file's: makes each lease's key
         self.books = {r: LeaseBook(r, policy) for r in rigs}
@@ -92,6 +93,7 @@ class AccessService:
         self.manoeuvre: dict[str, str] = {r: "" for r in rigs}
         self.recording: dict[str, str] = {r: "" for r in rigs}      # the file each rig's recorder writes
         self.status: dict[str, tuple[float, dict[str, Any]]] = {}   # rig -> (lease clock heard, status)
+        self.cameras = {r: False for r in cameras if r in self.books}  # a rig with a camera -> its token seen
         self._seqs: dict[tuple[str, str, str], int] = {}            # (rig, user, console) -> last browsers seq
         self._refusals: dict[str, tuple[float, int]] = {}           # rig -> (second, refusals in it)
         self._lock = threading.RLock()
@@ -109,6 +111,9 @@ class AccessService:
                 session.declare_subscriber(keys.RigKeys(rig).record_status,
                                            lambda s, rig=rig: self._on_record_status(rig, s)),
             ]
+            if rig in self.cameras:            # its camera's token: present while the camera runs
+                self._decl.append(session.liveliness().declare_subscriber(
+                    keys.RigKeys(rig).camera_alive, lambda s, rig=rig: self._on_camera(rig, s), history=True))
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="helilab-access", daemon=True)
         self._thread.start()
@@ -121,6 +126,10 @@ class AccessService:
             return
         self.rig_status(rig, st)
 
+    def _on_camera(self, rig: str, sample: zenoh.Sample) -> None:
+        """The rig's camera token came (the camera runs) or went (it stopped: one assignment)."""
+        self.cameras[rig] = sample.kind == zenoh.SampleKind.PUT
+
     def rig_status(self, rig: str, st: Any) -> None:
         """The rig's status (the loop's, 10 Hz): armed, its manoeuvre, and what the hand-over checks."""
         if not isinstance(st, dict) or rig not in self.books:
@@ -132,7 +141,10 @@ class AccessService:
     def _condition(self, rig: str, now: float) -> tuple[str, list[str]]:
         """What stops a grant on ``rig`` now, and the latched faults to name (see :func:`rig_problem`)."""
         heard = self.status.get(rig)
-        return rig_problem(heard[1] if heard else None, now - heard[0] if heard else float("inf"))
+        problem, faults = rig_problem(heard[1] if heard else None, now - heard[0] if heard else float("inf"))
+        if not problem and self.cameras.get(rig) is False:
+            problem = "the rig's camera is not running"
+        return problem, faults
 
     def _observe(self, rig: str, now: float) -> list[tuple]:
         """The rig's condition, told to its book (before any decision of it)."""

@@ -180,7 +180,8 @@ def cmd_access(args: argparse.Namespace) -> int:
     rigs = [rig_key_of(r) for r in args.rig]
     stop = stop_event()
     with open_session("client", args.listen, args.connect, credentials(args, "access")) as session:
-        svc = AccessService(session, db, rigs, secret, policy, lease_secret=lease_secret(args))
+        svc = AccessService(session, db, rigs, secret, policy, lease_secret=lease_secret(args),
+                            cameras=[rig_key_of(r) for r in args.camera])
         logging.getLogger("backend.cli").info("lease authority for %s: %g min slots, idle %g s, grace %g s, "
                                               "claim %g s", ", ".join(rigs), args.slot, args.idle, args.grace,
                                               policy.claim_after_s)
@@ -209,6 +210,8 @@ def add_service_command(sub: argparse._SubParsersAction, net_args) -> None:
     p.add_argument("--grace", type=float, default=10.0, help="seconds after the operator's last browser leaves")
     p.add_argument("--claim", type=float, default=60.0,
                    help="seconds a user granted the rig with no console open has to open one (at least --grace)")
+    p.add_argument("--camera", action="append", default=[], metavar="RIG",
+                   help="a rig with a camera (repeatable): no hand-over while its camera is not running")
     p.set_defaults(func=cmd_access)
 
 

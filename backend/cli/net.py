@@ -153,7 +153,8 @@ def cmd_up(args: argparse.Namespace) -> int:
     time.sleep(0.5)
     procs.append(subprocess.Popen([*py, "access", "--rig", args.rig, *net, "--lab-db", str(data / "lab.db"),
                                    "--slot", str(args.slot), "--idle", str(args.idle), "--grace", str(args.grace),
-                                   "--claim", str(args.claim)],
+                                   "--claim", str(args.claim),
+                                   *(["--camera", args.rig] if args.camera != "none" else [])],   # checked at hand-over
                                   env=env))
     # --rt: real-time scheduling for the loop where the OS allows it (it sleeps, so it costs nothing)
     procs.append(subprocess.Popen([*py, "backend", "--rig", args.rig, *net, "--rt", "--leases"], env=env))

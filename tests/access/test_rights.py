@@ -27,7 +27,7 @@ EXPECTED = {
                            "record/files"), watch=True),
     "recorder": Grants(put=("record/status",), receive=("**",), ask=("config",), answer=("record/files",), watch=True),
     "access": Grants(put=("access/lease", "access/event", "cmd/manoeuvre", "cmd/kill"),
-                     receive=("status", "record/status"), answer=("access/signin", "access/request")),
+                     receive=("status", "record/status"), answer=("access/signin", "access/request"), watch=True),
     "replay": Grants(put=("telemetry", "status", "health", "event", "config/changed", "replay/status", "camera/image"),
                      receive=("replay/cmd",), answer=("config", "config/set", "design"), token=("alive",)),
     "observer": Grants(receive=("**",), ask=("config", "design"), watch=True),
