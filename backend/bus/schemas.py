@@ -36,6 +36,11 @@ MATRIX = {"type": "array", "items": NUMS, "description": "rows"}
 POLES = {"type": "array", "items": NUMS, "description": "[re, im] pairs"}
 
 
+# what a write that needs the lease carries beside its own fields (backend.access.rights)
+LEASED = {"epoch": {**INT, "description": "the lease the write is sent under"},
+          "lease": {**STR, "description": "that lease's key, from the lease authority"}}
+
+
 def _obj(props: dict[str, Any], required: tuple[str, ...] = (), extra: bool = True) -> dict[str, Any]:
     return {"type": "object", "properties": props, "required": list(required), "additionalProperties": extra}
 
@@ -88,7 +93,8 @@ STEP = _obj({"t": NUMS, "inputs": STRS, "outputs": STRS,
 
 JSON_SCHEMAS: dict[str, dict[str, Any]] = {
     "Status": _obj({"seq": INT, "armed": BOOL, "faults": {"type": "array", "items": STR}, "mode": STR,
-                    "estimator": STR, "deadman": BOOL, "rate_hz": NUM, "last_error": STR, "stopped": BOOL},
+                    "estimator": STR, "deadman": BOOL, "rate_hz": NUM, "last_error": STR, "stopped": BOOL,
+                    "at_rest": BOOL},
                    ("seq", "armed", "faults", "mode", "estimator")),
     "Health": _obj({k: NUM for k in ("period_ms", "rate_hz", "lateness_p50_ms", "lateness_p99_ms",
                                      "lateness_max_ms", "cost_p50_ms", "cost_p99_ms")}
@@ -101,14 +107,15 @@ JSON_SCHEMAS: dict[str, dict[str, Any]] = {
     "ConfigChanged": _obj({"version": INT, "applied_seq": INT, "patch": dataclass_schema(LabConfig, required=False),
                            "config": dataclass_schema(LabConfig), "design": DESIGN, "step": STEP},
                           ("version", "config")),
-    "Joystick": _obj({"x": NUM, "y": NUM, "held": BOOL, "client": STR}, ()),
-    "Reference": _obj({sig.name: {**NUM, "description": f"{sig.meaning} [{sig.unit}]"} for sig in REFERENCE}, ()),
-    "Arm": _obj({}, ()),
+    "Joystick": _obj({"x": NUM, "y": NUM, "held": BOOL, "client": STR, **LEASED}, ()),
+    "Reference": _obj({sig.name: {**NUM, "description": f"{sig.meaning} [{sig.unit}]"} for sig in REFERENCE}
+                      | LEASED, ()),
+    "Arm": _obj(LEASED, ()),
     "Kill": _obj({}, ()),
-    "Manoeuvre": _obj({"name": STR, "epoch": INT, "client": STR}, ("name",)),
+    "Manoeuvre": _obj({"name": STR, "client": STR, **LEASED}, ("name",)),
     "Lease": _obj({"rig": STR, "state": STR, "operator": STR, "group": STR, "epoch": INT, "time_left_s": NUM,
                    "queue": {"type": "array", "items": STR}, "ended_why": STR, "booked_group": STR,
-                   "next_booking": NUM}, ("state", "epoch")),
+                   "next_booking": NUM, "reason": STR}, ("state", "epoch")),
     "Encoders": _obj({"seq": INT, "t_ns": INT, "travel": INT, "pitch": INT, "elevation": INT},
                      ("seq", "t_ns", "travel", "pitch", "elevation"), extra=False),
     "Volts": _obj({"seq": INT, "vf": NUM, "vb": NUM}, ("seq", "vf", "vb"), extra=False),

@@ -143,7 +143,7 @@ def cmd_guard(args: argparse.Namespace) -> int:
     stop = stop_event()
     with open_session("client", connect=ep, auth=access.credentials("observer")) as listen, \
             open_session("client", connect=ep, auth=access.credentials("access")) as act:
-        guard = LinkGuard(listen, act, rigs, lab.link_grace_s)
+        guard = LinkGuard(listen, act, rigs, lab.link_grace_s, lease_secret=access.lease_secret)
         log.info("link guard for %s: a leased rig lands %g s after the lease authority's last word",
                  ", ".join(rigs), lab.link_grace_s)
         try:

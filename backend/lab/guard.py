@@ -5,7 +5,7 @@ The lease authority runs on the lab router's host and says every 0.5 s who holds
 authority's landing order can no longer reach it. The guard runs on the rig PC, on its own
 router, and stands in for the authority there: while a rig is armed under a lease and no lease
 message has been heard for ``grace_s``, it orders the landing (``cmd/manoeuvre`` ``land`` with
-the lease's epoch, as the authority does) every second until the rig lands or the authority is
+the lease's epoch and its key, as the authority does) every second until the rig lands or the authority is
 heard again. It listens as the ``observer`` and orders as the ``access`` identity.
 """
 
@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import zenoh
 
 from backend.bus import keys
-from backend.bus.commands import lease_epoch
+from backend.bus.commands import lease_epoch, lease_key
 from backend.bus.messages import MessageError, parse_bounded, to_json
 
 log = logging.getLogger(__name__)
@@ -42,8 +42,8 @@ class LinkGuard:
     """Lands ``rigs`` whose lease authority has been silent for ``grace_s`` while they fly under a lease."""
 
     def __init__(self, listen: zenoh.Session, act: zenoh.Session, rigs: list[str], grace_s: float,
-                 clock: Callable[[], float] = time.monotonic) -> None:
-        self.act, self.grace_s, self.clock = act, grace_s, clock
+                 clock: Callable[[], float] = time.monotonic, lease_secret: str = "") -> None:
+        self.act, self.grace_s, self.clock, self.lease_secret = act, grace_s, clock, lease_secret
         now = clock()
         self.rigs = {r: _Watch(heard=now) for r in rigs}
         self.landings = 0
@@ -89,7 +89,8 @@ class LinkGuard:
         for rig, epoch in due:
             log.warning("rig %s: no word from the lease authority for %.0f s while flying under lease %s: "
                         "landing it", rig, self.grace_s, epoch)
-            self.act.put(keys.RigKeys(rig).manoeuvre, to_json({"name": "land", "epoch": epoch}))
+            self.act.put(keys.RigKeys(rig).manoeuvre,
+                         to_json({"name": "land", "epoch": epoch, "lease": lease_key(self.lease_secret, rig, epoch)}))
             self.landings += 1
         return [r for r, _ in due]
 

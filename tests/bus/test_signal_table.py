@@ -74,9 +74,9 @@ def test_export_columns_and_console_columns_are_the_message_columns():
 
 
 def test_reference_schema_and_command_names_come_from_the_table():
-    from backend.bus.schemas import JSON_SCHEMAS
+    from backend.bus.schemas import JSON_SCHEMAS, LEASED
 
-    assert list(JSON_SCHEMAS["Reference"]["properties"]) == list(REFERENCE.names)
+    assert list(JSON_SCHEMAS["Reference"]["properties"]) == list(REFERENCE.names) + list(LEASED)
 
 
 @pytest.mark.parametrize("module", ["backend.control.synthesis", "backend.control.designs", "backend.control.controllers"])

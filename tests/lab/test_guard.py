@@ -10,6 +10,7 @@ import pytest
 import zenoh
 
 from backend.access.acl import LabAccess, link_settings, router_zid
+from backend.bus.commands import lease_key
 from backend.bus.keys import RigKeys
 from backend.lab.guard import ORDER_EVERY_S, LinkGuard
 
@@ -32,6 +33,9 @@ class Bus:
         self.sent.append((key, json.loads(data)))
 
 
+SECRET = "the lab file's lease secret"
+
+
 class Clock:
     t = 100.0
 
@@ -41,7 +45,7 @@ class Clock:
 
 def flying(lease_state: str = "leased", armed: bool = True):
     bus, clock = Bus(), Clock()
-    guard = LinkGuard(bus, bus, ["rig1"], grace_s=10.0, clock=clock)
+    guard = LinkGuard(bus, bus, ["rig1"], grace_s=10.0, clock=clock, lease_secret=SECRET)
     bus.feed(K.key("access/lease"), {"state": lease_state, "operator": "ann", "epoch": 4})
     bus.feed(K.status, {"armed": armed, "manoeuvre": ""})
     return bus, clock, guard
@@ -53,7 +57,7 @@ def test_a_silent_authority_lands_a_leased_rig_after_the_grace_period_once_a_sec
     assert guard.tick() == [] and bus.sent == []
     clock.t += 1.0
     assert guard.tick() == ["rig1"]
-    assert bus.sent == [(K.manoeuvre, {"name": "land", "epoch": 4})]
+    assert bus.sent == [(K.manoeuvre, {"name": "land", "epoch": 4, "lease": lease_key(SECRET, "rig1", 4)})]
     clock.t += ORDER_EVERY_S / 2
     assert guard.tick() == []
     clock.t += ORDER_EVERY_S

@@ -98,11 +98,17 @@ def test_a_recorded_session_lands_in_the_lab_index(lab):
         s.put(k.record_cmd, json.dumps({"start": True}).encode())             # no epoch: refused
         time.sleep(1.0)
         assert not status[-1]["recording"]
-        s.put(k.record_cmd, json.dumps({"start": True, "epoch": epoch}).encode())
+        anns = ask(s, k.key("access/request"), {"token": signin["token"], "do": "lease_key"})   # as her console
+        assert anns["epoch"] == epoch, anns
+        signed = {"epoch": epoch, "lease": anns["lease_key"]}
+        s.put(k.record_cmd, json.dumps({"start": True, "epoch": epoch}).encode())       # no key: refused
+        time.sleep(1.0)
+        assert not status[-1]["recording"]
+        s.put(k.record_cmd, json.dumps({"start": True, **signed}).encode())
         wait_for(lambda: status[-1]["recording"], 15, "recording")
         file = status[-1]["file"]
         time.sleep(2.0)
-        s.put(k.record_cmd, json.dumps({"stop": True, "epoch": epoch}).encode())
+        s.put(k.record_cmd, json.dumps({"stop": True, **signed}).encode())
         wait_for(lambda: not status[-1]["recording"] and file in status[-1]["sessions"], 15, "stopped")
         sub.undeclare()
     db = LabDB(lab["data"] / "lab.db")

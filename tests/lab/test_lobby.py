@@ -19,6 +19,7 @@ from collections import deque
 import pytest
 
 from backend.access.acl import LabAccess
+from backend.access.rights import lease_key
 from backend.bus.keys import RigKeys
 from backend.bus.session import open_session
 from tests.app.conftest import DESKTOP, PHONE, RawPage, add_user, chromium, new_page, read_lines, sign_in, wait_until
@@ -187,16 +188,17 @@ def test_the_students_recordings_from_the_lab_index_download_as_mcap_csv_and_mat
         wait_for(lambda: status, 30, "rig1's recorder")
         # the recorder takes record/cmd under the current lease only: the student's, from the bus
         epoch = [m for _, m in list(lab["bus"]["rig1/lease"]) if m.get("operator") == STUDENT][-1]["epoch"]
-        s.put(k.record_cmd, json.dumps({"start": True, "epoch": epoch}).encode())
+        signed = {"epoch": epoch, "lease": lease_key(access.lease_secret, "rig1", epoch)}   # the student's console's
+        s.put(k.record_cmd, json.dumps({"start": True, **signed}).encode())
         wait_for(lambda: status[-1]["recording"], 15, "recording")
         file = status[-1]["file"]
         # a short flight, so that its replay moves: armed, the stick held up and to the side
-        s.put(k.arm, json.dumps({"epoch": epoch}).encode())
+        s.put(k.arm, json.dumps(signed).encode())
         end = time.monotonic() + 2.5
         while time.monotonic() < end:
-            s.put(k.joystick, json.dumps({"x": 0.3, "y": -0.8, "held": True, "epoch": epoch}).encode())
+            s.put(k.joystick, json.dumps({"x": 0.3, "y": -0.8, "held": True, **signed}).encode())
             time.sleep(0.02)
-        s.put(k.record_cmd, json.dumps({"stop": True, "epoch": epoch}).encode())
+        s.put(k.record_cmd, json.dumps({"stop": True, **signed}).encode())
         wait_for(lambda: not status[-1]["recording"], 15, "stopped")
         sub.undeclare()
     student.get_by_text("Recordings", exact=True).first.click()

@@ -145,8 +145,11 @@ def test_a_cut_link_costs_the_remote_console_the_rig_never_its_safety(net):
         got = ask(console, k1.key("access/request"), {"token": signin["token"], "do": "join"})
         assert got["ok"] and got["lease"]["operator"] == "ann", got
         epoch = got["lease"]["epoch"]
+        key = ask(console, k1.key("access/request"), {"token": signin["token"], "do": "lease_key"})
+        assert key["epoch"] == epoch, key
+        signed = {"epoch": epoch, "lease": key["lease_key"]}     # her console's, from the authority
 
-        stick = {"x": 0.0, "y": -0.8, "held": True, "client": "far-console", "epoch": epoch}
+        stick = {"x": 0.0, "y": -0.8, "held": True, "client": "far-console", **signed}
         flying = threading.Event()
         done = threading.Event()
 
@@ -159,7 +162,7 @@ def test_a_cut_link_costs_the_remote_console_the_rig_never_its_safety(net):
                 time.sleep(0.02)
 
         threading.Thread(target=operator, daemon=True).start()
-        console.put(k1.arm, json.dumps({"epoch": epoch}).encode())
+        console.put(k1.arm, json.dumps(signed).encode())
         wait_for(lambda: near.tel["rig1"][-1][1].armed, 10, "rig1 armed from the lobby")
         e0 = near.tel["rig1"][-1][1].y[1]
         wait_for(lambda: near.tel["rig1"][-1][1].y[1] > e0 + 0.05, 20, "rig1 climbing on the remote stick")
@@ -206,7 +209,7 @@ def test_a_cut_link_costs_the_remote_console_the_rig_never_its_safety(net):
         back = time.monotonic() - t_back
         # the operator's stick reaches the rig again: the deadman lets go, and the operator may arm again
         wait_for(lambda: not near.tel["rig1"][-1][1].flags & F_DEADMAN, 5, "the stick arriving again")
-        console.put(k1.arm, json.dumps({"epoch": epoch}).encode())
+        console.put(k1.arm, json.dumps(signed).encode())
         wait_for(lambda: near.tel["rig1"][-1][1].armed, 10, "rig1 armed again from the lobby")
         done.set()
         console.put(k1.kill, b"{}")

@@ -110,7 +110,10 @@ def test_a_forged_arm_from_a_spectator_page_changes_nothing_on_the_bus(short_lab
         raw.close()
 
 
-def test_the_operator_leaving_lands_the_rig_and_the_next_in_the_queue_flies(short_lab, pages):
+def test_the_operator_leaving_lands_the_rig_and_the_next_in_the_queue_flies(short_lab, pages, cpu_hogs):
+    """The hand-over as a class meets it, on a busy machine (two CPU-busy processes beside the lab):
+    alice flies and closes her tab, the rig lands and is checked, bob's page gets Arm and his first
+    Arm arms the rig."""
     alice, bob = pages["alice"], pages["bob"]
     fly_up(alice, 0.2)
     button(bob, "Join queue").click()
@@ -132,6 +135,12 @@ def test_the_operator_leaving_lands_the_rig_and_the_next_in_the_queue_flies(shor
     assert lease(short_lab)["epoch"] > epoch
     button(bob, "Arm").wait_for(timeout=30000)             # the page follows the lease (a busy machine: slowly)
     assert button(bob, "Join queue").count() == 0
+    t0 = time.monotonic()
+    button(bob, "Arm").click()                              # bob's first Arm arms, with his lease's key
+    short_lab.spy.wait("cmd/arm", lambda m: m.get("epoch") == lease(short_lab)["epoch"] and m.get("lease"), t0, 10)
+    wait_until(lambda: short_lab.client.status[-1].get("armed"), 10, "the rig armed by bob's first Arm")
+    short_lab.client.put(K.kill, {})
+    wait_until(lambda: not short_lab.client.status[-1].get("armed"), 10, "killed again")
     # the forged page of the same user now flies: what decides is the role, not the page
     raw = RawPage(short_lab.url)
     try:
