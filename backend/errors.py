@@ -20,7 +20,7 @@ CODES: dict[str, str] = {
     "internal": "a bug in the service answering: nothing was applied",
     "timeout": "no answer in time: nobody serves the key, or the loop did not apply the change",
     "reply": "a reply that breaks the wire's rules (not JSON, too large, not an object)",
-    "no_lease": "the request does not carry the epoch of the rig's current lease",
+    "no_lease": "the request does not carry the epoch and key of the rig's current lease",
     "replay": "a replay rig refuses: it takes no commands and has no lease",
     "config": "a configuration entry that is unknown, of the wrong type, an unknown mode or out of range",
     "non_finite": "an entry holds NaN or infinity",
