@@ -8,8 +8,8 @@ then allows, per identity, only what that part of the lab does, on its rigs' key
 Who may write and who may read each key is one table, :data:`backend.access.rights.RIGHTS`;
 :data:`GRANTS` (per identity) is derived from it, and so is this module's docstring's table
 below (``python -m backend.access.rights`` prints both as README.md shows them). The ``replay``
-identity acts on replay rigs (``replay-…``) only; an identity that sees the rigs' tokens has its
-rights on replay rigs too.
+identity acts on replay rigs (``replay-…``) only; those of :data:`~backend.access.rights.ON_REPLAYS`
+have their rights on replay rigs too.
 
 The lab's own keys (``helilab/lab/...``, :data:`~backend.bus.keys.LAB_SUFFIXES`) are granted by
 ``lab_ask`` and ``lab_answer``. Everything else is denied (``default_permission: deny``). The lab file (JSON) holds the
@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from backend.access.rights import IDENTITIES, Grants, derive_grants, markdown, watched_tokens
+from backend.access.rights import IDENTITIES, ON_REPLAYS, Grants, derive_grants, markdown, watched_tokens
 from backend.bus.keys import LAB, REPLAY_PREFIX, ROOT, check_rig
 
 __all__ = ["GRANTS", "IDENTITIES", "WATCHED_TOKENS", "AccessConfigError", "Grants", "LabAccess", "StaleAccessFile",
@@ -136,7 +136,7 @@ def access_control(rigs: tuple[str, ...]) -> dict[str, Any]:
     replays = [f"{REPLAY_PREFIX}$*"]
     rules, policies = [], []
     for ident, g in GRANTS.items():
-        chunks = replays if ident == "replay" else list(rigs) + (replays if g.watch else [])
+        chunks = replays if ident == "replay" else list(rigs) + (replays if ident in ON_REPLAYS else [])
         mine: list[str] = []
 
         def rule(name: str, messages: list[str], flows: list[str], keys: list[str]) -> None:

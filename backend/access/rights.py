@@ -25,13 +25,14 @@ from dataclasses import dataclass
 from backend.bus.commands import lease_key
 from backend.bus.keys import LAB_SUFFIXES, SUFFIXES
 
-__all__ = ["IDENTITIES", "RIGHTS", "Grants", "Right", "derive_grants", "lease_key", "markdown"]
+__all__ = ["IDENTITIES", "ON_REPLAYS", "RIGHTS", "Grants", "Right", "derive_grants", "lease_key", "markdown"]
 
 IDENTITIES = ("backend", "plant", "console", "recorder", "replay", "observer", "access", "camera", "lobby",
               "replays")
 KINDS = ("put", "query", "token")
 EVERYONE_HEARS = ("console", "recorder", "observer")   # who receives every put of a rig
-WATCHERS = ("console", "recorder", "observer", "lobby", "access")  # who sees the rigs' liveliness tokens
+ON_REPLAYS = ("console", "recorder", "observer", "lobby")   # who has its rights on replay rigs too
+WATCHERS = ON_REPLAYS + ("access",)     # who sees the rigs' liveliness tokens (the lease authority: cameras)
 BACKEND = ("backend", "replay")                        # what a backend puts, a replay puts for its rig
 GROUPS = {"cmd/*": "cmd/"}                             # one grant for every row under a prefix (the loop's subscriber)
 

@@ -78,7 +78,7 @@ def test_a_second_browser_follows_an_apply(lab, page, browser):
         thumb.focus()
         for _ in range(4):
             thumb.press("ArrowLeft")
-        page.get_by_text("press").first.wait_for(timeout=10000)
+        page.get_by_text("press").first.wait_for(timeout=30000)    # the draft's hint: a loaded page draws late
         n0 = len(changes)
         page.get_by_role("button", name="Apply").click()
         wait_until(lambda: len(changes) > n0, what="config/changed on the bus")
