@@ -278,9 +278,11 @@ def test_a_hand_to_on_a_free_armed_rig_lands_it_checks_it_and_only_then_grants(a
     a = authority
     tess, ann = a.signin("tess")["token"], a.signin("ann")["token"]
     a.says(FLYING)                                           # armed while free, after a take-off
+    n = len(a.heard["manoeuvre"])
     got = a.request(tess, "hand_to", user="ann")             # ann was not queued: she is queued first
     assert got["ok"] and got["lease"]["state"] == "landing" and got["lease"]["operator"] == ""
-    assert a.heard["manoeuvre"] and a.heard["manoeuvre"][-1]["name"] == "land"
+    wait_for(lambda: len(a.heard["manoeuvre"]) > n, 5, "the landing")    # its put may come after the reply
+    assert a.heard["manoeuvre"][-1]["name"] == "land"
     a.later(3.0)
     assert a.view()["state"] == "landing"                    # still armed 3 s later: nobody has it
     a.says({**AT_REST, "at_rest": False})                    # down and disarmed, but the arm still swings
