@@ -7,6 +7,7 @@ per process by :func:`configure_logging` with the ``--log-level`` the command wa
 from __future__ import annotations
 
 import logging
+import sys
 
 LEVELS = ("debug", "info", "warning", "error")
 
@@ -25,11 +26,28 @@ class _Formatter(logging.Formatter):
         return f"helilab {self.command}: {msg}"
 
 
+class _Stderr(logging.StreamHandler):
+    """A handler writing to ``sys.stderr`` as it is when a record comes (as logging's last resort
+    does), not to the stream it was when set up: a caller that swaps stderr (a test's capture,
+    since closed) never leaves the process logging into a closed file."""
+
+    def __init__(self) -> None:
+        super().__init__(sys.stderr)
+
+    @property
+    def stream(self):  # noqa: ANN201 (StreamHandler's attribute)
+        return sys.stderr
+
+    @stream.setter
+    def stream(self, value) -> None:  # noqa: ANN001
+        pass
+
+
 def configure_logging(command: str, level: str = "info") -> None:
     """Send every logger's records to stderr as ``helilab <command>: ...`` from ``level`` up."""
     if level.lower() not in LEVELS:
         raise ValueError(f"log level must be one of {list(LEVELS)}, got {level!r}")
-    handler = logging.StreamHandler()
+    handler = _Stderr()
     handler.setFormatter(_Formatter(command))
     root = logging.getLogger()
     for old in list(root.handlers):
