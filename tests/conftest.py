@@ -67,6 +67,12 @@ def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo):
     report = yield
     if report.when == "call":
         item._failed_in_call = report.failed          # type: ignore[attr-defined]
+    if report.failed:          # a lab a failing test used: what its parts logged last, in the report
+        for name, value in getattr(item, "funcargs", {}).items():
+            tail = getattr(value, "log_tail", None)
+            if callable(tail):
+                with contextlib.suppress(Exception):
+                    report.sections.append((f"what the lab of {name} logged last", tail()))
     return report
 
 

@@ -167,6 +167,10 @@ class Lab:
         self._reader.join(10)                # the pipe ends once the last part has exited
         return "".join(self.lines)
 
+    def log_tail(self, n: int = 80) -> str:
+        """The last ``n`` lines the lab's parts logged (a failing test's report shows them)."""
+        return "".join(self.lines[-n:])
+
     def close(self) -> str:
         self.spy.close()
         self.client.close()

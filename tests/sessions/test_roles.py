@@ -7,12 +7,10 @@ from __future__ import annotations
 
 import time
 
-from playwright.sync_api import TimeoutError as PlaywrightTimeout
-
 import pytest
 
 from backend.bus import keys
-from tests.app.conftest import Lab, RawPage, add_user, close_notices, open_console, wait_until
+from tests.app.conftest import Lab, RawPage, add_user, open_console, wait_until
 
 PASSWORD = "a-test-password"
 SLOT_MIN, IDLE_S, GRACE_S = 0.5, 20.0, 4.0       # 30 s slots (the TA extends alice's), 20 s idle limit
@@ -54,12 +52,21 @@ def elevation(lab) -> float:
     return float(lab.client.latest().y[1])
 
 
-def fly_up(pg, seconds: float) -> None:
-    """Hold W (full climb) as a person holds a key: repeated presses."""
+def fly_up(pg, seconds: float, key: str = "w") -> None:
+    """Hold W (full climb) as a person holds a key: repeated presses (S: full descent)."""
     end = time.monotonic() + seconds
     while time.monotonic() < end:
-        pg.keyboard.press("w")
+        pg.keyboard.press(key)
         pg.wait_for_timeout(40)
+
+
+def climb(lab, pg, by: float, timeout: float) -> None:
+    """Hold W until the elevation has risen ``by`` [rad]: on a busy machine the page's key
+    repeats reach the console in bursts, so the climb takes longer than on a quiet one."""
+    e0, deadline = elevation(lab), time.monotonic() + timeout
+    while elevation(lab) <= e0 + by:
+        assert time.monotonic() < deadline, f"the rig did not climb ({elevation(lab):.3f} from {e0:.3f} rad)"
+        fly_up(pg, 1.0)
 
 
 def test_operator_flies_spectator_watches_without_controls_and_the_ta_has_its_panel(short_lab, pages):
@@ -79,11 +86,9 @@ def test_operator_flies_spectator_watches_without_controls_and_the_ta_has_its_pa
     t0 = time.monotonic()
     button(alice, "Arm").click()
     wait_until(lambda: short_lab.client.status and short_lab.client.status[-1].get("armed"), 10, "armed")
-    e0 = elevation(short_lab)
     latest = bob.locator(".helilab-latest").nth(1)          # the elevation plot's latest values
     before = latest.inner_text()
-    fly_up(alice, 4.0)
-    assert elevation(short_lab) > e0 + 0.05, "the rig did not climb"
+    climb(short_lab, alice, 0.05, 30)
     wait_until(lambda: latest.inner_text() != before, 5, "the spectator's plots following the rig")
     held = [m for m in short_lab.spy.since("cmd/joystick", t0) if m["held"]]
     assert held and all(m.get("epoch") == lease(short_lab)["epoch"] for m in held)
@@ -117,8 +122,8 @@ def test_the_operator_leaving_lands_the_rig_and_the_next_in_the_queue_flies(shor
     alice, bob = pages["alice"], pages["bob"]
     fly_up(alice, 0.2)
     button(bob, "Join queue").click()
-    wait_until(lambda: "bob" in lease(short_lab).get("queue", []), 10, "bob queued")
-    wait_until(lambda: "you are number 1" in bob.locator(".helilab-lease").inner_text(), 10, "bob's place shown")
+    wait_until(lambda: "bob" in lease(short_lab).get("queue", []), 30, "bob queued")    # beside the CPU-busy ones
+    wait_until(lambda: "you are number 1" in bob.locator(".helilab-lease").inner_text(), 30, "bob's place shown")
     epoch = lease(short_lab)["epoch"]
     fly_up(alice, 0.3)                  # she flies until she closes the tab: leaving, not idle, ends it
     alice.context.close()
@@ -181,11 +186,7 @@ def test_idle_kick_out_and_expiry_on_a_short_slot(short_lab, pages):
     button(bob, "Arm").wait_for(timeout=40000)
     t_grant = time.monotonic()
     while lease(short_lab)["state"] == "leased" and time.monotonic() - t_grant < SLOT_MIN * 60 + 10:
-        close_notices(bob, 300)               # the slot's end warning may cover the button
-        try:                                  # input, so only the slot can end it
-            button(bob, "Arm").click(timeout=3000)
-        except PlaywrightTimeout:             # covered, or the lease ended meanwhile: look again
-            pass
-        time.sleep(3.0)
+        fly_up(bob, 0.3, "s")                 # input (the stick down, the rig on its table), so only
+        time.sleep(2.0)                       # the slot can end it; keys, as no notice covers them
     assert lease(short_lab)["ended_why"] == "expired", lease(short_lab)
     assert time.monotonic() - t_grant >= SLOT_MIN * 60 - 4
