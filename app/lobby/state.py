@@ -45,6 +45,7 @@ class RigView:
     console: str = ""                      # the rig's console URL
     alive: bool = False                    # its liveliness token is present
     camera: bool = False                   # its camera's token is present
+    camera_seen: bool = False              # its camera was heard since the lobby started: it has one
     fresh: bool = False                    # telemetry heard within SILENT_S
     armed: bool = False
     faults: tuple[str, ...] = ()
@@ -159,7 +160,7 @@ def card_html(view: RigView, me: str) -> str:
         lines.append(f"next booking: {_when(view.lease['next_booking'])}")
     if view.faults:
         lines.append(f'<b style="color:#c92a2a">faults: {esc(", ".join(view.faults))}</b>')
-    if view.alive and not view.camera:
+    if view.alive and view.camera_seen and not view.camera:     # a rig without a camera is not down
         lines.append('<span class="helilab-camera-down">camera down</span>')
     link = (f'<a class="helilab-console-link" href="{esc(view.console, quote=True)}" target="_blank" '
             f'rel="noopener">Open console</a>' if view.console.startswith(("http://", "https://")) else "")
@@ -204,6 +205,7 @@ class LabWatch:
         self._lock = threading.Lock()
         self._alive: set[str] = set()
         self._camera: set[str] = set()
+        self._camera_seen: set[str] = set()
         self._tm: dict[str, tuple[float, bytes]] = {}
         self._health: dict[str, float] = {}
         self._lease: dict[str, dict[str, Any]] = {}
@@ -220,17 +222,21 @@ class LabWatch:
                 session.declare_subscriber(k.access_lease, lambda s, rig=rig: self._on_json(rig, s, self._on_lease)),
                 session.declare_subscriber(k.access_event, lambda s, rig=rig: self._on_json(rig, s, self._on_event)),
             ]
-        for table, into in ((names, self._alive), (cams, self._camera)):
+        for table, into, seen in ((names, self._alive, set()), (cams, self._camera, self._camera_seen)):
             for key in table:
                 self._decl.append(session.liveliness().declare_subscriber(
-                    key, lambda s, t=table, i=into: self._on_token(t, i, s), history=True))
+                    key, lambda s, t=table, i=into, n=seen: self._on_token(t, i, n, s), history=True))
 
-    def _on_token(self, table: dict[str, str], into: set[str], sample: zenoh.Sample) -> None:
+    def _on_token(self, table: dict[str, str], into: set[str], seen: set[str], sample: zenoh.Sample) -> None:
         rig = table.get(str(sample.key_expr))
         if rig is None:
             return
         with self._lock:
-            (into.add if sample.kind == zenoh.SampleKind.PUT else into.discard)(rig)
+            if sample.kind == zenoh.SampleKind.PUT:
+                into.add(rig)
+                seen.add(rig)
+            else:
+                into.discard(rig)
 
     def _on_tm(self, rig: str, sample: zenoh.Sample) -> None:
         self._tm[rig] = (time.monotonic(), sample.payload.to_bytes())    # decoded when drawn
@@ -265,8 +271,8 @@ class LabWatch:
         """The rig's card state now (telemetry decoded here, once per call)."""
         now = time.monotonic() if now is None else now
         with self._lock:
-            alive, camera = rig in self._alive, rig in self._camera
-        v = RigView(rig, self.consoles.get(rig, ""), alive, camera, lease=dict(self._lease.get(rig, {})),
+            alive, camera, seen = rig in self._alive, rig in self._camera, rig in self._camera_seen
+        v = RigView(rig, self.consoles.get(rig, ""), alive, camera, seen, lease=dict(self._lease.get(rig, {})),
                     lateness_ms=self._health.get(rig))
         heard = self._tm.get(rig)
         if heard is not None:

@@ -5,7 +5,7 @@ bit   name              meaning                                                l
 ====  ================  =====================================================  =======
 1     non_finite        NaN or infinity in a measurement, estimate or command  yes
 2     plant_timeout     no fresh measurement within the plant's timeout        yes
-4     deadman           no joystick heartbeat: reference returned to hover     no
+4     deadman           armed, no heartbeat: the reference returned to hover   no
 8     killed            kill pressed: motors off until armed                   yes
 16    saturated         a motor command was clamped this tick                  no
 32    stalled           the loop woke later than the plant's timeout           yes

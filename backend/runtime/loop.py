@@ -306,7 +306,7 @@ class RealtimeLoop:
         cfg = self.pipe.design.config
         self.r, self.deadman = self.commands.reference(now, cfg, self.limits, float(self.pipe.xhat[E]))
         self._fly_manoeuvre(now)
-        if self.deadman:
+        if self._deadman_holds():
             flags |= F_DEADMAN
         out = self.pipe.tick(self.y, self.r, flags)
         self.r = out.r          # what the controller got (table logic): telemetry, swaps
@@ -320,11 +320,17 @@ class RealtimeLoop:
                                           self.pipe.mode, self.pipe.estimator_name, self.pipe.armed))
         self.seq += 1
 
+    def _deadman_holds(self) -> bool:
+        """The deadman as a state of the rig: nobody heard while the motors are on (it then holds
+        hover). A disarmed rig holds nothing, so a free rig on its table shows no fault."""
+        return bool(self.deadman and self.pipe.armed)
+
     def status(self) -> dict[str, Any]:
-        flags = self.pipe.latched | (F_DEADMAN if self.deadman else 0)
+        deadman = self._deadman_holds()
+        flags = self.pipe.latched | (F_DEADMAN if deadman else 0)
         return {"seq": self.seq, "armed": self.pipe.armed, "faults": fault_names(flags),
                 "mode": self.pipe.mode, "estimator": self.pipe.estimator_name,
-                "deadman": self.deadman, "rate_hz": 1.0 / self.dt, "last_error": self.last_error,
+                "deadman": deadman, "rate_hz": 1.0 / self.dt, "last_error": self.last_error,
                 "manoeuvre": self.manoeuvres.name,
                 "limits": self.pipe.table.active() if self.pipe.armed else [], "at_rest": self._at_rest()}
 

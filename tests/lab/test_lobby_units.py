@@ -53,9 +53,16 @@ def test_a_card_says_offline_before_anything_else(v, state):
     assert f'data-state="{state}"' in card_html(v, "ann")
 
 
+@pytest.mark.parametrize("camera, seen, down", [(False, False, False), (True, True, False), (False, True, True)])
+def test_camera_down_only_of_a_rig_whose_camera_was_heard(camera, seen, down):
+    """A lab without a camera shows no "camera down" on its cards; a camera that went away does."""
+    assert ("camera down" in card_html(view(camera=camera, camera_seen=seen), "ann")) is down
+
+
 def test_a_card_escapes_what_the_bus_says_and_links_only_web_addresses():
     hostile = "<script>alert(1)</script>"
-    v = view(lease={**LEASED, "operator": hostile, "queue": [hostile]}, faults=("killed",), camera=False)
+    v = view(lease={**LEASED, "operator": hostile, "queue": [hostile]}, faults=("killed",), camera=False,
+             camera_seen=True)
     out = card_html(v, "ann")
     assert "<script>" not in out and "&lt;script&gt;" in out
     assert "faults: killed" in out and "camera down" in out
@@ -106,6 +113,12 @@ def test_the_watch_keeps_the_last_good_lease_and_follows_liveliness(session):
         wait_for(lambda: watch.view("rig9").alive, 5, "the rig's token")
         token.undeclare()
         wait_for(lambda: not watch.view("rig9").alive, 2, "the token gone")
+        assert not watch.view("rig9").camera_seen               # no camera heard: none expected
+        cam = session.liveliness().declare_token(k.camera_alive)
+        wait_for(lambda: watch.view("rig9").camera, 5, "the camera's token")
+        cam.undeclare()
+        wait_for(lambda: not watch.view("rig9").camera, 2, "the camera's token gone")
+        assert watch.view("rig9").camera_seen                   # it had one: now it is down
         session.put(k.access_event, json.dumps({"user": "tess", "time": 1.0, "action": "killed", "detail": "x"}))
         wait_for(lambda: watch.audit_entries(), 5, "the audit entry")
         assert watch.audit_entries()[0] == {"t": 1.0, "user": "tess", "rig": "rig9", "action": "killed", "detail": {}}

@@ -59,11 +59,16 @@ def test_telemetry_streams_at_the_loop_rate(lab):
     assert c.status[-1]["mode"] == "lqr_i"
 
 
-def test_deadman_reports_without_heartbeat(lab):
+def test_deadman_reports_without_heartbeat_while_armed(lab):
+    c = lab.client
+    c.put(keys.RigKeys(RIG).kill, {})
+    until_latest(c, lambda tm: not tm.armed)
+    time.sleep(0.7)                                   # disarmed and nobody heard: nothing is held
+    assert not c.latest().flags & F_DEADMAN and "deadman" not in c.status[-1]["faults"]
+    arm_and_wait(c)
     time.sleep(0.7)
-    tm = lab.client.latest()
-    assert tm.flags & F_DEADMAN
-    assert "deadman" in lab.client.status[-1]["faults"]
+    assert c.latest().flags & F_DEADMAN
+    assert "deadman" in c.status[-1]["faults"] and c.status[-1]["deadman"]
 
 
 def test_reference_and_joystick_move_the_closed_loop(lab):

@@ -10,6 +10,8 @@ import numpy as np
 import pytest
 
 from backend.bus.messages import MessageError, parse_manoeuvre
+from backend.bus.telemetry import unpack_telemetry
+from backend.control.faults import F_DEADMAN
 from backend.control.manoeuvres import NAMES
 from backend.control.pipeline import Pipeline
 from backend.runtime.loop import RealtimeLoop
@@ -23,10 +25,11 @@ RIG = "default"
 
 class Bus:
     def __init__(self) -> None:
-        self.events, self.telemetry_count = [], 0
+        self.events, self.telemetry_count, self.last = [], 0, b""
 
     def telemetry(self, payload: bytes) -> None:
         self.telemetry_count += 1
+        self.last = payload
 
     def status(self, obj) -> None:
         pass
@@ -87,6 +90,19 @@ def test_a_manoeuvre_needs_the_rig_armed(loop, name):
     ev = loop.bus.events[-1]
     assert ev["event"] == "rejected" and "armed" in ev["error"]
     assert loop.status()["manoeuvre"] == "" and not loop.pipe.armed
+
+
+def test_the_deadman_is_a_fault_only_while_armed(loop):
+    """Nobody heard for a second: disarmed, no telemetry bit and no status fault (a free rig on its
+    table is not faulty); armed, the deadman holds hover and says so."""
+    ticks(loop, 1.0)
+    assert loop.deadman and not loop.pipe.armed
+    assert not unpack_telemetry(loop.bus.last).flags & F_DEADMAN
+    assert "deadman" not in loop.status()["faults"] and not loop.status()["deadman"]
+    loop.pipe.arm()
+    ticks(loop, 1.0)
+    assert unpack_telemetry(loop.bus.last).flags & F_DEADMAN
+    assert "deadman" in loop.status()["faults"] and loop.status()["deadman"]
 
 
 def test_takeoff_through_the_loop_shows_in_status_and_telemetry_and_a_kill_cancels(loop):
