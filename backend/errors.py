@@ -21,6 +21,7 @@ CODES: dict[str, str] = {
     "timeout": "no answer in time: nobody serves the key, or the loop did not apply the change",
     "reply": "a reply that breaks the wire's rules (not JSON, too large, not an object)",
     "no_lease": "the request does not carry the epoch and key of the rig's current lease",
+    "not_leased": "nobody holds the rig (it is free, landing or being checked): no lease to end or extend",
     "replay": "a replay rig refuses: it takes no commands and has no lease",
     "config": "a configuration entry that is unknown, of the wrong type, an unknown mode or out of range",
     "non_finite": "an entry holds NaN or infinity",

@@ -21,6 +21,7 @@ import viser
 from app.console.calibrate import CalibrationPanel
 from app.console.live_view import ClientScene
 from app.console.plots import PlotPanel
+from app.web.notes import LeaseNote
 from app.web.recordings import OwnNames, RecordingsPanel
 from app.web.roles import ClientLink, Role, lease_text, warning
 from app.console.scene import CAMERA_PRESETS
@@ -60,6 +61,7 @@ class ClientConsole:
         self.role: Role | None = None
         self._warned_epoch = -1
         self._armed_at, self._said_seq = -float("inf"), None     # this page's last Arm, the refusal said
+        self.notes = LeaseNote()                # the operator's message, tied to the lease it speaks of
         self.phone = is_phone(client)
         params = getattr(link, "params", None)
         self.scene = ClientScene(client, params) if params is not None else None
@@ -164,7 +166,8 @@ class ClientConsole:
         queued = self.account.name in self.link.lease.get("queue", [])
         reply = self.link.ask("leave") if queued else self.link.ask("join", present=True)   # this page is open
         err = reply.get("error") or {}
-        self.note.content = "" if reply.get("ok") else f"refused: {str(err.get('message', ''))[:200]}"
+        self.notes.say("" if reply.get("ok") else f"refused: {str(err.get('message', ''))[:200]}",
+                       reply.get("lease") or self.link.lease)
 
     def _arm(self, link: ClientLink) -> None:
         self._armed_at = time.monotonic()
@@ -179,12 +182,13 @@ class ClientConsole:
         self._said_seq = ev.get("seq")
         why = str(ev.get("error", ""))[:160] if ev.get("code") != "no_lease" else \
             "the rig had not heard your lease yet: press Arm again"
-        self.note.content = f"Arm refused by the rig: {why}"
+        self.notes.say(f"Arm refused by the rig: {why}", self.link.lease)
 
     def _release(self) -> None:
         if self.account is not None and self.link.role.name == "operator":
-            self.link.ask("leave")
-            self.note.content = "released: the rig lands and goes to the next in the queue"
+            reply = self.link.ask("leave")
+            if reply.get("ok"):
+                self.notes.say("released: the rig lands and goes to the next in the queue", reply.get("lease"))
 
     @property
     def held(self) -> bool:
@@ -241,6 +245,7 @@ class ClientConsole:
             return
         self.apply_role(self.link.role)
         self._say_refused_arm()
+        self._set("note", self.note, "content", self.notes.text(self.link.lease))    # gone once the lease moves on
         if self.account is not None:
             lease = self.link.lease
             text = lease_text(lease, self.account)
@@ -250,6 +255,7 @@ class ClientConsole:
             self._set("queue", self.queue, "label", "Leave queue" if queued else "Join queue")
             if self.ta is not None:
                 self._set("talease", self.ta.lease, "content", self.ta.show_lease(lease, text))
+                self._set("tanote", self.ta.message, "content", self.ta.note(lease))
             if warning(lease, self.account) and self._warned_epoch != lease.get("epoch"):
                 self._warned_epoch = lease.get("epoch", -1)
                 self.client.add_notification("2 minutes left", "your lease ends soon: land the rig",

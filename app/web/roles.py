@@ -118,7 +118,7 @@ def lease_text(lease: dict[str, Any], account: Account | None) -> str:
         head = "free: join the queue to fly"
     if lease.get("booked_group"):
         head += f" · booked by group {esc(str(lease['booked_group'])[:40])}"
-    place = queue.index(me) + 1 if me in queue else 0
+    place = queue.index(me) + 1 if me in queue and not (state == "leased" and op == me) else 0   # flying: no place
     line = f"queue: {esc(', '.join(queue))}" if queue else "queue: empty"
     if place:
         line += f" · you are number {place}"

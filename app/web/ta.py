@@ -15,6 +15,7 @@ from typing import Any
 
 import viser
 
+from app.web.notes import LeaseNote
 from app.web.roles import ClientLink
 
 log = logging.getLogger(__name__)
@@ -68,6 +69,7 @@ class TAPanel:
             hand = gui.add_button("Hand to this user")
             hand.on_click(lambda _: self.pool.submit(self.hand_to, self.target.value))
             self.message = gui.add_markdown("")
+            self.notes = LeaseNote()            # what the last action did, while its lease lasts
             refresh = gui.add_button("Refresh audit trail")
             refresh.on_click(lambda _: self.pool.submit(self.load_audit))
             self.audit = gui.add_html("")
@@ -77,9 +79,14 @@ class TAPanel:
         and reason, which only the TA can clear."""
         return text + lease_check_html(lease)
 
+    def note(self, lease: dict[str, Any]) -> str:
+        """What the last action said, "" once the lease it spoke of has moved on (the page's thread)."""
+        return self.notes.text(lease)
+
     def _say(self, reply: dict[str, Any], done: str) -> None:
         err = reply.get("error") or {}
-        self.message.content = done if reply.get("ok") else f"refused: {str(err.get('message', ''))[:200]}"
+        self.notes.say(done if reply.get("ok") else f"refused: {str(err.get('message', ''))[:200]}",
+                       reply.get("lease") or self.link.lease)
 
     def lease_action(self, which: str) -> None:
         """End, extend, hand to the next in the queue, or take the rig (pool thread)."""
@@ -92,7 +99,7 @@ class TAPanel:
         elif which == "Hand to next":
             queue = list(self.link.lease.get("queue", []))
             if not queue:
-                self.message.content = "nobody is queued"
+                self.notes.say("nobody is queued", self.link.lease)
                 return
             self.hand_to(str(queue[0]))
         elif which == "Take the rig":
@@ -105,9 +112,13 @@ class TAPanel:
             return
         name = name.strip()[:100]
         if not name:
-            self.message.content = "name a user to hand the rig to"
+            self.notes.say("name a user to hand the rig to", self.link.lease)
             return
-        self._say(self.link.ask("hand_to", user=name), f"the rig goes to {name} once it has landed and passed its check")
+        reply = self.link.ask("hand_to", user=name)
+        lease = reply.get("lease") or {}
+        now = lease.get("state") == "leased" and lease.get("operator") == name
+        self._say(reply, f"the rig is {name}'s now" if now else
+                  f"the rig goes to {name} once it has landed and passed its check")
         self.load_audit()
 
     def load_audit(self) -> None:

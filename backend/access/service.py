@@ -363,11 +363,13 @@ class AccessService:
         elif do == "browsers":
             self._browsers(rig, name, body, now)
         elif do == "end":
+            self._leased(book, do)
             return book.end(f"ended by {name}", now)
         elif do == "extend":
             s = body.get("seconds")
             if isinstance(s, bool) or not isinstance(s, (int, float)) or not 0 < s <= 4 * 3600:
                 raise LabError("'seconds' must be within 0..14400", code="malformed")
+            self._leased(book, do)
             book.extend(float(s), now)
             self._audit(name, rig, "lease_extended", {"seconds": s})
         elif do == "hand_to":
@@ -382,6 +384,12 @@ class AccessService:
         else:
             raise LabError(f"unknown request {str(do)[:40]!r}", code="malformed")
         return []
+
+    @staticmethod
+    def _leased(book: LeaseBook, do: str) -> None:
+        """A TA's end or extend acts on a lease: on a rig nobody holds it says so, and does nothing."""
+        if book.state != "leased":
+            raise LabError(f"the rig is {book.state}: there is no lease to {do}", code="not_leased")
 
     def _browsers(self, rig: str, name: str, body: dict, now: float) -> None:
         """How many pages ``name`` has open in one console; with ``source`` and ``seq``, a report

@@ -397,3 +397,20 @@ def test_a_hash_in_progress_does_not_delay_a_browsers_report(authority, monkeypa
         release.set()
         for t in waiting:
             t.join(30) if t.is_alive() else None
+
+
+def test_end_and_extend_on_a_rig_nobody_holds_say_so_and_change_nothing(authority):
+    """A TA's Extend on a free rig is not answered "extended": it is refused as ``not_leased``, the
+    rig stays free, and a lease granted afterwards has its own full slot."""
+    a = authority
+    tess, ann = a.signin("tess")["token"], a.signin("ann")["token"]
+    assert a.view()["state"] == "free"
+    for do, extra in (("extend", {"seconds": 300}), ("end", {})):
+        got = a.request(tess, do, **extra)
+        assert got["ok"] is False and got["error"]["code"] == "not_leased", got
+        assert "free" in got["error"]["message"]
+    assert a.view()["state"] == "free"
+    a.request(ann, "browsers", count=1)
+    granted = a.request(ann, "join")["lease"]
+    assert granted["operator"] == "ann" and granted["time_left_s"] <= POLICY.slot_s + 1
+    assert a.request(tess, "extend", seconds=300)["lease"]["time_left_s"] > granted["time_left_s"] + 250

@@ -136,6 +136,7 @@ def test_an_unknown_token_signs_the_page_out():
 
 @pytest.mark.parametrize("lease,account,says", [
     (LEASED, ALICE, ["flown by you", "10:00 left", "queue: bob, carl"]),
+    ({**LEASED, "queue": ["alice", "bob"]}, ALICE, ["flown by you"]),     # a stale queue: no place beside 'you'
     (LEASED, Account("carl", "student", "", "t"), ["flown by <b>alice</b>", "you are number 2"]),
     ({**LEASED, "state": "landing", "ended_why": "idle"}, ALICE, ["landing", "idle"]),
     ({"state": "free", "epoch": 3, "queue": []}, ALICE, ["free", "queue: empty"]),
@@ -149,6 +150,8 @@ def test_the_lease_in_words(lease, account, says):
     text = lease_text(lease, account)
     for s in says:
         assert s in text
+    if lease.get("state") == "leased" and lease.get("operator") == account.name:
+        assert "you are number" not in text
     assert "<script>" not in lease_text({**LEASED, "operator": "<script>", "queue": ["<script>"]}, ALICE)
 
 

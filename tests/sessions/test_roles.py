@@ -169,6 +169,10 @@ def test_the_ta_kills_and_ends_the_lease(short_lab, pages):
     assert lease(short_lab)["ended_why"] == "ended by tess"
     button(bob, "Join queue").wait_for(timeout=10000)
     assert button(bob, "Arm").count() == 0
+    # Extend on a rig nobody holds says so (it extended nothing), and the lease stays free
+    tess.get_by_role("button", name="Extend 5 min", exact=True).click()
+    tess.get_by_text("there is no lease to extend").wait_for(timeout=10000)
+    assert lease(short_lab)["state"] != "leased"
     tess.get_by_role("button", name="Refresh audit trail").click()
     tess.locator(".helilab-audit").get_by_text("lease_ended").first.wait_for(timeout=10000)
 
