@@ -25,7 +25,7 @@ from app.web.notes import LeaseNote
 from app.web.recordings import OwnNames, RecordingsPanel
 from app.web.roles import ClientLink, Role, lease_text, warning
 from app.console.scene import CAMERA_PRESETS
-from app.console.stick import PilotStick
+from app.console.stick import PilotStick, keys_not_camera
 from app.web.ta import TAPanel
 from app.console.tuning import TuningPanel
 from app.console.video import VideoPanel
@@ -65,6 +65,7 @@ class ClientConsole:
         self.phone = is_phone(client)
         params = getattr(link, "params", None)
         self.scene = ClientScene(client, params) if params is not None else None
+        keys_not_camera(client)                 # every page: the camera moves with mouse, touch, presets
         self._add_bar(link, sign_out)
         self._add_view_recording_replay(link)
         self.tuning = TuningPanel(client, link, pool)

@@ -8,11 +8,16 @@ pushing up the screen climbs), and one pad radius is full deflection, saturating
 The backend applies the lab's dead zone; the console limits how fast the stick may jump
 and springs it back to the centre on release.
 
-Keyboard: W/A/S/D deflect the stick fully while their key repeats, space is KILL.
+Keyboard: W/A/S/D deflect the stick fully while their key repeats, space is KILL. The toolkit's
+page also moves its 3D camera on W/A/S/D, Q/E and the arrows; the console's page script
+(:data:`KEYS_NOT_CAMERA`) keeps those keys from the camera, so they fly the stick (W/A/S/D), move
+a focused slider (the arrows) and never the view: the camera moves with the mouse, touch and the
+presets only.
 """
 
 from __future__ import annotations
 
+import json
 import math
 import threading
 import time
@@ -29,6 +34,18 @@ KEY_HOLD_S = 0.6            # a key holds its deflection this long after its las
 ALIVE_S = 0.3               # the page must prove it is alive this often for held = true
 # W/A/S/D only: the arrow keys also move a focused slider, and must not fly the rig as well
 KEYS = {"W": (0.0, -1.0), "S": (0.0, 1.0), "A": (-1.0, 0.0), "D": (1.0, 0.0)}
+CAMERA_KEYS = ("KeyW", "KeyA", "KeyS", "KeyD", "KeyQ", "KeyE", "ArrowUp", "ArrowDown", "ArrowLeft", "ArrowRight")
+# Run once in each page: a keydown of a camera key stops at the document's root element. The
+# hotkeys (the stick's commands, KILL) listen on that element and still hear it, a slider hears
+# its arrows first (its own element), and the camera's listener, on the document above, never does.
+KEYS_NOT_CAMERA = """(() => {
+  if (window.__helilabKeysNotCamera) return;
+  window.__helilabKeysNotCamera = true;
+  const camera = new Set(%s);
+  document.documentElement.addEventListener("keydown", (e) => {
+    if (camera.has(e.code)) e.stopPropagation();
+  });
+})();""" % json.dumps(list(CAMERA_KEYS))
 
 
 @dataclass(frozen=True)
@@ -94,6 +111,14 @@ def deflection(start: tuple[float, float], end: tuple[float, float], width_px: f
 def slew(current: tuple[float, float], target: tuple[float, float], step: float) -> tuple[float, float]:
     """Move ``current`` towards ``target`` by at most ``step`` per axis (the jump limit)."""
     return tuple(c + float(np.clip(t - c, -step, step)) for c, t in zip(current, target))  # type: ignore[return-value]
+
+
+def keys_not_camera(client: viser.ClientHandle) -> None:
+    """Send :data:`KEYS_NOT_CAMERA` to this browser's page (the toolkit's own message for running
+    a script in a page; it has no public per-client call for it)."""
+    from viser._messages import RunJavascriptMessage
+
+    client._websock_connection.queue_message(RunJavascriptMessage(source=KEYS_NOT_CAMERA))
 
 
 class PilotStick:

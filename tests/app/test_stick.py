@@ -191,26 +191,47 @@ def test_twenty_touch_drags_on_a_phone_with_kill_beside_the_pad(lab, browser):
         pg.context.close()
 
 
-def test_keys_fly_the_stick_and_space_kills(lab, page):
+def view_pixels(pg) -> np.ndarray:
+    """The middle of the 3D view (away from the pad, the panel and the video), grey, as drawn."""
+    import imageio.v3 as iio
+
+    clip = {"x": 200, "y": 150, "width": 480, "height": 400}
+    return iio.imread(pg.screenshot(clip=clip))[:, :, :3].astype(float).mean(axis=2)
+
+
+def view_moved(before: np.ndarray, after: np.ndarray) -> float:
+    """The share of the view's pixels that changed by more than a shade."""
+    return float(np.mean(np.abs(after - before) > 12))
+
+
+def test_keys_fly_the_stick_and_space_kills_and_never_move_the_camera(lab, page):
     page.mouse.click(640, 150)                     # focus the view, off the pad
+    page.wait_for_timeout(500)
+    before = view_pixels(page)                     # the rig disarmed on its table: nothing moves
     t0 = time.monotonic()
-    for _ in range(20):                            # a held key repeats, as the keyboard does
-        page.keyboard.down("w")
-        page.wait_for_timeout(50)
-    page.keyboard.up("w")
+    for key in ("w", "q", "ArrowUp"):             # the toolkit's own camera keys, the stick's first
+        for _ in range(20):                        # a held key repeats, as the keyboard does
+            page.keyboard.down(key)
+            page.wait_for_timeout(50)
+        page.keyboard.up(key)
     held = [m for m in lab.spy.since("cmd/joystick", t0) if m["held"]]
     assert held and min(m["y"] for m in held) == pytest.approx(-1.0), held[-3:]
     # the key's deflection lapses after its last repeat; then an arrow key on a focused slider
-    # moves the slider only: the stick stays released
+    # moves the slider only: the stick stays released, the view where it was
     lab.spy.wait("cmd/joystick", lambda m: not m["held"], time.monotonic(), 3.0)
+    page.wait_for_timeout(800)                     # the knob back at the centre, drawn
+    assert view_moved(before, view_pixels(page)) < 0.01, "W, Q or an arrow moved the 3D camera"
     page.get_by_text("Tuning", exact=True).first.wait_for()
     thumb = slider_thumb(page, "Window [s]")
+    value = thumb.get_attribute("aria-valuenow")
     thumb.focus()
     t_arrow = time.monotonic()
     thumb.press("ArrowRight")
+    wait_until(lambda: thumb.get_attribute("aria-valuenow") != value, 5, "the slider's own arrow")
     thumb.press("ArrowLeft")
     time.sleep(0.5)
     assert not any(m["held"] for m in lab.spy.since("cmd/joystick", t_arrow)), "an arrow key flew the stick"
+    assert view_moved(before, view_pixels(page)) < 0.01, "a slider's arrow moved the 3D camera"
     page.mouse.click(640, 150)
     t1 = time.monotonic()
     page.keyboard.press("Space")
