@@ -16,8 +16,10 @@ service) and are swapped in between two ticks.
 
 On a plant that moves in real time (a bridge, hardware), a wake-up later than ``stall_s`` (the
 plant's timeout: a stall, SIGSTOP, a suspend) latches ``stalled`` and writes 0 V at once; so
-does a tick that finds itself that late before writing. The lockstep simulator is frozen with
-its loop, so a stall there only shows in the statistics.
+does a tick that finds itself that late before writing. Before the first tick after skipped
+ones the plant is told how many it missed (``Plant.elapse``): the lockstep simulator integrates
+them with the volts last written, as a real rig moves on, so its time is the loop's ``t``; a
+stall there latches nothing (a simulated rig hurts nobody) and shows in the statistics.
 Overrun wake-ups enter the lateness statistics, and ``max_stall_ms`` is the worst since start.
 """
 
@@ -359,6 +361,7 @@ class RealtimeLoop:
         self.plant.write(ZERO)
         t0 = clock()
         k = seen_missed = 0
+        last_k = -1                                # the last tick executed
         next_status = next_health = 0.0
         try:
             while not self.stop_requested and (duration is None or k * dt < duration):
@@ -379,6 +382,9 @@ class RealtimeLoop:
                 now = k * dt
                 self._deadline = deadline
                 self.seq = k                       # the tick index: a skipped tick is a gap in seq
+                if k > last_k + 1 and last_k >= 0:  # the plant moves on through the skipped ticks
+                    self.plant.elapse(k - last_k - 1)
+                last_k = k
                 self.tick(now)
                 self.stats.add(late, clock() - start)
                 if self.plant.paced:               # samples the plant's clock took that no tick used

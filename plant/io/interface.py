@@ -20,8 +20,10 @@ e = -e_off, lam = 0). ``paced`` says whether :meth:`Plant.read` blocks until the
 such a plant took that no tick used (its ``missed``, since activate) as overruns, and takes a
 tick's lateness from the plant's own sample times (its ``lateness()``), never from a
 schedule on the host's clock that the board's clock would drift away from. ``realtime`` says whether
-the plant moves while the loop does not (hardware, a bridge): only such a plant needs the
-loop's stall latch; a lockstep simulator is frozen with its loop.
+the plant moves on its own while the loop does not (hardware, a bridge): only such a plant needs
+the loop's stall latch. After ticks the loop skipped (an overrun) it calls :meth:`Plant.elapse`
+before the next read: hardware moved by itself and does nothing; the lockstep simulator
+integrates the missed periods with the volts last written, so its time stays the loop's.
 """
 
 from __future__ import annotations
@@ -60,6 +62,10 @@ class Plant(Protocol):
 
     def write(self, volts: Sequence[float]) -> None:
         """Command motor voltages ``(Vf, Vb)`` [V], held until the next write."""
+
+    def elapse(self, periods: int) -> int:
+        """The loop skipped ``periods`` ticks since the last write: move the plant on through them
+        (a plant with its own time: nothing); returns the periods integrated."""
 
     def zero_encoders(self) -> None:
         """Make the present pose read as the rest pose (counts zero): the arm rests on the table."""

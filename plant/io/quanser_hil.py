@@ -247,6 +247,10 @@ class QuanserHIL:
         self._t_start = self.clock() - self.samples * self.dt
         log.warning("the loop was away for %d samples: the board's encoder task restarted", due)
 
+    def elapse(self, periods: int) -> int:
+        """Missed ticks: the rig moved on its own time; nothing to integrate."""
+        return 0
+
     def zero_encoders(self) -> None:
         """Zero the three encoder counters between two ticks (the task restarted around it)."""
         if self.card is None or self.task is None:

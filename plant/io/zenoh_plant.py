@@ -110,6 +110,10 @@ class ZenohPlant:
             raise PlantTimeout(f"no encoder counts on {self.encoders_key} for {self.timeout_s * 1e3:.0f} ms")
         return counts_to_angles(counts, self.params)
 
+    def elapse(self, periods: int) -> int:
+        """Missed ticks: the rig moved on its own time; nothing to integrate."""
+        return 0
+
     def zero_encoders(self) -> None:
         with self._lock:
             if self._raw is None:

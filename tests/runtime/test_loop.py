@@ -14,7 +14,7 @@ from backend.runtime.loop import RealtimeLoop
 from backend.control.pipeline import Pipeline
 from backend.control.safety import CommandState, SoftLimits, limit_reference
 from plant.io.sim_plant import SimPlant
-from plant.sim.simulator import SimConfig
+from plant.sim.simulator import SimConfig, Simulator
 
 
 class FakeClock:
@@ -283,3 +283,51 @@ def test_the_loop_stops_at_zero_volts_when_its_configuration_service_is_gone(rig
     loop.run(duration=2.0)
     assert loop.stop_requested and loop.control is None
     assert loop.stats.ticks < 50 and sent and sent[-1] == (0.0, 0.0)
+
+
+def test_skipped_ticks_move_the_simulated_rig_on_as_the_volts_held_would(rig, default_design):
+    """A 0.3 s stall mid take-off, the loop at normal priority on a busy machine: the simulator
+    integrates the skipped ticks with the volts last written, so the rig's state at the next tick
+    is an independent simulator's after the same periods under those volts, and the sim's time
+    is the loop's ``t``."""
+    d = default_design
+    clk = FakeClock()
+    plant = SimPlant(rig, d.dt, SimConfig())
+    loop = RealtimeLoop(plant, Pipeline(d), Bus(), d.dt, spin_s=0.0, clock=clk.clock, sleep=clk.sleep,
+                        stall_s=None)                  # a simulated plant: no stall latch (process.py)
+    before: dict[int, tuple[np.ndarray, np.ndarray, tuple[float, float]]] = {}
+    write = plant.write
+
+    def recorded(u):                                # the sim's full state as each write finds it
+        before[loop.seq] = (plant.sim.state, plant.sim.motor_volts, (float(u[0]), float(u[1])))
+        write(u)
+
+    plant.write = recorded                          # type: ignore[method-assign]
+    executed = [0]
+    tick = loop.tick
+
+    def stalling_tick(now: float) -> None:
+        executed[0] += 1
+        tick(now)
+        clk.t += 0.3 if executed[0] == 500 else clk.tick_cost       # 1 s into the climb
+
+    loop.tick = stalling_tick                       # type: ignore[method-assign]
+    loop.pipe.arm()
+    loop.submit("manoeuvre", b'{"name": "takeoff"}')
+    loop.run(duration=4.0)
+    seqs = sorted(k for k in before if k >= 0)
+    gap = next(i for i in range(1, len(seqs)) if seqs[i] > seqs[i - 1] + 1)
+    k0, k1 = seqs[gap - 1], seqs[gap]
+    assert k1 - k0 >= 140                           # about 150 ticks skipped
+    x0, m0, v0 = before[k0]
+    assert abs(v0[0]) + abs(v0[1]) > 1.0            # flying: the volts held through the gap matter
+    twin = Simulator(rig, d.dt, SimConfig())
+    twin.reset(x0, m0)
+    for _ in range(k1 - k0):                       # the tick k0's own period and the skipped ones
+        twin.step(v0)
+    x1 = before[k1][0]
+    assert np.allclose(x1, twin.state, atol=1e-9), (x1, twin.state)
+    frozen = Simulator(rig, d.dt, SimConfig())      # what a world frozen with its loop would show
+    frozen.reset(x0, m0)
+    frozen.step(v0)
+    assert np.linalg.norm(x1 - frozen.state) > 0.01, "the skipped ticks were not integrated"
