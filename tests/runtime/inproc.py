@@ -43,12 +43,13 @@ def zenoh_pair() -> Iterator[tuple[Any, Any]]:
         yield peer, client
 
 
-def wait_for(cond: Callable[[], Any], timeout: float = 20.0, what: str = "condition") -> None:
-    """Poll ``cond()`` (real time: Zenoh's delivery) until true; a timeout fails with ``what``."""
+def wait_for(cond: Callable[[], Any], timeout: float = 20.0, what: str | Callable[[], str] = "condition") -> None:
+    """Poll ``cond()`` (real time: Zenoh's delivery) until true; a timeout fails with ``what``
+    (a callable: what it says at the timeout, the state then, not at the call)."""
     deadline = time.monotonic() + timeout
     while not cond():
         if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
+            raise AssertionError(f"timed out waiting for {what() if callable(what) else what}")
         time.sleep(0.01)
 
 

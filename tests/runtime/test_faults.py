@@ -71,7 +71,8 @@ def test_a_hostile_command_is_rejected_and_the_loop_flies_on(lp, kind, payload, 
     lp.put(getattr(lp.keys, kind), payload)
     wait_for(lambda: any(e.get("event") == "rejected" and seen(e.get("error", "")) for e in lp.bus.events)
              and seen(lp.bus.status_log[-1]["last_error"]), 20,
-             f"the rejection ({lp.bus.events[-3:]}, {lp.bus.status_log[-1]['last_error']!r})")
+             lambda: f"the rejection ({list(lp.bus.events)[-3:]}, {lp.bus.status_log[-1]['last_error']!r}, "
+                     f"{len(lp.bus.status_log)} statuses, loop t {lp.t:.2f} from {t0:.2f})")
     alive_and_safe(lp, t0)
 
 
