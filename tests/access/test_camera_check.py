@@ -3,37 +3,20 @@ process, on the in-process bus pair, the camera's liveliness token declared by t
 
 from __future__ import annotations
 
-import json
 from collections.abc import Iterator
 
 import pytest
 
-from backend.access.db import LabDB
-from backend.access.service import AccessService
-from tests.access.conftest import FakeClock
-from tests.access.test_lease_authority import AT_REST, FLYING, POLICY, RIGS, SECRET, Authority
+from tests.access.authority import AT_REST, FLYING, POLICY, Authority, running
 from tests.labproc import wait_for
 
 
 @pytest.fixture
 def authority(bus_pair, tmp_path) -> Iterator[Authority]:
-    peer, client = bus_pair
-    rig = f"camera{next(RIGS)}"
-    clock, wall = FakeClock(5000.0), FakeClock(1_800_000_000.0)
-    db = LabDB(tmp_path / "lab.db", clock=wall)
-    for name in ("ann", "bob"):
-        db.add_user(name, "student", "g1", "", f"{name}'s password")
-    a = Authority(None, db, client, clock, wall, rig)          # type: ignore[arg-type]  (the service next)
-    sub = client.declare_subscriber(a.ak["lease"], lambda s: a.heard["lease"].append(json.loads(s.payload.to_bytes())))
-    a.svc = AccessService(peer, db, [rig], SECRET, POLICY, clock=clock, wall=wall, cameras=[rig, "not-a-rig-here"])
-    a.svc.rig_status(rig, dict(AT_REST))
-    a.svc.tick()
-    try:
+    users = (("ann", "student", "g1"), ("bob", "student", "g1"))
+    with running(bus_pair, tmp_path / "lab.db", "camera", users, hears=("lease",), wait_free=False,
+                 cameras=lambda rig: [rig, "not-a-rig-here"]) as a:
         yield a
-    finally:
-        a.svc.close()
-        sub.undeclare()
-        db.close()
 
 
 def test_no_grant_while_the_rigs_camera_is_not_running(authority):

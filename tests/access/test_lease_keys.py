@@ -8,11 +8,8 @@ from collections.abc import Iterator
 
 import pytest
 
-from backend.access.db import LabDB
 from backend.access.rights import lease_key
-from backend.access.service import AccessService
-from tests.access.conftest import FakeClock
-from tests.access.test_lease_authority import AT_REST, FLYING, POLICY, RIGS, SECRET, Authority
+from tests.access.authority import FLYING, Authority, running
 from tests.labproc import wait_for
 
 LEASE_SECRET = "the lab file's lease secret"
@@ -20,26 +17,10 @@ LEASE_SECRET = "the lab file's lease secret"
 
 @pytest.fixture
 def authority(bus_pair, tmp_path) -> Iterator[Authority]:
-    peer, client = bus_pair
-    rig = f"keys{next(RIGS)}"
-    clock, wall = FakeClock(5000.0), FakeClock(1_800_000_000.0)
-    db = LabDB(tmp_path / "lab.db", clock=wall)
-    for name, role in (("ann", "student"), ("bob", "student"), ("tess", "ta")):
-        db.add_user(name, role, "g1", "", f"{name}'s password")
-    a = Authority(None, db, client, clock, wall, rig)          # type: ignore[arg-type]  (the service next)
-    subs = [client.declare_subscriber(key, lambda s, into=into: a.heard[into].append(json.loads(s.payload.to_bytes())))
-            for into, key in (("lease", a.ak["lease"]), ("manoeuvre", a.keys.manoeuvre))]
-    a.svc = AccessService(peer, db, [rig], SECRET, POLICY, clock=clock, wall=wall, lease_secret=LEASE_SECRET)
-    a.svc.rig_status(rig, dict(AT_REST))
-    a.svc.tick()
-    try:
-        a.published(lambda v: v["state"] == "free", "the lease authority's first lease")
+    users = (("ann", "student", "g1"), ("bob", "student", "g1"), ("tess", "ta", "g1"))
+    with running(bus_pair, tmp_path / "lab.db", "keys", users, hears=("lease", "manoeuvre"),
+                 lease_secret=LEASE_SECRET) as a:
         yield a
-    finally:
-        a.svc.close()
-        for sub in subs:
-            sub.undeclare()
-        db.close()
 
 
 def test_only_the_operator_gets_the_key_of_the_lease(authority):
