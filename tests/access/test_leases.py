@@ -184,12 +184,18 @@ def test_a_landed_rig_is_checked_and_granted_only_once_it_passes():
     assert b.observe(False, "", 12.0 + 10) == [("checked",), ("grant", "bob", 3)]
 
 
-def test_a_rig_that_fails_its_check_in_time_is_quarantined_until_a_ta_clears_it():
+def handed_over_with(problem: str):
+    """ann leaves, bob is next, and the rig shows ``problem`` at 2 s: its check has begun."""
     b = book()
     b.join("ann", "g1", 0)
     b.join("bob", "g2", 0)
     b.leave("ann", 1.0)
-    b.observe(False, "fault latched: stalled", 2.0)
+    b.observe(False, problem, 2.0)
+    return b
+
+
+def test_a_rig_that_fails_its_check_in_time_is_quarantined_until_a_ta_clears_it():
+    b = handed_over_with("fault latched: stalled")
     assert b.tick(2.0 + P.check_s) == [("quarantine", "fault latched: stalled")]
     view = b.view(40.0)
     assert view["state"] == "quarantined" and view["reason"] == "fault latched: stalled"
@@ -200,11 +206,7 @@ def test_a_rig_that_fails_its_check_in_time_is_quarantined_until_a_ta_clears_it(
 
 
 def test_a_cleared_rig_waives_the_named_problem_but_never_an_armed_rig():
-    b = book()
-    b.join("ann", "g1", 0)
-    b.join("bob", "g2", 0)
-    b.leave("ann", 1.0)
-    b.observe(False, "fault latched: plant_fault", 2.0)
+    b = handed_over_with("fault latched: plant_fault")
     b.tick(40.0)
     assert b.state == "quarantined"
     b.observe(True, "fault latched: plant_fault", 41.0)                       # armed meanwhile
