@@ -14,6 +14,7 @@ import viser
 from app.web import origin
 from app.console.client import ClientConsole
 from app.console.consoles import Consoles
+from app.console.delivery import Delivery, install
 from app.console.link import RigLink
 from app.console.live_view import LiveView
 from app.console.plots import WINDOW_POINTS, plot_data
@@ -62,12 +63,21 @@ def run_ui(rig_file: str, rig: str | None, connect: list[str], listen: list[str]
     with open_session("client" if not listen else "peer", listen, connect, auth) as session:
         link = RigLink(session, rig, params=prm, signin_rig=sign_in_at)
         origin.install(origin.allowed_origins(host, port, public_origins))
-        server = viser.ViserServer(host=host, port=port, label=f"helilab · {rig}", verbose=False)
-        server.gui.configure_theme(control_width="large", dark_mode=False)
+        server = viser_server(host, port, rig)
         console = ConsoleServer(link, server, LiveView(prm, rig), stop, replay=replay, sign_in=sign_in,
-                                viewer=viewer, idle=IdleClock(idle_exit_s) if idle_exit_s else None)
+                                viewer=viewer, idle=IdleClock(idle_exit_s) if idle_exit_s else None,
+                                delivery=Delivery(server))
         console.serve(f"http://{host}:{server.get_port()}")
     return 0
+
+
+def viser_server(host: str, port: int, rig: str) -> viser.ViserServer:
+    """The console's viser server on ``host:port``, its message buffers guarded
+    (:func:`~app.console.delivery.install`: every handle may change from any thread)."""
+    server = viser.ViserServer(host=host, port=port, label=f"helilab · {rig}", verbose=False)
+    install(server)
+    server.gui.configure_theme(control_width="large", dark_mode=False)
+    return server
 
 
 class ConsoleServer:
@@ -78,17 +88,18 @@ class ConsoleServer:
     ``replay``: no browser gets motor controls; ``sign_in``: browsers sign in at a :class:`Gate`
     first; ``viewer``: only this user and staff are admitted; ``idle``: stop once nobody has watched
     for its limit; ``pool``: the threads that do the browsers' slow work (default: four);
-    ``make_console``: builds one browser's console (:class:`ClientConsole`).
+    ``make_console``: builds one browser's console (:class:`ClientConsole`); ``delivery``: the watch
+    on every page's messages, checked once a second (:class:`~app.console.delivery.Delivery`).
     """
 
     def __init__(self, link: RigLink, server: Any, view: LiveView, stop: threading.Event, *,
                  replay: bool = False, sign_in: bool = False, viewer: str | None = None,
                  idle: IdleClock | None = None, pool: Any = None,
-                 make_console: Callable[..., ClientConsole] = ClientConsole) -> None:
+                 make_console: Callable[..., ClientConsole] = ClientConsole, delivery: Delivery | None = None) -> None:
         self.link, self.server, self.view, self.stop = link, server, view, stop
         self.replay, self.sign_in, self.viewer, self.idle = replay, sign_in, viewer, idle
         self.pool = pool if pool is not None else ThreadPoolExecutor(max_workers=4, thread_name_prefix="helilab-ui")
-        self.make_console = make_console
+        self.make_console, self.delivery = make_console, delivery
         self.consoles = Consoles(leases=not replay and not link.rig.startswith(REPLAY_PREFIX))
         self.frames = 0
         self._last: float | None = None       # the previous frame's time
@@ -184,6 +195,8 @@ class ConsoleServer:
                 self.consoles.report_operator_browsers(self.link.lease)
             elif self.sign_in:
                 self.consoles.recheck_sessions(self.link, self.pool)
+        if self.delivery is not None and self.frames % int(FRAME_HZ) == 0:
+            self.delivery.check(now)
         if self.idle is not None and self.idle.expired(self.consoles.watching(), now):
             log.info("no browser has had the console open for %g s: it stops", self.idle.limit)
             self.stop.set()
