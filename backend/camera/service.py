@@ -34,8 +34,29 @@ for _name in ("aioice", "aiortc"):          # their per-connection ICE chatter i
 
 RETRY_S = 2.0
 STATUS_HZ = 2.0
+FAILURE_LOG_S = 10.0      # a failing status is logged at most this often
 RECORD_QUALITY = 70
 IMAGE_ENCODING = zenoh.Encoding.APPLICATION_PROTOBUF.with_schema("foxglove.CompressedImage")
+
+
+class FrameRate:
+    """When the last frames were taken: added to by the capture thread, counted by the status
+    thread, both under one lock."""
+
+    def __init__(self, keep: int = 240) -> None:
+        self._times: deque[float] = deque(maxlen=keep)
+        self._lock = threading.Lock()
+
+    def taken(self, t: float) -> None:
+        """A frame was taken at ``t`` (monotonic s)."""
+        with self._lock:
+            self._times.append(t)
+
+    def per_second(self, now: float) -> float:
+        """Frames taken in the second before ``now`` (monotonic s)."""
+        with self._lock:
+            times = tuple(self._times)
+        return float(sum(1 for t in times if now - t <= 1.0))
 
 
 class CameraService:
@@ -53,7 +74,7 @@ class CameraService:
         self.url = public_url.rstrip("/") or f"http://{host}:{self.port}"
         self.error = ""
         self.recorded = 0
-        self._times: deque[float] = deque(maxlen=240)
+        self.rate = FrameRate()
         self._stop = threading.Event()
         self.drops = DropCounter(log)
         self._tel = session.declare_subscriber(self.keys.telemetry, self._on_telemetry)
@@ -73,15 +94,23 @@ class CameraService:
 
     @property
     def measured_fps(self) -> float:
-        now = time.monotonic()
-        return float(sum(1 for t in self._times if now - t <= 1.0))
+        return self.rate.per_second(time.monotonic())
 
     def status(self) -> CameraStatus:
         return CameraStatus(self.measured_fps, self.size[0], self.size[1], self.url, self.source, self.error)
 
     def _report(self) -> None:
+        """The status at ``STATUS_HZ`` until closed: one that fails is logged (at most every
+        ``FAILURE_LOG_S``) and the next goes out, so the consoles never lose the camera to it."""
+        failed_at = -FAILURE_LOG_S
         while not self._stop.wait(1.0 / STATUS_HZ):
-            self._status.put(status_json(self.status()))
+            try:
+                self._status.put(status_json(self.status()))
+            except Exception:             # noqa: BLE001: the status thread must outlive any one status
+                now = time.monotonic()
+                if now - failed_at >= FAILURE_LOG_S:
+                    log.exception("a camera status failed; the next one goes out")
+                    failed_at = now
 
     def _capture(self) -> None:
         said = ""
@@ -111,7 +140,7 @@ class CameraService:
         next_record = 0.0
         while not self._stop.is_set():
             frame = src.read()
-            self._times.append(frame.taken)
+            self.rate.taken(frame.taken)
             self.hub.publish(frame)
             if frame.t is not None and frame.taken >= next_record:
                 next_record = max(next_record + 1.0 / self.record_fps, frame.taken - 0.5 / self.record_fps)
