@@ -1,4 +1,5 @@
-"""One host of a lab: start the parts the plan puts there, supervise them, print where each page is
+"""One host of a lab: start the parts the plan puts there, keep them running (a part that stops is
+started again, :mod:`backend.launch.supervise`), print where each page is
 once it serves, and stop them all on Ctrl-C, every backend first (0 V on the motors), the router last.
 
 Used by ``helilab lab up`` and ``helilab lab node`` (:mod:`backend.cli.labnet`).
@@ -9,12 +10,12 @@ from __future__ import annotations
 import logging
 import signal
 import socket
-import subprocess
 import threading
 import time
 from pathlib import Path
 
 from backend.launch.processes import child_argv, child_env, serving, stop_child
+from backend.launch.supervise import Supervisor
 
 log = logging.getLogger("backend.cli")
 
@@ -118,15 +119,15 @@ def run_host(lab, host: str, console_host: str, log_level: str) -> int:
     py = child_argv("helilab", log_level=log_level)
     env = child_env()
     stop = stop_event()
-    procs: list[tuple] = []
+    sup = Supervisor()
     log.info("lab %r, host %s: %s", lab.name, host, ", ".join(p.name for p in parts))
     t0 = time.monotonic()
     try:
-        if not _start_stages(lab, host, parts, py, env, stop, procs):
+        if not _start_stages(lab, host, parts, py, env, stop, sup):
             return 1
-        _supervise(lab, host, start_lobby(lab, parts), procs, stop, t0)
+        _supervise(lab, host, start_lobby(lab, parts), sup, stop, t0)
     finally:
-        _stop_all(procs)
+        _stop_all(sup.running())
     return 0
 
 
@@ -148,38 +149,32 @@ def _prepare(lab, host: str, console_host: str) -> list:
     return parts
 
 
-def _start_stages(lab, host: str, parts: list, py: list[str], env: dict, stop: _Stop, procs: list[tuple]) -> bool:
-    """Start ``parts`` stage by stage into ``procs`` (part, process), waiting after the router's
-    stage until it listens; False when it did not start."""
+def _start_stages(lab, host: str, parts: list, py: list[str], env: dict, stop: _Stop, sup: Supervisor) -> bool:
+    """Start ``parts`` stage by stage under ``sup`` (each child tagged with its part), waiting after
+    the router's stage until it listens; False when it did not start."""
     from backend.lab.plan import ROUTER
 
     for stage in sorted({p.stage for p in parts}):
         for part in (p for p in parts if p.stage == stage):
-            procs.append((part, subprocess.Popen([*py, *part.argv], env=env)))
+            sup.start(part.name, [*py, *part.argv], env, tag=part)
         if stage == ROUTER:
             ep = lab.routers[host].listen[0]
             deadline = time.monotonic() + 90          # a loaded machine starts Python slowly
             while not _listening(lab.endpoint_of(host)) and not stop.is_set():
-                if time.monotonic() > deadline or procs[0][1].poll() is not None:
+                if time.monotonic() > deadline or sup.children[0].proc.poll() is not None:
                     log.error("the router did not start on %s", ep)
                     return False
                 time.sleep(0.1)
     return True
 
 
-def _supervise(lab, host: str, lobby: str, procs: list[tuple], stop: _Stop, t0: float) -> None:
-    """Until Ctrl-C or the router stops: log each part that stops, print each page once it serves,
-    and say when the lab is ready (started at ``t0``; ``lobby``: its address on this host, or "")."""
-    waiting = {part.name: part for part, _ in procs if part.url}
-    gone: set[str] = set()
+def _supervise(lab, host: str, lobby: str, sup: Supervisor, stop: _Stop, t0: float) -> None:
+    """Until Ctrl-C: start again each part that stops (said in the log, reaped), print each page once
+    it serves, and say when the lab is ready (started at ``t0``; ``lobby``: its address on this
+    host, or "")."""
+    waiting = {c.tag.name: c.tag for c in sup.children if c.tag.url}
     while not stop.wait(0.3):
-        for part, proc in procs:
-            if proc.poll() is not None and part.name not in gone:
-                gone.add(part.name)
-                log.error("%s stopped (exit code %s)", part.name, proc.returncode)
-        if procs[0][1].poll() is not None:
-            log.error("the router stopped; stopping the rest")
-            break
+        sup.check()
         for name, part in list(waiting.items()):
             if serving(part.url) and (not part.public or _proxy_up(lab)):
                 del waiting[name]

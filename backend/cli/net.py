@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import logging
 import os
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -13,6 +12,7 @@ from pathlib import Path
 from backend.bus.session import DEFAULT_ENDPOINT, open_session
 from backend.cli.common import credentials, lease_secret, net_args, rig_key_of
 from backend.launch.processes import child_argv, child_env, options, serving, stop_child, stop_event
+from backend.launch.supervise import Supervisor
 
 log = logging.getLogger("backend.cli")
 ACCESS_FILE = "lab-access.json"
@@ -132,7 +132,8 @@ def prepare_access(data: Path, rig: str) -> tuple[Path, str | None]:
 
 def cmd_up(args: argparse.Namespace) -> int:
     """Router, lease authority, backend, recorder service and console, each its own process, with
-    the lab's sign-in and access control; Ctrl-C stops all."""
+    the lab's sign-in and access control; a part that stops is started again (:mod:`backend.launch.supervise`);
+    Ctrl-C stops all."""
     from backend.cli.access import lease_policy
 
     lease_policy(args)                   # checked before any part starts
@@ -149,33 +150,29 @@ def cmd_up(args: argparse.Namespace) -> int:
              args.rig, endpoint, args.foxglove_port, data)
     if admin_password is not None:       # at once: a lab that then fails to start must not lose it
         _say_admin(admin_password, data)
-    procs = [subprocess.Popen([*py, "router", "--listen", endpoint, *lab], env=env)]
+    sup = Supervisor()
+    sup.start("router", [*py, "router", "--listen", endpoint, *lab], env)
     time.sleep(0.5)
-    procs.append(subprocess.Popen([*py, "access", "--rig", args.rig, *net, "--lab-db", str(data / "lab.db"),
-                                   "--slot", str(args.slot), "--idle", str(args.idle), "--grace", str(args.grace),
-                                   "--claim", str(args.claim),
-                                   *(["--camera", args.rig] if args.camera != "none" else [])],   # checked at hand-over
-                                  env=env))
+    sup.start("lease authority", [*py, "access", "--rig", args.rig, *net, "--lab-db", str(data / "lab.db"),
+                                  "--slot", str(args.slot), "--idle", str(args.idle), "--grace", str(args.grace),
+                                  "--claim", str(args.claim),
+                                  *(["--camera", args.rig] if args.camera != "none" else [])], env)   # hand-over
     # --rt: real-time scheduling for the loop where the OS allows it (it sleeps, so it costs nothing)
-    procs.append(subprocess.Popen([*py, "backend", "--rig", args.rig, *net, "--rt", "--leases"], env=env))
-    procs.append(subprocess.Popen([*py, "record", "--service", "--leases", "--rig", args.rig, *net,
-                                   "--out", args.recordings], env=env))
-    procs.append(subprocess.Popen([*py, "ui", "--rig", args.rig, *net, "--sign-in",
-                                   "--port", str(args.port), "--host", args.host], env=env))
-    essential = list(procs)
-    # last, so the console starts first; optional: the lab flies without it (its port may be taken)
-    procs.insert(-1, subprocess.Popen([*py, "foxglove", "--rig", args.rig, *net,
-                                       "--port", str(args.foxglove_port)], env=env))
-    if args.camera == "test":                # optional too: the video panel says "no video" without it
-        procs.insert(-1, subprocess.Popen([*py, "camera", "--rig", args.rig, *net, "--source", "test",
-                                           "--port", str(args.camera_port)], env=env))
+    sup.start("backend", [*py, "backend", "--rig", args.rig, *net, "--rt", "--leases"], env)
+    sup.start("recorder", [*py, "record", "--service", "--leases", "--rig", args.rig, *net, "--out", args.recordings],
+              env)
+    sup.start("console", [*py, "ui", "--rig", args.rig, *net, "--sign-in", "--port", str(args.port),
+                          "--host", args.host], env)
+    # last, so the console starts first; optional: the lab flies without them (the video panel says "no video")
+    sup.start("foxglove", [*py, "foxglove", "--rig", args.rig, *net, "--port", str(args.foxglove_port)], env, at=-1)
+    if args.camera == "test":
+        sup.start("camera", [*py, "camera", "--rig", args.rig, *net, "--source", "test",
+                             "--port", str(args.camera_port)], env, at=-1)
     stop = stop_event()
     url, announced, t0 = f"http://{args.host}:{args.port}", False, time.monotonic()
     try:
         while not stop.wait(0.3):
-            if any(p.poll() is not None for p in essential):
-                log.error("a part stopped; stopping the rest")
-                break
+            sup.check()                      # a part that stopped is reaped, said, and started again
             if not announced and serving(url):
                 announced = True
                 log.info("the lab is ready after %.1f s: open %s, sign in, press Arm, then fly (Ctrl-C stops "
@@ -183,7 +180,7 @@ def cmd_up(args: argparse.Namespace) -> int:
                 if admin_password is None:
                     _say_admin(None, data)
     finally:
-        for p in reversed(procs):            # console and backend first, the router last
+        for _, p in reversed(sup.running()):     # console and backend first, the router last
             stop_child(p)
     return 0
 
