@@ -36,6 +36,7 @@ log = logging.getLogger(__name__)
 
 STATUS_TIMEOUT_S = 1.5
 UPDATE_HZ = 10.0
+FAILURE_LOG_S = 10.0   # a failing update of the panels is logged at most this often
 SMALL_W, LARGE_W = 340, 640
 RIGHT_GAP = -410       # [px] the window's right edge this far from the view's: left of the control panel
 REPLAY_SIZE = (320, 240)
@@ -98,12 +99,18 @@ class CameraWatch:
             self.link.drops.drop(self.link.keys.camera_image, exc)
             return
         if img.format == "jpeg":
-            self.image, self.frame_no = img, self.frame_no + 1
+            with self.lock:               # Zenoh's threads: the count and its image go together
+                self.image, self.frame_no = img, self.frame_no + 1
+
+    def _latest(self) -> tuple[Image | None, int]:
+        with self.lock:
+            return self.image, self.frame_no
 
     def view(self, now: float) -> CameraView:
         """What every panel shows now."""
         if self.link.is_replay:
-            return CameraView("replay", frame=self.frame_no) if self.image else CameraView("none", why="no recorded video so far")
+            img, no = self._latest()
+            return CameraView("replay", frame=no) if img else CameraView("none", why="no recorded video so far")
         st = self.status
         if not self.seen:
             return CameraView("none", why="no camera on this rig (helilab camera starts one)")
@@ -119,7 +126,7 @@ class CameraWatch:
 
     def replay_rgb(self) -> np.ndarray | None:
         """The latest recorded frame as RGB, decoded once per frame and scaled to :data:`REPLAY_SIZE`."""
-        img, no = self.image, self.frame_no
+        img, no = self._latest()
         if img is None:
             return None
         if self._rgb is None or self._rgb[0] != no:
@@ -139,18 +146,28 @@ class CameraWatch:
         return f"{url}/player?{signed_query(self.secret, self.link.rig)}"
 
     def _run(self) -> None:
+        """Every panel follows the camera, ten times a second, for the console's life: a view that
+        fails is logged (at most every ``FAILURE_LOG_S``) and the next one is shown."""
+        failed_at = -FAILURE_LOG_S
         while True:
             time.sleep(1.0 / UPDATE_HZ)
-            view = self.view(time.monotonic())
-            with self.lock:
-                panels = list(self.panels)
-            for panel in panels:
-                try:
-                    panel.show(view)
-                except Exception as exc:       # a browser that left meanwhile
-                    log.debug("video panel of a closed browser: %s", exc)
-                    with self.lock:
-                        self.panels.discard(panel)
+            try:
+                self._show_all(self.view(time.monotonic()))
+            except Exception:                 # noqa: BLE001: the video of every browser hangs on this thread
+                if time.monotonic() - failed_at >= FAILURE_LOG_S:
+                    failed_at = time.monotonic()
+                    log.exception("the video panels' update failed; the next one goes out")
+
+    def _show_all(self, view: CameraView) -> None:
+        with self.lock:
+            panels = list(self.panels)
+        for panel in panels:
+            try:
+                panel.show(view)
+            except Exception as exc:       # a browser that left meanwhile
+                log.debug("video panel of a closed browser: %s", exc)
+                with self.lock:
+                    self.panels.discard(panel)
 
 
 _watches: dict[int, CameraWatch] = {}

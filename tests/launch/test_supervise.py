@@ -90,7 +90,7 @@ def _children(pid: int) -> dict[int, str]:
 
 
 def test_helilab_up_starts_a_killed_camera_again_and_leaves_no_zombie(bus_tier):
-    from tests.labproc import helilab, reserve_port
+    from tests.labproc import helilab, reserve_port, wait_for
 
     up = helilab("up", "--port", str(reserve_port()), "--listen", f"tcp/127.0.0.1:{reserve_port()}",
                  "--foxglove-port", str(reserve_port()), "--camera", "test", "--camera-port", str(reserve_port()))
@@ -103,16 +103,19 @@ def test_helilab_up_starts_a_killed_camera_again_and_leaves_no_zombie(bus_tier):
         camera = [pid for pid, cmd in _children(up.pid).items() if " camera " in cmd]
         assert len(camera) == 1, _children(up.pid)
         os.kill(camera[0], signal.SIGKILL)
-        while not any("camera started again" in ln for ln in lines):
+        while sum("helilab camera: camera of rig" in ln for ln in lines) < 2:     # the new one serves
             line = up.stdout.readline()
             assert line, "".join(lines[-40:])
             lines.append(line)
         assert any(f"a part stopped: camera (exit code {-signal.SIGKILL})" in ln for ln in lines), "".join(lines[-40:])
+        assert any("camera started again (restart 1" in ln for ln in lines), "".join(lines[-40:])
         assert state_of(camera[0]) is None                                  # reaped, not <defunct>
+        wait_for(lambda: [p for p, cmd in _children(up.pid).items() if " camera " in cmd and p != camera[0]], 30,
+                 "the new camera process")               # its command line shows once it has started
         now = _children(up.pid)
-        assert [pid for pid, cmd in now.items() if " camera " in cmd and pid != camera[0]], now
         assert not [pid for pid in now if state_of(pid) == "Z"], now
     finally:
         up.send_signal(signal.SIGINT)
         rest = up.communicate(timeout=60)[0]
-    assert up.returncode == 0 and "Traceback" not in "".join(lines) + rest
+    said = "".join(lines) + rest
+    assert up.returncode == 0 and "Traceback" not in said, said[max(0, said.find("Traceback") - 2000):][:5000]
