@@ -209,3 +209,20 @@ def test_a_page_still_stuck_after_its_wake_is_closed(served):
     assert delivery.closed == 1
     wait_until(lambda: cs.consoles.watching() == 0, 20, "the stuck page's console gone with its connection")
     page.close()
+
+
+def test_the_video_thread_outlives_a_failing_update(monkeypatch, caplog):
+    from app.console import video
+
+    watch = video.CameraWatch(RigLink(LabBus(), "vidthreads"))
+    calls: list[int] = []
+
+    def view(now: float):
+        calls.append(1)
+        if len(calls) == 1:
+            raise ValueError("a status the panels could not show")
+        return video.CameraView("none", why="no camera on this rig")
+
+    monkeypatch.setattr(watch, "view", view)
+    wait_until(lambda: len(calls) >= 3, 20, "the video thread going on after its failure")
+    assert "the video panels' update failed" in caplog.text
