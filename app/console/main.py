@@ -14,7 +14,7 @@ import viser
 from app.web import origin
 from app.console.client import ClientConsole
 from app.console.consoles import Consoles
-from app.console.delivery import Delivery, install
+from app.web.delivery import Delivery, install
 from app.console.link import RigLink
 from app.console.live_view import LiveView
 from app.console.plots import WINDOW_POINTS, plot_data
@@ -73,7 +73,7 @@ def run_ui(rig_file: str, rig: str | None, connect: list[str], listen: list[str]
 
 def viser_server(host: str, port: int, rig: str) -> viser.ViserServer:
     """The console's viser server on ``host:port``, its message buffers guarded
-    (:func:`~app.console.delivery.install`: every handle may change from any thread)."""
+    (:func:`~app.web.delivery.install`: every handle may change from any thread)."""
     server = viser.ViserServer(host=host, port=port, label=f"helilab · {rig}", verbose=False)
     install(server)
     server.gui.configure_theme(control_width="large", dark_mode=False)
@@ -89,7 +89,7 @@ class ConsoleServer:
     first; ``viewer``: only this user and staff are admitted; ``idle``: stop once nobody has watched
     for its limit; ``pool``: the threads that do the browsers' slow work (default: four);
     ``make_console``: builds one browser's console (:class:`ClientConsole`); ``delivery``: the watch
-    on every page's messages, checked once a second (:class:`~app.console.delivery.Delivery`).
+    on every page's messages, checked once a second (:class:`~app.web.delivery.Delivery`).
     """
 
     def __init__(self, link: RigLink, server: Any, view: LiveView, stop: threading.Event, *,

@@ -24,6 +24,7 @@ import viser
 import zenoh
 
 from app.web import origin
+from app.web.delivery import Delivery, install
 from app.lobby.page import LobbyPage
 from app.lobby.state import LabWatch
 from app.lobby.replays import ReplayDesk
@@ -167,6 +168,8 @@ def run_lobby(consoles: dict[str, str], connect: list[str], host: str, port: int
         lobby = Lobby(session, consoles)
         origin.install(origin.allowed_origins(host, port, public_origins))
         server = viser.ViserServer(host=host, port=port, label=f"helilab lobby · {title}", verbose=False)
+        install(server)                  # the pool's and the frame's handle changes wake the pages on the loop
+        delivery, checked = Delivery(server), 0.0
         server.gui.configure_theme(control_width="large", dark_mode=False, control_layout="fixed")
         server.on_client_connect(lobby.on_connect)
         server.on_client_disconnect(lobby.on_disconnect)
@@ -176,6 +179,9 @@ def run_lobby(consoles: dict[str, str], connect: list[str], host: str, port: int
             while not stop.is_set():
                 t0 = time.monotonic()
                 lobby.frame(t0)
+                if t0 - checked >= 1.0:       # a page whose messages stopped leaving: woken, then closed
+                    delivery.check(t0)
+                    checked = t0
                 stop.wait(max(0.0, 1.0 / FRAME_HZ - (time.monotonic() - t0)))
         finally:
             stop.set()

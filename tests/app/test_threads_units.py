@@ -18,7 +18,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import pytest
 
-from app.console.delivery import CLOSE_S, WAKE_S, Delivery
+from app.web.delivery import CLOSE_S, WAKE_S, Delivery
 from app.console.link import RigLink
 from app.console.live_view import LiveView
 from app.console.main import FRAME_HZ, ConsoleServer, _send_plots, viser_server
