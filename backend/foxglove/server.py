@@ -11,6 +11,8 @@
   sign-in (and so leases) tuning is refused at start: a change is the lease holder's, through
   the console (:func:`backend.foxglove.params.check_tuning`).
 - A replay rig's pause, seek and speed are Foxglove playback control (``replay/cmd``).
+- The public port is :mod:`backend.foxglove.relay`'s, which accepts the protocol under both its
+  names (``foxglove.websocket.v1``, ``foxglove.sdk.v1``) in front of the SDK's loopback server.
 - Nothing arms, kills or flies: the server advertises no client publishing.
 
 Zenoh and Foxglove callbacks only enqueue or read cached state; a data thread logs to the
@@ -38,6 +40,7 @@ from backend.bus.messages import MessageError, to_json
 from backend.bus.replies import LabError, NoAnswer, ask
 from backend.bus.schemas import ChannelSpec, channel_spec
 from backend.foxglove.params import ParameterError, check_tuning, lab_parameters, patch_from
+from backend.foxglove.relay import SubprotocolRelay
 from backend.foxglove.rig import SCENE_SPEC, TF_SPEC, rig_channels
 from plant.params import HeliParams
 
@@ -94,12 +97,18 @@ class RigBridge(ServerListener):
         if self.replay is not None:
             caps.append(Capability.PlaybackControl)
             time_range = (self._t0, self._t0 + int(float(self.replay.get("duration", 0.0)) * 1e9))
+        try:       # the SDK's server on loopback, behind the relay that takes both protocol names
+            self.relay = SubprotocolRelay(host, port, 0)
+        except OSError as exc:
+            raise ServeError(f"cannot serve Foxglove on {host}:{port} ({exc}): pick another --port") from exc
         try:
             self.server: WebSocketServer = foxglove.start_server(
-                name=f"helilab {rig}", host=host, port=port, capabilities=caps, server_listener=self,
+                name=f"helilab {rig}", host="127.0.0.1", port=0, capabilities=caps, server_listener=self,
                 context=self.ctx, playback_time_range=time_range)
         except RuntimeError as exc:
-            raise ServeError(f"cannot serve Foxglove on {host}:{port} ({exc}): pick another --port") from exc
+            self.relay.close()
+            raise ServeError(f"cannot start Foxglove's server ({exc})") from exc
+        self.relay.upstream = self.server.port
         self._threads = [threading.Thread(target=self._data_loop, name="helilab-foxglove-data", daemon=True),
                          threading.Thread(target=self._control_loop, name="helilab-foxglove-control", daemon=True)]
         for t in self._threads:
@@ -120,7 +129,8 @@ class RigBridge(ServerListener):
 
     @property
     def port(self) -> int:
-        return self.server.port
+        """The public port (the relay's)."""
+        return self.relay.port
 
     # ---- bus -> channels (data thread) ------------------------------------------------------
 
@@ -317,5 +327,6 @@ class RigBridge(ServerListener):
             t.join(2.0)
         for sub in self._subs + ([self._sub_all] if self._sub_all is not None else []):
             sub.undeclare()
+        self.relay.close()
         self.server.stop()
 
