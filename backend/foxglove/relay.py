@@ -101,20 +101,24 @@ def _pump(src: socket.socket, dst: socket.socket) -> None:
 
 
 class SubprotocolRelay:
-    """Listens on ``host:port`` (0: any free port) and relays each client to ``127.0.0.1:upstream``.
+    """Binds ``host:port`` (0: any free port); :meth:`start` relays each client to ``127.0.0.1:upstream``.
 
     Raises :class:`OSError` when the address cannot be bound.
     """
 
-    def __init__(self, host: str, port: int, upstream: int) -> None:
+    def __init__(self, host: str, port: int) -> None:
         family = socket.AF_INET6 if ":" in host else socket.AF_INET
         self._listener = socket.create_server((host, port), family=family)
         self._listener.settimeout(0.5)
         self.port: int = self._listener.getsockname()[1]
-        self.upstream = upstream
+        self.upstream = 0
         self._stop = threading.Event()
         self._clients = threading.BoundedSemaphore(MAX_CLIENTS)
         self._thread = threading.Thread(target=self._accept_loop, name="helilab-foxglove-relay", daemon=True)
+
+    def start(self, upstream: int) -> None:
+        """Accept clients (queued in the listen backlog until now), each relayed to ``upstream``."""
+        self.upstream = upstream
         self._thread.start()
 
     def _accept_loop(self) -> None:
@@ -157,4 +161,5 @@ class SubprotocolRelay:
     def close(self) -> None:
         self._stop.set()
         self._listener.close()
-        self._thread.join(2.0)
+        if self._thread.is_alive():
+            self._thread.join(2.0)

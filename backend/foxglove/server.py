@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 import queue
 import threading
 import time
@@ -32,13 +31,14 @@ from typing import Any
 import foxglove
 import zenoh
 from foxglove import Channel, Context, Parameter, Schema, StatusLevel
-from foxglove.websocket import (Capability, PlaybackCommand, PlaybackControlRequest, PlaybackState, PlaybackStatus,
+from foxglove.websocket import (Capability, PlaybackCommand, PlaybackControlRequest, PlaybackState,
                                 ServerListener, WebSocketServer)
 
 from backend.bus import keys
 from backend.bus.messages import MessageError, to_json
 from backend.bus.replies import LabError, NoAnswer, ask
 from backend.bus.schemas import ChannelSpec, channel_spec
+from backend.foxglove import playback
 from backend.foxglove.params import ParameterError, check_tuning, lab_parameters, patch_from
 from backend.foxglove.relay import SubprotocolRelay
 from backend.foxglove.rig import SCENE_SPEC, TF_SPEC, rig_channels
@@ -48,14 +48,7 @@ log = logging.getLogger(__name__)
 
 QUERY_TIMEOUT_S = 5.0
 QUEUE_LIMIT = 20_000       # bus samples waiting for the data thread; beyond: dropped and counted
-
-
-def _replay_status_ok(status: Any) -> bool:
-    """A ``replay/status`` from the bus with finite numbers where the server reads them."""
-    if not isinstance(status, dict) or not isinstance(status.get("paused", False), bool):
-        return False
-    vals = [status.get(k, 0.0) for k in ("t", "duration", "speed")]
-    return all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in vals)
+PENDING_S = 1.0            # a playback request's state holds this long against statuses sent before it
 
 
 class ServeError(RuntimeError):
@@ -87,18 +80,19 @@ class RigBridge(ServerListener):
         except (MessageError, ValueError):
             reply = None
         replay = reply.get("replay") if reply else None
-        self.replay: dict[str, Any] | None = replay if _replay_status_ok(replay) else None
+        self.replay: dict[str, Any] | None = replay if playback.status_ok(replay) else None
         if reply:
             self._take_reply(reply)
         self._t0 = self._replay_at = time.time_ns()
         self._stamp_floor = 0
-        caps = [Capability.Parameters, Capability.Time]
+        self._pending: tuple[dict[str, Any], int] | None = None
+        caps = [Capability.Parameters]       # time: a replay's position (a live rig's log time is the clock)
         time_range = None
         if self.replay is not None:
-            caps.append(Capability.PlaybackControl)
+            caps += [Capability.PlaybackControl, Capability.Time]
             time_range = (self._t0, self._t0 + int(float(self.replay.get("duration", 0.0)) * 1e9))
         try:       # the SDK's server on loopback, behind the relay that takes both protocol names
-            self.relay = SubprotocolRelay(host, port, 0)
+            self.relay = SubprotocolRelay(host, port)
         except OSError as exc:
             raise ServeError(f"cannot serve Foxglove on {host}:{port} ({exc}): pick another --port") from exc
         try:
@@ -108,7 +102,7 @@ class RigBridge(ServerListener):
         except RuntimeError as exc:
             self.relay.close()
             raise ServeError(f"cannot start Foxglove's server ({exc})") from exc
-        self.relay.upstream = self.server.port
+        self.relay.start(self.server.port)
         self._threads = [threading.Thread(target=self._data_loop, name="helilab-foxglove-data", daemon=True),
                          threading.Thread(target=self._control_loop, name="helilab-foxglove-control", daemon=True)]
         for t in self._threads:
@@ -149,10 +143,7 @@ class RigBridge(ServerListener):
         r = self.replay
         if r is None:
             return now
-        pos = float(r.get("t", 0.0))
-        if not r.get("paused", False):
-            ahead = min(0.2, max(0.0, (now - self._replay_at) / 1e9)) * float(r.get("speed", 1.0))
-            pos = min(pos + ahead, float(r.get("duration", pos)))
+        pos = playback.position(r, (now - self._replay_at) / 1e9)
         ns = max(self._t0 + int(pos * 1e9), self._stamp_floor)   # never back in time, except by a seek
         self._stamp_floor = ns
         return ns
@@ -269,28 +260,35 @@ class RigBridge(ServerListener):
             self.server.publish_status(f"applied {', '.join(n for n, _ in sets)}", StatusLevel.Info)
 
     def _on_replay_status(self, status: Any) -> None:
-        if self.replay is None or not _replay_status_ok(status):
+        """A replay's 10 Hz status: the log times follow it, and Foxglove hears what changed.
+
+        After a playback request, statuses still showing the state before it (sent before the
+        replay applied it) are passed over for up to :data:`PENDING_S`.
+        """
+        if self.replay is None or not playback.status_ok(status):
             return
-        if self.replay is not None and float(status.get("t", 0.0)) < float(self.replay.get("t", 0.0)) - 0.05:
+        now = time.time_ns()
+        if self._pending is not None:
+            predicted, until = self._pending
+            if now < until and playback.change(predicted, status)[0]:
+                return
+            self._pending = None
+        if float(status.get("t", 0.0)) < float(self.replay.get("t", 0.0)) - 0.05:
             self._stamp_floor = 0            # a seek back: stamps follow it
-        self._replay_at = time.time_ns()
+        tell, seek = playback.change(self.replay, status)
+        self._replay_at = now
         self.replay = status
+        if tell:
+            self.server.broadcast_playback_state(playback.state(status, self._t0, None, seek))
         self.server.broadcast_time(self._t0 + int(float(status.get("t", 0.0)) * 1e9))
 
-    def _playback_state(self, request_id: str | None, did_seek: bool) -> PlaybackState:
-        r = self.replay or {}
-        ended = float(r.get("t", 0.0)) >= float(r.get("duration", 0.0)) > 0
-        status = PlaybackStatus.Ended if ended else PlaybackStatus.Paused if r.get("paused") else PlaybackStatus.Playing
-        return PlaybackState(status=status, current_time=self._t0 + int(float(r.get("t", 0.0)) * 1e9),
-                             playback_speed=float(r.get("speed", 1.0)), did_seek=did_seek, request_id=request_id)
-
-    def _playback(self, req: tuple[bool, float, int | None]) -> None:
-        pause, speed, seek_ns = req
-        cmd: dict[str, Any] = {"pause": pause, "speed": min(10.0, max(0.1, speed))}
-        if seek_ns is not None:
-            duration = float((self.replay or {}).get("duration", 0.0))
-            cmd["seek"] = min(duration, max(0.0, (seek_ns - self._t0) / 1e9))
+    def _playback(self, req: tuple[dict[str, Any], dict[str, Any]]) -> None:
+        cmd, predicted = req
         self.session.put(self.keys.replay_cmd, to_json(cmd))
+        if "seek" in cmd:
+            self._stamp_floor = 0
+        self._replay_at, self.replay = time.time_ns(), predicted
+        self._pending = (predicted, self._replay_at + int(PENDING_S * 1e9))
 
     # ---- Foxglove callbacks (server threads: read cached state, enqueue) ----------------------
 
@@ -313,11 +311,14 @@ class RigBridge(ServerListener):
         return [params[p.name] for p in parameters if p.name in params]     # unchanged until applied
 
     def on_playback_control_request(self, request: PlaybackControlRequest) -> PlaybackState | None:
-        if self.replay is None:
+        r = self.replay
+        if r is None:
             return None
-        self._control.put(("playback", (request.playback_command == PlaybackCommand.Pause,
-                                        float(request.playback_speed), request.seek_time)))
-        return self._playback_state(request.request_id, request.seek_time is not None)
+        cmd = playback.command(r, self._t0, request.playback_command == PlaybackCommand.Pause,
+                               float(request.playback_speed), request.seek_time)
+        predicted = playback.after(r, cmd, playback.position(r, (time.time_ns() - self._replay_at) / 1e9))
+        self._control.put(("playback", (cmd, predicted)))
+        return playback.state(predicted, self._t0, request.request_id, "seek" in cmd)
 
     # ---- lifetime ------------------------------------------------------------------------------
 

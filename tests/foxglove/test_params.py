@@ -8,7 +8,7 @@ import pytest
 
 from backend.control.config import LabConfig
 from backend.foxglove.params import MAX_ARRAY, MAX_NAMES, ParameterError, lab_parameters, patch_from
-from backend.foxglove.server import _replay_status_ok
+from backend.foxglove.playback import status_ok
 
 CONFIG = LabConfig().to_dict()
 DESIGN = {"K1": 0.576, "lqr": {"K": [[0.0, 0.0, 22.36], [4.47, 5.05, 0.0]], "poles": [[-1.0, 0.5], [-1.0, -0.5]]}}
@@ -66,7 +66,7 @@ def test_what_the_service_should_never_see_is_refused_here(sets, error):
     (None, False),
 ])
 def test_a_replay_status_from_the_bus_is_checked_before_use(status, ok):
-    assert _replay_status_ok(status) is ok
+    assert status_ok(status) is ok
 
 
 def test_tuning_is_refused_on_a_lab_with_sign_in_and_kept_on_an_open_one():

@@ -34,7 +34,8 @@ def test_only_the_spec_name_is_renamed_and_the_answer_named_back():
 @pytest.fixture
 def relayed():
     server = foxglove.start_server(name="relayed", port=0, capabilities=[Capability.Parameters])
-    relay = SubprotocolRelay("127.0.0.1", 0, server.port)
+    relay = SubprotocolRelay("127.0.0.1", 0)
+    relay.start(server.port)
     try:
         yield relay.port, server.port
     finally:
