@@ -4,7 +4,8 @@ The replay rig publishes what the live rig published (telemetry, status, health,
 configuration changes) with the recorded bytes and timing, scaled by ``speed``; it answers
 configuration gets with the recorded configuration and refuses every command. Control on
 ``replay/cmd``: ``{"pause": bool}``, ``{"seek": seconds}``, ``{"speed": 0.1..10}``; state on
-``replay/status`` at 10 Hz.
+``replay/status`` at 10 Hz. A camera frame goes out stamped with its loop time again, as the
+camera sent it.
 """
 
 from __future__ import annotations
@@ -26,9 +27,21 @@ from backend.bus.messages import MessageError, encoding, from_json, to_json
 from backend.bus.replies import LabError, serve
 from backend.bus.telemetry import TELEMETRY_ENCODING
 from backend.recording.reader import check_recording, has_summary, metadata_of, repair
+from backend.recording.stamps import restamp_image
 
 REPUBLISHED = ("telemetry", "status", "health", "event", "config/changed", "camera/image")
 SPEED_RANGE = (0.1, 10.0)
+
+
+def _on_bus(suffix: str, data: bytes, publish_ns: int) -> bytes:
+    """A recorded message as the bus carries it: a camera frame stamped with the loop time it shows
+    again (its publish time; the file stamps it on the wall clock, :mod:`backend.recording.stamps`)."""
+    if suffix != "camera/image":
+        return data
+    try:
+        return restamp_image(data, publish_ns)
+    except MessageError:
+        return data
 
 
 def replay_rig_name(path: Path) -> str:
@@ -182,7 +195,7 @@ class Replayer:
                 if wait <= 0:
                     break
                 stop.wait(min(wait, 0.02))
-            self._publisher(suffix, schema.name if schema else "").put(msg.data)
+            self._publisher(suffix, schema.name if schema else "").put(_on_bus(suffix, msg.data, msg.publish_time))
             self.position = t_rec
             self.published += 1
         self.position = self.duration

@@ -21,13 +21,12 @@ from typing import Any, BinaryIO
 import zenoh
 
 from backend.bus import keys
-from backend.bus.camera import image_time
 from backend.bus.commands import lease_key
 from backend.bus.messages import MAX_QUERY_BYTES, MessageError, encoding, from_json, parse_bounded, to_json
 from backend.bus.replies import LabError, ask
-from backend.bus.telemetry import telemetry_time
 from backend.bus.version import SOFTWARE
 from backend.recording.files import RecordFiles
+from backend.recording.stamps import Stamper
 from backend.recording.writer import Derive, McapRecorder, create_session_file
 
 log = logging.getLogger(__name__)
@@ -45,25 +44,11 @@ def record_session(session: zenoh.Session, rig: str, path: Path, metadata: dict[
     """
     rec = McapRecorder(path, rig, metadata, fh, derive, live=True)     # bus callbacks never wait
 
-    anchor = [0, -1]     # epoch ns of loop time 0, last tick ns
+    stamp = Stamper()        # the file's one time base (backend.recording.stamps)
 
     def on_sample(sample: zenoh.Sample) -> None:
-        key = str(sample.key_expr)
-        data = sample.payload.to_bytes()
-        now = time.time_ns()
-        t = telemetry_time(data) if key.endswith("/telemetry") else None
-        tick = int(t * 1e9) if t is not None else None
-        if tick is None:
-            shown = image_time(data) if key.endswith("/camera/image") and anchor[1] >= 0 else None
-            # a camera frame is logged at the time of the tick it shows, on the telemetry's clock
-            rec.put(key, data, log_ns=now if shown is None else anchor[0] + int(shown * 1e9),
-                    publish_ns=None if shown is None else int(shown * 1e9))
-            return
-        if tick < anchor[1] or anchor[1] < 0:        # first tick, or the loop restarted
-            anchor[0] = now - tick
-        anchor[1] = tick
-        # telemetry is logged at its tick time on the wall clock: regular, so it compresses
-        rec.put(key, data, log_ns=anchor[0] + tick, publish_ns=tick)
+        data, log_ns, publish_ns = stamp(str(sample.key_expr), sample.payload.to_bytes(), time.time_ns())
+        rec.put(str(sample.key_expr), data, log_ns=log_ns, publish_ns=publish_ns)
 
     rec.subscriber = session.declare_subscriber(keys.RigKeys(rig).all, on_sample)
     return rec

@@ -8,9 +8,9 @@ flooded faster than the writer writes (a command flood) is dropped and counted, 
 flat, and the other keys (telemetry) keep their room. Chunks are zstd-compressed and
 closed at least every :data:`FLUSH_EVERY_S` (0.9 s) of wall clock or of log time, so a recorder killed
 with SIGKILL loses at most that much. Each chunk is followed by its message indexes and the summary
-holds the chunk indexes, the layout Foxglove's indexed reader (``@mcap/core``) requires. Log time is
-the arrival time [ns since the epoch], except for telemetry: its tick time on the wall clock
-(anchored at the first tick), with the loop time as publish time.
+holds the chunk indexes, the layout Foxglove's indexed reader (``@mcap/core``) requires. Log and
+publish times are the caller's; a live session's come from :mod:`backend.recording.stamps` (one
+wall-clock time base for every log time and header stamp).
 
 A recorder may be given a *derive* function that turns each recorded message into further
 messages (the 3D panel's transforms and scene), each with its own channel spec; it runs on the
