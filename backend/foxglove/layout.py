@@ -1,6 +1,7 @@
 """The Foxglove layout for a rig: the 3D panel, the lab's plots and the fault flags, set up.
 
-Generated with the Foxglove SDK's layout types, never edited by hand::
+Built with the Foxglove SDK's layout types and written in the exported-layout shape that
+Foxglove's and Lichtblick's "Import layout" read (:func:`exported`), never edited by hand::
 
     python -m backend.foxglove.layout [--rig NAME] > docs/foxglove-layout.json
 
@@ -26,6 +27,7 @@ from __future__ import annotations
 import argparse
 import json
 import re
+from typing import Any
 
 import foxglove.layouts as fl
 
@@ -83,9 +85,48 @@ def layout(rig: str = "default") -> fl.Layout:
         fl.SplitItem(proportion=1, content=three_d), fl.SplitItem(proportion=1, content=plots)]))
 
 
+# the SDK's panel types -> the panel type an exported layout names in its panel ids
+PANEL_IDS = {"ThreeDee": "3D", "Plot": "Plot", "StateTransitions": "StateTransitions"}
+# what Studio's own panels save beside the SDK's fields (time on the x axis, synced to the timeline)
+PANEL_DEFAULTS: dict[str, dict[str, Any]] = {"Plot": {"xAxisVal": "timestamp", "isSynced": True},
+                                             "StateTransitions": {"isSynced": True}}
+PLAYBACK_CONFIG = {"speed": 1.0}
+
+
+def _mosaic(node: dict[str, Any], config_by_id: dict[str, Any]) -> str | dict[str, Any]:
+    """The SDK's layout tree as a mosaic tree: a panel id, or a split of two with the first's percentage.
+
+    A split of n items is the first item against a split of the other n - 1; each panel's
+    config goes to ``config_by_id`` under ``<type>!helilab<n>``, its title as ``foxglovePanelTitle``.
+    """
+    if node["type"] == "panel":
+        kind = PANEL_IDS[node["panelType"]]
+        pid = f"{kind}!helilab{len(config_by_id) + 1}"
+        config_by_id[pid] = {**PANEL_DEFAULTS.get(kind, {}), **node.get("config", {}), **({"foxglovePanelTitle": node["title"]}
+                                                          if node.get("title") else {})}
+        return pid
+    items = node["items"]
+    if len(items) == 1:
+        return _mosaic(items[0]["content"], config_by_id)
+    first = _mosaic(items[0]["content"], config_by_id)
+    rest = {"type": "split", "direction": node["direction"], "items": items[1:]}
+    share = float(items[0].get("proportion", 1)) / sum(float(i.get("proportion", 1)) for i in items)
+    return {"first": first, "second": _mosaic(rest, config_by_id), "direction": node["direction"],
+            "splitPercentage": round(100 * share, 3)}
+
+
+def exported(rig: str = "default") -> dict[str, Any]:
+    """The layout in the shape Foxglove's and Lichtblick's "Import layout" read (an exported layout):
+    ``configById``, ``layout`` (the mosaic tree), ``globalVariables``, ``userNodes``, ``playbackConfig``."""
+    config_by_id: dict[str, Any] = {}
+    tree = _mosaic(json.loads(layout(rig).to_json())["content"], config_by_id)
+    return {"configById": config_by_id, "globalVariables": {}, "userNodes": {},
+            "playbackConfig": dict(PLAYBACK_CONFIG), "layout": tree}
+
+
 def layout_json(rig: str = "default") -> str:
-    """The layout as the JSON Foxglove imports, indented, ending in a newline."""
-    return json.dumps(json.loads(layout(rig).to_json()), indent=2, ensure_ascii=False) + "\n"
+    """The exported layout as the JSON file Foxglove imports, indented, ending in a newline."""
+    return json.dumps(exported(rig), indent=2, ensure_ascii=False) + "\n"
 
 
 def main(argv: list[str] | None = None) -> int:

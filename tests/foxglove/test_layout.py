@@ -18,11 +18,42 @@ ROOT = Path(__file__).resolve().parents[2]
 PATH = re.compile(r'^(?P<topic>[a-zA-Z0-9_/-]+)\.(?P<field>\w+)(?:\[(?P<i>\d+)\])?(?P<mod>\.@derivative)?$')
 
 
-def panels(node):
-    if node.get("type") == "panel":
-        yield node
-    for item in node.get("items", []):
-        yield from panels(item["content"])
+EXPORTED_KEYS = {"configById", "layout", "globalVariables", "userNodes", "playbackConfig"}
+
+
+def leaves(tree):
+    """The panel ids of a mosaic tree, in order."""
+    if isinstance(tree, str):
+        yield tree
+    else:
+        yield from leaves(tree["first"])
+        yield from leaves(tree["second"])
+
+
+def panels(lay):
+    """(panel type, config) of every panel the layout shows."""
+    for pid in leaves(lay["layout"]):
+        yield pid.split("!", 1)[0], lay["configById"][pid]
+
+
+def test_the_file_is_an_exported_layout_as_import_layout_reads_it():
+    lay = json.loads((ROOT / "docs" / "foxglove-layout.json").read_text())
+    assert set(lay) == EXPORTED_KEYS
+    assert lay["globalVariables"] == {} and lay["userNodes"] == {} and lay["playbackConfig"]["speed"] == 1.0
+    ids = list(leaves(lay["layout"]))
+    assert sorted(ids) == sorted(lay["configById"]) and len(set(ids)) == len(ids)     # every panel placed once
+    assert all(re.fullmatch(r"(3D|Plot|StateTransitions)![A-Za-z0-9]+", i) for i in ids), ids
+
+    def splits(tree):
+        if isinstance(tree, dict):
+            assert set(tree) == {"first", "second", "direction", "splitPercentage"}, tree
+            assert tree["direction"] in ("row", "column") and 0 < tree["splitPercentage"] < 100
+            splits(tree["first"])
+            splits(tree["second"])
+    splits(lay["layout"])
+    assert [t for t, _ in panels(lay)] == ["3D", "Plot", "Plot", "Plot", "Plot", "StateTransitions"]
+    assert all(isinstance(c.get("foxglovePanelTitle"), str) for _, c in panels(lay))
+    assert lay["layout"]["direction"] == "row" and lay["layout"]["splitPercentage"] == 50.0
 
 
 def test_committed_layout_is_what_the_code_generates():
@@ -38,8 +69,8 @@ def test_every_series_reads_a_telemetry_field_that_exists():
     declared = {line.split()[1]: line.split()[0] for line in TELEMETRY_MSG.splitlines()
                 if line and not line.startswith("#")}
     labels = []
-    for panel in panels(lay["content"]):
-        for series in panel["config"].get("paths", []):
+    for _, config in panels(lay):
+        for series in config.get("paths", []):
             m = PATH.match(series["value"])
             assert m, series["value"]
             assert m["topic"] == "helilab/default/telemetry"
@@ -54,9 +85,9 @@ def test_every_series_reads_a_telemetry_field_that_exists():
 
 def test_the_3d_panel_shows_the_recorded_scene_in_the_world_frame():
     lay = json.loads(layout_json("default"))
-    three_d = [p for p in panels(lay["content"]) if p["panelType"] == "ThreeDee"]
+    three_d = [c for t, c in panels(lay) if t == "3D"]
     assert len(three_d) == 1
     derive = rig_channels(HeliParams(), "default")
-    assert set(three_d[0]["config"]["topics"]) == {derive.scene_topic}
-    assert three_d[0]["config"]["followTf"] == "world"
-    assert json.loads(layout_json("bench2"))["content"] != lay["content"]      # the rig's own topics
+    assert set(three_d[0]["topics"]) == {derive.scene_topic}
+    assert three_d[0]["followTf"] == "world"
+    assert json.loads(layout_json("bench2"))["configById"] != lay["configById"]      # the rig's own topics
