@@ -49,14 +49,21 @@ class ScanReport:
 
     messages: int = 0
     finalised: bool = True
-    truncated_at: int | None = None
+    truncated_at: int | None = None      # where a partial record starts (the file ends inside it)
+    partial_bytes: int = 0               # of that record, the bytes the file holds
+    clean_end: int | None = None         # an unfinalised file that ends after a whole record: its size
     bad_chunks: list[str] = field(default_factory=list)
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
 
     def problems(self) -> str:
+        """What the read found wrong, in words ("" for a sound finalised file)."""
         out = []
         if self.truncated_at is not None:
-            out.append(f"the file ends mid-record at byte {self.truncated_at} (not finalised)")
+            out.append(f"not finalised: the file ends mid-record, in a partial record of {self.partial_bytes} "
+                       f"bytes at byte {self.truncated_at} (everything before it is read)")
+        elif self.clean_end is not None:
+            out.append(f"not finalised: the file ends on a record boundary at byte {self.clean_end} (no partial "
+                       "record; the summary and footer were never written)")
         out += self.bad_chunks
         return "; ".join(out)
 
@@ -123,7 +130,11 @@ def _linear(path: Path, report: ScanReport) -> Iterator[Record]:
             except StopIteration:
                 return
             except (EndOfFile, struct.error, RecordLengthLimitExceeded, InvalidMagic, McapError, ValueError) as exc:
-                report.truncated_at = pos
+                size = path.stat().st_size
+                if isinstance(exc, EndOfFile) and pos >= size:
+                    report.clean_end = size
+                else:
+                    report.truncated_at, report.partial_bytes = pos, max(0, size - pos)
                 if not isinstance(exc, EndOfFile):
                     report.bad_chunks.append(f"unreadable record near byte {pos}: {exc}")
                 return

@@ -175,6 +175,7 @@ def test_truncated_and_bitflipped_files_give_clear_errors(recorded, tmp_path):
     report = ScanReport()
     n_cut = sum(1 for _ in scan(cut, report))
     assert 0 < n_cut and report.truncated_at is not None and "ends mid-record" in report.problems()
+    assert report.partial_bytes == len(data) // 2 - report.truncated_at > 0 and report.clean_end is None
     flipped = bytearray(data)
     flipped[_inside_a_chunk(path)] ^= 0x10       # in compressed data, which the chunk's CRC covers
     bad = tmp_path / "flip.mcap"
