@@ -91,7 +91,7 @@ def write_recording(log: RunLog, path: Path, rig: HeliParams, mode: str = "pd",
             tick = int(round(k * dt * 1e9))
             payload = pack_telemetry(float(log.t[k]), k, int(log.flags[k]), log.y[k], log.xhat[k], log.r[k],
                                      log.volts[k], mode, estimator, bool(log.armed[k]))
-            rec.put(key, payload, log_ns=base + tick, publish_ns=tick)
+            rec.put(key, payload, log_ns=base + tick)     # publish time: the log time (t is in the payload)
     finally:
         rec.close()
     return Path(path)

@@ -10,8 +10,10 @@
 - The derived transforms and scene carry their telemetry's log time as stamps
   (:mod:`backend.foxglove.rig`).
 
-Publish time holds the loop time [ns since the loop's start] for telemetry and camera frames
-(the replay gives a frame its loop time back from it), and the log time for the rest.
+Publish time is the log time, except for a camera frame: there it keeps the loop time
+[ns since the loop's start] the frame shows, which the replay gives the frame back. (Telemetry
+carries its loop time in its payload, ``t``; a publish time equal to the log time is also what
+compresses best, about 1.2 B a tick.)
 """
 
 from __future__ import annotations
@@ -51,7 +53,7 @@ class Stamper:
                 if tick < self.last_tick or self.last_tick < 0:      # first tick, or the loop restarted
                     self.anchor_ns = now - tick
                 self.last_tick = tick
-                return data, self.anchor_ns + tick, tick
+                return data, self.anchor_ns + tick, None
         elif key.endswith("/camera/image"):
             try:
                 img = decode_image(data)

@@ -5,7 +5,8 @@ starts); Zenoh callbacks only queue, a writer thread writes. What waits for the 
 (a live recorder drops beyond the bounds, an offline one waits for room):
 at most :data:`KEY_BACKLOG` messages of one key and :data:`BACKLOG_BYTES` in all, so a key
 flooded faster than the writer writes (a command flood) is dropped and counted, its memory stays
-flat, and the other keys (telemetry) keep their room. Chunks are zstd-compressed and
+flat, and the other keys (telemetry) keep their room. Chunks are zstd-compressed (level
+:data:`ZSTD_LEVEL`) and
 closed at least every :data:`FLUSH_EVERY_S` (0.9 s) of wall clock or of log time, so a recorder killed
 with SIGKILL loses at most that much. Each chunk is followed by its message indexes and the summary
 holds the chunk indexes, the layout Foxglove's indexed reader (``@mcap/core``) requires. Log and
@@ -28,6 +29,8 @@ from pathlib import Path
 from collections.abc import Callable, Iterable
 from typing import Any, BinaryIO
 
+import mcap.writer as _mcap_writer
+import zstandard
 from mcap.writer import CompressionType, IndexType, Writer
 
 from backend.bus import keys
@@ -43,6 +46,31 @@ BACKLOG_BYTES = 32 * 2**20    # payload bytes waiting for the writer, all keys t
 MAX_KEYS = 64         # keys with messages waiting; a key beyond them is dropped (the rig has about 20)
 CHUNK_BYTES = 256 * 1024
 INDEXES = IndexType.ALL   # chunk, message, attachment and metadata indexes
+ZSTD_LEVEL = 14       # chunks 8 % smaller than zstd's default level 3, for about 1 % of a core (README)
+
+
+class _ChunkCompressor:
+    """Stands in for the ``zstandard`` module where ``mcap``'s writer compresses a chunk: it calls
+    ``zstandard.compress(data)``, at zstd's default level, and takes no level of its own.
+
+    One compressor per thread (a ``ZstdCompressor`` is not thread-safe); anything else is the module's.
+    """
+
+    def __init__(self, level: int) -> None:
+        self.level = level
+        self._local = threading.local()
+
+    def compress(self, data: bytes) -> bytes:
+        c = getattr(self._local, "c", None)
+        if c is None:
+            c = self._local.c = zstandard.ZstdCompressor(level=self.level)
+        return c.compress(data)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(zstandard, name)
+
+
+_mcap_writer.zstandard = _ChunkCompressor(ZSTD_LEVEL)    # every MCAP file a process importing this writes
 
 Derived = tuple[str, ChannelSpec, bytes, int]
 """One derived message: (topic, its channel spec, payload, log time [ns since the epoch])."""

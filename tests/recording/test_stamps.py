@@ -27,7 +27,7 @@ def test_a_frame_is_logged_and_stamped_at_its_ticks_wall_clock_time():
     assert log_ns == WALL - 5_000_000 and decode_image(data).t == pytest.approx(log_ns / 1e9, abs=1e-6)
     for k in range(100, 200):
         _, tel_ns, tel_pub = stamp(RIG + "telemetry", _tick(k), WALL + (k - 100) * 2_000_000 + (37_000 if k > 100 else 0))
-        assert tel_pub == int(k * 0.002 * 1e9)
+        assert tel_pub is None                              # the log time (t is in the payload)
     assert tel_ns == pytest.approx(WALL + 99 * 2_000_000, abs=1)                  # anchored at the first tick, not drifting with arrival
     data, log_ns, pub = stamp(RIG + "camera/image", encode_image(b"jpeg", 150 * 0.002), WALL + 10**9)
     img = decode_image(data)
