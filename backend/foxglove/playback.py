@@ -67,6 +67,18 @@ def state(status: dict[str, Any], t0: int, request_id: str | None, did_seek: boo
                          playback_speed=float(status.get("speed", 1.0)), did_seek=did_seek, request_id=request_id)
 
 
+def agrees(predicted: dict[str, Any], status: dict[str, Any], elapsed_s: float, seeked: bool) -> bool:
+    """Whether ``status``, ``elapsed_s`` after a request predicted ``predicted``, shows the request applied:
+    the same status and speed, and after a seek a position at the target or moved on from it."""
+    if status_of(predicted) != status_of(status) or float(predicted["speed"]) != float(status.get("speed", 1.0)):
+        return False
+    if not seeked:
+        return True
+    moved = float(status.get("t", 0.0)) - float(predicted["t"])
+    reach = 0.0 if predicted.get("paused") else max(0.0, elapsed_s) * float(predicted["speed"])
+    return -0.05 <= moved <= reach + 0.25
+
+
 def change(told: dict[str, Any] | None, status: dict[str, Any]) -> tuple[bool, bool]:
     """(whether ``status`` is news against the last state ``told``, whether it is a seek).
 

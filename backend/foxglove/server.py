@@ -85,7 +85,7 @@ class RigBridge(ServerListener):
             self._take_reply(reply)
         self._t0 = self._replay_at = time.time_ns()
         self._stamp_floor = 0
-        self._pending: tuple[dict[str, Any], int] | None = None
+        self._pending: tuple[dict[str, Any], int, bool] | None = None     # (predicted, sent [ns], seeks)
         caps = [Capability.Parameters]       # time: a replay's position (a live rig's log time is the clock)
         time_range = None
         if self.replay is not None:
@@ -269,8 +269,8 @@ class RigBridge(ServerListener):
             return
         now = time.time_ns()
         if self._pending is not None:
-            predicted, until = self._pending
-            if now < until and playback.change(predicted, status)[0]:
+            predicted, sent, seeked = self._pending
+            if now < sent + PENDING_S * 1e9 and not playback.agrees(predicted, status, (now - sent) / 1e9, seeked):
                 return
             self._pending = None
         if float(status.get("t", 0.0)) < float(self.replay.get("t", 0.0)) - 0.05:
@@ -288,7 +288,7 @@ class RigBridge(ServerListener):
         if "seek" in cmd:
             self._stamp_floor = 0
         self._replay_at, self.replay = time.time_ns(), predicted
-        self._pending = (predicted, self._replay_at + int(PENDING_S * 1e9))
+        self._pending = (predicted, self._replay_at, "seek" in cmd)
 
     # ---- Foxglove callbacks (server threads: read cached state, enqueue) ----------------------
 

@@ -50,3 +50,13 @@ def test_requests_are_held_to_the_replays_ranges_and_play_at_the_end_starts_agai
 def test_a_status_is_news_when_foxglove_would_show_it_otherwise(status, news, seek):
     assert playback.change(PLAYING, status) == (news, seek)
     assert playback.change(None, status) == (True, False)
+
+
+def test_a_status_sent_before_the_request_is_not_taken_for_its_outcome():
+    paused = playback.after(PLAYING, {"pause": True, "speed": 1.0}, 2.05)
+    assert not playback.agrees(paused, {**PLAYING, "t": 2.1}, 0.05, False)          # still playing: stale
+    assert playback.agrees(paused, {**PLAYING, "t": 2.07, "paused": True}, 0.1, False)
+    seek = playback.after(PLAYING, {"pause": False, "speed": 2.0, "seek": 7.0}, 2.0)
+    assert not playback.agrees(seek, {**PLAYING, "t": 2.3, "speed": 2.0}, 0.1, True)    # not there yet
+    assert playback.agrees(seek, {**PLAYING, "t": 7.0 + 0.5 * 2.0, "speed": 2.0}, 0.5, True)
+    assert not playback.agrees(seek, {**PLAYING, "t": 7.1}, 0.1, True)               # the old speed
