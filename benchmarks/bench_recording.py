@@ -59,11 +59,11 @@ HEALTH = to_json({"period_ms": 2.0, "rate_hz": 500.0, "lateness_p50_ms": 0.002, 
 def record(path: Path, payloads: list[bytes], n: int, everything: bool) -> McapRecorder:
     """``n`` ticks at 500 Hz (payloads cycled) into ``path``; with the other channels when ``everything``."""
     derive = rig_channels(HeliParams(), "default") if everything else None
-    rec = McapRecorder(path, "default", {"rig": "default"}, derive)
+    rec = McapRecorder(path, "default", {"rig": "default"}, derive=derive)
     base = time.time_ns()
     for k in range(n):
         ns = base + k * 2_000_000
-        rec.put(KEY, payloads[k % len(payloads)], log_ns=ns, publish_ns=k * 2_000_000)
+        rec.put(KEY, payloads[k % len(payloads)], log_ns=ns)        # as the recorder: published at its log time
         if everything and k % 50 == 0:
             rec.put("helilab/default/status", STATUS, log_ns=ns)
         if everything and k % 500 == 0:

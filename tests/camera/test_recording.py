@@ -96,8 +96,8 @@ def test_recorded_frames_decode_and_sit_on_the_tick_they_show(recording):
             assert img.format == "JPEG" and img.size == (640, 480)
             seq = read(np.asarray(img.convert("RGB")))
         assert seq is not None, "a recorded frame without its tick"
-        t = m.timestamp.seconds + m.timestamp.nanos * 1e-9
-        assert t == pytest.approx(seq * 0.002, abs=1e-6)        # the timestamp is the tick's loop time
+        stamp = m.timestamp.seconds * 1_000_000_000 + m.timestamp.nanos
+        assert abs(stamp - log_time) <= 2_000_000, "the image's stamp is not on the file's clock (its log time)"
         if seq in ticks:
             matched += 1
             tel_log, tel_t = ticks[seq]
