@@ -175,7 +175,8 @@ def cmd_up(args: argparse.Namespace) -> int:
             sup.check()                      # a part that stopped is reaped, said, and started again
             if not announced and serving(url):
                 announced = True
-                log.info("the lab is ready after %.1f s: open %s, sign in, press Arm, then fly (Ctrl-C stops "
+                log.info("the lab is ready after %.1f s: open %s, sign in, Join queue, Arm, Take off, then fly "
+                         "with the stick (Ctrl-C stops "
                          "everything, motors at 0 V first)", time.monotonic() - t0, url)
                 if admin_password is None:
                     _say_admin(None, data)

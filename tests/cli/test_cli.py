@@ -111,6 +111,8 @@ def test_up_says_when_the_lab_is_ready_and_stops_everything_on_ctrl_c(bus_tier):
             if "the lab is ready" in line:
                 break
         assert any(f"open http://127.0.0.1:{port}" in ln for ln in lines), "".join(lines)
+        ready = next(ln for ln in lines if "the lab is ready" in ln)      # the first flight as the README has it
+        assert ready.index("Join queue") < ready.index("Arm") < ready.index("Take off") < ready.index("stick")
         assert "starting the lab" in lines[0]
     finally:
         up.send_signal(signal.SIGINT)
