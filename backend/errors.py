@@ -5,7 +5,7 @@ recording) derives its errors from :class:`LabError`; the plant's own errors (a 
 I/O codec) never reach the wire as they are and are converted where they would
 (:class:`~backend.runtime.calibration.CalibrationError` ``rig_file``). An error reply on the bus
 is ``{"ok": false, "error": {"code", "field", "message"}}`` (:mod:`backend.bus.replies`), its
-code one of :data:`CODES`; the README's table of error codes is this one.
+code one of :data:`CODES`; the docs' error codes page is made from it.
 
 Codes are words, not numbers: a reply's ``code`` says what was refused and why, ``field`` the
 entry at fault (empty when none is).
@@ -13,7 +13,7 @@ entry at fault (empty when none is).
 
 from __future__ import annotations
 
-# code -> what it means; README.md's "Error codes" table says the same (tests/bus/test_replies.py)
+# code -> what it means; docs/reference/error-codes.md is made from it (tests/docs, tests/bus/test_replies.py)
 CODES: dict[str, str] = {
     "malformed": "the request is not what the key takes: not JSON, too large, nested too deeply, an unknown "
                  "entry or request, a value of the wrong type",

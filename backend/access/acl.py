@@ -7,7 +7,7 @@ then allows, per identity, only what that part of the lab does, on its rigs' key
 
 Who may write and who may read each key is one table, :data:`backend.access.rights.RIGHTS`;
 :data:`GRANTS` (per identity) is derived from it, and so is this module's docstring's table
-below (``python -m backend.access.rights`` prints both as README.md shows them). The ``replay``
+below (``python -m backend.access.rights`` prints both as the docs' access control page shows them). The ``replay``
 identity acts on replay rigs (``replay-…``) only; those of :data:`~backend.access.rights.ON_REPLAYS`
 have their rights on replay rigs too.
 

@@ -6,7 +6,7 @@ the token), who may read it (receive it, answer it, see the token), whether a wr
 rig's current lease, and what it is. :data:`~backend.access.acl.GRANTS`, one
 :class:`Grants` per identity, is derived from it (:func:`derive_grants`), and the router's
 ``access_control`` from those (:func:`backend.access.acl.access_control`). :func:`markdown`
-prints the table as README.md shows it (``python -m backend.access.rights``); a test keeps the
+prints the table as the docs' access control page shows it (``python -m backend.access.rights``); a test keeps the
 two the same.
 
 A write that needs the lease carries the lease's ``epoch`` and its key (:func:`lease_key`):
@@ -152,7 +152,7 @@ def watched_tokens(rights: tuple[Right, ...] = RIGHTS) -> tuple[str, ...]:
     return tuple(r.key for r in rights if r.kind == "token" and not r.lab)
 
 
-# --- the table as README.md shows it -------------------------------------------------------
+# --- the table as the docs show it -------------------------------------------------------------
 WRITE_WORDS = {"put": "put", "query": "ask", "token": "hold"}
 READ_WORDS = {"put": "receive", "query": "answer", "token": "see"}
 
@@ -177,7 +177,7 @@ def _cell(keys: tuple[str, ...]) -> str:
 
 
 def markdown(rights: tuple[Right, ...] = RIGHTS) -> str:
-    """The table of rights and, derived from it, what each identity may do (markdown, as README.md has it)."""
+    """The table of rights and, derived from it, what each identity may do (markdown, as the docs have it)."""
     lines = ["| key | kind | who writes | who reads | needs the lease | what |", "|---|---|---|---|---|---|"]
     lines += [_row(r) for r in rights]
     lines += ["", "| identity | puts | receives | asks | answers | liveliness |", "|---|---|---|---|---|---|"]

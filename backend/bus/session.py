@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import socket
 from collections.abc import Iterator, Sequence
 from typing import Any
 
@@ -64,10 +65,35 @@ def open_session(mode: str = "client", listen: Sequence[str] = (), connect: Sequ
     except zenoh.ZError as exc:
         where = ", ".join(connect) or (DEFAULT_ENDPOINT if mode == "client" else ", ".join(listen))
         why = str(exc).split(" at ", 1)[0]          # Zenoh's text, without its source location
-        hint = (" (or the router refused this identity's credentials)" if auth else "")
-        raise SessionError(f"could not open a Zenoh {mode} session with {where} ({why}); is a router "
-                           f"running there{hint}? 'helilab router' or 'helilab up' starts one") from None
+        raise SessionError(_no_session(mode, where, why, auth is not None)) from None
     try:
         yield session
     finally:
         session.close()
+
+
+def _answers(endpoint: str, timeout: float = 0.5) -> bool:
+    """Something accepts TCP connections at ``tcp/HOST:PORT`` (a router that refused the session)."""
+    proto, _, addr = endpoint.partition("/")
+    host, _, port = addr.rpartition(":")
+    if proto not in ("tcp", "tls") or not port.isdigit():
+        return False
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout):
+            return True
+    except OSError:
+        return False
+
+
+def _no_session(mode: str, where: str, why: str, signed: bool) -> str:
+    """Why no session opened, with the fix: a router that answered refused this client's
+    credentials (or its lack of them); else no router answers there."""
+    if mode == "client" and any(_answers(e.strip()) for e in where.split(",")):
+        if signed:
+            return (f"the router at {where} answered but refused this identity's credentials ({why}): the lab "
+                    "file (--lab-config) is another lab's or older than the router's; use the lab's own")
+        return (f"the router at {where} answered but refused a client without the lab's credentials ({why}): "
+                "pass --lab-config FILE, the lab file (lab-access.json in the lab's data folder)")
+    return (f"could not open a Zenoh {mode} session with {where} ({why}); is a router running there? "
+            "'helilab router' or 'helilab up' starts one")
+

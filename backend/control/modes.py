@@ -44,7 +44,7 @@ class Mode:
 
     name: str
     label: str
-    part: str                              # the lab's part it is, as the README cites it
+    part: str                              # the lab's part it is, as the docs cite it
     wire: int                              # its index in telemetry; never reused
     references: tuple[str, ...]            # the reference entries it follows (the console draws these)
     rate: bool                             # commanded by edot_c

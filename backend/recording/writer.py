@@ -46,7 +46,7 @@ BACKLOG_BYTES = 32 * 2**20    # payload bytes waiting for the writer, all keys t
 MAX_KEYS = 64         # keys with messages waiting; a key beyond them is dropped (the rig has about 20)
 CHUNK_BYTES = 256 * 1024
 INDEXES = IndexType.ALL   # chunk, message, attachment and metadata indexes
-ZSTD_LEVEL = 14       # chunks 8 % smaller than zstd's default level 3, for about 1 % of a core (README)
+ZSTD_LEVEL = 14       # chunks 8 % smaller than zstd's default level 3, for about 1 % of a core (docs: Recordings)
 
 
 class _ChunkCompressor:

@@ -7,6 +7,7 @@ Zenoh client sessions signing in with an identity's credentials (or none, or wro
 from __future__ import annotations
 
 import contextlib
+import socket
 import signal
 import time
 
@@ -47,10 +48,25 @@ def test_the_access_file_is_private_and_complete(lab):
 
 
 @pytest.mark.parametrize("auth", [None, ("backend", "wrong password"), ("nobody", "x" * 20)])
-def test_a_client_without_valid_credentials_is_refused(lab, auth, monkeypatch):
+def test_a_client_without_valid_credentials_is_refused_and_told_why(lab, auth, monkeypatch):
+    """Refused, and the error names the fix: the lab file (no credentials given) or the right one
+    (credentials the router does not know), never "is a router running there?"."""
     monkeypatch.setattr("backend.bus.session.CONNECT_TIMEOUT_S", 2.0)
-    with pytest.raises(SessionError):
+    with pytest.raises(SessionError) as refused:
         with open_session("client", connect=[lab[1]], auth=auth):
+            pass
+    said = str(refused.value)
+    assert "answered but refused" in said and "is a router running" not in said
+    assert ("--lab-config FILE" in said) if auth is None else ("this identity's credentials" in said)
+
+
+def test_no_router_at_all_is_said_as_such(monkeypatch):
+    monkeypatch.setattr("backend.bus.session.CONNECT_TIMEOUT_S", 1.0)
+    with socket.socket() as sock:                 # a port nobody listens on
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    with pytest.raises(SessionError, match="is a router running there"):
+        with open_session("client", connect=[f"tcp/127.0.0.1:{port}"]):
             pass
 
 

@@ -1,19 +1,26 @@
 """The table of rights, the grants derived from it, the router's rules derived from those, the
-README's copy of the table, and the lab file's lease secret. No process: the rules as data."""
+access control page's copy of the table, and the lab file's lease secret. No process: the rules as data."""
 
 from __future__ import annotations
 
 import json
 import re
-from pathlib import Path
 
 import pytest
 
 from backend.access import rights
-from backend.access.acl import GRANTS, IDENTITIES, WATCHED_TOKENS, Grants, LabAccess, StaleAccessFile, access_control
+from backend.access.acl import (
+    GRANTS,
+    IDENTITIES,
+    WATCHED_TOKENS,
+    Grants,
+    LabAccess,
+    StaleAccessFile,
+    access_control,
+)
 from backend.access.rights import RIGHTS, Right, derive_grants, markdown, unknown_keys
+from tests.docs.texts import page
 
-README = Path(__file__).resolve().parents[2] / "README.md"
 BLOCK = re.compile(r"<!-- rights:[^\n]*-->\n(.*?)<!-- end of rights -->\n", re.DOTALL)
 # what each identity may do, written out once by hand: the table must derive exactly this
 # (the lab's rights before configuration writes had a key of their own, and config/set)
@@ -95,10 +102,10 @@ def test_the_routers_rules_let_only_the_console_ask_a_change():
     assert {p["subjects"][0] for p in acl["policies"]} == {f"as_{i}" for i in IDENTITIES}
 
 
-def test_the_readmes_table_is_the_one_the_table_prints(capsys):
-    found = BLOCK.search(README.read_text())
-    assert found, "README.md lost its rights block"
-    assert found.group(1) == markdown(), "README.md's rights differ: paste python -m backend.access.rights"
+def test_the_access_control_pages_table_is_the_one_the_table_prints(capsys):
+    found = BLOCK.search(page("admins/access-control.md"))
+    assert found, "the access control page lost its rights block"
+    assert found.group(1) == markdown(), "the access control page's rights differ: paste python -m backend.access.rights"
     assert "| `config/set` | query | ask: console | answer: backend, replay | yes |" in found.group(1)
 
 

@@ -1,4 +1,4 @@
-"""The README's console screenshot, taken from a real page with the rig flying: into
+"""The README's and the docs' console screenshot, taken from a real page with the rig flying: into
 ``test-artifacts/console.png`` on every run, and over ``docs/console.png`` only when asked
 (``HELILAB_UPDATE_DOCS=1``), so a test run never changes the checkout."""
 

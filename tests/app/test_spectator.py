@@ -1,7 +1,7 @@
 """What a spectator's page receives through a whole session: an operator arms, flies, records,
 stops and lists the recordings, while a student's page (a raw websocket, every message it gets
 kept) watches. It must receive no other user's recording names, anywhere in any message (a
-hidden widget's properties reach the page too), and show only what the README's roles table
+hidden widget's properties reach the page too), and show only what the console page's roles table
 lists for a spectator."""
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from typing import Any
 from tests.app.conftest import RawPage, add_user, open_console, wait_until
 
 PASSWORD = "a-spectator-password"
-# the README's roles table, a spectator's row, as the page's sections and their labelled controls
+# the console page's roles table (docs/students/console.md), a spectator's row, as the page's sections and their labelled controls
 # (markdown and HTML carry no label; None: any control but those of a design's buttons)
 SPECTATOR_SEES: dict[str, set[str] | None] = {
     "Status": {"Join queue", "Leave queue", "Sign out"},

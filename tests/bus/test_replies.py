@@ -1,7 +1,7 @@
 """The bus's one reply vocabulary: error replies, asking and serving, on two peers in this process.
 
 One peer listens on loopback and serves, the other connects and asks; no router is needed.
-The code table is the README's: both are read here and compared.
+The code table is the documentation's (its error codes page): both are read here and compared.
 """
 
 from __future__ import annotations
@@ -14,9 +14,19 @@ from pathlib import Path
 import pytest
 
 from backend.bus.messages import MAX_QUERY_BYTES, MessageError
-from backend.bus.replies import LabError, NoAnswer, Raw, answer, ask, ask_sample, error_reply, serve
+from backend.bus.replies import (
+    LabError,
+    NoAnswer,
+    Raw,
+    answer,
+    ask,
+    ask_sample,
+    error_reply,
+    serve,
+)
 from backend.bus.session import open_session
 from backend.errors import CODES
+from tests.docs.texts import everything, page
 from tests.labproc import free_port, wait_for
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -154,8 +164,8 @@ def test_error_codes_come_from_the_table():
 
 
 def _readme_table() -> dict[str, str]:
-    """The README's table of error codes: code -> meaning."""
-    text = (ROOT / "README.md").read_text()
+    """The documentation's table of error codes (its reference page): code -> meaning."""
+    text = page("reference/error-codes.md")
     head = "| code | meaning |\n|---|---|\n"
     assert text.count(head) == 1
     rows = text[text.index(head) + len(head):].split("\n\n", 1)[0].splitlines()
@@ -166,14 +176,14 @@ def test_the_readmes_table_is_the_code_table():
     assert _readme_table() == CODES
 
 
-# the README's lists of the codes one key refuses with: each starts at the anchor, ends at its sentence
+# the documentation's lists of the codes one key refuses with: each starts at the anchor, ends at its sentence
 LISTS = ("error codes: `non_finite`", "{`code`, `field`, `message`}:\n`malformed`", "errors `name`",
          "`error` {`code` (`no_lease`")
 
 
 @pytest.mark.parametrize("anchor", LISTS)
 def test_every_code_the_readme_lists_is_in_the_table(anchor):
-    text = (ROOT / "README.md").read_text()
+    text = everything()
     assert anchor in text
     sentence = re.split(r"\.\s|\|", text[text.index(anchor):], maxsplit=1)[0]
     named = set(re.findall(r"`(\w+)`", sentence)) - {"code", "field", "message", "error", "t"}

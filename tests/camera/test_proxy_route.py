@@ -1,4 +1,4 @@
-"""The README's reverse-proxy route for the camera, run as written: Caddy (Debian's package, its
+"""The camera page's reverse-proxy route (docs/admins/camera.md), run as written: Caddy (Debian's package, its
 internal CA) serves the console's origin and hands ``/camera/*`` to the camera service, which
 says so in its status; the signed player, a frame and the MJPEG stream come through it, an
 unsigned request is refused through it too."""

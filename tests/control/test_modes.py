@@ -1,5 +1,5 @@
 """The table of controller modes: what it holds, that every site registers each mode, that a mode
-added to the table alone reaches the wire and the console, and that the README says what it says."""
+added to the table alone reaches the wire and the console, and that the documentation says what it says."""
 
 from __future__ import annotations
 
@@ -23,6 +23,7 @@ from backend.control.predict import tracking_loop
 from plant.model import PART3_STATES
 from plant.params import load_rig
 from plant.signals import STATE
+from tests.docs.texts import everything
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -81,8 +82,8 @@ def test_the_control_table_imports_nothing_heavy():
     assert out.stdout.strip() == "[]"
 
 
-def test_the_readme_lists_the_table_s_modes():
-    text = (ROOT / "README.md").read_text()
+def test_the_docs_list_the_table_s_modes():
+    text = everything()
     rows = re.search(r"\| mode \| part \| law \|\n\|---\|---\|---\|\n((?:\|.*\n)+)", text).group(1)
     listed = [tuple(c.strip().strip("`") for c in row.split("|")[1:3]) for row in rows.splitlines()]
     assert listed == [(m.name, m.part) for m in MODES]
