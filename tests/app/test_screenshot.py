@@ -1,6 +1,6 @@
-"""The README's and the docs' console screenshot, taken from a real page with the rig flying: into
-``test-artifacts/console.png`` on every run, and over ``docs/console.png`` only when asked
-(``HELILAB_UPDATE_DOCS=1``), so a test run never changes the checkout."""
+"""The docs' screenshots, taken from real pages: the console with the rig flying and the tuning
+panel with its pole map and predicted step. Into ``test-artifacts/`` on every run, and over
+``docs/*.png`` only when asked (``HELILAB_UPDATE_DOCS=1``), so a test run never changes the checkout."""
 
 from __future__ import annotations
 
@@ -12,6 +12,14 @@ from backend.bus import keys
 from tests.app.conftest import ARTIFACTS, ROOT, wait_until
 
 SHOT = ROOT / "docs" / "console.png"
+
+
+def keep(png: bytes, name: str) -> None:
+    """The shot into test-artifacts/, and into docs/ when asked."""
+    if os.environ.get("HELILAB_UPDATE_DOCS") == "1":
+        (ROOT / "docs" / name).write_bytes(png)
+    ARTIFACTS.mkdir(exist_ok=True)
+    (ARTIFACTS / name).write_bytes(png)
 
 
 def test_screenshot_of_the_console_flying(lab, page):
@@ -26,7 +34,19 @@ def test_screenshot_of_the_console_flying(lab, page):
     img = iio.imread(png)
     assert img.shape[:2] == (800, 1280)
     assert len({tuple(px) for px in img[::40, ::40, :3].reshape(-1, 3)}) > 20, "a blank page"
-    if os.environ.get("HELILAB_UPDATE_DOCS") == "1":
-        SHOT.write_bytes(png)
-    ARTIFACTS.mkdir(exist_ok=True)
-    (ARTIFACTS / "console.png").write_bytes(png)
+    keep(png, SHOT.name)
+
+
+def test_screenshot_of_the_tuning_panel(page):
+    """The LQR + I weights open, the pole map and the predicted step beneath, as a TA sees them."""
+    page.get_by_text("LQR + I Q, R (Part 3 P3)").click()
+    try:
+        page.get_by_text("Q p log10").nth(1).scroll_into_view_if_needed()
+        page.get_by_text("Apply", exact=True).first.wait_for()
+        page.wait_for_timeout(800)
+        png = page.screenshot()
+    finally:
+        page.get_by_text("LQR + I Q, R (Part 3 P3)").click()
+    img = iio.imread(png)
+    assert len({tuple(px) for px in img[::40, ::40, :3].reshape(-1, 3)}) > 20, "a blank page"
+    keep(png, "tuning.png")
