@@ -40,6 +40,7 @@ nav:
       - The lobby: admins/lobby.md
       - Access control: admins/access-control.md
       - Camera: admins/camera.md
+      - Backups, upgrades and logs: admins/backups-and-logs.md
   - Developers:
       - Layout: developers/layout.md
       - Bus contract: developers/bus.md
