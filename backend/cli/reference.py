@@ -4,7 +4,7 @@ Every command and option from the argparse parsers (:func:`backend.cli.main.buil
 error codes from :data:`backend.errors.CODES`, the configuration entries with their units and
 ranges from :data:`backend.control.config.RANGES`, the bus's rights from
 :data:`backend.access.rights.RIGHTS`. ``python -m backend.cli.reference docs/reference`` writes
-them; ``tests/docs/test_reference.py`` fails when a page and its table disagree.
+them (and ``docs/steps.png``, the designs' predicted steps); ``tests/docs/test_reference.py`` fails when a page and its table disagree.
 """
 
 from __future__ import annotations
@@ -120,6 +120,40 @@ def rights_markdown() -> str:
             "both made from this table.\n\n" + markdown().strip() + "\n")
 
 
+def step_figure(path: Path) -> Path:
+    """The lab's designs' predicted unit steps (each reference to the output it tracks, the linear
+    closed loop of the report's values) as a PNG at ``path`` (matplotlib, Agg)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from backend.control.config import LabConfig
+    from backend.control.designs import design_lab
+    from backend.control.modes import MODES
+    from backend.control.predict import step_responses
+    from plant.params import load_rig
+
+    d = design_lab(load_rig("default"), LabConfig())
+    shown = [m for m in MODES if step_responses(d, m.name, n=2)["inputs"]]
+    fig, axes = plt.subplots(1, len(shown), figsize=(3.2 * len(shown), 2.8), sharey=True, squeeze=False)
+    for ax, m in zip(axes[0], shown):
+        s = step_responses(d, m.name)
+        for j, ref in enumerate(s["inputs"]):
+            out = ref.removesuffix("_c")            # each reference to the output it tracks
+            if out in s["outputs"]:
+                ax.plot(s["t"], s["y"][j][s["outputs"].index(out)], label=f"{out} from {ref}")
+        ax.set_title(m.label, fontsize=9)
+        ax.set_xlabel("t [s]")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    axes[0][0].set_ylabel("unit step response")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 PAGES = {"commands.md": cli_markdown, "error-codes.md": codes_markdown,
          "configuration.md": config_markdown, "rights.md": rights_markdown}
 
@@ -136,5 +170,6 @@ def write(folder: Path) -> list[Path]:
 
 
 if __name__ == "__main__":
-    for p in write(Path(sys.argv[1] if len(sys.argv) > 1 else "docs/reference")):
+    folder = Path(sys.argv[1] if len(sys.argv) > 1 else "docs/reference")
+    for p in [*write(folder), step_figure(folder.parent / "steps.png")]:
         sys.stdout.write(f"{p}\n")

@@ -58,3 +58,14 @@ def test_a_broken_link_or_an_orphan_page_fails_the_build(tmp_path, breakage):
         (tmp_path / "docs" / "orphan.md").write_text("# Nobody links here\n")
     with pytest.raises(Abort):
         _build(tmp_path / "mkdocs.yml", tmp_path / "site")
+
+
+def test_the_predicted_steps_figure_is_drawn_and_shown(tmp_path):
+    import imageio.v3 as iio
+
+    img = iio.imread(reference.step_figure(tmp_path / "steps.png"))
+    assert img.shape[1] > 3 * img.shape[0] / 2                 # a panel a design, side by side
+    assert len({tuple(px) for px in img[::20, ::20, :3].reshape(-1, 3)}) > 8, "a blank figure"
+    assert "](../steps.png)" in (ROOT / "docs" / "students" / "lab-parts.md").read_text()
+    assert (ROOT / "docs" / "steps.png").exists()
+
