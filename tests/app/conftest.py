@@ -423,6 +423,15 @@ def page(browser, lab):                  # the browser first: without Chromium n
     pg.context.close()
 
 
+def keep_shot(png: bytes, name: str) -> None:
+    """A screenshot for the docs: into ``test-artifacts/`` on every run, over ``docs/NAME`` only when
+    asked (``HELILAB_UPDATE_DOCS=1``), so a test run never changes the checkout."""
+    if os.environ.get("HELILAB_UPDATE_DOCS") == "1":
+        (ROOT / "docs" / name).write_bytes(png)
+    ARTIFACTS.mkdir(exist_ok=True)
+    (ARTIFACTS / name).write_bytes(png)
+
+
 def wait_until(cond, timeout: float = 10.0, what: str = "condition", step: float = 0.05) -> None:
     deadline = time.monotonic() + timeout
     while not cond():

@@ -4,22 +4,12 @@ panel with its pole map and predicted step. Into ``test-artifacts/`` on every ru
 
 from __future__ import annotations
 
-import os
-
 import imageio.v3 as iio
 
 from backend.bus import keys
-from tests.app.conftest import ARTIFACTS, ROOT, wait_until
+from tests.app.conftest import ROOT, keep_shot, wait_until
 
 SHOT = ROOT / "docs" / "console.png"
-
-
-def keep(png: bytes, name: str) -> None:
-    """The shot into test-artifacts/, and into docs/ when asked."""
-    if os.environ.get("HELILAB_UPDATE_DOCS") == "1":
-        (ROOT / "docs" / name).write_bytes(png)
-    ARTIFACTS.mkdir(exist_ok=True)
-    (ARTIFACTS / name).write_bytes(png)
 
 
 def test_screenshot_of_the_console_flying(lab, page):
@@ -34,7 +24,7 @@ def test_screenshot_of_the_console_flying(lab, page):
     img = iio.imread(png)
     assert img.shape[:2] == (800, 1280)
     assert len({tuple(px) for px in img[::40, ::40, :3].reshape(-1, 3)}) > 20, "a blank page"
-    keep(png, SHOT.name)
+    keep_shot(png, SHOT.name)
 
 
 def test_screenshot_of_the_tuning_panel(page):
@@ -49,4 +39,4 @@ def test_screenshot_of_the_tuning_panel(page):
         page.get_by_text("LQR + I Q, R (Part 3 P3)").click()
     img = iio.imread(png)
     assert len({tuple(px) for px in img[::40, ::40, :3].reshape(-1, 3)}) > 20, "a blank page"
-    keep(png, "tuning.png")
+    keep_shot(png, "tuning.png")

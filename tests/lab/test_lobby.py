@@ -22,7 +22,8 @@ from backend.access.acl import LabAccess
 from backend.access.rights import lease_key
 from backend.bus.keys import RigKeys
 from backend.bus.session import open_session
-from tests.app.conftest import DESKTOP, PHONE, RawPage, add_user, chromium, new_page, read_lines, sign_in, wait_until
+from tests.app.conftest import (DESKTOP, PHONE, RawPage, add_user, chromium, keep_shot, new_page, read_lines, sign_in,
+                                wait_until)
 from tests import tiers
 from tests.labproc import ask, reserve_port, reserve_ports, helilab, stop, wait_for
 
@@ -154,6 +155,7 @@ def test_a_student_sees_every_rig_live_and_joins_a_queue_from_its_card(lab, stud
     link = student.locator('.helilab-card[data-rig="rig1"] a.helilab-console-link')
     assert link.get_attribute("href") == lab["consoles"]["rig1"]
     assert student.get_by_role("button", name="KILL ALL").count() == 0        # no TA overview for a student
+    keep_shot(student.screenshot(), "lobby.png")                               # the docs' picture of the lobby
     student.get_by_role("button", name="Join queue").first.click()
     t0 = time.monotonic() - 1.0
     wait_for(lambda: any(m.get("operator") == STUDENT for t, m in lab["bus"]["rig1/lease"] if t > t0), 15,
@@ -260,6 +262,7 @@ def test_the_tas_kill_all_kills_every_rig(lab, ta):
     overview = pg.locator(".helilab-overview")
     wait_until(lambda: overview.count() and all(overview.locator(f'tr[data-rig="{r}"]').count() for r in RIGS),
                30, "the TA overview")
+    keep_shot(pg.screenshot(), "lobby-ta.png")                                  # the docs' TA overview
     t0 = time.monotonic()
     pg.get_by_role("button", name="KILL ALL").click()
     bus = lab["bus"]
