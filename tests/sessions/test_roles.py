@@ -160,6 +160,9 @@ def test_the_operator_leaving_lands_the_rig_and_the_next_in_the_queue_flies(shor
 def test_the_ta_kills_and_ends_the_lease(short_lab, pages):
     bob, tess = pages["bob"], pages["tess"]
     assert lease(short_lab)["operator"] == "bob"
+    left = lease(short_lab)["time_left_s"]          # the short slot outlasts this test: the TA extends it
+    tess.get_by_role("button", name="Extend 5 min", exact=True).click()
+    wait_until(lambda: lease(short_lab)["time_left_s"] > left + 200, 10, "bob's lease extended by 5 min")
     t0 = time.monotonic()
     button(tess, "KILL").click()
     short_lab.spy.wait("cmd/kill", lambda m: True, t0, 5)
