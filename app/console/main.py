@@ -24,6 +24,7 @@ from app.web.watchers import IdleClock, may_watch, show_refusal
 from backend.bus.keys import REPLAY_PREFIX, rig_key
 from backend.bus.session import open_session
 from backend.control.modes import DEFAULT
+from backend.launch.options import OPEN_CONSOLE, replay_console_host
 from backend.launch.processes import set_from_handler
 from plant.params import load_rig
 
@@ -47,7 +48,8 @@ def run_ui(rig_file: str, rig: str | None, connect: list[str], listen: list[str]
     reverse proxy serves it under; ``replay``: the rig is a replay, so no browser gets motor controls;
     ``sign_in``: browsers sign in through the lease authority and get their role's controls
     (otherwise every browser gets every control, as on a lab of one); ``sign_in_at``: the lab rig
-    whose lease authority signs them in (a replay's; implies ``sign_in``); ``viewer``: only this
+    whose lease authority signs them in (a replay's; implies ``sign_in``; a replay's console without
+    sign-in binds loopback only, whatever ``host`` says); ``viewer``: only this
     user and staff get the console (:mod:`app.watchers`); ``idle_exit_s``: stop once no browser has
     had the console open that long.
     """
@@ -60,6 +62,11 @@ def run_ui(rig_file: str, rig: str | None, connect: list[str], listen: list[str]
     sign_in = sign_in or sign_in_at is not None
     if viewer is not None and not sign_in:
         raise ValueError("a console for one viewer signs its browsers in")
+    if replay or rig.startswith(REPLAY_PREFIX):       # without sign-in its every control is anyone's
+        bound = replay_console_host(host, sign_in)
+        if bound != host:
+            log.warning("--host %s set aside: %s", host, OPEN_CONSOLE.format(host=bound))
+        host = bound
     with open_session("client" if not listen else "peer", listen, connect, auth) as session:
         link = RigLink(session, rig, params=prm, signin_rig=sign_in_at)
         origin.install(origin.allowed_origins(host, port, public_origins))

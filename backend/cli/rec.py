@@ -13,7 +13,7 @@ from backend.bus.keys import REPLAY_PREFIX
 from backend.bus.session import open_session
 from backend.cli.common import credentials, lease_secret, net_args, rig_key_of
 from backend.launch.processes import child_argv, child_env, options, serving, stop_child, stop_event
-from backend.launch.options import add_watcher_args
+from backend.launch.options import OPEN_CONSOLE, add_watcher_args, replay_console_host
 
 DEFAULT_DIR = Path("recordings")
 log = logging.getLogger("backend.cli")
@@ -71,14 +71,15 @@ def cmd_replay(args: argparse.Namespace) -> int:
     check_console_args(args)
     stop = stop_event()
     with open_session("client", args.listen, args.connect, credentials(args, "replay")) as session:
-        rep = Replayer(session, args.file, args.name, args.speed, paused=args.paused)
+        rep = Replayer(session, args.file, args.name, args.speed, paused=not args.play)
         where = "".join(f" --connect {ep}" for ep in args.connect)
-        log.info("%s as rig %r, %.1f s at %gx%s", args.file, rep.rig, rep.duration, rep.speed,
-                 ", paused" if args.paused else "")
+        log.info("%s as rig %r, %.1f s at %gx, %s", args.file, rep.rig, rep.duration, rep.speed,
+                 "playing" if args.play else "paused at 0 until a viewer presses Play")
         ui = None
         if args.no_ui:
             log.info("open a console with: helilab ui --name %s%s", rep.rig, where)
         else:
+            args.host = console_host(args)
             ui = _start_console(rep.rig, args, stop)
         try:
             rep.run(stop)
@@ -86,6 +87,19 @@ def cmd_replay(args: argparse.Namespace) -> int:
             if ui is not None:
                 stop_child(ui)
     return 0
+
+
+def console_host(args: argparse.Namespace) -> str:
+    """Where the replay console binds (:func:`replay_console_host`): ``--host`` with ``--sign-in-at``,
+    loopback without, which the log says (and that ``--host`` was set aside, if it was)."""
+    host = replay_console_host(args.host, bool(args.sign_in_at))
+    if not args.sign_in_at:
+        open_to_all = OPEN_CONSOLE.format(host=host)
+        if host != args.host:
+            log.warning("--host %s set aside: %s", args.host, open_to_all)
+        else:
+            log.info("%s", open_to_all)
+    return host
 
 
 def console_argv(rig: str, args: argparse.Namespace) -> list[str]:
@@ -161,9 +175,14 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--speed", type=float, default=1.0, help="0.1 to 10")
     p.add_argument("--name", default=None, help="rig name on the bus (default: from the file name)")
     p.add_argument("--port", type=int, default=8081, help="the replay console's web port")
-    p.add_argument("--host", default="127.0.0.1", help="address the replay console binds to")
+    p.add_argument("--host", default="127.0.0.1",
+                   help="address the replay console binds to (with --sign-in-at; without, 127.0.0.1 only)")
     p.add_argument("--no-ui", action="store_true", help="republish only; start no console")
-    p.add_argument("--paused", action="store_true", help="start paused at the beginning (Play in the console)")
+    start = p.add_mutually_exclusive_group()
+    start.add_argument("--play", action="store_true",
+                       help="play at once (by default the replay waits at 0 for a viewer's Play)")
+    start.add_argument("--paused", dest="play", action="store_false", default=False,
+                       help="wait at 0 for a viewer's Play (the default; kept for scripts that say it)")
     add_watcher_args(p)                               # passed on to the replay's console
     p.add_argument("--public-origin", action="append", default=[], metavar="URL",
                    help="an address a reverse proxy serves the console under (repeatable)")

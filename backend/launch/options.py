@@ -1,6 +1,6 @@
 """Command-line options both the ``helilab`` command and the app's processes take: the replay
-console's (who signs its browsers in, who may watch, when it stops), each checked as the lab checks
-its names."""
+console's (who signs its browsers in, who may watch, when it stops, where it binds without sign-in),
+each checked as the lab checks its names."""
 
 from __future__ import annotations
 
@@ -48,3 +48,31 @@ def add_watcher_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--idle-exit", type=idle_seconds, default=None, metavar="S",
                    help="stop (a replay with its console) once no signed-in browser has had the console "
                         "open for S seconds")
+
+
+OPEN_CONSOLE = ("the replay console is open to anyone who reaches it: bound to {host} only; "
+                "use --sign-in-at to share it")
+
+
+def replay_console_host(host: str, signed_in: bool) -> str:
+    """The address a replay console binds to: ``host`` when its browsers sign in, else loopback.
+
+    Without sign-in every browser gets the replay's every control (Play, Pause, seek), so such a
+    console is reachable from this machine only, whatever ``--host`` asked for (a loopback address
+    given is kept). The CLI and the console both ask this, so the URL announced is the one bound.
+    """
+    if signed_in or is_loopback(host):
+        return host
+    return "127.0.0.1"
+
+
+def is_loopback(host: str) -> bool:
+    """Whether ``host`` (an address or ``localhost``) is this machine's loopback only."""
+    import ipaddress
+
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False

@@ -65,10 +65,11 @@ class ReplaySettings:
 
 
 def replay_argv(slot: Slot, file: Path, owner: str, sign_in_at: str, s: ReplaySettings) -> list[str]:
-    """``helilab replay``'s command line for ``slot``: paused at the start, its console at the slot's
-    port, signing browsers in at the lab rig ``sign_in_at``, for ``owner`` (and staff) only."""
+    """``helilab replay``'s command line for ``slot``: paused at the start until its viewer's Play (as
+    every replay starts), its console at the slot's port, signing browsers in at the lab rig
+    ``sign_in_at``, for ``owner`` (and staff) only."""
     argv = child_argv("helilab", "replay", str(file), "--name", slot.rig, "--port", str(slot.port), "--host", s.host,
-                      "--paused", "--sign-in-at", check_rig(sign_in_at), "--viewer", owner,
+                      "--sign-in-at", check_rig(sign_in_at), "--viewer", owner,
                       "--idle-exit", f"{s.idle_s:g}", log_level=s.log_level)
     return argv + options(connect=s.connect, lab_config=s.lab_config, public_origin=s.public_origins)
 

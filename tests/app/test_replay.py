@@ -46,6 +46,12 @@ def test_record_replay_and_drag_the_timeline(lab, browser):
             for absent in ("Arm", "KILL", "Take off", "Land", "Apply"):
                 assert rp.get_by_role("button", name=absent, exact=True).count() == 0, absent
             rp.get_by_text("lqr_i + derivative").first.wait_for(timeout=10000)   # the recorded configuration
+            # it waited at 0 for this viewer: Play starts it
+            wait_until(lambda: statuses, what="the replay's status")
+            assert statuses[-1]["paused"] and statuses[-1]["t"] == 0.0, statuses[-1]
+            assert any("paused at 0 until a viewer presses Play" in ln for ln in out), out
+            rp.get_by_role("button", name="Play").click()
+            wait_until(lambda: not statuses[-1]["paused"] and statuses[-1]["t"] > 0.0, what="playing from 0")
             # pause, then drag the timeline's thumb to about 3/4 of the recording
             rp.get_by_role("button", name="Pause").click()
             wait_until(lambda: statuses and statuses[-1]["paused"], what="paused")

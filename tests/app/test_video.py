@@ -207,6 +207,7 @@ def test_the_replay_console_plays_the_recorded_video(lab, browser, camera, tmp_p
         rp = open_console(browser, f"http://127.0.0.1:{port}")
         try:
             rp.get_by_text("REPLAY").first.wait_for(timeout=60000)   # 5 s at 0.1x: 50 s of video
+            rp.get_by_role("button", name="Play").click()             # a replay waits at 0 for its viewer
             img = rp.locator("img")
 
             def shown() -> int | None:

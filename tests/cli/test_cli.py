@@ -195,6 +195,60 @@ def test_a_replays_console_options_are_checked(extra, ok, words):
             check_console_args(args)
 
 
+@pytest.mark.parametrize("extra,play", [([], False), (["--paused"], False), (["--play"], True),
+                                        (["--play", "--paused"], None)])
+def test_a_replay_waits_at_0_for_play_unless_told_to_play(extra, play):
+    """``helilab replay FILE`` starts paused (a viewer's Play starts it); ``--play`` plays at once;
+    ``--paused`` says the default; both at once is an error."""
+    from backend.cli.main import build_parser
+
+    parser = build_parser()
+    if play is None:
+        with pytest.raises(SystemExit):
+            parser.parse_args(["replay", "f.mcap", *extra])
+        return
+    assert parser.parse_args(["replay", "f.mcap", *extra]).play is play
+
+
+@pytest.mark.parametrize("extra,host,warned", [
+    ([], "127.0.0.1", False),
+    (["--host", "0.0.0.0"], "127.0.0.1", True),              # no sign-in: loopback only, and said so
+    (["--host", "10.1.2.3"], "127.0.0.1", True),
+    (["--host", "::1"], "::1", False),                        # a loopback address is kept
+    (["--host", "localhost"], "localhost", False),
+    (["--host", "0.0.0.0", "--sign-in-at", "rig1"], "0.0.0.0", False),   # signed in: shared as asked
+])
+def test_a_replay_console_without_sign_in_binds_loopback_only_and_says_so(extra, host, warned, caplog):
+    from backend.cli.main import build_parser
+    from backend.cli.rec import console_argv, console_host
+
+    args = build_parser().parse_args(["replay", "f.mcap", *extra])
+    with caplog.at_level("INFO", logger="backend.cli"):
+        got = console_host(args)
+    assert got == host
+    said = [r for r in caplog.records if "open to anyone who reaches it" in r.getMessage()]
+    if "--sign-in-at" in extra:
+        assert not said
+    else:
+        assert len(said) == 1 and f"bound to {host} only; use --sign-in-at to share it" in said[0].getMessage()
+        assert (said[0].levelname == "WARNING") is warned
+    args.host = got
+    argv = console_argv("replay-x", args)
+    assert argv[argv.index("--host") + 1] == host
+
+
+@pytest.mark.parametrize("host,signed_in,bound", [
+    ("0.0.0.0", False, "127.0.0.1"), ("::", False, "127.0.0.1"), ("192.168.1.20", False, "127.0.0.1"),
+    ("lab.example.org", False, "127.0.0.1"), ("127.0.0.2", False, "127.0.0.2"), ("::1", False, "::1"),
+    ("0.0.0.0", True, "0.0.0.0"), ("lab.example.org", True, "lab.example.org"),
+])
+def test_the_replay_consoles_own_host_rule(host, signed_in, bound):
+    """The rule the console (``python -m app --replay``) applies as well as ``helilab replay``."""
+    from backend.launch.options import replay_console_host
+
+    assert replay_console_host(host, signed_in) == bound
+
+
 @pytest.mark.parametrize("extra", [["--idle-exit", "1"], ["--idle-exit", "nan"], ["--sign-in-at", "../rig1"],
                                    ["--sign-in", "--viewer", "sam sue"], ["--sign-in", "--viewer", ""]])
 def test_the_consoles_own_replay_options_are_checked_as_helilab_replays_are(extra, capsys):

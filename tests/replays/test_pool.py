@@ -15,6 +15,13 @@ from backend.replays.pool import ReplaySettings, ReplaySlots, Slot, replay_argv
 from tests.labproc import free_port, wait_for
 
 
+def replay_args(argv: list[str]):
+    """``argv`` (a ``helilab replay`` child's) as helilab's own parser reads it."""
+    from backend.cli.main import build_parser
+
+    return build_parser().parse_args(argv[argv.index("replay"):])
+
+
 def sleeper(argv):
     """A stand-in for ``helilab replay``: a real child process that runs until SIGINT."""
     import subprocess
@@ -54,7 +61,8 @@ def test_a_replay_is_written_under_the_services_own_name_and_started_for_its_own
     assert stat.S_IMODE(path.stat().st_mode) == 0o600
     argv = sleeper.argvs[-1]
     at = {argv[i]: argv[i + 1] for i in range(len(argv) - 1) if argv[i].startswith("--")}
-    assert argv[argv.index("replay") + 1] == str(path) and "--paused" in argv
+    assert argv[argv.index("replay") + 1] == str(path)
+    assert not replay_args(argv).play                       # it waits at 0 for its viewer's Play
     assert at["--name"] == "replay-slot1" and at["--port"] == "9101" and at["--viewer"] == "ann"
     assert at["--sign-in-at"] == "rig1" and at["--idle-exit"] == "120"
     assert at["--connect"] == "tcp/127.0.0.1:7447" and at["--lab-config"] == "/lab/lab-access.json"
