@@ -24,7 +24,7 @@ from app.console.plots import PlotPanel
 from app.web.notes import LeaseNote
 from app.web.recordings import OwnNames, RecordingsPanel
 from app.web.roles import ClientLink, Role, lease_text, warning
-from app.console.scene import CAMERA_PRESETS
+from app.console.scene import CAMERA_PRESETS, DEFAULT_PRESET, camera_view
 from app.console.stick import PilotStick, keys_not_camera
 from app.web.ta import TAPanel
 from app.console.tuning import TuningPanel
@@ -75,7 +75,7 @@ class ClientConsole:
         self.ta = TAPanel(client, link, pool) if self.account is not None and self.account.staff and not replay \
             else None
         self.stick: PilotStick | None = None
-        self.set_camera("Three-quarter")
+        self.set_camera(DEFAULT_PRESET)
         if replay:
             self.become_replay()
         self.apply_role(link.role)
@@ -281,7 +281,7 @@ class ClientConsole:
         return f"{state}<br>**sessions**<br>{listing}"
 
     def set_camera(self, name: str) -> None:
-        pos, look = CAMERA_PRESETS[name]
+        pos, look = camera_view(name, self.phone)
         with self.client.atomic():
             self.client.camera.up_direction = (0.0, 0.0, 1.0)
             self.client.camera.position = pos

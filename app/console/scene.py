@@ -111,9 +111,19 @@ def add_table(scene: viser.SceneApi) -> viser.SceneNodeHandle:
     return table
 
 
+DEFAULT_PRESET = "Three-quarter"      # the view every page opens with
+# eye and target [m] of each preset; the default looks above the rig, so that the rig hovers in the
+# view's lower half, under the video's window (which floats at the top, left of the control panel)
 CAMERA_PRESETS: dict[str, tuple[tuple[float, float, float], tuple[float, float, float]]] = {
     "Front": ((2.2, 0.0, 0.9), (0.3, 0.0, 0.35)),
     "Side": ((0.3, -2.3, 0.8), (0.3, 0.0, 0.35)),
     "Top": ((0.01, 0.0, 3.0), (0.0, 0.0, 0.0)),
-    "Three-quarter": ((1.7, -1.7, 1.2), (0.2, 0.0, 0.3)),
+    "Three-quarter": ((1.3, -1.25, 2.02), (0.2, 0.0, 1.0)),
 }
+# a phone's default: the rig at the top of the tall screen, above the sheet of controls (and its video)
+PHONE_VIEW = ((1.65, -1.65, 0.51), (0.2, 0.0, -0.55))
+
+
+def camera_view(name: str, phone: bool = False) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """Eye and target [m] of the preset ``name`` (on a phone, its own view for the default)."""
+    return PHONE_VIEW if phone and name == DEFAULT_PRESET else CAMERA_PRESETS[name]

@@ -16,7 +16,7 @@ from PIL import Image
 
 from backend.bus import keys
 from backend.camera.barcode import read
-from tests.app.conftest import PHONE, open_console, read_lines, wait_until
+from tests.app.conftest import ARTIFACTS, PHONE, open_console, read_lines, wait_until
 from tests.labproc import free_port, helilab, stop
 
 LIVE = 'iframe[data-camera="live"]'
@@ -307,3 +307,115 @@ def test_what_reaches_the_page_is_escaped():
     assert "<script>" not in no_video("camera offline: <script>alert(1)</script>")
     html_ = player('http://h/player?rig=a&exp=1&sig="x"', 4 / 3)
     assert '"x"' not in html_ and "&amp;exp=1" in html_
+
+
+def rig_corners(p: float, e: float, lam: float, only: tuple[str, ...] = ()) -> np.ndarray:
+    """Every corner [m] (n x 3, world) of every drawn part (or those named ``only``) of the default
+    rig at p, e, λ, as the console's scene draws them (a cylinder as its bounding box, a rotor as
+    the disc it sweeps)."""
+    from plant.geometry import frame_poses, rig_geometry, rotation
+    from plant.params import load_rig
+
+    geo = rig_geometry(load_rig("default"))
+    poses = frame_poses(geo, p, e, lam)
+    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) / 2
+    out = []
+    for label, part in geo.parts.items():
+        if only and label not in only:
+            continue
+        size = np.asarray(part.size)
+        if label.endswith("_rotor"):
+            size = np.array([size[0], size[0], size[2]])
+        r, t = poses[part.frame]
+        local = np.asarray(part.centre) + (rotation(*part.turn) @ (signs * size).T).T
+        out.append(t + local @ r.T)
+    return np.vstack(out)
+
+
+def project(points: np.ndarray, eye, target, fov_deg: float, view: dict) -> dict:
+    """The page box (x0, y0, x1, y1 px) of ``points`` seen by a perspective camera at ``eye``
+    looking at ``target`` (z up, vertical field of view ``fov_deg``) drawn into the canvas ``view``."""
+    eye, target = np.asarray(eye, float), np.asarray(target, float)
+    f = (target - eye) / np.linalg.norm(target - eye)
+    r = np.cross(f, (0.0, 0.0, 1.0))
+    r /= np.linalg.norm(r)
+    u = np.cross(r, f)
+    d = points - eye
+    z = d @ f
+    assert (z > 0).all(), "the rig is behind the camera"
+    ty = np.tan(np.radians(fov_deg) / 2)
+    aspect = view["width"] / view["height"]
+    nx, ny = (d @ r) / (z * ty * aspect), (d @ u) / (z * ty)
+    xs, ys = view["x"] + (nx + 1) / 2 * view["width"], view["y"] + (1 - ny) / 2 * view["height"]
+    return {"x0": xs.min(), "y0": ys.min(), "x1": xs.max(), "y1": ys.max()}
+
+
+def overlap(a: dict, b: dict) -> bool:
+    return a["x0"] < b["x1"] and b["x0"] < a["x1"] and a["y0"] < b["y1"] and b["y0"] < a["y1"]
+
+
+BOXES_JS = """() => {
+  const box = (el) => { const r = el.getBoundingClientRect();
+    return {x0: r.left, y0: r.top, x1: r.right, y1: r.bottom, x: r.left, y: r.top, width: r.width, height: r.height}; };
+  const canvases = [...document.querySelectorAll('canvas')].filter((c) => c.getBoundingClientRect().width > 0);
+  const view = canvases.reduce((a, c) => a.getBoundingClientRect().width * a.getBoundingClientRect().height
+    >= c.getBoundingClientRect().width * c.getBoundingClientRect().height ? a : c);
+  let el = document.querySelector('[data-camera]');
+  while (el && el !== document.body && !['absolute', 'fixed'].includes(getComputedStyle(el).position)) el = el.parentElement;
+  return {view: box(view), video: el && el !== document.body ? box(el) : null,
+          visible: !!document.querySelector('[data-camera]') && document.querySelector('[data-camera]').getBoundingClientRect().width > 0};
+}"""
+VIEW_FOV = 75.0              # [deg] the view's vertical field of view (the toolkit's camera, which the console keeps)
+HOVER_POSES = [(p, e, lam) for p in (-0.3, 0.0, 0.3) for e in (-0.15, 0.0, 0.25) for lam in (-0.3, 0.0, 0.3)]
+
+
+def rig_pixels(png: bytes, box: dict) -> tuple[int, int]:
+    """How many of the rotors' orange and blue pixels the screenshot shows inside ``box``."""
+    rgb = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)
+    y0, y1 = max(int(box["y0"]), 0), min(int(box["y1"]) + 1, rgb.shape[0])
+    x0, x1 = max(int(box["x0"]), 0), min(int(box["x1"]) + 1, rgb.shape[1])
+    r, g, b = (rgb[y0:y1, x0:x1, i] for i in range(3))
+    orange = (r > 150) & (r - b > 110) & (g > 50) & (g < r - 40)
+    blue = (b > 140) & (b - r > 50) & (g < b - 15)
+    return int(orange.sum()), int(blue.sum())
+
+
+@pytest.mark.parametrize("size", [{"width": 1280, "height": 800}, {"width": 1920, "height": 1080}, "phone"])
+def test_the_video_window_leaves_the_hovering_rig_in_view(lab, browser, camera, size):
+    """In the default view, the video's window and the rig around hover (the page's camera preset
+    projected, the rotors' colours seen where it puts them) never overlap; on a phone the view
+    is on top and the video is in the sheet, not over the rig."""
+    from app.console.scene import DEFAULT_PRESET, camera_view
+
+    kw = PHONE if size == "phone" else {"viewport": size}
+    pg = open_console(browser, lab.url, **kw)
+    try:
+        if size == "phone":
+            pg.get_by_text("Video", exact=True).first.tap()
+        pg.locator(LIVE).wait_for(timeout=15000)
+        pg.wait_for_timeout(1500)                            # the window placed, the camera set
+        boxes = pg.evaluate(BOXES_JS)
+        eye, target = camera_view(DEFAULT_PRESET, phone=size == "phone")
+        rig = project(np.vstack([rig_corners(*pose) for pose in HOVER_POSES]), eye, target, VIEW_FOV, boxes["view"])
+        png = pg.screenshot()
+        name = "phone" if size == "phone" else f"{size['width']}x{size['height']}"
+        ARTIFACTS.mkdir(exist_ok=True)
+        (ARTIFACTS / f"video-layout-{name}.png").write_bytes(png)   # what the page looked like
+        print(f"\n{name}: view {boxes['view']}, video {boxes['video']}, rig {rig}")
+        view = boxes["view"]
+        assert view["x0"] <= rig["x0"] and rig["x1"] <= view["x1"] and view["y0"] <= rig["y0"] \
+            and rig["y1"] <= view["y1"], f"the rig is not all in view: {rig} in {view}"
+        video = boxes["video"]
+        if size == "phone":
+            assert video is None or not overlap(video, rig), f"the video's sheet {video} covers the rig {rig}"
+            assert rig["y1"] < view["y0"] + view["height"] / 2, f"the rig {rig} is not in the view's top half"
+        else:
+            assert video is not None and boxes["visible"], boxes
+            assert not overlap(video, rig), f"the video window {video} covers the rig {rig}"
+        # the projection is the page's: each rotor's colour is where it puts that rotor now
+        now = lab.client.latest().y[:3]
+        front = rig_pixels(png, project(rig_corners(*now, only=("front_rotor",)), eye, target, VIEW_FOV, view))[0]
+        back = rig_pixels(png, project(rig_corners(*now, only=("back_rotor",)), eye, target, VIEW_FOV, view))[1]
+        assert front > 10 and back > 10, f"the rotors are not where the projection puts them ({front}, {back} px)"
+    finally:
+        pg.context.close()
