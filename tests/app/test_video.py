@@ -229,6 +229,62 @@ def test_the_replay_console_plays_the_recorded_video(lab, browser, camera, tmp_p
         stop(proc)
 
 
+NO_WEBRTC = "RTCPeerConnection.prototype.setRemoteDescription = function () { return Promise.resolve(); };"
+
+
+def test_after_falling_back_to_mjpeg_the_overlay_follows_the_frames_drawn(lab, browser, camera):
+    """Where WebRTC never connects (its answer is never applied, as on a host it cannot reach), the
+    player in auto mode falls back to MJPEG after 4 s; its overlay then follows the frames drawn:
+    hidden while they come (the picture moving), "no video" within 3 s of the camera stalling,
+    hidden again once its frames come back."""
+    if camera.proc.poll() is not None:
+        camera.start()
+    pg = open_console(browser, lab.url)
+    try:
+        pg.locator(LIVE).wait_for(timeout=15000)
+        src = pg.locator(LIVE).get_attribute("src")          # the console's own signed link
+    finally:
+        pg.context.close()
+    ctx = browser.new_context(viewport={"width": 640, "height": 480})
+    ctx.add_init_script(NO_WEBRTC)
+    page = ctx.new_page()
+    body = page.locator("body")
+
+    def frames() -> int:
+        return int(body.get_attribute("data-frames") or 0)
+
+    stopped = False
+    try:
+        page.goto(src)
+        page.locator("body[data-transport=mjpeg]").wait_for(timeout=15000)
+        wait_until(lambda: frames() > 0, 15, "a frame drawn over MJPEG")
+        seen = []
+        for _ in range(10):
+            seen.append((frames(), body.get_attribute("data-overlay"), seq_shown(page, page.locator("#m"))))
+            page.wait_for_timeout(250)
+        counts, overlays, seqs = zip(*seen)
+        assert set(overlays) == {""}, f"the overlay showed {overlays} while frames were drawn ({counts})"
+        assert list(counts) == sorted(counts) and counts[-1] > counts[0], counts
+        ticks = [x for x in seqs if x is not None]
+        assert len(set(ticks)) >= 4 and ticks == sorted(ticks), f"the picture does not move: {seqs}"
+        camera.proc.send_signal(signal.SIGSTOP)               # the camera stalls: no more frames
+        stopped, t0 = True, time.monotonic()
+        wait_until(lambda: body.get_attribute("data-overlay") == "no video", 6, "'no video' once frames stop")
+        took = time.monotonic() - t0
+        assert took < 3.0, f"'no video' {took:.1f} s after the last frame"
+        assert page.locator("#msg").is_visible()
+        n = frames()
+        camera.proc.send_signal(signal.SIGCONT)
+        stopped = False
+        wait_until(lambda: frames() > n and body.get_attribute("data-overlay") == "", 10,
+                   "the overlay hidden again with the frames back")
+        assert body.get_attribute("data-transport") == "mjpeg" and not page.locator("#msg").is_visible()
+    finally:
+        if stopped:
+            camera.proc.send_signal(signal.SIGCONT)
+        ctx.close()
+
+
 class _Payload:
     def __init__(self, data: bytes) -> None:
         self.data = data
