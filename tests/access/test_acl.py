@@ -280,8 +280,8 @@ def test_a_replay_and_its_own_console_work_under_access_control(lab, tmp_path):
     with signed_in(lab, "console") as co:
         sub = co.declare_subscriber(RigKeys("replay-flight").telemetry, lambda s: frames.append(s.payload.to_bytes()))
         proc = helilab("replay", str(path), "--connect", endpoint, "--lab-config", str(access.path),
-                       "--port", str(free_port()), "--speed", "1", "--sign-in-at", "default", "--viewer", "ann",
-                       "--idle-exit", "5")
+                       "--port", str(free_port()), "--speed", "1", "--play", "--sign-in-at", "default",
+                       "--viewer", "ann", "--idle-exit", "5")
         out: list[str] = []
         reader = threading.Thread(target=lambda: out.extend(iter(proc.stdout.readline, "")), daemon=True)
         reader.start()

@@ -97,7 +97,7 @@ def test_replay_republishes_every_telemetry_value_exactly(recorded):
     path, lab = recorded
     rig = replay_rig_name(path)
     c = Client(lab.endpoint, rig=rig)
-    rep = helilab("replay", str(path), "--connect", lab.endpoint, "--speed", "4")
+    rep = helilab("replay", str(path), "--connect", lab.endpoint, "--speed", "4", "--play")
     try:
         got = []
         c.session.declare_subscriber(keys.RigKeys(rig).telemetry, lambda s: got.append(s.payload.to_bytes()))
@@ -246,7 +246,7 @@ def test_replay_pause_seek_speed_and_bad_commands(recorded):
     path, lab = recorded
     rig = replay_rig_name(path)
     c = Client(lab.endpoint, rig=rig)
-    rep = helilab("replay", str(path), "--connect", lab.endpoint, "--speed", "0.5")
+    rep = helilab("replay", str(path), "--connect", lab.endpoint, "--speed", "0.5", "--play")
     try:
         status = []
         c.session.declare_subscriber(keys.RigKeys(rig).replay_status, lambda s: status.append(json.loads(s.payload.to_bytes())))
