@@ -1,6 +1,6 @@
 """The video panel: the rig's camera beside the 3D view, and "camera offline" in the status window.
 
-viser runs no page scripts, so the live picture is the camera service's own player page
+The live picture is the camera service's own player page
 (WebRTC, or MJPEG where WebRTC cannot connect) in an ``<iframe>``, opened by a short-lived
 signed link (:func:`backend.bus.camera.signed_query`) that the console hands only to its own
 browsers and renews every half link life. On a replay rig there is no camera service: the
