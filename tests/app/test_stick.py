@@ -160,13 +160,21 @@ def test_keys_fly_the_stick_and_space_kills_and_never_move_the_camera(lab, page)
     assert view_moved(before, view_pixels(page)) < 0.01, "W, Q or an arrow moved the 3D camera"
     page.get_by_text("Tuning", exact=True).first.wait_for()
     thumb = slider_thumb(page, "Window [s]")
-    value = thumb.get_attribute("aria-valuenow")
-    thumb.focus()
-    t_arrow = time.monotonic()
-    thumb.press("ArrowRight")
-    wait_until(lambda: thumb.get_attribute("aria-valuenow") != value, 5, "the slider's own arrow")
-    thumb.press("ArrowLeft")
-    time.sleep(0.5)
+    folded = not thumb.is_visible()               # the module's pilot folds the plots away
+    if folded:
+        page.get_by_text("Live plots", exact=True).click()
+        thumb.wait_for(state="visible")
+    try:
+        value = thumb.get_attribute("aria-valuenow")
+        thumb.focus()
+        t_arrow = time.monotonic()
+        thumb.press("ArrowRight")
+        wait_until(lambda: thumb.get_attribute("aria-valuenow") != value, 5, "the slider's own arrow")
+        thumb.press("ArrowLeft")
+        time.sleep(0.5)
+    finally:
+        if folded:
+            page.get_by_text("Live plots", exact=True).click()
     assert not any(m["held"] for m in lab.spy.since("cmd/joystick", t_arrow)), "an arrow key flew the stick"
     assert view_moved(before, view_pixels(page)) < 0.01, "a slider's arrow moved the 3D camera"
     page.mouse.click(640, 150)
