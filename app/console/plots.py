@@ -23,7 +23,8 @@ import viser.uplot as up
 
 from app.console.link import C
 from app.console.polemap import nice_step
-from backend.control.metrics import step_metrics
+from app.console.scope_marks import MARKS, legend_css, mark_curves, mark_instants, row_class
+from backend.control.metrics import StepMetrics, step_metrics
 from backend.control.modes import MODE
 
 WINDOW_POINTS = 2000    # rows the step metrics read (20 s: every 10 ms)
@@ -80,11 +81,13 @@ PLOTS: tuple[Plot, ...] = (
 
 @dataclass(frozen=True)
 class PlotFrame:
-    """One plot's share of a frame: its traces, the data (t, *curves) as float32, the data's y
-    extent (lo, hi) over finite values (None: nothing finite), the latest values and the last
-    step's metrics as HTML."""
+    """One plot's share of a frame: its traces, whether it carries the step marks, the data
+    (t, *curves, *marks) as float32, the traces' y extent (lo, hi) over finite values (None:
+    nothing finite), and the HTML under it: the legend's values, the latest values and the
+    last step's metrics in words."""
 
     traces: tuple[Trace, ...]
+    marks: bool
     arrays: tuple[np.ndarray, ...]
     extent: tuple[float, float] | None
     html: str
@@ -168,26 +171,60 @@ def last_step(t: np.ndarray, r: np.ndarray, min_step: float, max_ramp: float = 0
     return s
 
 
-def step_text(t: np.ndarray, y: np.ndarray, r: np.ndarray, plot: Plot, ref_label: str, settle_s: float = 1.0) -> str:
-    """The last step of ``r`` and how ``y`` followed it, in words ('' without a step).
+@dataclass(frozen=True)
+class StepSeen:
+    """The last step of a reference and how its signal followed it: when it began [s] and from
+    which level, its metrics, whether it has settled (and stayed so), each mark's instants [s]."""
+
+    t_step: float
+    level: float
+    metrics: StepMetrics
+    settled: bool
+    instants: dict[str, tuple[float, ...]]
+
+
+def measure_step(t: np.ndarray, y: np.ndarray, r: np.ndarray, plot: Plot, settle_s: float = 1.0) -> StepSeen | None:
+    """The last step of ``r`` (n,) over ``t`` (n,) [s] and how ``y`` (n,) followed it (None: no step).
 
     Rise, overshoot and settling are :func:`backend.control.metrics.step_metrics` (the ones
-    ``helilab sim`` prints) over the step's own data; settling is given once the signal has
+    ``helilab sim`` prints) over the step's own data; settling counts once the signal has
     stayed in its band for ``settle_s``.
     """
     s = last_step(t, r, plot.min_step)
     if s is None:
-        return ""
+        return None
     sel = t >= t[s] - 0.5
     m = step_metrics(t[sel], y[sel], r[sel], float(t[s]))
-    since = float(t[-1] - t[s])
-    rise = f"{m.rise_time:.2f} s" if math.isfinite(m.rise_time) else "not yet"
-    over = f"{m.overshoot:.1f} %" if math.isfinite(m.overshoot) else "—"
-    settled = math.isfinite(m.settling_time) and since - m.settling_time >= settle_s
-    settling = f"{m.settling_time:.2f} s" if settled else "not yet"
-    level = float(r[max(s - 1, 0)])
-    return (f"step {html.escape(ref_label)} {fmt(level)} → {fmt(float(r[-1]))} {plot.unit} at "
-            f"{fmt(float(t[s] - t[-1]), 1)} s: rise {rise} · overshoot {over} · settling {settling}")
+    settled = math.isfinite(m.settling_time) and float(t[-1] - t[s]) - m.settling_time >= settle_s
+    instants = mark_instants(t[sel], y[sel], r[sel], float(t[s]), m)
+    if not settled:
+        instants["settled"] = ()
+    return StepSeen(float(t[s]), float(r[max(s - 1, 0)]), m, settled, instants)
+
+
+def mark_values(seen: StepSeen | None) -> list[str]:
+    """Each mark's legend value, in the order of :data:`MARKS`."""
+    if seen is None:
+        return ["—"] * len(MARKS)
+    m = seen.metrics
+    return [f"{m.rise_time:.2f} s" if math.isfinite(m.rise_time) else "not yet",
+            f"{m.overshoot:.1f} %" if math.isfinite(m.overshoot) else "—",
+            f"{m.settling_time:.2f} s" if seen.settled else "not yet"]
+
+
+def step_text(t: np.ndarray, y: np.ndarray, r: np.ndarray, plot: Plot, ref_label: str, settle_s: float = 1.0) -> str:
+    """The last step of ``r`` and how ``y`` followed it, in words ('' without a step); the
+    metrics are :func:`measure_step`'s."""
+    return step_words(measure_step(t, y, r, plot, settle_s), plot, ref_label, float(t[-1]), float(r[-1]))
+
+
+def step_words(seen: StepSeen | None, plot: Plot, ref_label: str, t_now: float, r_now: float) -> str:
+    """A step seen at ``t_now`` [s], its reference now at ``r_now``, in words ('' for None)."""
+    if seen is None:
+        return ""
+    rise, over, settling = mark_values(seen)
+    return (f"step {html.escape(ref_label)} {fmt(seen.level)} → {fmt(r_now)} {plot.unit} at "
+            f"{fmt(seen.t_step - t_now, 1)} s: rise {rise} · overshoot {over} · settling {settling}")
 
 
 def decimate(rows: np.ndarray, max_points: int) -> np.ndarray:
@@ -202,26 +239,37 @@ def plot_data(rows: np.ndarray, mode: str) -> list[PlotFrame]:
     The step metrics read every row given (up to :data:`WINDOW_POINTS`), the curves at most
     :data:`PLOT_POINTS` of them (float32: half the bytes; time in seconds before the latest tick).
     """
-    out = []
     drawn = decimate(rows, PLOT_POINTS)
     t = np.ascontiguousarray(drawn[:, C["t"]] - drawn[-1, C["t"]], dtype=np.float32)
-    for plot in PLOTS:
-        shown = traces_for(mode, plot.traces)
-        curves = [np.ascontiguousarray(column(drawn, tr.column), dtype=np.float32) for tr in shown]
-        finite = np.concatenate([c[np.isfinite(c)] for c in curves]) if curves else np.zeros(0)
-        extent = (float(finite.min()), float(finite.max())) if finite.size else None
-        latest = " · ".join(f'<span style="color:{tr.colour}">{html.escape(tr.label)} {fmt(float(c[-1]), sign=True)}'
-                            f"</span>" for tr, c in zip(shown, curves))
-        body = (f'<div class="helilab-latest" style="font:12px monospace;color:#333;margin:-2px 0 2px 4px">'
-                f"latest ({html.escape(plot.unit)}): {latest}</div>")
-        ref = next((tr for tr in shown if plot.step and tr.column == plot.step[1]), None)
-        if ref is not None and plot.step is not None:
-            text = step_text(rows[:, C["t"]], column(rows, plot.step[0]), column(rows, plot.step[1]), plot, ref.label)
-            if text:
-                body += (f'<div class="helilab-step" style="font:12px monospace;color:#333;margin:0 0 6px 4px">'
-                         f"{text}</div>")
-        out.append(PlotFrame(shown, (t, *curves), extent, body))
-    return out
+    return [_frame(i, plot, rows, drawn, t, mode) for i, plot in enumerate(PLOTS)]
+
+
+def _frame(i: int, plot: Plot, rows: np.ndarray, drawn: np.ndarray, t: np.ndarray, mode: str) -> PlotFrame:
+    """Plot ``i``'s frame: its curves over the drawn times ``t``, its marks and its text."""
+    shown = traces_for(mode, plot.traces)
+    curves = [np.ascontiguousarray(column(drawn, tr.column), dtype=np.float32) for tr in shown]
+    finite = np.concatenate([c[np.isfinite(c)] for c in curves]) if curves else np.zeros(0)
+    extent = (float(finite.min()), float(finite.max())) if finite.size else None
+    values = [fmt(float(c[-1]), sign=True) for c in curves]
+    latest = " · ".join(f'<span style="color:{tr.colour}">{html.escape(tr.label)} {v}</span>'
+                        for tr, v in zip(shown, values))
+    body = (f'<div class="helilab-latest" style="font:12px monospace;color:#333;margin:-2px 0 2px 4px">'
+            f"latest ({html.escape(plot.unit)}): {latest}</div>")
+    ref = next((tr for tr in shown if plot.step and tr.column == plot.step[1]), None)
+    marks: list[np.ndarray] = []
+    if ref is not None and plot.step is not None:
+        full_t, r = rows[:, C["t"]], column(rows, plot.step[1])
+        seen = measure_step(full_t, column(rows, plot.step[0]), r, plot)
+        instants = {k: tuple(v - float(full_t[-1]) for v in w) for k, w in seen.instants.items()} if seen else {}
+        marks = mark_curves(t, np.asarray(column(drawn, plot.step[0]), dtype=np.float32), instants)
+        text = step_words(seen, plot, ref.label, float(full_t[-1]), float(r[-1]))
+        if text:
+            body += (f'<div class="helilab-step" style="font:12px monospace;color:#333;margin:0 0 6px 4px">'
+                     f"{text}</div>")
+        css = legend_css(i, values, mark_values(seen))
+    else:
+        css = legend_css(i, values, [])
+    return PlotFrame(shown, bool(marks), (t, *curves, *marks), extent, css + body)
 
 
 class PlotPanel:
@@ -229,7 +277,7 @@ class PlotPanel:
 
     def __init__(self, gui: viser.GuiApi) -> None:
         self.folder = gui.add_folder("Live plots", order=0)
-        self._shown: dict[int, tuple[Trace, ...]] = {}
+        self._shown: dict[int, tuple[tuple[Trace, ...], bool]] = {}
         self._ranges: dict[int, tuple[float, float]] = {}
         self._window = 20.0
         with self.folder:
@@ -242,7 +290,7 @@ class PlotPanel:
                 lo, hi, step = scope_range(None, plot.min_span)
                 self._ranges[i] = (lo, hi)
                 self.handles.append(gui.add_uplot(
-                    data=(empty, *[empty for _ in plot.traces]), series=self._series(plot.traces),
+                    data=(empty, *[empty for _ in plot.traces]), series=self._series(i, plot.traces, False),
                     title=plot.title, scales=self._scales(20.0, lo, hi), axes=self._axes(20.0, lo, hi, step),
                     legend=up.Legend(show=True), aspect=2.2, padding=(10, 24, 0, 0)))   # the top tick whole
                 self.values.append(gui.add_html('<div class="helilab-latest"></div>'))
@@ -261,9 +309,15 @@ class PlotPanel:
         return (up.Axis(splits=xs, values=xl), up.Axis(splits=ys, values=yl, size=width))
 
     @staticmethod
-    def _series(traces: tuple[Trace, ...]) -> tuple:
+    def _series(i: int, traces: tuple[Trace, ...], marks: bool) -> tuple:
+        """Plot ``i``'s series: time, its traces, then (``marks``) the step's marks as points only;
+        each legend row with its own class (:func:`~app.console.scope_marks.row_class`)."""
+        lines = [up.Series(label=tr.label, stroke=tr.colour, **STYLE[tr.role]) for tr in traces]  # type: ignore[arg-type]
+        dots = [up.Series(label=mk.label, stroke="rgba(0,0,0,0)", width=1.0,
+                          points=up.Series_Points(show=True, size=mk.size, width=2.0, stroke=mk.colour, fill=mk.colour))
+                for mk in MARKS] if marks else []
         return (up.Series(label="t − now [s]"),
-                *[up.Series(label=tr.label, stroke=tr.colour, **STYLE[tr.role]) for tr in traces])  # type: ignore[arg-type]
+                *[{**sr, "class": row_class(i, j)} for j, sr in enumerate([*lines, *dots], start=1)])
 
     def show(self, frames: list[PlotFrame]) -> None:
         """Send one frame of plots (frame thread), unless this browser paused."""
@@ -273,9 +327,9 @@ class PlotPanel:
         rescale = win != self._window              # the window changed (rare): new time axes
         self._window = win
         for i, (handle, plot, frame) in enumerate(zip(self.handles, PLOTS, frames)):
-            if self._shown.get(i) != frame.traces:   # the mode changed: its references (rare)
-                self._shown[i] = frame.traces
-                handle.series = self._series(frame.traces)
+            if self._shown.get(i) != (frame.traces, frame.marks):   # the mode changed: its references (rare)
+                self._shown[i] = (frame.traces, frame.marks)
+                handle.series = self._series(i, frame.traces, frame.marks)
             lo, hi, step = scope_range(frame.extent, plot.min_span, self._ranges.get(i))
             if rescale or (lo, hi) != self._ranges.get(i):
                 self._ranges[i] = (lo, hi)

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from app.console.link import COLS, C
-from app.console.plots import MINUS, PLOTS, fmt, last_step, plot_data, scope_range, step_text, ticks
+from app.console.plots import MINUS, PLOTS, PlotPanel, fmt, last_step, plot_data, scope_range, step_text, ticks
 from backend.control.metrics import step_metrics
 
 PITCH = PLOTS[0]
@@ -132,7 +132,10 @@ def test_a_frame_has_every_plot_its_latest_values_and_only_the_modes_references(
     n = 1500
     rows = rows_of(n, y_e=-0.515, xhat_e=-0.515, r_e_c=0.4, y_p=np.linspace(0, 0.1, n))
     frames = plot_data(rows, "lqr_i")
-    assert [len(f.arrays) - 1 for f in frames] == [len(f.traces) for f in frames]
+    # one array per series the page is given: time, the traces, the marks of a followed step
+    assert [len(f.arrays) for f in frames] == [len(PlotPanel._series(i, f.traces, f.marks)) for i, f in enumerate(frames)]
+    assert [f.marks for f in frames] == [p.step is not None and any(tr.column == p.step[1] for tr in f.traces)
+                                         for p, f in zip(PLOTS, frames)]
     assert all(len(a) <= 160 for f in frames for a in f.arrays)
     elev = frames[1]
     assert [tr.label for tr in elev.traces] == ["e", "ê"]           # e_c: not followed under LQR + I
