@@ -25,7 +25,7 @@ from app.console.link import C
 from app.console.polemap import nice_step
 from app.console.scope_marks import MARKS, legend_css, mark_curves, mark_instants, row_class
 from backend.control.metrics import StepMetrics, step_metrics
-from backend.control.modes import MODE
+from backend.control.modes import DEFAULT, MODE
 
 WINDOW_POINTS = 2000    # rows the step metrics read (20 s: every 10 ms)
 PLOT_POINTS = 160       # points drawn per trace
@@ -272,6 +272,27 @@ def _frame(i: int, plot: Plot, rows: np.ndarray, drawn: np.ndarray, t: np.ndarra
     return PlotFrame(shown, bool(marks), (t, *curves, *marks), extent, css + body)
 
 
+def scope_time(arrays: tuple[np.ndarray, ...], window: float, odd: bool) -> tuple[np.ndarray, ...]:
+    """A plot's data (t, *curves) spanning the time axis exactly: from ``-window`` (a blank
+    sample there if the data begins later) to now, which on ``odd`` frames is a millionth of
+    the window later (invisible).
+
+    The page's chart recomputes its axes only when its time scale moves, and a resize in the
+    same moment as a data update cancels that recomputation (uPlot's redraw after setData drops
+    the pending one): a chart unfolded or first laid out while data streams in keeps the axes
+    it computed at zero size, i.e. none. The time scale follows the data's span, so moving its
+    end by a hair every other frame has the page recompute the axes on every frame.
+    """
+    t, *curves = arrays
+    if len(t) and t[0] > -window:
+        t = np.concatenate([np.array([-window], dtype=t.dtype), t])
+        curves = [np.concatenate([np.array([np.nan], dtype=c.dtype), c]) for c in curves]
+    t = np.array(t, dtype=np.float64)
+    if len(t):
+        t[-1] = 1e-6 * window if odd else 0.0
+    return (t, *curves)
+
+
 class PlotPanel:
     """One browser's plots in its own folder, with its own Pause, window and y ranges."""
 
@@ -280,26 +301,31 @@ class PlotPanel:
         self._shown: dict[int, tuple[tuple[Trace, ...], bool]] = {}
         self._ranges: dict[int, tuple[float, float]] = {}
         self._window = 20.0
+        self._frames = 0
         with self.folder:
             self.paused = gui.add_checkbox("Pause (this browser)", initial_value=False)
             self.window = gui.add_slider("Window [s]", min=5.0, max=60.0, step=1.0, initial_value=20.0)
-            empty = np.zeros(1)
             self.handles = []
             self.values = []
             for i, plot in enumerate(PLOTS):
                 lo, hi, step = scope_range(None, plot.min_span)
                 self._ranges[i] = (lo, hi)
+                # drawn from the start as the default mode's first frame will: no rebuild on it
+                shown = traces_for(DEFAULT, plot.traces)
+                marks = plot.step is not None and any(tr.column == plot.step[1] for tr in shown)
+                self._shown[i] = (shown, marks)
+                series = self._series(i, shown, marks)
                 self.handles.append(gui.add_uplot(
-                    data=(empty, *[empty for _ in plot.traces]), series=self._series(i, plot.traces, False),
+                    data=(np.array([-20.0, 0.0]), *[np.full(2, np.nan) for _ in series[1:]]), series=series,
                     title=plot.title, scales=self._scales(20.0, lo, hi), axes=self._axes(20.0, lo, hi, step),
                     legend=up.Legend(show=True), aspect=2.2, padding=(10, 24, 0, 0)))   # the top tick whole
                 self.values.append(gui.add_html('<div class="helilab-latest"></div>'))
 
     @staticmethod
     def _scales(window: float, lo: float, hi: float) -> dict:
-        """A scope's axes: the last ``window`` seconds up to now (0), and a fixed y range."""
-        return {"x": up.Scale(time=False, auto=False, range=(-float(window), 0.0)),
-                "y": up.Scale(auto=False, range=(float(lo), float(hi)))}
+        """A scope's axes: time as its data spans it (:func:`scope_time`: the last ``window``
+        seconds up to now), and a fixed y range."""
+        return {"x": up.Scale(time=False), "y": up.Scale(auto=False, range=(float(lo), float(hi)))}
 
     @staticmethod
     def _axes(window: float, lo: float, hi: float, step: float) -> tuple:
@@ -316,8 +342,7 @@ class PlotPanel:
         dots = [up.Series(label=mk.label, stroke="rgba(0,0,0,0)", width=1.0,
                           points=up.Series_Points(show=True, size=mk.size, width=2.0, stroke=mk.colour, fill=mk.colour))
                 for mk in MARKS] if marks else []
-        return (up.Series(label="t − now [s]"),
-                *[{**sr, "class": row_class(i, j)} for j, sr in enumerate([*lines, *dots], start=1)])
+        return tuple({**sr, "class": row_class(i, j)} for j, sr in enumerate([up.Series(label="t − now [s]"), *lines, *dots]))
 
     def show(self, frames: list[PlotFrame]) -> None:
         """Send one frame of plots (frame thread), unless this browser paused."""
@@ -335,5 +360,6 @@ class PlotPanel:
                 self._ranges[i] = (lo, hi)
                 handle.scales = self._scales(win, lo, hi)
                 handle.axes = self._axes(win, lo, hi, step)
-            handle.data = frame.arrays
+            handle.data = scope_time(frame.arrays, win, self._frames % 2 == 1)
             self.values[i].content = frame.html
+        self._frames += 1

@@ -86,10 +86,11 @@ def css_text(s: str) -> str:
 
 
 def legend_css(plot: int, values: list[str], marks: list[str]) -> str:
-    """The style sheet that writes plot ``plot``'s legend values: ``values`` for its traces
-    (series 1..) while the cursor is off the plot, then ``marks`` for its marks, always."""
+    """The style sheet that writes plot ``plot``'s legend values while the cursor is off the
+    plot: now (0 s) for its time, ``values`` for its traces (series 1..); then ``marks`` for
+    its marks, always."""
     rules = []
-    for j, v in enumerate([*values, *marks], start=1):
+    for j, v in enumerate(["0", *values, *marks]):
         row = f"tr.{row_class(plot, j)}"
         off = ".uplot:not(:has(.u-over:hover)) " if j <= len(values) else ".uplot "
         rules.append(f"{off}{row} .u-value{{font-size:0}}"
@@ -100,5 +101,5 @@ def legend_css(plot: int, values: list[str], marks: list[str]) -> str:
 
 
 def row_class(plot: int, series: int) -> str:
-    """The class of plot ``plot``'s legend row of series ``series`` (1: its first trace)."""
+    """The class of plot ``plot``'s legend row of series ``series`` (0: time, 1: its first trace)."""
     return f"helilab-p{plot}-s{series}"
