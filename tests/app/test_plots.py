@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from app.console.plots import MINUS, PLOTS
+from app.console.scope_marks import MARKS
 from backend.bus import keys
 from backend.control.metrics import step_metrics
 from backend.control.signals import R_EDOTC
@@ -28,8 +29,19 @@ CHARTS_JS = """() => Object.values(window.__viserTestpoints?.uplots || {}).map((
   return {title: u.root.querySelector(".u-title")?.innerText, lo: u.scales.y.min, hi: u.scales.y.max,
           splits: y._splits, labels: y._values, xlabels: u.axes[0]._values, size: y._size,
           widest: Math.max(...(y._values || []).map(v => ctx.measureText(v).width)),
-          legend: [...u.root.querySelectorAll(".u-legend .u-label")].map(e => e.innerText)};
+          legend: [...u.root.querySelectorAll(".u-legend .u-label")].map(e => e.innerText),
+          // each legend row's value as it shows: the page's own text, or what the plot's sheet writes over it
+          shown: [...u.root.querySelectorAll(".u-legend .u-value")].map(e => {
+            const after = getComputedStyle(e, "::after").content;
+            return getComputedStyle(e).fontSize === "0px" && after && after !== "none" ? JSON.parse(after) : e.innerText;
+          }),
+          found: [u.axes[0]._found, y._found],   // the last three curves: a plot's marks, where it has them
+          marks: u.data.slice(-3).map(c => [...c].filter(Number.isFinite).length),
+          // the line of latest values written under this chart: the first one after it in the page
+          latest: [...document.querySelectorAll(".helilab-latest")]
+                  .find(e => u.root.compareDocumentPosition(e) & Node.DOCUMENT_POSITION_FOLLOWING)?.innerText};
 })"""
+MARK_LABELS = {mk.label for mk in MARKS}
 
 
 def latest_lines(pg) -> list[str]:
@@ -65,6 +77,7 @@ def hue_columns(pg, title: str) -> tuple[np.ndarray, np.ndarray]:
 
 
 BLUE, ORANGE = (31, 119, 180), (255, 127, 14)
+RISE = tuple(int(MARKS[0].colour[i:i + 2], 16) for i in (1, 3, 5))
 
 
 def test_plots_survive_folding_and_show_travel(page):
@@ -124,6 +137,8 @@ def test_a_flat_signal_has_a_sensible_axis_and_clean_ticks(page):
 
 
 def test_every_traces_latest_value_shows_without_a_hover(page):
+    """Off the plots, every legend row reads its trace's latest value (no "--"), the value
+    written under the plot; the time row reads now (0)."""
     page.mouse.move(640, 150)                       # nowhere near a plot
     page.wait_for_timeout(500)
     seen = charts(page)
@@ -131,7 +146,41 @@ def test_every_traces_latest_value_shows_without_a_hover(page):
     assert len(lines) == len(PLOTS)
     for plot, line in zip(PLOTS, lines):
         for label in seen[plot.title]["legend"][1:]:            # every trace of the legend (not t)
-            assert f"{label} +" in line or f"{label} {MINUS}" in line, (plot.title, label, line)
+            if label not in MARK_LABELS:
+                assert f"{label} +" in line or f"{label} {MINUS}" in line, (plot.title, label, line)
+    for plot in PLOTS:
+        c = seen[plot.title]
+        assert c["shown"][0] == "0", (plot.title, c["shown"])
+        rows = [(lab, v) for lab, v in zip(c["legend"][1:], c["shown"][1:]) if lab not in MARK_LABELS]
+        assert rows and all(v != "--" and v[:1] in "+" + MINUS for _, v in rows), (plot.title, rows)
+        # the legend and the line under the plot come from the same frame: the same numbers
+        assert c["latest"] and all(f"{lab} {v}" in c["latest"] for lab, v in rows), (plot.title, rows, c["latest"])
+
+
+def test_the_axes_come_back_after_folding_and_unfolding(page):
+    """Fold the plots while telemetry streams in, unfold: every plot has its tick labels again,
+    the y ones as before and the x ones the window's (the Elevation plot once came back bare)."""
+    wait_until(lambda: pixels(page, "Pitch [rad]", BLUE) > 30, what="the pitch plot drawn")
+
+    def labelled() -> dict[str, tuple]:
+        seen = charts(page)
+        return {t: (tuple(c["labels"] or ()), tuple(c["xlabels"] or ())) for t, c in seen.items()
+                if c["labels"] and c["xlabels"] and c["found"][1][1] > 0}
+
+    wait_until(lambda: len(labelled()) == len(PLOTS), timeout=20, what="every plot's ticks before folding")
+    before = labelled()
+    folder = page.get_by_text("Live plots", exact=True)
+    for pause in (300, 1500, 3000):                  # streamed frames while folded: none to many
+        folder.click()
+        page.wait_for_timeout(pause)
+        folder.click()
+        wait_until(lambda: len(labelled()) == len(PLOTS), timeout=10, what=f"every plot's ticks after a {pause} ms fold")
+        after = labelled()
+        for title, (ys, xs) in after.items():
+            assert len(ys) >= 2 and xs == before[title][1], (title, ys, xs)
+        assert after["Elevation [rad]"][0] == before["Elevation [rad]"][0]      # on the table: the same range
+    page.wait_for_timeout(1000)                      # and they stay
+    assert len(labelled()) == len(PLOTS)
 
 
 def test_the_cursor_reads_the_values_where_it_points(page):
@@ -140,8 +189,12 @@ def test_the_cursor_reads_the_values_where_it_points(page):
     over = plot.locator(".u-over").bounding_box()
     page.mouse.move(over["x"] + 0.9 * over["width"], over["y"] + over["height"] / 2)
     values = plot.locator(".u-legend .u-value")
-    wait_until(lambda: "--" not in values.all_inner_texts(), timeout=5, what="values in the legend under the cursor")
-    t, *ys = (float(v.replace(MINUS, "-").replace(",", "")) for v in values.all_inner_texts())
+
+    def traces() -> list[str]:                      # time and the traces: not the marks (their metric)
+        return values.all_inner_texts()[:4]
+
+    wait_until(lambda: "--" not in traces(), timeout=5, what="values in the legend under the cursor")
+    t, *ys = (float(v.replace(MINUS, "-").replace(",", "")) for v in traces())
     assert t == pytest.approx(-2.0, abs=1.5) and len(ys) == 3      # 9/10 of the way along 20 s
     page.mouse.move(640, 150)
 
@@ -160,6 +213,7 @@ def test_a_reference_step_is_measured_under_its_plot(lab, page):
         wait_until(lambda: step.count() and "rise 0." in step.first.inner_text(), timeout=8,
                    what="the step's rise under the elevation-rate plot")
         text = step.first.inner_text()
+        rate, rise_px = charts(page)["Elevation rate [rad/s]"], pixels(page, "Elevation rate [rad/s]", RISE)
         tel = [(tm.t, tm.xhat[EDOT], tm.r[R_EDOTC]) for t, tm in list(lab.client.telemetry) if t > t0 - 2]
     finally:
         done.set()
@@ -171,6 +225,12 @@ def test_a_reference_step_is_measured_under_its_plot(lab, page):
     m = step_metrics(t, y, r, t_step)
     shown = float(text.split("rise ", 1)[1].split(" s", 1)[0])
     assert shown == pytest.approx(m.rise_time, abs=0.1), (text, m)
+    # the step's marks on the plot: the rise's two crossings as dots, the rise in its legend row
+    assert rate["marks"][0] == 2, rate["marks"]
+    legend = dict(zip(rate["legend"], rate["shown"]))
+    assert legend["rise"] == text.split("rise ", 1)[1].split(" · ", 1)[0], (legend, text)
+    assert legend["peak"].endswith(" %") or legend["peak"] == "—", legend
+    assert rise_px > 20, "no rise mark drawn"
 
 
 def _repeat(put, done: threading.Event, period: float = 0.02) -> None:
