@@ -39,7 +39,9 @@ CHARTS_JS = """() => Object.values(window.__viserTestpoints?.uplots || {}).map((
           marks: u.data.slice(-3).map(c => [...c].filter(Number.isFinite).length),
           // the line of latest values written under this chart: the first one after it in the page
           latest: [...document.querySelectorAll(".helilab-latest")]
-                  .find(e => u.root.compareDocumentPosition(e) & Node.DOCUMENT_POSITION_FOLLOWING)?.innerText};
+                  .find(e => u.root.compareDocumentPosition(e) & Node.DOCUMENT_POSITION_FOLLOWING)?.innerText,
+          step: [...document.querySelectorAll(".helilab-step")]
+                .find(e => u.root.compareDocumentPosition(e) & Node.DOCUMENT_POSITION_FOLLOWING)?.innerText};
 })"""
 MARK_LABELS = {mk.label for mk in MARKS}
 
@@ -213,8 +215,9 @@ def test_a_reference_step_is_measured_under_its_plot(lab, page):
         wait_until(lambda: step.count() and "rise 0." in step.first.inner_text(), timeout=8,
                    what="the step's rise under the elevation-rate plot")
         text = step.first.inner_text()
-        rate, rise_px = charts(page)["Elevation rate [rad/s]"], pixels(page, "Elevation rate [rad/s]", RISE)
         tel = [(tm.t, tm.xhat[EDOT], tm.r[R_EDOTC]) for t, tm in list(lab.client.telemetry) if t > t0 - 2]
+        rate = charts(page)["Elevation rate [rad/s]"]
+        rise_px = _steady(lambda: pixels(page, "Elevation rate [rad/s]", RISE))
     finally:
         done.set()
         flying.join(2)
@@ -228,9 +231,21 @@ def test_a_reference_step_is_measured_under_its_plot(lab, page):
     # the step's marks on the plot: the rise's two crossings as dots, the rise in its legend row
     assert rate["marks"][0] == 2, rate["marks"]
     legend = dict(zip(rate["legend"], rate["shown"]))
-    assert legend["rise"] == text.split("rise ", 1)[1].split(" · ", 1)[0], (legend, text)
+    # read at once with the words beside the plot (a later frame may measure the rise a sample apart)
+    assert legend["rise"] == rate["step"].split("rise ", 1)[1].split(" · ", 1)[0], (legend, rate["step"])
     assert legend["peak"].endswith(" %") or legend["peak"] == "—", legend
     assert rise_px > 20, "no rise mark drawn"
+
+
+def _steady(look, tries: int = 5) -> int:
+    """``look()``, again if the chart it looked at was rebuilt under it (a new y range rebuilds it)."""
+    for _ in range(tries - 1):
+        try:
+            return look()
+        except Exception as e:                      # noqa: BLE001: playwright's "not attached to the DOM"
+            if "not attached" not in str(e):
+                raise
+    return look()
 
 
 def _repeat(put, done: threading.Event, period: float = 0.02) -> None:
