@@ -1,6 +1,8 @@
 """Each browser's live plots, read like a scope: measured solid and wide, estimate dashed on top,
-reference dotted, only the references the active mode follows; the latest value of every trace
-and the last step's rise, overshoot and settling written under its plot; a pause of this
+reference dotted, only the references the active mode follows; every trace's current value in
+the legend without a hover and written under its plot; the last step of a followed reference
+measured (rise, overshoot, settling), its instants marked on the plot as dots and its metrics
+in the legend and in words under the plot (:mod:`app.console.scope_marks`); a pause of this
 browser's own.
 
 The frame thread computes the window once (:func:`plot_data`, shared by every browser with the
@@ -8,7 +10,8 @@ same window length) and hands it to every browser's :class:`PlotPanel`, which se
 that browser paused. The y axis is a scope's: a fixed range with round ticks at least the
 plot's smallest span wide, moved only when the data leaves it or fills less than a third of it
 (each move redraws the plot, so it must be rare), its tick labels written here (one label per
-tick, minus signs as U+2212).
+tick, minus signs as U+2212). The time axis spans the window up to now (:func:`scope_time`),
+so the page recomputes the axes every frame and keeps them through fold and unfold.
 """
 
 from __future__ import annotations
