@@ -198,6 +198,9 @@ def test_the_cursor_reads_the_values_where_it_points(page):
     wait_until(lambda: "--" not in traces(), timeout=5, what="values in the legend under the cursor")
     t, *ys = (float(v.replace(MINUS, "-").replace(",", "")) for v in traces())
     assert t == pytest.approx(-2.0, abs=1.5) and len(ys) == 3      # 9/10 of the way along 20 s
+    # under the cursor the page's own values show, not the latest ones written over them off the plot
+    sizes = plot.locator(".u-legend .u-value").evaluate_all("es => es.slice(0, 4).map(e => getComputedStyle(e).fontSize)")
+    assert "0px" not in sizes, sizes
     page.mouse.move(640, 150)
 
 
