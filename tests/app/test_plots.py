@@ -245,9 +245,10 @@ def _steady(look, tries: int = 5) -> int:
     for _ in range(tries - 1):
         try:
             return look()
-        except Exception as e:                      # noqa: BLE001: playwright's "not attached to the DOM"
-            if "not attached" not in str(e):
+        except Exception as e:                      # noqa: BLE001: playwright's, on an element swapped under it
+            if not any(m in str(e) for m in ("not attached", "not visible", "not an HTMLElement")):
                 raise
+            time.sleep(0.1)
     return look()
 
 
