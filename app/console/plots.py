@@ -1,6 +1,8 @@
 """Each browser's live plots, read like a scope: measured solid and wide, estimate dashed on top,
-reference dotted, only the references the active mode follows; the latest value of every trace
-and the last step's rise, overshoot and settling written under its plot; a pause of this
+reference dotted, only the references the active mode follows; every trace's current value in
+the legend without a hover and written under its plot; the last step of a followed reference
+measured (rise, overshoot, settling), its instants marked on the plot as dots and its metrics
+in the legend and in words under the plot (:mod:`app.console.scope_marks`); a pause of this
 browser's own.
 
 The frame thread computes the window once (:func:`plot_data`, shared by every browser with the
@@ -8,7 +10,8 @@ same window length) and hands it to every browser's :class:`PlotPanel`, which se
 that browser paused. The y axis is a scope's: a fixed range with round ticks at least the
 plot's smallest span wide, moved only when the data leaves it or fills less than a third of it
 (each move redraws the plot, so it must be rare), its tick labels written here (one label per
-tick, minus signs as U+2212).
+tick, minus signs as U+2212). The time axis spans the window up to now (:func:`scope_time`),
+so the page recomputes the axes every frame and keeps them through fold and unfold.
 """
 
 from __future__ import annotations
@@ -23,8 +26,9 @@ import viser.uplot as up
 
 from app.console.link import C
 from app.console.polemap import nice_step
-from backend.control.metrics import step_metrics
-from backend.control.modes import MODE
+from app.console.scope_marks import MARKS, legend_css, mark_curves, mark_instants, row_class
+from backend.control.metrics import StepMetrics, step_metrics
+from backend.control.modes import DEFAULT, MODE
 
 WINDOW_POINTS = 2000    # rows the step metrics read (20 s: every 10 ms)
 PLOT_POINTS = 160       # points drawn per trace
@@ -80,11 +84,13 @@ PLOTS: tuple[Plot, ...] = (
 
 @dataclass(frozen=True)
 class PlotFrame:
-    """One plot's share of a frame: its traces, the data (t, *curves) as float32, the data's y
-    extent (lo, hi) over finite values (None: nothing finite), the latest values and the last
-    step's metrics as HTML."""
+    """One plot's share of a frame: its traces, whether it carries the step marks, the data
+    (t, *curves, *marks) as float32, the traces' y extent (lo, hi) over finite values (None:
+    nothing finite), and the HTML under it: the legend's values, the latest values and the
+    last step's metrics in words."""
 
     traces: tuple[Trace, ...]
+    marks: bool
     arrays: tuple[np.ndarray, ...]
     extent: tuple[float, float] | None
     html: str
@@ -168,26 +174,60 @@ def last_step(t: np.ndarray, r: np.ndarray, min_step: float, max_ramp: float = 0
     return s
 
 
-def step_text(t: np.ndarray, y: np.ndarray, r: np.ndarray, plot: Plot, ref_label: str, settle_s: float = 1.0) -> str:
-    """The last step of ``r`` and how ``y`` followed it, in words ('' without a step).
+@dataclass(frozen=True)
+class StepSeen:
+    """The last step of a reference and how its signal followed it: when it began [s] and from
+    which level, its metrics, whether it has settled (and stayed so), each mark's instants [s]."""
+
+    t_step: float
+    level: float
+    metrics: StepMetrics
+    settled: bool
+    instants: dict[str, tuple[float, ...]]
+
+
+def measure_step(t: np.ndarray, y: np.ndarray, r: np.ndarray, plot: Plot, settle_s: float = 1.0) -> StepSeen | None:
+    """The last step of ``r`` (n,) over ``t`` (n,) [s] and how ``y`` (n,) followed it (None: no step).
 
     Rise, overshoot and settling are :func:`backend.control.metrics.step_metrics` (the ones
-    ``helilab sim`` prints) over the step's own data; settling is given once the signal has
+    ``helilab sim`` prints) over the step's own data; settling counts once the signal has
     stayed in its band for ``settle_s``.
     """
     s = last_step(t, r, plot.min_step)
     if s is None:
-        return ""
+        return None
     sel = t >= t[s] - 0.5
     m = step_metrics(t[sel], y[sel], r[sel], float(t[s]))
-    since = float(t[-1] - t[s])
-    rise = f"{m.rise_time:.2f} s" if math.isfinite(m.rise_time) else "not yet"
-    over = f"{m.overshoot:.1f} %" if math.isfinite(m.overshoot) else "—"
-    settled = math.isfinite(m.settling_time) and since - m.settling_time >= settle_s
-    settling = f"{m.settling_time:.2f} s" if settled else "not yet"
-    level = float(r[max(s - 1, 0)])
-    return (f"step {html.escape(ref_label)} {fmt(level)} → {fmt(float(r[-1]))} {plot.unit} at "
-            f"{fmt(float(t[s] - t[-1]), 1)} s: rise {rise} · overshoot {over} · settling {settling}")
+    settled = math.isfinite(m.settling_time) and float(t[-1] - t[s]) - m.settling_time >= settle_s
+    instants = mark_instants(t[sel], y[sel], r[sel], float(t[s]), m)
+    if not settled:
+        instants["settled"] = ()
+    return StepSeen(float(t[s]), float(r[max(s - 1, 0)]), m, settled, instants)
+
+
+def mark_values(seen: StepSeen | None) -> list[str]:
+    """Each mark's legend value, in the order of :data:`MARKS`."""
+    if seen is None:
+        return ["—"] * len(MARKS)
+    m = seen.metrics
+    return [f"{m.rise_time:.2f} s" if math.isfinite(m.rise_time) else "not yet",
+            f"{m.overshoot:.1f} %" if math.isfinite(m.overshoot) else "—",
+            f"{m.settling_time:.2f} s" if seen.settled else "not yet"]
+
+
+def step_text(t: np.ndarray, y: np.ndarray, r: np.ndarray, plot: Plot, ref_label: str, settle_s: float = 1.0) -> str:
+    """The last step of ``r`` and how ``y`` followed it, in words ('' without a step); the
+    metrics are :func:`measure_step`'s."""
+    return step_words(measure_step(t, y, r, plot, settle_s), plot, ref_label, float(t[-1]), float(r[-1]))
+
+
+def step_words(seen: StepSeen | None, plot: Plot, ref_label: str, t_now: float, r_now: float) -> str:
+    """A step seen at ``t_now`` [s], its reference now at ``r_now``, in words ('' for None)."""
+    if seen is None:
+        return ""
+    rise, over, settling = mark_values(seen)
+    return (f"step {html.escape(ref_label)} {fmt(seen.level)} → {fmt(r_now)} {plot.unit} at "
+            f"{fmt(seen.t_step - t_now, 1)} s: rise {rise} · overshoot {over} · settling {settling}")
 
 
 def decimate(rows: np.ndarray, max_points: int) -> np.ndarray:
@@ -202,26 +242,58 @@ def plot_data(rows: np.ndarray, mode: str) -> list[PlotFrame]:
     The step metrics read every row given (up to :data:`WINDOW_POINTS`), the curves at most
     :data:`PLOT_POINTS` of them (float32: half the bytes; time in seconds before the latest tick).
     """
-    out = []
     drawn = decimate(rows, PLOT_POINTS)
     t = np.ascontiguousarray(drawn[:, C["t"]] - drawn[-1, C["t"]], dtype=np.float32)
-    for plot in PLOTS:
-        shown = traces_for(mode, plot.traces)
-        curves = [np.ascontiguousarray(column(drawn, tr.column), dtype=np.float32) for tr in shown]
-        finite = np.concatenate([c[np.isfinite(c)] for c in curves]) if curves else np.zeros(0)
-        extent = (float(finite.min()), float(finite.max())) if finite.size else None
-        latest = " · ".join(f'<span style="color:{tr.colour}">{html.escape(tr.label)} {fmt(float(c[-1]), sign=True)}'
-                            f"</span>" for tr, c in zip(shown, curves))
-        body = (f'<div class="helilab-latest" style="font:12px monospace;color:#333;margin:-2px 0 2px 4px">'
-                f"latest ({html.escape(plot.unit)}): {latest}</div>")
-        ref = next((tr for tr in shown if plot.step and tr.column == plot.step[1]), None)
-        if ref is not None and plot.step is not None:
-            text = step_text(rows[:, C["t"]], column(rows, plot.step[0]), column(rows, plot.step[1]), plot, ref.label)
-            if text:
-                body += (f'<div class="helilab-step" style="font:12px monospace;color:#333;margin:0 0 6px 4px">'
-                         f"{text}</div>")
-        out.append(PlotFrame(shown, (t, *curves), extent, body))
-    return out
+    return [_frame(i, plot, rows, drawn, t, mode) for i, plot in enumerate(PLOTS)]
+
+
+def _frame(i: int, plot: Plot, rows: np.ndarray, drawn: np.ndarray, t: np.ndarray, mode: str) -> PlotFrame:
+    """Plot ``i``'s frame: its curves over the drawn times ``t``, its marks and its text."""
+    shown = traces_for(mode, plot.traces)
+    curves = [np.ascontiguousarray(column(drawn, tr.column), dtype=np.float32) for tr in shown]
+    finite = np.concatenate([c[np.isfinite(c)] for c in curves]) if curves else np.zeros(0)
+    extent = (float(finite.min()), float(finite.max())) if finite.size else None
+    values = [fmt(float(c[-1]), sign=True) for c in curves]
+    latest = " · ".join(f'<span style="color:{tr.colour}">{html.escape(tr.label)} {v}</span>'
+                        for tr, v in zip(shown, values))
+    body = (f'<div class="helilab-latest" style="font:12px monospace;color:#333;margin:-2px 0 2px 4px">'
+            f"latest ({html.escape(plot.unit)}): {latest}</div>")
+    ref = next((tr for tr in shown if plot.step and tr.column == plot.step[1]), None)
+    marks: list[np.ndarray] = []
+    if ref is not None and plot.step is not None:
+        full_t, r = rows[:, C["t"]], column(rows, plot.step[1])
+        seen = measure_step(full_t, column(rows, plot.step[0]), r, plot)
+        instants = {k: tuple(v - float(full_t[-1]) for v in w) for k, w in seen.instants.items()} if seen else {}
+        marks = mark_curves(t, np.asarray(column(drawn, plot.step[0]), dtype=np.float32), instants)
+        text = step_words(seen, plot, ref.label, float(full_t[-1]), float(r[-1]))
+        if text:
+            body += (f'<div class="helilab-step" style="font:12px monospace;color:#333;margin:0 0 6px 4px">'
+                     f"{text}</div>")
+        css = legend_css(i, values, mark_values(seen))
+    else:
+        css = legend_css(i, values, [])
+    return PlotFrame(shown, bool(marks), (t, *curves, *marks), extent, css + body)
+
+
+def scope_time(arrays: tuple[np.ndarray, ...], window: float, odd: bool) -> tuple[np.ndarray, ...]:
+    """A plot's data (t, *curves) spanning the time axis exactly: from ``-window`` (a blank
+    sample there if the data begins later) to now, which on ``odd`` frames is a millionth of
+    the window later (invisible).
+
+    The page's chart recomputes its axes only when its time scale moves, and a resize in the
+    same moment as a data update cancels that recomputation (uPlot's redraw after setData drops
+    the pending one): a chart unfolded or first laid out while data streams in keeps the axes
+    it computed at zero size, i.e. none. The time scale follows the data's span, so moving its
+    end by a hair every other frame has the page recompute the axes on every frame.
+    """
+    t, *curves = arrays
+    if len(t) and t[0] > -window:
+        t = np.concatenate([np.array([-window], dtype=t.dtype), t])
+        curves = [np.concatenate([np.array([np.nan], dtype=c.dtype), c]) for c in curves]
+    t = np.array(t, dtype=np.float64)
+    if len(t):
+        t[-1] = 1e-6 * window if odd else 0.0
+    return (t, *curves)
 
 
 class PlotPanel:
@@ -229,29 +301,34 @@ class PlotPanel:
 
     def __init__(self, gui: viser.GuiApi) -> None:
         self.folder = gui.add_folder("Live plots", order=0)
-        self._shown: dict[int, tuple[Trace, ...]] = {}
+        self._shown: dict[int, tuple[tuple[Trace, ...], bool]] = {}
         self._ranges: dict[int, tuple[float, float]] = {}
         self._window = 20.0
+        self._frames = 0
         with self.folder:
             self.paused = gui.add_checkbox("Pause (this browser)", initial_value=False)
             self.window = gui.add_slider("Window [s]", min=5.0, max=60.0, step=1.0, initial_value=20.0)
-            empty = np.zeros(1)
             self.handles = []
             self.values = []
             for i, plot in enumerate(PLOTS):
                 lo, hi, step = scope_range(None, plot.min_span)
                 self._ranges[i] = (lo, hi)
+                # drawn from the start as the default mode's first frame will: no rebuild on it
+                shown = traces_for(DEFAULT, plot.traces)
+                marks = plot.step is not None and any(tr.column == plot.step[1] for tr in shown)
+                self._shown[i] = (shown, marks)
+                series = self._series(i, shown, marks)
                 self.handles.append(gui.add_uplot(
-                    data=(empty, *[empty for _ in plot.traces]), series=self._series(plot.traces),
+                    data=(np.array([-20.0, 0.0]), *[np.full(2, np.nan) for _ in series[1:]]), series=series,
                     title=plot.title, scales=self._scales(20.0, lo, hi), axes=self._axes(20.0, lo, hi, step),
                     legend=up.Legend(show=True), aspect=2.2, padding=(10, 24, 0, 0)))   # the top tick whole
                 self.values.append(gui.add_html('<div class="helilab-latest"></div>'))
 
     @staticmethod
     def _scales(window: float, lo: float, hi: float) -> dict:
-        """A scope's axes: the last ``window`` seconds up to now (0), and a fixed y range."""
-        return {"x": up.Scale(time=False, auto=False, range=(-float(window), 0.0)),
-                "y": up.Scale(auto=False, range=(float(lo), float(hi)))}
+        """A scope's axes: time as its data spans it (:func:`scope_time`: the last ``window``
+        seconds up to now), and a fixed y range."""
+        return {"x": up.Scale(time=False), "y": up.Scale(auto=False, range=(float(lo), float(hi)))}
 
     @staticmethod
     def _axes(window: float, lo: float, hi: float, step: float) -> tuple:
@@ -261,9 +338,14 @@ class PlotPanel:
         return (up.Axis(splits=xs, values=xl), up.Axis(splits=ys, values=yl, size=width))
 
     @staticmethod
-    def _series(traces: tuple[Trace, ...]) -> tuple:
-        return (up.Series(label="t − now [s]"),
-                *[up.Series(label=tr.label, stroke=tr.colour, **STYLE[tr.role]) for tr in traces])  # type: ignore[arg-type]
+    def _series(i: int, traces: tuple[Trace, ...], marks: bool) -> tuple:
+        """Plot ``i``'s series: time, its traces, then (``marks``) the step's marks as points only;
+        each legend row with its own class (:func:`~app.console.scope_marks.row_class`)."""
+        lines = [up.Series(label=tr.label, stroke=tr.colour, **STYLE[tr.role]) for tr in traces]  # type: ignore[arg-type]
+        dots = [up.Series(label=mk.label, stroke="rgba(0,0,0,0)", width=1.0,
+                          points=up.Series_Points(show=True, size=mk.size, width=2.0, stroke=mk.colour, fill=mk.colour))
+                for mk in MARKS] if marks else []
+        return tuple({**sr, "class": row_class(i, j)} for j, sr in enumerate([up.Series(label="t − now [s]"), *lines, *dots]))
 
     def show(self, frames: list[PlotFrame]) -> None:
         """Send one frame of plots (frame thread), unless this browser paused."""
@@ -273,13 +355,14 @@ class PlotPanel:
         rescale = win != self._window              # the window changed (rare): new time axes
         self._window = win
         for i, (handle, plot, frame) in enumerate(zip(self.handles, PLOTS, frames)):
-            if self._shown.get(i) != frame.traces:   # the mode changed: its references (rare)
-                self._shown[i] = frame.traces
-                handle.series = self._series(frame.traces)
+            if self._shown.get(i) != (frame.traces, frame.marks):   # the mode changed: its references (rare)
+                self._shown[i] = (frame.traces, frame.marks)
+                handle.series = self._series(i, frame.traces, frame.marks)
             lo, hi, step = scope_range(frame.extent, plot.min_span, self._ranges.get(i))
             if rescale or (lo, hi) != self._ranges.get(i):
                 self._ranges[i] = (lo, hi)
                 handle.scales = self._scales(win, lo, hi)
                 handle.axes = self._axes(win, lo, hi, step)
-            handle.data = frame.arrays
+            handle.data = scope_time(frame.arrays, win, self._frames % 2 == 1)
             self.values[i].content = frame.html
+        self._frames += 1
