@@ -27,10 +27,14 @@ def sleeper(argv):
     import subprocess
 
     sleeper.argvs.append(argv)
-    # it takes SIGINT as helilab replay does, even when started from a shell that ignores it
-    return subprocess.Popen([sys.executable, "-c", "import signal, time\n"
+    # it takes SIGINT as helilab replay does, even when started from a shell that ignores it; it
+    # is handed over once it does (on a busy machine a signal sent before then would be lost)
+    proc = subprocess.Popen([sys.executable, "-c", "import signal, sys, time\n"
                              "signal.signal(signal.SIGINT, signal.default_int_handler)\n"
-                             "while True: time.sleep(0.05)"])
+                             "print('ready', flush=True)\n"
+                             "while True: time.sleep(0.05)"], stdout=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "ready"
+    return proc
 
 
 @pytest.fixture

@@ -160,6 +160,7 @@ def test_the_operator_leaving_lands_the_rig_and_the_next_in_the_queue_flies(shor
 def test_the_ta_kills_and_ends_the_lease(short_lab, pages):
     bob, tess = pages["bob"], pages["tess"]
     assert lease(short_lab)["operator"] == "bob"
+    fly_up(bob, 0.3, "s")                           # input: bob's lease is not idle while the TA acts
     left = lease(short_lab)["time_left_s"]          # the short slot outlasts this test: the TA extends it
     tess.get_by_role("button", name="Extend 5 min", exact=True).click()
     wait_until(lambda: lease(short_lab)["time_left_s"] > left + 200, 10, "bob's lease extended by 5 min")
@@ -167,6 +168,8 @@ def test_the_ta_kills_and_ends_the_lease(short_lab, pages):
     button(tess, "KILL").click()
     short_lab.spy.wait("cmd/kill", lambda m: True, t0, 5)
     wait_until(lambda: any(e.get("event") == "killed" for e in list(short_lab.client.events)[-20:]), 5, "killed")
+    fly_up(bob, 0.3, "s")                           # still his, still not idle: only the TA's End ends it
+    assert lease(short_lab)["operator"] == "bob", lease(short_lab)
     tess.get_by_role("button", name="End", exact=True).click()
     wait_until(lambda: lease(short_lab)["state"] != "leased", 10, "the lease ended")
     assert lease(short_lab)["ended_why"] == "ended by tess"
