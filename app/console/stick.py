@@ -59,12 +59,17 @@ class PadPlace:
     radius: float
 
 
+LABEL_KEYS, LABEL_TOUCH = "stick: drag · W/A/S/D · space = KILL", "stick: drag"
+PHONE_PAD_RADIUS = 0.065     # of the view's height: 55 px on a 390 × 844 phone, a thumb's reach
+
+
 def pad_place(aspect: float) -> PadPlace:
-    """Lower left of a landscape view (clear of the control panel on the right); upper
-    middle of a portrait (phone) view, clear of the bottom sheet."""
+    """Lower left of the view, under the left thumb and clear of the rig, which the default
+    view puts in the middle (landscape) or the top half (portrait). On a phone the control
+    panel covers the right two thirds of the lower half: the pad keeps to the strip left of it."""
     if aspect >= 1.0:
         return PadPlace((-1.0 + 0.32 / aspect, -0.55), 0.13)
-    return PadPlace((0.0, 0.45), 0.22 * aspect)
+    return PadPlace((-1.0 + (2 * PHONE_PAD_RADIUS + 0.02) / aspect, -0.62), PHONE_PAD_RADIUS)
 
 
 def camera_basis(position: np.ndarray, look_at: np.ndarray, up: np.ndarray) -> np.ndarray:
@@ -150,7 +155,7 @@ class PilotStick:
                                        cast_shadow=False, receive_shadow=False, position=(0, 0, 0.0005))
         self.knob = scene.add_cylinder("/pilot/knob", radius=0.3, height=0.004, color=(235, 130, 40),
                                        cast_shadow=False, receive_shadow=False, position=(0, 0, 0.001))
-        self.label = scene.add_label("/pilot/label", "stick: drag · W/A/S/D · space = KILL",
+        self.label = scene.add_label("/pilot/label", LABEL_KEYS,
                                      position=(-1.0, -1.25, 0.0))
         for node in (self.pad, self.ring, self.knob):
             node.on_drag(self._on_drag)
@@ -180,7 +185,11 @@ class PilotStick:
             self.frame.position, self.frame.wxyz = pos, wxyz
             for node in (self.pad, self.ring, self.knob):
                 node.scale = (radius, radius, 1.0)
-            self.label.position = (-radius, -1.2 * radius, 0.0)
+            # under the pad where there is room; above it on a phone (the panel's edge is below)
+            self.label.position = (-radius, -1.2 * radius if w >= h else 1.6 * radius, 0.0)
+            text = LABEL_KEYS if w >= h else LABEL_TOUCH            # a phone has no keys
+            if self.label.text != text:
+                self.label.text = text
         self._radius_m = radius
 
     # --- input (viser threads: only set state) ----------------------------------------

@@ -17,6 +17,7 @@ from PIL import Image
 from backend.bus import keys
 from backend.camera.barcode import read
 from tests.app.conftest import ARTIFACTS, PHONE, open_console, read_lines, wait_until
+from tests.app.pilot import pad_on_screen
 from tests.labproc import free_port, helilab, stop
 
 LIVE = 'iframe[data-camera="live"]'
@@ -468,10 +469,19 @@ def test_the_video_window_leaves_the_hovering_rig_in_view(lab, browser, camera, 
         else:
             assert video is not None and boxes["visible"], boxes
             assert not overlap(video, rig), f"the video window {video} covers the rig {rig}"
-        # the projection is the page's: each rotor's colour is where it puts that rotor now
-        now = lab.client.latest().y[:3]
-        front = rig_pixels(png, project(rig_corners(*now, only=("front_rotor",)), eye, target, VIEW_FOV, view))[0]
-        back = rig_pixels(png, project(rig_corners(*now, only=("back_rotor",)), eye, target, VIEW_FOV, view))[1]
+        cx, cy, r = pad_on_screen(pg)                        # nor does the stick's pad
+        assert not overlap({"x0": cx - r, "x1": cx + r, "y0": cy - r, "y1": cy + r}, rig), f"the pad covers the rig {rig}"
+        # the projection is the page's: each rotor's colour is where it puts that rotor now (on a
+        # busy machine the page draws the pose it was sent a few frames late: look again)
+        deadline = time.monotonic() + 10.0
+        while True:
+            now = lab.client.latest().y[:3]
+            front = rig_pixels(png, project(rig_corners(*now, only=("front_rotor",)), eye, target, VIEW_FOV, view))[0]
+            back = rig_pixels(png, project(rig_corners(*now, only=("back_rotor",)), eye, target, VIEW_FOV, view))[1]
+            if (front > 10 and back > 10) or time.monotonic() > deadline:
+                break
+            pg.wait_for_timeout(500)
+            png = pg.screenshot()
         assert front > 10 and back > 10, f"the rotors are not where the projection puts them ({front}, {back} px)"
     finally:
         pg.context.close()
