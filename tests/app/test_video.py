@@ -426,6 +426,30 @@ VIEW_FOV = 75.0              # [deg] the view's vertical field of view (the tool
 HOVER_POSES = [(p, e, lam) for p in (-0.3, 0.0, 0.3) for e in (-0.15, 0.0, 0.25) for lam in (-0.3, 0.0, 0.3)]
 
 
+def disc_facing(pose, label: str, eye) -> float:
+    """|cos| of the angle between the rotor ``label``'s disc axis at ``pose`` (p, e, λ) and the
+    line of sight from ``eye`` to its hub: 0 edge-on, 1 face-on."""
+    from plant.geometry import frame_poses, rig_geometry, rotation
+    from plant.params import load_rig
+
+    geo = rig_geometry(load_rig("default"))
+    part = geo.parts[label]
+    r, t = frame_poses(geo, *pose)[part.frame]
+    axis = r @ rotation(*part.turn) @ np.array([0.0, 0.0, 1.0])
+    sight = t + r @ np.asarray(part.centre) - np.asarray(eye, float)
+    return float(abs(axis @ sight) / np.linalg.norm(sight))
+
+
+def dark_share(png: bytes, box: dict) -> float:
+    """The share of the screenshot's pixels inside ``box`` drawn in the rig's dark grey (base, motors)."""
+    rgb = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)
+    y0, y1 = max(int(box["y0"]), 0), min(int(box["y1"]) + 1, rgb.shape[0])
+    x0, x1 = max(int(box["x0"]), 0), min(int(box["x1"]) + 1, rgb.shape[1])
+    px = rgb[y0:y1, x0:x1].reshape(-1, 3)
+    dark = (px.max(axis=1) < 90) & (px.max(axis=1) - px.min(axis=1) < 30)
+    return float(dark.mean()) if len(px) else 0.0
+
+
 def rig_pixels(png: bytes, box: dict) -> tuple[int, int]:
     """How many of the rotors' orange and blue pixels the screenshot shows inside ``box``."""
     rgb = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)
@@ -471,17 +495,23 @@ def test_the_video_window_leaves_the_hovering_rig_in_view(lab, browser, camera, 
             assert not overlap(video, rig), f"the video window {video} covers the rig {rig}"
         cx, cy, r = pad_on_screen(pg)                        # nor does the stick's pad
         assert not overlap({"x0": cx - r, "x1": cx + r, "y0": cy - r, "y1": cy + r}, rig), f"the pad covers the rig {rig}"
-        # the projection is the page's: each rotor's colour is where it puts that rotor now (on a
-        # busy machine the page draws the pose it was sent a few frames late: look again)
+        # the projection is the page's: the base's dark is where it puts the base, and each rotor's
+        # colour where it puts that rotor now, unless the page's camera sees its disc edge-on (the
+        # rig's heading is where earlier flights left it); on a busy machine the page draws the pose
+        # it was sent a few frames late: look again
+        base = dark_share(png, project(rig_corners(0.0, 0.0, 0.0, only=("base",)), eye, target, VIEW_FOV, view))
+        assert base > 0.25, f"the base is not where the projection puts it ({base:.0%} of its box dark)"
         deadline = time.monotonic() + 10.0
         while True:
             now = lab.client.latest().y[:3]
-            front = rig_pixels(png, project(rig_corners(*now, only=("front_rotor",)), eye, target, VIEW_FOV, view))[0]
-            back = rig_pixels(png, project(rig_corners(*now, only=("back_rotor",)), eye, target, VIEW_FOV, view))[1]
-            if (front > 10 and back > 10) or time.monotonic() > deadline:
+            seen = [(i, label) for i, label in enumerate(("front_rotor", "back_rotor"))
+                    if disc_facing(now, label, eye) > 0.35]
+            px = {label: rig_pixels(png, project(rig_corners(*now, only=(label,)), eye, target, VIEW_FOV, view))[i]
+                  for i, label in seen}
+            if all(n > 10 for n in px.values()) or time.monotonic() > deadline:
                 break
             pg.wait_for_timeout(500)
             png = pg.screenshot()
-        assert front > 10 and back > 10, f"the rotors are not where the projection puts them ({front}, {back} px)"
+        assert all(n > 10 for n in px.values()), f"the rotors are not where the projection puts them ({px} px)"
     finally:
         pg.context.close()

@@ -5,6 +5,7 @@ and expiry on a shortened slot. The lab is its own ``helilab up`` with short lea
 
 from __future__ import annotations
 
+import re
 import time
 
 import pytest
@@ -44,6 +45,11 @@ def button(pg, name: str):
     return pg.get_by_role("button", name=name, exact=True)
 
 
+def kill_button(pg):
+    """KILL, whatever it says of the motors ("KILL", or "KILL (motors on)" while the rig is armed)."""
+    return pg.get_by_role("button", name=re.compile(r"^KILL( \(motors on\))?$"))
+
+
 def lease(lab) -> dict:
     return dict(lab.client.lease)
 
@@ -58,6 +64,16 @@ def fly_up(pg, seconds: float, key: str = "w") -> None:
     while time.monotonic() < end:
         pg.keyboard.press(key)
         pg.wait_for_timeout(40)
+
+
+def give_input(lab, pg, key: str = "s", timeout: float = 30.0) -> None:
+    """Operator input the lease authority counts: ``key`` held until a held stick reached the bus
+    (the console sends one only while the page proves it is alive, which a busy machine's page
+    does late: a short press may send none, and the lease goes idle)."""
+    t0, deadline = time.monotonic(), time.monotonic() + timeout
+    while not any(m.get("held") for m in lab.spy.since("cmd/joystick", t0)):
+        assert time.monotonic() < deadline, f"no held stick reached the bus in {timeout} s"
+        fly_up(pg, 0.5, key)
 
 
 def climb(lab, pg, by: float, timeout: float) -> None:
@@ -76,11 +92,12 @@ def test_operator_flies_spectator_watches_without_controls_and_the_ta_has_its_pa
     left = lease(short_lab)["time_left_s"]
     tess.get_by_role("button", name="Extend 5 min", exact=True).click()
     wait_until(lambda: lease(short_lab)["time_left_s"] > left + 200, 10, "alice's lease extended by 5 min")
-    for name in MOTOR_CONTROLS + ("KILL",):
+    for name in MOTOR_CONTROLS:
         assert button(bob, name).count() == 0, f"the spectator has {name}"
+    assert kill_button(bob).count() == 0, "the spectator has KILL"
     assert button(bob, "Join queue").count() == 1
     assert "flown by alice" in bob.locator(".helilab-lease").inner_text()
-    assert tess.get_by_text("Teaching assistant").count() and button(tess, "KILL").count() == 1
+    assert tess.get_by_text("Teaching assistant").count() and kill_button(tess).count() == 1
     assert button(tess, "Arm").count() == 0
     # alice flies: Arm, then climb on the keys; the commands carry her lease's epoch
     t0 = time.monotonic()
@@ -97,7 +114,7 @@ def test_operator_flies_spectator_watches_without_controls_and_the_ta_has_its_pa
 
 
 def test_a_forged_arm_from_a_spectator_page_changes_nothing_on_the_bus(short_lab, pages):
-    fly_up(pages["alice"], 0.2)         # input: alice's lease outlasts this test's seconds within the idle limit
+    give_input(short_lab, pages["alice"])   # input: alice's lease outlasts this test's seconds within the idle limit
     raw = RawPage(short_lab.url)
     try:
         raw.sign_in("bob", PASSWORD)
@@ -120,12 +137,12 @@ def test_the_operator_leaving_lands_the_rig_and_the_next_in_the_queue_flies(shor
     alice flies and closes her tab, the rig lands and is checked, bob's page gets Arm and his first
     Arm arms the rig."""
     alice, bob = pages["alice"], pages["bob"]
-    fly_up(alice, 0.2)
+    give_input(short_lab, alice)
     button(bob, "Join queue").click()
     wait_until(lambda: "bob" in lease(short_lab).get("queue", []), 30, "bob queued")    # beside the CPU-busy ones
     wait_until(lambda: "you are number 1" in bob.locator(".helilab-lease").inner_text(), 30, "bob's place shown")
     epoch = lease(short_lab)["epoch"]
-    fly_up(alice, 0.3)                  # she flies until she closes the tab: leaving, not idle, ends it
+    give_input(short_lab, alice)        # she flies until she closes the tab: leaving, not idle, ends it
     alice.context.close()
     t_closed = time.monotonic()
     time.sleep(GRACE_S / 2)
@@ -160,15 +177,15 @@ def test_the_operator_leaving_lands_the_rig_and_the_next_in_the_queue_flies(shor
 def test_the_ta_kills_and_ends_the_lease(short_lab, pages):
     bob, tess = pages["bob"], pages["tess"]
     assert lease(short_lab)["operator"] == "bob"
-    fly_up(bob, 0.3, "s")                           # input: bob's lease is not idle while the TA acts
+    give_input(short_lab, bob)                      # input: bob's lease is not idle while the TA acts
     left = lease(short_lab)["time_left_s"]          # the short slot outlasts this test: the TA extends it
     tess.get_by_role("button", name="Extend 5 min", exact=True).click()
     wait_until(lambda: lease(short_lab)["time_left_s"] > left + 200, 10, "bob's lease extended by 5 min")
     t0 = time.monotonic()
-    button(tess, "KILL").click()
+    kill_button(tess).click()                       # the rig is armed (bob's forged page armed it)
     short_lab.spy.wait("cmd/kill", lambda m: True, t0, 5)
     wait_until(lambda: any(e.get("event") == "killed" for e in list(short_lab.client.events)[-20:]), 5, "killed")
-    fly_up(bob, 0.3, "s")                           # still his, still not idle: only the TA's End ends it
+    give_input(short_lab, bob)                      # still his, still not idle: only the TA's End ends it
     assert lease(short_lab)["operator"] == "bob", lease(short_lab)
     tess.get_by_role("button", name="End", exact=True).click()
     wait_until(lambda: lease(short_lab)["state"] != "leased", 10, "the lease ended")
