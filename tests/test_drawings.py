@@ -16,7 +16,7 @@ import pytest
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from PIL import ImageDraw
 
-from app.console.scene import add_helicopter
+from app.console.scene import add_helicopter, orientations, rotor_orientations
 from backend.bus.telemetry import pack_telemetry
 from backend.camera import render
 from backend.foxglove.rig import ESTIMATE, SCENE_SPEC, TF_SPEC, rig_channels
@@ -40,8 +40,8 @@ def expected(prm: HeliParams, angles: tuple[float, float, float]) -> dict[str, n
 # --- the console's scene ----------------------------------------------------------------------
 
 class Node:
-    def __init__(self, position=(0.0, 0.0, 0.0), wxyz=(1.0, 0.0, 0.0, 0.0), **_kw) -> None:
-        self.position, self.wxyz = position, wxyz
+    def __init__(self, name: str = "", position=(0.0, 0.0, 0.0), wxyz=(1.0, 0.0, 0.0, 0.0), **_kw) -> None:
+        self.name, self.position, self.wxyz = name, position, wxyz
 
     def remove(self) -> None:
         pass
@@ -53,11 +53,11 @@ class RecordingScene:
     def __init__(self) -> None:
         self.nodes: dict[str, Node] = {}
 
-    def _add(self, name: str, **kw) -> Node:
-        self.nodes[name] = Node(**kw)
+    def _add(self, name: str, *_args, **kw) -> Node:
+        self.nodes[name] = Node(name, **kw)
         return self.nodes[name]
 
-    add_frame = add_box = add_cylinder = _add
+    add_frame = add_box = add_cylinder = add_grid = _add
 
     def world(self, name: str) -> tuple[np.ndarray, np.ndarray]:
         """A node's world pose (rotation, origin), composing every ancestor node by path."""
@@ -69,6 +69,22 @@ class RecordingScene:
                 t = t + r @ np.asarray(node.position, dtype=float)
                 r = r @ quat_matrix(node.wxyz[1:], node.wxyz[0])
         return r, t
+
+
+class QueueingScene(RecordingScene):
+    """A browser's scene as :class:`app.console.live_view.ClientScene` uses it: the scene messages it queues."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.queued: list = []
+
+    def configure_environment_map(self, *_a, **_kw) -> None:
+        pass
+
+    configure_default_lights = configure_environment_map
+
+    def _queue_scene_message(self, message) -> None:
+        self.queued.append(message)
 
 
 def quat_matrix(xyz, w) -> np.ndarray:
@@ -98,6 +114,44 @@ def test_the_consoles_scene_puts_the_parts_where_the_geometry_does(prm, angles):
     r_cw = scene.world(VISER_NODES["counterweight"])[0]
     r_arm = frame_poses(rig_geometry(prm), *angles)["elevation"][0]
     np.testing.assert_allclose(r_cw[:, 2], r_arm[:, 0], atol=1e-9)            # the counterweight lies along the arm
+
+
+@pytest.mark.parametrize("prm", RIGS, ids=["default", "small"])
+@pytest.mark.parametrize("angles", ANGLES)
+def test_a_frames_orientations_computed_once_are_what_the_models_handles_set(prm, angles):
+    scene = RecordingScene()
+    model = add_helicopter(scene, "/rig", prm)
+    model.pose(*angles)
+    model.turn_rotors((0.4, 5.9))
+    axes = tuple(j.axis for j in rig_geometry(prm).joints)
+    want = orientations(axes, *angles) + rotor_orientations((0.4, 5.9))
+    got = [scene.nodes[name].wxyz for name in model.frame_names]
+    np.testing.assert_allclose(np.array(got, dtype=float), np.array(want), rtol=0, atol=1e-12)
+
+
+def test_each_browser_is_sent_the_nodes_that_turned_under_the_handles_names():
+    from app.console.live_view import ClientScene, Pose
+
+    prm = HeliParams()
+    axes = tuple(j.axis for j in rig_geometry(prm).joints)
+
+    def pose(measured, estimate, reference, rotors=(0.0, 0.0)) -> Pose:
+        turns = (orientations(axes, *measured) + rotor_orientations(rotors) + orientations(axes, *estimate)
+                 + orientations(axes, *reference))
+        return Pose(measured, estimate, reference, rotors, turns)
+
+    scene = QueueingScene()
+    client = type("Client", (), {"scene": scene})()
+    view = ClientScene(client, prm)
+    first = pose((0.1, -0.2, 0.5), (0.1, -0.2, 0.5), (0.0, 0.0, 0.5))
+    view.apply(first)
+    assert [(m.name, m.wxyz) for m in scene.queued] == list(zip(view.names, first.orientations))
+    assert set(view.names) <= set(scene.nodes) and len(set(view.names)) == 11
+    scene.queued.clear()
+    view.apply(first)                                       # the same pose: nothing
+    assert scene.queued == []
+    view.apply(pose((0.2, -0.2, 0.5), (0.1, -0.2, 0.5), (0.0, 0.0, 0.5)))   # only the rig's pitch turned
+    assert [m.name for m in scene.queued] == ["/rig/travel/elev/head"]
 
 
 # --- Foxglove's 3D panel ----------------------------------------------------------------------

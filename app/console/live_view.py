@@ -1,10 +1,12 @@
 """What every signed-in browser sees alike: the 3D rig with its ghosts, and the status bar's content.
 
 The pose is computed once per frame (:class:`LiveView`, ~30 Hz, from the link's latest
-telemetry); each browser that may see the rig has its own copy of the scene
-(:class:`ClientScene`, on the client's scene), built when it signs in and removed when it signs
-out, so a page that never signed in receives no scene at all. A frame costs one ``atomic()``
-per browser.
+telemetry), its frames' quaternions with it; each browser that may see the rig has its own copy
+of the scene (:class:`ClientScene`, on the client's scene), built when it signs in and removed
+when it signs out, so a page that never signed in receives no scene at all. A frame costs one
+``atomic()`` per browser and one orientation message per node that turned: the quaternions are
+not recomputed, compared and copied per browser, as the handles' setters would (that was most
+of a frame's cost with fifty spectators).
 """
 
 from __future__ import annotations
@@ -14,11 +16,17 @@ from dataclasses import dataclass
 import viser
 
 from app.console.link import RigLink
-from app.console.scene import HelicopterModel, add_helicopter, add_table, spun
+from app.console.scene import HelicopterModel, add_helicopter, add_table, orientations, rotor_orientations, spun
 from app.console.status import SOFT_MARGIN, Limits, badges, bar_html
 from backend.control.modes import MODE
 from backend.control.signals import R_EC, R_PC
+from plant.geometry import rig_geometry
 from plant.params import HeliParams
+
+try:                                       # the message the handles' ``wxyz`` setter queues
+    from viser._messages import SetOrientationMessage
+except ImportError:                        # pragma: no cover (another viser): the handles are used
+    SetOrientationMessage = None
 from plant.signals import E, LAM, P, VB, VF, Y_E, Y_LAM, Y_P
 
 PLOT_EVERY = 6      # plots at 5 Hz, poses at 30 Hz
@@ -32,6 +40,8 @@ class Pose:
     estimate: tuple[float, float, float]
     reference: tuple[float, float, float]
     rotors: tuple[float, float]
+    # quaternions of the rig's frames and rotors, then each ghost's frames (:data:`ClientScene` order)
+    orientations: tuple[tuple[float, ...], ...] = ()
 
 
 class ClientScene:
@@ -48,15 +58,26 @@ class ClientScene:
         self.ghost_est = add_helicopter(scene, "/ghost_estimate", prm, opacity=0.25, tint=(255, 160, 60))
         self.ghost_ref = add_helicopter(scene, "/ghost_reference", prm, opacity=0.2, tint=(80, 200, 120))
         self.shown: Pose | None = None
+        # the node of each of a pose's orientations, and what each was last sent
+        self.names = self.heli.frame_names + self.ghost_est.frame_names[:3] + self.ghost_ref.frame_names[:3]
+        self.sent: dict[str, tuple[float, ...]] = {}
+        self._queue = getattr(scene, "_queue_scene_message", None) if SetOrientationMessage else None
 
     def apply(self, pose: Pose) -> None:
-        """Pose the models (call inside the client's ``atomic()``); an unchanged pose sends nothing."""
+        """Pose the models (call inside the client's ``atomic()``); an unchanged pose sends nothing,
+        and a node that did not turn is not sent again."""
         if pose == self.shown:
             return
-        self.heli.pose(*pose.measured)
-        self.heli.turn_rotors(pose.rotors)
-        self.ghost_est.pose(*pose.estimate)
-        self.ghost_ref.pose(*pose.reference)
+        if self._queue is not None and len(pose.orientations) == len(self.names):
+            for name, wxyz in zip(self.names, pose.orientations):
+                if self.sent.get(name) != wxyz:
+                    self.sent[name] = wxyz
+                    self._queue(SetOrientationMessage(name, wxyz))
+        else:
+            self.heli.pose(*pose.measured)
+            self.heli.turn_rotors(pose.rotors)
+            self.ghost_est.pose(*pose.estimate)
+            self.ghost_ref.pose(*pose.reference)
         self.shown = pose
 
     def remove(self) -> None:
@@ -74,6 +95,8 @@ class LiveView:
         self.frames_sent = 0
         self.pose: Pose | None = None
         self._rotors = (0.0, 0.0)
+        geo = rig_geometry(prm)
+        self._axes = (geo.joints[0].axis, geo.joints[1].axis, geo.joints[2].axis)
 
     def status_html(self, link: RigLink) -> str:
         """The status bar every console shows (badges, then mode, rate and who armed or killed last)."""
@@ -95,8 +118,10 @@ class LiveView:
             p, e, lam = (float(tm.y[i]) for i in (Y_P, Y_E, Y_LAM))
             self._rotors = spun(self._rotors, float(tm.u[VF]), float(tm.u[VB]), dt)
             e_ref = float(tm.r[R_EC]) if MODE[tm.mode].follows_e_c else e
-            self.pose = Pose((p, e, lam), (float(tm.xhat[P]), float(tm.xhat[E]), float(tm.xhat[LAM])),
-                             (float(tm.r[R_PC]), e_ref, lam), self._rotors)
+            est, ref = (float(tm.xhat[P]), float(tm.xhat[E]), float(tm.xhat[LAM])), (float(tm.r[R_PC]), e_ref, lam)
+            turns = (orientations(self._axes, p, e, lam) + rotor_orientations(self._rotors)
+                     + orientations(self._axes, *est) + orientations(self._axes, *ref))
+            self.pose = Pose((p, e, lam), est, ref, self._rotors, turns)
         self.frames_sent += 1
         return self.pose
 

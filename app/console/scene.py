@@ -47,6 +47,11 @@ class HelicopterModel:
     axes: tuple[Vec3, Vec3, Vec3]            # the travel, elevation and pitch joints' axes
     base: viser.SceneNodeHandle | None = None
 
+    @property
+    def frame_names(self) -> tuple[str, ...]:
+        """The scene names of the travel, elevation and pitch frames, then the rotors'."""
+        return tuple(h.name for h in (self.travel, self.elevation, self.head, *self.rotors))
+
     def pose(self, p: float, e: float, lam: float) -> None:
         """Turn the travel, elevation and pitch frames to λ, e, p [rad] about their joints' axes."""
         angles = joint_angles(p, e, lam)
@@ -62,6 +67,18 @@ class HelicopterModel:
         for node in (self.travel, self.base):
             if node is not None:
                 node.remove()
+
+
+def orientations(axes: tuple[Vec3, Vec3, Vec3], p: float, e: float, lam: float) -> tuple[tuple[float, ...], ...]:
+    """The travel, elevation and pitch frames' quaternions (w, x, y, z) at p, e, λ [rad], as
+    :meth:`HelicopterModel.pose` sets them (computed once a frame for every browser's copy)."""
+    angles = joint_angles(p, e, lam)
+    return tuple(tuple(float(c) for c in quat(axis, angles[joint])) for axis, joint in zip(axes, FRAMES[1:]))
+
+
+def rotor_orientations(angles: tuple[float, float]) -> tuple[tuple[float, ...], ...]:
+    """The propellers' quaternions at their angles [rad], as :meth:`HelicopterModel.turn_rotors` sets them."""
+    return tuple(tuple(float(c) for c in quat((0, 0, 1), a)) for a in angles)
 
 
 def spun(angles: tuple[float, float], vf: float, vb: float, dt: float) -> tuple[float, float]:

@@ -41,6 +41,11 @@ class LoopEvent(asyncio.Event):
         if _running(self.home):
             super().set()
             return
+        if self.is_set():
+            # already set, not yet taken: the sender clears it, then reads the buffer's message
+            # counter, which counts the message just pushed. A frame pushes a dozen messages per
+            # page: one wake each would be a dozen ``call_soon_threadsafe`` (a pipe write each)
+            return
         try:
             self.home.call_soon_threadsafe(self.set_here)
         except RuntimeError:          # the loop closed (the server stopped): nobody waits any more
