@@ -1,9 +1,11 @@
 """What the console benchmarks share: a signed-in ``helilab up`` flown over the bus, spectators
 that sign in (Chromium pages and raw websocket clients), and the page-side clock of a first frame.
 
-Run as ``python -m benchmarks.console_lab URL PASSWORD USER ...`` it is the raw spectators'
-process: each USER signs in on its own websocket, ``ready N`` is printed once all have, and at
-the end of its input it prints ``frames F1 F2 ...`` (what each was sent) and exits.
+Run as ``python -m benchmarks.console_lab [--poses] URL PASSWORD USER ...`` it is the raw
+spectators' process: each USER signs in on its own websocket, ``ready N`` is printed once all
+have; each input line ``count`` is answered ``count F1 F2 ...`` (the websocket frames each was
+sent so far; with ``--poses`` the rig's pose updates, which each then goes on decoding), and at
+the end of its input it prints ``frames F1 F2 ...`` and exits.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ sys.path.insert(0, str(ROOT))
 
 from backend.access.service import access_keys  # noqa: E402
 from backend.bus import keys  # noqa: E402
+from backend.launch.processes import PROGRAMS  # noqa: E402
 from tests.app.conftest import PILOT, PILOT_PASSWORD, RawPage, add_user  # noqa: E402
 from tests.labproc import Client, free_port, stop, wait_for  # noqa: E402
 
@@ -139,7 +142,7 @@ class SignedLab:
         return float(self.client.health[-1]["lateness_p99_ms"])
 
     def ui_pid(self) -> int:
-        """The console process (``helilab up``'s child running ``python -m app``, or ``ui``)."""
+        """The console process (``helilab up``'s child running the console's program)."""
         for d in Path("/proc").iterdir():
             if d.name.isdigit():
                 try:
@@ -147,7 +150,7 @@ class SignedLab:
                     stat = (d / "stat").read_text().rsplit(")", 1)[1].split()
                 except OSError:
                     continue
-                if int(stat[1]) == self.proc.pid and (b"app" in cmd or b"ui" in cmd):
+                if int(stat[1]) == self.proc.pid and PROGRAMS["console"].encode() in cmd:
                     return int(d.name)
         raise RuntimeError("no ui process found")
 
@@ -225,11 +228,12 @@ class Spectator(RawPage):
 class RawSpectators:
     """The raw spectators' process (kept on ``cpu``, as students' machines would be), signed in as ``users``."""
 
-    def __init__(self, url: str, users: list[str], cpu: int | None = None) -> None:
+    def __init__(self, url: str, users: list[str], cpu: int | None = None, poses: bool = False) -> None:
         self.n = len(users)
         self.lines: list[str] = []
         pre = (lambda: os.sched_setaffinity(0, {cpu})) if cpu is not None else None
-        self.proc = subprocess.Popen([sys.executable, "-m", "benchmarks.console_lab", url, STUDENT_PASSWORD, *users],
+        self.proc = subprocess.Popen([sys.executable, "-m", "benchmarks.console_lab", *(["--poses"] if poses else []),
+                                      url, STUDENT_PASSWORD, *users],
                                      cwd=ROOT, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
                                      preexec_fn=pre)
         threading.Thread(target=lambda: self.lines.extend(self.proc.stdout), daemon=True).start()
@@ -239,6 +243,14 @@ class RawSpectators:
                  timeout, f"{self.n} raw spectators signed in")
         if not any(ln.startswith("ready") for ln in self.lines):
             raise RuntimeError(f"the raw spectators stopped: {''.join(self.lines)[-500:]}")
+
+    def counts(self, timeout: float = 10.0) -> list[int]:
+        """What each has received so far: websocket frames (with ``poses``: the rig's pose updates)."""
+        before = sum(ln.startswith("count") for ln in self.lines)
+        self.proc.stdin.write("count\n")
+        self.proc.stdin.flush()
+        wait_for(lambda: sum(ln.startswith("count") for ln in self.lines) > before, timeout, "the spectators' counts")
+        return [int(x) for x in [ln for ln in self.lines if ln.startswith("count")][-1].split()[1:]]
 
     def close(self) -> list[int]:
         """End them; what each was sent (websocket frames)."""
@@ -253,18 +265,22 @@ class RawSpectators:
         return [int(x) for x in got[-1].split()[1:]] if got else []
 
 
-def _spectators_main(url: str, password: str, users: list[str]) -> None:
+def _spectators_main(url: str, password: str, users: list[str], poses: bool = False) -> None:
     pages = []
     for name in users:
-        pg = Spectator(url)
+        pg = Spectator(url, poses=poses)
         pg.sign_in(name, password)
         pages.append(pg)
     print(f"ready {len(pages)}", flush=True)
-    sys.stdin.read()                        # until the benchmark closes our input
+    for line in sys.stdin:                  # until the benchmark closes our input
+        if line.strip() == "count":
+            print("count " + " ".join(str(p.poses if poses else p.frames) for p in pages), flush=True)
     print("frames " + " ".join(str(p.frames) for p in pages), flush=True)
     for pg in pages:
         pg.close()
 
 
 if __name__ == "__main__":
-    _spectators_main(sys.argv[1], sys.argv[2], sys.argv[3:])
+    _poses = sys.argv[1] == "--poses"
+    _args = sys.argv[2:] if _poses else sys.argv[1:]
+    _spectators_main(_args[0], _args[1], _args[2:], poses=_poses)
