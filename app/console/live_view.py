@@ -22,12 +22,12 @@ from backend.control.modes import MODE
 from backend.control.signals import R_EC, R_PC
 from plant.geometry import rig_geometry
 from plant.params import HeliParams
+from plant.signals import E, LAM, P, VB, VF, Y_E, Y_LAM, Y_P
 
 try:                                       # the message the handles' ``wxyz`` setter queues
     from viser._messages import SetOrientationMessage
 except ImportError:                        # pragma: no cover (another viser): the handles are used
     SetOrientationMessage = None
-from plant.signals import E, LAM, P, VB, VF, Y_E, Y_LAM, Y_P
 
 PLOT_EVERY = 6      # plots at 5 Hz, poses at 30 Hz
 
