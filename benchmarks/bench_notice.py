@@ -1,11 +1,14 @@
-"""How soon a student's page shows a TA's Kill: from the kill's put on the bus to the status bar
-reading KILLED in a signed-in 1280x800 Chromium page, p50/p95; prints a table.
+"""How soon a student's page shows a TA's Kill and a hand-over: from the kill's put on the bus to
+the status bar reading KILLED, and from the lease's grant to the student seen on the bus to the
+page saying "flown by you", in a signed-in 1280x800 Chromium page, p50/p95; prints a table.
 
 Run: ``python benchmarks/bench_notice.py [--quick] [--hogs]``. The lab is ``helilab up`` with its
 sign-in and leases; the pilot holds the lease over the bus and arms with the lease's key between
-two kills, the student's page watches (a spectator). ``--hogs``: two CPU-busy processes beside
-the lab, as on a shared lab PC. Both clocks are this machine's wall clock (the page's
-``Date.now()`` and this process's ``time.time()``).
+two kills, the student's page watches (a spectator). Then the hand-overs: the student queues
+(over the bus, as herself), the pilot leaves, the lease authority checks the rig on its table and
+grants the student the lease; she leaves and the pilot takes it back. ``--hogs``: two CPU-busy
+processes beside the lab, as on a shared lab PC. Both clocks are this machine's wall clock (the
+page's ``Date.now()`` and this process's ``time.time()``).
 """
 
 from __future__ import annotations
@@ -41,6 +44,18 @@ WATCH_JS = """() => {
   window.__helilab_obs.observe(document, {subtree: true, childList: true, characterData: true});
 }"""
 
+# the page's wall clock when its lease line first says the rig is this user's
+MINE_JS = """() => {
+  window.__helilab_mine = null;
+  const look = () => {
+    const el = document.querySelector('.helilab-lease');
+    if (window.__helilab_mine === null && el && el.textContent.includes('flown by you')) window.__helilab_mine = Date.now();
+  };
+  if (window.__helilab_obs) window.__helilab_obs.disconnect();
+  window.__helilab_obs = new MutationObserver(look);
+  window.__helilab_obs.observe(document, {subtree: true, childList: true, characterData: true});
+}"""
+
 
 def arm(lab: SignedLab, token: str) -> None:
     """Arm as the lease's operator: its epoch and key (the lease authority gives them to the pilot)."""
@@ -70,6 +85,39 @@ def trials(lab: SignedLab, pg, token: str, n: int) -> list[float]:
     return out
 
 
+def wait_operator(lab: SignedLab, name: str, timeout: float = 60.0) -> float:
+    """This process's wall clock [ms] when the lease on the bus first names ``name`` its operator."""
+    deadline = time.monotonic() + timeout
+    while not (lab.client.lease.get("operator") == name and lab.client.lease.get("state") == "leased"):
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"the lease never went to {name}: {dict(lab.client.lease)}")
+        time.sleep(0.002)
+    return time.time() * 1000
+
+
+def handovers(lab: SignedLab, pg, token: str, who: str, student: str, n: int) -> list[float]:
+    """``n`` hand-overs from the pilot to ``who`` (``student``: her token): the grant on the bus →
+    her page's "flown by you"."""
+    out, session = [], lab.client.session
+    for _ in range(n):
+        ask(session, AK["request"], {"token": student, "do": "join"})
+        pg.evaluate(MINE_JS)
+        ask(session, AK["request"], {"token": token, "do": "leave"})
+        t0 = wait_operator(lab, who)
+        deadline = time.monotonic() + 30
+        while (seen := pg.evaluate("window.__helilab_mine")) is None:
+            if time.monotonic() > deadline:
+                raise TimeoutError("the page never said the rig is hers")
+            time.sleep(0.01)
+        out.append(seen - t0)
+        ask(session, AK["request"], {"token": student, "do": "leave"})
+        ask(session, AK["request"], {"token": token, "do": "browsers", "count": 1})
+        ask(session, AK["request"], {"token": token, "do": "join"})
+        wait_operator(lab, PILOT)
+        time.sleep(0.5)
+    return out
+
+
 def hogs(on: bool) -> list[subprocess.Popen]:
     code = "while True: pass"
     return [subprocess.Popen([sys.executable, "-c", code]) for _ in range(2)] if on else []
@@ -79,7 +127,7 @@ def run(quick: bool, loaded: bool) -> int:
     from playwright.sync_api import sync_playwright
 
     n = 3 if quick else 20
-    table = Table(f"A TA's Kill on a student's page ({'two CPU-busy processes beside the lab' if loaded else 'idle'}; "
+    table = Table(f"A TA's Kill and a hand-over on a student's page ({'two CPU-busy processes beside the lab' if loaded else 'idle'}; "
                   f"load average {os.getloadavg()[0]:.1f} at the start)")
     with tempfile.TemporaryDirectory(prefix="helilab-bench-notice-") as d:
         lab = SignedLab(Path(d), ["ann"])
@@ -106,6 +154,17 @@ def run(quick: bool, loaded: bool) -> int:
                            f"max {max(ms):.0f} ms (n = {n}, load {os.getloadavg()[0]:.1f} at the end)", "p95 <= 500 ms")
 
                 table.measure("kill", rows)
+                ann = ask(lab.client.session, AK["signin"], {"name": "ann", "password": STUDENT_PASSWORD,
+                                                             "client": "bench"})["token"]
+
+                def handover_rows():
+                    ms = handovers(lab, pg, token, "ann", ann, max(3, n // 2))
+                    yield ("hand-over: the grant on the bus → \"flown by you\" on the student's page",
+                           f"p50 {np.percentile(ms, 50):.0f} ms, p95 {np.percentile(ms, 95):.0f} ms, "
+                           f"max {max(ms):.0f} ms (n = {len(ms)}, load {os.getloadavg()[0]:.1f} at the end)",
+                           "p95 <= 500 ms")
+
+                table.measure("hand-over", handover_rows)
                 browser.close()
         finally:
             for h in busy:
