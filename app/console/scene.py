@@ -54,14 +54,13 @@ class HelicopterModel:
 
     def pose(self, p: float, e: float, lam: float) -> None:
         """Turn the travel, elevation and pitch frames to λ, e, p [rad] about their joints' axes."""
-        angles = joint_angles(p, e, lam)
-        for frame, axis, joint in zip((self.travel, self.elevation, self.head), self.axes, FRAMES[1:]):
-            frame.wxyz = quat(axis, angles[joint])
+        for frame, wxyz in zip((self.travel, self.elevation, self.head), orientations(self.axes, p, e, lam)):
+            frame.wxyz = wxyz
 
     def turn_rotors(self, angles: tuple[float, float]) -> None:
         """Set the propellers' angles [rad] (visual only)."""
-        for i, a in enumerate(angles):
-            self.rotors[i].wxyz = quat((0, 0, 1), a)
+        for rotor, wxyz in zip(self.rotors, rotor_orientations(angles)):
+            rotor.wxyz = wxyz
 
     def remove(self) -> None:
         for node in (self.travel, self.base):
@@ -70,14 +69,14 @@ class HelicopterModel:
 
 
 def orientations(axes: tuple[Vec3, Vec3, Vec3], p: float, e: float, lam: float) -> tuple[tuple[float, ...], ...]:
-    """The travel, elevation and pitch frames' quaternions (w, x, y, z) at p, e, λ [rad], as
-    :meth:`HelicopterModel.pose` sets them (computed once a frame for every browser's copy)."""
+    """The travel, elevation and pitch frames' quaternions (w, x, y, z) at p, e, λ [rad]
+    (:meth:`HelicopterModel.pose` sets them; a frame computes them once for every browser's copy)."""
     angles = joint_angles(p, e, lam)
     return tuple(tuple(float(c) for c in quat(axis, angles[joint])) for axis, joint in zip(axes, FRAMES[1:]))
 
 
 def rotor_orientations(angles: tuple[float, float]) -> tuple[tuple[float, ...], ...]:
-    """The propellers' quaternions at their angles [rad], as :meth:`HelicopterModel.turn_rotors` sets them."""
+    """The propellers' quaternions at their angles [rad] (:meth:`HelicopterModel.turn_rotors` sets them)."""
     return tuple(tuple(float(c) for c in quat((0, 0, 1), a)) for a in angles)
 
 
