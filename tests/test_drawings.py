@@ -13,7 +13,6 @@ import math
 
 import numpy as np
 import pytest
-from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from PIL import ImageDraw
 
 from app.console.scene import add_helicopter, orientations, rotor_orientations
@@ -22,6 +21,7 @@ from backend.camera import render
 from backend.foxglove.rig import ESTIMATE, SCENE_SPEC, TF_SPEC, rig_channels
 from plant.geometry import frame_poses, part_centres, rig_geometry, rig_points, rotation
 from plant.params import HeliParams
+from tests.protobuf_classes import message_class
 
 RIGS = [HeliParams(), HeliParams(l_h=0.5, l_c=0.3, l_p=0.1, e_off=math.radians(20.0))]
 # (p, e, λ) [rad], float32 values so that telemetry carries them exactly
@@ -156,21 +156,13 @@ def test_each_browser_is_sent_the_nodes_that_turned_under_the_handles_names():
 
 # --- Foxglove's 3D panel ----------------------------------------------------------------------
 
-def message_class(spec):
-    fds = descriptor_pb2.FileDescriptorSet.FromString(spec.schema_data)
-    pool = descriptor_pool.DescriptorPool()
-    for f in fds.file:
-        pool.Add(f)
-    return message_factory.GetMessageClass(pool.FindMessageTypeByName(spec.schema_name))
-
-
 def wire_messages(prm: HeliParams, y, xhat):
     """The transforms and the scene the Foxglove server derives from one telemetry tick, decoded."""
     xh = [xhat[0], 0.0, xhat[1], 0.0, xhat[2], 0.0]
     tick = pack_telemetry(1.0, 1, 0, list(y), xh, [0.0] * 6, [0.5, 0.5], "lqr_i", "full", True)
     out = {m[1].schema_name: m[2] for m in rig_channels(prm, "default")("helilab/default/telemetry", tick, 10**18)}
-    return (message_class(TF_SPEC).FromString(out[TF_SPEC.schema_name]),
-            message_class(SCENE_SPEC).FromString(out[SCENE_SPEC.schema_name]))
+    return (message_class(TF_SPEC.schema_data, TF_SPEC.schema_name).FromString(out[TF_SPEC.schema_name]),
+            message_class(SCENE_SPEC.schema_data, SCENE_SPEC.schema_name).FromString(out[SCENE_SPEC.schema_name]))
 
 
 def frames_in_world(tf) -> dict[str, tuple[np.ndarray, np.ndarray]]:

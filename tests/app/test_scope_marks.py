@@ -8,10 +8,10 @@ import math
 import numpy as np
 import pytest
 
-from app.console.link import COLS, C
 from app.console.plots import PLOTS, PlotPanel, measure_step, plot_data, scope_time
 from app.console.scope_marks import MARKS, css_text, legend_css, mark_curves, mark_instants, row_class
 from backend.control.metrics import step_metrics
+from tests.app.test_plot_axes import rows_of
 
 RATE = next(i for i, p in enumerate(PLOTS) if p.title.startswith("Elevation rate"))
 
@@ -86,14 +86,6 @@ def test_the_time_axis_spans_the_window_and_its_end_moves_every_other_frame():
     assert np.array_equal(even[1], odd[1], equal_nan=True) and np.array_equal(even[0][:-1], odd[0][:-1])
     full = np.linspace(-20.0, 0.0, 50)
     assert len(scope_time((full, full), 20.0, False)[0]) == 50            # already spans it: no padding
-
-
-def rows_of(n: int, **cols: np.ndarray) -> np.ndarray:
-    rows = np.zeros((n, len(COLS)))
-    rows[:, C["t"]] = np.arange(n) * 0.01
-    for name, v in cols.items():
-        rows[:, C[name]] = v
-    return rows
 
 
 def test_a_frame_carries_the_step_marks_and_their_metrics_in_the_legend():

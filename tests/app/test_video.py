@@ -440,22 +440,25 @@ def disc_facing(pose, label: str, eye) -> float:
     return float(abs(axis @ sight) / np.linalg.norm(sight))
 
 
-def dark_share(png: bytes, box: dict) -> float:
-    """The share of the screenshot's pixels inside ``box`` drawn in the rig's dark grey (base, motors)."""
+def crop(png: bytes, box: dict) -> np.ndarray:
+    """The screenshot's RGB pixels (int) inside ``box`` (page px, clipped to the screenshot)."""
     rgb = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)
     y0, y1 = max(int(box["y0"]), 0), min(int(box["y1"]) + 1, rgb.shape[0])
     x0, x1 = max(int(box["x0"]), 0), min(int(box["x1"]) + 1, rgb.shape[1])
-    px = rgb[y0:y1, x0:x1].reshape(-1, 3)
+    return rgb[y0:y1, x0:x1]
+
+
+def dark_share(png: bytes, box: dict) -> float:
+    """The share of the screenshot's pixels inside ``box`` drawn in the rig's dark grey (base, motors)."""
+    px = crop(png, box).reshape(-1, 3)
     dark = (px.max(axis=1) < 90) & (px.max(axis=1) - px.min(axis=1) < 30)
     return float(dark.mean()) if len(px) else 0.0
 
 
 def rig_pixels(png: bytes, box: dict) -> tuple[int, int]:
     """How many of the rotors' orange and blue pixels the screenshot shows inside ``box``."""
-    rgb = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)
-    y0, y1 = max(int(box["y0"]), 0), min(int(box["y1"]) + 1, rgb.shape[0])
-    x0, x1 = max(int(box["x0"]), 0), min(int(box["x1"]) + 1, rgb.shape[1])
-    r, g, b = (rgb[y0:y1, x0:x1, i] for i in range(3))
+    px = crop(png, box)
+    r, g, b = (px[..., i] for i in range(3))
     orange = (r > 150) & (r - b > 110) & (g > 50) & (g < r - 40)
     blue = (b > 140) & (b - r > 50) & (g < b - 15)
     return int(orange.sum()), int(blue.sum())

@@ -20,17 +20,9 @@ from backend.camera.barcode import read
 from tests.labproc import Lab, reserve_port, helilab, stop, wait_for
 
 pb = pytest.importorskip("google.protobuf", reason="the test extra installs protobuf")
-from google.protobuf import descriptor_pb2, descriptor_pool, message_factory  # noqa: E402
+from tests.protobuf_classes import message_class  # noqa: E402
 
 FPS, RECORD_FPS = 30.0, 10.0
-
-
-def message_class(schema):
-    fds = descriptor_pb2.FileDescriptorSet.FromString(schema.data)
-    pool = descriptor_pool.DescriptorPool()
-    for f in fds.file:
-        pool.Add(f)
-    return message_factory.GetMessageClass(pool.FindMessageTypeByName(schema.name))
 
 
 @pytest.fixture(scope="module")
@@ -84,7 +76,7 @@ def test_recorded_frames_decode_and_sit_on_the_tick_they_show(recording):
             elif channel.topic.endswith("/camera/image"):
                 assert (schema.name, schema.encoding, channel.message_encoding) == \
                     ("foxglove.CompressedImage", "protobuf", "protobuf")
-                frames.append((msg.log_time, msg.publish_time, message_class(schema).FromString(msg.data)))
+                frames.append((msg.log_time, msg.publish_time, message_class(schema.data, schema.name).FromString(msg.data)))
     assert ticks and frames
     span = (max(lt for lt, _ in ticks.values()) - min(lt for lt, _ in ticks.values())) / 1e9
     rate = len(frames) / span

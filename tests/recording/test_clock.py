@@ -16,18 +16,10 @@ from backend.bus.telemetry import unpack_telemetry
 from tests.labproc import Lab, helilab, reserve_port, stop, wait_for
 
 pb = pytest.importorskip("google.protobuf", reason="the test extra installs protobuf")
-from google.protobuf import descriptor_pb2, descriptor_pool, message_factory  # noqa: E402
+from tests.protobuf_classes import message_class  # noqa: E402
 
 RIG = keys.RigKeys("default")
 TICK_NS = 2_000_000
-
-
-def message_class(schema):
-    fds = descriptor_pb2.FileDescriptorSet.FromString(schema.data)
-    pool = descriptor_pool.DescriptorPool()
-    for f in fds.file:
-        pool.Add(f)
-    return message_factory.GetMessageClass(pool.FindMessageTypeByName(schema.name))
 
 
 def _ns(stamp) -> int:
@@ -74,7 +66,7 @@ def test_every_channels_log_times_and_header_stamps_share_the_wall_clock(with_ca
                 anchors.add(msg.log_time - round(unpack_telemetry(msg.data).t * 1e9))
             if schema is None or schema.encoding != "protobuf":
                 continue
-            cls = classes.setdefault(schema.name, message_class(schema))
+            cls = classes.setdefault(schema.name, message_class(schema.data, schema.name))
             m = cls.FromString(msg.data)
             if schema.name == "foxglove.FrameTransforms":
                 heads = [_ns(t.timestamp) for t in m.transforms]
