@@ -63,6 +63,16 @@ def arm(lab: SignedLab, token: str) -> None:
     lab.client.put(K.arm, {"epoch": got["epoch"], "lease": got["lease_key"]})
 
 
+def page_mark(pg, name: str, what: str, timeout: float = 30.0) -> float:
+    """The page's wall clock [ms] its watch script wrote to ``window[name]``, once it has."""
+    deadline = time.monotonic() + timeout
+    while (seen := pg.evaluate(f"window.{name}")) is None:
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"the page never {what}")
+        time.sleep(0.01)
+    return seen
+
+
 def trials(lab: SignedLab, pg, token: str, n: int) -> list[float]:
     out = []
     for _ in range(n):
@@ -75,12 +85,7 @@ def trials(lab: SignedLab, pg, token: str, n: int) -> list[float]:
         pg.evaluate(WATCH_JS)
         t0 = time.time() * 1000
         lab.client.put(K.kill, {})
-        deadline = time.monotonic() + 30
-        while (seen := pg.evaluate("window.__helilab_kill")) is None:
-            if time.monotonic() > deadline:
-                raise TimeoutError("the page never showed KILLED")
-            time.sleep(0.01)
-        out.append(seen - t0)
+        out.append(page_mark(pg, "__helilab_kill", "showed KILLED") - t0)
         time.sleep(0.5)
     return out
 
@@ -104,12 +109,7 @@ def handovers(lab: SignedLab, pg, token: str, who: str, student: str, n: int) ->
         pg.evaluate(MINE_JS)
         ask(session, AK["request"], {"token": token, "do": "leave"})
         t0 = wait_operator(lab, who)
-        deadline = time.monotonic() + 30
-        while (seen := pg.evaluate("window.__helilab_mine")) is None:
-            if time.monotonic() > deadline:
-                raise TimeoutError("the page never said the rig is hers")
-            time.sleep(0.01)
-        out.append(seen - t0)
+        out.append(page_mark(pg, "__helilab_mine", "said the rig is hers") - t0)
         ask(session, AK["request"], {"token": student, "do": "leave"})
         ask(session, AK["request"], {"token": token, "do": "browsers", "count": 1})
         ask(session, AK["request"], {"token": token, "do": "join"})
