@@ -222,6 +222,32 @@ def router(*args: str, endpoint: str | None = None, timeout: float = 30.0) -> tu
     return proc, endpoint or f"tcp/127.0.0.1:{got[0]}"
 
 
+class Output:
+    """A process's output lines (stdout, with stderr merged), read as they come and never waited
+    for without a limit: :meth:`until` fails with the tail when the limit passes or the output ends."""
+
+    def __init__(self, proc: subprocess.Popen) -> None:
+        self.proc, self.lines, self._part = proc, [], b""
+
+    def text(self) -> str:
+        return "".join(self.lines)
+
+    def until(self, done, timeout: float = 60.0, what: str = "a line") -> None:
+        """Read lines until ``done(lines)``; ``what`` names it in the failure."""
+        import select
+
+        fd, deadline = self.proc.stdout.fileno(), time.monotonic() + timeout
+        while not done(self.lines):
+            left = deadline - time.monotonic()
+            ready = select.select([fd], [], [], max(0.0, left))[0] if left > 0 else []
+            data = os.read(fd, 65536) if ready else b""
+            if not data:
+                why = "the output ended" if ready else f"{timeout:g} s passed"
+                raise AssertionError(f"{why} before {what}:\n" + "".join(self.lines[-40:]))
+            *whole, self._part = (self._part + data).split(b"\n")
+            self.lines += [ln.decode(errors="replace") + "\n" for ln in whole]
+
+
 def stop(proc: subprocess.Popen, sig: int = signal.SIGINT, timeout: float = 10.0) -> str:
     """Stop a process (``sig``, then SIGKILL after ``timeout``) and return what it printed.
 

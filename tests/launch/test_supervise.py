@@ -4,6 +4,7 @@ run; ``helilab up`` brings back a part killed under it."""
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import signal
@@ -90,25 +91,21 @@ def _children(pid: int) -> dict[int, str]:
 
 
 def test_helilab_up_starts_a_killed_camera_again_and_leaves_no_zombie(bus_tier):
-    from tests.labproc import helilab, reserve_port, wait_for
+    from tests.labproc import Output, helilab, reserve_port, wait_for
 
     up = helilab("up", "--port", str(reserve_port()), "--listen", f"tcp/127.0.0.1:{reserve_port()}",
                  "--foxglove-port", str(reserve_port()), "--camera", "test", "--camera-port", str(reserve_port()))
-    lines: list[str] = []
+    out = Output(up)
     try:
-        while not any("the lab is ready" in ln for ln in lines):
-            line = up.stdout.readline()
-            assert line or up.poll() is None, "".join(lines)
-            lines.append(line)
+        out.until(lambda ls: any("the lab is ready" in ln for ln in ls), 120, "the lab is ready")
         camera = [pid for pid, cmd in _children(up.pid).items() if " camera " in cmd]
         assert len(camera) == 1, _children(up.pid)
-        os.kill(camera[0], signal.SIGKILL)
-        while sum("helilab camera: camera of rig" in ln for ln in lines) < 2:     # the new one serves
-            line = up.stdout.readline()
-            assert line, "".join(lines[-40:])
-            lines.append(line)
-        assert any(f"a part stopped: camera (exit code {-signal.SIGKILL})" in ln for ln in lines), "".join(lines[-40:])
-        assert any("camera started again (restart 1" in ln for ln in lines), "".join(lines[-40:])
+        os.kill(camera[0], signal.SIGKILL)       # it may not have said where it serves yet
+        out.until(lambda ls: any("camera started again (restart 1" in ln for ln in ls), 60, "the restart")
+        restart = next(i for i, ln in enumerate(out.lines) if "camera started again (restart 1" in ln)
+        assert any(f"a part stopped: camera (exit code {-signal.SIGKILL})" in ln for ln in out.lines), out.text()[-4000:]
+        out.until(lambda ls: any("helilab camera: camera of rig" in ln for ln in ls[restart:]), 60,
+                  "the new camera serving")
         assert state_of(camera[0]) is None                                  # reaped, not <defunct>
         wait_for(lambda: [p for p, cmd in _children(up.pid).items() if " camera " in cmd and p != camera[0]], 30,
                  "the new camera process")               # its command line shows once it has started
@@ -116,6 +113,11 @@ def test_helilab_up_starts_a_killed_camera_again_and_leaves_no_zombie(bus_tier):
         assert not [pid for pid in now if state_of(pid) == "Z"], now
     finally:
         up.send_signal(signal.SIGINT)
-        rest = up.communicate(timeout=60)[0]
-    said = "".join(lines) + rest
+        try:
+            up.wait(60)
+        except subprocess.TimeoutExpired:
+            up.kill()
+        with contextlib.suppress(AssertionError):
+            out.until(lambda ls: False, 5, "the end")      # the rest of what it said
+    said = out.text()
     assert up.returncode == 0 and "Traceback" not in said, said[max(0, said.find("Traceback") - 2000):][:5000]
