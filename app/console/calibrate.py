@@ -152,6 +152,12 @@ class CalibrationPanel:
             self.review = gui.add_html("")
         self.set_allowed(allowed)
 
+    def remove(self) -> None:
+        """Take the wizard off the page (the role no longer calibrates); a step it follows stops
+        being followed."""
+        self.closed = True
+        self.folder.remove()
+
     def set_allowed(self, allowed: bool) -> None:
         """Show the wizard (operator, TA) or hide it (spectators); a replay rig never shows it."""
         allowed = bool(allowed) and not self.link.is_replay

@@ -3,9 +3,10 @@ lease and its queue, camera presets, the stick, the recorder, the replay timelin
 panel, the user's recordings and, for teaching assistants, their panel.
 
 Built per client (viser client handles) once the browser has signed in; what it offers follows
-the browser's role (:mod:`app.roles`) live, as the lease moves: a spectator's motor controls are
-hidden and its stick absent, and every command is checked again by the link when sent. A replay
-rig gets no motor controls at all (they are absent, not disabled). Callbacks stay short: they
+the browser's role (:mod:`app.roles`) live, as the lease moves: a spectator's page is sent no
+motor control, recorder, design button, calibration or stick (:mod:`app.console.motors`: they are
+made when the role comes to use them), and every command is checked again by the link when sent.
+A replay rig gets none of them either. Callbacks stay short: they
 change the draft configuration, queue work on the pool, send a command or set a property.
 """
 
@@ -20,6 +21,7 @@ import viser
 
 from app.console.calibrate import CalibrationPanel
 from app.console.live_view import ClientScene
+from app.console.motors import MotorControls
 from app.console.plots import PlotPanel
 from app.web.notes import LeaseNote
 from app.web.recordings import OwnNames, RecordingsPanel
@@ -69,7 +71,7 @@ class ClientConsole:
         self._add_bar(link, sign_out)
         self._add_view_recording_replay(link)
         self.tuning = TuningPanel(client, link, pool)
-        self.calibration = CalibrationPanel(client, link, pool, allowed=False)
+        self.calibration: CalibrationPanel | None = None      # made for who flies
         self.files = RecordingsPanel(client, link, pool, self.account) if not replay else None
         self.own = OwnNames(link, pool, self.account)
         self.ta = TAPanel(client, link, pool) if self.account is not None and self.account.staff and not replay \
@@ -85,33 +87,24 @@ class ClientConsole:
         bottom sheet (the toolkit shows extra windows at the sheet's end)."""
         gui = self.client.gui
         self.bar = gui.add_folder("Status", order=-100) if self.phone else gui.add_panel(order=-100)
-        with (self.bar if self.phone else self.bar.add_tab("Status")):
+        tab = self.bar if self.phone else self.bar.add_tab("Status")
+        with tab:
             self.status = gui.add_html("")
             self.video = VideoPanel(self.client, getattr(link, "rig_link", link), phone=self.phone)  # one watch a rig
             self.lease = gui.add_html("", visible=self.account is not None)
             self.queue = gui.add_button("Join queue", visible=False, hint="wait for the rig: you fly when it is your turn")
             self.queue.on_click(lambda _: self.pool.submit(self._queue))
-            self._add_operator(link)
             self.note = gui.add_markdown("")
             if sign_out is not None:
                 out = gui.add_button("Sign out", color="gray")
                 out.on_click(lambda _: self.pool.submit(sign_out))
         if not self.phone:
             self.bar.float(x=12, y=12, width=360)
-
-    def _add_operator(self, link: ClientLink) -> None:
-        """The operator's motor controls: Arm, KILL, Take off and Land, Release."""
-        gui = self.client.gui
-        self.operator = gui.add_folder("Operator", expand_by_default=True)
-        with self.operator:
-            self.arm = gui.add_button("Arm", color="green", hint="enable the motors (the rig starts disarmed)")
-            self.arm.on_click(lambda _: self._arm(link))
-            self.kill = gui.add_button("KILL", color="gray", hint="motors off, latched until Arm (space)")
-            self.kill.on_click(lambda _: link.kill(self.who))
-            self.man = gui.add_button_group("Manoeuvre", options=("Take off", "Land"))
-            self.man.on_click(lambda ev: link.manoeuvre("takeoff" if ev.target.value == "Take off" else "land"))
-            self.release = gui.add_button("Release", visible=False, hint="land and hand the rig to the next")
-            self.release.on_click(lambda _: self.pool.submit(self._release))
+        actions = {"arm": lambda: self._arm(link), "kill": lambda: link.kill(self.who),
+                   "manoeuvre": link.manoeuvre, "release": lambda: self.pool.submit(self._release),
+                   "record": link.record}        # the Operator folder: between the queue and the note
+        self.motors = MotorControls(self.client, tab, (self.queue.order + self.note.order) / 2, actions,
+                                    account=self.account is not None)
 
     def _add_view_recording_replay(self, link: ClientLink) -> None:
         """The camera presets, the plots, the recorder and the replay timeline (shown on a replay)."""
@@ -120,11 +113,6 @@ class ClientConsole:
             cams = gui.add_button_group("Camera", options=tuple(CAMERA_PRESETS))
             cams.on_click(lambda ev: self.set_camera(ev.target.value))
         self.plots = PlotPanel(gui)
-        self.recording = gui.add_folder("Recording", order=5, expand_by_default=False)
-        with self.recording:
-            rec = gui.add_button_group("Session", options=("Record", "Stop"))
-            rec.on_click(lambda ev: link.record(ev.target.value == "Record"))
-            self.rec_md = gui.add_markdown("")
         self.replay_folder = gui.add_folder("Replay", order=-4, visible=False)
         with self.replay_folder:
             play = gui.add_button_group("Playback", options=("Play", "Pause"))
@@ -138,19 +126,17 @@ class ClientConsole:
 
     # --- roles ----------------------------------------------------------------------------
     def apply_role(self, role: Role) -> None:
-        """Show what ``role`` may use: motor controls and the stick only to who flies."""
+        """Give the page what ``role`` uses, and nothing more: motor controls, the recorder, the
+        design buttons, the calibration wizard and the stick only to who flies (KILL to a TA too)."""
         if role == self.role or self.replay:
             return
         self.role = role
         flies = role.flies
         with self.client.atomic():
-            self.operator.visible = role.kills
-            self.arm.visible = self.man.visible = flies
-            self.release.visible = flies and self.account is not None
             self.queue.visible = self.account is not None and not flies
-            self.recording.visible = flies
-            self.tuning.design_buttons.visible = flies
-        self.calibration.set_allowed(flies)       # the operator's (or a TA's holding the lease)
+            self.motors.follow(role)
+            self.tuning.allow_design(flies)
+        self._calibration(flies)                  # the operator's (or a TA's holding the lease)
         if flies and self.stick is None:
             self.stick = PilotStick(self.client, lambda: self.link.kill(self.who))
             self.stick.place()
@@ -159,6 +145,13 @@ class ClientConsole:
             stick.remove()
             stick.place = lambda: None                   # type: ignore[method-assign]  # its camera callback
         log.info("%s is %s%s", self.who, role.name, " (TA)" if role.ta else "")
+
+    def _calibration(self, flies: bool) -> None:
+        if flies and self.calibration is None and not self.link.is_replay:
+            self.calibration = CalibrationPanel(self.client, self.link, self.pool)
+        elif not flies and self.calibration is not None:
+            panel, self.calibration = self.calibration, None
+            panel.remove()
 
     def _queue(self) -> None:
         """Join the queue, or leave it (pool thread)."""
@@ -206,8 +199,7 @@ class ClientConsole:
             return
         self.replay = True
         self.queue.remove()
-        self.operator.remove()
-        self.recording.remove()
+        self.motors.remove()
         if self.stick is not None:
             self.stick.remove()
             self.stick = None
@@ -218,7 +210,7 @@ class ClientConsole:
         self.files = self.ta = None
         self.replay_folder.visible = True
         self.tuning.become_replay()
-        self.calibration.set_allowed(False)
+        self._calibration(False)
 
     def _set(self, key: Any, handle: Any, attr: str, value: Any) -> None:
         if self._shown.get(key) != value:
@@ -262,13 +254,11 @@ class ClientConsole:
                 self.client.add_notification("2 minutes left", "your lease ends soon: land the rig",
                                              color="yellow", auto_close_seconds=15.0)
         armed = bool(self.link.status.get("armed")) and self.link.connected
-        self._set("kill", self.kill, "color", "red" if armed else "gray")
-        self._set("killlabel", self.kill, "label", "KILL (motors on)" if armed else "KILL")
-        self._set("recmd", self.rec_md, "content", self._recorder_text(rs) if self.link.role.flies else "")
+        self.motors.show(armed, lambda: self._recorder_text(rs))
 
     def _recorder_text(self, rs: dict[str, Any]) -> str:
         """The Recording folder's text: the recorder's state and the sessions this user may see
-        (only a page that may record gets it: a hidden folder's text still reaches its page)."""
+        (asked only where the page has the folder: a page that may record)."""
         if not rs:
             return "no recorder on the bus (start one with `helilab record --service`)"
         listed = rs.get("sessions")

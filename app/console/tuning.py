@@ -57,6 +57,7 @@ class TuningPanel:
         self._preview_pending = False
         self._note = ""                # what the draft is, said before the preview's message
         self._loading = True           # widget updates while loading are not edits
+        self.replay = False            # a replay rig: no Design buttons, ever
         self._build_tuning(client.gui)
         self.load_active()
 
@@ -115,7 +116,8 @@ class TuningPanel:
         self._sliders: list = []
         self._weights: list = []
         self._invalid: dict[tuple, str] = {}    # boxes holding an unfinished entry: Apply waits
-        with gui.add_folder("Tuning", order=10):
+        tuning = gui.add_folder("Tuning", order=10)
+        with tuning:
             labels = mode_labels()
             self.mode = gui.add_dropdown("Controller", options=tuple(labels.values()))
             self.mode.on_update(lambda _: self._edit(("mode",), _key(labels, self.mode.value)))
@@ -151,8 +153,8 @@ class TuningPanel:
                 self.poles_full.on_update(lambda _: self._edit_poles("poles_full", self.poles_full.value))
                 self.poles_et = gui.add_text("poles y=(e,λ)", initial_value="", hint="comma-separated; empty: rule")
                 self.poles_et.on_update(lambda _: self._edit_poles("poles_elev_travel", self.poles_et.value))
-            buttons = self.design_buttons = gui.add_button_group("Design", options=("Apply", "Revert", "Reset to report"))
-            buttons.on_click(lambda ev: self.pool.submit(self._button, ev.target.value))
+            self._design_at = (tuning, self.poles_et.order + 0.5)    # the Design buttons: made for who flies
+            self.design_buttons: Any = None
             self.message = gui.add_markdown("")
             self.gains = gui.add_markdown("")
             self.polemap = gui.add_html(pole_map_svg([]))
@@ -163,9 +165,23 @@ class TuningPanel:
                                            title="Predicted unit-step response (linear)", aspect=2.0,
                                            scales={"x": up.Scale(time=False, auto=True)}, legend=up.Legend(show=True))
 
+    def allow_design(self, allowed: bool) -> None:
+        """Make the Design buttons (Apply, Revert, Reset to report) for who flies; remove them
+        for anyone else (a page is sent no control its role cannot use)."""
+        if allowed and self.design_buttons is None and not self.replay:
+            container, order = self._design_at
+            with container:
+                buttons = self.design_buttons = self.client.gui.add_button_group(
+                    "Design", options=("Apply", "Revert", "Reset to report"), order=order)
+            buttons.on_click(lambda ev: self.pool.submit(self._button, ev.target.value))
+        elif not allowed and self.design_buttons is not None:
+            buttons, self.design_buttons = self.design_buttons, None
+            buttons.remove()
+
     def become_replay(self) -> None:
         """A replay rig takes no configuration: the panel shows the recorded one, no Apply."""
-        self.design_buttons.remove()
+        self.replay = True
+        self.allow_design(False)
         self.message.content = "replay: the recorded configuration (a replay takes no changes)"
 
     def _edit(self, path: tuple, value: Any) -> None:

@@ -511,7 +511,7 @@ class RawPage:
         self.set_value(self.find("GuiTextMessage", "Password")["uuid"], password)
         time.sleep(0.2)
         self.set_value(self.find("GuiButtonMessage", "Sign in")["uuid"], True)
-        wait_until(lambda: self.find("GuiButtonMessage", "Arm") is not None, timeout, "the console after sign-in")
+        wait_until(lambda: self.find("GuiButtonMessage", "Sign out") is not None, timeout, "the console after sign-in")
 
     def close(self) -> None:
         self.ws.close()

@@ -1,8 +1,8 @@
 """What a spectator's page receives through a whole session: an operator arms, flies, records,
 stops and lists the recordings, while a student's page (a raw websocket, every message it gets
 kept) watches. It must receive no other user's recording names, anywhere in any message (a
-hidden widget's properties reach the page too), and show only what the console page's roles table
-lists for a spectator."""
+hidden widget's properties reach the page too), no control its role cannot use (not even hidden),
+and show only what the console page's roles table lists for a spectator."""
 
 from __future__ import annotations
 
@@ -24,6 +24,13 @@ SPECTATOR_SEES: dict[str, set[str] | None] = {
     "Recordings": {"Recordings", "Refresh list", "File", "Download"},
 }
 NEVER = {"Arm", "KILL", "Manoeuvre", "Release", "Session", "Design", "Recording", "Teaching assistant"}
+NEVER_SENT = NEVER | {"Operator", "Calibration", "Zero encoders", "Rig file"}   # not even made hidden
+
+
+def made_labels(messages: list[dict]) -> set[str]:
+    """The label of every GUI element any of ``messages`` made, shown or hidden, removed later or not."""
+    return {str(m["props"]["label"]) for m in messages if str(m.get("type", "")).startswith("Gui")
+            and isinstance(m.get("props"), dict) and m["props"].get("label")}
 
 
 def strings(obj: Any) -> Iterator[str]:
@@ -109,6 +116,9 @@ def test_a_spectator_page_gets_no_other_users_recording_and_only_what_its_role_l
             got = list(raw.messages)
         leaked = {n for s in (s for m in got for s in strings(m)) for n in names if n in s}
         assert leaked == set(), f"another user's recording names reached the spectator's page: {sorted(leaked)}"
+        made = made_labels(got)
+        assert made & NEVER_SENT == set(), f"controls the spectator cannot use reached its page: {sorted(made & NEVER_SENT)}"
+        assert {"Join queue", "Camera", "Live plots"} <= made, sorted(made)      # what it may use did
         shown = visible_controls(got)
         assert {sec for sec, _ in shown} <= set(SPECTATOR_SEES), sorted(shown)
         assert {label for _, label in shown} & NEVER == set(), sorted(shown)

@@ -118,11 +118,15 @@ def test_a_forged_arm_from_a_spectator_page_changes_nothing_on_the_bus(short_lab
     raw = RawPage(short_lab.url)
     try:
         raw.sign_in("bob", PASSWORD)
-        arm = raw.find("GuiButtonMessage", "Arm")
-        assert arm is not None                             # made, then hidden for the spectator
+        assert raw.find("GuiButtonMessage", "Arm") is None, "a spectator's page was sent Arm"
+        with raw._lock:
+            got = list(raw.messages)
+        buttons = [m["uuid"] for m in got if m.get("type") == "GuiButtonMessage"
+                   and (m.get("props") or {}).get("label") not in ("Sign out", "Join queue", "Leave queue")]
         t0 = time.monotonic()
-        for _ in range(3):
-            raw.set_value(arm["uuid"], True)
+        for _ in range(3):              # a click on each button it has, and on ids it was never sent
+            for uuid in buttons + ["Arm", "arm", "0" * 32]:
+                raw.set_value(uuid, True)
             time.sleep(0.2)
         time.sleep(2.0)
         assert short_lab.spy.since("cmd/arm", t0) == [], "a spectator's forged Arm reached the bus"
@@ -167,6 +171,7 @@ def test_the_operator_leaving_lands_the_rig_and_the_next_in_the_queue_flies(shor
     raw = RawPage(short_lab.url)
     try:
         raw.sign_in("bob", PASSWORD)
+        wait_until(lambda: raw.find("GuiButtonMessage", "Arm") is not None, 20, "Arm on the operator's forged page")
         t0 = time.monotonic()
         raw.set_value(raw.find("GuiButtonMessage", "Arm")["uuid"], True)
         short_lab.spy.wait("cmd/arm", lambda m: m.get("epoch") == lease(short_lab)["epoch"], t0, 5)
