@@ -95,21 +95,16 @@ def test_no_router_is_a_clear_error_naming_the_endpoint(bus_tier):
 
 def test_up_says_when_the_lab_is_ready_and_stops_everything_on_ctrl_c(bus_tier):
     import signal
-    import time
 
-    from tests.labproc import reserve_port, helilab
+    from tests.labproc import Output, reserve_port, helilab
 
     port = reserve_port()
     up = helilab("up", "--port", str(port), "--listen", f"tcp/127.0.0.1:{reserve_port()}",
                  "--foxglove-port", str(reserve_port()))
-    lines: list[str] = []
-    deadline = time.monotonic() + 90
+    out = Output(up)
+    lines = out.lines
     try:
-        while time.monotonic() < deadline:
-            line = up.stdout.readline()
-            lines.append(line)
-            if "the lab is ready" in line:
-                break
+        out.until(lambda ls: any("the lab is ready" in ln for ln in ls), 90, "the lab is ready")
         assert any(f"open http://127.0.0.1:{port}" in ln for ln in lines), "".join(lines)
         ready = next(ln for ln in lines if "the lab is ready" in ln)      # the first flight as the README has it
         assert ready.index("Join queue") < ready.index("Arm") < ready.index("Take off") < ready.index("stick")
@@ -126,14 +121,13 @@ def test_the_parts_of_up_stop_when_up_itself_is_killed(bus_tier):
     import socket
     import time
 
-    from tests.labproc import reserve_port, helilab, wait_for
+    from tests.labproc import Output, reserve_port, helilab, wait_for
 
     port, router_port = reserve_port(), reserve_port()
     up = helilab("up", "--port", str(port), "--listen", f"tcp/127.0.0.1:{router_port}",
                  "--foxglove-port", str(reserve_port()))
     try:
-        while "the lab is ready" not in up.stdout.readline():
-            assert up.poll() is None
+        Output(up).until(lambda ls: any("the lab is ready" in ln for ln in ls), 90, "the lab is ready")
         up.send_signal(signal.SIGKILL)
         up.wait(10)
 
