@@ -111,18 +111,15 @@ def rest_text(res: dict[str, Any]) -> str:
 
 
 class CalibrationPanel:
-    """One browser's calibration folder; :meth:`set_allowed` shows it (operator, TA) or hides it.
+    """One browser's calibration folder, made for a page whose role calibrates (the operator, a
+    TA holding the lease; never on a replay) and taken off it with :meth:`remove`."""
 
-    ``allowed`` is where it starts: an open lab gives every browser every control; never on a replay.
-    """
-
-    def __init__(self, client: viser.ClientHandle, link: RigLink, pool: ThreadPoolExecutor,
-                 allowed: bool = True) -> None:
+    def __init__(self, client: viser.ClientHandle, link: RigLink, pool: ThreadPoolExecutor) -> None:
         self.client, self.link, self.pool = client, link, pool
         self.closed = False
         self._following = threading.Lock()
         gui = client.gui
-        self.folder = gui.add_folder("Calibration", order=12, expand_by_default=False, visible=False)
+        self.folder = gui.add_folder("Calibration", order=12, expand_by_default=False)
         with self.folder:
             self.current = gui.add_markdown("")
             gui.add_markdown(REST)
@@ -150,20 +147,13 @@ class CalibrationPanel:
             done.on_click(lambda ev: self.pool.submit(self._rig_file, ev.target.value))
             self.message = gui.add_markdown("")
             self.review = gui.add_html("")
-        self.set_allowed(allowed)
+        self.pool.submit(self.ask, {})            # the wizard's state, shown once it answers
 
     def remove(self) -> None:
         """Take the wizard off the page (the role no longer calibrates); a step it follows stops
         being followed."""
         self.closed = True
         self.folder.remove()
-
-    def set_allowed(self, allowed: bool) -> None:
-        """Show the wizard (operator, TA) or hide it (spectators); a replay rig never shows it."""
-        allowed = bool(allowed) and not self.link.is_replay
-        self.folder.visible = allowed
-        if allowed:
-            self.pool.submit(self.ask, {})
 
     # --- requests (on the pool) ---------------------------------------------------------
     def _measure(self, step: str) -> dict[str, Any]:

@@ -30,11 +30,11 @@ class MotorControls:
         self.rec_md: Any = None
         self._made: tuple[bool, bool] = (False, False)      # (kills, flies) the controls were made for
 
-    def follow(self, role: Role | None) -> bool:
-        """Make or remove what ``role`` uses (None: nothing, a replay); True if anything changed."""
+    def follow(self, role: Role | None) -> None:
+        """Make or remove what ``role`` uses (None: nothing, a replay)."""
         want = (bool(role and role.kills), bool(role and role.flies))
         if want == self._made:
-            return False
+            return
         self.remove()
         self._made = want
         kills, flies = want
@@ -42,7 +42,6 @@ class MotorControls:
             self._operator(flies)
         if flies:
             self._recorder()
-        return True
 
     def _operator(self, flies: bool) -> None:
         gui, act = self.client.gui, self.actions
