@@ -4,7 +4,6 @@ run; ``helilab up`` brings back a part killed under it."""
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import os
 import signal
@@ -91,7 +90,7 @@ def _children(pid: int) -> dict[int, str]:
 
 
 def test_helilab_up_starts_a_killed_camera_again_and_leaves_no_zombie(bus_tier):
-    from tests.labproc import Output, helilab, reserve_port, wait_for
+    from tests.labproc import Output, helilab, reserve_port, stop, wait_for
 
     up = helilab("up", "--port", str(reserve_port()), "--listen", f"tcp/127.0.0.1:{reserve_port()}",
                  "--foxglove-port", str(reserve_port()), "--camera", "test", "--camera-port", str(reserve_port()))
@@ -112,12 +111,6 @@ def test_helilab_up_starts_a_killed_camera_again_and_leaves_no_zombie(bus_tier):
         now = _children(up.pid)
         assert not [pid for pid in now if state_of(pid) == "Z"], now
     finally:
-        up.send_signal(signal.SIGINT)
-        try:
-            up.wait(60)
-        except subprocess.TimeoutExpired:
-            up.kill()
-        with contextlib.suppress(AssertionError):
-            out.until(lambda ls: False, 5, "the end")      # the rest of what it said
-    said = out.text()
+        rest = stop(up, timeout=60)
+    said = out.text() + rest
     assert up.returncode == 0 and "Traceback" not in said, said[max(0, said.find("Traceback") - 2000):][:5000]
