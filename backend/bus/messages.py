@@ -12,11 +12,12 @@ from __future__ import annotations
 
 import json
 import math
-from typing import Any
-
-import zenoh
+from typing import TYPE_CHECKING, Any
 
 from backend.errors import LabError
+
+if TYPE_CHECKING:                # the loop process imports this module and never loads Zenoh
+    import zenoh
 
 SCHEMA_VERSION = 1
 MAX_QUERY_BYTES = 65536
@@ -32,6 +33,8 @@ class MessageError(LabError, ValueError):
 
 def encoding(kind: str, name: str) -> zenoh.Encoding:
     """The versioned encoding of a message, e.g. ``encoding("json", "Joystick")``."""
+    import zenoh
+
     base = {"json": zenoh.Encoding.APPLICATION_JSON, "cdr": zenoh.Encoding.APPLICATION_CDR,
             "bin": zenoh.Encoding.APPLICATION_OCTET_STREAM}[kind]
     return base.with_schema(f"helilab/msg/{name}.v{SCHEMA_VERSION}")

@@ -12,8 +12,6 @@ import struct
 from dataclasses import dataclass
 from typing import Any, Sequence
 
-import zenoh
-
 from backend.bus.messages import MessageError, encoding
 from backend.control.config import ESTIMATORS
 from backend.control.modes import WIRE_NAMES
@@ -81,7 +79,15 @@ for _f in FIELDS:
     _SLICES[_f.name] = slice(_at, _at + _f.size)
     _at += _f.size
 COLUMNS: tuple[str, ...] = tuple(c for f in FIELDS for c in f.columns())
-TELEMETRY_ENCODING: zenoh.Encoding = encoding("cdr", "Telemetry")
+
+
+def __getattr__(name: str) -> Any:
+    """``TELEMETRY_ENCODING``, made when first asked for: the loop process packs telemetry and
+    never loads Zenoh."""
+    if name == "TELEMETRY_ENCODING":
+        value = globals()[name] = encoding("cdr", "Telemetry")
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 @dataclass(frozen=True)

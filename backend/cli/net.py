@@ -7,6 +7,7 @@ import logging
 import os
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 from backend.bus.session import DEFAULT_ENDPOINT, open_session
@@ -56,6 +57,8 @@ def cmd_backend(args: argparse.Namespace) -> int:
     spec, mvar = backend_spec(args.rig, args.config, plant, args.mode, args.listen, args.connect,
                               args.rate, args.spin, args.seed, args.rt, args.log_level,
                               credentials(args, "backend"), args.leases, args.sim_truth, lease_secret(args))
+    if args.cpu is not None:
+        spec = replace(spec, cpu=args.cpu)
     return run_backend(spec, mvar)
 
 
@@ -266,6 +269,8 @@ def _add_backend(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--rate", type=float, default=None, help="loop rate in Hz (default: the config's, 500)")
     p.add_argument("--spin", action="store_true", help="spin-wait before each deadline (real hardware)")
     p.add_argument("--rt", action="store_true", help="ask for real-time scheduling for the loop process")
+    p.add_argument("--cpu", type=int, default=None, metavar="N",
+                   help="pin the loop process to CPU N (the other processes stay off it only if told so)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--sim-truth", default=None, metavar="FILE",
                    help="a rig file the simulated plant flies instead of --rig's (a rig whose file is off; "

@@ -58,6 +58,22 @@ REST_BAND = np.radians(3.0)      # "at rest on the table": elevation within this
 REST_RATE = np.radians(3.0)      # ... and every rate (pitch, elevation, travel) below this [rad/s]
 
 
+class EpochCheck:
+    """The lease as the loop process sees it: the epoch in force, read from the service's
+    shared memory (the service checked each command's key against it before passing it on)."""
+
+    def __init__(self, epoch: Callable[[], int]) -> None:
+        self._epoch = epoch
+
+    def refusal(self, epoch: Any, key: Any = None) -> str:
+        cur = self._epoch()
+        if cur < 0:
+            return "no lease was heard yet"
+        if epoch != cur:
+            return f"it carries epoch {str(epoch)[:20]}, the rig's lease is {cur}"
+        return ""
+
+
 class LoopBus(Protocol):
     """What the loop publishes; the Zenoh implementation lives in :mod:`backend.runtime.process`."""
 
@@ -122,7 +138,7 @@ class RealtimeLoop:
                  stall_s: float | None = 0.05) -> None:
         self.plant, self.pipe, self.bus, self.dt = plant, pipeline, bus, dt
         self.commands = commands or CommandState()
-        self.inbox: collections.deque[Command | Rejected] = collections.deque()
+        self.inbox: collections.deque[Command | Rejected | tuple[Rejected, int]] = collections.deque()
         self.spin_s, self.clock, self.sleep, self.control = spin_s, clock, sleep, control
         self.stall_s = stall_s if stall_s is not None else float("inf")
         self.limits = SoftLimits.of(plant.params)
@@ -134,8 +150,9 @@ class RealtimeLoop:
         self._pending: dict[str, tuple[int, str, str]] = {}   # kind -> (count, last error, code) unpublished
         # the lease the rig obeys (helilab access): None where leases are not enforced; every
         # command but kill must then carry the current lease's epoch and key (its subscriber
-        # makes the key once per epoch: the tick only compares)
-        self.lease: LeaseCheck | None = None
+        # makes the key once per epoch: the tick only compares). In the loop process the
+        # service checked the key: the loop compares the epoch (:class:`EpochCheck`)
+        self.lease: LeaseCheck | EpochCheck | None = None
         self._last_rejected_event: dict[str, float] = {}
         self.seq = 0
         self.stop_requested = False
@@ -146,33 +163,39 @@ class RealtimeLoop:
         self.last_error = ""
         self._deadline: float | None = None      # clock time the current tick was due (run sets it)
         self.manoeuvres = Manoeuvres(plant.params)
-        # the bus's queue of commands, if it keeps one: called with (submit, budget) each tick
+        # where commands come from, if they queue somewhere (the service's ring): called with
+        # (accept, budget) each tick; it hands at most ``budget`` to :meth:`accept`
         self.command_source: Callable[[Callable[..., None], int], None] | None = None
 
     # --- commands ---------------------------------------------------------------------
     def submit(self, kind: str, payload: bytes | None, source: str = "", key: str = "", size: int = 0) -> None:
         """Parse a command and queue it (any thread; bounded work, never raises).
 
-        ``payload`` None: a payload of ``size`` bytes too large to be read at all.
+        ``payload`` None: a payload of ``size`` bytes too large to be read at all. The loop
+        process never calls it: its service parses (:mod:`backend.runtime.intake`).
         """
         if payload is None:
             cmd: Command | Rejected = Rejected(kind[:40], f"{kind[:40]}: payload of {size} bytes exceeds "
                                                f"{MAX_COMMAND_BYTES}")
         else:
             cmd = parse_command(kind, payload, REFERENCE_RANGES, source)
+        self.accept(cmd, key or f"cmd/{kind[:40]}")
+
+    def accept(self, cmd: Command | Rejected, key: str = "", count: int = 1) -> None:
+        """Queue a parsed command, or count ``count`` rejections of it on ``key`` (never raises)."""
         if isinstance(cmd, Rejected):
-            self.drops.drop(key or f"cmd/{kind[:40]}", cmd.error)
+            self.drops.add(key or f"cmd/{cmd.kind}", cmd.error, count)
         elif cmd.kind == "kill":
             self.kill_requested = True
-        if len(self.inbox) < MAX_INBOX or cmd.kind == "kill":
-            self.inbox.append(cmd)
+        if len(self.inbox) < MAX_INBOX or (isinstance(cmd, Command) and cmd.kind == "kill"):
+            self.inbox.append(cmd if count == 1 or isinstance(cmd, Command) else (cmd, count))
         else:
-            self.drops.drop(key or f"cmd/{kind[:40]}", "inbox full")
+            self.drops.drop(key or f"cmd/{cmd.kind}", "inbox full")
 
     def _drain(self, now: float) -> None:
         if self.command_source is not None:
             try:
-                self.command_source(self.submit, COMMANDS_PER_TICK)
+                self.command_source(self.accept, COMMANDS_PER_TICK)
             except Exception as exc:     # the bus failing to hand over commands: counted, flying on
                 self._reject("bus", f"commands: {type(exc).__name__}: {str(exc)[:120]}")
         if self.kill_requested:
@@ -181,6 +204,9 @@ class RealtimeLoop:
         while self.inbox:
             cmd = self.inbox.popleft()
             try:
+                if isinstance(cmd, tuple):           # rejections that arrived counted
+                    self._reject(cmd[0].kind, cmd[0].error, cmd[0].code, cmd[1])
+                    continue
                 self._apply(cmd, now)
             except Exception as exc:   # whatever a command does, the loop flies on
                 self._reject(cmd.kind, f"{cmd.kind}: {type(exc).__name__}: {str(exc)[:120]}")
@@ -210,11 +236,11 @@ class RealtimeLoop:
             self.pipe.latch(F_KILLED)
             self.bus.event({"event": "killed", "seq": self.seq})
 
-    def _reject(self, kind: str, error: str, code: str = "malformed") -> None:
+    def _reject(self, kind: str, error: str, code: str = "malformed", count: int = 1) -> None:
         self.last_error = error
-        self.rejected[kind] = self.rejected.get(kind, 0) + 1
+        self.rejected[kind] = self.rejected.get(kind, 0) + count
         n, _, _ = self._pending.get(kind, (0, "", ""))
-        self._pending[kind] = (n + 1, error, code)
+        self._pending[kind] = (n + count, error, code)
 
     def _publish_rejections(self, now: float) -> None:
         for kind in list(self._pending):
@@ -349,6 +375,9 @@ class RealtimeLoop:
         plant_drops = getattr(self.plant, "drops", None)
         if plant_drops is not None:
             drops.update(plant_drops.snapshot())
+        lost = getattr(self.command_source, "snapshot", None)      # what the shared memory's rings lost
+        if lost is not None:
+            drops.update(lost())
         return {**self.stats.summary(self.dt, elapsed), "drops": {_short(k): n for k, n in drops.items()},
                 "rejected": dict(self.rejected)}
 

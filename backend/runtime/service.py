@@ -41,7 +41,10 @@ from backend.control.config import ConfigError, LabConfig
 from backend.control.designs import DesignCache, LabDesign, design_lab
 from backend.control.predict import step_responses
 from backend.runtime.calibration import Calibrator
+from backend.runtime.intake import CommandIntake
+from backend.runtime.outbox import Outbox
 from backend.runtime.process import loop_main
+from backend.runtime.shm import Block
 from backend.runtime.spec import LoopSpec
 from plant.params import HeliParams
 
@@ -220,18 +223,17 @@ def serve_config(session: zenoh.Session, k: keys.RigKeys, service: ConfigService
 
 
 def run_backend(spec: LoopSpec, measurement_var: Any, stop: threading.Event | None = None) -> int:
-    """Start the loop process and serve configuration until SIGINT/SIGTERM or ``stop``."""
+    """Start the loop process and serve configuration until SIGINT/SIGTERM or ``stop``.
+
+    The service owns the loop's shared memory: it takes in the commands (:class:`CommandIntake`),
+    drains what the loop publishes onto the bus (:class:`Outbox`) and holds the rig's ``alive``
+    token while the loop runs.
+    """
     stop = stop or threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    ctx = mp.get_context("spawn")
-    parent, child = ctx.Pipe()
-    proc = ctx.Process(target=loop_main, args=(replace(spec), child), name=f"helilab-loop-{spec.rig}")
-    proc.start()
-    if not parent.poll(LOOP_START_S):
-        proc.terminate()
-        raise RuntimeError("the loop process did not start")
-    priority = parent.recv()[1]
+    block = Block.create(spec.rig)
+    proc, parent, priority = start_loop(replace(spec, shm_path=str(block.path)), block)
     with open_session(spec.mode, spec.listen, spec.connect, spec.auth) as session:
         k = keys.RigKeys(spec.rig)
         changed = session.declare_publisher(k.config_changed, encoding=encoding("json", "ConfigChanged"))
@@ -239,13 +241,16 @@ def run_backend(spec: LoopSpec, measurement_var: Any, stop: threading.Event | No
         queryables = serve_config(session, k, service)
         events = session.declare_publisher(k.event, encoding=encoding("json", "Event"))
         calibrator = Calibrator(service, spec.rig_file, lambda obj: events.put(to_json(obj)))
-        tel_sub = session.declare_subscriber(k.telemetry, lambda s: calibrator.on_telemetry(s.payload.to_bytes()))
         queryables += (serve(session, k.calibration, calibrator.answer, "calibration", CALIBRATION_ENCODING),)
+        intake = CommandIntake(block, k, LeaseCheck(spec.lease_secret, spec.rig) if spec.leases else None)
+        service.lease = intake.lease
+        outbox = Outbox(block, session, k, calibrator.on_telemetry, intake.flush).start()
         lease_sub = None
         if spec.leases:                      # the key of each epoch made once, as it is heard
-            check = service.lease = LeaseCheck(spec.lease_secret, spec.rig)
             lease_sub = session.declare_subscriber(k.key(LEASE_KEY_SUFFIX),
-                                                   lambda s: check.heard(s.payload.to_bytes()[:65536]))
+                                                   lambda s: intake.heard_lease(s.payload.to_bytes()[:65536]))
+        intake.attach(session)
+        token = session.liveliness().declare_token(k.alive)
         log.info("rig %r flying at %g Hz on the %s plant, scheduling %s", spec.rig,
                  spec.design.config.rate_hz, spec.plant, priority)
         try:
@@ -253,14 +258,42 @@ def run_backend(spec: LoopSpec, measurement_var: Any, stop: threading.Event | No
                 stop.wait(0.2)
                 calibrator.tick()
         finally:
+            token.undeclare()
+            intake.close()
             for q in queryables:
                 q.undeclare()
-            tel_sub.undeclare()
             if lease_sub is not None:
                 lease_sub.undeclare()
-            if proc.is_alive():
-                proc.terminate()          # SIGTERM: the loop writes 0 V and stops cleanly
-                proc.join(5.0)
-            if proc.is_alive():
-                proc.kill()
+            stop_loop(proc)
+            outbox.stop()                     # what the loop published last (its stopped status) too
     return 0 if proc.exitcode in (0, -signal.SIGTERM, None) else 1
+
+
+def start_loop(spec: LoopSpec, block: Block) -> tuple[Any, Any, str]:
+    """The loop process, started on ``block`` (removed from the file system once the loop has
+    mapped it, so that a crash leaves nothing behind): (process, its connection, its priority)."""
+    ctx = mp.get_context("spawn")
+    parent, child = ctx.Pipe()
+    proc = ctx.Process(target=loop_main, args=(spec, child), name=f"helilab-loop-{spec.rig}")
+    try:
+        proc.start()
+        child.close()             # the loop's end is the loop's: its death closes the connection
+        if not parent.poll(LOOP_START_S):
+            proc.terminate()
+            raise RuntimeError("the loop process did not start")
+        started = parent.recv()
+    except EOFError:
+        proc.join(5.0)
+        raise RuntimeError(f"the loop process failed as it started (exit code {proc.exitcode}): "
+                           "its log says why") from None
+    finally:
+        block.unlink()
+    return proc, parent, started[1]
+
+
+def stop_loop(proc: Any) -> None:
+    if proc.is_alive():
+        proc.terminate()          # SIGTERM: the loop writes 0 V and stops cleanly
+        proc.join(5.0)
+    if proc.is_alive():
+        proc.kill()

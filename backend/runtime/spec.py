@@ -35,6 +35,8 @@ class LoopSpec:
     leases: bool = False          # obey the lease authority: writes must carry the lease's epoch and key
     lease_secret: str = field(default="", repr=False)   # the lab file's: it makes each lease's key
     rig_file: str = ""            # the rig file the design was read from (a calibration writes it)
+    shm_path: str = ""            # the service's shared memory (backend.runtime.shm), set when it starts the loop
+    cpu: int | None = None        # the CPU the loop process is pinned to, if any
 
 
 def backend_spec(rig: str, config: str | None, plant: str, mode: str, listen: list[str], connect: list[str],

@@ -21,9 +21,13 @@ class DropCounter:
         self._lock = threading.Lock()
 
     def drop(self, key: str, why: object) -> None:
+        self.add(key, why, 1)
+
+    def add(self, key: str, why: object, count: int) -> None:
+        """``count`` payloads dropped on ``key`` (counted elsewhere, reported here)."""
         now = time.monotonic()
         with self._lock:
-            n = self.counts[key] = self.counts.get(key, 0) + 1
+            n = self.counts[key] = self.counts.get(key, 0) + count
             due = now - self._last.get(key, -1e9) >= self.every_s
             if due:
                 self._last[key] = now

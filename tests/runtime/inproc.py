@@ -2,9 +2,11 @@
 
 :class:`InprocLoop` runs :class:`RealtimeLoop` in a thread: time moves only when the loop sleeps
 (one period a tick, no overruns unless a test stalls it), so its rules (latches, aggregation,
-budgets, deadman) are judged in the loop's time, never the machine's. Its bus is the backend's
-:class:`ZenohLoopBus` on an in-process Zenoh peer, and a client session in the same process
-talks to it as the console does (no router, no other process); with ``service`` the
+budgets, deadman) are judged in the loop's time, never the machine's. It is wired as in
+``helilab backend``, in one process: the loop reads its commands from a shared-memory block and
+writes into it (:mod:`backend.runtime.link`); the service's :class:`CommandIntake` and
+:class:`Outbox` link that block to an in-process Zenoh peer, and a client session in the same
+process talks to it as the console does (no router, no other process); with ``service`` the
 configuration service answers the rig's queryables as ``helilab backend`` does.
 """
 
@@ -25,9 +27,12 @@ from backend.bus.messages import to_json
 from backend.bus.telemetry import unpack_telemetry
 from backend.control.pipeline import Pipeline
 from backend.control.safety import CommandState
+from backend.runtime.intake import CommandIntake
+from backend.runtime.link import RingBus, RingCommands
 from backend.runtime.loop import RealtimeLoop
-from backend.runtime.process import ZenohLoopBus
+from backend.runtime.outbox import Outbox
 from backend.runtime.service import ConfigService, serve_config
+from backend.runtime.shm import Block
 from plant.io.sim_plant import SimPlant
 from plant.sim.simulator import SimConfig
 from tests.labproc import pair
@@ -53,11 +58,11 @@ def wait_for(cond: Callable[[], Any], timeout: float = 20.0, what: str | Callabl
         time.sleep(0.01)
 
 
-class RecordingBus(ZenohLoopBus):
-    """The backend's bus, also keeping what the loop published (telemetry with its loop time)."""
+class RecordingBus(RingBus):
+    """The loop's bus (its out ring), also keeping what the loop published (telemetry with its loop time)."""
 
-    def __init__(self, session: Any, rig_keys: keys.RigKeys, clock: Callable[[], float]) -> None:
-        super().__init__(session, rig_keys)
+    def __init__(self, block: Block, clock: Callable[[], float]) -> None:
+        super().__init__(block)
         self.clock = clock
         self.telemetry_log: list[tuple[float, Any]] = []
         self.status_log: list[dict] = []
@@ -99,7 +104,10 @@ class InprocLoop:
         self._running.set()
         self._paused = threading.Event()
         self._jump = 0.0
-        self.bus = RecordingBus(peer, self.keys, self.clock)
+        self.block = Block.in_memory()
+        self.bus = RecordingBus(self.block, self.clock)
+        self.intake = CommandIntake(self.block, self.keys)
+        self.outbox = Outbox(self.block, peer, self.keys, before=self.intake.flush).start()
         plant = plant if plant is not None else SimPlant(design.params, design.dt, SimConfig())
         self.writes: list[tuple[float, tuple[float, float], int]] = []    # (loop time, volts, seq)
         write = plant.write
@@ -112,7 +120,8 @@ class InprocLoop:
             self._queryables = list(serve_config(peer, self.keys, self.service))
         self.loop = RealtimeLoop(plant, Pipeline(design), self.bus, design.dt, CommandState(0.5), spin_s=0.0,
                                  clock=self.clock, sleep=self._sleep, control=control, stall_s=stall_s)
-        self.bus.attach(self.loop)
+        self.loop.command_source = RingCommands(self.block, self.loop.drops)
+        self.intake.attach(peer)
         self.thread = threading.Thread(target=self.loop.run, name=f"loop-{self.rig}", daemon=True)
         self.thread.start()
 
@@ -177,11 +186,8 @@ class InprocLoop:
         self.thread.join(20)
         for q in self._queryables:
             q.undeclare()
-        for sub in (self.bus._sub, self.bus._kill_sub):
-            if sub is not None:
-                sub.undeclare()
-        for pub in (self.bus._tel, self.bus._status, self.bus._health, self.bus._event):
-            pub.undeclare()
+        self.intake.close()
+        self.outbox.stop()
 
 
 def ticking(lp: InprocLoop, ticks: int = 20, timeout: float = 20.0) -> None:

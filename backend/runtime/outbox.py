@@ -1,0 +1,91 @@
+"""The service's side of the loop's out ring: what the loop published, put on the bus.
+
+A thread drains the ring every :data:`DRAIN_S` and puts each record on its key (telemetry,
+status, health, event); the calibrator gets every telemetry sample from here, not through the
+bus. Before each drain it hands the intake's counted rejections to the loop
+(:meth:`~backend.runtime.intake.CommandIntake.flush`). The loop never waits for it: when the
+service is slow the ring fills and the loop counts what it drops.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from typing import Any, Callable
+
+import zenoh
+
+from backend.bus import keys
+from backend.bus.messages import encoding
+from backend.bus.telemetry import TELEMETRY_ENCODING
+from backend.runtime.records import EVENT, HEALTH, STATUS, TELEMETRY
+from backend.runtime.shm import Block
+
+log = logging.getLogger(__name__)
+DRAIN_S = 0.005            # a telemetry sample reaches the bus at most this much later
+PER_DRAIN = 4096           # records taken at most in one drain
+
+
+class Outbox:
+    """Drains ``block``'s out ring onto ``session`` on its own thread (:meth:`start`, :meth:`stop`)."""
+
+    def __init__(self, block: Block, session: zenoh.Session, rig_keys: keys.RigKeys,
+                 on_telemetry: Callable[[bytes], None] | None = None,
+                 before: Callable[[], None] | None = None, drain_s: float = DRAIN_S) -> None:
+        drop = zenoh.CongestionControl.DROP
+        k = rig_keys
+        self.block, self.on_telemetry, self.before, self.drain_s = block, on_telemetry, before, drain_s
+        self._pubs: dict[int, Any] = {
+            TELEMETRY: session.declare_publisher(k.telemetry, encoding=TELEMETRY_ENCODING,
+                                                 congestion_control=drop, express=False),
+            STATUS: session.declare_publisher(k.status, encoding=encoding("json", "Status")),
+            HEALTH: session.declare_publisher(k.health, encoding=encoding("json", "Health")),
+            EVENT: session.declare_publisher(k.event, encoding=encoding("json", "Event")),
+        }
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name=f"outbox-{k.rig}", daemon=True)
+        self.published = 0
+        self.failures = 0
+
+    def start(self) -> "Outbox":
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        """Drain what is left, stop the thread, undeclare the publishers."""
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(5.0)
+        self.drain()
+        for pub in self._pubs.values():
+            pub.undeclare()
+
+    def drain(self) -> int:
+        """Put everything waiting in the ring; how many records."""
+        if self.before is not None:
+            self.before()
+        records = self.block.out.take(PER_DRAIN)
+        for kind, data in records:
+            pub = self._pubs.get(kind)
+            if pub is None:
+                continue
+            pub.put(data)
+            if kind == TELEMETRY and self.on_telemetry is not None:
+                try:
+                    self.on_telemetry(data)
+                except Exception:      # the calibrator's bug must not cost the bus its records
+                    self.failures += 1
+                    if self.failures == 1:
+                        log.exception("the telemetry consumer failed (logged once; counted after)")
+        self.published += len(records)
+        return len(records)
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                n = self.drain()
+            except Exception:          # a bus that fails now and then: logged, drained again
+                log.exception("the outbox failed to publish the loop's records")
+                n = 0
+            if n < PER_DRAIN:
+                self._stop.wait(self.drain_s)
