@@ -66,6 +66,7 @@ class Ring:
         self._n_in = self._word(24)         # records written (the writer's sequence)
         self._n_out = self._word(32)        # records read (the reader's)
         self.corrupt = 0                    # records the reader could not make sense of
+        self._resync = False
 
     def _word(self, at: int) -> int:
         return _W.unpack_from(self.buf, self.hdr + at)[0]
@@ -113,9 +114,12 @@ class Ring:
                 continue
             if n > self.cap - pos - _REC.size:          # nonsense: skip everything written so far
                 self.corrupt += 1
+                self._resync = True                     # and take the next record's number as it is
                 head = tail
                 break
-            if seq != self._n_out & 0xFFFF:             # its header is not visible yet: next time
+            if self._resync:
+                self._n_out, self._resync = seq, False
+            elif seq != self._n_out & 0xFFFF:           # its header is not visible yet: next time
                 break
             at = self.data + pos + _REC.size
             out.append((kind, bytes(self.buf[at:at + n])))

@@ -7,15 +7,17 @@ judged in this process against the backend's own bus objects (:mod:`tests.runtim
 """
 
 import math
+import os
 import signal
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from backend.bus import keys
 from backend.control.faults import F_DEADMAN, F_KILLED, F_PLANT_TIMEOUT
-from plant.io.codec import pack_volts
+from plant.io.codec import pack_volts, unpack_volts
 from tests.labproc import Lab
 from tests.runtime.inproc import ticking, wait_for
 
@@ -42,6 +44,50 @@ def until_latest(c, cond, timeout: float = 3.0) -> None:
 def arm_and_wait(c):
     c.put(keys.RigKeys(RIG).arm, {})
     until_latest(c, lambda tm: tm.armed)
+
+
+def loop_process(backend_pid: int) -> int:
+    """The pid of the backend's loop process (its one child started by multiprocessing)."""
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+            cmdline = (stat.parent / "cmdline").read_bytes()
+        except OSError:
+            continue
+        if int(fields[1]) == backend_pid and b"multiprocessing" in cmdline:
+            return int(stat.parent.name)
+    raise AssertionError(f"backend {backend_pid} has no loop process")
+
+
+def tcp_sockets(pid: int) -> set[str]:
+    """The TCP sockets among ``pid``'s open files (inodes found in the kernel's TCP tables)."""
+    mine = set()
+    for fd in Path(f"/proc/{pid}/fd").iterdir():
+        try:
+            target = os.readlink(fd)
+        except OSError:
+            continue
+        if target.startswith("socket:["):
+            mine.add(target[8:-1])
+    tcp = set()
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        with open(table) as f:
+            next(f)
+            tcp |= {line.split()[9] for line in f}
+    return mine & tcp
+
+
+def test_the_loop_process_holds_no_bus_connection(lab):
+    """The loop process has neither a Zenoh session nor Zenoh loaded; its service has both, and
+    everything the loop publishes still reaches the bus."""
+    service = lab.backend.pid
+    loop = loop_process(service)
+    assert b"zenoh" not in Path(f"/proc/{loop}/maps").read_bytes()
+    assert tcp_sockets(loop) == set()
+    assert b"zenoh" in Path(f"/proc/{service}/maps").read_bytes() and tcp_sockets(service)
+    n0 = len(lab.client.telemetry)
+    time.sleep(0.5)
+    assert len(lab.client.telemetry) > n0 + 100 and lab.client.status and lab.client.health
 
 
 def test_telemetry_streams_at_the_loop_rate(lab):
@@ -209,3 +255,28 @@ def test_plant_process_killed_puts_the_backend_at_zero_volts(plant_lab):
     assert faulted, "no plant timeout seen"
     assert faulted[0] - t_kill < 0.05 + 0.1      # the 50 ms timeout plus bus slack
     assert all(tm.u == (0.0, 0.0) for t, tm in after if t > faulted[0])
+
+
+def test_the_service_killed_stops_the_loop_at_zero_volts(bus_tier):
+    """The service dies (SIGKILL, no clean-up): its end of the control pipe closes, and the loop
+    process, flying on its own, puts 0 V on the motors and stops."""
+    lab = Lab("zenoh")
+    try:
+        c = lab.client
+        volts: list[tuple[float, float]] = []
+        sub = c.session.declare_subscriber(keys.RigKeys(RIG).io_volts,
+                                           lambda s: volts.append(unpack_volts(s.payload.to_bytes())[1:]))
+        arm_and_wait(c)
+        c.hold(keys.RigKeys(RIG).reference, {"edot_c": 0.3}, 1.0)
+        assert any(v != 0.0 for v in c.latest().u)
+        loop = loop_process(lab.backend.pid)
+        lab.backend.send_signal(signal.SIGKILL)
+        deadline = time.monotonic() + 10
+        while Path(f"/proc/{loop}").exists() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(0.3)
+        sub.undeclare()
+        assert not Path(f"/proc/{loop}").exists(), "the loop process outlived its service"
+        assert volts and volts[-1] == (0.0, 0.0) and any(v != (0.0, 0.0) for v in volts)
+    finally:
+        lab.close()
