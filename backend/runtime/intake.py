@@ -1,16 +1,19 @@
 """The rig's commands, taken in by the service so that the loop process never sees a payload.
 
-Every ``cmd/*`` sample is handled on a Zenoh thread of the service: its size checked before it
-is copied, parsed with bounds (:func:`~backend.bus.commands.parse_command`), its lease key
-checked where leases are enforced, its sender held to :data:`RATE_HZ`, and only then written into
-the loop's command ring as a record the loop unpacks (:mod:`backend.runtime.records`). A kill
-(``cmd/kill``, whatever its payload) bumps the block's kill count, which the loop reads first
-every tick: no flood can delay it. Rejections and drops are counted here and handed to the
-loop aggregated by :meth:`CommandIntake.flush`, so the loop's ``rejected`` events and its
-health count them as before.
+Each command key (``cmd/joystick``, ``cmd/reference``, ``cmd/arm``, ``cmd/manoeuvre``) queues in a
+Zenoh ring of its own (:data:`QUEUE`): under a flood the oldest go, no Python runs for them, and a
+flood on one key never drowns another. :meth:`CommandIntake.pump`, on the service's outbox
+thread, takes at most :data:`PER_PUMP` of each key per pump and handles each: its size checked
+before it is copied, parsed with bounds (:func:`~backend.bus.commands.parse_command`), its lease
+key checked where leases are enforced, its sender held to :data:`RATE_HZ`, and only then written
+into the loop's command ring as a record the loop unpacks (:mod:`backend.runtime.records`).
+Any other ``cmd/*`` key is refused as an unknown command. A kill (``cmd/kill``, whatever its
+payload) is a callback of its own that bumps the block's kill count, which the loop reads first
+every tick: no flood can delay it. Rejections and drops are counted here and handed to the loop
+aggregated, so its ``rejected`` events and its health count them.
 
 Every writer of the ring and the block's words holds :attr:`CommandIntake.lock`: the ring has
-one writer, whichever Zenoh thread is writing.
+one writer, whichever thread is writing.
 """
 
 from __future__ import annotations
@@ -27,6 +30,9 @@ from backend.runtime.records import COMMAND, DROPPED, REJECTED, pack_command, pa
 from backend.runtime.shm import Block
 
 log = logging.getLogger(__name__)
+QUEUE = 64                 # samples each command key queues in Zenoh between two pumps
+PER_PUMP = {"joystick": 8, "reference": 8, "arm": 4, "manoeuvre": 4}   # taken at most a pump, by key
+OTHER_PER_PUMP = 8         # samples of other cmd/* keys looked at a pump (unknown commands)
 RATE_HZ = 1000.0           # commands a second one sender may send (a console sends about 50)
 BURST = 200                # ... and in one burst
 MAX_SENDERS = 512          # senders remembered for their rate; beyond, the quietest are forgotten
@@ -60,25 +66,53 @@ class CommandIntake:
         self._rejected: dict[str, list[Any]] = {}     # kind -> [count, code, key, last error]
         self._dropped: dict[str, list[Any]] = {}      # key -> [count, why]
         self._subs: list[Any] = []
+        self._queues: dict[str, Any] = {}
+        self._other: Any = None
+        self._pumping = threading.Lock()               # pump and close: never at once
         self.passed = 0                               # commands written into the ring
+        self.pumps = 0
 
     def attach(self, session: Any) -> None:
-        """Subscribe to ``cmd/*`` and ``cmd/kill`` on ``session`` (the service's)."""
-        from plant.io.zenoh_plant import source_of
+        """Subscribe to the command keys and ``cmd/kill`` on ``session`` (the service's)."""
+        import zenoh
 
-        def on_command(sample: Any) -> None:        # a Zenoh thread
-            key = str(sample.key_expr)
-            n = len(sample.payload)
-            data = sample.payload.to_bytes() if n <= MAX_COMMAND_BYTES else None   # never copy a flood
-            self.take(key.rsplit("/", 1)[-1], data, source_of(sample), keys.suffix(key), n)
-
-        self._subs = [session.declare_subscriber(self.keys.commands, on_command),
+        self._queues = {kind: session.declare_subscriber(getattr(self.keys, kind), zenoh.handlers.RingChannel(QUEUE))
+                        for kind in PER_PUMP}
+        self._other = session.declare_subscriber(self.keys.commands, zenoh.handlers.RingChannel(QUEUE))
+        self._subs = [*self._queues.values(), self._other,
                       session.declare_subscriber(self.keys.kill, lambda sample: self.kill())]
 
+    def pump(self) -> None:
+        """Handle what queued since the last pump (at most :data:`PER_PUMP` a key), then :meth:`flush`."""
+        with self._pumping:
+            self.pumps += 1
+            for kind, queue in self._queues.items():
+                for _ in range(PER_PUMP[kind]):
+                    sample = queue.try_recv()
+                    if sample is None:
+                        break
+                    self._sample(sample)
+            for _ in range(OTHER_PER_PUMP if self._other is not None else 0):
+                sample = self._other.try_recv()
+                if sample is None:
+                    break
+                if str(sample.key_expr).rsplit("/", 1)[-1] not in (*PER_PUMP, "kill"):
+                    self._sample(sample)
+        self.flush()
+
+    def _sample(self, sample: Any) -> None:
+        from plant.io.zenoh_plant import source_of
+
+        key = str(sample.key_expr)
+        n = len(sample.payload)
+        data = sample.payload.to_bytes() if n <= MAX_COMMAND_BYTES else None   # never copy a flood
+        self.take(key.rsplit("/", 1)[-1], data, source_of(sample), keys.suffix(key), n)
+
     def close(self) -> None:
-        for sub in self._subs:
-            sub.undeclare()
-        self._subs = []
+        with self._pumping:
+            for sub in self._subs:
+                sub.undeclare()
+            self._subs, self._queues, self._other = [], {}, None
 
     def heard_lease(self, data: bytes) -> None:
         """An ``access/lease`` message: the check's key for a new epoch, the epoch for the loop."""

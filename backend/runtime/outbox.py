@@ -2,8 +2,8 @@
 
 A thread drains the ring every :data:`DRAIN_S` and puts each record on its key (telemetry,
 status, health, event); the calibrator gets every telemetry sample from here, not through the
-bus. Before each drain it hands the intake's counted rejections to the loop
-(:meth:`~backend.runtime.intake.CommandIntake.flush`). The loop never waits for it: when the
+bus. Before each drain it pumps the commands that queued into the loop's command ring
+(:meth:`~backend.runtime.intake.CommandIntake.pump`): one thread, one wake-up, for both ways. The loop never waits for it: when the
 service is slow the ring fills and the loop counts what it drops.
 """
 

@@ -244,7 +244,7 @@ def run_backend(spec: LoopSpec, measurement_var: Any, stop: threading.Event | No
         queryables += (serve(session, k.calibration, calibrator.answer, "calibration", CALIBRATION_ENCODING),)
         intake = CommandIntake(block, k, LeaseCheck(spec.lease_secret, spec.rig) if spec.leases else None)
         service.lease = intake.lease
-        outbox = Outbox(block, session, k, calibrator.on_telemetry, intake.flush).start()
+        outbox = Outbox(block, session, k, calibrator.on_telemetry, intake.pump).start()
         lease_sub = None
         if spec.leases:                      # the key of each epoch made once, as it is heard
             lease_sub = session.declare_subscriber(k.key(LEASE_KEY_SUFFIX),
@@ -259,13 +259,13 @@ def run_backend(spec: LoopSpec, measurement_var: Any, stop: threading.Event | No
                 calibrator.tick()
         finally:
             token.undeclare()
-            intake.close()
             for q in queryables:
                 q.undeclare()
             if lease_sub is not None:
                 lease_sub.undeclare()
             stop_loop(proc)
             outbox.stop()                     # what the loop published last (its stopped status) too
+            intake.close()
     return 0 if proc.exitcode in (0, -signal.SIGTERM, None) else 1
 
 

@@ -107,7 +107,7 @@ class InprocLoop:
         self.block = Block.in_memory()
         self.bus = RecordingBus(self.block, self.clock)
         self.intake = CommandIntake(self.block, self.keys)
-        self.outbox = Outbox(self.block, peer, self.keys, before=self.intake.flush).start()
+        self.outbox = Outbox(self.block, peer, self.keys, before=self.intake.pump).start()
         plant = plant if plant is not None else SimPlant(design.params, design.dt, SimConfig())
         self.writes: list[tuple[float, tuple[float, float], int]] = []    # (loop time, volts, seq)
         write = plant.write
@@ -186,8 +186,8 @@ class InprocLoop:
         self.thread.join(20)
         for q in self._queryables:
             q.undeclare()
-        self.intake.close()
         self.outbox.stop()
+        self.intake.close()
 
 
 def ticking(lp: InprocLoop, ticks: int = 20, timeout: float = 20.0) -> None:

@@ -19,7 +19,8 @@ from types import SimpleNamespace
 import pytest
 
 from backend.bus import keys
-from backend.control.faults import F_PLANT_FAULT, F_STALLED
+from backend.control.faults import F_KILLED, F_PLANT_FAULT, F_STALLED
+from backend.runtime.intake import PER_PUMP
 from backend.runtime.loop import COMMANDS_PER_TICK
 from plant.encoders import angles_to_counts
 from plant.io import zenoh_plant
@@ -77,23 +78,26 @@ def test_a_hostile_command_is_rejected_and_the_loop_flies_on(lp, kind, payload, 
 
 
 def test_a_flood_of_invalid_commands_is_aggregated_and_the_loop_keeps_its_rate(lp):
+    """Two clients flood invalid joysticks at 5 kHz each: the service's intake handles a bounded
+    number a pump (Zenoh's queue drops the rest, no Python runs for them), the loop takes at most
+    its budget a tick, rejections arrive counted and aggregated, and a kill and an arm still pass."""
     stop = threading.Event()
     sent = [0, 0]
     taken: list[int] = []
     take = lp.loop.command_source
 
-    def counted(submit, budget: int) -> None:          # what the loop took from Zenoh's queue, a tick
+    def counted(accept, budget: int) -> None:          # what the loop took from its ring, a tick
         n = [0]
 
         def one(*a, **kw) -> None:
             n[0] += 1
-            submit(*a, **kw)
+            accept(*a, **kw)
 
         take(one, budget)
         taken.append(n[0])
 
     lp.loop.command_source = counted
-    seq0, t0 = lp.latest().seq, lp.t
+    seq0, t0, pumps0 = lp.latest().seq, lp.t, lp.intake.pumps
 
     def flood(i: int) -> None:
         pub = lp.client.declare_publisher(lp.keys.joystick)
@@ -108,6 +112,11 @@ def test_a_flood_of_invalid_commands_is_aggregated_and_the_loop_keeps_its_rate(l
     threads = [threading.Thread(target=flood, args=(i,)) for i in range(2)]
     for th in threads:
         th.start()
+    wait_for(lambda: sum(sent) > 2000 and lp.t - t0 > 0.5, 60, "the flood")
+    lp.put(lp.keys.kill, {})                                # in the middle of it
+    wait_for(lambda: lp.latest().flags & F_KILLED, 20, "the kill through the flood")
+    lp.put(lp.keys.arm, {})
+    wait_for(lambda: lp.latest().armed, 20, "the arm through the flood")
     wait_for(lambda: sum(sent) > 4000 and lp.t - t0 > 1.0, 60, "the flood")
     stop.set()
     for th in threads:
@@ -116,14 +125,16 @@ def test_a_flood_of_invalid_commands_is_aggregated_and_the_loop_keeps_its_rate(l
     elapsed = lp.t - t0
     ticks = lp.latest().seq - seq0
     rejected = [e for e in lp.bus.events if e.get("event") == "rejected" and e["seq"] > seq0]
+    counted_n = sum(e["count"] for e in rejected)
+    pumps = lp.intake.pumps - pumps0
     assert sum(sent) > 2000
-    # on its own clock every tick ran, each taking at most the drain's budget from the queue: what
-    # keeps the rate in real time (how close to every tick is the benchmark's figure, bench_faults.py)
+    # on its own clock every tick ran, each taking at most the drain's budget from the ring: what
+    # keeps the rate in real time (how close to every tick is the benchmark's figure)
     assert ticks > 0.5 * 500 * elapsed and lp.loop.stats.overruns == 0
     assert max(taken) <= COMMANDS_PER_TICK
     assert len(rejected) <= elapsed / 0.1 + 3               # one event per 100 ms, not one per message
-    assert sum(e["count"] for e in rejected) > 0.5 * sum(sent)
-    counted_n = sum(e["count"] for e in rejected)
+    # the intake's work is bounded by its pumps, not by the flood
+    assert 0 < counted_n <= min(sum(sent), PER_PUMP["joystick"] * (pumps + 2))
     wait_for(lambda: lp.bus.health_log[-1]["rejected"].get("joystick", 0) >= counted_n, 20,
              "health counting the rejections")
     h = lp.bus.health_log[-1]

@@ -3,6 +3,7 @@
 import os
 import random
 import threading
+import time
 
 import pytest
 
@@ -200,9 +201,10 @@ def test_threads_writing_the_intake_at_once_lose_and_double_nothing(monkeypatch)
     n_threads, each = 8, 3000
     stop = threading.Event()
 
-    def loop_reader() -> None:
+    def loop_reader() -> None:                            # a tick every half millisecond
         while not stop.is_set():
             drain(source, got)
+            time.sleep(0.0005)
         drain(source, got)
 
     def writer(i: int) -> None:
