@@ -19,7 +19,7 @@ import zenoh
 from backend.bus import keys
 from backend.bus.messages import MessageError, encoding, to_json
 from backend.bus.replies import LabError, ask, error_reply
-from backend.bus.telemetry import COLUMNS, unpack_telemetry
+from backend.bus.telemetry import COLUMNS, Telemetry, unpack_batch
 from plant.io.drops import DropCounter
 
 log = logging.getLogger(__name__)
@@ -100,7 +100,7 @@ class RigLink:
         self._sent: dict[str, tuple[str, float]] = {}   # command -> (which browser, monotonic time)
         self._pub_joy = session.declare_publisher(k.joystick, encoding=encoding("json", "Joystick"), express=True)
         self._subs = [
-            session.declare_subscriber(k.telemetry, self._on_telemetry),
+            session.declare_subscriber(k.telemetry_batch, self._on_batch),   # every tick, 25 messages a second
             session.declare_subscriber(k.status, lambda s: self._json(s, "status")),
             session.declare_subscriber(k.health, lambda s: self._json(s, "health")),
             session.declare_subscriber(k.config_changed, self._on_config_changed),
@@ -110,18 +110,22 @@ class RigLink:
             session.declare_subscriber(k.key("access/lease"), self._on_lease),
         ]
 
-    def _on_telemetry(self, sample: zenoh.Sample) -> None:
+    def _on_batch(self, sample: zenoh.Sample) -> None:
         try:
-            tm = unpack_telemetry(sample.payload.to_bytes())
+            ticks = unpack_batch(sample.payload.to_bytes())
         except MessageError as exc:
-            self.drops.drop(self.keys.telemetry, exc)
+            self.drops.drop(self.keys.telemetry_batch, exc)
             return
+        for tm in ticks:
+            self._take(tm)
+
+    def _take(self, tm: Telemetry) -> None:
         last = self.latest
         if last is not None and tm.seq <= last.seq and not self.is_replay \
                 and time.monotonic() - self.last_heard < RESTART_SILENCE_S:
             # a live rig's ticks only go forward: an older one while the rig still talks is a
             # reordered or foreign sample (a restarted backend starts again after its silence)
-            self.drops.drop(self.keys.telemetry, MessageError(f"seq {tm.seq} after {last.seq}"))
+            self.drops.drop(self.keys.telemetry_batch, MessageError(f"seq {tm.seq} after {last.seq}"))
             return
         if last is not None and tm.t < last.t:
             self.buffer.clear()          # a replay seeked back, or the backend restarted: plots afresh

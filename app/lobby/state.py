@@ -24,7 +24,7 @@ import zenoh
 
 from backend.bus import keys
 from backend.bus.messages import MessageError
-from backend.bus.telemetry import unpack_telemetry
+from backend.bus.telemetry import last_of_batch, unpack_telemetry
 from backend.control.faults import fault_names
 from plant.io.drops import DropCounter
 from plant.signals import Y_E, Y_LAM, Y_P
@@ -217,7 +217,7 @@ class LabWatch:
         for rig in consoles:
             k = keys.RigKeys(rig)
             self._decl += [
-                session.declare_subscriber(k.telemetry, lambda s, rig=rig: self._on_tm(rig, s)),
+                session.declare_subscriber(k.telemetry_batch, lambda s, rig=rig: self._on_tm(rig, s)),
                 session.declare_subscriber(k.health, lambda s, rig=rig: self._on_json(rig, s, self._on_health)),
                 session.declare_subscriber(k.access_lease, lambda s, rig=rig: self._on_json(rig, s, self._on_lease)),
                 session.declare_subscriber(k.access_event, lambda s, rig=rig: self._on_json(rig, s, self._on_event)),
@@ -239,7 +239,7 @@ class LabWatch:
                 into.discard(rig)
 
     def _on_tm(self, rig: str, sample: zenoh.Sample) -> None:
-        self._tm[rig] = (time.monotonic(), sample.payload.to_bytes())    # decoded when drawn
+        self._tm[rig] = (time.monotonic(), last_of_batch(sample.payload.to_bytes()))   # decoded when drawn
 
     def _on_json(self, rig: str, sample: zenoh.Sample, handler: Any) -> None:
         try:
@@ -282,7 +282,7 @@ class LabWatch:
                 v.armed, v.faults = bool(tm.armed), tuple(fault_names(int(tm.flags)))
                 v.pose = (float(tm.y[Y_P]), float(tm.y[Y_E]), float(tm.y[Y_LAM]))
             except MessageError as exc:
-                self.drops.drop(keys.RigKeys(rig).telemetry, exc)
+                self.drops.drop(keys.RigKeys(rig).telemetry_batch, exc)
         return v
 
     def snapshot(self) -> list[RigView]:

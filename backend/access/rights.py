@@ -59,7 +59,9 @@ def _put(key: str, writers: tuple[str, ...], readers: tuple[str, ...] = (), leas
 
 
 RIGHTS: tuple[Right, ...] = (
-    _put("telemetry", BACKEND, ("backend", "camera", "lobby"), what="every tick (the wizard measures it, the test camera draws it)"),
+    _put("telemetry", BACKEND, what="every tick (the recorder keeps each one)"),
+    _put("telemetry/batch", BACKEND, ("camera", "lobby"),
+         what="the same ticks, 25 batches a second (the console, the lobby and the test camera follow it)"),
     _put("status", BACKEND, ("access",), what="10 Hz: armed, faults, mode"),
     _put("health", BACKEND, ("lobby",), what="1 Hz: the loop's timing"),
     _put("event", BACKEND, what="faults, arm and kill, rejected commands"),

@@ -6,6 +6,7 @@ A rig's keys are one :class:`RigKeys` object, built once from the rig's name:
 key                           direction   encoding                   content
 ============================  ==========  =========================  ==================================
 helilab/<rig>/telemetry       backend ->  application/cdr            every tick: :class:`Telemetry`
+helilab/<rig>/telemetry/batch backend ->  application/cdr            every tick, 25 batches a second
 helilab/<rig>/status          backend ->  application/json           10 Hz: armed, faults, mode, ...
 helilab/<rig>/health          backend ->  application/json           1 Hz: period, lateness, overruns
 helilab/<rig>/event           backend ->  application/json           faults raised, arm/kill, swaps
@@ -49,7 +50,7 @@ _RIG_NAME = re.compile(r"^[a-z0-9][a-z0-9_\-]{0,62}$")
 
 # attribute -> key suffix after helilab/<rig>/
 SUFFIXES: dict[str, str] = {
-    "telemetry": "telemetry", "status": "status", "health": "health", "event": "event",
+    "telemetry": "telemetry", "telemetry_batch": "telemetry/batch", "status": "status", "health": "health", "event": "event",
     "config_changed": "config/changed", "joystick": "cmd/joystick", "reference": "cmd/reference",
     "arm": "cmd/arm", "kill": "cmd/kill", "manoeuvre": "cmd/manoeuvre", "commands": "cmd/*", "config": "config",
     "config_set": "config/set", "design": "design",
@@ -61,6 +62,9 @@ SUFFIXES: dict[str, str] = {
     "all": "**",
 }
 
+
+# keys that repeat what another key carries: a recording keeps the original alone
+NOT_RECORDED = frozenset({"telemetry/batch"})
 
 REPLAY_PREFIX = "replay-"       # a replayed recording's rig name starts so: the ACL lets replays use only these
 LAB = "lab"                     # the chunk of the lab's own keys (helilab/lab/...): never a rig's name
@@ -89,6 +93,7 @@ class RigKeys:
 
     rig: str
     telemetry: str = field(init=False)
+    telemetry_batch: str = field(init=False)   # the same ticks, batched: for who follows the rig
     status: str = field(init=False)
     health: str = field(init=False)
     event: str = field(init=False)

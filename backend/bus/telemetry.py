@@ -9,8 +9,9 @@ layout, unpacking, the flat column names of exports and the console's buffer all
 from __future__ import annotations
 
 import struct
+import time
 from dataclasses import dataclass
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 from backend.bus.messages import MessageError, encoding
 from backend.control.config import ESTIMATORS
@@ -84,8 +85,8 @@ COLUMNS: tuple[str, ...] = tuple(c for f in FIELDS for c in f.columns())
 def __getattr__(name: str) -> Any:
     """``TELEMETRY_ENCODING``, made when first asked for: the loop process packs telemetry and
     never loads Zenoh."""
-    if name == "TELEMETRY_ENCODING":
-        value = globals()[name] = encoding("cdr", "Telemetry")
+    if name in ("TELEMETRY_ENCODING", "BATCH_ENCODING"):
+        value = globals()[name] = encoding("cdr", "Telemetry" if name == "TELEMETRY_ENCODING" else "TelemetryBatch")
         return value
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
@@ -156,3 +157,61 @@ def unpack_telemetry(data: bytes) -> Telemetry:
             values[f.name] = v[sl.start]
     values["armed"] = bool(values["armed"])
     return Telemetry(**values)
+
+
+# --- batches: every tick, a few dozen messages a second ---------------------------------------
+BATCH_S = 0.04           # a batch holds the ticks of at most this long (25 batches a second at 500 Hz)
+MAX_BATCH = 64           # ... and at most this many
+
+
+def pack_batch(messages: Sequence[bytes]) -> bytes:
+    """Telemetry messages of consecutive ticks as one batch (``telemetry/batch``): their bytes
+    one after another, each :data:`TELEMETRY_SIZE` long."""
+    return b"".join(messages)
+
+
+def unpack_batch(data: bytes) -> list[Telemetry]:
+    """The ticks of a batch, oldest first; :class:`MessageError` for one that is not a batch."""
+    n, rest = divmod(len(data), TELEMETRY_SIZE)
+    if rest or not 0 < n <= MAX_BATCH:
+        raise MessageError(f"telemetry batch: {len(data)} bytes is not 1..{MAX_BATCH} messages of "
+                           f"{TELEMETRY_SIZE} bytes")
+    return [unpack_telemetry(data[i * TELEMETRY_SIZE:(i + 1) * TELEMETRY_SIZE]) for i in range(n)]
+
+
+def last_of_batch(data: bytes) -> bytes:
+    """The last tick's message of a batch (unchecked: :func:`unpack_telemetry` checks it)."""
+    return data[-TELEMETRY_SIZE:] if len(data) >= TELEMETRY_SIZE else data
+
+
+class Batcher:
+    """Collects telemetry messages and puts them as one batch when the oldest is :data:`BATCH_S`
+    old or :data:`MAX_BATCH` have come (:meth:`due` puts one that waits when no tick comes)."""
+
+    def __init__(self, put: Callable[[bytes], None], every_s: float = BATCH_S,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.put, self.every_s, self.clock = put, every_s, clock
+        self._items: list[bytes] = []
+        self._since = 0.0
+        self.batches = 0
+
+    def add(self, message: bytes) -> None:
+        if len(message) != TELEMETRY_SIZE:
+            return
+        if not self._items:
+            self._since = self.clock()
+        self._items.append(message)
+        if len(self._items) >= MAX_BATCH:
+            self.flush()
+        else:
+            self.due()
+
+    def due(self) -> None:
+        if self._items and self.clock() - self._since >= self.every_s:
+            self.flush()
+
+    def flush(self) -> None:
+        if self._items:
+            items, self._items = self._items, []
+            self.put(pack_batch(items))
+            self.batches += 1

@@ -21,7 +21,7 @@ import zenoh
 from backend.bus.camera import CameraStatus, encode_image, status_json
 from backend.bus.keys import RigKeys
 from backend.bus.messages import MessageError, encoding
-from backend.bus.telemetry import unpack_telemetry
+from backend.bus.telemetry import unpack_batch
 from backend.camera.hub import FrameHub
 from backend.camera.server import CameraServer
 from backend.camera.source import CameraError, LoopClock, Source, open_source
@@ -77,7 +77,7 @@ class CameraService:
         self.rate = FrameRate()
         self._stop = threading.Event()
         self.drops = DropCounter(log)
-        self._tel = session.declare_subscriber(self.keys.telemetry, self._on_telemetry)
+        self._tel = session.declare_subscriber(self.keys.telemetry_batch, self._on_telemetry)
         self._img = session.declare_publisher(self.keys.camera_image, encoding=IMAGE_ENCODING)
         self._status = session.declare_publisher(self.keys.camera_status, encoding=encoding("json", "CameraStatus"))
         self._token = session.liveliness().declare_token(self.keys.camera_alive)
@@ -88,9 +88,10 @@ class CameraService:
 
     def _on_telemetry(self, sample: zenoh.Sample) -> None:
         try:
-            self.clock.tick(unpack_telemetry(sample.payload.to_bytes()))
+            for tm in unpack_batch(sample.payload.to_bytes()):
+                self.clock.tick(tm)
         except MessageError as exc:
-            self.drops.drop(self.keys.telemetry, exc)
+            self.drops.drop(self.keys.telemetry_batch, exc)
 
     @property
     def measured_fps(self) -> float:

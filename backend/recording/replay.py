@@ -1,6 +1,6 @@
 """``helilab replay``: a recording republished on the bus as a rig of its own.
 
-The replay rig publishes what the live rig published (telemetry, status, health, events,
+The replay rig publishes what the live rig published (telemetry, and again in batches, status, health, events,
 configuration changes) with the recorded bytes and timing, scaled by ``speed``; it answers
 configuration gets with the recorded configuration and refuses every command. Control on
 ``replay/cmd``: ``{"pause": bool}``, ``{"seek": seconds}``, ``{"speed": 0.1..10}``; state on
@@ -25,7 +25,7 @@ from mcap.reader import make_reader
 from backend.bus import keys
 from backend.bus.messages import MessageError, encoding, from_json, to_json
 from backend.bus.replies import LabError, serve
-from backend.bus.telemetry import TELEMETRY_ENCODING
+from backend.bus.telemetry import BATCH_ENCODING, TELEMETRY_ENCODING, Batcher
 from backend.recording.reader import check_recording, has_summary, metadata_of, repair
 from backend.recording.stamps import restamp_image
 
@@ -79,6 +79,7 @@ class Replayer:
         self._seek: float | None = None
         self._lock = threading.Lock()
         self._pubs: dict[str, Any] = {}
+        self._batch: Batcher | None = None
         self.published = 0
 
     @staticmethod
@@ -121,6 +122,14 @@ class Replayer:
                 else encoding("json", schema_name.rsplit("/", 1)[-1]))
             pub = self._pubs[suffix] = self.session.declare_publisher(f"{keys.ROOT}/{self.rig}/{suffix}", encoding=enc)
         return pub
+
+    def _batcher(self) -> Batcher:
+        """The replayed telemetry once more in batches, as the live rig's service puts it."""
+        if self._batch is None:
+            pub = self.session.declare_publisher(keys.RigKeys(self.rig).telemetry_batch, encoding=BATCH_ENCODING)
+            self._pubs["telemetry/batch"] = pub
+            self._batch = Batcher(pub.put)
+        return self._batch
 
     def _on_config(self, body: dict[str, Any]) -> dict[str, Any]:
         """The ``config`` queryable: the recorded configuration and design; anything asked is refused."""
@@ -186,6 +195,7 @@ class Replayer:
                 if stop.is_set() or self._seek is not None:
                     return
                 if self.paused:
+                    self._batcher().flush()
                     stop.wait(0.02)
                     wall0, rec0, speed = time.monotonic(), self.position, self.speed
                     continue
@@ -194,8 +204,13 @@ class Replayer:
                 wait = (t_rec - rec0) / speed - (time.monotonic() - wall0)
                 if wait <= 0:
                     break
+                self._batcher().due()
                 stop.wait(min(wait, 0.02))
-            self._publisher(suffix, schema.name if schema else "").put(_on_bus(suffix, msg.data, msg.publish_time))
+            data = _on_bus(suffix, msg.data, msg.publish_time)
+            self._publisher(suffix, schema.name if schema else "").put(data)
+            if suffix == "telemetry":
+                self._batcher().add(data)
             self.position = t_rec
             self.published += 1
+        self._batcher().flush()
         self.position = self.duration

@@ -47,8 +47,11 @@ def record_session(session: zenoh.Session, rig: str, path: Path, metadata: dict[
     stamp = Stamper()        # the file's one time base (backend.recording.stamps)
 
     def on_sample(sample: zenoh.Sample) -> None:
-        data, log_ns, publish_ns = stamp(str(sample.key_expr), sample.payload.to_bytes(), time.time_ns())
-        rec.put(str(sample.key_expr), data, log_ns=log_ns, publish_ns=publish_ns)
+        key = str(sample.key_expr)
+        if keys.suffix(key) in keys.NOT_RECORDED:      # the same ticks again, batched
+            return
+        data, log_ns, publish_ns = stamp(key, sample.payload.to_bytes(), time.time_ns())
+        rec.put(key, data, log_ns=log_ns, publish_ns=publish_ns)
 
     rec.subscriber = session.declare_subscriber(keys.RigKeys(rig).all, on_sample)
     return rec

@@ -2,7 +2,8 @@
 
 A thread drains the ring every :data:`DRAIN_S` and puts each record on its key (telemetry,
 status, health, event); the calibrator gets every telemetry sample from here, not through the
-bus. Before each drain it pumps the commands that queued into the loop's command ring
+bus, and the telemetry once more in batches (``telemetry/batch``, :class:`~backend.bus.telemetry.Batcher`:
+every tick, 25 messages a second) for who follows the rig rather than records it. Before each drain it pumps the commands that queued into the loop's command ring
 (:meth:`~backend.runtime.intake.CommandIntake.pump`): one thread, one wake-up, for both ways. The loop never waits for it: when the
 service is slow the ring fills and the loop counts what it drops.
 """
@@ -17,7 +18,7 @@ import zenoh
 
 from backend.bus import keys
 from backend.bus.messages import encoding
-from backend.bus.telemetry import TELEMETRY_ENCODING
+from backend.bus.telemetry import BATCH_ENCODING, TELEMETRY_ENCODING, Batcher
 from backend.runtime.records import EVENT, HEALTH, STATUS, TELEMETRY
 from backend.runtime.shm import Block
 
@@ -42,6 +43,9 @@ class Outbox:
             HEALTH: session.declare_publisher(k.health, encoding=encoding("json", "Health")),
             EVENT: session.declare_publisher(k.event, encoding=encoding("json", "Event")),
         }
+        self._batch_pub = session.declare_publisher(k.telemetry_batch, encoding=BATCH_ENCODING,
+                                                    congestion_control=drop)
+        self.batcher = Batcher(self._batch_pub.put)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name=f"outbox-{k.rig}", daemon=True)
         self.published = 0
@@ -57,7 +61,8 @@ class Outbox:
         if self._thread.is_alive():
             self._thread.join(5.0)
         self.drain()
-        for pub in self._pubs.values():
+        self.batcher.flush()
+        for pub in (*self._pubs.values(), self._batch_pub):
             pub.undeclare()
 
     def drain(self) -> int:
@@ -70,6 +75,8 @@ class Outbox:
             if pub is None:
                 continue
             pub.put(data)
+            if kind == TELEMETRY:
+                self.batcher.add(data)
             if kind == TELEMETRY and self.on_telemetry is not None:
                 try:
                     self.on_telemetry(data)
@@ -77,6 +84,7 @@ class Outbox:
                     self.failures += 1
                     if self.failures == 1:
                         log.exception("the telemetry consumer failed (logged once; counted after)")
+        self.batcher.due()
         self.published += len(records)
         return len(records)
 

@@ -89,6 +89,8 @@ def _delivered(lab, sender: str, key: str, payload: bytes, receiver: str = "obse
     ("backend", K.telemetry, True),
     ("console", K.arm, True),
     ("console", K.telemetry, False),      # a console cannot spoof telemetry
+    ("backend", K.telemetry_batch, True),
+    ("console", K.telemetry_batch, False),   # nor its batches
     ("recorder", K.arm, False),           # the recorder cannot arm
     ("recorder", K.record_status, True),
     ("plant", K.io_encoders, True),
@@ -238,24 +240,16 @@ def test_a_publisher_declared_first_reaches_a_subscriber_of_all_the_rigs_keys(la
 
 
 def test_the_calibration_wizard_works_under_access_control(lab):
-    """The wizard's backend measures the rig's own telemetry and answers the console only."""
+    """The wizard's backend answers the console only (it measures the telemetry its loop writes
+    into shared memory, not the bus's)."""
     with signed_in(lab, "backend") as be:
-        heard: list[bytes] = []
-        sub = be.declare_subscriber(K.telemetry, lambda s: heard.append(s.payload.to_bytes()))
         q = be.declare_queryable(K.calibration, lambda query: query.reply(query.key_expr, b"{}"))
         time.sleep(0.4)
-        with signed_in(lab, "backend") as loop:
-            pub = loop.declare_publisher(K.telemetry)
-            time.sleep(0.3)
-            pub.put(b"tick")
-            answers = {}
-            for who in ("console", "recorder", "observer"):
-                with signed_in(lab, who) as s:
-                    answers[who] = [r.ok is not None for r in s.get(K.calibration, timeout=1.0)]
-            wait_for(lambda: heard == [b"tick"], 5.0, "the backend's own telemetry")
-            pub.undeclare()
+        answers = {}
+        for who in ("console", "recorder", "observer"):
+            with signed_in(lab, who) as s:
+                answers[who] = [r.ok is not None for r in s.get(K.calibration, timeout=1.0)]
         q.undeclare()
-        sub.undeclare()
     assert answers == {"console": [True], "recorder": [], "observer": []}
 
 
@@ -271,8 +265,10 @@ def test_only_the_camera_may_say_it_is_live(lab, holder, seen):
     assert (K.camera_alive in got) is seen
 
 
-def test_the_camera_hears_the_telemetry_it_draws(lab):
-    assert _delivered(lab, "backend", K.telemetry, b"tick", receiver="camera")
+def test_the_camera_and_the_lobby_hear_the_batched_telemetry_and_only_it(lab):
+    for who in ("camera", "lobby"):
+        assert _delivered(lab, "backend", K.telemetry_batch, b"ticks", receiver=who)
+        assert not _delivered(lab, "backend", K.telemetry, b"tick", receiver=who)
 
 
 def test_a_replay_and_its_own_console_work_under_access_control(lab, tmp_path):

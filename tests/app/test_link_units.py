@@ -54,7 +54,7 @@ def link():
 
 
 def test_a_live_rigs_ticks_only_go_forward(link):
-    k = link.keys.telemetry
+    k = link.keys.telemetry_batch
     for seq in (10, 11, 12):
         feed(link, k, tick(seq))
     feed(link, k, tick(5))                       # spoofed or reordered: dropped, the plots keep theirs
@@ -64,16 +64,25 @@ def test_a_live_rigs_ticks_only_go_forward(link):
 
 
 def test_a_restarted_backend_is_heard_after_its_silence(link):
-    k = link.keys.telemetry
+    k = link.keys.telemetry_batch
     feed(link, k, tick(500))
     link.last_heard = time.monotonic() - RESTART_SILENCE_S - 0.1    # the rig was silent
     feed(link, k, tick(0))
     assert link.latest.seq == 0
 
 
+def test_a_batch_is_taken_tick_by_tick_and_a_broken_one_dropped(link):
+    k = link.keys.telemetry_batch
+    feed(link, k, tick(1) + tick(2) + tick(3))
+    assert link.latest.seq == 3 and len(link.buffer.window(10.0)) == 3
+    for bad in (tick(4)[:-1], b"", tick(4) * 65):          # a torn message, nothing, too many ticks
+        feed(link, k, bad)
+    assert link.latest.seq == 3 and link.drops.snapshot()[k] == 3
+
+
 def test_a_replay_may_seek_back(link):
     link.replay = {"t": 1.0}
-    k = link.keys.telemetry
+    k = link.keys.telemetry_batch
     feed(link, k, tick(500))
     feed(link, k, tick(3))
     assert link.latest.seq == 3 and len(link.buffer.window(10.0)) == 1    # plots afresh
@@ -129,7 +138,7 @@ def test_a_console_signed_out_mid_frame_costs_the_others_no_plots(link, gone):
     from app.console.main import _send_plots
 
     for seq in range(1, 400):
-        feed(link, link.keys.telemetry, tick(seq))
+        feed(link, link.keys.telemetry_batch, tick(seq))
     gone = dict(gone)                       # the parametrized case stays as it is
     closed = gone.pop("closed", False)
     leaving = _Console(_Plots(**gone), closed=closed)
