@@ -23,11 +23,14 @@ import threading
 import time
 from typing import Any, Callable
 
+import zenoh
+
 from backend.bus import keys
 from backend.bus.commands import MAX_COMMAND_BYTES, Command, LeaseCheck, Rejected, parse_command
 from backend.runtime.loop import REFERENCE_RANGES
 from backend.runtime.records import COMMAND, DROPPED, REJECTED, pack_command, pack_dropped, pack_rejected
 from backend.runtime.shm import Block
+from plant.io.zenoh_plant import source_of
 
 log = logging.getLogger(__name__)
 QUEUE = 64                 # samples each command key queues in Zenoh between two pumps
@@ -74,8 +77,6 @@ class CommandIntake:
 
     def attach(self, session: Any) -> None:
         """Subscribe to the command keys and ``cmd/kill`` on ``session`` (the service's)."""
-        import zenoh
-
         self._queues = {kind: session.declare_subscriber(getattr(self.keys, kind), zenoh.handlers.RingChannel(QUEUE))
                         for kind in PER_PUMP}
         self._other = session.declare_subscriber(self.keys.commands, zenoh.handlers.RingChannel(QUEUE))
@@ -101,8 +102,6 @@ class CommandIntake:
         self.flush()
 
     def _sample(self, sample: Any) -> None:
-        from plant.io.zenoh_plant import source_of
-
         key = str(sample.key_expr)
         n = len(sample.payload)
         data = sample.payload.to_bytes() if n <= MAX_COMMAND_BYTES else None   # never copy a flood
