@@ -10,6 +10,7 @@ import time
 
 import numpy as np
 import pytest
+from playwright.sync_api import Error as PlaywrightError
 
 from app.console.plots import MINUS, PLOTS
 from app.console.scope_marks import MARKS
@@ -59,10 +60,24 @@ def pixels(pg, title: str, rgb_want: tuple[int, int, int], tol: int = 40) -> int
     """How many pixels of the plot titled ``title`` are drawn in (about) ``rgb_want``."""
     import imageio.v3 as iio
 
-    plot = pg.locator(".uplot", has=pg.locator(".u-title", has_text=title)).first
-    plot.scroll_into_view_if_needed()
-    rgb = iio.imread(plot.screenshot())[:, :, :3].astype(int)
+    shot = plot_shot(pg, title)
+    if shot is None:
+        return 0
+    rgb = iio.imread(shot)[:, :, :3].astype(int)
     return int(np.all(np.abs(rgb - np.array(rgb_want)) < tol, axis=2).sum())
+
+
+def plot_shot(pg, title: str) -> bytes | None:
+    """A screenshot of the plot titled ``title``; None if the page replaced the plot while it was
+    taken (a page that is still building its panel after a reload does): the caller looks again."""
+    plot = pg.locator(".uplot", has=pg.locator(".u-title", has_text=title)).first
+    try:
+        plot.scroll_into_view_if_needed()
+        return plot.screenshot()
+    except PlaywrightError as exc:
+        if "not attached" not in str(exc):
+            raise
+        return None
 
 
 def hue_columns(pg, title: str) -> tuple[np.ndarray, np.ndarray]:
