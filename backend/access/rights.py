@@ -34,7 +34,7 @@ EVERYONE_HEARS = ("console", "recorder", "observer")   # who receives every put 
 ON_REPLAYS = ("console", "recorder", "observer", "lobby")   # who has its rights on replay rigs too
 WATCHERS = ON_REPLAYS + ("access",)     # who sees the rigs' liveliness tokens (the lease authority: cameras)
 BACKEND = ("backend", "replay")                        # what a backend puts, a replay puts for its rig
-GROUPS = {"cmd/*": "cmd/"}                             # one grant for every row under a prefix (the loop's subscriber)
+GROUPS = {"cmd/*": "cmd/"}                             # one grant for every row under a prefix (the intake's subscriber)
 
 
 @dataclass(frozen=True)

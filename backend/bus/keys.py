@@ -103,7 +103,7 @@ class RigKeys:
     arm: str = field(init=False)
     kill: str = field(init=False)
     manoeuvre: str = field(init=False)     # scripted take-off and landing
-    commands: str = field(init=False)      # cmd/*: the loop's one command subscriber
+    commands: str = field(init=False)      # cmd/*: every command key (the intake refuses unknown ones)
     config: str = field(init=False)
     config_set: str = field(init=False)    # configuration writes: the lease holder's alone
     design: str = field(init=False)

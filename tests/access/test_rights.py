@@ -23,10 +23,12 @@ from tests.docs.texts import page
 
 BLOCK = re.compile(r"<!-- rights:[^\n]*-->\n(.*?)<!-- end of rights -->\n", re.DOTALL)
 # what each identity may do, written out once by hand: the table must derive exactly this
-# (the lab's rights before configuration writes had a key of their own, and config/set)
+# (the lab's rights before configuration writes had a key of their own, and config/set; since the
+# loop's service measures the calibration from shared memory, the backend hears no telemetry, and who
+# follows a rig rather than records it hears the batches)
 EXPECTED = {
-    "backend": Grants(put=("telemetry", "status", "health", "event", "config/changed", "io/volts"),
-                      receive=("cmd/*", "io/encoders", "access/lease", "telemetry"),
+    "backend": Grants(put=("telemetry", "telemetry/batch", "status", "health", "event", "config/changed", "io/volts"),
+                      receive=("cmd/*", "io/encoders", "access/lease"),
                       answer=("config", "config/set", "design", "calibration"), token=("alive",)),
     "plant": Grants(put=("io/encoders",), receive=("io/volts",)),
     "console": Grants(put=("cmd/*", "record/cmd", "replay/cmd"), receive=("**",),
@@ -35,11 +37,11 @@ EXPECTED = {
     "recorder": Grants(put=("record/status",), receive=("**",), ask=("config",), answer=("record/files",), watch=True),
     "access": Grants(put=("access/lease", "access/event", "cmd/manoeuvre", "cmd/kill"),
                      receive=("status", "record/status"), answer=("access/signin", "access/request"), watch=True),
-    "replay": Grants(put=("telemetry", "status", "health", "event", "config/changed", "replay/status", "camera/image"),
+    "replay": Grants(put=("telemetry", "telemetry/batch", "status", "health", "event", "config/changed", "replay/status", "camera/image"),
                      receive=("replay/cmd",), answer=("config", "config/set", "design"), token=("alive",)),
     "observer": Grants(receive=("**",), ask=("config", "design"), watch=True),
-    "camera": Grants(put=("camera/image", "camera/status"), receive=("telemetry",), token=("camera/alive",)),
-    "lobby": Grants(put=("cmd/kill",), receive=("telemetry", "health", "access/lease", "access/event"),
+    "camera": Grants(put=("camera/image", "camera/status"), receive=("telemetry/batch",), token=("camera/alive",)),
+    "lobby": Grants(put=("cmd/kill",), receive=("telemetry/batch", "health", "access/lease", "access/event"),
                     ask=("access/signin", "access/request", "record/files"), watch=True,
                     lab_ask=("replay/start", "replay/stop", "replay/list")),
     "replays": Grants(ask=("access/request", "record/files"), lab_answer=("replay/start", "replay/stop", "replay/list")),
