@@ -115,7 +115,7 @@ def console_server(stop, **kw) -> tuple[ConsoleServer, RigLink, Server]:
 def test_each_frame_poses_every_open_console_and_every_sixth_plots_and_refreshes(stop):
     cs, link, server = console_server(stop)
     for seq in range(1, 50):
-        feed(link, link.keys.telemetry, tick(seq))
+        feed(link, link.keys.telemetry_batch, tick(seq))
     server.connect(client(1))
     server.connect(client(2))
     one, two = cs.consoles.all()
@@ -162,7 +162,7 @@ def test_an_idle_console_stops_and_a_watched_one_does_not(stop):
 
 def test_a_frame_that_fails_is_logged_at_most_every_few_seconds_and_the_next_one_runs(stop, caplog, monkeypatch):
     cs, link, server = console_server(stop)
-    feed(link, link.keys.telemetry, tick(1))
+    feed(link, link.keys.telemetry_batch, tick(1))
     server.connect(client(1))
     page = cs.consoles.all()[0]
     real = cs.view.update

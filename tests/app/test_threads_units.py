@@ -96,7 +96,7 @@ def _frames(cs: ConsoleServer, until: threading.Event) -> None:
     seq = 0
     while not until.is_set():
         seq += 1
-        feed(cs.link, cs.link.keys.telemetry, tick(seq))
+        feed(cs.link, cs.link.keys.telemetry_batch, tick(seq))
         cs.frame(time.monotonic())
         until.wait(0.5 / FRAME_HZ)
 
