@@ -35,6 +35,7 @@ def test_recording_holds_every_channel_with_metadata(recorded):
                    "cmd/joystick"):
         assert topics[f"helilab/default/{suffix}"] > 0, suffix
     assert topics["helilab/default/telemetry"] > 500 * 3
+    assert topics["helilab/default/telemetry/batch"] == 0      # the same ticks again: never recorded
     meta = report.metadata["helilab"]
     assert meta["rig"] == "default" and json.loads(meta["params"])["k_f"] == pytest.approx(0.1452, abs=1e-4)
     assert json.loads(meta["config"])["mode"] == "lqr_i" and meta["software"].startswith("helilab")
@@ -99,14 +100,18 @@ def test_replay_republishes_every_telemetry_value_exactly(recorded):
     c = Client(lab.endpoint, rig=rig)
     rep = helilab("replay", str(path), "--connect", lab.endpoint, "--speed", "4", "--play")
     try:
-        got = []
+        got, batched = [], []
         c.session.declare_subscriber(keys.RigKeys(rig).telemetry, lambda s: got.append(s.payload.to_bytes()))
+        c.session.declare_subscriber(keys.RigKeys(rig).telemetry_batch,
+                                     lambda s: batched.append(s.payload.to_bytes()))
         expected = [r.data for r in telemetry_of(path)]
         try:
-            wait_for(lambda: len(got) >= len(expected), 30, "the replayed telemetry")
+            wait_for(lambda: len(got) >= len(expected) and len(b"".join(batched)) >= len(b"".join(expected)),
+                     30, "the replayed telemetry")
         except TimeoutError:
-            pass                               # the comparison below says what is missing
+            pass                               # the comparisons below say what is missing
         assert got == expected
+        assert b"".join(batched) == b"".join(expected) and len(batched) < len(expected) / 5   # batches, in order
         ok, reply = c.query(keys.RigKeys(rig).config_set, {"set": {"mode": "pd"}})
         assert not ok and "accepts no commands" in reply["error"]["message"]
         ok, reply = c.query(keys.RigKeys(rig).config)
