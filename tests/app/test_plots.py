@@ -67,17 +67,23 @@ def pixels(pg, title: str, rgb_want: tuple[int, int, int], tol: int = 40) -> int
     return int(np.all(np.abs(rgb - np.array(rgb_want)) < tol, axis=2).sum())
 
 
-def plot_shot(pg, title: str) -> bytes | None:
-    """A screenshot of the plot titled ``title``; None if the page replaced the plot while it was
-    taken (a page that is still building its panel after a reload does): the caller looks again."""
+SWAPPED = ("not attached", "not visible", "not an HTMLElement")   # playwright's, on an element swapped under it
+
+
+def plot_shot(pg, title: str, tries: int = 5) -> bytes | None:
+    """A screenshot of the plot titled ``title``, looked up again if the page replaced the plot
+    while it was taken (a new y range rebuilds a chart; a page still building its panel after a
+    reload replaces it); None if it was replaced every time."""
     plot = pg.locator(".uplot", has=pg.locator(".u-title", has_text=title)).first
-    try:
-        plot.scroll_into_view_if_needed()
-        return plot.screenshot()
-    except PlaywrightError as exc:
-        if "not attached" not in str(exc):
-            raise
-        return None
+    for _ in range(tries):
+        try:
+            plot.scroll_into_view_if_needed()
+            return plot.screenshot()
+        except PlaywrightError as exc:
+            if not any(m in str(exc) for m in SWAPPED):
+                raise
+            time.sleep(0.1)
+    return None
 
 
 def hue_columns(pg, title: str) -> tuple[np.ndarray, np.ndarray]:
@@ -261,7 +267,7 @@ def _steady(look, tries: int = 5) -> int:
         try:
             return look()
         except Exception as e:                      # noqa: BLE001: playwright's, on an element swapped under it
-            if not any(m in str(e) for m in ("not attached", "not visible", "not an HTMLElement")):
+            if not any(m in str(e) for m in SWAPPED):
                 raise
             time.sleep(0.1)
     return look()
