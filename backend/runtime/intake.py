@@ -26,7 +26,7 @@ from typing import Any, Callable
 import zenoh
 
 from backend.bus import keys
-from backend.bus.commands import MAX_COMMAND_BYTES, Command, LeaseCheck, Rejected, parse_command
+from backend.bus.commands import COMMANDS, MAX_COMMAND_BYTES, Command, LeaseCheck, Rejected, parse_command
 from backend.runtime.loop import REFERENCE_RANGES
 from backend.runtime.records import COMMAND, DROPPED, REJECTED, pack_command, pack_dropped, pack_rejected
 from backend.runtime.shm import Block
@@ -132,6 +132,8 @@ class CommandIntake:
                                                f"{MAX_COMMAND_BYTES}")
         else:
             cmd = parse_command(kind, data, REFERENCE_RANGES, source)
+        if kind not in COMMANDS:                     # one name for all unknown keys: a sender naming
+            cmd, key = Rejected("unknown", cmd.error[:200], cmd.code), "cmd/*"   # new keys grows nothing
         if isinstance(cmd, Command) and cmd.kind == "kill":
             self.kill()                              # its own subscriber has bumped the count too
             return

@@ -151,6 +151,18 @@ def test_the_intake_holds_each_sender_to_its_rate_and_the_loop_counts_the_rest(m
     assert [c.sender for c, _, _ in got] == ["flooder"]
 
 
+def test_unknown_command_keys_are_counted_under_one_name_however_many_there_are():
+    block = Block.in_memory()
+    intake = CommandIntake(block, keys.RigKeys(RIG))
+    source, got, drops = loop_side(block)
+    for i in range(1000):
+        intake.take(f"fly{i}", b"{}", "hostile", f"cmd/fly{i}")
+    intake.flush()
+    drain(source, got)
+    assert [(c.kind, key, n) for c, key, n in got] == [("unknown", "cmd/*", 1000)]
+    assert "fly999" in got[0][0].error
+
+
 def test_the_intake_checks_the_lease_key_and_the_loop_the_epoch():
     block = Block.in_memory()
     secret = "the lab's secret"
