@@ -1,5 +1,6 @@
 """The loop's shared memory with its service: rings, records, the intake, in this process."""
 
+import logging
 import os
 import random
 import threading
@@ -17,7 +18,6 @@ from backend.runtime.records import (COMMAND, RecordError, pack_command, pack_dr
                                      unpack_command, unpack_dropped, unpack_rejected)
 from backend.runtime.shm import Block, Ring, ShmError, block_path, remove_stale
 from plant.io.drops import DropCounter
-import logging
 
 RIG = "shmtest"
 log = logging.getLogger(__name__)
@@ -154,7 +154,7 @@ def test_the_intake_holds_each_sender_to_its_rate_and_the_loop_counts_the_rest(m
 def test_unknown_command_keys_are_counted_under_one_name_however_many_there_are():
     block = Block.in_memory()
     intake = CommandIntake(block, keys.RigKeys(RIG))
-    source, got, drops = loop_side(block)
+    source, got, _ = loop_side(block)
     for i in range(1000):
         intake.take(f"fly{i}", b"{}", "hostile", f"cmd/fly{i}")
     intake.flush()
