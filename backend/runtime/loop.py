@@ -6,10 +6,11 @@ that starts more than one period late is an overrun: the missed deadlines are sk
 run in a burst. The loop measures itself (period, lateness p50/p99/max, overruns, tick cost)
 and publishes that as health.
 
-Commands arrive through :meth:`RealtimeLoop.submit` (from the bus's queue, at most
-:data:`COMMANDS_PER_TICK` a tick, or from any thread: it parses with bounds and appends the
-result to ``inbox``, never raising); a kill also sets a flag from the bus; the loop's drain
-survives anything a command does (counted, rejected, flying on). Rejections are counted per
+Commands arrive parsed through :meth:`RealtimeLoop.accept`: in the loop process from its
+command source (the service's ring, :mod:`backend.runtime.link`: first the kill count, then at
+most :data:`COMMANDS_PER_TICK` records a tick), in tests also through :meth:`~RealtimeLoop.submit`,
+which parses with bounds first; neither raises, and the loop's drain survives anything a command
+does (counted, rejected, flying on). Rejections are counted per
 command and published as at most one ``rejected`` event per command every 100 ms, with a
 count. New designs arrive on ``control`` (a multiprocessing connection from the configuration
 service) and are swapped in between two ticks.
@@ -75,7 +76,7 @@ class EpochCheck:
 
 
 class LoopBus(Protocol):
-    """What the loop publishes; the Zenoh implementation lives in :mod:`backend.runtime.process`."""
+    """What the loop publishes; the loop process's is the out ring (:class:`backend.runtime.link.RingBus`)."""
 
     def telemetry(self, payload: bytes) -> None: ...
     def status(self, obj: dict[str, Any]) -> None: ...
