@@ -1,11 +1,13 @@
 """The service's side of the loop's out ring: what the loop published, put on the bus.
 
 A thread drains the ring every :data:`DRAIN_S` and puts each record on its key (telemetry,
-status, health, event); the calibrator gets every telemetry sample from here, not through the
-bus, and the telemetry once more in batches (``telemetry/batch``, :class:`~backend.bus.telemetry.Batcher`:
-every tick, 25 messages a second) for who follows the rig rather than records it. Before each drain it pumps the commands that queued into the loop's command ring
-(:meth:`~backend.runtime.intake.CommandIntake.pump`): one thread, one wake-up, for both ways. The loop never waits for it: when the
-service is slow the ring fills and the loop counts what it drops.
+status, health, event), and the telemetry once more in batches (``telemetry/batch``,
+:class:`~backend.bus.telemetry.Batcher`: every tick, 25 messages a second) for who follows the
+rig rather than records it; the calibrator gets every telemetry sample from here, not through
+the bus. Before each drain it pumps the commands that queued into the loop's command ring
+(:meth:`~backend.runtime.intake.CommandIntake.pump`): one thread, one wake-up, for both ways.
+The loop never waits for it: when the service is slow the ring fills and the loop counts what
+it drops.
 """
 
 from __future__ import annotations
