@@ -83,8 +83,8 @@ COLUMNS: tuple[str, ...] = tuple(c for f in FIELDS for c in f.columns())
 
 
 def __getattr__(name: str) -> Any:
-    """``TELEMETRY_ENCODING``, made when first asked for: the loop process packs telemetry and
-    never loads Zenoh."""
+    """``TELEMETRY_ENCODING`` and ``BATCH_ENCODING``, made when first asked for: the loop process
+    packs telemetry and never loads Zenoh."""
     if name in ("TELEMETRY_ENCODING", "BATCH_ENCODING"):
         value = globals()[name] = encoding("cdr", "Telemetry" if name == "TELEMETRY_ENCODING" else "TelemetryBatch")
         return value

@@ -88,8 +88,7 @@ class CameraService:
 
     def _on_telemetry(self, sample: zenoh.Sample) -> None:
         try:
-            for tm in unpack_batch(sample.payload.to_bytes()):
-                self.clock.tick(tm)
+            self.clock.tick(unpack_batch(sample.payload.to_bytes())[-1])   # the clock keeps the latest
         except MessageError as exc:
             self.drops.drop(self.keys.telemetry_batch, exc)
 

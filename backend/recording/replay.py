@@ -1,10 +1,10 @@
 """``helilab replay``: a recording republished on the bus as a rig of its own.
 
-The replay rig publishes what the live rig published (telemetry, and again in batches, status, health, events,
-configuration changes) with the recorded bytes and timing, scaled by ``speed``; it answers
-configuration gets with the recorded configuration and refuses every command. Control on
-``replay/cmd``: ``{"pause": bool}``, ``{"seek": seconds}``, ``{"speed": 0.1..10}``; state on
-``replay/status`` at 10 Hz. A camera frame goes out stamped with its loop time again, as the
+The replay rig publishes what the live rig published (telemetry, and again in batches; status,
+health, events, configuration changes) with the recorded bytes and timing, scaled by
+``speed``; it answers configuration gets with the recorded configuration and refuses every
+command. Control on ``replay/cmd``: ``{"pause": bool}``, ``{"seek": seconds}``,
+``{"speed": 0.1..10}``; state on ``replay/status`` at 10 Hz. A camera frame goes out stamped with its loop time again, as the
 camera sent it.
 """
 

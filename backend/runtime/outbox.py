@@ -50,7 +50,6 @@ class Outbox:
         self.batcher = Batcher(self._batch_pub.put)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name=f"outbox-{k.rig}", daemon=True)
-        self.published = 0
         self.failures = 0
 
     def start(self) -> "Outbox":
@@ -79,16 +78,20 @@ class Outbox:
             pub.put(data)
             if kind == TELEMETRY:
                 self.batcher.add(data)
-            if kind == TELEMETRY and self.on_telemetry is not None:
-                try:
-                    self.on_telemetry(data)
-                except Exception:      # the calibrator's bug must not cost the bus its records
-                    self.failures += 1
-                    if self.failures == 1:
-                        log.exception("the telemetry consumer failed (logged once; counted after)")
+                self._consume(data)
         self.batcher.due()
-        self.published += len(records)
         return len(records)
+
+    def _consume(self, data: bytes) -> None:
+        """Hand one tick to the telemetry consumer (the calibrator): its bug costs the bus nothing."""
+        if self.on_telemetry is None:
+            return
+        try:
+            self.on_telemetry(data)
+        except Exception:
+            self.failures += 1
+            if self.failures == 1:
+                log.exception("the telemetry consumer failed (logged once; counted after)")
 
     def _run(self) -> None:
         while not self._stop.is_set():

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import contextlib
 import gc
-import logging
 import os
 import signal
 from typing import Any
@@ -29,8 +28,6 @@ from backend.runtime.loop import EpochCheck, RealtimeLoop
 from backend.runtime.shm import Block
 from backend.runtime.spec import LoopSpec
 from plant.io.factory import make_plant
-
-log = logging.getLogger(__name__)
 
 
 def raise_priority() -> str:

@@ -28,7 +28,6 @@ from backend.control.signals import REFERENCE_NAMES
 
 COMMAND, REJECTED, DROPPED = 1, 2, 3
 TELEMETRY, STATUS, HEALTH, EVENT = 1, 2, 3, 4
-OUT_KINDS = {TELEMETRY: "telemetry", STATUS: "status", HEALTH: "health", EVENT: "event"}
 
 _HEAD = struct.Struct("<BqddBBB")      # command, epoch (-1: none), x, y, held, manoeuvre (255: none), entries
 _ENTRY = struct.Struct("<Bd")          # reference entry: its index in REFERENCE_NAMES, its value
