@@ -9,7 +9,7 @@ key checked where leases are enforced, its sender held to :data:`RATE_HZ`, and o
 into the loop's command ring as a record the loop unpacks (:mod:`backend.runtime.records`).
 Any other ``cmd/*`` key is refused as an unknown command. A kill (``cmd/kill``, whatever its
 payload) is a callback of its own that bumps the block's kill count, which the loop reads first
-every tick: no flood can delay it. Rejections and drops are counted here and handed to the loop
+every tick: no flood can delay it; its payload is judged too, so a malformed one is counted. Rejections and drops are counted here and handed to the loop
 aggregated, so its ``rejected`` events and its health count them.
 
 Every writer of the ring and the block's words holds :attr:`CommandIntake.lock`: the ring has
@@ -97,8 +97,8 @@ class CommandIntake:
                 sample = self._other.try_recv()
                 if sample is None:
                     break
-                if str(sample.key_expr).rsplit("/", 1)[-1] not in (*PER_PUMP, "kill"):
-                    self._sample(sample)
+                if str(sample.key_expr).rsplit("/", 1)[-1] not in PER_PUMP:   # unknown keys, and a
+                    self._sample(sample)                 # kill's payload, judged and counted
         self.flush()
 
     def _sample(self, sample: Any) -> None:
@@ -135,8 +135,7 @@ class CommandIntake:
         if kind not in COMMANDS:                     # one name for all unknown keys: a sender naming
             cmd, key = Rejected("unknown", cmd.error[:200], cmd.code), "cmd/*"   # new keys grows nothing
         if isinstance(cmd, Command) and cmd.kind == "kill":
-            self.kill()                              # its own subscriber has bumped the count too
-            return
+            return                                   # its own subscriber has bumped the count already
         if isinstance(cmd, Command) and self.lease is not None:
             why = self.lease.refusal(cmd.epoch, cmd.lease)
             if why:

@@ -62,8 +62,9 @@ def config_now(lab: InprocLoop) -> dict:
     ("reference", b'{"p_c": ' + b"[" * 100_000 + b"]" * 100_000 + b'}', "exceeds"),
     ("joystick", b'{"x": 0.1, "y": 0, "held": true, "pad": [' + b"0," * 1_000_000 + b'0]}', "exceeds"),
     ("joystick", b'{"x": 0.5, "y": -0.5}', "'held' is required"),
+    ("kill", b'{"client": ' + HUGE_INT + b'}', "float range"),      # it kills all the same
 ], ids=["joystick-huge-int", "joystick-deep", "reference-huge-int", "reference-deep", "joystick-4MB",
-        "joystick-no-held"])
+        "joystick-no-held", "kill-huge-int"])
 def test_a_hostile_command_is_rejected_and_the_loop_flies_on(lp, kind, payload, says):
     t0 = lp.t
     if says == "exceeds":
@@ -74,6 +75,8 @@ def test_a_hostile_command_is_rejected_and_the_loop_flies_on(lp, kind, payload, 
              and seen(lp.bus.status_log[-1]["last_error"]), 20,
              lambda: f"the rejection ({list(lp.bus.events)[-3:]}, {lp.bus.status_log[-1]['last_error']!r}, "
                      f"{len(lp.bus.status_log)} statuses, loop t {lp.t:.2f} from {t0:.2f})")
+    if kind == "kill":                                     # a kill's payload never stops the kill
+        wait_for(lambda: lp.latest().flags & F_KILLED, 20, "the kill latched")
     alive_and_safe(lp, t0)
 
 

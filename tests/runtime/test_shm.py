@@ -191,11 +191,17 @@ def test_a_kill_passes_whatever_else_arrives_and_a_bad_record_costs_nothing_else
     source, got, drops = loop_side(block)
     while block.commands.put(COMMAND, pack_command(Command("arm", "filler"))):
         pass                                              # the command ring full
-    intake.take("kill", b"not even json")                 # its own subscriber: bumps the count anyway
-    intake.kill()
+    intake.take("kill", b"not even json")                 # judged: a rejection, counted ...
+    intake.take("kill", b"{}")                            # ... a good one adds nothing to the count
+    intake.kill()                                         # its own subscriber's: the kill
     source(lambda cmd, key="", count=1: got.append(cmd), 0)    # a budget of nothing: the kill still
     assert got == [Command("kill")]
     block.commands.take(10_000)
+    intake.flush()
+    got.clear()
+    drain(source, got)
+    assert [(c.kind, n) for c, _, n in got] == [("kill", 1)] and not isinstance(got[0][0], Command)
+    assert block.kills == 1
     block.commands.put(COMMAND, b"\xff" * 5)
     block.commands.put(COMMAND, pack_command(Command("arm", "after")))
     got.clear()
